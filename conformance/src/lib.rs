@@ -1,0 +1,137 @@
+//! Test harness shared by the conformance tests: the GPU context, seeded random inputs,
+//! output poisoning and error reporting (relative L2, max abs error, worst index, NaN).
+
+use std::sync::{Arc, OnceLock};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use embodied_diffusion::cpu::common::pcg_hash;
+use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
+use embodied_diffusion::gpu::{GpuContext, GpuOptions, Graph, TensorId};
+use embodied_diffusion::Result;
+
+/// The GPU context for tests. There is no silent skip: without an adapter every GPU test
+/// fails with the message that says what to install.
+pub fn gpu() -> Arc<GpuContext> {
+    static CTX: OnceLock<std::result::Result<Arc<GpuContext>, String>> = OnceLock::new();
+    let ctx = CTX.get_or_init(|| {
+        let ctx = GpuContext::new(&GpuOptions::default()).map_err(|e| e.to_string())?;
+        eprintln!("conformance adapter: {}", ctx.report);
+        Ok(ctx)
+    });
+    match ctx {
+        Ok(c) => c.clone(),
+        Err(e) => panic!("GPU conformance tests need a GPU adapter: {e}"),
+    }
+}
+
+/// A fresh seed per run (or `ED_TEST_SEED` to replay a failure), mixed with the test name.
+pub fn seed_for(test: &str) -> u32 {
+    let base = std::env::var("ED_TEST_SEED").ok().and_then(|s| s.parse::<u32>().ok()).unwrap_or_else(|| {
+        SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.subsec_nanos() ^ d.as_secs() as u32).unwrap_or(1)
+    });
+    test.bytes().fold(base, |h, c| pcg_hash(h ^ c as u32))
+}
+
+/// Counter-based random numbers: normal(0, scale) values keyed by (seed, stream, index).
+pub fn randn(seed: u32, stream: u32, n: usize, scale: f32) -> Vec<f32> {
+    (0..n)
+        .map(|i| {
+            let k = pcg_hash(seed ^ pcg_hash(stream.wrapping_mul(0x9e37_79b9) ^ pcg_hash(i as u32)));
+            let u1 = ((pcg_hash(k) >> 8) as f32 + 0.5) / 16_777_216.0;
+            let u2 = ((pcg_hash(k ^ 0x5bd1_e995) >> 8) as f32 + 0.5) / 16_777_216.0;
+            scale * (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+        })
+        .collect()
+}
+
+/// Error statistics of `got` against `want`.
+#[derive(Debug, Clone, Copy)]
+pub struct Comparison {
+    pub rel_l2: f64,
+    pub max_abs: f64,
+    pub worst_index: usize,
+    pub non_finite: usize,
+}
+
+pub fn compare(got: &[f32], want: &[f32]) -> Comparison {
+    assert_eq!(got.len(), want.len(), "output lengths differ");
+    let (mut num, mut den, mut max_abs, mut worst, mut non_finite) = (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
+    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
+        if !g.is_finite() || !w.is_finite() {
+            non_finite += 1;
+            worst = i;
+            max_abs = f64::INFINITY;
+            continue;
+        }
+        let d = (g as f64 - w as f64).abs();
+        num += d * d;
+        den += (w as f64) * (w as f64);
+        if d > max_abs && max_abs.is_finite() {
+            max_abs = d;
+            worst = i;
+        }
+    }
+    let rel_l2 = if non_finite > 0 { f64::INFINITY } else if den > 0.0 { (num / den).sqrt() } else { num.sqrt() };
+    Comparison { rel_l2, max_abs, worst_index: worst, non_finite }
+}
+
+/// Panics with the full report (and the seed) unless `got` matches `want` within `tol`.
+pub fn assert_close(what: &str, seed: u32, got: &[f32], want: &[f32], tol: f64) -> Comparison {
+    let c = compare(got, want);
+    let line = format!(
+        "{what}: rel L2 {:.3e}, max abs {:.3e} at index {} (got {}, want {}), {} non-finite, {} elements",
+        c.rel_l2, c.max_abs, c.worst_index, got[c.worst_index], want[c.worst_index], c.non_finite, got.len()
+    );
+    eprintln!("{line}");
+    assert!(c.non_finite == 0 && c.rel_l2 < tol, "{line} exceeds rel L2 {tol:e} (replay with ED_TEST_SEED for seed {seed})");
+    c
+}
+
+/// One random input of an op test.
+pub struct Input {
+    pub name: &'static str,
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+impl Input {
+    pub fn randn(name: &'static str, shape: &[usize], seed: u32, stream: u32, scale: f32) -> Self {
+        let n = shape.iter().product();
+        Input { name, shape: shape.to_vec(), data: randn(seed, stream, n, scale) }
+    }
+}
+
+/// Runs an op case on the GPU (inputs written to a built plan, outputs poisoned with NaN
+/// first) and on the CPU mirror, and compares every output.
+pub fn check_gpu_against_cpu(
+    what: &str,
+    seed: u32,
+    inputs: &[Input],
+    gpu_case: impl Fn(&mut Graph, &[TensorId]) -> Result<Vec<TensorId>>,
+    cpu_case: impl Fn(&mut CpuBackend, &[CpuTensor]) -> Result<Vec<CpuTensor>>,
+    tol: f64,
+) -> Vec<Comparison> {
+    let ctx = gpu();
+    let mut g = Graph::new(&ctx);
+    let ids: Vec<TensorId> = inputs.iter().map(|i| g.input(i.name, &i.shape)).collect();
+    let outs = gpu_case(&mut g, &ids).unwrap_or_else(|e| panic!("{what}: recording failed: {e}"));
+    for o in &outs {
+        g.output(*o).unwrap();
+    }
+    let mut plan = g.build().unwrap_or_else(|e| panic!("{what}: plan build failed: {e}"));
+    for (id, i) in ids.iter().zip(inputs) {
+        plan.write(*id, &i.data).unwrap();
+    }
+    plan.poison();
+    let got = plan.run().unwrap_or_else(|e| panic!("{what}: GPU run failed: {e}"));
+
+    let mut cpu = CpuBackend;
+    let cpu_inputs: Vec<CpuTensor> = inputs.iter().map(|i| CpuTensor::new(i.data.clone(), &i.shape).unwrap()).collect();
+    let want = cpu_case(&mut cpu, &cpu_inputs).unwrap_or_else(|e| panic!("{what}: CPU reference failed: {e}"));
+    assert_eq!(got.len(), want.len());
+    got.iter()
+        .zip(&want)
+        .enumerate()
+        .map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, &w.data, tol))
+        .collect()
+}

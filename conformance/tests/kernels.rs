@@ -1,0 +1,404 @@
+//! Every kernel on the GPU adapter against its CPU mirror, on fresh random inputs, at
+//! several shapes including ones that are no multiple of any tile size.
+
+use embodied_diffusion::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, SeqView};
+use embodied_diffusion_conformance::{check_gpu_against_cpu, seed_for, Input};
+
+const TOL: f64 = 1e-5;
+
+#[derive(Clone, Copy, Debug)]
+struct MatmulCase {
+    batch: usize,
+    b_batched: bool,
+    m: usize,
+    n: usize,
+    k: usize,
+    trans_a: bool,
+    trans_b: bool,
+    bias: bool,
+    act: Activation,
+    residual: bool,
+    scale: bool,
+}
+
+fn matmul_inputs(c: &MatmulCase, seed: u32) -> Vec<Input> {
+    let a_shape = if c.trans_a { [c.batch, c.k, c.m] } else { [c.batch, c.m, c.k] };
+    let b2 = if c.trans_b { [c.n, c.k] } else { [c.k, c.n] };
+    let b_shape: Vec<usize> = if c.b_batched { [&[c.batch][..], &b2].concat() } else { b2.to_vec() };
+    let mut v = vec![Input::randn("a", &a_shape, seed, 0, 1.0), Input::randn("b", &b_shape, seed, 1, 1.0)];
+    v.push(Input::randn("bias", &[c.n], seed, 2, 1.0));
+    v.push(Input::randn("scale", &[c.n], seed, 3, 1.0));
+    v.push(Input::randn("residual", &[c.batch, c.m, c.n], seed, 4, 1.0));
+    v
+}
+
+fn matmul_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: MatmulCase) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+    let d = MatmulDesc {
+        trans_a: c.trans_a,
+        trans_b: c.trans_b,
+        alpha: 0.75,
+        bias: c.bias.then_some(&x[2]),
+        act: c.act,
+        residual: c.residual.then_some(&x[4]),
+        scale: c.scale.then_some(&x[3]),
+    };
+    Ok(vec![be.matmul(&x[0], &x[1], d)?])
+}
+
+#[test]
+fn matmul_matches_cpu_mirror() {
+    let seed = seed_for("matmul");
+    let base = MatmulCase { batch: 1, b_batched: false, m: 64, n: 64, k: 16, trans_a: false, trans_b: false, bias: false, act: Activation::None, residual: false, scale: false };
+    let cases = [
+        base,
+        MatmulCase { m: 67, n: 45, k: 33, ..base },
+        MatmulCase { batch: 3, b_batched: true, m: 5, n: 130, k: 70, trans_a: true, ..base },
+        MatmulCase { batch: 2, m: 257, n: 24, k: 64, trans_b: true, bias: true, act: Activation::Gelu, ..base },
+        MatmulCase { m: 100, n: 19, k: 7, trans_a: true, trans_b: true, bias: true, act: Activation::Silu, residual: true, ..base },
+        MatmulCase { batch: 2, m: 65, n: 384, k: 96, trans_b: true, bias: true, residual: true, scale: true, ..base },
+        MatmulCase { m: 1, n: 1, k: 1, act: Activation::Sigmoid, ..base },
+    ];
+    for (i, c) in cases.iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        check_gpu_against_cpu(&format!("matmul {c:?}"), s, &matmul_inputs(c, s), |g, x| matmul_case(g, x, *c), |cpu, x| matmul_case(cpu, x, *c), TOL);
+    }
+}
+
+#[test]
+fn layer_norm_matches_cpu_mirror() {
+    let seed = seed_for("layer_norm");
+    for (i, (rows, dim)) in [(1usize, 1usize), (65, 64), (3, 384), (7, 1000)].into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let mut x = Input::randn("x", &[rows, dim], s, 0, 2.0);
+        x.data.iter_mut().for_each(|v| *v += 3.0); // a large mean tests the two-pass variance
+        let inputs = vec![x, Input::randn("w", &[dim], s, 1, 1.0), Input::randn("b", &[dim], s, 2, 1.0)];
+        fn case<B: Backend>(be: &mut B, x: &[B::Tensor]) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+            Ok(vec![be.layer_norm(&x[0], &x[1], &x[2], 1e-6)?])
+        }
+        check_gpu_against_cpu(&format!("layer_norm {rows}x{dim}"), s, &inputs, case, case, TOL);
+    }
+}
+
+#[test]
+fn group_norm_with_film_and_silu_matches_cpu_mirror() {
+    let seed = seed_for("group_norm");
+    for (i, (b, c, h, w, groups, film, silu)) in
+        [(1usize, 16usize, 8usize, 8usize, 8usize, false, false), (2, 48, 5, 7, 8, true, true), (3, 32, 16, 16, 32, false, true), (2, 6, 3, 3, 3, true, false)]
+            .into_iter()
+            .enumerate()
+    {
+        let s = seed.wrapping_add(i as u32);
+        let inputs = vec![
+            Input::randn("x", &[b, c, h, w], s, 0, 1.5),
+            Input::randn("w", &[c], s, 1, 1.0),
+            Input::randn("b", &[c], s, 2, 1.0),
+            Input::randn("film", &[b, 2 * c], s, 3, 0.5),
+        ];
+        check_gpu_against_cpu(
+            &format!("group_norm [{b},{c},{h},{w}] groups {groups} film {film} silu {silu}"),
+            s,
+            &inputs,
+            |g, x| Ok(vec![g.group_norm(&x[0], &x[1], &x[2], groups, 1e-5, film.then_some(&x[3]), silu)?]),
+            |cpu, x| Ok(vec![cpu.group_norm(&x[0], &x[1], &x[2], groups, 1e-5, film.then_some(&x[3]), silu)?]),
+            TOL,
+        );
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct AttentionCase {
+    batch: usize,
+    heads: usize,
+    head_dim: usize,
+    q_len: usize,
+    kv_len: usize,
+    /// Q, K and V as slices of one fused [B, L, 3 * width] projection (self-attention).
+    fused_qkv: bool,
+    /// One context broadcast over the batch (batch stride 0).
+    broadcast_kv: bool,
+}
+
+fn attention_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: AttentionCase) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+    let width = c.heads * c.head_dim;
+    let d = AttentionDesc { batch: c.batch, heads: c.heads, head_dim: c.head_dim, scale: 1.0 / (c.head_dim as f32).sqrt() };
+    if c.fused_qkv {
+        let view = |offset| SeqView { tensor: &x[0], len: c.q_len, offset, row_stride: 3 * width, batch_stride: c.q_len * 3 * width };
+        return Ok(vec![be.attention(view(0), view(width), view(2 * width), d)?]);
+    }
+    let kv = |t| SeqView { tensor: t, len: c.kv_len, offset: 0, row_stride: width, batch_stride: if c.broadcast_kv { 0 } else { c.kv_len * width } };
+    Ok(vec![be.attention(SeqView::contiguous(&x[0], c.q_len, width), kv(&x[1]), kv(&x[2]), d)?])
+}
+
+#[test]
+fn attention_matches_cpu_mirror() {
+    let seed = seed_for("attention");
+    let base = AttentionCase { batch: 1, heads: 1, head_dim: 8, q_len: 1, kv_len: 1, fused_qkv: false, broadcast_kv: false };
+    let cases = [
+        base,
+        AttentionCase { batch: 2, heads: 6, head_dim: 64, q_len: 65, kv_len: 65, fused_qkv: true, ..base },
+        AttentionCase { batch: 3, heads: 2, head_dim: 16, q_len: 130, kv_len: 77, broadcast_kv: true, ..base },
+        AttentionCase { batch: 1, heads: 8, head_dim: 4, q_len: 256, kv_len: 300, ..base },
+        AttentionCase { batch: 2, heads: 1, head_dim: 128, q_len: 33, kv_len: 20, ..base },
+    ];
+    for (i, c) in cases.iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let width = c.heads * c.head_dim;
+        let kv_batch = if c.broadcast_kv { 1 } else { c.batch };
+        let inputs = if c.fused_qkv {
+            vec![Input::randn("qkv", &[c.batch, c.q_len, 3 * width], s, 0, 1.0)]
+        } else {
+            vec![
+                Input::randn("q", &[c.batch, c.q_len, width], s, 0, 1.0),
+                Input::randn("k", &[kv_batch, c.kv_len, width], s, 1, 1.0),
+                Input::randn("v", &[kv_batch, c.kv_len, width], s, 2, 1.0),
+            ]
+        };
+        check_gpu_against_cpu(&format!("attention {c:?}"), s, &inputs, |g, x| attention_case(g, x, *c), |cpu, x| attention_case(cpu, x, *c), TOL);
+    }
+}
+
+#[test]
+fn attention_is_stable_for_large_scores() {
+    // Scores around 1e3 overflow a naive exp; the online softmax must stay finite.
+    let seed = seed_for("attention_large");
+    let c = AttentionCase { batch: 1, heads: 2, head_dim: 32, q_len: 40, kv_len: 90, fused_qkv: false, broadcast_kv: false };
+    let inputs = vec![
+        Input::randn("q", &[1, 40, 64], seed, 0, 30.0),
+        Input::randn("k", &[1, 90, 64], seed, 1, 30.0),
+        Input::randn("v", &[1, 90, 64], seed, 2, 1.0),
+    ];
+    check_gpu_against_cpu("attention large scores", seed, &inputs, |g, x| attention_case(g, x, c), |cpu, x| attention_case(cpu, x, c), 1e-4);
+}
+
+#[derive(Clone, Copy, Debug)]
+struct ConvCase {
+    batch: usize,
+    cin: usize,
+    cout: usize,
+    h: usize,
+    w: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+    bias: bool,
+    channel_add: bool,
+    residual: bool,
+    out_scale: f32,
+}
+
+impl ConvCase {
+    fn out_hw(&self) -> (usize, usize) {
+        ((self.h + 2 * self.pad - self.k) / self.stride + 1, (self.w + 2 * self.pad - self.k) / self.stride + 1)
+    }
+}
+
+fn conv_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: ConvCase) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+    let d = Conv2dDesc {
+        stride: c.stride,
+        padding: c.pad,
+        bias: c.bias.then_some(&x[2]),
+        channel_add: c.channel_add.then_some(&x[3]),
+        residual: c.residual.then_some(&x[4]),
+        out_scale: c.out_scale,
+    };
+    Ok(vec![be.conv2d(&x[0], &x[1], d)?])
+}
+
+#[test]
+fn conv2d_matches_cpu_mirror() {
+    let seed = seed_for("conv2d");
+    let base = ConvCase { batch: 1, cin: 3, cout: 16, h: 16, w: 16, k: 3, stride: 1, pad: 1, bias: true, channel_add: false, residual: false, out_scale: 1.0 };
+    let cases = [
+        base,
+        ConvCase { batch: 2, cin: 16, cout: 32, h: 9, w: 7, stride: 2, ..base },
+        ConvCase { batch: 2, cin: 48, cout: 16, h: 8, w: 8, k: 1, pad: 0, channel_add: true, residual: true, out_scale: 0.5, ..base },
+        // The DINOv2 patch embedding: 14x14 stride 14 on a 112x112 frame.
+        ConvCase { batch: 1, cin: 3, cout: 64, h: 112, w: 112, k: 14, stride: 14, pad: 0, ..base },
+        ConvCase { batch: 3, cin: 5, cout: 70, h: 11, w: 13, channel_add: true, residual: true, bias: false, ..base },
+    ];
+    for (i, c) in cases.iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let (oh, ow) = c.out_hw();
+        let inputs = vec![
+            Input::randn("x", &[c.batch, c.cin, c.h, c.w], s, 0, 1.0),
+            Input::randn("w", &[c.cout, c.cin, c.k, c.k], s, 1, 0.3),
+            Input::randn("bias", &[c.cout], s, 2, 1.0),
+            Input::randn("channel_add", &[c.batch, c.cout], s, 3, 1.0),
+            Input::randn("residual", &[c.batch, c.cout, oh, ow], s, 4, 1.0),
+        ];
+        check_gpu_against_cpu(&format!("conv2d {c:?}"), s, &inputs, |g, x| conv_case(g, x, *c), |cpu, x| conv_case(cpu, x, *c), TOL);
+    }
+}
+
+#[test]
+fn resize_matches_cpu_mirror() {
+    let seed = seed_for("resize");
+    // (planes, in, out): x2 upsampling, DINOv2's 37 -> 16 and 5 -> 8 position grids, odd sizes.
+    for (i, (planes, ih, iw, oh, ow)) in [(4usize, 8usize, 8usize, 16usize, 16usize), (6, 37, 37, 16, 16), (64, 5, 5, 8, 8), (3, 7, 5, 11, 3)].into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let inputs = vec![Input::randn("x", &[1, planes, ih, iw], s, 0, 1.0)];
+        check_gpu_against_cpu(
+            &format!("resize {planes}x{ih}x{iw} -> {oh}x{ow}"),
+            s,
+            &inputs,
+            |g, x| Ok(vec![g.resize_nearest(&x[0], oh, ow)?, g.resize_bicubic(&x[0], oh, ow)?]),
+            |cpu, x| Ok(vec![cpu.resize_nearest(&x[0], oh, ow)?, cpu.resize_bicubic(&x[0], oh, ow)?]),
+            TOL,
+        );
+    }
+}
+
+#[test]
+fn bicubic_reproduces_pytorch_on_a_known_case() {
+    // torch.nn.functional.interpolate(torch.arange(16.).reshape(1,1,4,4), size=(3,5),
+    // mode="bicubic", align_corners=False), computed by hand from PyTorch's formula.
+    use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
+    let x = CpuTensor::new((0..16).map(|v| v as f32).collect(), &[1, 1, 4, 4]).unwrap();
+    let y = CpuBackend.resize_bicubic(&x, 2, 2).unwrap();
+    // Downscaling 4 -> 2: source centres at 0.5 and 2.5, t = 0.5, weights (-0.09375, 0.59375, 0.59375, -0.09375).
+    let row = |r: f32| {
+        let w = [-0.09375f32, 0.59375, 0.59375, -0.09375];
+        let taps = |c: i32| (0..4).map(|i| w[i] * (r * 4.0 + ((c - 1 + i as i32).clamp(0, 3)) as f32)).sum::<f32>();
+        [taps(0), taps(2)]
+    };
+    let w = [-0.09375f32, 0.59375, 0.59375, -0.09375];
+    let mut want = [0.0f32; 4];
+    for (oy, cy) in [0i32, 2].into_iter().enumerate() {
+        for ox in 0..2 {
+            want[oy * 2 + ox] = (0..4).map(|i| w[i] * row(((cy - 1 + i as i32).clamp(0, 3)) as f32)[ox]).sum();
+        }
+    }
+    for (g, w) in y.data.iter().zip(want) {
+        assert!((g - w).abs() < 1e-5, "{:?} vs {want:?}", y.data);
+    }
+}
+
+#[test]
+fn elementwise_ops_match_cpu_mirror() {
+    let seed = seed_for("elementwise");
+    for (i, shape) in [vec![1usize], vec![3, 70, 33], vec![2, 4096, 5]].into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let last = *shape.last().unwrap();
+        let inputs = vec![
+            Input::randn("a", &shape, s, 0, 3.0),
+            Input::randn("b", &shape, s, 1, 1.0),
+            Input::randn("bias", &[last], s, 2, 1.0),
+        ];
+        check_gpu_against_cpu(
+            &format!("elementwise {shape:?}"),
+            s,
+            &inputs,
+            |g, x| {
+                Ok(vec![
+                    g.unary(&x[0], Activation::Gelu)?, g.unary(&x[0], Activation::Silu)?, g.unary(&x[0], Activation::Sigmoid)?,
+                    g.binary(&x[0], &x[1], BinaryOp::Add)?, g.binary(&x[0], &x[1], BinaryOp::Mul)?, g.binary(&x[0], &x[2], BinaryOp::Add)?,
+                ])
+            },
+            |cpu, x| {
+                Ok(vec![
+                    cpu.unary(&x[0], Activation::Gelu)?, cpu.unary(&x[0], Activation::Silu)?, cpu.unary(&x[0], Activation::Sigmoid)?,
+                    cpu.binary(&x[0], &x[1], BinaryOp::Add)?, cpu.binary(&x[0], &x[1], BinaryOp::Mul)?, cpu.binary(&x[0], &x[2], BinaryOp::Add)?,
+                ])
+            },
+            TOL,
+        );
+    }
+}
+
+#[test]
+fn geglu_and_concat_match_cpu_mirror() {
+    let seed = seed_for("geglu_concat");
+    for (i, (b, ca, cb, h, w)) in [(1usize, 1usize, 1usize, 1usize, 1usize), (2, 32, 16, 8, 8), (3, 5, 7, 9, 11)].into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let inputs = vec![
+            Input::randn("a", &[b, ca, h, w], s, 0, 1.0),
+            Input::randn("b", &[b, cb, h, w], s, 1, 1.0),
+            Input::randn("ff", &[b, h * w, 2 * ca], s, 2, 2.0),
+        ];
+        check_gpu_against_cpu(
+            &format!("geglu/concat b{b} ca{ca} cb{cb} {h}x{w}"),
+            s,
+            &inputs,
+            |g, x| Ok(vec![g.concat_channels(&x[0], &x[1])?, g.geglu(&x[2])?]),
+            |cpu, x| Ok(vec![cpu.concat_channels(&x[0], &x[1])?, cpu.geglu(&x[2])?]),
+            TOL,
+        );
+    }
+}
+
+#[test]
+fn vit_tokens_match_cpu_mirror() {
+    let seed = seed_for("vit_tokens");
+    for (i, (b, d, gh, gw)) in [(1usize, 64usize, 8usize, 8usize), (2, 384, 16, 16), (3, 5, 3, 7)].into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let inputs = vec![
+            Input::randn("patches", &[b, d, gh, gw], s, 0, 1.0),
+            Input::randn("cls", &[1, 1, d], s, 1, 1.0),
+            Input::randn("pos", &[1, 1 + gh * gw, d], s, 2, 1.0),
+        ];
+        check_gpu_against_cpu(
+            &format!("vit_tokens b{b} d{d} {gh}x{gw}"),
+            s,
+            &inputs,
+            |g, x| Ok(vec![g.vit_tokens(&x[0], &x[1], &x[2])?]),
+            |cpu, x| Ok(vec![cpu.vit_tokens(&x[0], &x[1], &x[2])?]),
+            TOL,
+        );
+    }
+}
+
+#[test]
+fn softmax_centroid_matches_cpu_mirror() {
+    let seed = seed_for("softmax_centroid");
+    for (i, (n, h, w, t)) in [(1usize, 64usize, 64usize, 0.1f32), (4, 64, 64, 1.0), (3, 7, 13, 0.5)].into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let inputs = vec![Input::randn("x", &[n, h, w], s, 0, 1.0)];
+        check_gpu_against_cpu(
+            &format!("softmax_centroid {n}x{h}x{w} t {t}"),
+            s,
+            &inputs,
+            |g, x| { let (p, c) = g.softmax_centroid(&x[0], t)?; Ok(vec![p, c]) },
+            |cpu, x| { let (p, c) = cpu.softmax_centroid(&x[0], t)?; Ok(vec![p, c]) },
+            TOL,
+        );
+    }
+}
+
+#[test]
+fn softmax_centroid_finds_a_peak() {
+    // A single hot cell at (x 10, y 40) dominates at low temperature.
+    use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
+    let mut map = vec![0.0f32; 64 * 64];
+    map[40 * 64 + 10] = 5.0;
+    let (_, c) = CpuBackend.softmax_centroid(&CpuTensor::new(map, &[1, 64, 64]).unwrap(), 0.05).unwrap();
+    assert!((c.data[0] - 10.0).abs() < 1e-3 && (c.data[1] - 40.0).abs() < 1e-3, "centroid {:?}", c.data);
+}
+
+#[test]
+fn preprocess_rgb8_matches_cpu_mirror() {
+    use embodied_diffusion::cpu::resample::preprocess_rgb8 as cpu_preprocess;
+    use embodied_diffusion::gpu::Graph;
+    use embodied_diffusion::kernels::preprocess_rgb8;
+    use embodied_diffusion::ops::{pack_rgb8, preprocess_params};
+    use embodied_diffusion_conformance::{assert_close, gpu};
+    let seed = seed_for("preprocess");
+    let (mean, std) = ([0.485f32, 0.456, 0.406], [0.229f32, 0.224, 0.225]);
+    for (i, (h, w, oh, ow)) in [(480usize, 640usize, 224usize, 224usize), (31, 17, 56, 42), (1, 1, 14, 14)].into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let bytes: Vec<u8> = (0..h * w * 3).map(|j| (embodied_diffusion::cpu::common::pcg_hash(s ^ j as u32) & 0xff) as u8).collect();
+        let words = pack_rgb8(&bytes);
+        let ctx = gpu();
+        let mut g = Graph::new(&ctx);
+        let frame = g.input_words("frame", words.len());
+        let y = preprocess_rgb8(&mut g, &frame, h, w, oh, ow, mean, std).unwrap();
+        g.output(y).unwrap();
+        let mut plan = g.build().unwrap();
+        plan.write_words(frame, &words).unwrap();
+        plan.poison();
+        let got = plan.run().unwrap().remove(0);
+        let p = preprocess_params(h, w, oh, ow, mean, std).unwrap();
+        let mut want = vec![0.0f32; 3 * oh * ow];
+        cpu_preprocess(&p, &bytes, &mut want);
+        assert_close(&format!("preprocess {w}x{h} -> {ow}x{oh}"), s, &got, &want, TOL);
+    }
+}

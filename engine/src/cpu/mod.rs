@@ -1,0 +1,158 @@
+//! CPU mirrors of the WGSL kernels, one function per entry point with the same name,
+//! written loop for loop like the shader (same accumulation order), and the CPU
+//! reference backend that evaluates a network with them.
+
+pub mod attention;
+pub mod common;
+pub mod conv2d;
+pub mod elementwise;
+pub mod embed;
+pub mod matmul;
+pub mod norm;
+pub mod reduce;
+pub mod resample;
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, SeqView};
+
+/// A host tensor: shared data and a shape.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CpuTensor {
+    pub data: Arc<Vec<f32>>,
+    pub shape: Vec<usize>,
+}
+
+impl CpuTensor {
+    pub fn new(data: Vec<f32>, shape: &[usize]) -> Result<Self> {
+        crate::error::expect_shape("tensor data length", &[data.len()], &[shape.iter().product()])?;
+        Ok(CpuTensor { data: Arc::new(data), shape: shape.to_vec() })
+    }
+
+    fn filled(shape: &[usize]) -> Vec<f32> {
+        vec![0.0; shape.iter().product()]
+    }
+}
+
+/// The CPU reference backend: evaluates each op immediately.
+#[derive(Debug, Default)]
+pub struct CpuBackend;
+
+fn data(t: Option<&CpuTensor>) -> Option<&[f32]> {
+    t.map(|t| t.data.as_slice())
+}
+
+impl Backend for CpuBackend {
+    type Tensor = CpuTensor;
+
+    fn shape(&self, t: &CpuTensor) -> Vec<usize> {
+        t.shape.clone()
+    }
+
+    fn constant(&mut self, _label: &str, data: &[f32], shape: &[usize]) -> Result<CpuTensor> {
+        CpuTensor::new(data.to_vec(), shape)
+    }
+
+    fn reshape(&mut self, t: &CpuTensor, shape: &[usize]) -> Result<CpuTensor> {
+        let (had, want): (usize, usize) = (t.shape.iter().product(), shape.iter().product());
+        if had != want {
+            return Err(Error::Shape { what: "reshape".into(), expected: format!("{had} elements"), got: format!("{shape:?}") });
+        }
+        Ok(CpuTensor { data: t.data.clone(), shape: shape.to_vec() })
+    }
+
+    fn matmul(&mut self, a: &CpuTensor, b: &CpuTensor, d: MatmulDesc<'_, CpuTensor>) -> Result<CpuTensor> {
+        fn s(t: Option<&CpuTensor>) -> Option<&[usize]> { t.map(|t| t.shape.as_slice()) }
+        let (p, out_shape) = ops::matmul_params(&a.shape, &b.shape, d.trans_a, d.trans_b, d.alpha, s(d.bias), s(d.residual), s(d.scale))?;
+        let mut y = CpuTensor::filled(&out_shape);
+        matmul::matmul(&p, d.trans_a, d.trans_b, d.act, &a.data, &b.data, data(d.bias), data(d.scale), data(d.residual), &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
+    fn layer_norm(&mut self, x: &CpuTensor, w: &CpuTensor, b: &CpuTensor, eps: f32) -> Result<CpuTensor> {
+        let p = ops::layer_norm_params(&x.shape, &w.shape, &b.shape, eps)?;
+        let mut y = CpuTensor::filled(&x.shape);
+        norm::layer_norm(&p, &x.data, &w.data, &b.data, &mut y);
+        CpuTensor::new(y, &x.shape)
+    }
+
+    fn group_norm(&mut self, x: &CpuTensor, w: &CpuTensor, b: &CpuTensor, groups: usize, eps: f32, film: Option<&CpuTensor>, silu: bool) -> Result<CpuTensor> {
+        let p = ops::group_norm_params(&x.shape, &w.shape, &b.shape, groups, eps, film.map(|f| f.shape.as_slice()))?;
+        let mut y = CpuTensor::filled(&x.shape);
+        norm::group_norm(&p, &x.data, &w.data, &b.data, data(film), silu, &mut y);
+        CpuTensor::new(y, &x.shape)
+    }
+
+    fn attention(&mut self, q: SeqView<'_, CpuTensor>, k: SeqView<'_, CpuTensor>, v: SeqView<'_, CpuTensor>, d: AttentionDesc) -> Result<CpuTensor> {
+        let (p, out_shape) = ops::attention_params(&q, q.tensor.data.len(), &k, k.tensor.data.len(), &v, v.tensor.data.len(), &d)?;
+        let mut y = CpuTensor::filled(&out_shape);
+        attention::attention(&p, &q.tensor.data, &k.tensor.data, &v.tensor.data, &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
+    fn conv2d(&mut self, x: &CpuTensor, w: &CpuTensor, d: Conv2dDesc<'_, CpuTensor>) -> Result<CpuTensor> {
+        fn s(t: Option<&CpuTensor>) -> Option<&[usize]> { t.map(|t| t.shape.as_slice()) }
+        let (p, out_shape) = ops::conv2d_params(&x.shape, &w.shape, d.stride, d.padding, s(d.bias), s(d.channel_add), s(d.residual), d.out_scale)?;
+        let mut y = CpuTensor::filled(&out_shape);
+        conv2d::conv2d(&p, &x.data, &w.data, data(d.bias), data(d.channel_add), data(d.residual), &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
+    fn resize_nearest(&mut self, x: &CpuTensor, out_h: usize, out_w: usize) -> Result<CpuTensor> {
+        let (p, out_shape) = ops::resize_params(&x.shape, out_h, out_w)?;
+        let mut y = CpuTensor::filled(&out_shape);
+        resample::resize_nearest(&p, &x.data, &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
+    fn resize_bicubic(&mut self, x: &CpuTensor, out_h: usize, out_w: usize) -> Result<CpuTensor> {
+        let (p, out_shape) = ops::resize_params(&x.shape, out_h, out_w)?;
+        let mut y = CpuTensor::filled(&out_shape);
+        resample::resize_bicubic(&p, &x.data, &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
+    fn unary(&mut self, x: &CpuTensor, act: Activation) -> Result<CpuTensor> {
+        let p = ops::unary_params(&x.shape)?;
+        let mut y = CpuTensor::filled(&x.shape);
+        elementwise::unary(&p, act, &x.data, &mut y);
+        CpuTensor::new(y, &x.shape)
+    }
+
+    fn binary(&mut self, a: &CpuTensor, b: &CpuTensor, op: BinaryOp) -> Result<CpuTensor> {
+        let p = ops::binary_params(&a.shape, &b.shape)?;
+        let mut y = CpuTensor::filled(&a.shape);
+        elementwise::binary(&p, op, &a.data, &b.data, &mut y);
+        CpuTensor::new(y, &a.shape)
+    }
+
+    fn geglu(&mut self, x: &CpuTensor) -> Result<CpuTensor> {
+        let (p, out_shape) = ops::geglu_params(&x.shape)?;
+        let mut y = CpuTensor::filled(&out_shape);
+        elementwise::geglu(&p, &x.data, &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
+    fn concat_channels(&mut self, a: &CpuTensor, b: &CpuTensor) -> Result<CpuTensor> {
+        let (p, out_shape) = ops::concat_params(&a.shape, &b.shape)?;
+        let mut y = CpuTensor::filled(&out_shape);
+        elementwise::concat_channels(&p, &a.data, &b.data, &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
+    fn vit_tokens(&mut self, patches: &CpuTensor, cls: &CpuTensor, pos: &CpuTensor) -> Result<CpuTensor> {
+        let (p, out_shape) = ops::vit_tokens_params(&patches.shape, &cls.shape, &pos.shape)?;
+        let mut y = CpuTensor::filled(&out_shape);
+        embed::vit_tokens(&p, &patches.data, &cls.data, &pos.data, &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
+    fn softmax_centroid(&mut self, x: &CpuTensor, temperature: f32) -> Result<(CpuTensor, CpuTensor)> {
+        let p = ops::softmax_centroid_params(&x.shape, temperature)?;
+        let mut probs = CpuTensor::filled(&x.shape);
+        let mut centroid = vec![0.0; 2 * p.maps as usize];
+        reduce::softmax_centroid(&p, &x.data, &mut probs, &mut centroid);
+        Ok((CpuTensor::new(probs, &x.shape)?, CpuTensor::new(centroid, &[p.maps as usize, 2])?))
+    }
+}

@@ -1,0 +1,249 @@
+//! The GPU context: adapter choice, device, queue, error capture and the pipeline cache.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use crate::error::{Error, Result};
+use crate::shaders;
+
+/// How to choose the GPU adapter.
+#[derive(Debug, Clone, Default)]
+pub struct GpuOptions {
+    /// Pick the first adapter whose name contains this (case-insensitive), e.g. "llvmpipe".
+    pub adapter_name: Option<String>,
+    /// Backends to consider. `None`: the `WGPU_BACKEND` environment variable, else all.
+    pub backends: Option<wgpu::Backends>,
+}
+
+/// What was chosen, for logs and benchmark reports.
+#[derive(Debug, Clone)]
+pub struct AdapterReport {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+    pub features: String,
+    pub max_storage_buffer_binding_size: u64,
+    pub max_buffer_size: u64,
+    pub max_compute_workgroup_storage_size: u32,
+    pub max_compute_invocations_per_workgroup: u32,
+    pub max_storage_buffers_per_shader_stage: u32,
+}
+
+impl std::fmt::Display for AdapterReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} ({}, {}, driver {}; max binding {} MiB, workgroup storage {} KiB, {} invocations, {} storage buffers; features {})",
+            self.name,
+            self.backend,
+            self.device_type,
+            self.driver,
+            self.max_storage_buffer_binding_size >> 20,
+            self.max_compute_workgroup_storage_size >> 10,
+            self.max_compute_invocations_per_workgroup,
+            self.max_storage_buffers_per_shader_stage,
+            self.features
+        )
+    }
+}
+
+/// Key of a compiled pipeline: shader family, entry point, override constants.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub(crate) struct PipelineKey {
+    pub family: &'static str,
+    pub entry: &'static str,
+    /// Sorted (name, value bits) pairs.
+    pub constants: Vec<(&'static str, u64)>,
+}
+
+/// One wgpu device with the engine's caches. Cheap to share behind an `Arc`.
+pub struct GpuContext {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub report: AdapterReport,
+    modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
+    pipelines: Mutex<HashMap<PipelineKey, wgpu::ComputePipeline>>,
+    /// First uncaptured error or device loss, taken by `check`.
+    fault: Arc<Mutex<Option<Error>>>,
+}
+
+impl GpuContext {
+    /// Opens the default high-performance adapter, or the one the options name.
+    pub fn new(options: &GpuOptions) -> Result<Arc<Self>> {
+        pollster::block_on(Self::new_async(options))
+    }
+
+    async fn new_async(options: &GpuOptions) -> Result<Arc<Self>> {
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+        if let Some(b) = options.backends {
+            desc.backends = b;
+        }
+        let backends = desc.backends;
+        let instance = wgpu::Instance::new(desc);
+        let requested = match &options.adapter_name {
+            Some(n) => format!("name containing {n:?} on backends {backends:?}"),
+            None => format!("a high-performance adapter on backends {backends:?}"),
+        };
+        let all = instance.enumerate_adapters(backends).await;
+        let available: Vec<String> =
+            all.iter().map(|a| { let i = a.get_info(); format!("{} ({:?})", i.name, i.backend) }).collect();
+        let adapter = match &options.adapter_name {
+            Some(needle) => {
+                let needle = needle.to_lowercase();
+                all.into_iter().find(|a| a.get_info().name.to_lowercase().contains(&needle))
+            }
+            None => instance
+                .request_adapter(&wgpu::RequestAdapterOptions {
+                    power_preference: wgpu::PowerPreference::HighPerformance,
+                    force_fallback_adapter: false,
+                    compatible_surface: None,
+                    ..Default::default()
+                })
+                .await
+                .ok(),
+        };
+        let adapter = adapter.ok_or(Error::NoAdapter { requested, available })?;
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        // The engine asks for the adapter's own limits: large bindings for big activations.
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("embodied-diffusion"),
+                required_features: wgpu::Features::empty(),
+                required_limits: limits.clone(),
+                experimental_features: wgpu::ExperimentalFeatures::disabled(),
+                memory_hints: wgpu::MemoryHints::Performance,
+                trace: wgpu::Trace::Off,
+            })
+            .await
+            .map_err(|e| Error::DeviceRequest(e.to_string()))?;
+
+        let fault: Arc<Mutex<Option<Error>>> = Arc::new(Mutex::new(None));
+        let sink = fault.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let err = match &e {
+                wgpu::Error::OutOfMemory { .. } => Error::OutOfMemory(e.to_string()),
+                _ => Error::Gpu(e.to_string()),
+            };
+            let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
+            slot.get_or_insert(err);
+        }));
+        let sink = fault.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
+            slot.get_or_insert(Error::DeviceLost(format!("{reason:?}: {msg}")));
+        });
+
+        let report = AdapterReport {
+            name: info.name.clone(),
+            backend: format!("{:?}", info.backend),
+            device_type: format!("{:?}", info.device_type),
+            driver: format!("{} {}", info.driver, info.driver_info),
+            features: "none beyond WebGPU core".to_string(),
+            max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size as u64,
+            max_buffer_size: limits.max_buffer_size,
+            max_compute_workgroup_storage_size: limits.max_compute_workgroup_storage_size,
+            max_compute_invocations_per_workgroup: limits.max_compute_invocations_per_workgroup,
+            max_storage_buffers_per_shader_stage: limits.max_storage_buffers_per_shader_stage,
+        };
+        Ok(Arc::new(GpuContext {
+            device,
+            queue,
+            report,
+            modules: Mutex::new(HashMap::new()),
+            pipelines: Mutex::new(HashMap::new()),
+            fault,
+        }))
+    }
+
+    /// Returns the first GPU fault seen since the last check (device loss, OOM, validation).
+    pub fn check(&self) -> Result<()> {
+        let mut slot = self.fault.lock().unwrap_or_else(|p| p.into_inner());
+        match slot.take() {
+            // A lost device stays lost: keep reporting it.
+            Some(e @ Error::DeviceLost(_)) => {
+                *slot = Some(e.clone());
+                Err(e)
+            }
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    /// Number of distinct compiled pipelines (a soak test watches it stay flat).
+    pub fn pipeline_count(&self) -> usize {
+        self.pipelines.lock().unwrap_or_else(|p| p.into_inner()).len()
+    }
+
+    /// The compute pipeline for a shader family entry point with the given override constants.
+    pub(crate) fn pipeline(&self, key: &PipelineKey) -> Result<wgpu::ComputePipeline> {
+        if let Some(p) = self.pipelines.lock().unwrap_or_else(|p| p.into_inner()).get(key) {
+            return Ok(p.clone());
+        }
+        let module = {
+            let mut modules = self.modules.lock().unwrap_or_else(|p| p.into_inner());
+            match modules.get(key.family) {
+                Some(m) => m.clone(),
+                None => {
+                    let source = shaders::source(key.family)
+                        .ok_or_else(|| Error::Gpu(format!("unknown shader family {}", key.family)))?;
+                    let m = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                        label: Some(key.family),
+                        source: wgpu::ShaderSource::Wgsl(source.into()),
+                    });
+                    modules.insert(key.family, m.clone());
+                    m
+                }
+            }
+        };
+        let constants: Vec<(&str, f64)> =
+            key.constants.iter().map(|(n, bits)| (*n, f64::from_bits(*bits))).collect();
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(key.entry),
+            layout: None,
+            module: &module,
+            entry_point: Some(key.entry),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: &constants,
+                zero_initialize_workgroup_memory: false,
+            },
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::Gpu(format!("pipeline {}::{}: {e}", key.family, key.entry)));
+        }
+        self.pipelines.lock().unwrap_or_else(|p| p.into_inner()).insert(key.clone(), pipeline.clone());
+        Ok(pipeline)
+    }
+
+    /// Creates a buffer, turning an allocation failure into `Error::OutOfMemory`.
+    pub(crate) fn create_buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
+        if size > self.report.max_buffer_size {
+            return Err(Error::OutOfMemory(format!(
+                "buffer `{label}` needs {size} bytes, the adapter allows at most {}",
+                self.report.max_buffer_size
+            )));
+        }
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: size.max(16).next_multiple_of(4),
+            usage,
+            mapped_at_creation: false,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::OutOfMemory(format!("buffer `{label}` of {size} bytes: {e}")));
+        }
+        Ok(buffer)
+    }
+
+    /// Blocks until the queue is idle, reporting device loss.
+    pub(crate) fn wait_idle(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::DeviceLost(e.to_string()))?;
+        self.check()
+    }
+}

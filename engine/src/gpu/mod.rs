@@ -1,0 +1,7 @@
+//! GPU plumbing: device context, recording graph and execution plan, activation arena.
+pub mod arena;
+pub mod context;
+pub mod graph;
+
+pub use context::{AdapterReport, GpuContext, GpuOptions};
+pub use graph::{DType, Graph, Plan, PlanStats, TensorId};

@@ -1,0 +1,26 @@
+use super::{bind, dispatch, flag};
+use crate::error::Result;
+use crate::gpu::graph::Bind;
+use crate::gpu::{Graph, TensorId};
+use crate::ops::{conv2d_params, Conv2dDesc};
+
+const TILE: u32 = 64;
+
+/// `shaders/conv2d.wgsl::conv2d`: implicit-GEMM convolution with fused epilogue.
+pub fn conv2d(g: &mut Graph, x: &TensorId, w: &TensorId, d: Conv2dDesc<'_, TensorId>) -> Result<TensorId> {
+    let shape = |t: Option<&TensorId>| t.map(|t| g.shape_of(*t).to_vec());
+    let (bias_s, add_s, res_s) = (shape(d.bias), shape(d.channel_add), shape(d.residual));
+    let (p, out_shape) = conv2d_params(
+        g.shape_of(*x), g.shape_of(*w), d.stride, d.padding,
+        bias_s.as_deref(), add_s.as_deref(), res_s.as_deref(), d.out_scale,
+    )?;
+    let out = g.activation("conv2d", &out_shape);
+    dispatch(
+        g, "conv2d", "conv2d",
+        &[("HAS_BIAS", flag(d.bias.is_some())), ("HAS_CHANNEL_ADD", flag(d.channel_add.is_some())), ("HAS_RESIDUAL", flag(d.residual.is_some()))],
+        &p,
+        &[(1, Bind::Tensor(*x)), (2, Bind::Tensor(*w)), (3, bind(d.bias)), (4, bind(d.channel_add)), (5, bind(d.residual)), (6, Bind::Tensor(out))],
+        [(p.out_h * p.out_w).div_ceil(TILE), p.out_channels.div_ceil(TILE), p.batch],
+    );
+    Ok(out)
+}

@@ -1,0 +1,29 @@
+use super::{bind, dispatch, flag};
+use crate::error::Result;
+use crate::gpu::graph::Bind;
+use crate::gpu::{Graph, TensorId};
+use crate::ops::{matmul_params, MatmulDesc};
+
+const TILE: u32 = 64;
+
+/// `shaders/matmul.wgsl::matmul`: batched GEMM with fused bias, activation, residual, scale.
+pub fn matmul(g: &mut Graph, a: &TensorId, b: &TensorId, d: MatmulDesc<'_, TensorId>) -> Result<TensorId> {
+    let shape = |t: Option<&TensorId>| t.map(|t| g.shape_of(*t).to_vec());
+    let (bias_s, res_s, scale_s) = (shape(d.bias), shape(d.residual), shape(d.scale));
+    let (p, out_shape) = matmul_params(
+        g.shape_of(*a), g.shape_of(*b), d.trans_a, d.trans_b, d.alpha,
+        bias_s.as_deref(), res_s.as_deref(), scale_s.as_deref(),
+    )?;
+    let out = g.activation("matmul", &out_shape);
+    dispatch(
+        g, "matmul", "matmul",
+        &[
+            ("TRANS_A", flag(d.trans_a)), ("TRANS_B", flag(d.trans_b)), ("ACT", d.act as u32 as f64),
+            ("HAS_BIAS", flag(d.bias.is_some())), ("HAS_RESIDUAL", flag(d.residual.is_some())), ("HAS_SCALE", flag(d.scale.is_some())),
+        ],
+        &p,
+        &[(1, Bind::Tensor(*a)), (2, Bind::Tensor(*b)), (3, bind(d.bias)), (4, bind(d.scale)), (5, bind(d.residual)), (6, Bind::Tensor(out))],
+        [p.n.div_ceil(TILE), p.m.div_ceil(TILE), p.batch],
+    );
+    Ok(out)
+}

@@ -1,0 +1,108 @@
+//! GPU wrappers: one function per WGSL entry point, recording its dispatch into a
+//! [`Graph`]. Shapes are checked by the shared rules in [`crate::ops`]. [`Graph`]
+//! implements [`Backend`] through them.
+
+pub(crate) mod attention;
+pub(crate) mod conv2d;
+pub(crate) mod elementwise;
+pub(crate) mod embed;
+pub(crate) mod matmul;
+pub(crate) mod norm;
+pub(crate) mod reduce;
+pub(crate) mod resample;
+
+pub use attention::attention;
+pub use conv2d::conv2d;
+pub use elementwise::{binary, concat_channels, geglu, unary};
+pub use embed::vit_tokens;
+pub use matmul::matmul;
+pub use norm::{group_norm, layer_norm};
+pub use reduce::softmax_centroid;
+pub use resample::{preprocess_rgb8, resize_bicubic, resize_nearest};
+
+use crate::error::Result;
+use crate::gpu::context::PipelineKey;
+use crate::gpu::graph::{Bind, OpRecord};
+use crate::gpu::{Graph, TensorId};
+use crate::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, SeqView};
+
+/// Records one dispatch of `family::entry` with override constants and uniform params.
+pub(crate) fn dispatch<P: bytemuck::Pod>(
+    g: &mut Graph,
+    family: &'static str,
+    entry: &'static str,
+    constants: &[(&'static str, f64)],
+    params: &P,
+    binds: &[(u32, Bind)],
+    workgroups: [u32; 3],
+) {
+    let mut constants: Vec<(&'static str, u64)> = constants.iter().map(|(n, v)| (*n, v.to_bits())).collect();
+    constants.sort();
+    g.record(OpRecord {
+        key: PipelineKey { family, entry, constants },
+        params: bytemuck::bytes_of(params).to_vec(),
+        binds: binds.to_vec(),
+        workgroups,
+    });
+}
+
+pub(crate) fn bind(t: Option<&TensorId>) -> Bind {
+    t.map_or(Bind::Unused, |t| Bind::Tensor(*t))
+}
+
+pub(crate) fn flag(b: bool) -> f64 {
+    if b { 1.0 } else { 0.0 }
+}
+
+impl Backend for Graph {
+    type Tensor = TensorId;
+
+    fn shape(&self, t: &TensorId) -> Vec<usize> {
+        self.shape_of(*t).to_vec()
+    }
+    fn constant(&mut self, label: &str, data: &[f32], shape: &[usize]) -> Result<TensorId> {
+        self.upload_constant(label, data, shape)
+    }
+    fn reshape(&mut self, t: &TensorId, shape: &[usize]) -> Result<TensorId> {
+        self.view(*t, shape)
+    }
+    fn matmul(&mut self, a: &TensorId, b: &TensorId, d: MatmulDesc<'_, TensorId>) -> Result<TensorId> {
+        matmul(self, a, b, d)
+    }
+    fn layer_norm(&mut self, x: &TensorId, w: &TensorId, b: &TensorId, eps: f32) -> Result<TensorId> {
+        layer_norm(self, x, w, b, eps)
+    }
+    fn group_norm(&mut self, x: &TensorId, w: &TensorId, b: &TensorId, groups: usize, eps: f32, film: Option<&TensorId>, silu: bool) -> Result<TensorId> {
+        group_norm(self, x, w, b, groups, eps, film, silu)
+    }
+    fn attention(&mut self, q: SeqView<'_, TensorId>, k: SeqView<'_, TensorId>, v: SeqView<'_, TensorId>, d: AttentionDesc) -> Result<TensorId> {
+        attention(self, q, k, v, d)
+    }
+    fn conv2d(&mut self, x: &TensorId, w: &TensorId, d: Conv2dDesc<'_, TensorId>) -> Result<TensorId> {
+        conv2d(self, x, w, d)
+    }
+    fn resize_nearest(&mut self, x: &TensorId, out_h: usize, out_w: usize) -> Result<TensorId> {
+        resize_nearest(self, x, out_h, out_w)
+    }
+    fn resize_bicubic(&mut self, x: &TensorId, out_h: usize, out_w: usize) -> Result<TensorId> {
+        resize_bicubic(self, x, out_h, out_w)
+    }
+    fn unary(&mut self, x: &TensorId, act: Activation) -> Result<TensorId> {
+        unary(self, x, act)
+    }
+    fn binary(&mut self, a: &TensorId, b: &TensorId, op: BinaryOp) -> Result<TensorId> {
+        binary(self, a, b, op)
+    }
+    fn geglu(&mut self, x: &TensorId) -> Result<TensorId> {
+        geglu(self, x)
+    }
+    fn concat_channels(&mut self, a: &TensorId, b: &TensorId) -> Result<TensorId> {
+        concat_channels(self, a, b)
+    }
+    fn vit_tokens(&mut self, patches: &TensorId, cls: &TensorId, pos: &TensorId) -> Result<TensorId> {
+        vit_tokens(self, patches, cls, pos)
+    }
+    fn softmax_centroid(&mut self, x: &TensorId, temperature: f32) -> Result<(TensorId, TensorId)> {
+        softmax_centroid(self, x, temperature)
+    }
+}

@@ -1,0 +1,17 @@
+//! EmbodiedDiffusion: a GPU inference engine (wgpu + hand-written WGSL) for
+//! traversability-guided visual diffusion navigation.
+//!
+//! - [`ops`]: the op set, its parameter blocks and shape rules, and the [`ops::Backend`]
+//!   trait that networks are written against;
+//! - [`gpu`]: device context, the recording [`gpu::Graph`] and the executable [`gpu::Plan`];
+//! - [`kernels`]: GPU wrappers, one per WGSL kernel, that record dispatches;
+//! - [`cpu`]: CPU mirrors of the kernels, loop for loop, and the CPU reference backend.
+
+pub mod cpu;
+pub mod error;
+pub mod gpu;
+pub mod kernels;
+pub mod ops;
+pub mod shaders;
+
+pub use error::{Error, Result};

@@ -1,0 +1,566 @@
+//! The op set shared by the GPU graph and the CPU reference: descriptors, the uniform
+//! parameter blocks the kernels read, and the shape rules (checked once, here, for both
+//! backends). A network written against [`Backend`] runs unchanged on either.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{Error, Result};
+
+/// Activation fused into an op's epilogue. Values match `ACT_*` in `shaders/common.wgsl`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Activation {
+    #[default]
+    None = 0,
+    /// Exact (erf) GELU, as PyTorch's `gelu` with `approximate="none"`.
+    Gelu = 1,
+    Silu = 2,
+    Sigmoid = 3,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BinaryOp {
+    Add,
+    Mul,
+}
+
+/// Options of a matmul `epilogue(alpha * op(A) op(B))`.
+#[derive(Debug, Clone, Copy)]
+pub struct MatmulDesc<'a, T> {
+    pub trans_a: bool,
+    pub trans_b: bool,
+    pub alpha: f32,
+    /// Per-column bias [N].
+    pub bias: Option<&'a T>,
+    pub act: Activation,
+    /// Added after the activation: `residual + scale * value`, same shape as the output.
+    pub residual: Option<&'a T>,
+    /// Per-column scale [N] of the value added to the residual (LayerScale).
+    pub scale: Option<&'a T>,
+}
+
+impl<T> Default for MatmulDesc<'_, T> {
+    fn default() -> Self {
+        MatmulDesc { trans_a: false, trans_b: false, alpha: 1.0, bias: None, act: Activation::None, residual: None, scale: None }
+    }
+}
+
+/// Options of a 2-D convolution over NCHW.
+#[derive(Debug, Clone, Copy)]
+pub struct Conv2dDesc<'a, T> {
+    pub stride: usize,
+    pub padding: usize,
+    pub bias: Option<&'a T>,
+    /// Per (sample, output channel) addend [B, Cout], e.g. a projected time embedding.
+    pub channel_add: Option<&'a T>,
+    /// Same shape as the output.
+    pub residual: Option<&'a T>,
+    /// Multiplies the result after all additions.
+    pub out_scale: f32,
+}
+
+impl<T> Default for Conv2dDesc<'_, T> {
+    fn default() -> Self {
+        Conv2dDesc { stride: 1, padding: 0, bias: None, channel_add: None, residual: None, out_scale: 1.0 }
+    }
+}
+
+/// A sequence operand of attention: element (b, i, h, d) sits at
+/// `offset + b * batch_stride + i * row_stride + h * head_dim + d`.
+#[derive(Debug, Clone, Copy)]
+pub struct SeqView<'a, T> {
+    pub tensor: &'a T,
+    pub len: usize,
+    pub offset: usize,
+    pub row_stride: usize,
+    /// 0 broadcasts one sequence over the batch.
+    pub batch_stride: usize,
+}
+
+impl<'a, T> SeqView<'a, T> {
+    /// A contiguous [batch, len, width] tensor.
+    pub fn contiguous(tensor: &'a T, len: usize, width: usize) -> Self {
+        SeqView { tensor, len, offset: 0, row_stride: width, batch_stride: len * width }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct AttentionDesc {
+    pub batch: usize,
+    pub heads: usize,
+    pub head_dim: usize,
+    pub scale: f32,
+}
+
+/// Largest head dimension the attention kernel holds in registers.
+pub const MAX_HEAD_DIM: usize = 128;
+
+// ---- uniform parameter blocks (layouts mirror the WGSL structs) ----
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct MatmulParams {
+    pub m: u32, pub n: u32, pub k: u32, pub batch: u32,
+    pub lda: u32, pub ldb: u32, pub ldc: u32, pub ldr: u32,
+    pub a_batch_stride: u32, pub b_batch_stride: u32, pub c_batch_stride: u32, pub r_batch_stride: u32,
+    pub alpha: f32, pub _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct NormParams {
+    pub batch: u32, pub channels: u32, pub hw: u32, pub groups: u32,
+    pub eps: f32, pub film_stride: u32, pub film_beta_offset: u32, pub _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct AttentionParams {
+    pub batch: u32, pub heads: u32, pub q_len: u32, pub kv_len: u32,
+    pub head_dim: u32, pub scale: f32, pub _pad0: [u32; 2],
+    pub q_offset: u32, pub q_row_stride: u32, pub q_batch_stride: u32, pub _pad1: u32,
+    pub k_offset: u32, pub k_row_stride: u32, pub k_batch_stride: u32, pub _pad2: u32,
+    pub v_offset: u32, pub v_row_stride: u32, pub v_batch_stride: u32, pub _pad3: u32,
+    pub o_offset: u32, pub o_row_stride: u32, pub o_batch_stride: u32, pub _pad4: u32,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct Conv2dParams {
+    pub batch: u32, pub in_channels: u32, pub in_h: u32, pub in_w: u32,
+    pub out_channels: u32, pub out_h: u32, pub out_w: u32, pub kernel_h: u32,
+    pub kernel_w: u32, pub stride: u32, pub pad: u32, pub channel_add_stride: u32,
+    pub out_scale: f32, pub _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct ResampleParams {
+    pub planes: u32, pub in_h: u32, pub in_w: u32, pub out_h: u32,
+    pub out_w: u32, pub _pad: [u32; 3],
+    pub mean: [f32; 4],
+    pub inv_std: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct ElementwiseParams {
+    pub n: u32, pub b_len: u32, pub width: u32, pub hw: u32,
+    pub channels_a: u32, pub channels_b: u32, pub _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct EmbedParams {
+    pub batch: u32, pub dim: u32, pub patches: u32, pub _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct ReduceParams {
+    pub maps: u32, pub height: u32, pub width: u32, pub inv_temperature: f32,
+}
+
+// ---- shape rules ----
+
+fn shape_err(what: &str, expected: impl Into<String>, got: &[usize]) -> Error {
+    Error::Shape { what: what.to_string(), expected: expected.into(), got: format!("{got:?}") }
+}
+
+fn to_u32(what: &str, v: usize) -> Result<u32> {
+    u32::try_from(v).map_err(|_| Error::InvalidValue {
+        what: what.to_string(),
+        detail: format!("{v} exceeds the kernels' 32-bit indexing"),
+    })
+}
+
+/// Checks that a tensor of `len` elements is addressable by the kernels' u32 indices.
+pub fn check_len(what: &str, len: usize) -> Result<()> {
+    to_u32(what, len).map(|_| ())
+}
+
+fn expect(what: &str, got: &[usize], expected: &[usize]) -> Result<()> {
+    crate::error::expect_shape(what, got, expected)
+}
+
+/// Splits `[..., r, c]` into (leading dims, r, c).
+fn matrix_dims<'s>(what: &str, shape: &'s [usize]) -> Result<(&'s [usize], usize, usize)> {
+    if shape.len() < 2 {
+        return Err(shape_err(what, "at least 2 dims [..., rows, cols]", shape));
+    }
+    let n = shape.len();
+    Ok((&shape[..n - 2], shape[n - 2], shape[n - 1]))
+}
+
+/// Params and output shape of a matmul. A is [..., M, K] ([..., K, M] transposed), B is
+/// [K, N] or [batch, K, N] ([.., N, K] transposed); a 2-D B broadcasts over A's batch.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_params(
+    a: &[usize],
+    b: &[usize],
+    trans_a: bool,
+    trans_b: bool,
+    alpha: f32,
+    bias: Option<&[usize]>,
+    residual: Option<&[usize]>,
+    scale: Option<&[usize]>,
+) -> Result<(MatmulParams, Vec<usize>)> {
+    let (lead_a, ar, ac) = matrix_dims("matmul A", a)?;
+    let (lead_b, br, bc) = matrix_dims("matmul B", b)?;
+    let batch: usize = lead_a.iter().product();
+    let batch_b: usize = lead_b.iter().product();
+    if batch_b != 1 && batch_b != batch {
+        return Err(shape_err("matmul B batch", format!("1 or {batch} matrices"), b));
+    }
+    let (m, k) = if trans_a { (ac, ar) } else { (ar, ac) };
+    let (kb, n) = if trans_b { (bc, br) } else { (br, bc) };
+    if k != kb {
+        return Err(Error::Shape {
+            what: "matmul inner dimension".into(),
+            expected: format!("B with K = {k} (A is {a:?}, trans_a {trans_a})"),
+            got: format!("{b:?} (trans_b {trans_b})"),
+        });
+    }
+    let mut out = lead_a.to_vec();
+    out.extend([m, n]);
+    if let Some(s) = bias { expect("matmul bias", s, &[n])?; }
+    if let Some(s) = scale { expect("matmul scale", s, &[n])?; }
+    if let Some(s) = residual { expect("matmul residual", s, &out)?; }
+    if scale.is_some() && residual.is_none() {
+        return Err(Error::InvalidValue { what: "matmul".into(), detail: "a scale needs a residual".into() });
+    }
+    check_len("matmul output", batch * m * n)?;
+    check_len("matmul A", a.iter().product())?;
+    let p = MatmulParams {
+        m: to_u32("m", m)?, n: to_u32("n", n)?, k: to_u32("k", k)?, batch: to_u32("batch", batch)?,
+        lda: ac as u32, ldb: bc as u32, ldc: n as u32, ldr: n as u32,
+        a_batch_stride: (ar * ac) as u32,
+        b_batch_stride: if batch_b == 1 { 0 } else { (br * bc) as u32 },
+        c_batch_stride: (m * n) as u32, r_batch_stride: (m * n) as u32,
+        alpha, _pad: [0; 3],
+    };
+    Ok((p, out))
+}
+
+/// LayerNorm over the last dim of `x`; weight and bias are [D].
+pub fn layer_norm_params(x: &[usize], weight: &[usize], bias: &[usize], eps: f32) -> Result<NormParams> {
+    let d = *x.last().ok_or_else(|| shape_err("layer_norm input", "at least 1 dim", x))?;
+    expect("layer_norm weight", weight, &[d])?;
+    expect("layer_norm bias", bias, &[d])?;
+    let rows: usize = x[..x.len() - 1].iter().product();
+    check_len("layer_norm input", rows * d)?;
+    Ok(NormParams { batch: rows as u32, channels: d as u32, hw: 1, groups: 1, eps, ..Default::default() })
+}
+
+/// GroupNorm over NCHW `x`; weight and bias are [C]; FiLM, when present, is [B, 2C]
+/// holding (gamma, beta).
+pub fn group_norm_params(
+    x: &[usize],
+    weight: &[usize],
+    bias: &[usize],
+    groups: usize,
+    eps: f32,
+    film: Option<&[usize]>,
+) -> Result<NormParams> {
+    if x.len() < 2 {
+        return Err(shape_err("group_norm input", "[B, C, ...]", x));
+    }
+    let (b, c) = (x[0], x[1]);
+    let hw: usize = x[2..].iter().product();
+    if groups == 0 || c % groups != 0 {
+        return Err(Error::InvalidValue {
+            what: "group_norm groups".into(),
+            detail: format!("{c} channels do not split into {groups} groups"),
+        });
+    }
+    expect("group_norm weight", weight, &[c])?;
+    expect("group_norm bias", bias, &[c])?;
+    if let Some(f) = film { expect("group_norm FiLM (gamma, beta)", f, &[b, 2 * c])?; }
+    check_len("group_norm input", b * c * hw)?;
+    Ok(NormParams {
+        batch: b as u32, channels: c as u32, hw: hw as u32, groups: groups as u32, eps,
+        film_stride: (2 * c) as u32, film_beta_offset: c as u32, _pad: 0,
+    })
+}
+
+/// Attention over views; returns params and the output shape [B, Lq, heads * head_dim].
+pub fn attention_params<T>(
+    q: &SeqView<T>,
+    q_shape_len: usize,
+    k: &SeqView<T>,
+    k_shape_len: usize,
+    v: &SeqView<T>,
+    v_shape_len: usize,
+    d: &AttentionDesc,
+) -> Result<(AttentionParams, Vec<usize>)> {
+    if d.head_dim == 0 || d.head_dim > MAX_HEAD_DIM {
+        return Err(Error::Unsupported { option: "attention head_dim".into(), value: format!("{} (1..={MAX_HEAD_DIM})", d.head_dim) });
+    }
+    if d.heads == 0 || d.batch == 0 || q.len == 0 || k.len == 0 {
+        return Err(Error::InvalidValue { what: "attention".into(), detail: "batch, heads and lengths must be positive".into() });
+    }
+    if k.len != v.len {
+        return Err(Error::Shape { what: "attention values".into(), expected: format!("{} rows", k.len), got: format!("{} rows", v.len) });
+    }
+    let width = d.heads * d.head_dim;
+    for (name, view, len) in [("query", q, q_shape_len), ("key", k, k_shape_len), ("value", v, v_shape_len)] {
+        let last = view.offset + (d.batch - 1) * view.batch_stride + (view.len - 1) * view.row_stride + width;
+        if last > len {
+            return Err(Error::Shape {
+                what: format!("attention {name} view"),
+                expected: format!("a tensor of at least {last} elements"),
+                got: format!("{len} elements"),
+            });
+        }
+        check_len("attention operand", last)?;
+    }
+    let out = vec![d.batch, q.len, width];
+    check_len("attention output", out.iter().product())?;
+    let p = AttentionParams {
+        batch: d.batch as u32, heads: d.heads as u32, q_len: q.len as u32, kv_len: k.len as u32,
+        head_dim: d.head_dim as u32, scale: d.scale, _pad0: [0; 2],
+        q_offset: q.offset as u32, q_row_stride: q.row_stride as u32, q_batch_stride: q.batch_stride as u32, _pad1: 0,
+        k_offset: k.offset as u32, k_row_stride: k.row_stride as u32, k_batch_stride: k.batch_stride as u32, _pad2: 0,
+        v_offset: v.offset as u32, v_row_stride: v.row_stride as u32, v_batch_stride: v.batch_stride as u32, _pad3: 0,
+        o_offset: 0, o_row_stride: width as u32, o_batch_stride: (q.len * width) as u32, _pad4: 0,
+    };
+    Ok((p, out))
+}
+
+/// Convolution of NCHW `x` by OIHW `weight`; returns params and the output shape.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_params(
+    x: &[usize],
+    weight: &[usize],
+    stride: usize,
+    padding: usize,
+    bias: Option<&[usize]>,
+    channel_add: Option<&[usize]>,
+    residual: Option<&[usize]>,
+    out_scale: f32,
+) -> Result<(Conv2dParams, Vec<usize>)> {
+    if x.len() != 4 { return Err(shape_err("conv2d input", "[B, C, H, W]", x)); }
+    if weight.len() != 4 { return Err(shape_err("conv2d weight", "[Cout, Cin, kH, kW]", weight)); }
+    let (b, ci, h, w) = (x[0], x[1], x[2], x[3]);
+    let (co, wci, kh, kw) = (weight[0], weight[1], weight[2], weight[3]);
+    if wci != ci {
+        return Err(shape_err("conv2d weight", format!("[Cout, {ci}, kH, kW] for a {ci}-channel input"), weight));
+    }
+    if stride == 0 { return Err(Error::InvalidValue { what: "conv2d stride".into(), detail: "must be >= 1".into() }); }
+    if h + 2 * padding < kh || w + 2 * padding < kw {
+        return Err(shape_err("conv2d input", format!("at least {kh}x{kw} after padding {padding}"), x));
+    }
+    let oh = (h + 2 * padding - kh) / stride + 1;
+    let ow = (w + 2 * padding - kw) / stride + 1;
+    let out = vec![b, co, oh, ow];
+    if let Some(s) = bias { expect("conv2d bias", s, &[co])?; }
+    if let Some(s) = channel_add { expect("conv2d channel_add", s, &[b, co])?; }
+    if let Some(s) = residual { expect("conv2d residual", s, &out)?; }
+    check_len("conv2d output", out.iter().product())?;
+    check_len("conv2d input", x.iter().product())?;
+    let p = Conv2dParams {
+        batch: b as u32, in_channels: ci as u32, in_h: h as u32, in_w: w as u32,
+        out_channels: co as u32, out_h: oh as u32, out_w: ow as u32, kernel_h: kh as u32,
+        kernel_w: kw as u32, stride: stride as u32, pad: padding as u32, channel_add_stride: co as u32,
+        out_scale, _pad: [0; 3],
+    };
+    Ok((p, out))
+}
+
+/// Resize of the last two dims of `x` (planes = product of the leading dims).
+pub fn resize_params(x: &[usize], out_h: usize, out_w: usize) -> Result<(ResampleParams, Vec<usize>)> {
+    if x.len() < 2 { return Err(shape_err("resize input", "[..., H, W]", x)); }
+    let n = x.len();
+    let (h, w) = (x[n - 2], x[n - 1]);
+    if h == 0 || w == 0 || out_h == 0 || out_w == 0 {
+        return Err(Error::InvalidValue { what: "resize".into(), detail: format!("empty size {h}x{w} -> {out_h}x{out_w}") });
+    }
+    let planes: usize = x[..n - 2].iter().product();
+    let mut out = x[..n - 2].to_vec();
+    out.extend([out_h, out_w]);
+    check_len("resize output", out.iter().product())?;
+    Ok((
+        ResampleParams { planes: planes as u32, in_h: h as u32, in_w: w as u32, out_h: out_h as u32, out_w: out_w as u32, ..Default::default() },
+        out,
+    ))
+}
+
+/// Preprocessing of a packed RGB8 frame (height x width x 3 bytes) into [1, 3, out_h, out_w].
+pub fn preprocess_params(
+    height: usize,
+    width: usize,
+    out_h: usize,
+    out_w: usize,
+    mean: [f32; 3],
+    std: [f32; 3],
+) -> Result<ResampleParams> {
+    if height == 0 || width == 0 || out_h == 0 || out_w == 0 {
+        return Err(Error::InvalidValue { what: "frame".into(), detail: format!("empty size {width}x{height} -> {out_w}x{out_h}") });
+    }
+    if std.iter().any(|s| !(s.is_finite() && *s > 0.0)) || mean.iter().any(|m| !m.is_finite()) {
+        return Err(Error::InvalidValue { what: "normalisation".into(), detail: format!("mean {mean:?}, std {std:?}") });
+    }
+    check_len("frame", height * width * 3)?;
+    Ok(ResampleParams {
+        planes: 3, in_h: height as u32, in_w: width as u32, out_h: out_h as u32, out_w: out_w as u32, _pad: [0; 3],
+        mean: [mean[0], mean[1], mean[2], 0.0],
+        inv_std: [1.0 / std[0], 1.0 / std[1], 1.0 / std[2], 0.0],
+    })
+}
+
+/// Number of u32 words holding `bytes` bytes of a packed frame.
+pub fn rgb8_words(bytes: usize) -> usize {
+    bytes.div_ceil(4)
+}
+
+/// Packs RGB8 bytes into little-endian u32 words (the layout `preprocess_rgb8` reads).
+pub fn pack_rgb8(bytes: &[u8]) -> Vec<u32> {
+    bytes.chunks(4).map(|c| {
+        let mut w = [0u8; 4];
+        w[..c.len()].copy_from_slice(c);
+        u32::from_le_bytes(w)
+    }).collect()
+}
+
+pub fn binary_params(a: &[usize], b: &[usize]) -> Result<ElementwiseParams> {
+    let n: usize = a.iter().product();
+    let bl: usize = b.iter().product();
+    // b broadcasts when its shape is a suffix of a's (e.g. a bias over the last dim).
+    if bl == 0 || b.len() > a.len() || a[a.len() - b.len()..] != *b {
+        return Err(shape_err("elementwise rhs", format!("{a:?} or a suffix of it"), b));
+    }
+    check_len("elementwise", n)?;
+    Ok(ElementwiseParams { n: n as u32, b_len: bl as u32, ..Default::default() })
+}
+
+pub fn unary_params(x: &[usize]) -> Result<ElementwiseParams> {
+    let n: usize = x.iter().product();
+    check_len("elementwise", n)?;
+    Ok(ElementwiseParams { n: n as u32, b_len: 1, ..Default::default() })
+}
+
+/// GEGLU of [..., 2F] into [..., F].
+pub fn geglu_params(x: &[usize]) -> Result<(ElementwiseParams, Vec<usize>)> {
+    let last = *x.last().ok_or_else(|| shape_err("geglu input", "[..., 2F]", x))?;
+    if last % 2 != 0 { return Err(shape_err("geglu input", "an even last dim [..., 2F]", x)); }
+    let mut out = x.to_vec();
+    *out.last_mut().unwrap() = last / 2;
+    let n: usize = out.iter().product();
+    check_len("geglu", 2 * n)?;
+    Ok((ElementwiseParams { n: n as u32, b_len: 1, width: (last / 2) as u32, ..Default::default() }, out))
+}
+
+/// Channel concat of NCHW tensors that agree on every dim but C.
+pub fn concat_params(a: &[usize], b: &[usize]) -> Result<(ElementwiseParams, Vec<usize>)> {
+    if a.len() < 2 || a.len() != b.len() || a[0] != b[0] || a[2..] != b[2..] {
+        return Err(Error::Shape { what: "concat_channels".into(), expected: format!("[{}, C, {:?}]", a.first().unwrap_or(&0), a.get(2..).unwrap_or(&[])), got: format!("{b:?}") });
+    }
+    let hw: usize = a[2..].iter().product();
+    let mut out = a.to_vec();
+    out[1] = a[1] + b[1];
+    let n: usize = out.iter().product();
+    check_len("concat_channels", n)?;
+    Ok((ElementwiseParams { n: n as u32, b_len: 1, width: 0, hw: hw as u32, channels_a: a[1] as u32, channels_b: b[1] as u32, _pad: [0; 2] }, out))
+}
+
+/// ViT tokens from NCHW patches [B, D, gh, gw], cls [D] (or [1, 1, D]) and pos [1 + gh*gw, D]
+/// (or [1, 1 + gh*gw, D]); output [B, 1 + gh*gw, D].
+pub fn vit_tokens_params(patches: &[usize], cls: &[usize], pos: &[usize]) -> Result<(EmbedParams, Vec<usize>)> {
+    if patches.len() != 4 { return Err(shape_err("vit_tokens patches", "[B, D, gh, gw]", patches)); }
+    let (b, d) = (patches[0], patches[1]);
+    let np = patches[2] * patches[3];
+    if cls.iter().product::<usize>() != d || cls.last() != Some(&d) {
+        return Err(shape_err("vit_tokens cls token", format!("[{d}]"), cls));
+    }
+    if pos.iter().product::<usize>() != (np + 1) * d || pos.last() != Some(&d) {
+        return Err(shape_err("vit_tokens position embeddings", format!("[{}, {d}]", np + 1), pos));
+    }
+    let out = vec![b, np + 1, d];
+    check_len("vit_tokens", out.iter().product())?;
+    Ok((EmbedParams { batch: b as u32, dim: d as u32, patches: np as u32, _pad: 0 }, out))
+}
+
+/// Softmax with temperature and centroid over maps [N, H, W]; outputs [N, H, W] and [N, 2].
+pub fn softmax_centroid_params(x: &[usize], temperature: f32) -> Result<ReduceParams> {
+    if x.len() != 3 { return Err(shape_err("softmax_centroid input", "[N, H, W]", x)); }
+    if !(temperature.is_finite() && temperature > 0.0) {
+        return Err(Error::InvalidValue { what: "softmax temperature".into(), detail: format!("{temperature} (must be > 0)") });
+    }
+    check_len("softmax_centroid", x.iter().product())?;
+    Ok(ReduceParams { maps: x[0] as u32, height: x[1] as u32, width: x[2] as u32, inv_temperature: 1.0 / temperature })
+}
+
+/// The operations a network is written in. `gpu::Graph` records them into a plan;
+/// `cpu::CpuBackend` evaluates them at once with the kernels' CPU mirrors.
+pub trait Backend {
+    type Tensor: Clone;
+
+    fn shape(&self, t: &Self::Tensor) -> Vec<usize>;
+    /// A constant tensor (weights); uploaded once when the plan is built.
+    fn constant(&mut self, label: &str, data: &[f32], shape: &[usize]) -> Result<Self::Tensor>;
+    /// Same data, new shape (same element count): free on both backends.
+    fn reshape(&mut self, t: &Self::Tensor, shape: &[usize]) -> Result<Self::Tensor>;
+
+    fn matmul(&mut self, a: &Self::Tensor, b: &Self::Tensor, d: MatmulDesc<'_, Self::Tensor>) -> Result<Self::Tensor>;
+    fn layer_norm(&mut self, x: &Self::Tensor, weight: &Self::Tensor, bias: &Self::Tensor, eps: f32) -> Result<Self::Tensor>;
+    #[allow(clippy::too_many_arguments)]
+    fn group_norm(
+        &mut self,
+        x: &Self::Tensor,
+        weight: &Self::Tensor,
+        bias: &Self::Tensor,
+        groups: usize,
+        eps: f32,
+        film: Option<&Self::Tensor>,
+        silu: bool,
+    ) -> Result<Self::Tensor>;
+    fn attention(
+        &mut self,
+        q: SeqView<'_, Self::Tensor>,
+        k: SeqView<'_, Self::Tensor>,
+        v: SeqView<'_, Self::Tensor>,
+        d: AttentionDesc,
+    ) -> Result<Self::Tensor>;
+    fn conv2d(&mut self, x: &Self::Tensor, weight: &Self::Tensor, d: Conv2dDesc<'_, Self::Tensor>) -> Result<Self::Tensor>;
+    fn resize_nearest(&mut self, x: &Self::Tensor, out_h: usize, out_w: usize) -> Result<Self::Tensor>;
+    fn resize_bicubic(&mut self, x: &Self::Tensor, out_h: usize, out_w: usize) -> Result<Self::Tensor>;
+    fn unary(&mut self, x: &Self::Tensor, act: Activation) -> Result<Self::Tensor>;
+    fn binary(&mut self, a: &Self::Tensor, b: &Self::Tensor, op: BinaryOp) -> Result<Self::Tensor>;
+    fn geglu(&mut self, x: &Self::Tensor) -> Result<Self::Tensor>;
+    fn concat_channels(&mut self, a: &Self::Tensor, b: &Self::Tensor) -> Result<Self::Tensor>;
+    fn vit_tokens(&mut self, patches: &Self::Tensor, cls: &Self::Tensor, pos: &Self::Tensor) -> Result<Self::Tensor>;
+    fn softmax_centroid(&mut self, x: &Self::Tensor, temperature: f32) -> Result<(Self::Tensor, Self::Tensor)>;
+
+    /// `x @ weight^T + bias` over the last dim of x ([..., K] -> [..., N]), PyTorch `Linear`
+    /// layout (weight [N, K]); rows of all leading dims form one GEMM.
+    fn linear(
+        &mut self,
+        x: &Self::Tensor,
+        weight: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        act: Activation,
+    ) -> Result<Self::Tensor> {
+        self.linear_residual(x, weight, bias, act, None, None)
+    }
+
+    /// `residual + scale * act(x @ weight^T + bias)`.
+    fn linear_residual(
+        &mut self,
+        x: &Self::Tensor,
+        weight: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        act: Activation,
+        residual: Option<&Self::Tensor>,
+        scale: Option<&Self::Tensor>,
+    ) -> Result<Self::Tensor> {
+        let shape = self.shape(x);
+        let k = *shape.last().ok_or_else(|| shape_err("linear input", "[..., K]", &shape))?;
+        let rows: usize = shape[..shape.len() - 1].iter().product();
+        let n = self.shape(weight)[0];
+        let x2 = self.reshape(x, &[rows, k])?;
+        let r2 = match residual { Some(r) => Some(self.reshape(r, &[rows, n])?), None => None };
+        let y = self.matmul(&x2, weight, MatmulDesc { trans_b: true, bias, act, residual: r2.as_ref(), scale, ..Default::default() })?;
+        let mut out = shape.clone();
+        *out.last_mut().unwrap() = n;
+        self.reshape(&y, &out)
+    }
+}
