@@ -1,5 +1,6 @@
-// Batched matmul C = epilogue(alpha * op(A) op(B)) with either operand transposed.
-// op(A) is M x K, op(B) is K x N. Epilogue, in order: + bias[n], activation,
+// Batched matmul C = epilogue(alpha * op(A) op(B)) with either operand transposed and
+// either broadcast (batch stride 0). op(A) is M x K, op(B) is K x N. Epilogue, in order:
+// + bias[n] (or bias[m] with BIAS_PER_ROW), activation,
 // then residual[m, n] + scale[n] * value (LayerScale) when a residual is bound.
 // Tiles of TILE_M x TILE_N per workgroup, TILE_K deep; each thread owns a 4x4 block.
 
@@ -14,6 +15,7 @@ override TRANS_A: bool = false;
 override TRANS_B: bool = false;
 override ACT: u32 = 0u;
 override HAS_BIAS: bool = false;
+override BIAS_PER_ROW: bool = false;
 override HAS_RESIDUAL: bool = false;
 override HAS_SCALE: bool = false;
 
@@ -90,7 +92,7 @@ fn matmul(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
             let col = col0 + lid.x * 4u + j;
             if (col >= p.n) { continue; }
             var v = p.alpha * acc[i * 4u + j];
-            if (HAS_BIAS) { v += bias[col]; }
+            if (HAS_BIAS) { v += bias[select(col, row, BIAS_PER_ROW)]; }
             v = activate(v, ACT);
             if (HAS_RESIDUAL) {
                 var s = 1.0;

@@ -34,14 +34,7 @@ pub fn seed_for(test: &str) -> u32 {
 
 /// Counter-based random numbers: normal(0, scale) values keyed by (seed, stream, index).
 pub fn randn(seed: u32, stream: u32, n: usize, scale: f32) -> Vec<f32> {
-    (0..n)
-        .map(|i| {
-            let k = pcg_hash(seed ^ pcg_hash(stream.wrapping_mul(0x9e37_79b9) ^ pcg_hash(i as u32)));
-            let u1 = ((pcg_hash(k) >> 8) as f32 + 0.5) / 16_777_216.0;
-            let u2 = ((pcg_hash(k ^ 0x5bd1_e995) >> 8) as f32 + 0.5) / 16_777_216.0;
-            scale * (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-        })
-        .collect()
+    (0..n).map(|i| scale * embodied_diffusion::rng::normal(seed, stream, i as u32)).collect()
 }
 
 /// Error statistics of `got` against `want`.
@@ -135,3 +128,5 @@ pub fn check_gpu_against_cpu(
         .map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, &w.data, tol))
         .collect()
 }
+
+pub mod vectors;

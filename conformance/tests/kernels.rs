@@ -9,7 +9,9 @@ const TOL: f64 = 1e-5;
 #[derive(Clone, Copy, Debug)]
 struct MatmulCase {
     batch: usize,
+    a_batched: bool,
     b_batched: bool,
+    row_bias: bool,
     m: usize,
     n: usize,
     k: usize,
@@ -22,11 +24,12 @@ struct MatmulCase {
 }
 
 fn matmul_inputs(c: &MatmulCase, seed: u32) -> Vec<Input> {
-    let a_shape = if c.trans_a { [c.batch, c.k, c.m] } else { [c.batch, c.m, c.k] };
+    let a2 = if c.trans_a { [c.k, c.m] } else { [c.m, c.k] };
+    let a_shape: Vec<usize> = if c.a_batched { [&[c.batch][..], &a2].concat() } else { a2.to_vec() };
     let b2 = if c.trans_b { [c.n, c.k] } else { [c.k, c.n] };
     let b_shape: Vec<usize> = if c.b_batched { [&[c.batch][..], &b2].concat() } else { b2.to_vec() };
     let mut v = vec![Input::randn("a", &a_shape, seed, 0, 1.0), Input::randn("b", &b_shape, seed, 1, 1.0)];
-    v.push(Input::randn("bias", &[c.n], seed, 2, 1.0));
+    v.push(Input::randn("bias", &[if c.row_bias { c.m } else { c.n }], seed, 2, 1.0));
     v.push(Input::randn("scale", &[c.n], seed, 3, 1.0));
     v.push(Input::randn("residual", &[c.batch, c.m, c.n], seed, 4, 1.0));
     v
@@ -38,6 +41,7 @@ fn matmul_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: MatmulCase) -> embodi
         trans_b: c.trans_b,
         alpha: 0.75,
         bias: c.bias.then_some(&x[2]),
+        row_bias: c.row_bias,
         act: c.act,
         residual: c.residual.then_some(&x[4]),
         scale: c.scale.then_some(&x[3]),
@@ -48,7 +52,7 @@ fn matmul_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: MatmulCase) -> embodi
 #[test]
 fn matmul_matches_cpu_mirror() {
     let seed = seed_for("matmul");
-    let base = MatmulCase { batch: 1, b_batched: false, m: 64, n: 64, k: 16, trans_a: false, trans_b: false, bias: false, act: Activation::None, residual: false, scale: false };
+    let base = MatmulCase { batch: 1, a_batched: true, b_batched: false, row_bias: false, m: 64, n: 64, k: 16, trans_a: false, trans_b: false, bias: false, act: Activation::None, residual: false, scale: false };
     let cases = [
         base,
         MatmulCase { m: 67, n: 45, k: 33, ..base },
@@ -57,6 +61,8 @@ fn matmul_matches_cpu_mirror() {
         MatmulCase { m: 100, n: 19, k: 7, trans_a: true, trans_b: true, bias: true, act: Activation::Silu, residual: true, ..base },
         MatmulCase { batch: 2, m: 65, n: 384, k: 96, trans_b: true, bias: true, residual: true, scale: true, ..base },
         MatmulCase { m: 1, n: 1, k: 1, act: Activation::Sigmoid, ..base },
+        // Transformer2DModel's proj_out: a weight [C, K] against batched tokens^T, bias per row.
+        MatmulCase { batch: 2, a_batched: false, b_batched: true, m: 32, n: 64, k: 32, trans_b: true, bias: true, row_bias: true, residual: true, ..base },
     ];
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);

@@ -11,7 +11,10 @@ pub mod cpu;
 pub mod error;
 pub mod gpu;
 pub mod kernels;
+pub mod model;
 pub mod ops;
+pub mod rng;
 pub mod shaders;
+pub mod weights;
 
 pub use error::{Error, Result};

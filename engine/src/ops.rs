@@ -29,8 +29,9 @@ pub struct MatmulDesc<'a, T> {
     pub trans_a: bool,
     pub trans_b: bool,
     pub alpha: f32,
-    /// Per-column bias [N].
+    /// Bias [N] per column, or [M] per row when `row_bias`.
     pub bias: Option<&'a T>,
+    pub row_bias: bool,
     pub act: Activation,
     /// Added after the activation: `residual + scale * value`, same shape as the output.
     pub residual: Option<&'a T>,
@@ -40,7 +41,7 @@ pub struct MatmulDesc<'a, T> {
 
 impl<T> Default for MatmulDesc<'_, T> {
     fn default() -> Self {
-        MatmulDesc { trans_a: false, trans_b: false, alpha: 1.0, bias: None, act: Activation::None, residual: None, scale: None }
+        MatmulDesc { trans_a: false, trans_b: false, alpha: 1.0, bias: None, row_bias: false, act: Activation::None, residual: None, scale: None }
     }
 }
 
@@ -192,7 +193,8 @@ fn matrix_dims<'s>(what: &str, shape: &'s [usize]) -> Result<(&'s [usize], usize
 }
 
 /// Params and output shape of a matmul. A is [..., M, K] ([..., K, M] transposed), B is
-/// [K, N] or [batch, K, N] ([.., N, K] transposed); a 2-D B broadcasts over A's batch.
+/// [..., K, N] ([..., N, K] transposed); an operand with a single matrix broadcasts over
+/// the other's batch.
 #[allow(clippy::too_many_arguments)]
 pub fn matmul_params(
     a: &[usize],
@@ -201,16 +203,18 @@ pub fn matmul_params(
     trans_b: bool,
     alpha: f32,
     bias: Option<&[usize]>,
+    row_bias: bool,
     residual: Option<&[usize]>,
     scale: Option<&[usize]>,
 ) -> Result<(MatmulParams, Vec<usize>)> {
     let (lead_a, ar, ac) = matrix_dims("matmul A", a)?;
     let (lead_b, br, bc) = matrix_dims("matmul B", b)?;
-    let batch: usize = lead_a.iter().product();
+    let batch_a: usize = lead_a.iter().product();
     let batch_b: usize = lead_b.iter().product();
-    if batch_b != 1 && batch_b != batch {
-        return Err(shape_err("matmul B batch", format!("1 or {batch} matrices"), b));
+    if batch_a != 1 && batch_b != 1 && batch_b != batch_a {
+        return Err(shape_err("matmul B batch", format!("1 or {batch_a} matrices"), b));
     }
+    let (batch, lead) = if batch_b > batch_a { (batch_b, lead_b) } else { (batch_a, lead_a) };
     let (m, k) = if trans_a { (ac, ar) } else { (ar, ac) };
     let (kb, n) = if trans_b { (bc, br) } else { (br, bc) };
     if k != kb {
@@ -220,9 +224,9 @@ pub fn matmul_params(
             got: format!("{b:?} (trans_b {trans_b})"),
         });
     }
-    let mut out = lead_a.to_vec();
+    let mut out = lead.to_vec();
     out.extend([m, n]);
-    if let Some(s) = bias { expect("matmul bias", s, &[n])?; }
+    if let Some(s) = bias { expect("matmul bias", s, &[if row_bias { m } else { n }])?; }
     if let Some(s) = scale { expect("matmul scale", s, &[n])?; }
     if let Some(s) = residual { expect("matmul residual", s, &out)?; }
     if scale.is_some() && residual.is_none() {
@@ -233,7 +237,7 @@ pub fn matmul_params(
     let p = MatmulParams {
         m: to_u32("m", m)?, n: to_u32("n", n)?, k: to_u32("k", k)?, batch: to_u32("batch", batch)?,
         lda: ac as u32, ldb: bc as u32, ldc: n as u32, ldr: n as u32,
-        a_batch_stride: (ar * ac) as u32,
+        a_batch_stride: if batch_a == 1 { 0 } else { (ar * ac) as u32 },
         b_batch_stride: if batch_b == 1 { 0 } else { (br * bc) as u32 },
         c_batch_stride: (m * n) as u32, r_batch_stride: (m * n) as u32,
         alpha, _pad: [0; 3],
@@ -558,7 +562,7 @@ pub trait Backend {
         let n = self.shape(weight)[0];
         let x2 = self.reshape(x, &[rows, k])?;
         let r2 = match residual { Some(r) => Some(self.reshape(r, &[rows, n])?), None => None };
-        let y = self.matmul(&x2, weight, MatmulDesc { trans_b: true, bias, act, residual: r2.as_ref(), scale, ..Default::default() })?;
+        let y = self.matmul(&x2, weight, MatmulDesc { trans_b: true, bias, row_bias: false, act, residual: r2.as_ref(), scale, ..Default::default() })?;
         let mut out = shape.clone();
         *out.last_mut().unwrap() = n;
         self.reshape(&y, &out)

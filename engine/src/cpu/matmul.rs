@@ -7,6 +7,7 @@ pub fn matmul(
     p: &MatmulParams,
     trans_a: bool,
     trans_b: bool,
+    row_bias: bool,
     act: Activation,
     a: &[f32],
     b: &[f32],
@@ -29,7 +30,7 @@ pub fn matmul(
                     acc = av.mul_add(bv, acc);
                 }
                 let mut v = p.alpha * acc;
-                if let Some(bias) = bias { v += bias[col]; }
+                if let Some(bias) = bias { v += bias[if row_bias { row } else { col }]; }
                 v = activate(v, act);
                 if let Some(residual) = residual {
                     let s = scale.map_or(1.0, |s| s[col]);

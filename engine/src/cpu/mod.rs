@@ -64,9 +64,9 @@ impl Backend for CpuBackend {
 
     fn matmul(&mut self, a: &CpuTensor, b: &CpuTensor, d: MatmulDesc<'_, CpuTensor>) -> Result<CpuTensor> {
         fn s(t: Option<&CpuTensor>) -> Option<&[usize]> { t.map(|t| t.shape.as_slice()) }
-        let (p, out_shape) = ops::matmul_params(&a.shape, &b.shape, d.trans_a, d.trans_b, d.alpha, s(d.bias), s(d.residual), s(d.scale))?;
+        let (p, out_shape) = ops::matmul_params(&a.shape, &b.shape, d.trans_a, d.trans_b, d.alpha, s(d.bias), d.row_bias, s(d.residual), s(d.scale))?;
         let mut y = CpuTensor::filled(&out_shape);
-        matmul::matmul(&p, d.trans_a, d.trans_b, d.act, &a.data, &b.data, data(d.bias), data(d.scale), data(d.residual), &mut y);
+        matmul::matmul(&p, d.trans_a, d.trans_b, d.row_bias, d.act, &a.data, &b.data, data(d.bias), data(d.scale), data(d.residual), &mut y);
         CpuTensor::new(y, &out_shape)
     }
 

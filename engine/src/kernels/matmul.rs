@@ -12,14 +12,14 @@ pub fn matmul(g: &mut Graph, a: &TensorId, b: &TensorId, d: MatmulDesc<'_, Tenso
     let (bias_s, res_s, scale_s) = (shape(d.bias), shape(d.residual), shape(d.scale));
     let (p, out_shape) = matmul_params(
         g.shape_of(*a), g.shape_of(*b), d.trans_a, d.trans_b, d.alpha,
-        bias_s.as_deref(), res_s.as_deref(), scale_s.as_deref(),
+        bias_s.as_deref(), d.row_bias, res_s.as_deref(), scale_s.as_deref(),
     )?;
     let out = g.activation("matmul", &out_shape);
     dispatch(
         g, "matmul", "matmul",
         &[
             ("TRANS_A", flag(d.trans_a)), ("TRANS_B", flag(d.trans_b)), ("ACT", d.act as u32 as f64),
-            ("HAS_BIAS", flag(d.bias.is_some())), ("HAS_RESIDUAL", flag(d.residual.is_some())), ("HAS_SCALE", flag(d.scale.is_some())),
+            ("HAS_BIAS", flag(d.bias.is_some())), ("BIAS_PER_ROW", flag(d.row_bias)), ("HAS_RESIDUAL", flag(d.residual.is_some())), ("HAS_SCALE", flag(d.scale.is_some())),
         ],
         &p,
         &[(1, Bind::Tensor(*a)), (2, Bind::Tensor(*b)), (3, bind(d.bias)), (4, bind(d.scale)), (5, bind(d.residual)), (6, Bind::Tensor(out))],

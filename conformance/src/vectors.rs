@@ -1,0 +1,91 @@
+//! Runs the PyTorch conformance vectors (format: `shared/reference/README.md`) through the
+//! engine's GPU path and compares every output.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use embodied_diffusion::gpu::{GpuContext, Graph};
+use embodied_diffusion::model::dinov2::{Dinov2, Dinov2Config};
+use embodied_diffusion::weights::TensorStore;
+use embodied_diffusion::{Error, Result};
+
+use crate::compare;
+
+/// Relative L2 under which a module output passes.
+pub const MODULE_TOLERANCE: f64 = 1e-4;
+
+/// One compared output.
+#[derive(Debug, Clone)]
+pub struct OutputCheck {
+    pub name: String,
+    pub rel_l2: f64,
+    pub max_abs: f64,
+    pub tolerance: f64,
+    pub non_finite: usize,
+}
+
+impl OutputCheck {
+    pub fn passed(&self) -> bool {
+        self.non_finite == 0 && self.rel_l2 < self.tolerance
+    }
+
+    fn new(name: &str, got: &[f32], want: &[f32], tolerance: f64) -> Result<Self> {
+        if got.len() != want.len() {
+            return Err(Error::Shape { what: format!("output `{name}`"), expected: format!("{} values", want.len()), got: format!("{} values", got.len()) });
+        }
+        let c = compare(got, want);
+        Ok(OutputCheck { name: name.to_string(), rel_l2: c.rel_l2, max_abs: c.max_abs, tolerance, non_finite: c.non_finite })
+    }
+}
+
+/// The checks of one vector file.
+#[derive(Debug, Clone)]
+pub struct FileReport {
+    pub file: String,
+    pub module: String,
+    pub checks: Vec<OutputCheck>,
+}
+
+fn metadata<'a>(store: &'a TensorStore, key: &str) -> Result<&'a str> {
+    store.metadata.get(key).map(|s| s.as_str()).ok_or_else(|| Error::Format { file: store.file().into(), detail: format!("no `{key}` metadata") })
+}
+
+fn config(store: &TensorStore) -> Result<serde_json::Value> {
+    serde_json::from_str(metadata(store, "config")?).map_err(|e| Error::Format { file: store.file().into(), detail: format!("metadata `config` is not JSON: {e}") })
+}
+
+/// Runs one vector file on the GPU.
+pub fn run_file(ctx: &Arc<GpuContext>, path: &Path) -> Result<FileReport> {
+    let mut store = TensorStore::load(path)?;
+    let module = metadata(&store, "module")?.to_string();
+    let checks = match module.as_str() {
+        "dinov2" => run_dinov2(ctx, &mut store)?,
+        other => return Err(Error::Unsupported { option: "vector module".into(), value: other.into() }),
+    };
+    Ok(FileReport { file: path.display().to_string(), module, checks })
+}
+
+fn run_dinov2(ctx: &Arc<GpuContext>, store: &mut TensorStore) -> Result<Vec<OutputCheck>> {
+    let config = Dinov2Config::from_json(&config(store)?)?;
+    let mut weights = store.split_prefix("weights.");
+    let model = Dinov2::from_store(config, &mut weights)?;
+    let pixels = store.take_any("inputs.pixel_values")?;
+    let lhs = store.take_any("outputs.last_hidden_state")?;
+    let pooler = store.take_any("outputs.pooler_output")?;
+
+    let mut g = Graph::new(ctx);
+    let x = g.input("pixel_values", &pixels.shape);
+    let out = model.forward(&mut g, &x)?;
+    g.output(out.last_hidden_state)?;
+    let mut plan = g.build()?;
+    plan.write(x, &pixels.data)?;
+    plan.poison();
+    let got = plan.run()?.remove(0);
+
+    let (b, t, d) = (lhs.shape[0], lhs.shape[1], lhs.shape[2]);
+    let got_pooler: Vec<f32> = (0..b).flat_map(|i| got[i * t * d..i * t * d + d].to_vec()).collect();
+    Ok(vec![
+        OutputCheck::new("last_hidden_state", &got, &lhs.data, MODULE_TOLERANCE)?,
+        OutputCheck::new("pooler_output", &got_pooler, &pooler.data, MODULE_TOLERANCE)?,
+    ])
+}

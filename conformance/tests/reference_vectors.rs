@@ -1,0 +1,27 @@
+//! The PyTorch reference vectors in `../shared/reference/` through the GPU path.
+
+use std::path::PathBuf;
+
+use embodied_diffusion_conformance::{gpu, vectors};
+
+fn reference_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference")
+}
+
+fn run(name: &str) {
+    let path = reference_dir().join(name);
+    assert!(path.exists(), "missing reference vector {}: the shared/ folder must sit beside the checkout", path.display());
+    let report = vectors::run_file(&gpu(), &path).unwrap_or_else(|e| panic!("{name}: {e}"));
+    for c in &report.checks {
+        eprintln!("{name} {}: rel L2 {:.3e}, max abs {:.3e}", c.name, c.rel_l2, c.max_abs);
+    }
+    assert!(!report.checks.is_empty());
+    for c in &report.checks {
+        assert!(c.passed(), "{name} {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}, {} non-finite", c.name, c.rel_l2, c.tolerance, c.max_abs, c.non_finite);
+    }
+}
+
+#[test]
+fn dinov2_tiny_matches_transformers() {
+    run("dinov2_tiny.safetensors");
+}
