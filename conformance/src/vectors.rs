@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use embodied_diffusion::gpu::{GpuContext, Graph};
 use embodied_diffusion::model::dinov2::{Dinov2, Dinov2Config};
+use embodied_diffusion::model::unet::{UNet, UNetConfig};
 use embodied_diffusion::weights::TensorStore;
 use embodied_diffusion::{Error, Result};
 
@@ -60,6 +61,7 @@ pub fn run_file(ctx: &Arc<GpuContext>, path: &Path) -> Result<FileReport> {
     let module = metadata(&store, "module")?.to_string();
     let checks = match module.as_str() {
         "dinov2" => run_dinov2(ctx, &mut store)?,
+        "unet2d_condition" => run_unet(ctx, &mut store)?,
         other => return Err(Error::Unsupported { option: "vector module".into(), value: other.into() }),
     };
     Ok(FileReport { file: path.display().to_string(), module, checks })
@@ -88,4 +90,29 @@ fn run_dinov2(ctx: &Arc<GpuContext>, store: &mut TensorStore) -> Result<Vec<Outp
         OutputCheck::new("last_hidden_state", &got, &lhs.data, MODULE_TOLERANCE)?,
         OutputCheck::new("pooler_output", &got_pooler, &pooler.data, MODULE_TOLERANCE)?,
     ])
+}
+
+fn run_unet(ctx: &Arc<GpuContext>, store: &mut TensorStore) -> Result<Vec<OutputCheck>> {
+    let config = UNetConfig::from_json(&config(store)?)?;
+    let mut weights = store.split_prefix("weights.");
+    let model = UNet::from_store(config, &mut weights)?;
+    let sample = store.take_any("inputs.sample")?;
+    let timestep = store.take_any("inputs.timestep")?;
+    let context = store.take_any("inputs.encoder_hidden_states")?;
+    let want = store.take_any("outputs.sample")?;
+    let features = model.timestep_features(&timestep.data);
+
+    let mut g = Graph::new(ctx);
+    let x = g.input("sample", &sample.shape);
+    let t = g.input("timestep_features", &[timestep.data.len(), features.len() / timestep.data.len().max(1)]);
+    let c = g.input("encoder_hidden_states", &context.shape);
+    let y = model.forward(&mut g, &x, &t, &c)?;
+    g.output(y)?;
+    let mut plan = g.build()?;
+    plan.write(x, &sample.data)?;
+    plan.write(t, &features)?;
+    plan.write(c, &context.data)?;
+    plan.poison();
+    let got = plan.run()?.remove(0);
+    Ok(vec![OutputCheck::new("sample", &got, &want.data, MODULE_TOLERANCE)?])
 }

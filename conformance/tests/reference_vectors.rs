@@ -25,3 +25,8 @@ fn run(name: &str) {
 fn dinov2_tiny_matches_transformers() {
     run("dinov2_tiny.safetensors");
 }
+
+#[test]
+fn unet2d_tiny_matches_diffusers() {
+    run("unet2d_tiny.safetensors");
+}

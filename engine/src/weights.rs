@@ -26,6 +26,9 @@ struct Stored {
 /// and `finish` reports every tensor that was never taken.
 pub struct TensorStore {
     file: String,
+    /// When set, `take` of an absent tensor draws random values keyed by this seed and the
+    /// name (random initialisation for tests and benchmarks).
+    random_seed: Option<u32>,
     tensors: BTreeMap<String, Stored>,
     taken: BTreeSet<String>,
     pub metadata: HashMap<String, String>,
@@ -48,12 +51,38 @@ impl TensorStore {
             tensors.insert(name, Stored { dtype: view.dtype(), shape: view.shape().to_vec(), bytes: view.data().to_vec() });
         }
         let metadata = header.metadata().clone().unwrap_or_default();
-        Ok(TensorStore { file: file.to_string(), tensors, taken: BTreeSet::new(), metadata })
+        Ok(TensorStore { file: file.to_string(), random_seed: None, tensors, taken: BTreeSet::new(), metadata })
     }
 
     /// A store with no tensors, filled with `insert` (random weights, derived tensors).
     pub fn empty(file: &str) -> Self {
-        TensorStore { file: file.to_string(), tensors: BTreeMap::new(), taken: BTreeSet::new(), metadata: HashMap::new() }
+        TensorStore { file: file.to_string(), random_seed: None, tensors: BTreeMap::new(), taken: BTreeSet::new(), metadata: HashMap::new() }
+    }
+
+    /// A store that invents every tensor it is asked for: normalisation scales 1 + 0.1 N(0,1),
+    /// LayerScale 0.5 + 0.1 N, biases and embeddings 0.1 N, matrices N(0, 1 / fan_in).
+    pub fn random(file: &str, seed: u32) -> Self {
+        TensorStore { random_seed: Some(seed), ..Self::empty(file) }
+    }
+
+    fn invent(&mut self, name: &str, shape: &[usize]) {
+        let Some(seed) = self.random_seed else { return };
+        if self.tensors.contains_key(name) { return; }
+        let stream = name.bytes().fold(0x811c_9dc5u32, |h, b| (h ^ b as u32).wrapping_mul(0x0100_0193));
+        let n: usize = shape.iter().product();
+        let fan_in: usize = shape.iter().skip(1).product::<usize>().max(1);
+        let is_norm = name.contains("norm") && name.ends_with("weight");
+        let (offset, scale) = if is_norm {
+            (1.0, 0.1)
+        } else if name.contains("layer_scale") {
+            (0.5, 0.1)
+        } else if shape.len() >= 2 && !name.contains("embed") && !name.contains("token") {
+            (0.0, 1.0 / (fan_in as f32).sqrt())
+        } else {
+            (0.0, 0.1)
+        };
+        let data = (0..n).map(|i| offset + scale * crate::rng::normal(seed, stream, i as u32)).collect();
+        self.insert(name, HostTensor { shape: shape.to_vec(), data });
     }
 
     pub fn file(&self) -> &str {
@@ -62,6 +91,11 @@ impl TensorStore {
 
     pub fn contains(&self, name: &str) -> bool {
         self.tensors.contains_key(name)
+    }
+
+    /// Whether absent tensors are invented (see [`TensorStore::random`]).
+    pub fn is_random(&self) -> bool {
+        self.random_seed.is_some()
     }
 
     pub fn names(&self) -> impl Iterator<Item = &str> {
@@ -97,6 +131,7 @@ impl TensorStore {
 
     /// Takes a tensor as f32, checking its shape and that every value is finite.
     pub fn take(&mut self, name: &str, shape: &[usize]) -> Result<HostTensor> {
+        self.invent(name, shape);
         let t = self.take_any(name)?;
         if t.shape.iter().product::<usize>() != shape.iter().product::<usize>() || squeeze(&t.shape) != squeeze(shape) {
             return Err(Error::Shape { what: format!("tensor `{name}` in {}", self.file), expected: format!("{shape:?}"), got: format!("{:?}", t.shape) });
@@ -142,7 +177,7 @@ impl TensorStore {
             let t = self.tensors.remove(&n).unwrap();
             tensors.insert(n[prefix.len()..].to_string(), t);
         }
-        TensorStore { file: self.file.clone(), tensors, taken: BTreeSet::new(), metadata: self.metadata.clone() }
+        TensorStore { file: self.file.clone(), random_seed: self.random_seed, tensors, taken: BTreeSet::new(), metadata: self.metadata.clone() }
     }
 }
 

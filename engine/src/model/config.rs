@@ -44,11 +44,6 @@ impl<'a> Json<'a> {
         self.v[key].as_bool().ok_or_else(|| self.bad(key, "true or false"))
     }
 
-    pub fn str_or(&self, key: &'a str, default: &'a str) -> Result<&'a str> {
-        if !self.has(key) { return Ok(default); }
-        self.v[key].as_str().ok_or_else(|| self.bad(key, "a string"))
-    }
-
     pub fn strings(&self, key: &str) -> Result<Vec<String>> {
         let arr = self.v[key].as_array().ok_or_else(|| self.bad(key, "a list of strings"))?;
         arr.iter().map(|x| x.as_str().map(String::from).ok_or_else(|| self.bad(key, "a list of strings"))).collect()

@@ -210,42 +210,9 @@ impl Dinov2 {
         Ok(Dinov2 { config, cls_token, position_embeddings, patch_weight, patch_bias, layers, final_norm })
     }
 
-    /// Random weights in the style of the conformance vectors (for tests and benchmarks).
+    /// Random weights (for tests and benchmarks).
     pub fn random(config: Dinov2Config, seed: u32) -> Result<Self> {
-        let c = &config;
-        let d = c.hidden_size;
-        let mlp = d * c.mlp_ratio;
-        let g = c.trained_grid();
-        let mut rng = crate::rng::NormalStream::new(seed);
-        let mut store = crate::weights::TensorStore::empty("random DINOv2");
-        let mut put = |name: String, shape: &[usize], scale: f32, offset: f32| {
-            let n = shape.iter().product();
-            store.insert(&name, HostTensor { shape: shape.to_vec(), data: rng.take(n, scale, offset) });
-        };
-        put("embeddings.cls_token".into(), &[1, 1, d], 0.1, 0.0);
-        put("embeddings.position_embeddings".into(), &[1, g * g + 1, d], 0.1, 0.0);
-        put("embeddings.patch_embeddings.projection.weight".into(), &[d, c.num_channels, c.patch_size, c.patch_size], 0.05, 0.0);
-        put("embeddings.patch_embeddings.projection.bias".into(), &[d], 0.1, 0.0);
-        for i in 0..c.num_hidden_layers {
-            let p = format!("encoder.layer.{i}");
-            for n in ["q_proj", "k_proj", "v_proj", "o_proj"] {
-                put(format!("{p}.attention.{n}.weight"), &[d, d], 1.0 / (d as f32).sqrt(), 0.0);
-                put(format!("{p}.attention.{n}.bias"), &[d], 0.1, 0.0);
-            }
-            for n in ["norm1", "norm2"] {
-                put(format!("{p}.{n}.weight"), &[d], 0.1, 1.0);
-                put(format!("{p}.{n}.bias"), &[d], 0.1, 0.0);
-            }
-            put(format!("{p}.mlp.fc1.weight"), &[mlp, d], 1.0 / (d as f32).sqrt(), 0.0);
-            put(format!("{p}.mlp.fc1.bias"), &[mlp], 0.1, 0.0);
-            put(format!("{p}.mlp.fc2.weight"), &[d, mlp], 1.0 / (mlp as f32).sqrt(), 0.0);
-            put(format!("{p}.mlp.fc2.bias"), &[d], 0.1, 0.0);
-            put(format!("{p}.layer_scale1.lambda1"), &[d], 0.1, 0.5);
-            put(format!("{p}.layer_scale2.lambda1"), &[d], 0.1, 0.5);
-        }
-        put("layernorm.weight".into(), &[d], 0.1, 1.0);
-        put("layernorm.bias".into(), &[d], 0.1, 0.0);
-        Self::from_store(config, &mut store)
+        Self::from_store(config, &mut TensorStore::random("random DINOv2", seed))
     }
 
     /// Patch grid of an input of `height` x `width` pixels (HF floors partial patches).
