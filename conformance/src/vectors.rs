@@ -7,6 +7,8 @@ use std::sync::Arc;
 use embodied_diffusion::gpu::{GpuContext, Graph};
 use embodied_diffusion::model::dinov2::{Dinov2, Dinov2Config};
 use embodied_diffusion::model::unet::{UNet, UNetConfig};
+use embodied_diffusion::ops::{Backend, Noise, STEP_COEFFICIENT_FLOATS};
+use embodied_diffusion::sampler::{cosine_alphas_cumprod, step_coefficients, SamplerKind, SchedulerConfig};
 use embodied_diffusion::weights::TensorStore;
 use embodied_diffusion::{Error, Result};
 
@@ -14,6 +16,8 @@ use crate::compare;
 
 /// Relative L2 under which a module output passes.
 pub const MODULE_TOLERANCE: f64 = 1e-4;
+/// Relative L2 under which a scheduler trajectory passes.
+pub const SCHEDULER_TOLERANCE: f64 = 1e-5;
 
 /// One compared output.
 #[derive(Debug, Clone)]
@@ -62,6 +66,8 @@ pub fn run_file(ctx: &Arc<GpuContext>, path: &Path) -> Result<FileReport> {
     let checks = match module.as_str() {
         "dinov2" => run_dinov2(ctx, &mut store)?,
         "unet2d_condition" => run_unet(ctx, &mut store)?,
+        "ddpm_scheduler" => run_scheduler(ctx, &mut store, SamplerKind::Ddpm)?,
+        "ddim_scheduler" => run_scheduler(ctx, &mut store, SamplerKind::Ddim { eta: 0.0 })?,
         other => return Err(Error::Unsupported { option: "vector module".into(), value: other.into() }),
     };
     Ok(FileReport { file: path.display().to_string(), module, checks })
@@ -115,4 +121,58 @@ fn run_unet(ctx: &Arc<GpuContext>, store: &mut TensorStore) -> Result<Vec<Output
     plan.poison();
     let got = plan.run()?.remove(0);
     Ok(vec![OutputCheck::new("sample", &got, &want.data, MODULE_TOLERANCE)?])
+}
+
+fn run_scheduler(ctx: &Arc<GpuContext>, store: &mut TensorStore, kind: SamplerKind) -> Result<Vec<OutputCheck>> {
+    let cfg_json = config(store)?;
+    let steps = cfg_json["num_inference_steps"].as_u64().ok_or_else(|| Error::Format { file: store.file().into(), detail: "config has no num_inference_steps".into() })? as usize;
+    if let SamplerKind::Ddim { .. } = kind {
+        if cfg_json.get("eta").and_then(|e| e.as_f64()).unwrap_or(0.0) != 0.0 {
+            return Err(Error::Unsupported { option: "vector eta".into(), value: cfg_json["eta"].to_string() });
+        }
+    }
+    let cfg = SchedulerConfig::from_json(&cfg_json, kind)?;
+    let (timesteps, coefficients) = step_coefficients(&cfg, steps)?;
+    let sample = store.take_any("inputs.sample")?;
+    let model_outputs = store.take_any("inputs.model_outputs")?;
+    let noises = store.take_any("inputs.noises")?;
+    let (_, want_timesteps) = store.take_f64("outputs.timesteps")?;
+    let (_, want_alphas) = store.take_f64("outputs.alphas_cumprod")?;
+    let trajectory = store.take_any("outputs.trajectory")?;
+    let n = sample.data.len();
+
+    let mut g = Graph::new(ctx);
+    let x0 = g.input("sample", &sample.shape);
+    let m = g.input("model_outputs", &model_outputs.shape);
+    let noise = g.input("noises", &noises.shape);
+    let table: Vec<f32> = bytemuck_floats(&coefficients);
+    let table = g.constant("step coefficients", &table, &[steps, STEP_COEFFICIENT_FLOATS])?;
+    let mut x = x0;
+    for i in 0..steps {
+        x = g.scheduler_step(&x, &m, i * n, Noise::Buffer { tensor: &noise, offset: i * n }, &table, i)?;
+        g.output(x)?;
+    }
+    let mut plan = g.build()?;
+    plan.write(x0, &sample.data)?;
+    plan.write(m, &model_outputs.data)?;
+    plan.write(noise, &noises.data)?;
+    plan.poison();
+    let states = plan.run()?;
+    let mut got = sample.data.clone();
+    for s in states {
+        got.extend(s);
+    }
+    let got_t: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
+    let want_t: Vec<f32> = want_timesteps.iter().map(|&t| t as f32).collect();
+    let alphas: Vec<f32> = cosine_alphas_cumprod(cfg.num_train_timesteps).iter().map(|&a| a as f32).collect();
+    let want_a: Vec<f32> = want_alphas.iter().map(|&a| a as f32).collect();
+    Ok(vec![
+        OutputCheck::new("timesteps", &got_t, &want_t, f64::MIN_POSITIVE)?,
+        OutputCheck::new("alphas_cumprod", &alphas, &want_a, SCHEDULER_TOLERANCE)?,
+        OutputCheck::new("trajectory", &got, &trajectory.data, SCHEDULER_TOLERANCE)?,
+    ])
+}
+
+fn bytemuck_floats(c: &[embodied_diffusion::ops::StepCoefficients]) -> Vec<f32> {
+    c.iter().flat_map(|k| [k.x0_from_x, k.x0_from_model, k.clip, k.c_x0, k.c_x, k.c_model, k.sigma, k._pad]).collect()
 }

@@ -408,3 +408,39 @@ fn preprocess_rgb8_matches_cpu_mirror() {
         assert_close(&format!("preprocess {w}x{h} -> {ow}x{oh}"), s, &got, &want, TOL);
     }
 }
+
+#[test]
+fn scheduler_step_matches_cpu_mirror() {
+    use embodied_diffusion::ops::{Noise, STEP_COEFFICIENT_FLOATS};
+    use embodied_diffusion::sampler::{step_coefficients, Prediction, SamplerKind, SchedulerConfig};
+    let seed = seed_for("scheduler_step");
+    for (i, (kind, prediction)) in [
+        (SamplerKind::Ddpm, Prediction::Epsilon),
+        (SamplerKind::Ddim { eta: 0.0 }, Prediction::Epsilon),
+        (SamplerKind::Ddim { eta: 1.0 }, Prediction::Sample),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let s = seed.wrapping_add(i as u32);
+        let cfg = SchedulerConfig { kind, prediction, ..Default::default() };
+        let (_, coeffs) = step_coefficients(&cfg, 5).unwrap();
+        let table: Vec<f32> = coeffs.iter().flat_map(|k| [k.x0_from_x, k.x0_from_model, k.clip, k.c_x0, k.c_x, k.c_model, k.sigma, k._pad]).collect();
+        let n = 4 * 64 * 64 + 3;
+        let inputs = vec![
+            Input::randn("x", &[n], s, 0, 1.0),
+            Input::randn("model", &[2 * n], s, 1, 1.0),
+            Input::randn("noise", &[n], s, 2, 1.0),
+            Input { name: "coefficients", shape: vec![5, STEP_COEFFICIENT_FLOATS], data: table },
+        ];
+        fn case<B: Backend>(be: &mut B, x: &[B::Tensor], noise_seed: u32) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+            let n = be.shape(&x[0])[0];
+            Ok(vec![
+                be.scheduler_step(&x[0], &x[1], n, Noise::Buffer { tensor: &x[2], offset: 0 }, &x[3], 1)?,
+                be.scheduler_step(&x[0], &x[1], 0, Noise::Seeded { seed: noise_seed, stream: 3 }, &x[3], 2)?,
+                be.scheduler_step(&x[0], &x[1], 0, Noise::None, &x[3], 4)?,
+            ])
+        }
+        check_gpu_against_cpu(&format!("scheduler_step {kind:?} {prediction:?}"), s, &inputs, |g, x| case(g, x, s), |cpu, x| case(cpu, x, s), TOL);
+    }
+}

@@ -30,3 +30,13 @@ fn dinov2_tiny_matches_transformers() {
 fn unet2d_tiny_matches_diffusers() {
     run("unet2d_tiny.safetensors");
 }
+
+#[test]
+fn ddpm_cosine_trailing20_matches_diffusers() {
+    run("ddpm_cosine_trailing20.safetensors");
+}
+
+#[test]
+fn ddim_cosine_trailing20_matches_diffusers() {
+    run("ddim_cosine_trailing20.safetensors");
+}

@@ -14,6 +14,7 @@ pub mod kernels;
 pub mod model;
 pub mod ops;
 pub mod rng;
+pub mod sampler;
 pub mod shaders;
 pub mod weights;
 

@@ -161,6 +161,34 @@ pub struct ReduceParams {
     pub maps: u32, pub height: u32, pub width: u32, pub inv_temperature: f32,
 }
 
+/// One sampler step as affine coefficients (see `shaders/sampler.wgsl`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default, PartialEq)]
+pub struct StepCoefficients {
+    pub x0_from_x: f32, pub x0_from_model: f32, pub clip: f32, pub c_x0: f32,
+    pub c_x: f32, pub c_model: f32, pub sigma: f32, pub _pad: f32,
+}
+
+/// Floats per [`StepCoefficients`] row in a coefficient table tensor [steps, 8].
+pub const STEP_COEFFICIENT_FLOATS: usize = 8;
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct SamplerParams {
+    pub n: u32, pub step: u32, pub model_offset: u32, pub noise_offset: u32,
+    pub seed: u32, pub noise_stream: u32, pub _pad: [u32; 2],
+}
+
+/// Where a sampler step's noise comes from.
+#[derive(Debug, Clone, Copy)]
+pub enum Noise<'a, T> {
+    None,
+    /// Values at `offset..offset + n` of a tensor (conformance vectors).
+    Buffer { tensor: &'a T, offset: usize },
+    /// The counter-based normal `rng::normal(seed, stream, element)`.
+    Seeded { seed: u32, stream: u32 },
+}
+
 // ---- shape rules ----
 
 fn shape_err(what: &str, expected: impl Into<String>, got: &[usize]) -> Error {
@@ -493,6 +521,32 @@ pub fn softmax_centroid_params(x: &[usize], temperature: f32) -> Result<ReducePa
     Ok(ReduceParams { maps: x[0] as u32, height: x[1] as u32, width: x[2] as u32, inv_temperature: 1.0 / temperature })
 }
 
+/// One sampler step over `x` (n elements): model output at `model_offset` of `model`,
+/// coefficients row `step` of a [steps, 8] table.
+pub fn sampler_params(
+    x: &[usize],
+    model_len: usize,
+    model_offset: usize,
+    noise_len: Option<(usize, usize)>,
+    coefficients: &[usize],
+    step: usize,
+) -> Result<SamplerParams> {
+    let n: usize = x.iter().product();
+    if model_offset + n > model_len {
+        return Err(Error::Shape { what: "sampler model output".into(), expected: format!("at least {} elements", model_offset + n), got: format!("{model_len}") });
+    }
+    if let Some((len, offset)) = noise_len {
+        if offset + n > len {
+            return Err(Error::Shape { what: "sampler noise".into(), expected: format!("at least {} elements", offset + n), got: format!("{len}") });
+        }
+    }
+    if coefficients.len() != 2 || coefficients[1] != STEP_COEFFICIENT_FLOATS || step >= coefficients[0] {
+        return Err(Error::Shape { what: "sampler coefficients".into(), expected: format!("[steps > {step}, {STEP_COEFFICIENT_FLOATS}]"), got: format!("{coefficients:?}") });
+    }
+    check_len("sampler", model_len.max(n))?;
+    Ok(SamplerParams { n: n as u32, step: step as u32, model_offset: model_offset as u32, noise_offset: noise_len.map_or(0, |(_, o)| o as u32), ..Default::default() })
+}
+
 /// The operations a network is written in. `gpu::Graph` records them into a plan;
 /// `cpu::CpuBackend` evaluates them at once with the kernels' CPU mirrors.
 pub trait Backend {
@@ -533,6 +587,16 @@ pub trait Backend {
     fn concat_channels(&mut self, a: &Self::Tensor, b: &Self::Tensor) -> Result<Self::Tensor>;
     fn vit_tokens(&mut self, patches: &Self::Tensor, cls: &Self::Tensor, pos: &Self::Tensor) -> Result<Self::Tensor>;
     fn softmax_centroid(&mut self, x: &Self::Tensor, temperature: f32) -> Result<(Self::Tensor, Self::Tensor)>;
+    /// One sampler step (see `shaders/sampler.wgsl`).
+    fn scheduler_step(
+        &mut self,
+        x: &Self::Tensor,
+        model: &Self::Tensor,
+        model_offset: usize,
+        noise: Noise<'_, Self::Tensor>,
+        coefficients: &Self::Tensor,
+        step: usize,
+    ) -> Result<Self::Tensor>;
 
     /// `x @ weight^T + bias` over the last dim of x ([..., K] -> [..., N]), PyTorch `Linear`
     /// layout (weight [N, K]); rows of all leading dims form one GEMM.

@@ -14,6 +14,7 @@ pub const FAMILIES: &[(&str, &str)] = &[
     ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
     ("embed", include_str!("../../shaders/embed.wgsl")),
     ("reduce", include_str!("../../shaders/reduce.wgsl")),
+    ("sampler", include_str!("../../shaders/sampler.wgsl")),
 ];
 
 /// The full source of a family (common helpers + family file), or `None` if unknown.

@@ -11,11 +11,12 @@ pub mod matmul;
 pub mod norm;
 pub mod reduce;
 pub mod resample;
+pub mod sampler;
 
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, SeqView};
+use crate::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, Noise, SeqView, StepCoefficients};
 
 /// A host tensor: shared data and a shape.
 #[derive(Debug, Clone, PartialEq)]
@@ -154,5 +155,23 @@ impl Backend for CpuBackend {
         let mut centroid = vec![0.0; 2 * p.maps as usize];
         reduce::softmax_centroid(&p, &x.data, &mut probs, &mut centroid);
         Ok((CpuTensor::new(probs, &x.shape)?, CpuTensor::new(centroid, &[p.maps as usize, 2])?))
+    }
+
+    fn scheduler_step(&mut self, x: &CpuTensor, model: &CpuTensor, model_offset: usize, noise: Noise<'_, CpuTensor>, coefficients: &CpuTensor, step: usize) -> Result<CpuTensor> {
+        let noise_len = match noise { Noise::Buffer { tensor, offset } => Some((tensor.data.len(), offset)), _ => None };
+        let mut p = ops::sampler_params(&x.shape, model.data.len(), model_offset, noise_len, &coefficients.shape, step)?;
+        let source = match noise {
+            Noise::None => sampler::NoiseSource::None,
+            Noise::Buffer { tensor, .. } => sampler::NoiseSource::Buffer(&tensor.data),
+            Noise::Seeded { seed, stream } => {
+                p.seed = seed;
+                p.noise_stream = stream;
+                sampler::NoiseSource::Seeded
+            }
+        };
+        let table: &[StepCoefficients] = bytemuck::cast_slice(&coefficients.data);
+        let mut y = CpuTensor::filled(&x.shape);
+        sampler::scheduler_step(&p, &x.data, &model.data, source, table, &mut y);
+        CpuTensor::new(y, &x.shape)
     }
 }

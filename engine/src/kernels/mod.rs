@@ -10,6 +10,7 @@ pub(crate) mod matmul;
 pub(crate) mod norm;
 pub(crate) mod reduce;
 pub(crate) mod resample;
+pub(crate) mod sampler;
 
 pub use attention::attention;
 pub use conv2d::conv2d;
@@ -19,12 +20,13 @@ pub use matmul::matmul;
 pub use norm::{group_norm, layer_norm};
 pub use reduce::softmax_centroid;
 pub use resample::{preprocess_rgb8, resize_bicubic, resize_nearest};
+pub use sampler::scheduler_step;
 
 use crate::error::Result;
 use crate::gpu::context::PipelineKey;
 use crate::gpu::graph::{Bind, OpRecord};
 use crate::gpu::{Graph, TensorId};
-use crate::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, SeqView};
+use crate::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, Noise, SeqView};
 
 /// Records one dispatch of `family::entry` with override constants and uniform params.
 pub(crate) fn dispatch<P: bytemuck::Pod>(
@@ -104,5 +106,8 @@ impl Backend for Graph {
     }
     fn softmax_centroid(&mut self, x: &TensorId, temperature: f32) -> Result<(TensorId, TensorId)> {
         softmax_centroid(self, x, temperature)
+    }
+    fn scheduler_step(&mut self, x: &TensorId, model: &TensorId, model_offset: usize, noise: Noise<'_, TensorId>, coefficients: &TensorId, step: usize) -> Result<TensorId> {
+        scheduler_step(self, x, model, model_offset, noise, coefficients, step)
     }
 }
