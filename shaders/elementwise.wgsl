@@ -2,11 +2,13 @@
 // - unary: y = act(x) (GELU exact erf, SiLU, sigmoid);
 // - binary: y = a op b[i % b_len] (add or mul; b broadcasts when shorter);
 // - geglu: diffusers' GEGLU, x = [hidden, gate] on the last dim, y = hidden * gelu(gate);
-// - concat_channels: NCHW a [B, Ca, HW] and b [B, Cb, HW] -> [B, Ca + Cb, HW].
+// - concat_channels: NCHW a [B, Ca, HW] and b [B, Cb, HW] -> [B, Ca + Cb, HW];
+// - film: a [B, C, HW] -> a * (1 + gamma[b, c]) + beta[b, c], with b = [B, 2C] (gamma, beta);
+// - transpose: a [B, R, C] -> [B, C, R] (NCHW <-> tokens).
 
 struct ElementwiseParams {
     n: u32, b_len: u32, width: u32, hw: u32,
-    channels_a: u32, channels_b: u32, _pad0: u32, _pad1: u32,
+    channels_a: u32, channels_b: u32, rows: u32, _pad1: u32,
 }
 
 override WG: u32 = 256u;
@@ -58,4 +60,25 @@ fn concat_channels(@builtin(global_invocation_id) gid: vec3<u32>) {
     } else {
         y[i] = b[(s * p.channels_b + (c - p.channels_a)) * p.hw + px];
     }
+}
+
+@compute @workgroup_size(WG)
+fn film(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = flat_index(gid);
+    if (i >= p.n) { return; }
+    let c = (i / p.hw) % p.channels_a;
+    let s = i / (p.hw * p.channels_a);
+    let f = s * 2u * p.channels_a + c;
+    y[i] = a[i] * (1.0 + b[f]) + b[f + p.channels_a];
+}
+
+@compute @workgroup_size(WG)
+fn transpose(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = flat_index(gid);
+    if (i >= p.n) { return; }
+    // Output [B, C, R]: i = (s * C + c) * R + r, reading a[(s * R + r) * C + c].
+    let r = i % p.rows;
+    let c = (i / p.rows) % p.width;
+    let s = i / (p.rows * p.width);
+    y[i] = a[(s * p.rows + r) * p.width + c];
 }

@@ -444,3 +444,22 @@ fn scheduler_step_matches_cpu_mirror() {
         check_gpu_against_cpu(&format!("scheduler_step {kind:?} {prediction:?}"), s, &inputs, |g, x| case(g, x, s), |cpu, x| case(cpu, x, s), TOL);
     }
 }
+
+#[test]
+fn film_transpose_and_patch_map_match_cpu_mirror() {
+    let seed = seed_for("film_transpose");
+    for (i, (b, c, h, w)) in [(1usize, 1usize, 1usize, 1usize), (2, 128, 16, 16), (3, 5, 7, 9)].into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let inputs = vec![
+            Input::randn("x", &[b, c, h, w], s, 0, 1.0),
+            Input::randn("film", &[b, 2 * c], s, 1, 0.5),
+            Input::randn("tokens", &[b, 1 + h * w, c], s, 2, 1.0),
+        ];
+        fn case<B: Backend>(be: &mut B, x: &[B::Tensor]) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+            let s = be.shape(&x[0]);
+            let flat = be.reshape(&x[0], &[s[0], s[1], s[2] * s[3]])?;
+            Ok(vec![be.film(&x[0], &x[1])?, be.transpose(&flat)?, be.vit_patch_map(&x[2], s[2], s[3])?])
+        }
+        check_gpu_against_cpu(&format!("film/transpose/patch_map [{b},{c},{h},{w}]"), s, &inputs, case, case, TOL);
+    }
+}

@@ -146,7 +146,7 @@ pub struct ResampleParams {
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct ElementwiseParams {
     pub n: u32, pub b_len: u32, pub width: u32, pub hw: u32,
-    pub channels_a: u32, pub channels_b: u32, pub _pad: [u32; 2],
+    pub channels_a: u32, pub channels_b: u32, pub rows: u32, pub _pad: u32,
 }
 
 #[repr(C)]
@@ -491,7 +491,36 @@ pub fn concat_params(a: &[usize], b: &[usize]) -> Result<(ElementwiseParams, Vec
     out[1] = a[1] + b[1];
     let n: usize = out.iter().product();
     check_len("concat_channels", n)?;
-    Ok((ElementwiseParams { n: n as u32, b_len: 1, width: 0, hw: hw as u32, channels_a: a[1] as u32, channels_b: b[1] as u32, _pad: [0; 2] }, out))
+    Ok((ElementwiseParams { n: n as u32, b_len: 1, width: 0, hw: hw as u32, channels_a: a[1] as u32, channels_b: b[1] as u32, rows: 0, _pad: 0 }, out))
+}
+
+/// FiLM of NCHW `x` [B, C, ...] by `film` [B, 2C] (gamma, beta).
+pub fn film_params(x: &[usize], film: &[usize]) -> Result<ElementwiseParams> {
+    if x.len() < 2 { return Err(shape_err("film input", "[B, C, ...]", x)); }
+    expect("film (gamma, beta)", film, &[x[0], 2 * x[1]])?;
+    let n: usize = x.iter().product();
+    check_len("film", n)?;
+    Ok(ElementwiseParams { n: n as u32, b_len: 1, hw: x[2..].iter().product::<usize>() as u32, channels_a: x[1] as u32, ..Default::default() })
+}
+
+/// Transpose of the last two dims: [..., R, C] -> [..., C, R].
+pub fn transpose_params(x: &[usize]) -> Result<(ElementwiseParams, Vec<usize>)> {
+    let (lead, r, c) = matrix_dims("transpose input", x)?;
+    let mut out = lead.to_vec();
+    out.extend([c, r]);
+    let n: usize = x.iter().product();
+    check_len("transpose", n)?;
+    Ok((ElementwiseParams { n: n as u32, b_len: 1, width: c as u32, rows: r as u32, ..Default::default() }, out))
+}
+
+/// Patch feature map [B, D, gh, gw] from ViT tokens [B, 1 + gh*gw, D] (CLS dropped).
+pub fn vit_patch_map_params(tokens: &[usize], gh: usize, gw: usize) -> Result<(EmbedParams, Vec<usize>)> {
+    if tokens.len() != 3 || tokens[1] != 1 + gh * gw {
+        return Err(shape_err("vit_patch_map tokens", format!("[B, {}, D]", 1 + gh * gw), tokens));
+    }
+    let out = vec![tokens[0], tokens[2], gh, gw];
+    check_len("vit_patch_map", tokens.iter().product())?;
+    Ok((EmbedParams { batch: tokens[0] as u32, dim: tokens[2] as u32, patches: (gh * gw) as u32, _pad: 0 }, out))
 }
 
 /// ViT tokens from NCHW patches [B, D, gh, gw], cls [D] (or [1, 1, D]) and pos [1 + gh*gw, D]
@@ -586,6 +615,10 @@ pub trait Backend {
     fn geglu(&mut self, x: &Self::Tensor) -> Result<Self::Tensor>;
     fn concat_channels(&mut self, a: &Self::Tensor, b: &Self::Tensor) -> Result<Self::Tensor>;
     fn vit_tokens(&mut self, patches: &Self::Tensor, cls: &Self::Tensor, pos: &Self::Tensor) -> Result<Self::Tensor>;
+    fn vit_patch_map(&mut self, tokens: &Self::Tensor, gh: usize, gw: usize) -> Result<Self::Tensor>;
+    /// `x * (1 + gamma) + beta` per (sample, channel), `film` = [B, 2C].
+    fn film(&mut self, x: &Self::Tensor, film: &Self::Tensor) -> Result<Self::Tensor>;
+    fn transpose(&mut self, x: &Self::Tensor) -> Result<Self::Tensor>;
     fn softmax_centroid(&mut self, x: &Self::Tensor, temperature: f32) -> Result<(Self::Tensor, Self::Tensor)>;
     /// One sampler step (see `shaders/sampler.wgsl`).
     fn scheduler_step(

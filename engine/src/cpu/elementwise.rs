@@ -37,3 +37,25 @@ pub fn concat_channels(p: &ElementwiseParams, a: &[f32], b: &[f32], y: &mut [f32
         y[i] = if c < ca { a[(s * ca + c) * hw + px] } else { b[(s * cb + (c - ca)) * hw + px] };
     }
 }
+
+/// CPU mirror of `shaders/elementwise.wgsl::film`.
+pub fn film(p: &ElementwiseParams, a: &[f32], film: &[f32], y: &mut [f32]) {
+    let (c_n, hw) = (p.channels_a as usize, p.hw as usize);
+    for i in 0..p.n as usize {
+        let c = (i / hw) % c_n;
+        let s = i / (hw * c_n);
+        let f = s * 2 * c_n + c;
+        y[i] = a[i] * (1.0 + film[f]) + film[f + c_n];
+    }
+}
+
+/// CPU mirror of `shaders/elementwise.wgsl::transpose`.
+pub fn transpose(p: &ElementwiseParams, a: &[f32], y: &mut [f32]) {
+    let (rows, width) = (p.rows as usize, p.width as usize);
+    for i in 0..p.n as usize {
+        let r = i % rows;
+        let c = (i / rows) % width;
+        let s = i / (rows * width);
+        y[i] = a[(s * rows + r) * width + c];
+    }
+}

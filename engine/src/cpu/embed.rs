@@ -12,3 +12,14 @@ pub fn vit_tokens(p: &EmbedParams, patches: &[f32], cls: &[f32], pos: &[f32], to
         tokens[i] = v + pos[t * dim + d];
     }
 }
+
+/// CPU mirror of `shaders/embed.wgsl::vit_patch_map`.
+pub fn vit_patch_map(p: &EmbedParams, tokens: &[f32], map: &mut [f32]) {
+    let (dim, np) = (p.dim as usize, p.patches as usize);
+    for i in 0..p.batch as usize * dim * np {
+        let b = i / (dim * np);
+        let d = (i / np) % dim;
+        let q = i % np;
+        map[i] = tokens[(b * (np + 1) + 1 + q) * dim + d];
+    }
+}

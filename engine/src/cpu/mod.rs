@@ -149,6 +149,27 @@ impl Backend for CpuBackend {
         CpuTensor::new(y, &out_shape)
     }
 
+    fn vit_patch_map(&mut self, tokens: &CpuTensor, gh: usize, gw: usize) -> Result<CpuTensor> {
+        let (p, out_shape) = ops::vit_patch_map_params(&tokens.shape, gh, gw)?;
+        let mut y = CpuTensor::filled(&out_shape);
+        embed::vit_patch_map(&p, &tokens.data, &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
+    fn film(&mut self, x: &CpuTensor, f: &CpuTensor) -> Result<CpuTensor> {
+        let p = ops::film_params(&x.shape, &f.shape)?;
+        let mut y = CpuTensor::filled(&x.shape);
+        elementwise::film(&p, &x.data, &f.data, &mut y);
+        CpuTensor::new(y, &x.shape)
+    }
+
+    fn transpose(&mut self, x: &CpuTensor) -> Result<CpuTensor> {
+        let (p, out_shape) = ops::transpose_params(&x.shape)?;
+        let mut y = CpuTensor::filled(&out_shape);
+        elementwise::transpose(&p, &x.data, &mut y);
+        CpuTensor::new(y, &out_shape)
+    }
+
     fn softmax_centroid(&mut self, x: &CpuTensor, temperature: f32) -> Result<(CpuTensor, CpuTensor)> {
         let p = ops::softmax_centroid_params(&x.shape, temperature)?;
         let mut probs = CpuTensor::filled(&x.shape);

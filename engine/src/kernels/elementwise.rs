@@ -2,7 +2,7 @@ use super::{dispatch, flag};
 use crate::error::Result;
 use crate::gpu::graph::{flat_groups, Bind};
 use crate::gpu::{Graph, TensorId};
-use crate::ops::{binary_params, concat_params, geglu_params, unary_params, Activation, BinaryOp};
+use crate::ops::{binary_params, concat_params, film_params, geglu_params, transpose_params, unary_params, Activation, BinaryOp};
 
 const WG: u32 = 256;
 
@@ -49,6 +49,30 @@ pub fn concat_channels(g: &mut Graph, a: &TensorId, b: &TensorId) -> Result<Tens
     dispatch(
         g, "elementwise", "concat_channels", &[("WG", WG as f64)], &p,
         &[(1, Bind::Tensor(*a)), (2, Bind::Tensor(*b)), (3, Bind::Tensor(out))],
+        flat_groups(p.n as usize, WG),
+    );
+    Ok(out)
+}
+
+/// `shaders/elementwise.wgsl::film`.
+pub fn film(g: &mut Graph, x: &TensorId, film: &TensorId) -> Result<TensorId> {
+    let p = film_params(g.shape_of(*x), g.shape_of(*film))?;
+    let out = g.activation("film", &g.shape_of(*x).to_vec());
+    dispatch(
+        g, "elementwise", "film", &[("WG", WG as f64)], &p,
+        &[(1, Bind::Tensor(*x)), (2, Bind::Tensor(*film)), (3, Bind::Tensor(out))],
+        flat_groups(p.n as usize, WG),
+    );
+    Ok(out)
+}
+
+/// `shaders/elementwise.wgsl::transpose`: [..., R, C] -> [..., C, R].
+pub fn transpose(g: &mut Graph, x: &TensorId) -> Result<TensorId> {
+    let (p, out_shape) = transpose_params(g.shape_of(*x))?;
+    let out = g.activation("transpose", &out_shape);
+    dispatch(
+        g, "elementwise", "transpose", &[("WG", WG as f64)], &p,
+        &[(1, Bind::Tensor(*x)), (3, Bind::Tensor(out))],
         flat_groups(p.n as usize, WG),
     );
     Ok(out)

@@ -14,8 +14,8 @@ pub(crate) mod sampler;
 
 pub use attention::attention;
 pub use conv2d::conv2d;
-pub use elementwise::{binary, concat_channels, geglu, unary};
-pub use embed::vit_tokens;
+pub use elementwise::{binary, concat_channels, film, geglu, transpose, unary};
+pub use embed::{vit_patch_map, vit_tokens};
 pub use matmul::matmul;
 pub use norm::{group_norm, layer_norm};
 pub use reduce::softmax_centroid;
@@ -103,6 +103,15 @@ impl Backend for Graph {
     }
     fn vit_tokens(&mut self, patches: &TensorId, cls: &TensorId, pos: &TensorId) -> Result<TensorId> {
         vit_tokens(self, patches, cls, pos)
+    }
+    fn vit_patch_map(&mut self, tokens: &TensorId, gh: usize, gw: usize) -> Result<TensorId> {
+        vit_patch_map(self, tokens, gh, gw)
+    }
+    fn film(&mut self, x: &TensorId, f: &TensorId) -> Result<TensorId> {
+        film(self, x, f)
+    }
+    fn transpose(&mut self, x: &TensorId) -> Result<TensorId> {
+        transpose(self, x)
     }
     fn softmax_centroid(&mut self, x: &TensorId, temperature: f32) -> Result<(TensorId, TensorId)> {
         softmax_centroid(self, x, temperature)
