@@ -145,6 +145,11 @@ fn attention_matches_cpu_mirror() {
         AttentionCase { batch: 3, heads: 2, head_dim: 16, q_len: 130, kv_len: 77, broadcast_kv: true, ..base },
         AttentionCase { batch: 1, heads: 8, head_dim: 4, q_len: 256, kv_len: 300, ..base },
         AttentionCase { batch: 2, heads: 1, head_dim: 128, q_len: 33, kv_len: 20, ..base },
+        // The tiny UNet's level-0 self-attention: 64x64 tokens, 2 heads of 8 (lavapipe caps
+        // runtime-bounded loop iterations; this length once tripped it).
+        AttentionCase { batch: 1, heads: 2, head_dim: 8, q_len: 4096, kv_len: 4096, fused_qkv: true, ..base },
+        // ViT-S/14 at 518x518: 1370 tokens, 6 heads of 64.
+        AttentionCase { batch: 1, heads: 6, head_dim: 64, q_len: 1370, kv_len: 1370, fused_qkv: true, ..base },
     ];
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);

@@ -95,6 +95,9 @@ pub struct AttentionDesc {
 /// Largest head dimension the attention kernel holds in registers.
 pub const MAX_HEAD_DIM: usize = 128;
 
+/// Loop iterations one attention invocation may spend on keys before the sequence is split.
+pub const ATTENTION_LOOP_BUDGET: usize = 16384;
+
 // ---- uniform parameter blocks (layouts mirror the WGSL structs) ----
 
 #[repr(C)]
@@ -117,7 +120,7 @@ pub struct NormParams {
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct AttentionParams {
     pub batch: u32, pub heads: u32, pub q_len: u32, pub kv_len: u32,
-    pub head_dim: u32, pub scale: f32, pub _pad0: [u32; 2],
+    pub head_dim: u32, pub scale: f32, pub keys_per_split: u32, pub splits: u32,
     pub q_offset: u32, pub q_row_stride: u32, pub q_batch_stride: u32, pub _pad1: u32,
     pub k_offset: u32, pub k_row_stride: u32, pub k_batch_stride: u32, pub _pad2: u32,
     pub v_offset: u32, pub v_row_stride: u32, pub v_batch_stride: u32, pub _pad3: u32,
@@ -242,7 +245,9 @@ pub fn matmul_params(
     if batch_a != 1 && batch_b != 1 && batch_b != batch_a {
         return Err(shape_err("matmul B batch", format!("1 or {batch_a} matrices"), b));
     }
-    let (batch, lead) = if batch_b > batch_a { (batch_b, lead_b) } else { (batch_a, lead_a) };
+    // The output keeps the batched operand's leading dims (the longer ones when neither is).
+    let b_leads = batch_b > batch_a || (batch_b == batch_a && lead_b.len() > lead_a.len());
+    let (batch, lead) = if b_leads { (batch_b, lead_b) } else { (batch_a, lead_a) };
     let (m, k) = if trans_a { (ac, ar) } else { (ar, ac) };
     let (kb, n) = if trans_b { (bc, br) } else { (br, bc) };
     if k != kb {
@@ -347,9 +352,15 @@ pub fn attention_params<T>(
     }
     let out = vec![d.batch, q.len, width];
     check_len("attention output", out.iter().product())?;
+    // Bound each invocation's loop work (about 2 * head_dim + 4 iterations per key) by
+    // ATTENTION_LOOP_BUDGET; keys per split are a multiple of the kernel's key tile.
+    let tile = 64.min(2048 / d.head_dim);
+    let keys_per_split = ((ATTENTION_LOOP_BUDGET / (2 * d.head_dim + 4)) / tile * tile).max(tile);
+    let splits = k.len.div_ceil(keys_per_split);
+    check_len("attention partials", d.batch * d.heads * splits * q.len * (d.head_dim + 2))?;
     let p = AttentionParams {
         batch: d.batch as u32, heads: d.heads as u32, q_len: q.len as u32, kv_len: k.len as u32,
-        head_dim: d.head_dim as u32, scale: d.scale, _pad0: [0; 2],
+        head_dim: d.head_dim as u32, scale: d.scale, keys_per_split: keys_per_split as u32, splits: splits as u32,
         q_offset: q.offset as u32, q_row_stride: q.row_stride as u32, q_batch_stride: q.batch_stride as u32, _pad1: 0,
         k_offset: k.offset as u32, k_row_stride: k.row_stride as u32, k_batch_stride: k.batch_stride as u32, _pad2: 0,
         v_offset: v.offset as u32, v_row_stride: v.row_stride as u32, v_batch_stride: v.batch_stride as u32, _pad3: 0,

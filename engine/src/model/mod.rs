@@ -3,6 +3,8 @@
 
 pub mod config;
 pub mod dinov2;
+pub mod network;
+pub mod student;
 pub mod unet;
 
 use crate::error::Result;
