@@ -1,14 +1,16 @@
 // 2-D convolution over NCHW as an implicit GEMM: per sample, out[co, pixel] =
 // sum over (ci, ky, kx) of weight[co, ci, ky, kx] * input[ci, iy, ix], where the input
 // patch is gathered on the fly (no materialised im2col). Epilogue, in order:
-// + bias[co], + channel_add[b, co] (e.g. a time embedding), + residual[b, co, pixel],
-// then * out_scale (diffusers' output_scale_factor is applied as 1 / factor).
+// + bias[co], + channel_add[offset + b * stride + co] (a time embedding; stride 0 broadcasts
+// one row of a per-step table), + residual[b * residual_batch_stride + co, pixel] (stride 0
+// broadcasts one sample, e.g. conditioning shared by all candidates), then * out_scale
+// (diffusers' output_scale_factor is applied as 1 / factor).
 
 struct Conv2dParams {
     batch: u32, in_channels: u32, in_h: u32, in_w: u32,
     out_channels: u32, out_h: u32, out_w: u32, kernel_h: u32,
     kernel_w: u32, stride: u32, pad: u32, channel_add_stride: u32,
-    out_scale: f32, _pad0: u32, _pad1: u32, _pad2: u32,
+    out_scale: f32, residual_batch_stride: u32, channel_add_offset: u32, _pad0: u32,
 }
 
 override HAS_BIAS: bool = false;
@@ -95,9 +97,9 @@ fn conv2d(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
             if (px >= pixels) { continue; }
             var v = acc[i * 4u + j];
             if (HAS_BIAS) { v += bias[co]; }
-            if (HAS_CHANNEL_ADD) { v += channel_add[b * p.channel_add_stride + co]; }
+            if (HAS_CHANNEL_ADD) { v += channel_add[p.channel_add_offset + b * p.channel_add_stride + co]; }
             let out_index = (b * p.out_channels + co) * pixels + px;
-            if (HAS_RESIDUAL) { v += residual[out_index]; }
+            if (HAS_RESIDUAL) { v += residual[b * p.residual_batch_stride + co * pixels + px]; }
             y[out_index] = v * p.out_scale;
         }
     }

@@ -5,7 +5,9 @@
 //   x0   = clamp(x0, -clip, clip)                      (when clip > 0)
 //   prev = c_x0 * x0 + c_x * x + c_model * m + sigma * noise
 // Noise comes from a buffer (conformance vectors) or from the counter-based PCG normal
-// keyed by (seed, stream = step, element), identical to engine/src/rng.rs.
+// keyed by (seed, stream = step, element), identical to engine/src/rng.rs. The seed is
+// read from a one-word buffer so that a built plan takes a new seed per run.
+// sample_noise draws the initial x_T the same way.
 
 struct StepCoefficients {
     x0_from_x: f32, x0_from_model: f32, clip: f32, c_x0: f32,
@@ -14,7 +16,7 @@ struct StepCoefficients {
 
 struct SamplerParams {
     n: u32, step: u32, model_offset: u32, noise_offset: u32,
-    seed: u32, noise_stream: u32, _pad0: u32, _pad1: u32,
+    _unused: u32, noise_stream: u32, _pad0: u32, _pad1: u32,
 }
 
 override WG: u32 = 256u;
@@ -27,6 +29,7 @@ override NOISE_SOURCE: u32 = 0u;
 @group(0) @binding(3) var<storage, read> noise: array<f32>;
 @group(0) @binding(4) var<storage, read> coefficients: array<StepCoefficients>;
 @group(0) @binding(5) var<storage, read_write> y: array<f32>;
+@group(0) @binding(6) var<storage, read> seed: array<u32>;
 
 fn uniform01(key: u32) -> f32 {
     return (f32(pcg_hash(key) >> 8u) + 0.5) / 16777216.0;
@@ -50,6 +53,13 @@ fn scheduler_step(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (c.clip > 0.0) { x0 = clamp(x0, -c.clip, c.clip); }
     var prev = c.c_x0 * x0 + c.c_x * xv + c.c_model * m;
     if (NOISE_SOURCE == 1u) { prev += c.sigma * noise[p.noise_offset + i]; }
-    if (NOISE_SOURCE == 2u) { prev += c.sigma * normal(p.seed, p.noise_stream, i); }
+    if (NOISE_SOURCE == 2u) { prev += c.sigma * normal(seed[0], p.noise_stream, i); }
     y[i] = prev;
+}
+
+@compute @workgroup_size(WG)
+fn sample_noise(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * 65535u * WG;
+    if (i >= p.n) { return; }
+    y[i] = normal(seed[0], p.noise_stream, i);
 }

@@ -195,6 +195,8 @@ struct ConvCase {
     channel_add: bool,
     residual: bool,
     out_scale: f32,
+    /// Broadcast forms: one row of a [3, Cout] channel_add table, a batch-1 residual.
+    broadcast: bool,
 }
 
 impl ConvCase {
@@ -209,6 +211,7 @@ fn conv_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: ConvCase) -> embodied_d
         padding: c.pad,
         bias: c.bias.then_some(&x[2]),
         channel_add: c.channel_add.then_some(&x[3]),
+        channel_add_row: c.broadcast.then_some(2),
         residual: c.residual.then_some(&x[4]),
         out_scale: c.out_scale,
     };
@@ -218,7 +221,7 @@ fn conv_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: ConvCase) -> embodied_d
 #[test]
 fn conv2d_matches_cpu_mirror() {
     let seed = seed_for("conv2d");
-    let base = ConvCase { batch: 1, cin: 3, cout: 16, h: 16, w: 16, k: 3, stride: 1, pad: 1, bias: true, channel_add: false, residual: false, out_scale: 1.0 };
+    let base = ConvCase { batch: 1, cin: 3, cout: 16, h: 16, w: 16, k: 3, stride: 1, pad: 1, bias: true, channel_add: false, residual: false, out_scale: 1.0, broadcast: false };
     let cases = [
         base,
         ConvCase { batch: 2, cin: 16, cout: 32, h: 9, w: 7, stride: 2, ..base },
@@ -226,6 +229,7 @@ fn conv2d_matches_cpu_mirror() {
         // The DINOv2 patch embedding: 14x14 stride 14 on a 112x112 frame.
         ConvCase { batch: 1, cin: 3, cout: 64, h: 112, w: 112, k: 14, stride: 14, pad: 0, ..base },
         ConvCase { batch: 3, cin: 5, cout: 70, h: 11, w: 13, channel_add: true, residual: true, bias: false, ..base },
+        ConvCase { batch: 4, cin: 1, cout: 32, h: 64, w: 64, channel_add: true, residual: true, broadcast: true, ..base },
     ];
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
@@ -234,8 +238,8 @@ fn conv2d_matches_cpu_mirror() {
             Input::randn("x", &[c.batch, c.cin, c.h, c.w], s, 0, 1.0),
             Input::randn("w", &[c.cout, c.cin, c.k, c.k], s, 1, 0.3),
             Input::randn("bias", &[c.cout], s, 2, 1.0),
-            Input::randn("channel_add", &[c.batch, c.cout], s, 3, 1.0),
-            Input::randn("residual", &[c.batch, c.cout, oh, ow], s, 4, 1.0),
+            Input::randn("channel_add", &[if c.broadcast { 3 } else { c.batch }, c.cout], s, 3, 1.0),
+            Input::randn("residual", &[if c.broadcast { 1 } else { c.batch }, c.cout, oh, ow], s, 4, 1.0),
         ];
         check_gpu_against_cpu(&format!("conv2d {c:?}"), s, &inputs, |g, x| conv_case(g, x, *c), |cpu, x| conv_case(cpu, x, *c), TOL);
     }
@@ -437,16 +441,18 @@ fn scheduler_step_matches_cpu_mirror() {
             Input::randn("model", &[2 * n], s, 1, 1.0),
             Input::randn("noise", &[n], s, 2, 1.0),
             Input { name: "coefficients", shape: vec![5, STEP_COEFFICIENT_FLOATS], data: table },
+            Input { name: "seed", shape: vec![1], data: embodied_diffusion::ops::seed_tensor_data(s).to_vec() },
         ];
-        fn case<B: Backend>(be: &mut B, x: &[B::Tensor], noise_seed: u32) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+        fn case<B: Backend>(be: &mut B, x: &[B::Tensor]) -> embodied_diffusion::Result<Vec<B::Tensor>> {
             let n = be.shape(&x[0])[0];
             Ok(vec![
                 be.scheduler_step(&x[0], &x[1], n, Noise::Buffer { tensor: &x[2], offset: 0 }, &x[3], 1)?,
-                be.scheduler_step(&x[0], &x[1], 0, Noise::Seeded { seed: noise_seed, stream: 3 }, &x[3], 2)?,
+                be.scheduler_step(&x[0], &x[1], 0, Noise::Seeded { seed: &x[4], stream: 3 }, &x[3], 2)?,
                 be.scheduler_step(&x[0], &x[1], 0, Noise::None, &x[3], 4)?,
+                be.sample_noise(&[n], &x[4], 7)?,
             ])
         }
-        check_gpu_against_cpu(&format!("scheduler_step {kind:?} {prediction:?}"), s, &inputs, |g, x| case(g, x, s), |cpu, x| case(cpu, x, s), TOL);
+        check_gpu_against_cpu(&format!("scheduler_step {kind:?} {prediction:?}"), s, &inputs, case, case, TOL);
     }
 }
 
@@ -467,4 +473,39 @@ fn film_transpose_and_patch_map_match_cpu_mirror() {
         }
         check_gpu_against_cpu(&format!("film/transpose/patch_map [{b},{c},{h},{w}]"), s, &inputs, case, case, TOL);
     }
+}
+
+#[test]
+fn goal_selection_and_start_goal_map_match_cpu_mirror() {
+    use embodied_diffusion::ops::GoalParams;
+    let seed = seed_for("planning");
+    let p = GoalParams { width: 64, height: 64, smooth_radius: 2, _pad0: 0, start_x: 31.5, start_y: 63.0, exclude_radius: 12.0, distance_weight: 0.5, blob_sigma: 2.0, _pad1: [0.0; 3] };
+    for (i, request) in [[0.0f32, 0.0, 0.0, 0.0], [1.0, 10.0, 5.0, 0.0]].into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let mut t = Input::randn("t", &[1, 1, 64, 64], s, 0, 1.0);
+        t.data.iter_mut().for_each(|v| *v = 1.0 / (1.0 + (-*v).exp()));
+        let inputs = vec![t, Input { name: "request", shape: vec![4], data: request.to_vec() }];
+        fn run<B: Backend>(be: &mut B, x: &[B::Tensor], p: &GoalParams) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+            let goal = be.select_goal(&x[0], &x[1], p)?;
+            let cond = be.start_goal_map(&x[0], &goal, p)?;
+            Ok(vec![goal, cond])
+        }
+        let c = check_gpu_against_cpu(&format!("planning request {request:?}"), s, &inputs, |g, x| run(g, x, &p), |cpu, x| run(cpu, x, &p), TOL);
+        assert_eq!(c.len(), 2);
+    }
+}
+
+#[test]
+fn goal_selection_prefers_distant_traversable_cells() {
+    use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
+    use embodied_diffusion::ops::GoalParams;
+    // Traversable only in a corridor x in 40..48 up to y >= 10; the goal must land in it, far from the start.
+    let map: Vec<f32> = (0..64 * 64).map(|i| { let (x, y) = (i % 64, i / 64); if (40..48).contains(&x) && y >= 10 { 1.0 } else { 0.0 } }).collect();
+    let p = GoalParams { width: 64, height: 64, smooth_radius: 2, _pad0: 0, start_x: 44.0, start_y: 63.0, exclude_radius: 12.0, distance_weight: 0.5, blob_sigma: 2.0, _pad1: [0.0; 3] };
+    let t = CpuTensor::new(map, &[1, 1, 64, 64]).unwrap();
+    let req = CpuTensor::new(vec![0.0; 4], &[4]).unwrap();
+    let g = CpuBackend.select_goal(&t, &req, &p).unwrap();
+    let (x, y) = (g.data[0], g.data[1]);
+    assert!((42.0..=45.0).contains(&x) && y <= 14.0, "goal at ({x}, {y})");
+    assert_eq!(g.data[3], 0.0);
 }

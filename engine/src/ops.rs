@@ -51,9 +51,11 @@ pub struct Conv2dDesc<'a, T> {
     pub stride: usize,
     pub padding: usize,
     pub bias: Option<&'a T>,
-    /// Per (sample, output channel) addend [B, Cout], e.g. a projected time embedding.
+    /// Per (sample, output channel) addend [B, Cout], e.g. a projected time embedding; or,
+    /// with `channel_add_row`, a table [R, Cout] whose row is added to every sample.
     pub channel_add: Option<&'a T>,
-    /// Same shape as the output.
+    pub channel_add_row: Option<usize>,
+    /// Same shape as the output, or batch 1 (broadcast over the batch).
     pub residual: Option<&'a T>,
     /// Multiplies the result after all additions.
     pub out_scale: f32,
@@ -61,7 +63,7 @@ pub struct Conv2dDesc<'a, T> {
 
 impl<T> Default for Conv2dDesc<'_, T> {
     fn default() -> Self {
-        Conv2dDesc { stride: 1, padding: 0, bias: None, channel_add: None, residual: None, out_scale: 1.0 }
+        Conv2dDesc { stride: 1, padding: 0, bias: None, channel_add: None, channel_add_row: None, residual: None, out_scale: 1.0 }
     }
 }
 
@@ -133,7 +135,7 @@ pub struct Conv2dParams {
     pub batch: u32, pub in_channels: u32, pub in_h: u32, pub in_w: u32,
     pub out_channels: u32, pub out_h: u32, pub out_w: u32, pub kernel_h: u32,
     pub kernel_w: u32, pub stride: u32, pub pad: u32, pub channel_add_stride: u32,
-    pub out_scale: f32, pub _pad: [u32; 3],
+    pub out_scale: f32, pub residual_batch_stride: u32, pub channel_add_offset: u32, pub _pad: u32,
 }
 
 #[repr(C)]
@@ -179,7 +181,7 @@ pub const STEP_COEFFICIENT_FLOATS: usize = 8;
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct SamplerParams {
     pub n: u32, pub step: u32, pub model_offset: u32, pub noise_offset: u32,
-    pub seed: u32, pub noise_stream: u32, pub _pad: [u32; 2],
+    pub _unused: u32, pub noise_stream: u32, pub _pad: [u32; 2],
 }
 
 /// Where a sampler step's noise comes from.
@@ -188,8 +190,29 @@ pub enum Noise<'a, T> {
     None,
     /// Values at `offset..offset + n` of a tensor (conformance vectors).
     Buffer { tensor: &'a T, offset: usize },
-    /// The counter-based normal `rng::normal(seed, stream, element)`.
-    Seeded { seed: u32, stream: u32 },
+    /// The counter-based normal `rng::normal(seed, stream, element)`, with the seed read from
+    /// a one-word tensor (see [`seed_tensor_data`]) so that plans take a new seed per run.
+    Seeded { seed: &'a T, stream: u32 },
+}
+
+/// The f32 payload of a seed tensor on the CPU backend: the seed's bits (the GPU reads the
+/// same word as a u32).
+pub fn seed_tensor_data(seed: u32) -> [f32; 1] {
+    [f32::from_bits(seed)]
+}
+
+/// Parameters of goal selection and the start-goal map (`shaders/planning.wgsl`), in cells.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, PartialEq)]
+pub struct GoalParams {
+    pub width: u32, pub height: u32, pub smooth_radius: u32, pub _pad0: u32,
+    pub start_x: f32, pub start_y: f32,
+    /// Cells closer to the start than this (in cells) are never picked as the goal.
+    pub exclude_radius: f32,
+    /// Weight of distance in the goal score: smoothed_T * (1 - w + w * distance / max_distance).
+    pub distance_weight: f32,
+    /// Sigma (cells) of the Gaussian blobs of the start-goal map.
+    pub blob_sigma: f32, pub _pad1: [f32; 3],
 }
 
 // ---- shape rules ----
@@ -378,6 +401,7 @@ pub fn conv2d_params(
     padding: usize,
     bias: Option<&[usize]>,
     channel_add: Option<&[usize]>,
+    channel_add_row: Option<usize>,
     residual: Option<&[usize]>,
     out_scale: f32,
 ) -> Result<(Conv2dParams, Vec<usize>)> {
@@ -396,15 +420,31 @@ pub fn conv2d_params(
     let ow = (w + 2 * padding - kw) / stride + 1;
     let out = vec![b, co, oh, ow];
     if let Some(s) = bias { expect("conv2d bias", s, &[co])?; }
-    if let Some(s) = channel_add { expect("conv2d channel_add", s, &[b, co])?; }
-    if let Some(s) = residual { expect("conv2d residual", s, &out)?; }
+    let (channel_add_stride, channel_add_offset) = match (channel_add, channel_add_row) {
+        (Some(s), Some(r)) => {
+            if s.len() != 2 || s[1] != co || r >= s[0] {
+                return Err(shape_err("conv2d channel_add table", format!("[rows > {r}, {co}]"), s));
+            }
+            (0, r * co)
+        }
+        (Some(s), None) => { expect("conv2d channel_add", s, &[b, co])?; (co, 0) }
+        _ => (co, 0),
+    };
+    let mut residual_batch_stride = co * oh * ow;
+    if let Some(s) = residual {
+        if s.len() == 4 && s[0] == 1 && s[1..] == out[1..] && b > 1 {
+            residual_batch_stride = 0;
+        } else {
+            expect("conv2d residual", s, &out)?;
+        }
+    }
     check_len("conv2d output", out.iter().product())?;
     check_len("conv2d input", x.iter().product())?;
     let p = Conv2dParams {
         batch: b as u32, in_channels: ci as u32, in_h: h as u32, in_w: w as u32,
         out_channels: co as u32, out_h: oh as u32, out_w: ow as u32, kernel_h: kh as u32,
-        kernel_w: kw as u32, stride: stride as u32, pad: padding as u32, channel_add_stride: co as u32,
-        out_scale, _pad: [0; 3],
+        kernel_w: kw as u32, stride: stride as u32, pad: padding as u32, channel_add_stride: channel_add_stride as u32,
+        out_scale, residual_batch_stride: residual_batch_stride as u32, channel_add_offset: channel_add_offset as u32, _pad: 0,
     };
     Ok((p, out))
 }
@@ -587,6 +627,17 @@ pub fn sampler_params(
     Ok(SamplerParams { n: n as u32, step: step as u32, model_offset: model_offset as u32, noise_offset: noise_len.map_or(0, |(_, o)| o as u32), ..Default::default() })
 }
 
+/// Shape checks shared by the planning kernels.
+pub fn planning_check(trav: &[usize], request: Option<&[usize]>, goal: Option<&[usize]>, p: &GoalParams) -> Result<()> {
+    expect("traversability map", trav, &[1, 1, p.height as usize, p.width as usize])?;
+    if let Some(r) = request { expect("goal request", r, &[4])?; }
+    if let Some(g) = goal { expect("goal", g, &[4])?; }
+    if p.width == 0 || p.height == 0 || !(p.blob_sigma > 0.0) || !p.start_x.is_finite() || !p.start_y.is_finite() {
+        return Err(Error::InvalidValue { what: "goal parameters".into(), detail: format!("{p:?}") });
+    }
+    Ok(())
+}
+
 /// The operations a network is written in. `gpu::Graph` records them into a plan;
 /// `cpu::CpuBackend` evaluates them at once with the kernels' CPU mirrors.
 pub trait Backend {
@@ -631,6 +682,13 @@ pub trait Backend {
     fn film(&mut self, x: &Self::Tensor, film: &Self::Tensor) -> Result<Self::Tensor>;
     fn transpose(&mut self, x: &Self::Tensor) -> Result<Self::Tensor>;
     fn softmax_centroid(&mut self, x: &Self::Tensor, temperature: f32) -> Result<(Self::Tensor, Self::Tensor)>;
+    /// Standard normal noise of `shape` keyed by (seed, stream, element).
+    fn sample_noise(&mut self, shape: &[usize], seed: &Self::Tensor, stream: u32) -> Result<Self::Tensor>;
+    /// Goal selection on a traversability map [1, 1, H, W]: returns [4] = (x, y, score,
+    /// source), source 1 when `request` [4] = (flag, x, y, _) with flag > 0.5 gives the goal.
+    fn select_goal(&mut self, traversability: &Self::Tensor, request: &Self::Tensor, p: &GoalParams) -> Result<Self::Tensor>;
+    /// Conditioning [1, 2, H, W]: Gaussian blobs at start and goal, then the map itself.
+    fn start_goal_map(&mut self, traversability: &Self::Tensor, goal: &Self::Tensor, p: &GoalParams) -> Result<Self::Tensor>;
     /// One sampler step (see `shaders/sampler.wgsl`).
     fn scheduler_step(
         &mut self,

@@ -15,6 +15,7 @@ pub const FAMILIES: &[(&str, &str)] = &[
     ("embed", include_str!("../../shaders/embed.wgsl")),
     ("reduce", include_str!("../../shaders/reduce.wgsl")),
     ("sampler", include_str!("../../shaders/sampler.wgsl")),
+    ("planning", include_str!("../../shaders/planning.wgsl")),
 ];
 
 /// The full source of a family (common helpers + family file), or `None` if unknown.

@@ -31,9 +31,9 @@ pub fn conv2d(
                 }
                 let mut v = acc;
                 if let Some(bias) = bias { v += bias[co]; }
-                if let Some(add) = channel_add { v += add[b * u(p.channel_add_stride) + co]; }
+                if let Some(add) = channel_add { v += add[u(p.channel_add_offset) + b * u(p.channel_add_stride) + co]; }
                 let out_index = (b * u(p.out_channels) + co) * pixels + px;
-                if let Some(r) = residual { v += r[out_index]; }
+                if let Some(r) = residual { v += r[b * u(p.residual_batch_stride) + co * pixels + px]; }
                 y[out_index] = v * p.out_scale;
             }
         }

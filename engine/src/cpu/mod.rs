@@ -10,13 +10,14 @@ pub mod embed;
 pub mod matmul;
 pub mod norm;
 pub mod reduce;
+pub mod planning;
 pub mod resample;
 pub mod sampler;
 
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, Noise, SeqView, StepCoefficients};
+use crate::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SamplerParams, SeqView, StepCoefficients};
 
 /// A host tensor: shared data and a shape.
 #[derive(Debug, Clone, PartialEq)]
@@ -94,7 +95,7 @@ impl Backend for CpuBackend {
 
     fn conv2d(&mut self, x: &CpuTensor, w: &CpuTensor, d: Conv2dDesc<'_, CpuTensor>) -> Result<CpuTensor> {
         fn s(t: Option<&CpuTensor>) -> Option<&[usize]> { t.map(|t| t.shape.as_slice()) }
-        let (p, out_shape) = ops::conv2d_params(&x.shape, &w.shape, d.stride, d.padding, s(d.bias), s(d.channel_add), s(d.residual), d.out_scale)?;
+        let (p, out_shape) = ops::conv2d_params(&x.shape, &w.shape, d.stride, d.padding, s(d.bias), s(d.channel_add), d.channel_add_row, s(d.residual), d.out_scale)?;
         let mut y = CpuTensor::filled(&out_shape);
         conv2d::conv2d(&p, &x.data, &w.data, data(d.bias), data(d.channel_add), data(d.residual), &mut y);
         CpuTensor::new(y, &out_shape)
@@ -185,9 +186,8 @@ impl Backend for CpuBackend {
             Noise::None => sampler::NoiseSource::None,
             Noise::Buffer { tensor, .. } => sampler::NoiseSource::Buffer(&tensor.data),
             Noise::Seeded { seed, stream } => {
-                p.seed = seed;
                 p.noise_stream = stream;
-                sampler::NoiseSource::Seeded
+                sampler::NoiseSource::Seeded(seed_of(seed)?)
             }
         };
         let table: &[StepCoefficients] = bytemuck::cast_slice(&coefficients.data);
@@ -195,4 +195,36 @@ impl Backend for CpuBackend {
         sampler::scheduler_step(&p, &x.data, &model.data, source, table, &mut y);
         CpuTensor::new(y, &x.shape)
     }
+
+    fn sample_noise(&mut self, shape: &[usize], seed: &CpuTensor, stream: u32) -> Result<CpuTensor> {
+        let n: usize = shape.iter().product();
+        ops::check_len("noise", n)?;
+        let p = SamplerParams { n: n as u32, noise_stream: stream, ..Default::default() };
+        let mut y = vec![0.0; n];
+        sampler::sample_noise(&p, seed_of(seed)?, &mut y);
+        CpuTensor::new(y, shape)
+    }
+
+    fn select_goal(&mut self, t: &CpuTensor, request: &CpuTensor, p: &GoalParams) -> Result<CpuTensor> {
+        ops::planning_check(&t.shape, Some(&request.shape), None, p)?;
+        let mut goal = vec![0.0; 4];
+        planning::select_goal(p, &t.data, &request.data, &mut goal);
+        CpuTensor::new(goal, &[4])
+    }
+
+    fn start_goal_map(&mut self, t: &CpuTensor, goal: &CpuTensor, p: &GoalParams) -> Result<CpuTensor> {
+        ops::planning_check(&t.shape, None, Some(&goal.shape), p)?;
+        let shape = [1, 2, p.height as usize, p.width as usize];
+        let mut cond = CpuTensor::filled(&shape);
+        planning::start_goal_map(p, &t.data, &goal.data, &mut cond);
+        CpuTensor::new(cond, &shape)
+    }
+}
+
+/// The seed held by a one-element seed tensor (see `ops::seed_tensor_data`).
+fn seed_of(t: &CpuTensor) -> Result<u32> {
+    if t.data.len() != 1 {
+        return Err(Error::Shape { what: "noise seed".into(), expected: "[1]".into(), got: format!("{:?}", t.shape) });
+    }
+    Ok(t.data[0].to_bits())
 }

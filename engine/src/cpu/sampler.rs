@@ -5,7 +5,7 @@ use crate::rng::normal;
 pub enum NoiseSource<'a> {
     None,
     Buffer(&'a [f32]),
-    Seeded,
+    Seeded(u32),
 }
 
 /// CPU mirror of `shaders/sampler.wgsl::scheduler_step`.
@@ -20,8 +20,15 @@ pub fn scheduler_step(p: &SamplerParams, x: &[f32], model_out: &[f32], noise: No
         match noise {
             NoiseSource::None => {}
             NoiseSource::Buffer(n) => prev += c.sigma * n[p.noise_offset as usize + i],
-            NoiseSource::Seeded => prev += c.sigma * normal(p.seed, p.noise_stream, i as u32),
+            NoiseSource::Seeded(seed) => prev += c.sigma * normal(seed, p.noise_stream, i as u32),
         }
         y[i] = prev;
+    }
+}
+
+/// CPU mirror of `shaders/sampler.wgsl::sample_noise`.
+pub fn sample_noise(p: &SamplerParams, seed: u32, y: &mut [f32]) {
+    for (i, v) in y.iter_mut().enumerate().take(p.n as usize) {
+        *v = normal(seed, p.noise_stream, i as u32);
     }
 }

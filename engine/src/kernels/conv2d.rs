@@ -12,7 +12,7 @@ pub fn conv2d(g: &mut Graph, x: &TensorId, w: &TensorId, d: Conv2dDesc<'_, Tenso
     let (bias_s, add_s, res_s) = (shape(d.bias), shape(d.channel_add), shape(d.residual));
     let (p, out_shape) = conv2d_params(
         g.shape_of(*x), g.shape_of(*w), d.stride, d.padding,
-        bias_s.as_deref(), add_s.as_deref(), res_s.as_deref(), d.out_scale,
+        bias_s.as_deref(), add_s.as_deref(), d.channel_add_row, res_s.as_deref(), d.out_scale,
     )?;
     let out = g.activation("conv2d", &out_shape);
     dispatch(

@@ -8,6 +8,7 @@ pub(crate) mod elementwise;
 pub(crate) mod embed;
 pub(crate) mod matmul;
 pub(crate) mod norm;
+pub(crate) mod planning;
 pub(crate) mod reduce;
 pub(crate) mod resample;
 pub(crate) mod sampler;
@@ -20,13 +21,14 @@ pub use matmul::matmul;
 pub use norm::{group_norm, layer_norm};
 pub use reduce::softmax_centroid;
 pub use resample::{preprocess_rgb8, resize_bicubic, resize_nearest};
-pub use sampler::scheduler_step;
+pub use planning::{select_goal, start_goal_map};
+pub use sampler::{sample_noise, scheduler_step};
 
 use crate::error::Result;
 use crate::gpu::context::PipelineKey;
 use crate::gpu::graph::{Bind, OpRecord};
 use crate::gpu::{Graph, TensorId};
-use crate::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, Noise, SeqView};
+use crate::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SeqView};
 
 /// Records one dispatch of `family::entry` with override constants and uniform params.
 pub(crate) fn dispatch<P: bytemuck::Pod>(
@@ -115,6 +117,15 @@ impl Backend for Graph {
     }
     fn softmax_centroid(&mut self, x: &TensorId, temperature: f32) -> Result<(TensorId, TensorId)> {
         softmax_centroid(self, x, temperature)
+    }
+    fn sample_noise(&mut self, shape: &[usize], seed: &TensorId, stream: u32) -> Result<TensorId> {
+        sample_noise(self, shape, seed, stream)
+    }
+    fn select_goal(&mut self, t: &TensorId, request: &TensorId, p: &GoalParams) -> Result<TensorId> {
+        select_goal(self, t, request, p)
+    }
+    fn start_goal_map(&mut self, t: &TensorId, goal: &TensorId, p: &GoalParams) -> Result<TensorId> {
+        start_goal_map(self, t, goal, p)
     }
     fn scheduler_step(&mut self, x: &TensorId, model: &TensorId, model_offset: usize, noise: Noise<'_, TensorId>, coefficients: &TensorId, step: usize) -> Result<TensorId> {
         scheduler_step(self, x, model, model_offset, noise, coefficients, step)

@@ -1,0 +1,98 @@
+// Planning on the traversability map, one workgroup (single map):
+// - select_goal: the most traversable distant region: score = box-smoothed T (radius
+//   smooth_radius) * (1 - w + w * d / d_max), cells within exclude_radius of the start
+//   excluded; argmax (lowest index on ties). A caller's goal (request flag > 0.5) wins.
+//   Writes goal = (x, y, score, source).
+// - start_goal_map: cond[0] = max of Gaussian blobs at start and goal, cond[1] = T.
+
+struct GoalParams {
+    width: u32, height: u32, smooth_radius: u32, _pad0: u32,
+    start_x: f32, start_y: f32, exclude_radius: f32, distance_weight: f32,
+    blob_sigma: f32, _pad1: f32, _pad2: f32, _pad3: f32,
+}
+
+override WG: u32 = 256u;
+
+@group(0) @binding(0) var<uniform> p: GoalParams;
+@group(0) @binding(1) var<storage, read> trav: array<f32>;
+@group(0) @binding(2) var<storage, read> request: array<f32>;
+@group(0) @binding(3) var<storage, read_write> goal: array<f32>;
+@group(0) @binding(4) var<storage, read> goal_in: array<f32>;
+@group(0) @binding(5) var<storage, read_write> cond: array<f32>;
+
+var<workgroup> best_score: array<f32, WG>;
+var<workgroup> best_index: array<u32, WG>;
+
+fn smoothed(x: i32, y: i32) -> f32 {
+    let r = i32(p.smooth_radius);
+    var s = 0.0;
+    var n = 0.0;
+    for (var dy = -r; dy <= r; dy++) {
+        for (var dx = -r; dx <= r; dx++) {
+            let xx = x + dx;
+            let yy = y + dy;
+            if (xx >= 0 && yy >= 0 && xx < i32(p.width) && yy < i32(p.height)) {
+                s += trav[u32(yy) * p.width + u32(xx)];
+                n += 1.0;
+            }
+        }
+    }
+    return s / n;
+}
+
+@compute @workgroup_size(WG)
+fn select_goal(@builtin(local_invocation_index) lid: u32) {
+    let n = p.width * p.height;
+    let d_max = sqrt(f32(p.width * p.width + p.height * p.height));
+    var score = -1.0;
+    var index = 0u;
+    for (var i = lid; i < n; i += WG) {
+        let x = f32(i % p.width);
+        let y = f32(i / p.width);
+        let d = sqrt((x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y));
+        if (d < p.exclude_radius) { continue; }
+        let s = smoothed(i32(i % p.width), i32(i / p.width)) * (1.0 - p.distance_weight + p.distance_weight * d / d_max);
+        if (s > score) { score = s; index = i; }
+    }
+    best_score[lid] = score;
+    best_index[lid] = index;
+    workgroupBarrier();
+    for (var s = WG / 2u; s > 0u; s >>= 1u) {
+        if (lid < s) {
+            let other = best_score[lid + s];
+            let other_index = best_index[lid + s];
+            if (other > best_score[lid] || (other == best_score[lid] && other_index < best_index[lid])) {
+                best_score[lid] = other;
+                best_index[lid] = other_index;
+            }
+        }
+        workgroupBarrier();
+    }
+    if (lid == 0u) {
+        if (request[0] > 0.5) {
+            goal[0] = request[1];
+            goal[1] = request[2];
+            goal[2] = 0.0;
+            goal[3] = 1.0;
+        } else {
+            goal[0] = f32(best_index[0] % p.width);
+            goal[1] = f32(best_index[0] / p.width);
+            goal[2] = best_score[0];
+            goal[3] = 0.0;
+        }
+    }
+}
+
+@compute @workgroup_size(WG)
+fn start_goal_map(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    let n = p.width * p.height;
+    if (i >= n) { return; }
+    let x = f32(i % p.width);
+    let y = f32(i / p.width);
+    let k = -0.5 / (p.blob_sigma * p.blob_sigma);
+    let ds = (x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y);
+    let dg = (x - goal_in[0]) * (x - goal_in[0]) + (y - goal_in[1]) * (y - goal_in[1]);
+    cond[i] = max(exp(k * ds), exp(k * dg));
+    cond[n + i] = trav[i];
+}
