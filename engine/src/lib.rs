@@ -8,14 +8,18 @@
 //! - [`cpu`]: CPU mirrors of the kernels, loop for loop, and the CPU reference backend.
 
 pub mod cpu;
+pub mod engine;
 pub mod error;
 pub mod gpu;
 pub mod kernels;
 pub mod model;
 pub mod ops;
+pub mod pipeline;
 pub mod rng;
 pub mod sampler;
 pub mod shaders;
 pub mod weights;
 
+pub use engine::{BackendChoice, Engine, EngineOptions, Frame, Prediction, RobotState};
 pub use error::{Error, Result};
+pub use pipeline::InferOptions;

@@ -452,8 +452,7 @@ impl UNet {
         self.forward_with_time_embedding(be, sample, &temb, context)
     }
 
-    /// The forward pass from a precomputed `SiLU(time embedding)` (a sampler computes it
-    /// once per step for the whole plan).
+    /// The forward pass from a precomputed `SiLU(time embedding)` [B, time_embed_dim].
     pub fn forward_with_time_embedding<B: Backend>(&self, be: &mut B, sample: &B::Tensor, temb: &B::Tensor, context: &B::Tensor) -> Result<B::Tensor> {
         let c = &self.config;
         let s = be.shape(sample);
@@ -466,13 +465,88 @@ impl UNet {
         }
         let mut w = Bound { be, prefix: "unet." };
         let (wi, bi) = w.affine("conv_in", &self.conv_in)?;
-        let mut h = w.be.conv2d(sample, &wi, Conv2dDesc { padding: c.conv_in_kernel / 2, bias: bi.as_ref(), ..Default::default() })?;
+        let h = w.be.conv2d(sample, &wi, Conv2dDesc { padding: c.conv_in_kernel / 2, bias: bi.as_ref(), ..Default::default() })?;
+        self.walk(&mut w, h, &TimeSource::PerSample(temb), &ContextSource::Raw(context))
+    }
+
+    /// Per-resnet time projections for every inference timestep, [steps, Cout] each, in the
+    /// order the forward pass visits the resnets. They depend only on the weights and the
+    /// schedule, so a sampler plan computes them once, on the host, at build.
+    pub fn time_tables(&self, timesteps: &[f32]) -> Result<Vec<HostTensor>> {
+        let mut cpu = crate::cpu::CpuBackend;
+        let features = self.timestep_features(timesteps);
+        let f = cpu.constant("t", &features, &[timesteps.len(), self.config.block_out_channels[0]])?;
+        let temb = self.time_embedding(&mut cpu, &f)?;
+        let mut tables = Vec::new();
+        for r in self.resnets_in_order() {
+            let w = cpu.constant("w", &r.time_emb_proj.weight.data, &r.time_emb_proj.weight.shape)?;
+            let b = r.time_emb_proj.bias.as_ref().map(|b| cpu.constant("b", &b.data, &b.shape)).transpose()?;
+            let t = cpu.linear(&temb, &w, b.as_ref(), Activation::None)?;
+            tables.push(HostTensor { shape: t.shape.clone(), data: t.data.to_vec() });
+        }
+        Ok(tables)
+    }
+
+    fn resnets_in_order(&self) -> Vec<&Resnet> {
+        let mid = self.mid.iter().flat_map(|m| m.resnets.iter());
+        self.down.iter().flat_map(|b| b.resnets.iter()).chain(mid).chain(self.up.iter().flat_map(|b| b.resnets.iter())).collect()
+    }
+
+    fn transformers_in_order(&self) -> Vec<&Transformer> {
+        let mid = self.mid.iter().flat_map(|m| m.attentions.iter());
+        self.down.iter().flat_map(|b| b.attentions.iter()).chain(mid).chain(self.up.iter().flat_map(|b| b.attentions.iter())).collect()
+    }
+
+    /// Everything of a denoising step that does not change between steps and candidates,
+    /// computed once per inference: the conv_in contribution of the conditioning channels
+    /// `cond` [1, 2, H, W] (S_g, T), the cross-attention keys and values of `context`
+    /// [1, L, Dc] for every transformer, and the time tables (uploaded).
+    pub fn prepare_denoising<B: Backend>(&self, be: &mut B, cond: &B::Tensor, context: &B::Tensor, tables: &[HostTensor]) -> Result<Denoising<B::Tensor>> {
+        let c = &self.config;
+        let cs = be.shape(cond);
+        if cs.len() != 4 || cs[0] != 1 || cs[1] != c.in_channels - 1 {
+            return Err(Error::Shape { what: "denoising conditioning".into(), expected: format!("[1, {}, H, W]", c.in_channels - 1), got: format!("{cs:?}") });
+        }
+        let mut w = Bound { be, prefix: "unet." };
+        let (split_x, split_c) = split_input_channels(&self.conv_in.weight, 1);
+        let wc = w.w("conv_in.weight.cond", &split_c)?;
+        let bias = w.w("conv_in.bias", self.conv_in.bias.as_ref().expect("conv_in has a bias"))?;
+        let cond_features = w.be.conv2d(cond, &wc, Conv2dDesc { padding: c.conv_in_kernel / 2, bias: Some(&bias), ..Default::default() })?;
+        let conv_in_x = w.w("conv_in.weight.sample", &split_x)?;
+        let mut context_kv = Vec::new();
+        for (i, t) in self.transformers_in_order().into_iter().enumerate() {
+            let b = &t.blocks[0];
+            let (kvw, kvb) = w.affine(&format!("transformer{i}.attn2.kv"), &b.attn2_kv)?;
+            context_kv.push(be_linear(w.be, context, &kvw, kvb.as_ref(), Activation::None)?);
+        }
+        let mut time_tables = Vec::new();
+        for (i, t) in tables.iter().enumerate() {
+            time_tables.push(w.w(&format!("time_table.{i}"), t)?);
+        }
+        if time_tables.len() != self.resnets_in_order().len() {
+            return Err(Error::InvalidValue { what: "time tables".into(), detail: format!("{} tables for {} resnets", time_tables.len(), self.resnets_in_order().len()) });
+        }
+        Ok(Denoising { conv_in_x, cond_features, context_kv, time_tables })
+    }
+
+    /// Predicts the noise of `x_t` [K, 1, H, W] at inference step `step` with the prepared
+    /// conditioning, which all K candidates share (broadcast, never copied).
+    pub fn denoise<B: Backend>(&self, be: &mut B, x_t: &B::Tensor, prepared: &Denoising<B::Tensor>, step: usize) -> Result<B::Tensor> {
+        let c = &self.config;
+        let mut w = Bound { be, prefix: "unet." };
+        let h = w.be.conv2d(x_t, &prepared.conv_in_x, Conv2dDesc { padding: c.conv_in_kernel / 2, residual: Some(&prepared.cond_features), ..Default::default() })?;
+        self.walk(&mut w, h, &TimeSource::Table { tables: &prepared.time_tables, row: step }, &ContextSource::Projected(&prepared.context_kv))
+    }
+
+    fn walk<B: Backend>(&self, w: &mut Bound<'_, B>, mut h: B::Tensor, time: &TimeSource<'_, B::Tensor>, ctx: &ContextSource<'_, B::Tensor>) -> Result<B::Tensor> {
+        let c = &self.config;
+        let mut counters = (0usize, 0usize);
         let mut skips = vec![h.clone()];
         for (i, block) in self.down.iter().enumerate() {
             for j in 0..block.resnets.len() {
-                h = self.resnet(&mut w, &format!("down_blocks.{i}.resnets.{j}"), &block.resnets[j], &h, temb)?;
+                h = self.resnet(w, &format!("down_blocks.{i}.resnets.{j}"), &block.resnets[j], &h, time, &mut counters.0)?;
                 if let Some(t) = block.attentions.get(j) {
-                    h = self.transformer(&mut w, &format!("down_blocks.{i}.attentions.{j}"), t, &h, context)?;
+                    h = self.transformer(w, &format!("down_blocks.{i}.attentions.{j}"), t, &h, ctx, &mut counters.1)?;
                 }
                 skips.push(h.clone());
             }
@@ -483,17 +557,17 @@ impl UNet {
             }
         }
         if let Some(mid) = &self.mid {
-            h = self.resnet(&mut w, "mid_block.resnets.0", &mid.resnets[0], &h, temb)?;
-            h = self.transformer(&mut w, "mid_block.attentions.0", &mid.attentions[0], &h, context)?;
-            h = self.resnet(&mut w, "mid_block.resnets.1", &mid.resnets[1], &h, temb)?;
+            h = self.resnet(w, "mid_block.resnets.0", &mid.resnets[0], &h, time, &mut counters.0)?;
+            h = self.transformer(w, "mid_block.attentions.0", &mid.attentions[0], &h, ctx, &mut counters.1)?;
+            h = self.resnet(w, "mid_block.resnets.1", &mid.resnets[1], &h, time, &mut counters.0)?;
         }
         for (i, block) in self.up.iter().enumerate() {
             for j in 0..block.resnets.len() {
                 let skip = skips.pop().expect("one skip per up-block resnet");
                 h = w.be.concat_channels(&h, &skip)?;
-                h = self.resnet(&mut w, &format!("up_blocks.{i}.resnets.{j}"), &block.resnets[j], &h, temb)?;
+                h = self.resnet(w, &format!("up_blocks.{i}.resnets.{j}"), &block.resnets[j], &h, time, &mut counters.0)?;
                 if let Some(t) = block.attentions.get(j) {
-                    h = self.transformer(&mut w, &format!("up_blocks.{i}.attentions.{j}"), t, &h, context)?;
+                    h = self.transformer(w, &format!("up_blocks.{i}.attentions.{j}"), t, &h, ctx, &mut counters.1)?;
                 }
             }
             if let Some(conv) = &block.resample {
@@ -511,14 +585,23 @@ impl UNet {
         w.be.conv2d(&h, &ow, Conv2dDesc { padding: c.conv_out_kernel / 2, bias: ob.as_ref(), ..Default::default() })
     }
 
-    fn resnet<B: Backend>(&self, w: &mut Bound<'_, B>, p: &str, r: &Resnet, x: &B::Tensor, temb: &B::Tensor) -> Result<B::Tensor> {
+    fn resnet<B: Backend>(&self, w: &mut Bound<'_, B>, p: &str, r: &Resnet, x: &B::Tensor, time: &TimeSource<'_, B::Tensor>, index: &mut usize) -> Result<B::Tensor> {
+        let k = *index;
+        *index += 1;
         let c = &self.config;
         let (n1w, n1b) = w.affine(&format!("{p}.norm1"), &r.norm1)?;
         let h = w.be.group_norm(x, &n1w, n1b.as_ref().unwrap(), c.norm_num_groups, c.norm_eps, None, true)?;
-        let (tw, tb) = w.affine(&format!("{p}.time_emb_proj"), &r.time_emb_proj)?;
-        let t = be_linear(w.be, temb, &tw, tb.as_ref(), Activation::None)?;
         let (c1w, c1b) = w.affine(&format!("{p}.conv1"), &r.conv1)?;
-        let h = w.be.conv2d(&h, &c1w, Conv2dDesc { padding: 1, bias: c1b.as_ref(), channel_add: Some(&t), ..Default::default() })?;
+        let h = match time {
+            TimeSource::PerSample(temb) => {
+                let (tw, tb) = w.affine(&format!("{p}.time_emb_proj"), &r.time_emb_proj)?;
+                let t = be_linear(w.be, temb, &tw, tb.as_ref(), Activation::None)?;
+                w.be.conv2d(&h, &c1w, Conv2dDesc { padding: 1, bias: c1b.as_ref(), channel_add: Some(&t), ..Default::default() })?
+            }
+            TimeSource::Table { tables, row } => {
+                w.be.conv2d(&h, &c1w, Conv2dDesc { padding: 1, bias: c1b.as_ref(), channel_add: Some(&tables[k]), channel_add_row: Some(*row), ..Default::default() })?
+            }
+        };
         let (n2w, n2b) = w.affine(&format!("{p}.norm2"), &r.norm2)?;
         let h = w.be.group_norm(&h, &n2w, n2b.as_ref().unwrap(), c.norm_num_groups, c.norm_eps, None, true)?;
         let shortcut = match &r.conv_shortcut {
@@ -532,7 +615,9 @@ impl UNet {
         w.be.conv2d(&h, &c2w, Conv2dDesc { padding: 1, bias: c2b.as_ref(), residual: Some(&shortcut), out_scale: 1.0 / r.output_scale_factor, ..Default::default() })
     }
 
-    fn transformer<B: Backend>(&self, w: &mut Bound<'_, B>, p: &str, t: &Transformer, x: &B::Tensor, context: &B::Tensor) -> Result<B::Tensor> {
+    fn transformer<B: Backend>(&self, w: &mut Bound<'_, B>, p: &str, t: &Transformer, x: &B::Tensor, ctx: &ContextSource<'_, B::Tensor>, index: &mut usize) -> Result<B::Tensor> {
+        let ti = *index;
+        *index += 1;
         let s = w.be.shape(x);
         let (batch, ch, hw) = (s[0], s[1], s[2] * s[3]);
         let head_dim = ch / t.heads;
@@ -543,7 +628,6 @@ impl UNet {
         // proj_in over channels (1x1 conv or Linear, the same matrix), NCHW -> tokens [B, HW, C].
         let (piw, pib) = w.affine(&format!("{p}.proj_in"), &t.proj_in)?;
         let mut tok = w.be.matmul(&h, &piw, MatmulDesc { trans_a: true, trans_b: true, bias: pib.as_ref(), ..Default::default() })?;
-        let ctx_len = w.be.shape(context)[1];
         for (k, b) in t.blocks.iter().enumerate() {
             let q = format!("{p}.transformer_blocks.{k}");
             let ln = |w: &mut Bound<'_, B>, name: &str, a: &Affine, x: &B::Tensor| -> Result<B::Tensor> {
@@ -561,9 +645,18 @@ impl UNet {
             let n = ln(w, "norm2", &b.norm2, &tok)?;
             let (qw, qb) = w.affine(&format!("{q}.attn2.to_q"), &b.attn2_q)?;
             let qt = be_linear(w.be, &n, &qw, qb.as_ref(), Activation::None)?;
-            let (kvw, kvb) = w.affine(&format!("{q}.attn2.kv"), &b.attn2_kv)?;
-            let kv = be_linear(w.be, context, &kvw, kvb.as_ref(), Activation::None)?;
-            let kv_view = |offset| SeqView { tensor: &kv, len: ctx_len, offset, row_stride: 2 * ch, batch_stride: ctx_len * 2 * ch };
+            let kv = match ctx {
+                ContextSource::Raw(context) => {
+                    let (kvw, kvb) = w.affine(&format!("{q}.attn2.kv"), &b.attn2_kv)?;
+                    be_linear(w.be, context, &kvw, kvb.as_ref(), Activation::None)?
+                }
+                ContextSource::Projected(kvs) => kvs[ti].clone(),
+            };
+            let ks = w.be.shape(&kv);
+            let ctx_len = ks[1];
+            // A single projected context serves every sample of the batch.
+            let kv_batch_stride = if ks[0] == 1 { 0 } else { ctx_len * 2 * ch };
+            let kv_view = |offset| SeqView { tensor: &kv, len: ctx_len, offset, row_stride: 2 * ch, batch_stride: kv_batch_stride };
             let a = w.be.attention(SeqView::contiguous(&qt, hw, ch), kv_view(0), kv_view(ch), attn)?;
             let (ow, ob) = w.affine(&format!("{q}.attn2.to_out.0"), &b.attn2_out)?;
             tok = w.be.linear_residual(&a, &ow, ob.as_ref(), Activation::None, Some(&tok), None)?;
@@ -581,6 +674,44 @@ impl UNet {
         let out = w.be.matmul(&pow_, &tok, MatmulDesc { trans_b: true, bias: pob.as_ref(), row_bias: true, residual: Some(&residual), ..Default::default() })?;
         w.be.reshape(&out, &s)
     }
+}
+
+/// Where a resnet's time-embedding addend comes from.
+enum TimeSource<'a, T> {
+    /// `SiLU(time embedding)` [B, E], projected by each resnet.
+    PerSample(&'a T),
+    /// Precomputed projections [steps, Cout] per resnet, one row for the whole batch.
+    Table { tables: &'a [T], row: usize },
+}
+
+/// Where the cross-attention keys and values come from.
+enum ContextSource<'a, T> {
+    /// encoder_hidden_states [B, L, Dc], projected by each transformer.
+    Raw(&'a T),
+    /// Keys and values [1 or B, L, 2C] per transformer, projected once per inference.
+    Projected(&'a [T]),
+}
+
+/// The step-invariant part of denoising (see [`UNet::prepare_denoising`]).
+pub struct Denoising<T> {
+    conv_in_x: T,
+    cond_features: T,
+    context_kv: Vec<T>,
+    time_tables: Vec<T>,
+}
+
+/// Splits an OIHW conv weight along its input channels at `at`.
+fn split_input_channels(w: &HostTensor, at: usize) -> (HostTensor, HostTensor) {
+    let (o, i, kh, kw) = (w.shape[0], w.shape[1], w.shape[2], w.shape[3]);
+    let taps = kh * kw;
+    let mut a = Vec::with_capacity(o * at * taps);
+    let mut b = Vec::with_capacity(o * (i - at) * taps);
+    for oc in 0..o {
+        let row = &w.data[oc * i * taps..(oc + 1) * i * taps];
+        a.extend_from_slice(&row[..at * taps]);
+        b.extend_from_slice(&row[at * taps..]);
+    }
+    (HostTensor { shape: vec![o, at, kh, kw], data: a }, HostTensor { shape: vec![o, i - at, kh, kw], data: b })
 }
 
 fn be_linear<B: Backend>(be: &mut B, x: &B::Tensor, w: &B::Tensor, b: Option<&B::Tensor>, act: Activation) -> Result<B::Tensor> {

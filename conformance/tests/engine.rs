@@ -1,0 +1,82 @@
+//! The public inference API: the fused GPU plan against the CPU reference sampler, the
+//! one-submission / one-readback contract, determinism, and bad input.
+
+use embodied_diffusion::model::network::Preset;
+use embodied_diffusion::sampler::SamplerKind;
+use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Error, Frame, InferOptions, RobotState};
+use embodied_diffusion_conformance::{assert_close, seed_for};
+
+fn frame(seed: u32, w: usize, h: usize) -> Vec<u8> {
+    (0..w * h * 3).map(|i| (embodied_diffusion::cpu::common::pcg_hash(seed ^ i as u32) & 0xff) as u8).collect()
+}
+
+fn engine(backend: BackendChoice, seed: u32) -> Engine {
+    Engine::random(Preset::Tiny, seed, &EngineOptions { backend, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"))
+}
+
+const STATE: RobotState<'static> = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.02, 0.1], embodiment: "ugv" };
+
+#[test]
+fn gpu_sampler_matches_cpu_reference_sampler() {
+    let seed = seed_for("engine_gpu_cpu");
+    let rgb = frame(seed, 96, 80);
+    let f = Frame { width: 96, height: 80, rgb: &rgb };
+    let mut gpu = engine(BackendChoice::Gpu, seed);
+    let mut cpu = engine(BackendChoice::Cpu, seed);
+    for (sampler, goal) in [(SamplerKind::Ddim { eta: 0.0 }, None), (SamplerKind::Ddpm, Some([20.0, 8.0]))] {
+        let o = InferOptions { candidates: 2, steps: 3, sampler, seed: seed ^ 77, goal, ..Default::default() };
+        let g = gpu.infer(&f, &STATE, &o).unwrap();
+        let c = cpu.infer(&f, &STATE, &o).unwrap();
+        assert!(g.backend.starts_with("gpu") && c.backend == "cpu reference");
+        assert_close(&format!("{sampler:?} traversability"), seed, &g.traversability, &c.traversability, 1e-5);
+        assert_eq!(g.goal, c.goal, "goal cells differ");
+        assert_eq!(g.goal_from_caller, goal.is_some());
+        if let Some(goal) = goal {
+            assert_eq!(g.goal, goal);
+        }
+        assert_eq!(g.heatmaps.len(), 2);
+        for k in 0..2 {
+            assert_close(&format!("{sampler:?} heatmap {k}"), seed, &g.heatmaps[k], &c.heatmaps[k], 1e-4);
+            assert!(g.heatmaps[k].iter().all(|v| (0.0..=1.0).contains(v)));
+        }
+    }
+}
+
+#[test]
+fn one_submission_and_one_readback_per_inference_and_plans_are_reused() {
+    let mut e = engine(BackendChoice::Gpu, 3);
+    let rgb = frame(1, 64, 48);
+    let f = Frame { width: 64, height: 48, rgb: &rgb };
+    let o = InferOptions { candidates: 2, steps: 2, ..Default::default() };
+    let a = e.infer(&f, &STATE, &o).unwrap();
+    let first = e.last_stats().unwrap().clone();
+    let b = e.infer(&f, &STATE, &o).unwrap();
+    let second = e.last_stats().unwrap().clone();
+    assert_eq!((first.submissions, first.readbacks), (1, 1));
+    assert_eq!((second.submissions, second.readbacks, second.runs), (2, 2, 2));
+    assert_eq!(e.plan_count(), 1, "the second inference must reuse the plan");
+    assert!(second.dispatches_per_run > 50, "{second:?}");
+    // Read back: T (64x64), goal (4), K heatmaps; nothing else.
+    assert_eq!(second.bytes_read_back_per_run, (4096 + 4 + 2 * 4096) * 4);
+    assert!(b.timings.plan_build_ms == 0.0 && a.timings.plan_build_ms > 0.0);
+    assert_eq!(a.heatmaps, b.heatmaps, "same seed, same output");
+    let c = e.infer(&f, &STATE, &InferOptions { seed: 99, ..o.clone() }).unwrap();
+    assert_ne!(a.heatmaps, c.heatmaps, "another seed must change the samples");
+    assert_eq!(e.plan_count(), 1, "the seed is a run input, not part of the plan");
+}
+
+#[test]
+fn bad_inputs_are_clear_errors() {
+    let mut e = engine(BackendChoice::Cpu, 5);
+    let rgb = frame(1, 32, 32);
+    let f = Frame { width: 32, height: 32, rgb: &rgb };
+    let o = InferOptions { candidates: 1, steps: 1, ..Default::default() };
+    let msg = |r: Result<_, Error>| r.map(|_: embodied_diffusion::Prediction| ()).unwrap_err().to_string();
+    assert!(msg(e.infer(&f, &STATE, &InferOptions { candidates: 0, ..o.clone() })).contains("candidates"));
+    assert!(msg(e.infer(&f, &STATE, &InferOptions { steps: 0, ..o.clone() })).contains("inference steps"));
+    assert!(msg(e.infer(&f, &STATE, &InferOptions { goal: Some([70.0, 3.0]), ..o.clone() })).contains("outside"));
+    assert!(msg(e.infer(&Frame { width: 32, height: 31, rgb: &rgb }, &STATE, &o)).contains("RGB8 bytes"));
+    assert!(msg(e.infer(&Frame { width: 0, height: 0, rgb: &[] }, &STATE, &o)).contains("frame"));
+    assert!(msg(e.infer(&f, &RobotState { pose: [f32::INFINITY, 0.0, 0.0, 0.0, 0.0, 0.0], embodiment: "ugv" }, &o)).contains("component 0"));
+    assert!(msg(e.infer(&f, &RobotState { pose: [0.0; 6], embodiment: "boat" }, &o)).contains("boat"));
+}

@@ -1,0 +1,255 @@
+//! The public inference API: [`Engine`] holds the network and, on the GPU, one built plan
+//! per (frame size, options) and runs each inference as one submission and one readback.
+//!
+//! Threading: `Engine` is `Send` (move it to a worker thread) and `infer` takes `&mut self`;
+//! share one engine across threads behind a `Mutex`, or give each thread its own. `infer`
+//! blocks until the result is read back.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::cpu::resample::preprocess_rgb8 as cpu_preprocess;
+use crate::cpu::{CpuBackend, CpuTensor};
+use crate::error::{Error, Result};
+use crate::gpu::{GpuContext, GpuOptions, Graph, Plan, PlanStats, TensorId};
+use crate::kernels::preprocess_rgb8;
+use crate::model::network::{Network, Preset};
+use crate::ops::{pack_rgb8, preprocess_params, seed_tensor_data};
+use crate::pipeline::{goal_request, run_inference, InferOptions, StepPlan};
+
+/// ImageNet normalisation, as DINOv2 was trained with.
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+/// Which backend runs inference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BackendChoice {
+    /// The GPU; fails without an adapter.
+    Gpu,
+    /// The CPU reference (slow, exact mirror of the kernels).
+    Cpu,
+    /// The GPU when an adapter exists, else the CPU reference with a warning.
+    #[default]
+    Auto,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct EngineOptions {
+    pub backend: BackendChoice,
+    pub gpu: GpuOptions,
+}
+
+/// An RGB8 frame, row-major, 3 bytes per pixel, any size.
+#[derive(Debug, Clone, Copy)]
+pub struct Frame<'a> {
+    pub width: usize,
+    pub height: usize,
+    pub rgb: &'a [u8],
+}
+
+/// The robot's camera pose [x, y, z, roll, pitch, yaw] and its embodiment's name.
+#[derive(Debug, Clone, Copy)]
+pub struct RobotState<'a> {
+    pub pose: [f32; 6],
+    pub embodiment: &'a str,
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Timings {
+    /// Building the plan (first inference of a shape only), milliseconds.
+    pub plan_build_ms: f64,
+    /// The inference itself (upload, execution, readback), milliseconds.
+    pub inference_ms: f64,
+}
+
+/// The result of one inference.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    pub map_size: usize,
+    /// Traversability [map_size * map_size] in [0, 1], row-major, row 0 at the top.
+    pub traversability: Vec<f32>,
+    /// K candidate heatmaps, each [map_size * map_size] in [0, 1].
+    pub heatmaps: Vec<Vec<f32>>,
+    /// Start and goal cells (x, y).
+    pub start: [f32; 2],
+    pub goal: [f32; 2],
+    /// Whether the goal was given by the caller (else chosen from the map).
+    pub goal_from_caller: bool,
+    pub timings: Timings,
+    pub backend: String,
+}
+
+struct GpuPlan {
+    plan: Plan,
+    frame: TensorId,
+    state: TensorId,
+    request: TensorId,
+    seed: TensorId,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+struct PlanKey {
+    width: usize,
+    height: usize,
+    candidates: usize,
+    steps: usize,
+    sampler: String,
+    start: Option<[u32; 2]>,
+    sigma: u32,
+}
+
+/// The inference engine. Reusable across frames.
+pub struct Engine {
+    network: Network,
+    gpu: Option<Arc<GpuContext>>,
+    plans: HashMap<PlanKey, GpuPlan>,
+    last_stats: Option<PlanStats>,
+    /// Set when `Auto` fell back to the CPU.
+    pub warning: Option<String>,
+}
+
+impl Engine {
+    pub fn new(network: Network, options: &EngineOptions) -> Result<Self> {
+        let (gpu, warning) = match options.backend {
+            BackendChoice::Cpu => (None, None),
+            BackendChoice::Gpu => (Some(GpuContext::new(&options.gpu)?), None),
+            BackendChoice::Auto => match GpuContext::new(&options.gpu) {
+                Ok(c) => (Some(c), None),
+                Err(e) => (None, Some(format!("no GPU, running the (slow) CPU reference backend: {e}"))),
+            },
+        };
+        Ok(Engine { network, gpu, plans: HashMap::new(), last_stats: None, warning })
+    }
+
+    /// Loads a weights file (see `model::network` for the format).
+    pub fn load(path: impl AsRef<std::path::Path>, options: &EngineOptions) -> Result<Self> {
+        Self::new(Network::load(path)?, options)
+    }
+
+    pub fn load_bytes(bytes: &[u8], options: &EngineOptions) -> Result<Self> {
+        Self::new(Network::from_bytes(bytes, "weights bytes")?, options)
+    }
+
+    /// An engine on random weights of a preset (benchmarks, demos before training).
+    pub fn random(preset: Preset, seed: u32, options: &EngineOptions) -> Result<Self> {
+        Self::new(Network::random(preset, seed)?, options)
+    }
+
+    pub fn network(&self) -> &Network {
+        &self.network
+    }
+
+    /// "gpu: <adapter>" or "cpu reference".
+    pub fn backend_name(&self) -> String {
+        match &self.gpu {
+            Some(c) => format!("gpu: {}", c.report.name),
+            None => "cpu reference".into(),
+        }
+    }
+
+    /// Counters of the plan used by the last GPU inference.
+    pub fn last_stats(&self) -> Option<&PlanStats> {
+        self.last_stats.as_ref()
+    }
+
+    /// Number of GPU plans built so far (one per frame size and options).
+    pub fn plan_count(&self) -> usize {
+        self.plans.len()
+    }
+
+    pub fn infer(&mut self, frame: &Frame<'_>, state: &RobotState<'_>, options: &InferOptions) -> Result<Prediction> {
+        if frame.width == 0 || frame.height == 0 || frame.rgb.len() != frame.width * frame.height * 3 {
+            return Err(Error::InvalidValue {
+                what: "frame".into(),
+                detail: format!("{}x{} needs {} RGB8 bytes, got {}", frame.width, frame.height, frame.width * frame.height * 3, frame.rgb.len()),
+            });
+        }
+        let norm_state = self.network.normalize_state(state.embodiment, &state.pose)?;
+        let request = goal_request(options.goal);
+        let started = Instant::now();
+        let (outputs, build_ms) = match self.gpu.clone() {
+            Some(ctx) => self.infer_gpu(&ctx, frame, &norm_state, &request, options)?,
+            None => (self.infer_cpu(frame, &norm_state, &request, options)?, 0.0),
+        };
+        let inference_ms = started.elapsed().as_secs_f64() * 1e3 - build_ms;
+        let [t, goal, samples] = outputs;
+        let map = self.network.config.student.map_size;
+        let plan_start = options.start.unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
+        let heatmaps = samples.chunks(map * map).map(|c| c.iter().map(|v| ((v + 1.0) / 2.0).clamp(0.0, 1.0)).collect()).collect();
+        Ok(Prediction {
+            map_size: map,
+            traversability: t,
+            heatmaps,
+            start: plan_start,
+            goal: [goal[0], goal[1]],
+            goal_from_caller: goal[3] > 0.5,
+            timings: Timings { plan_build_ms: build_ms, inference_ms },
+            backend: self.backend_name(),
+        })
+    }
+
+    fn infer_cpu(&self, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<[Vec<f32>; 3]> {
+        let net = &self.network;
+        let (h, w) = net.config.input_size;
+        let plan = StepPlan::new(net, o)?;
+        let p = preprocess_params(frame.height, frame.width, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
+        let mut pixels = vec![0.0; 3 * h * w];
+        cpu_preprocess(&p, frame.rgb, &mut pixels);
+        let mut cpu = CpuBackend;
+        let pixels = CpuTensor::new(pixels, &[1, 3, h, w])?;
+        let state = CpuTensor::new(state.to_vec(), &[1, 6])?;
+        let request = CpuTensor::new(request.to_vec(), &[4])?;
+        let seed = CpuTensor::new(seed_tensor_data(o.seed).to_vec(), &[1])?;
+        let out = run_inference(&mut cpu, net, &plan, o.candidates, &pixels, &state, &request, &seed)?;
+        Ok([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()])
+    }
+
+    fn infer_gpu(&mut self, ctx: &Arc<GpuContext>, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64)> {
+        let key = PlanKey {
+            width: frame.width,
+            height: frame.height,
+            candidates: o.candidates,
+            steps: o.steps,
+            sampler: format!("{:?}", o.sampler),
+            start: o.start.map(|s| s.map(f32::to_bits)),
+            sigma: o.blob_sigma.to_bits(),
+        };
+        let mut build_ms = 0.0;
+        if !self.plans.contains_key(&key) {
+            let t0 = Instant::now();
+            let plan = self.build_plan(ctx, frame, o)?;
+            build_ms = t0.elapsed().as_secs_f64() * 1e3;
+            self.plans.insert(key.clone(), plan);
+        }
+        let gp = self.plans.get_mut(&key).expect("plan just built");
+        gp.plan.write_words(gp.frame, &pack_rgb8(frame.rgb))?;
+        gp.plan.write(gp.state, state)?;
+        gp.plan.write(gp.request, request)?;
+        gp.plan.write_words(gp.seed, &[o.seed])?;
+        let mut out = gp.plan.run()?;
+        self.last_stats = Some(gp.plan.stats().clone());
+        let samples = out.pop().expect("three outputs");
+        let goal = out.pop().expect("three outputs");
+        let t = out.pop().expect("three outputs");
+        Ok(([t, goal, samples], build_ms))
+    }
+
+    fn build_plan(&self, ctx: &Arc<GpuContext>, frame: &Frame<'_>, o: &InferOptions) -> Result<GpuPlan> {
+        let net = &self.network;
+        let (h, w) = net.config.input_size;
+        let steps = StepPlan::new(net, o)?;
+        let mut g = Graph::new(ctx);
+        let frame_t = g.input_words("frame", crate::ops::rgb8_words(frame.width * frame.height * 3));
+        let state = g.input("state", &[1, 6]);
+        let request = g.input("goal request", &[4]);
+        let seed = g.input_words("seed", 1);
+        let pixels = preprocess_rgb8(&mut g, &frame_t, frame.height, frame.width, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
+        let out = run_inference(&mut g, net, &steps, o.candidates, &pixels, &state, &request, &seed)?;
+        g.output(out.traversability)?;
+        g.output(out.goal)?;
+        g.output(out.samples)?;
+        let plan = g.build()?;
+        Ok(GpuPlan { plan, frame: frame_t, state, request, seed })
+    }
+}

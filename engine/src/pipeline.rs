@@ -1,0 +1,129 @@
+//! One inference, written once against [`Backend`]: perception -> goal selection ->
+//! start-goal map -> K candidates x N denoising steps. The GPU engine records it into a
+//! single plan (one submission, one readback); the CPU reference runs the same code.
+
+use crate::error::{Error, Result};
+use crate::model::network::Network;
+use crate::ops::{Backend, GoalParams, Noise, STEP_COEFFICIENT_FLOATS};
+use crate::sampler::{step_coefficients, SamplerKind, SchedulerConfig};
+use crate::weights::HostTensor;
+
+/// Options of one inference.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InferOptions {
+    /// Number of candidate trajectories K.
+    pub candidates: usize,
+    /// Denoising steps N.
+    pub steps: usize,
+    pub sampler: SamplerKind,
+    pub seed: u32,
+    /// Goal cell (x, y) on the map; `None`: chosen on the GPU from the traversability map.
+    pub goal: Option<[f32; 2]>,
+    /// Start cell (x, y); `None`: bottom centre.
+    pub start: Option<[f32; 2]>,
+    /// Sigma of the start and goal blobs, in cells.
+    pub blob_sigma: f32,
+}
+
+impl Default for InferOptions {
+    fn default() -> Self {
+        InferOptions { candidates: 4, steps: 20, sampler: SamplerKind::Ddim { eta: 0.0 }, seed: 0, goal: None, start: None, blob_sigma: 2.0 }
+    }
+}
+
+/// What depends only on the options and the weights: built once per plan, on the host.
+pub struct StepPlan {
+    pub timesteps: Vec<i64>,
+    pub coefficients: HostTensor,
+    pub time_tables: Vec<HostTensor>,
+    pub goal: GoalParams,
+    pub stochastic: bool,
+}
+
+impl StepPlan {
+    pub fn new(net: &Network, o: &InferOptions) -> Result<Self> {
+        if o.candidates == 0 {
+            return Err(Error::InvalidValue { what: "candidates".into(), detail: "0 (need at least 1)".into() });
+        }
+        if let SamplerKind::Ddim { eta } = o.sampler {
+            if !(eta.is_finite() && eta >= 0.0) {
+                return Err(Error::InvalidValue { what: "DDIM eta".into(), detail: format!("{eta}") });
+            }
+        }
+        let cfg = SchedulerConfig { kind: o.sampler, ..net.config.scheduler.clone() };
+        let (timesteps, coeffs) = step_coefficients(&cfg, o.steps)?;
+        let map = net.config.student.map_size;
+        let start = o.start.unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
+        for (what, p) in [("start", Some(start)), ("goal", o.goal)] {
+            if let Some([x, y]) = p {
+                if !(x.is_finite() && y.is_finite() && (0.0..map as f32).contains(&x) && (0.0..map as f32).contains(&y)) {
+                    return Err(Error::InvalidValue { what: what.into(), detail: format!("({x}, {y}) is outside the {map}x{map} map") });
+                }
+            }
+        }
+        if !(o.blob_sigma.is_finite() && o.blob_sigma > 0.0) {
+            return Err(Error::InvalidValue { what: "blob sigma".into(), detail: format!("{}", o.blob_sigma) });
+        }
+        let stochastic = coeffs.iter().any(|c| c.sigma != 0.0);
+        let data: Vec<f32> = coeffs.iter().flat_map(|k| [k.x0_from_x, k.x0_from_model, k.clip, k.c_x0, k.c_x, k.c_model, k.sigma, k._pad]).collect();
+        let time_tables = net.unet.time_tables(&timesteps.iter().map(|&t| t as f32).collect::<Vec<_>>())?;
+        Ok(StepPlan {
+            coefficients: HostTensor { shape: vec![timesteps.len(), STEP_COEFFICIENT_FLOATS], data },
+            timesteps,
+            time_tables,
+            goal: GoalParams {
+                width: map as u32, height: map as u32, smooth_radius: 2, _pad0: 0,
+                start_x: start[0], start_y: start[1], exclude_radius: map as f32 / 4.0, distance_weight: 0.5,
+                blob_sigma: o.blob_sigma, _pad1: [0.0; 3],
+            },
+            stochastic,
+        })
+    }
+}
+
+/// The goal request tensor data: (flag, x, y, 0).
+pub fn goal_request(goal: Option<[f32; 2]>) -> [f32; 4] {
+    match goal {
+        Some([x, y]) => [1.0, x, y, 0.0],
+        None => [0.0; 4],
+    }
+}
+
+/// The inference's outputs as backend tensors.
+pub struct InferenceTensors<T> {
+    /// [1, 1, map, map] in [0, 1].
+    pub traversability: T,
+    /// [4] = (x, y, score, source).
+    pub goal: T,
+    /// Final samples [K, 1, map, map] in [-1, 1].
+    pub samples: T,
+}
+
+/// Records (GPU) or evaluates (CPU) one inference from normalised pixels [1, 3, H, W],
+/// the normalised state [1, 6], the goal request [4] and the seed word [1].
+pub fn run_inference<B: Backend>(
+    be: &mut B,
+    net: &Network,
+    plan: &StepPlan,
+    candidates: usize,
+    pixels: &B::Tensor,
+    state: &B::Tensor,
+    request: &B::Tensor,
+    seed: &B::Tensor,
+) -> Result<InferenceTensors<B::Tensor>> {
+    let p = net.perceive(be, pixels, state)?;
+    let t = p.student.traversability;
+    let goal = be.select_goal(&t, request, &plan.goal)?;
+    let cond = be.start_goal_map(&t, &goal, &plan.goal)?;
+    let prepared = net.unet.prepare_denoising(be, &cond, &p.student.z_film, &plan.time_tables)?;
+    let coefficients = be.constant("step coefficients", &plan.coefficients.data, &plan.coefficients.shape)?;
+    let map = net.config.student.map_size;
+    // Noise key: (seed, stream = step (0 for x_T), element = candidate * map^2 + cell).
+    let mut x = be.sample_noise(&[candidates, 1, map, map], seed, 0)?;
+    for step in 0..plan.timesteps.len() {
+        let eps = net.unet.denoise(be, &x, &prepared, step)?;
+        let noise = if plan.stochastic { Noise::Seeded { seed, stream: 1 + step as u32 } } else { Noise::None };
+        x = be.scheduler_step(&x, &eps, 0, noise, &coefficients, step)?;
+    }
+    Ok(InferenceTensors { traversability: t, goal, samples: x })
+}
