@@ -1,11 +1,17 @@
 //! `embodied-diffusion`: the command line of the engine.
 
+mod render;
+
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
 use embodied_diffusion::gpu::{GpuContext, GpuOptions};
+use embodied_diffusion::model::network::Preset;
+use embodied_diffusion::sampler::SamplerKind;
+use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
 use embodied_diffusion_conformance::vectors;
+use serde_json::json;
 
 #[derive(Parser)]
 #[command(name = "embodied-diffusion", version, about = "Traversability-guided visual diffusion navigation on wgpu")]
@@ -27,11 +33,94 @@ enum Command {
     },
     /// Print the GPU adapter the engine would use.
     Adapter,
+    /// Predict traversability and K candidate trajectories for one frame.
+    Infer(InferArgs),
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Sampler {
+    Ddim,
+    Ddpm,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BackendArg {
+    Gpu,
+    Cpu,
+    Auto,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum PresetArg {
+    Tiny,
+    Paper,
+}
+
+#[derive(clap::Args)]
+struct InferArgs {
+    /// Weights file (safetensors, see README). Required unless --init random.
+    #[arg(long, required_unless_present = "init")]
+    weights: Option<PathBuf>,
+    /// `random`: run the pipeline on random (untrained) weights of --preset.
+    #[arg(long, value_parser = ["random"], conflicts_with = "weights")]
+    init: Option<String>,
+    #[arg(long, value_enum, default_value = "tiny")]
+    preset: PresetArg,
+    /// RGB frame (PNG or JPEG), any size.
+    #[arg(long)]
+    image: PathBuf,
+    /// Camera pose x,y,z,roll,pitch,yaw (metres, radians).
+    #[arg(long, value_parser = parse_state, allow_hyphen_values = true)]
+    state: [f32; 6],
+    #[arg(long, default_value = "ugv")]
+    embodiment: String,
+    #[arg(long, default_value_t = 4)]
+    candidates: usize,
+    #[arg(long, default_value_t = 20)]
+    steps: usize,
+    #[arg(long, value_enum, default_value = "ddim")]
+    sampler: Sampler,
+    #[arg(long, default_value_t = 0)]
+    seed: u32,
+    /// Goal cell x,y on the 64x64 map (default: chosen from the traversability map).
+    #[arg(long, value_parser = parse_pair)]
+    goal: Option<[f32; 2]>,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendArg,
+    /// Output folder for traversability.png, trajectories.png and prediction.json.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn parse_floats<const N: usize>(s: &str, what: &str) -> Result<[f32; N], String> {
+    let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>().map_err(|_| format!("`{x}` is not a number"))).collect::<Result<_, _>>()?;
+    let arr: [f32; N] = v.try_into().map_err(|v: Vec<f32>| format!("{what} needs {N} comma-separated numbers, got {}", v.len()))?;
+    if arr.iter().any(|x| !x.is_finite()) {
+        return Err(format!("{what} must be finite"));
+    }
+    Ok(arr)
+}
+
+fn parse_state(s: &str) -> Result<[f32; 6], String> {
+    parse_floats::<6>(s, "the state x,y,z,roll,pitch,yaw")
+}
+
+fn parse_pair(s: &str) -> Result<[f32; 2], String> {
+    parse_floats::<2>(s, "the goal x,y")
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None };
+    if let Command::Infer(args) = &cli.command {
+        return match infer(args, options) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let ctx = match GpuContext::new(&options) {
         Ok(c) => c,
         Err(e) => {
@@ -44,6 +133,7 @@ fn main() -> ExitCode {
             println!("{}", ctx.report);
             ExitCode::SUCCESS
         }
+        Command::Infer(_) => unreachable!("handled above"),
         Command::Conformance { files } => {
             eprintln!("adapter: {}", ctx.report);
             let (mut passed, mut failed) = (0usize, 0usize);
@@ -71,4 +161,65 @@ fn main() -> ExitCode {
             if failed == 0 { ExitCode::SUCCESS } else { ExitCode::FAILURE }
         }
     }
+}
+
+fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
+    let backend = match a.backend { BackendArg::Gpu => BackendChoice::Gpu, BackendArg::Cpu => BackendChoice::Cpu, BackendArg::Auto => BackendChoice::Auto };
+    let options = EngineOptions { backend, gpu };
+    let (mut engine, weights_label) = match &a.weights {
+        Some(path) => (Engine::load(path, &options).map_err(|e| e.to_string())?, path.display().to_string()),
+        None => {
+            let preset = match a.preset { PresetArg::Tiny => Preset::Tiny, PresetArg::Paper => Preset::Paper };
+            eprintln!("warning: RANDOM (untrained) {} weights: the outputs show the pipeline, not a trained model", preset.name());
+            (Engine::random(preset, 0, &options).map_err(|e| e.to_string())?, format!("random (untrained) {} preset, seed 0", preset.name()))
+        }
+    };
+    if let Some(w) = &engine.warning {
+        eprintln!("warning: {w}");
+    }
+    let frame = image::open(&a.image).map_err(|e| format!("{}: {e}", a.image.display()))?.to_rgb8();
+    let (w, h) = frame.dimensions();
+    let o = InferOptions {
+        candidates: a.candidates,
+        steps: a.steps,
+        sampler: match a.sampler { Sampler::Ddim => SamplerKind::Ddim { eta: 0.0 }, Sampler::Ddpm => SamplerKind::Ddpm },
+        seed: a.seed,
+        goal: a.goal,
+        ..Default::default()
+    };
+    let state = RobotState { pose: a.state, embodiment: &a.embodiment };
+    let p = engine.infer(&Frame { width: w as usize, height: h as usize, rgb: frame.as_raw() }, &state, &o).map_err(|e| e.to_string())?;
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let save = |img: image::RgbImage, name: &str| img.save(a.out.join(name)).map_err(|e| format!("{name}: {e}"));
+    save(render::traversability(&p, 4), "traversability.png")?;
+    save(render::trajectories(&frame, &p), "trajectories.png")?;
+    let rows = |v: &[f32]| v.chunks(p.map_size).map(|r| r.to_vec()).collect::<Vec<_>>();
+    let stats = engine.last_stats().map(|s| json!({
+        "dispatches": s.dispatches_per_run, "submissions_total": s.submissions, "bytes_read_back": s.bytes_read_back_per_run,
+        "plan_memory_bytes": s.memory_bytes(),
+    }));
+    let doc = json!({
+        "weights": weights_label,
+        "backend": p.backend,
+        "image": a.image.display().to_string(),
+        "embodiment": a.embodiment,
+        "state": a.state,
+        "options": { "candidates": o.candidates, "steps": o.steps, "sampler": format!("{:?}", o.sampler), "seed": o.seed },
+        "map_size": p.map_size,
+        "start": p.start,
+        "goal": p.goal,
+        "goal_from_caller": p.goal_from_caller,
+        "timings_ms": { "plan_build": p.timings.plan_build_ms, "inference": p.timings.inference_ms },
+        "plan": stats,
+        "traversability": rows(&p.traversability),
+        "heatmaps": p.heatmaps.iter().map(|h| rows(h)).collect::<Vec<_>>(),
+    });
+    let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
+    std::fs::write(a.out.join("prediction.json"), text).map_err(|e| format!("prediction.json: {e}"))?;
+    println!(
+        "{}: goal ({}, {}){}, {} candidates x {} steps in {:.0} ms (+{:.0} ms plan build) -> {}",
+        p.backend, p.goal[0], p.goal[1], if p.goal_from_caller { " (given)" } else { "" }, o.candidates, o.steps,
+        p.timings.inference_ms, p.timings.plan_build_ms, a.out.display()
+    );
+    Ok(())
 }

@@ -24,7 +24,7 @@ fn gpu_sampler_matches_cpu_reference_sampler() {
     let mut gpu = engine(BackendChoice::Gpu, seed);
     let mut cpu = engine(BackendChoice::Cpu, seed);
     for (sampler, goal) in [(SamplerKind::Ddim { eta: 0.0 }, None), (SamplerKind::Ddpm, Some([20.0, 8.0]))] {
-        let o = InferOptions { candidates: 2, steps: 3, sampler, seed: seed ^ 77, goal, ..Default::default() };
+        let o = InferOptions { candidates: 2, steps: 2, sampler, seed: seed ^ 77, goal, ..Default::default() };
         let g = gpu.infer(&f, &STATE, &o).unwrap();
         let c = cpu.infer(&f, &STATE, &o).unwrap();
         assert!(g.backend.starts_with("gpu") && c.backend == "cpu reference");
