@@ -163,6 +163,27 @@ impl TensorStore {
         Ok((stored.shape.clone(), data))
     }
 
+    /// Serialises every tensor (prefixed) and the metadata to safetensors bytes.
+    pub fn to_safetensors(&self, prefix: &str, metadata: Option<HashMap<String, String>>) -> Result<Vec<u8>> {
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = self
+            .tensors
+            .iter()
+            .map(|(n, t)| {
+                safetensors::tensor::TensorView::new(t.dtype, t.shape.clone(), &t.bytes)
+                    .map(|v| (format!("{prefix}{n}"), v))
+                    .map_err(|e| Error::Format { file: self.file.clone(), detail: format!("tensor `{n}`: {e}") })
+            })
+            .collect::<Result<_>>()?;
+        safetensors::serialize(views, metadata).map_err(|e| Error::Format { file: self.file.clone(), detail: e.to_string() })
+    }
+
+    /// Moves every tensor of `other` into this store under `prefix`.
+    pub fn absorb(&mut self, prefix: &str, other: TensorStore) {
+        for (n, t) in other.tensors {
+            self.tensors.insert(format!("{prefix}{n}"), t);
+        }
+    }
+
     /// Fails, listing them, if some tensors were never taken.
     pub fn finish(&self) -> Result<()> {
         let unused: Vec<String> = self.tensors.keys().filter(|k| !self.taken.contains(*k)).cloned().collect();

@@ -219,9 +219,36 @@ impl Network {
         Self::build(config, &mut store)
     }
 
-    /// Random weights for a preset (tests, benchmarks, the CLI's `--init random`).
+    /// Random tensors of every part of a preset, in one store with the file's names.
+    fn random_store(config: &NetworkConfig, seed: u32) -> Result<TensorStore> {
+        config.validate()?;
+        let mut b = TensorStore::random("random backbone", seed);
+        Dinov2::from_store(config.backbone.clone(), &mut b)?;
+        let mut s = TensorStore::random("random student", seed ^ 1);
+        Student::from_store(config.student.clone(), config.backbone.hidden_size, config.grid(), &mut s)?;
+        let mut u = TensorStore::random("random unet", seed ^ 2);
+        UNet::from_store(config.unet.clone(), &mut u)?;
+        let mut all = TensorStore::empty("random weights");
+        all.absorb("backbone.", b);
+        all.absorb("student.", s);
+        all.absorb("unet.", u);
+        Ok(all)
+    }
+
+    /// A weights file of random weights for a preset, in the engine's format (tests, and a
+    /// template for exporters: every tensor name and shape the config needs).
+    pub fn random_file(preset: Preset, seed: u32) -> Result<Vec<u8>> {
+        let config = NetworkConfig::preset(preset);
+        let metadata = std::collections::HashMap::from([(METADATA_KEY.to_string(), config.to_json().to_string())]);
+        Self::random_store(&config, seed)?.to_safetensors("", Some(metadata))
+    }
+
+    /// Random weights for a preset (tests, benchmarks, the CLI's `--init random`); the same
+    /// tensors as [`Network::random_file`] with that seed.
     pub fn random(preset: Preset, seed: u32) -> Result<Self> {
-        Self::build(NetworkConfig::preset(preset), &mut TensorStore::random(&format!("random {} weights", preset.name()), seed))
+        let config = NetworkConfig::preset(preset);
+        let mut store = Self::random_store(&config, seed)?;
+        Self::build(config, &mut store)
     }
 
     fn build(config: NetworkConfig, store: &mut TensorStore) -> Result<Self> {
