@@ -7,7 +7,7 @@ use std::sync::Arc;
 use embodied_diffusion::gpu::{GpuContext, Graph};
 use embodied_diffusion::model::dinov2::{Dinov2, Dinov2Config};
 use embodied_diffusion::model::unet::{UNet, UNetConfig};
-use embodied_diffusion::ops::{Backend, Noise, STEP_COEFFICIENT_FLOATS};
+use embodied_diffusion::ops::{coefficient_table, Backend, Noise, STEP_COEFFICIENT_FLOATS};
 use embodied_diffusion::sampler::{cosine_alphas_cumprod, step_coefficients, SamplerKind, SchedulerConfig};
 use embodied_diffusion::weights::TensorStore;
 use embodied_diffusion::{Error, Result};
@@ -145,7 +145,7 @@ fn run_scheduler(ctx: &Arc<GpuContext>, store: &mut TensorStore, kind: SamplerKi
     let x0 = g.input("sample", &sample.shape);
     let m = g.input("model_outputs", &model_outputs.shape);
     let noise = g.input("noises", &noises.shape);
-    let table: Vec<f32> = bytemuck_floats(&coefficients);
+    let table = coefficient_table(&coefficients);
     let table = g.constant("step coefficients", &table, &[steps, STEP_COEFFICIENT_FLOATS])?;
     let mut x = x0;
     for i in 0..steps {
@@ -171,8 +171,4 @@ fn run_scheduler(ctx: &Arc<GpuContext>, store: &mut TensorStore, kind: SamplerKi
         OutputCheck::new("alphas_cumprod", &alphas, &want_a, SCHEDULER_TOLERANCE)?,
         OutputCheck::new("trajectory", &got, &trajectory.data, SCHEDULER_TOLERANCE)?,
     ])
-}
-
-fn bytemuck_floats(c: &[embodied_diffusion::ops::StepCoefficients]) -> Vec<f32> {
-    c.iter().flat_map(|k| [k.x0_from_x, k.x0_from_model, k.clip, k.c_x0, k.c_x, k.c_model, k.sigma, k._pad]).collect()
 }

@@ -434,7 +434,7 @@ fn scheduler_step_matches_cpu_mirror() {
         let s = seed.wrapping_add(i as u32);
         let cfg = SchedulerConfig { kind, prediction, ..Default::default() };
         let (_, coeffs) = step_coefficients(&cfg, 5).unwrap();
-        let table: Vec<f32> = coeffs.iter().flat_map(|k| [k.x0_from_x, k.x0_from_model, k.clip, k.c_x0, k.c_x, k.c_model, k.sigma, k._pad]).collect();
+        let table = embodied_diffusion::ops::coefficient_table(&coeffs);
         let n = 4 * 64 * 64 + 3;
         let inputs = vec![
             Input::randn("x", &[n], s, 0, 1.0),

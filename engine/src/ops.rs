@@ -177,6 +177,11 @@ pub struct StepCoefficients {
 /// Floats per [`StepCoefficients`] row in a coefficient table tensor [steps, 8].
 pub const STEP_COEFFICIENT_FLOATS: usize = 8;
 
+/// The data of a coefficient table tensor [steps, 8].
+pub fn coefficient_table(steps: &[StepCoefficients]) -> Vec<f32> {
+    bytemuck::cast_slice(steps).to_vec()
+}
+
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct SamplerParams {

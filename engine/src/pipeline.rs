@@ -4,7 +4,7 @@
 
 use crate::error::{Error, Result};
 use crate::model::network::Network;
-use crate::ops::{Backend, GoalParams, Noise, STEP_COEFFICIENT_FLOATS};
+use crate::ops::{coefficient_table, Backend, GoalParams, Noise, STEP_COEFFICIENT_FLOATS};
 use crate::sampler::{step_coefficients, SamplerKind, SchedulerConfig};
 use crate::weights::HostTensor;
 
@@ -65,7 +65,7 @@ impl StepPlan {
             return Err(Error::InvalidValue { what: "blob sigma".into(), detail: format!("{}", o.blob_sigma) });
         }
         let stochastic = coeffs.iter().any(|c| c.sigma != 0.0);
-        let data: Vec<f32> = coeffs.iter().flat_map(|k| [k.x0_from_x, k.x0_from_model, k.clip, k.c_x0, k.c_x, k.c_model, k.sigma, k._pad]).collect();
+        let data = coefficient_table(&coeffs);
         let time_tables = net.unet.time_tables(&timesteps.iter().map(|&t| t as f32).collect::<Vec<_>>())?;
         Ok(StepPlan {
             coefficients: HostTensor { shape: vec![timesteps.len(), STEP_COEFFICIENT_FLOATS], data },
