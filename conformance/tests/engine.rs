@@ -80,3 +80,19 @@ fn bad_inputs_are_clear_errors() {
     assert!(msg(e.infer(&f, &RobotState { pose: [f32::INFINITY, 0.0, 0.0, 0.0, 0.0, 0.0], embodiment: "ugv" }, &o)).contains("component 0"));
     assert!(msg(e.infer(&f, &RobotState { pose: [0.0; 6], embodiment: "boat" }, &o)).contains("boat"));
 }
+
+#[test]
+fn engine_is_send_and_network_is_shareable() {
+    fn assert_send<T: Send>() {}
+    fn assert_send_sync<T: Send + Sync>() {}
+    assert_send::<Engine>();
+    assert_send_sync::<embodied_diffusion::model::network::Network>();
+    assert_send_sync::<embodied_diffusion::gpu::GpuContext>();
+    // An engine moved to another thread serves there.
+    let handle = std::thread::spawn(|| {
+        let mut e = engine(BackendChoice::Cpu, 2);
+        let rgb = frame(4, 16, 16);
+        e.infer(&Frame { width: 16, height: 16, rgb: &rgb }, &STATE, &InferOptions { candidates: 1, steps: 1, ..Default::default() }).map(|p| p.heatmaps.len())
+    });
+    assert_eq!(handle.join().unwrap().unwrap(), 1);
+}
