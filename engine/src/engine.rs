@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::gpu::{GpuContext, GpuOptions, Graph, Plan, PlanStats, TensorId};
 use crate::kernels::preprocess_rgb8;
 use crate::model::network::{Network, Preset};
-use crate::ops::{pack_rgb8, preprocess_params, seed_tensor_data};
+use crate::ops::{pack_rgb8_into, preprocess_params, seed_tensor_data};
 use crate::pipeline::{goal_request, run_inference, InferOptions, StepPlan};
 
 /// ImageNet normalisation, as DINOv2 was trained with.
@@ -57,7 +57,7 @@ pub struct RobotState<'a> {
 
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Timings {
-    /// Building the plan (first inference of a shape only), milliseconds.
+    /// Building the plan (first inference of a frame size and option set only), milliseconds.
     pub plan_build_ms: f64,
     /// The inference itself (upload, execution, readback), milliseconds.
     pub inference_ms: f64,
@@ -82,6 +82,8 @@ pub struct Prediction {
 
 struct GpuPlan {
     plan: Plan,
+    /// The packed frame, reused across inferences.
+    frame_words: Vec<u32>,
     frame: TensorId,
     state: TensorId,
     request: TensorId,
@@ -104,6 +106,8 @@ pub struct Engine {
     network: Network,
     gpu: Option<Arc<GpuContext>>,
     plans: HashMap<PlanKey, GpuPlan>,
+    /// The CPU backend's host-side plans (coefficients, time tables), built once per key.
+    cpu_steps: HashMap<PlanKey, StepPlan>,
     last_stats: Option<PlanStats>,
     /// Set when `Auto` fell back to the CPU.
     pub warning: Option<String>,
@@ -119,7 +123,7 @@ impl Engine {
                 Err(e) => (None, Some(format!("no GPU, running the (slow) CPU reference backend: {e}"))),
             },
         };
-        Ok(Engine { network, gpu, plans: HashMap::new(), last_stats: None, warning })
+        Ok(Engine { network, gpu, plans: HashMap::new(), cpu_steps: HashMap::new(), last_stats: None, warning })
     }
 
     /// Loads a weights file (see `model::network` for the format).
@@ -167,10 +171,19 @@ impl Engine {
         }
         let norm_state = self.network.normalize_state(state.embodiment, &state.pose)?;
         let request = goal_request(options.goal);
+        let key = PlanKey {
+            width: frame.width,
+            height: frame.height,
+            candidates: options.candidates,
+            steps: options.steps,
+            sampler: format!("{:?}", options.sampler),
+            start: options.start.map(|s| s.map(f32::to_bits)),
+            sigma: options.blob_sigma.to_bits(),
+        };
         let started = Instant::now();
         let (outputs, build_ms) = match self.gpu.clone() {
-            Some(ctx) => self.infer_gpu(&ctx, frame, &norm_state, &request, options)?,
-            None => (self.infer_cpu(frame, &norm_state, &request, options)?, 0.0),
+            Some(ctx) => self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)?,
+            None => self.infer_cpu(key, frame, &norm_state, &request, options)?,
         };
         let inference_ms = started.elapsed().as_secs_f64() * 1e3 - build_ms;
         let [t, goal, samples] = outputs;
@@ -189,10 +202,17 @@ impl Engine {
         })
     }
 
-    fn infer_cpu(&self, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<[Vec<f32>; 3]> {
+    fn infer_cpu(&mut self, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64)> {
+        let mut build_ms = 0.0;
+        if !self.cpu_steps.contains_key(&key) {
+            let t0 = Instant::now();
+            let steps = StepPlan::new(&self.network, o)?;
+            build_ms = t0.elapsed().as_secs_f64() * 1e3;
+            self.cpu_steps.insert(key.clone(), steps);
+        }
+        let plan = &self.cpu_steps[&key];
         let net = &self.network;
         let (h, w) = net.config.input_size;
-        let plan = StepPlan::new(net, o)?;
         let p = preprocess_params(frame.height, frame.width, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
         let mut pixels = vec![0.0; 3 * h * w];
         cpu_preprocess(&p, frame.rgb, &mut pixels);
@@ -201,20 +221,11 @@ impl Engine {
         let state = CpuTensor::new(state.to_vec(), &[1, 6])?;
         let request = CpuTensor::new(request.to_vec(), &[4])?;
         let seed = CpuTensor::new(seed_tensor_data(o.seed).to_vec(), &[1])?;
-        let out = run_inference(&mut cpu, net, &plan, o.candidates, &pixels, &state, &request, &seed)?;
-        Ok([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()])
+        let out = run_inference(&mut cpu, net, plan, o.candidates, &pixels, &state, &request, &seed)?;
+        Ok(([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()], build_ms))
     }
 
-    fn infer_gpu(&mut self, ctx: &Arc<GpuContext>, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64)> {
-        let key = PlanKey {
-            width: frame.width,
-            height: frame.height,
-            candidates: o.candidates,
-            steps: o.steps,
-            sampler: format!("{:?}", o.sampler),
-            start: o.start.map(|s| s.map(f32::to_bits)),
-            sigma: o.blob_sigma.to_bits(),
-        };
+    fn infer_gpu(&mut self, ctx: &Arc<GpuContext>, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64)> {
         let mut build_ms = 0.0;
         if !self.plans.contains_key(&key) {
             let t0 = Instant::now();
@@ -223,7 +234,8 @@ impl Engine {
             self.plans.insert(key.clone(), plan);
         }
         let gp = self.plans.get_mut(&key).expect("plan just built");
-        gp.plan.write_words(gp.frame, &pack_rgb8(frame.rgb))?;
+        pack_rgb8_into(frame.rgb, &mut gp.frame_words);
+        gp.plan.write_words(gp.frame, &gp.frame_words)?;
         gp.plan.write(gp.state, state)?;
         gp.plan.write(gp.request, request)?;
         gp.plan.write_words(gp.seed, &[o.seed])?;
@@ -250,6 +262,6 @@ impl Engine {
         g.output(out.goal)?;
         g.output(out.samples)?;
         let plan = g.build()?;
-        Ok(GpuPlan { plan, frame: frame_t, state, request, seed })
+        Ok(GpuPlan { plan, frame_words: Vec::new(), frame: frame_t, state, request, seed })
     }
 }

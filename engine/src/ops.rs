@@ -100,6 +100,16 @@ pub const MAX_HEAD_DIM: usize = 128;
 /// Loop iterations one attention invocation may spend on keys before the sequence is split.
 pub const ATTENTION_LOOP_BUDGET: usize = 16384;
 
+/// Workgroup-memory floats per K (and per V) tile, and the most keys a tile holds; the same
+/// constants as `KV_TILE_FLOATS` and `MAX_TILE_KEYS` in `shaders/attention.wgsl`.
+pub const ATTENTION_KV_TILE_FLOATS: usize = 2048;
+pub const ATTENTION_MAX_TILE_KEYS: usize = 64;
+
+/// Keys per tile of the attention kernel for a head dimension.
+pub fn attention_tile_keys(head_dim: usize) -> usize {
+    ATTENTION_MAX_TILE_KEYS.min(ATTENTION_KV_TILE_FLOATS / head_dim)
+}
+
 // ---- uniform parameter blocks (layouts mirror the WGSL structs) ----
 
 #[repr(C)]
@@ -382,7 +392,7 @@ pub fn attention_params<T>(
     check_len("attention output", out.iter().product())?;
     // Bound each invocation's loop work (about 2 * head_dim + 4 iterations per key) by
     // ATTENTION_LOOP_BUDGET; keys per split are a multiple of the kernel's key tile.
-    let tile = 64.min(2048 / d.head_dim);
+    let tile = attention_tile_keys(d.head_dim);
     let keys_per_split = ((ATTENTION_LOOP_BUDGET / (2 * d.head_dim + 4)) / tile * tile).max(tile);
     let splits = k.len.div_ceil(keys_per_split);
     check_len("attention partials", d.batch * d.heads * splits * q.len * (d.head_dim + 2))?;
@@ -502,11 +512,19 @@ pub fn rgb8_words(bytes: usize) -> usize {
 
 /// Packs RGB8 bytes into little-endian u32 words (the layout `preprocess_rgb8` reads).
 pub fn pack_rgb8(bytes: &[u8]) -> Vec<u32> {
-    bytes.chunks(4).map(|c| {
+    let mut words = Vec::new();
+    pack_rgb8_into(bytes, &mut words);
+    words
+}
+
+/// [`pack_rgb8`] into a reused buffer (no allocation once it has the frame's size).
+pub fn pack_rgb8_into(bytes: &[u8], words: &mut Vec<u32>) {
+    words.clear();
+    words.extend(bytes.chunks(4).map(|c| {
         let mut w = [0u8; 4];
         w[..c.len()].copy_from_slice(c);
         u32::from_le_bytes(w)
-    }).collect()
+    }));
 }
 
 pub fn binary_params(a: &[usize], b: &[usize]) -> Result<ElementwiseParams> {

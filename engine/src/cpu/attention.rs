@@ -1,14 +1,10 @@
-use crate::ops::AttentionParams;
-
-/// Same tiling constants as `shaders/attention.wgsl`.
-const KV_TILE_FLOATS: usize = 2048;
-const MAX_TILE_KEYS: usize = 64;
+use crate::ops::{attention_tile_keys, AttentionParams, ATTENTION_MAX_TILE_KEYS as MAX_TILE_KEYS};
 
 /// CPU mirror of `shaders/attention.wgsl::attention` (online softmax over key tiles, per
 /// split) followed, when the keys are split, by `attention_combine`.
 pub fn attention(p: &AttentionParams, q: &[f32], k: &[f32], v: &[f32], o: &mut [f32]) {
     let dh = p.head_dim as usize;
-    let tile_keys = MAX_TILE_KEYS.min(KV_TILE_FLOATS / dh);
+    let tile_keys = attention_tile_keys(dh);
     let u = |x: u32| x as usize;
     let splits = u(p.splits);
     let mut partials = vec![0.0f32; if splits > 1 { u(p.batch) * u(p.heads) * splits * u(p.q_len) * (dh + 2) } else { 0 }];

@@ -441,8 +441,8 @@ impl UNet {
         let mut w = Bound { be, prefix: "unet." };
         let (w1, b1) = w.affine("time_embedding.linear_1", &self.time_linear_1)?;
         let (w2, b2) = w.affine("time_embedding.linear_2", &self.time_linear_2)?;
-        let h = be_linear(w.be, features, &w1, b1.as_ref(), Activation::Silu)?;
-        be_linear(w.be, &h, &w2, b2.as_ref(), Activation::Silu)
+        let h = w.be.linear(features, &w1, b1.as_ref(), Activation::Silu)?;
+        w.be.linear(&h, &w2, b2.as_ref(), Activation::Silu)
     }
 
     /// The forward pass: `sample` [B, in, H, W], `timestep_features` [B, C0] (see
@@ -517,7 +517,7 @@ impl UNet {
         for (i, t) in self.transformers_in_order().into_iter().enumerate() {
             let b = &t.blocks[0];
             let (kvw, kvb) = w.affine(&format!("transformer{i}.attn2.kv"), &b.attn2_kv)?;
-            context_kv.push(be_linear(w.be, context, &kvw, kvb.as_ref(), Activation::None)?);
+            context_kv.push(w.be.linear(context, &kvw, kvb.as_ref(), Activation::None)?);
         }
         let mut time_tables = Vec::new();
         for (i, t) in tables.iter().enumerate() {
@@ -595,7 +595,7 @@ impl UNet {
         let h = match time {
             TimeSource::PerSample(temb) => {
                 let (tw, tb) = w.affine(&format!("{p}.time_emb_proj"), &r.time_emb_proj)?;
-                let t = be_linear(w.be, temb, &tw, tb.as_ref(), Activation::None)?;
+                let t = w.be.linear(temb, &tw, tb.as_ref(), Activation::None)?;
                 w.be.conv2d(&h, &c1w, Conv2dDesc { padding: 1, bias: c1b.as_ref(), channel_add: Some(&t), ..Default::default() })?
             }
             TimeSource::Table { tables, row } => {
@@ -636,7 +636,7 @@ impl UNet {
             };
             let n = ln(w, "norm1", &b.norm1, &tok)?;
             let (qkv_w, qkv_b) = w.affine(&format!("{q}.attn1.qkv"), &b.attn1_qkv)?;
-            let qkv = be_linear(w.be, &n, &qkv_w, qkv_b.as_ref(), Activation::None)?;
+            let qkv = w.be.linear(&n, &qkv_w, qkv_b.as_ref(), Activation::None)?;
             let view = |offset| SeqView { tensor: &qkv, len: hw, offset, row_stride: 3 * ch, batch_stride: hw * 3 * ch };
             let a = w.be.attention(view(0), view(ch), view(2 * ch), attn)?;
             let (ow, ob) = w.affine(&format!("{q}.attn1.to_out.0"), &b.attn1_out)?;
@@ -644,11 +644,11 @@ impl UNet {
 
             let n = ln(w, "norm2", &b.norm2, &tok)?;
             let (qw, qb) = w.affine(&format!("{q}.attn2.to_q"), &b.attn2_q)?;
-            let qt = be_linear(w.be, &n, &qw, qb.as_ref(), Activation::None)?;
+            let qt = w.be.linear(&n, &qw, qb.as_ref(), Activation::None)?;
             let kv = match ctx {
                 ContextSource::Raw(context) => {
                     let (kvw, kvb) = w.affine(&format!("{q}.attn2.kv"), &b.attn2_kv)?;
-                    be_linear(w.be, context, &kvw, kvb.as_ref(), Activation::None)?
+                    w.be.linear(context, &kvw, kvb.as_ref(), Activation::None)?
                 }
                 ContextSource::Projected(kvs) => kvs[ti].clone(),
             };
@@ -663,7 +663,7 @@ impl UNet {
 
             let n = ln(w, "norm3", &b.norm3, &tok)?;
             let (fw, fb) = w.affine(&format!("{q}.ff.net.0.proj"), &b.ff_proj)?;
-            let f = be_linear(w.be, &n, &fw, fb.as_ref(), Activation::None)?;
+            let f = w.be.linear(&n, &fw, fb.as_ref(), Activation::None)?;
             let g = w.be.geglu(&f)?;
             let (ow, ob) = w.affine(&format!("{q}.ff.net.2"), &b.ff_out)?;
             tok = w.be.linear_residual(&g, &ow, ob.as_ref(), Activation::None, Some(&tok), None)?;
@@ -712,8 +712,4 @@ fn split_input_channels(w: &HostTensor, at: usize) -> (HostTensor, HostTensor) {
         b.extend_from_slice(&row[at * taps..]);
     }
     (HostTensor { shape: vec![o, at, kh, kw], data: a }, HostTensor { shape: vec![o, i - at, kh, kw], data: b })
-}
-
-fn be_linear<B: Backend>(be: &mut B, x: &B::Tensor, w: &B::Tensor, b: Option<&B::Tensor>, act: Activation) -> Result<B::Tensor> {
-    be.linear(x, w, b, act)
 }
