@@ -265,3 +265,18 @@ impl Engine {
         Ok(GpuPlan { plan, frame_words: Vec::new(), frame: frame_t, state, request, seed })
     }
 }
+
+impl Prediction {
+    /// The waypoints each candidate heatmap draws (map cell coordinates).
+    pub fn waypoints(&self, o: &crate::geometry::WaypointOptions) -> Result<Vec<crate::geometry::Waypoints>> {
+        let (start, goal) = (glam::Vec2::from(self.start), glam::Vec2::from(self.goal));
+        self.heatmaps.iter().map(|h| crate::geometry::heatmap_waypoints(h, self.map_size, start, goal, o)).collect()
+    }
+
+    /// Lifts the candidates to 3D through a depth image of the same frame and selects one.
+    /// `camera_to_base` maps the camera's optical frame into the robot's base frame (see
+    /// [`crate::geometry::camera_to_base_from_state`] when there is no calibration).
+    pub fn plan(&self, depth: &crate::geometry::DepthImage, intrinsics: &crate::geometry::Intrinsics, camera_to_base: &glam::Affine3A, o: &crate::geometry::PlanOptions) -> Result<crate::geometry::Plan> {
+        crate::geometry::plan_paths(&self.heatmaps, self.map_size, self.start.into(), self.goal.into(), depth, intrinsics, camera_to_base, o)
+    }
+}

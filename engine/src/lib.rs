@@ -5,11 +5,13 @@
 //!   trait that networks are written against;
 //! - [`gpu`]: device context, the recording [`gpu::Graph`] and the executable [`gpu::Plan`];
 //! - [`kernels`]: GPU wrappers, one per WGSL kernel, that record dispatches;
-//! - [`cpu`]: CPU mirrors of the kernels, loop for loop, and the CPU reference backend.
+//! - [`cpu`]: CPU mirrors of the kernels, loop for loop, and the CPU reference backend;
+//! - [`geometry`]: heatmaps -> waypoints -> 3D paths through depth, and candidate selection.
 
 pub mod cpu;
 pub mod engine;
 pub mod error;
+pub mod geometry;
 pub mod gpu;
 pub mod kernels;
 pub mod model;
@@ -22,4 +24,5 @@ pub mod weights;
 
 pub use engine::{BackendChoice, Engine, EngineOptions, Frame, Prediction, RobotState};
 pub use error::{Error, Result};
+pub use geometry::{DepthImage, Intrinsics, Plan, PlanOptions};
 pub use pipeline::InferOptions;

@@ -1,0 +1,190 @@
+//! Pinhole camera, depth images and frames: map cells -> frame pixels -> camera rays ->
+//! 3D points in the robot's base frame.
+//!
+//! Conventions. Map cells have their centres at integer coordinates (cell (0, 0) is the top
+//! left; the default start (31.5, 63) sits between the two middle cells of the bottom row).
+//! Frame pixels follow OpenCV: pixel (u, v) has its centre at integer (u, v). The camera's
+//! optical frame is x right, y down, z forward; the base frame is x forward, y left, z up
+//! (ROS REP 103).
+
+use glam::{Affine3A, EulerRot, Mat3, Quat, Vec2, Vec3};
+
+use crate::error::{Error, Result};
+
+/// Pinhole intrinsics of the original frame (before any resizing for the network).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    pub fx: f32,
+    pub fy: f32,
+    pub cx: f32,
+    pub cy: f32,
+    pub width: usize,
+    pub height: usize,
+}
+
+impl Intrinsics {
+    /// Checks that the focal lengths are positive, the centre finite and the size non-zero.
+    pub fn validate(&self) -> Result<()> {
+        let ok = self.fx.is_finite() && self.fy.is_finite() && self.fx > 0.0 && self.fy > 0.0 && self.cx.is_finite() && self.cy.is_finite();
+        if !ok {
+            return Err(Error::InvalidValue {
+                what: "intrinsics".into(),
+                detail: format!("fx {}, fy {}, cx {}, cy {}: focal lengths must be finite and positive and the principal point finite", self.fx, self.fy, self.cx, self.cy),
+            });
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::InvalidValue { what: "intrinsics".into(), detail: format!("image size {}x{} is empty", self.width, self.height) });
+        }
+        Ok(())
+    }
+
+    /// The optical-frame point at depth `z` (metres along the optical axis) under pixel (u, v).
+    pub fn back_project(&self, pixel: Vec2, z: f32) -> Vec3 {
+        Vec3::new((pixel.x - self.cx) / self.fx * z, (pixel.y - self.cy) / self.fy * z, z)
+    }
+
+    /// The pixel of an optical-frame point, `None` behind the camera.
+    pub fn project(&self, p: Vec3) -> Option<Vec2> {
+        (p.z > 0.0).then(|| Vec2::new(self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
+    }
+}
+
+/// The frame pixel at the centre of a map cell.
+pub fn map_to_pixel(cell: Vec2, map_size: usize, width: usize, height: usize) -> Vec2 {
+    let m = map_size as f32;
+    Vec2::new((cell.x + 0.5) * width as f32 / m - 0.5, (cell.y + 0.5) * height as f32 / m - 0.5)
+}
+
+/// The rotation that takes optical-frame vectors (x right, y down, z forward) to a body
+/// frame (x forward, y left, z up) with the same origin.
+pub fn optical_to_body() -> Mat3 {
+    Mat3::from_cols(Vec3::new(0.0, -1.0, 0.0), Vec3::new(0.0, 0.0, -1.0), Vec3::new(1.0, 0.0, 0.0))
+}
+
+/// Camera-to-base transform from the method's state vector [x, y, z, roll, pitch, yaw] when
+/// the robot gives no calibrated extrinsics: the base frame is gravity-aligned, on the floor
+/// (z = 0) right below the camera, heading along the camera's yaw. So only z (the camera's
+/// height), roll and pitch (positive pitch looks down) matter.
+pub fn camera_to_base_from_state(pose: &[f32; 6]) -> Result<Affine3A> {
+    if pose.iter().any(|v| !v.is_finite()) {
+        return Err(Error::InvalidValue { what: "camera pose".into(), detail: format!("{pose:?} has a NaN or infinite entry") });
+    }
+    let body = Quat::from_euler(EulerRot::ZYX, 0.0, pose[4], pose[3]);
+    let rotation = Mat3::from_quat(body) * optical_to_body();
+    Ok(Affine3A::from_mat3_translation(rotation, Vec3::new(0.0, 0.0, pose[2])))
+}
+
+/// Checks that a camera-to-base transform is finite and its rotation part is a rotation.
+pub fn validate_extrinsics(t: &Affine3A) -> Result<()> {
+    let m = Mat3::from(t.matrix3);
+    let finite = m.is_finite() && t.translation.is_finite();
+    if !finite || !(m * m.transpose()).abs_diff_eq(Mat3::IDENTITY, 1e-3) || m.determinant() < 0.0 {
+        return Err(Error::InvalidValue {
+            what: "camera-to-base extrinsics".into(),
+            detail: format!("{t:?} is not a finite rigid transform (rotation must be orthonormal, det +1)"),
+        });
+    }
+    Ok(())
+}
+
+/// The depths that count as measurements; 0, NaN and anything outside are "no return".
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthRange {
+    pub min: f32,
+    pub max: f32,
+}
+
+impl Default for DepthRange {
+    fn default() -> Self {
+        DepthRange { min: 0.1, max: 20.0 }
+    }
+}
+
+impl DepthRange {
+    pub fn contains(&self, z: f32) -> bool {
+        z.is_finite() && z >= self.min && z <= self.max
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if !(self.min.is_finite() && self.max.is_finite() && self.min > 0.0 && self.max > self.min) {
+            return Err(Error::InvalidValue { what: "depth range".into(), detail: format!("[{}, {}] m: need 0 < min < max", self.min, self.max) });
+        }
+        Ok(())
+    }
+}
+
+/// A depth image in metres along the optical axis (z-depth, as RealSense and most RGB-D
+/// cameras report), row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthImage {
+    pub width: usize,
+    pub height: usize,
+    pub metres: Vec<f32>,
+}
+
+impl DepthImage {
+    pub fn from_metres(width: usize, height: usize, metres: Vec<f32>) -> Result<Self> {
+        if width == 0 || height == 0 || metres.len() != width * height {
+            return Err(Error::Shape { what: "depth image".into(), expected: format!("{width}x{height} = {} values", width * height), got: format!("{} values", metres.len()) });
+        }
+        Ok(DepthImage { width, height, metres })
+    }
+
+    /// 16-bit depth in millimetres (the RealSense convention; 0 means no return).
+    pub fn from_millimetres(width: usize, height: usize, millimetres: &[u16]) -> Result<Self> {
+        Self::from_metres(width, height, millimetres.iter().map(|&d| d as f32 / 1000.0).collect())
+    }
+
+    pub fn valid_count(&self, range: &DepthRange) -> usize {
+        self.metres.iter().filter(|&&z| range.contains(z)).count()
+    }
+
+    /// The median of the valid depths in the (2 radius + 1)^2 window around `pixel` (rounded
+    /// to the nearest pixel), `None` when the window holds none: one robust lookup that
+    /// ignores speckle and holes at edges.
+    pub fn robust_depth(&self, pixel: Vec2, radius: usize, range: &DepthRange) -> Option<f32> {
+        if !pixel.is_finite() {
+            return None;
+        }
+        let (u, v) = (pixel.x.round() as i64, pixel.y.round() as i64);
+        let r = radius as i64;
+        let mut window = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+        for y in (v - r).max(0)..=(v + r).min(self.height as i64 - 1) {
+            for x in (u - r).max(0)..=(u + r).min(self.width as i64 - 1) {
+                let z = self.metres[y as usize * self.width + x as usize];
+                if range.contains(z) {
+                    window.push(z);
+                }
+            }
+        }
+        if window.is_empty() {
+            return None;
+        }
+        window.sort_by(f32::total_cmp);
+        let n = window.len();
+        Some(if n % 2 == 1 { window[n / 2] } else { 0.5 * (window[n / 2 - 1] + window[n / 2]) })
+    }
+}
+
+/// Checks that a depth image matches the intrinsics and holds at least one measurement.
+pub fn validate_depth(depth: &DepthImage, intrinsics: &Intrinsics, range: &DepthRange) -> Result<()> {
+    intrinsics.validate()?;
+    range.validate()?;
+    if depth.width != intrinsics.width || depth.height != intrinsics.height {
+        return Err(Error::Shape {
+            what: "depth image".into(),
+            expected: format!("{}x{} (the intrinsics' image size)", intrinsics.width, intrinsics.height),
+            got: format!("{}x{}", depth.width, depth.height),
+        });
+    }
+    if depth.valid_count(range) == 0 {
+        return Err(Error::InvalidValue {
+            what: "depth image".into(),
+            detail: format!(
+                "no pixel has a depth in [{}, {}] m; check the units (16-bit PNG must be millimetres, float depth metres)",
+                range.min, range.max
+            ),
+        });
+    }
+    Ok(())
+}

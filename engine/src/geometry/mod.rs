@@ -1,0 +1,15 @@
+//! Geometry after the network: heatmaps -> ordered waypoints -> 3D through depth and a
+//! pinhole camera -> candidate scoring by goal progress and an artificial potential field.
+//! Host-side and independent of the GPU; glam for the math.
+
+pub mod camera;
+pub mod cloud;
+pub mod plan;
+pub mod scoring;
+pub mod waypoints;
+
+pub use camera::{camera_to_base_from_state, map_to_pixel, DepthImage, DepthRange, Intrinsics};
+pub use cloud::{point_cloud, CloudOptions};
+pub use plan::{plan_paths, project_cell, CandidatePlan, CandidateStatus, Mobility, Plan, PlanOptions, ProjectionOptions};
+pub use scoring::{score_path, CandidateScore, ScoreOptions};
+pub use waypoints::{heatmap_waypoints, NoPath, WaypointOptions, Waypoints};

@@ -1,0 +1,203 @@
+//! From K candidate heatmaps to one chosen 3D path: waypoints per heatmap, projected onto
+//! the depth image into the base frame, scored against the obstacle points, best selected.
+
+use glam::{Affine3A, Vec2, Vec3};
+
+use super::camera::{map_to_pixel, validate_depth, validate_extrinsics, DepthImage, DepthRange, Intrinsics};
+use super::cloud::{point_cloud, CloudOptions};
+use super::scoring::{score_path, CandidateScore, ScoreOptions};
+use super::waypoints::{heatmap_waypoints, NoPath, WaypointOptions, Waypoints};
+use crate::error::{Error, Result};
+
+/// How the robot moves, which decides what counts as an obstacle and where its path lies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mobility {
+    /// Walks or drives on the floor (quadruped, UGV): the floor is not an obstacle, the path
+    /// lies on the floor where the heatmap's pixels see it.
+    Ground,
+    /// Flies (UAV): everything is an obstacle; each waypoint stops short of the surface its
+    /// pixel sees by a standoff.
+    Aerial,
+}
+
+impl Mobility {
+    /// The mobility of the built-in embodiments: `uav` flies, the others walk.
+    pub fn of_embodiment(name: &str) -> Mobility {
+        if name.eq_ignore_ascii_case("uav") || name.eq_ignore_ascii_case("drone") { Mobility::Aerial } else { Mobility::Ground }
+    }
+}
+
+/// How a map cell is lifted to 3D.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProjectionOptions {
+    /// Radius (pixels) of the window whose median valid depth is taken; doubled up to three
+    /// times when the window holds no valid depth.
+    pub window_radius: usize,
+    pub range: DepthRange,
+    /// Pull each point back toward the camera along its ray by this much (metres).
+    pub standoff: f32,
+}
+
+impl Default for ProjectionOptions {
+    fn default() -> Self {
+        ProjectionOptions { window_radius: 2, range: DepthRange::default(), standoff: 0.0 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanOptions {
+    pub mobility: Mobility,
+    pub waypoints: WaypointOptions,
+    pub projection: ProjectionOptions,
+    pub cloud: CloudOptions,
+    pub score: ScoreOptions,
+}
+
+impl PlanOptions {
+    /// Defaults for a ground robot whose body is `body_height` metres tall: floor points
+    /// (below 5 cm) and points above the body are not obstacles.
+    pub fn ground(body_height: f32) -> Self {
+        PlanOptions {
+            mobility: Mobility::Ground,
+            waypoints: WaypointOptions::default(),
+            projection: ProjectionOptions::default(),
+            cloud: CloudOptions { min_height: Some(0.05), max_height: Some(body_height), ..Default::default() },
+            score: ScoreOptions::default(),
+        }
+    }
+
+    /// Defaults for a drone: every point is an obstacle; waypoints stop 0.3 m short of surfaces.
+    pub fn aerial() -> Self {
+        PlanOptions {
+            mobility: Mobility::Aerial,
+            waypoints: WaypointOptions::default(),
+            projection: ProjectionOptions { standoff: 0.3, ..Default::default() },
+            cloud: CloudOptions::default(),
+            score: ScoreOptions::default(),
+        }
+    }
+
+    /// `ground(0.5)` or `aerial()` by [`Mobility::of_embodiment`].
+    pub fn for_embodiment(name: &str) -> Self {
+        match Mobility::of_embodiment(name) {
+            Mobility::Ground => Self::ground(0.5),
+            Mobility::Aerial => Self::aerial(),
+        }
+    }
+}
+
+/// What became of one candidate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CandidateStatus {
+    Scored,
+    /// The heatmap draws no path.
+    NoPath(NoPath),
+    /// No valid depth around this waypoint's pixel, even in the widest window.
+    NoDepth { waypoint: usize },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct CandidatePlan {
+    pub status: CandidateStatus,
+    /// Waypoints on the map (cell coordinates), empty without a path.
+    pub waypoints_map: Vec<Vec2>,
+    /// The same waypoints in the base frame (metres), empty unless all were projected.
+    pub waypoints_base: Vec<Vec3>,
+    pub score: Option<CandidateScore>,
+}
+
+/// The candidates, each with its 3D path and score, and the one selected.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    pub candidates: Vec<CandidatePlan>,
+    /// Index of the best-scoring candidate; `None` when no candidate could be scored.
+    pub selected: Option<usize>,
+    /// Where every path starts: the robot in the base frame (on the floor for ground robots).
+    pub robot: Vec3,
+    pub goal_base: Vec3,
+    /// False when the goal's pixel had no valid depth and the goal was put at the far end of
+    /// the depth range along its ray.
+    pub goal_depth_valid: bool,
+    pub obstacle_points: usize,
+}
+
+impl Plan {
+    pub fn selected_candidate(&self) -> Option<&CandidatePlan> {
+        self.selected.map(|i| &self.candidates[i])
+    }
+}
+
+/// Lifts a map cell into the base frame through the depth image; `None` without valid depth.
+pub fn project_cell(cell: Vec2, map_size: usize, depth: &DepthImage, intrinsics: &Intrinsics, camera_to_base: &Affine3A, o: &ProjectionOptions) -> Option<Vec3> {
+    let pixel = map_to_pixel(cell, map_size, intrinsics.width, intrinsics.height);
+    let z = (0..4).find_map(|k| depth.robust_depth(pixel, o.window_radius.max(1) << k, &o.range))?;
+    Some(camera_to_base.transform_point3(pull_back(intrinsics.back_project(pixel, z), o.standoff)))
+}
+
+fn pull_back(p: Vec3, standoff: f32) -> Vec3 {
+    let length = p.length();
+    p * ((length - standoff).max(0.0) / length.max(1e-6))
+}
+
+/// Plans over K heatmaps: see the module documentation.
+#[allow(clippy::too_many_arguments)]
+pub fn plan_paths(
+    heatmaps: &[Vec<f32>],
+    map_size: usize,
+    start: Vec2,
+    goal: Vec2,
+    depth: &DepthImage,
+    intrinsics: &Intrinsics,
+    camera_to_base: &Affine3A,
+    o: &PlanOptions,
+) -> Result<Plan> {
+    validate_depth(depth, intrinsics, &o.projection.range)?;
+    validate_extrinsics(camera_to_base)?;
+    o.score.validate()?;
+    if !(o.projection.standoff.is_finite() && o.projection.standoff >= 0.0) {
+        return Err(Error::InvalidValue { what: "projection standoff".into(), detail: format!("{} must be finite and non-negative", o.projection.standoff) });
+    }
+    let obstacles = point_cloud(depth, intrinsics, camera_to_base, &o.cloud)?;
+    let camera = camera_to_base.translation.into();
+    let robot = match o.mobility {
+        Mobility::Ground => Vec3::new(camera_to_base.translation.x, camera_to_base.translation.y, 0.0),
+        Mobility::Aerial => camera,
+    };
+    let (goal_base, goal_depth_valid) = match project_cell(goal, map_size, depth, intrinsics, camera_to_base, &o.projection) {
+        Some(p) => (p, true),
+        None => {
+            let pixel = map_to_pixel(goal, map_size, intrinsics.width, intrinsics.height);
+            let ray = intrinsics.back_project(pixel, 1.0).normalize() * o.projection.range.max;
+            (camera_to_base.transform_point3(ray), false)
+        }
+    };
+    let mut candidates = Vec::with_capacity(heatmaps.len());
+    for heat in heatmaps {
+        let waypoints_map = match heatmap_waypoints(heat, map_size, start, goal, &o.waypoints)? {
+            Waypoints::Path(p) => p,
+            Waypoints::NoPath(why) => {
+                candidates.push(CandidatePlan { status: CandidateStatus::NoPath(why), waypoints_map: vec![], waypoints_base: vec![], score: None });
+                continue;
+            }
+        };
+        let projected: Vec<Option<Vec3>> = waypoints_map.iter().map(|&c| project_cell(c, map_size, depth, intrinsics, camera_to_base, &o.projection)).collect();
+        if let Some(missing) = projected.iter().position(Option::is_none) {
+            candidates.push(CandidatePlan { status: CandidateStatus::NoDepth { waypoint: missing }, waypoints_map, waypoints_base: vec![], score: None });
+            continue;
+        }
+        let waypoints_base: Vec<Vec3> = projected.into_iter().flatten().collect();
+        let path: Vec<Vec3> = std::iter::once(robot).chain(waypoints_base.iter().copied()).collect();
+        let score = score_path(&path, goal_base, &obstacles, &o.score)?;
+        candidates.push(CandidatePlan { status: CandidateStatus::Scored, waypoints_map, waypoints_base, score: Some(score) });
+    }
+    let selected = candidates
+        .iter()
+        .enumerate()
+        .filter_map(|(i, c)| c.score.map(|s| (i, s.score)))
+        .fold(None, |best: Option<(usize, f32)>, (i, s)| match best {
+            Some((_, b)) if b >= s => best,
+            _ => Some((i, s)),
+        })
+        .map(|(i, _)| i);
+    Ok(Plan { candidates, selected, robot, goal_base, goal_depth_valid, obstacle_points: obstacles.len() })
+}

@@ -1,0 +1,111 @@
+//! Candidate scoring: goal progress plus an artificial potential field (Khatib's repulsive
+//! potential on the nearest obstacle point), evaluated only along each candidate path.
+
+use glam::Vec3;
+
+use crate::error::{Error, Result};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoreOptions {
+    /// Repulsion acts within this distance of an obstacle (metres).
+    pub influence: f32,
+    pub goal_weight: f32,
+    /// Gain eta of the repulsive potential 0.5 eta (1/d - 1/influence)^2.
+    pub repulsion_weight: f32,
+    /// Clearance above which a path point counts as safe (metres).
+    pub safe_clearance: f32,
+    /// Spacing of the points evaluated along each path (metres).
+    pub sample_spacing: f32,
+}
+
+impl Default for ScoreOptions {
+    fn default() -> Self {
+        ScoreOptions { influence: 1.0, goal_weight: 1.0, repulsion_weight: 0.1, safe_clearance: 0.2, sample_spacing: 0.05 }
+    }
+}
+
+impl ScoreOptions {
+    pub fn validate(&self) -> Result<()> {
+        let all = [self.influence, self.goal_weight, self.repulsion_weight, self.safe_clearance, self.sample_spacing];
+        if all.iter().any(|v| !v.is_finite() || *v < 0.0) || self.influence == 0.0 || self.sample_spacing == 0.0 {
+            return Err(Error::InvalidValue { what: "score options".into(), detail: format!("{self:?}: all must be finite and non-negative, influence and sample_spacing positive") });
+        }
+        Ok(())
+    }
+}
+
+/// How one candidate path fares.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CandidateScore {
+    /// goal_weight * progress - repulsion_weight-scaled mean repulsive potential; higher is better.
+    pub score: f32,
+    /// (|goal - first| - |goal - last|) / |goal - first|: 1 ends at the goal, 0 no closer.
+    pub progress: f32,
+    /// Mean repulsive potential 0.5 (1/d - 1/influence)^2 along the path (before the gain).
+    pub repulsion: f32,
+    /// Smallest and mean distance from the path to an obstacle point; infinite without obstacles.
+    pub min_clearance: f32,
+    pub mean_clearance: f32,
+    /// Fraction of path points with clearance above `safe_clearance`.
+    pub safe_fraction: f32,
+    /// Number of points evaluated along the path.
+    pub samples: usize,
+}
+
+/// Points every `spacing` metres along a polyline, both ends included.
+pub fn sample_polyline(path: &[Vec3], spacing: f32) -> Vec<Vec3> {
+    let mut out = Vec::new();
+    if let Some(&first) = path.first() {
+        out.push(first);
+    }
+    for pair in path.windows(2) {
+        let (a, b) = (pair[0], pair[1]);
+        let n = ((b - a).length() / spacing).ceil().max(1.0) as usize;
+        out.extend((1..=n).map(|i| a.lerp(b, i as f32 / n as f32)));
+    }
+    out
+}
+
+/// Distance from `p` to the nearest obstacle point (infinite when there are none).
+pub fn clearance(p: Vec3, obstacles: &[Vec3]) -> f32 {
+    obstacles.iter().map(|o| o.distance_squared(p)).fold(f32::INFINITY, f32::min).sqrt()
+}
+
+/// Scores a path (base frame, starting at the robot) against the goal and the obstacles.
+/// Brute-force nearest neighbour: a few thousand obstacle points times a few hundred path
+/// points per frame is well under a millisecond per candidate.
+pub fn score_path(path: &[Vec3], goal: Vec3, obstacles: &[Vec3], o: &ScoreOptions) -> Result<CandidateScore> {
+    o.validate()?;
+    if path.len() < 2 || path.iter().any(|p| !p.is_finite()) || !goal.is_finite() {
+        return Err(Error::InvalidValue { what: "path".into(), detail: format!("need at least 2 finite points and a finite goal, got {} points", path.len()) });
+    }
+    let samples = sample_polyline(path, o.sample_spacing);
+    let (mut min_c, mut sum_c, mut safe, mut repulsion) = (f32::INFINITY, 0.0f64, 0usize, 0.0f64);
+    for &p in &samples {
+        let d = clearance(p, obstacles);
+        min_c = min_c.min(d);
+        sum_c += d as f64;
+        if d > o.safe_clearance {
+            safe += 1;
+        }
+        if d < o.influence {
+            let d = d.max(1e-2);
+            repulsion += 0.5 * ((1.0 / d - 1.0 / o.influence) as f64).powi(2);
+        }
+    }
+    let n = samples.len();
+    let repulsion = (repulsion / n as f64) as f32;
+    let first = path[0];
+    let last = path[path.len() - 1];
+    let start_distance = goal.distance(first).max(1e-3);
+    let progress = (start_distance - goal.distance(last)) / start_distance;
+    Ok(CandidateScore {
+        score: o.goal_weight * progress - o.repulsion_weight * repulsion,
+        progress,
+        repulsion,
+        min_clearance: min_c,
+        mean_clearance: (sum_c / n as f64) as f32,
+        safe_fraction: safe as f32 / n as f32,
+        samples: n,
+    })
+}
