@@ -1,11 +1,13 @@
 //! `embodied-diffusion`: the command line of the engine.
 
+mod depth;
 mod render;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use embodied_diffusion::geometry::{camera_to_base_from_state, CandidateStatus, Intrinsics, Mobility, Plan, PlanOptions, WaypointOptions, Waypoints};
 use embodied_diffusion::gpu::{GpuContext, GpuOptions};
 use embodied_diffusion::model::network::Preset;
 use embodied_diffusion::sampler::SamplerKind;
@@ -51,6 +53,12 @@ enum BackendArg {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum MobilityArg {
+    Ground,
+    Aerial,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum PresetArg {
     Tiny,
     Paper,
@@ -87,6 +95,16 @@ struct InferArgs {
     goal: Option<[f32; 2]>,
     #[arg(long, value_enum, default_value = "auto")]
     backend: BackendArg,
+    /// Depth of the same frame: 16-bit PNG in millimetres, or .safetensors with an f32 tensor
+    /// `depth` [height, width] in metres. Lifts the candidates to 3D and selects one.
+    #[arg(long, requires = "intrinsics")]
+    depth: Option<PathBuf>,
+    /// Pinhole intrinsics fx,fy,cx,cy of the frame (pixels).
+    #[arg(long, value_parser = parse_intrinsics, requires = "depth")]
+    intrinsics: Option<[f32; 4]>,
+    /// What counts as an obstacle: ground robots ignore the floor. Default: aerial for `uav`.
+    #[arg(long, value_enum)]
+    mobility: Option<MobilityArg>,
     /// Output folder for traversability.png, trajectories.png and prediction.json.
     #[arg(long)]
     out: PathBuf,
@@ -107,6 +125,49 @@ fn parse_state(s: &str) -> Result<[f32; 6], String> {
 
 fn parse_pair(s: &str) -> Result<[f32; 2], String> {
     parse_floats::<2>(s, "the goal x,y")
+}
+
+fn parse_intrinsics(s: &str) -> Result<[f32; 4], String> {
+    let k = parse_floats::<4>(s, "the intrinsics fx,fy,cx,cy")?;
+    if k[0] <= 0.0 || k[1] <= 0.0 {
+        return Err("the focal lengths fx, fy must be positive".into());
+    }
+    Ok(k)
+}
+
+/// A finite number for JSON (which has no infinity): `null` when there is none.
+fn finite(v: f32) -> serde_json::Value {
+    if v.is_finite() { json!(v) } else { serde_json::Value::Null }
+}
+
+fn status_text(s: &CandidateStatus) -> String {
+    match s {
+        CandidateStatus::Scored => "scored".into(),
+        CandidateStatus::NoPath(why) => format!("no path: {why}"),
+        CandidateStatus::NoDepth { waypoint } => format!("no valid depth under waypoint {waypoint}"),
+    }
+}
+
+fn plan_json(plan: &Plan) -> serde_json::Value {
+    let v3 = |p: glam::Vec3| json!([p.x, p.y, p.z]);
+    json!({
+        "frame": "base: x forward, y left, z up, metres; origin on the floor below the camera",
+        "selected": plan.selected,
+        "robot": v3(plan.robot),
+        "goal": v3(plan.goal_base),
+        "goal_depth_valid": plan.goal_depth_valid,
+        "obstacle_points": plan.obstacle_points,
+        "candidates": plan.candidates.iter().map(|c| json!({
+            "status": status_text(&c.status),
+            "waypoints": c.waypoints_base.iter().map(|&p| v3(p)).collect::<Vec<_>>(),
+            "score": c.score.map(|s| s.score),
+            "progress": c.score.map(|s| s.progress),
+            "repulsion": c.score.map(|s| s.repulsion),
+            "min_clearance": c.score.map(|s| finite(s.min_clearance)),
+            "mean_clearance": c.score.map(|s| finite(s.mean_clearance)),
+            "safe_fraction": c.score.map(|s| s.safe_fraction),
+        })).collect::<Vec<_>>(),
+    })
 }
 
 fn main() -> ExitCode {
@@ -188,11 +249,36 @@ fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
         ..Default::default()
     };
     let state = RobotState { pose: a.state, embodiment: &a.embodiment };
+    // Read the depth before the (slow) inference so that a bad file fails fast.
+    let depth = match (&a.depth, a.intrinsics) {
+        (Some(path), Some([fx, fy, cx, cy])) => {
+            let d = depth::load(path)?;
+            if (d.width, d.height) != (w as usize, h as usize) {
+                return Err(format!("{}: depth is {}x{} but the frame is {w}x{h}; register the depth to the colour frame first", path.display(), d.width, d.height));
+            }
+            Some((d, Intrinsics { fx, fy, cx, cy, width: w as usize, height: h as usize }))
+        }
+        _ => None,
+    };
     let p = engine.infer(&Frame { width: w as usize, height: h as usize, rgb: frame.as_raw() }, &state, &o).map_err(|e| e.to_string())?;
+    let waypoints = p.waypoints(&WaypointOptions::default()).map_err(|e| e.to_string())?;
+    let plan = match &depth {
+        Some((d, k)) => {
+            let mobility = match a.mobility {
+                Some(MobilityArg::Ground) => Mobility::Ground,
+                Some(MobilityArg::Aerial) => Mobility::Aerial,
+                None => Mobility::of_embodiment(&a.embodiment),
+            };
+            let po = match mobility { Mobility::Ground => PlanOptions::ground(0.5), Mobility::Aerial => PlanOptions::aerial() };
+            let camera_to_base = camera_to_base_from_state(&a.state).map_err(|e| e.to_string())?;
+            Some(p.plan(d, k, &camera_to_base, &po).map_err(|e| format!("{}: {e}", a.depth.as_ref().unwrap().display()))?)
+        }
+        None => None,
+    };
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let save = |img: image::RgbImage, name: &str| img.save(a.out.join(name)).map_err(|e| format!("{name}: {e}"));
     save(render::traversability(&p, 4), "traversability.png")?;
-    save(render::trajectories(&frame, &p), "trajectories.png")?;
+    save(render::trajectories(&frame, &p, &waypoints, plan.as_ref().and_then(|pl| pl.selected)), "trajectories.png")?;
     let rows = |v: &[f32]| v.chunks(p.map_size).map(|r| r.to_vec()).collect::<Vec<_>>();
     let stats = engine.last_stats().map(|s| json!({
         "dispatches": s.dispatches_per_run, "submissions_total": s.submissions, "bytes_read_back": s.bytes_read_back_per_run,
@@ -210,7 +296,12 @@ fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
         "goal": p.goal,
         "goal_from_caller": p.goal_from_caller,
         "timings_ms": { "plan_build": p.timings.plan_build_ms, "inference": p.timings.inference_ms },
-        "plan": stats,
+        "gpu_plan": stats,
+        "waypoints_map": waypoints.iter().map(|w| match w {
+            Waypoints::Path(pts) => json!(pts.iter().map(|c| [c.x, c.y]).collect::<Vec<_>>()),
+            Waypoints::NoPath(why) => json!(format!("no path: {why}")),
+        }).collect::<Vec<_>>(),
+        "path_plan": plan.as_ref().map(plan_json),
         "traversability": rows(&p.traversability),
         "heatmaps": p.heatmaps.iter().map(|h| rows(h)).collect::<Vec<_>>(),
     });
@@ -221,5 +312,19 @@ fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
         p.backend, p.goal[0], p.goal[1], if p.goal_from_caller { " (given)" } else { "" }, o.candidates, o.steps,
         p.timings.inference_ms, p.timings.plan_build_ms, a.out.display()
     );
+    if let Some(plan) = &plan {
+        match plan.selected_candidate() {
+            Some(c) => {
+                let s = c.score.expect("a selected candidate is scored");
+                println!(
+                    "selected candidate {}: score {:.3}, progress {:.2}, min clearance {} m, safe {:.0}% ({} obstacle points)",
+                    plan.selected.unwrap(), s.score, s.progress,
+                    if s.min_clearance.is_finite() { format!("{:.2}", s.min_clearance) } else { "inf".into() },
+                    100.0 * s.safe_fraction, plan.obstacle_points
+                );
+            }
+            None => println!("no candidate draws a usable path: {}", plan.candidates.iter().map(|c| status_text(&c.status)).collect::<Vec<_>>().join("; ")),
+        }
+    }
     Ok(())
 }

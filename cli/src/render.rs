@@ -1,5 +1,6 @@
 //! Pictures of a prediction: the traversability map and the candidate heatmaps over the frame.
 
+use embodied_diffusion::geometry::Waypoints;
 use embodied_diffusion::Prediction;
 use image::{Rgb, RgbImage};
 
@@ -36,9 +37,30 @@ fn mark(img: &mut RgbImage, cx: f32, cy: f32, radius: i32, colour: [u8; 3], cros
     }
 }
 
-/// The frame with each candidate's heatmap blended in its own colour, start (green circle)
-/// and goal (red cross) marked.
-pub fn trajectories(frame: &RgbImage, p: &Prediction) -> RgbImage {
+/// A line of `width` pixels from a to b.
+fn line(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), width: i32, colour: [u8; 3]) {
+    let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+    for i in 0..=n {
+        let t = i as f32 / n as f32;
+        mark_disc(img, a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t, width / 2, colour);
+    }
+}
+
+fn mark_disc(img: &mut RgbImage, cx: f32, cy: f32, radius: i32, colour: [u8; 3]) {
+    for dy in -radius..=radius {
+        for dx in -radius..=radius {
+            let (x, y) = (cx as i32 + dx, cy as i32 + dy);
+            if dx * dx + dy * dy <= radius * radius && x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
+                img.put_pixel(x as u32, y as u32, Rgb(colour));
+            }
+        }
+    }
+}
+
+/// The frame with each candidate's heatmap blended in its own colour, its waypoints joined
+/// from the start, the selected candidate drawn thick with a white outline, start (green
+/// circle) and goal (red cross) marked.
+pub fn trajectories(frame: &RgbImage, p: &Prediction, waypoints: &[Waypoints], selected: Option<usize>) -> RgbImage {
     let (w, h) = frame.dimensions();
     let m = p.map_size as f32;
     let mut img = frame.clone();
@@ -58,6 +80,21 @@ pub fn trajectories(frame: &RgbImage, p: &Prediction) -> RgbImage {
     }
     let to_px = |c: [f32; 2]| ((c[0] + 0.5) / m * w as f32, (c[1] + 0.5) / m * h as f32);
     let r = (w.min(h) / 40).max(3) as i32;
+    for (k, wps) in waypoints.iter().enumerate() {
+        let Some(points) = wps.path() else { continue };
+        let chosen = selected == Some(k);
+        let width = if chosen { r } else { (r / 3).max(1) };
+        let mut polyline = vec![to_px(p.start)];
+        polyline.extend(points.iter().map(|c| to_px([c.x, c.y])));
+        for pair in polyline.windows(2) {
+            if chosen {
+                line(&mut img, pair[0], pair[1], width + 2, [255, 255, 255]);
+            }
+        }
+        for pair in polyline.windows(2) {
+            line(&mut img, pair[0], pair[1], width, PALETTE[k % PALETTE.len()]);
+        }
+    }
     let (sx, sy) = to_px(p.start);
     mark(&mut img, sx, sy, r, [0, 255, 0], false);
     let (gx, gy) = to_px(p.goal);

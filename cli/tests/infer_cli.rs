@@ -7,6 +7,19 @@ fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_embodied-diffusion"))
 }
 
+/// A 224x224 16-bit depth PNG (millimetres): a wall 3 m ahead above the middle row, floor
+/// below it fading toward the camera, and a hole.
+fn floor_and_wall_depth(dir: &std::path::Path) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let path = dir.join("depth.png");
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(224, 224, |x, y| {
+        let mm = if y < 112 { 3000 } else { 300 * 224 / (y - 100) } as u16;
+        image::Luma([if x < 8 && y < 8 { 0 } else { mm }])
+    });
+    img.save(&path).unwrap();
+    path
+}
+
 #[test]
 fn infer_writes_the_three_outputs() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -16,6 +29,8 @@ fn infer_writes_the_three_outputs() {
         .args(["infer", "--init", "random", "--preset", "tiny", "--backend", "gpu", "--candidates", "2", "--steps", "2", "--seed", "7"])
         .args(["--state", "0,0,0.3,0,0,-0.1", "--embodiment", "ugv", "--goal", "30,10"])
         .arg("--image").arg(root.join("examples/corridor.png"))
+        .arg("--depth").arg(floor_and_wall_depth(&out))
+        .args(["--intrinsics", "200,200,111.5,111.5"])
         .arg("--out").arg(&out)
         .output()
         .unwrap();
@@ -31,7 +46,17 @@ fn infer_writes_the_three_outputs() {
     assert_eq!(doc["traversability"].as_array().unwrap().len(), 64);
     assert_eq!(doc["goal"], serde_json::json!([30.0, 10.0]));
     assert_eq!(doc["goal_from_caller"], true);
-    assert_eq!(doc["plan"]["submissions_total"], 1);
+    assert_eq!(doc["gpu_plan"]["submissions_total"], 1);
+    assert_eq!(doc["waypoints_map"].as_array().unwrap().len(), 2);
+    let plan = &doc["path_plan"];
+    assert_eq!(plan["candidates"].as_array().unwrap().len(), 2, "{plan}");
+    assert!(plan["obstacle_points"].as_u64().unwrap() > 0, "the wall is an obstacle: {plan}");
+    for c in plan["candidates"].as_array().unwrap() {
+        let status = c["status"].as_str().unwrap();
+        assert!(status == "scored" || status.starts_with("no "), "{status}");
+        assert_eq!(status == "scored", c["score"].is_number(), "{c}");
+    }
+    assert!(plan["selected"].is_null() || plan["selected"].as_u64().unwrap() < 2);
     assert!(doc["weights"].as_str().unwrap().contains("random"));
 }
 
@@ -43,4 +68,25 @@ fn infer_rejects_bad_arguments_with_a_message() {
     let out = bin().args(["infer", "--init", "random", "--image", "/nonexistent.png", "--state", "0,0,0,0,0,0", "--backend", "cpu", "--out", "/tmp/x"]).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent.png"));
+
+    // Depth without intrinsics, an 8-bit depth PNG, a depth of the wrong size.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let frame = root.join("examples/corridor.png");
+    let base = |extra: &[&str]| {
+        let mut c = bin();
+        c.args(["infer", "--init", "random", "--backend", "cpu", "--state", "0,0,0.3,0,0,0", "--out", "/tmp/x"]).arg("--image").arg(&frame).args(extra);
+        c.output().unwrap()
+    };
+    let out = base(&["--depth", "d.png"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--intrinsics"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = base(&["--depth", frame.to_str().unwrap(), "--intrinsics", "200,200,111.5,111.5"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("16-bit"), "{}", String::from_utf8_lossy(&out.stderr));
+    let dir = std::env::temp_dir().join(format!("ed-depth-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let small = dir.join("small.png");
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(32, 32, image::Luma([1000])).save(&small).unwrap();
+    let out = base(&["--depth", small.to_str().unwrap(), "--intrinsics", "200,200,111.5,111.5"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("32x32 but the frame is 224x224"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = base(&["--depth", small.to_str().unwrap(), "--intrinsics", "nan,200,111.5,111.5"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("finite"), "{}", String::from_utf8_lossy(&out.stderr));
 }
