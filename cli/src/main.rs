@@ -37,6 +37,36 @@ enum Command {
     Adapter,
     /// Predict traversability and K candidate trajectories for one frame.
     Infer(InferArgs),
+    /// Generate a dataset of procedural scenes: frames, depth, teacher maps, trajectories.
+    Dataset(DatasetArgs),
+}
+
+#[derive(clap::Args)]
+struct DatasetArgs {
+    /// `ugv`, `uav` or `both` (alternating).
+    #[arg(long)]
+    embodiment: String,
+    #[arg(long)]
+    count: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Frame width and height in pixels.
+    #[arg(long, default_value_t = 224)]
+    size: usize,
+    /// Synthetic trajectories per frame.
+    #[arg(long, default_value_t = 1)]
+    paths_per_frame: usize,
+    #[arg(long, default_value_t = 256)]
+    shard_size: usize,
+    /// Scene kinds, comma-separated (default: all): room, corridor, gate, two_gates,
+    /// gate_obstacle, narrow_gap, overhang.
+    #[arg(long, value_delimiter = ',')]
+    kinds: Vec<String>,
+    /// Teacher tables JSON (default: the built-in scenes/teacher_tables.json).
+    #[arg(long)]
+    tables: Option<PathBuf>,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -173,6 +203,15 @@ fn plan_json(plan: &Plan) -> serde_json::Value {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None };
+    if let Command::Dataset(args) = &cli.command {
+        return match dataset(args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     if let Command::Infer(args) = &cli.command {
         return match infer(args, options) {
             Ok(()) => ExitCode::SUCCESS,
@@ -194,7 +233,7 @@ fn main() -> ExitCode {
             println!("{}", ctx.report);
             ExitCode::SUCCESS
         }
-        Command::Infer(_) => unreachable!("handled above"),
+        Command::Infer(_) | Command::Dataset(_) => unreachable!("handled above"),
         Command::Conformance { files } => {
             eprintln!("adapter: {}", ctx.report);
             let (mut passed, mut failed) = (0usize, 0usize);
@@ -326,5 +365,36 @@ fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
             None => println!("no candidate draws a usable path: {}", plan.candidates.iter().map(|c| status_text(&c.status)).collect::<Vec<_>>().join("; ")),
         }
     }
+    Ok(())
+}
+
+fn dataset(a: &DatasetArgs) -> Result<(), String> {
+    use embodied_diffusion_scenes::teacher::TeacherTables;
+    use embodied_diffusion_scenes::{DatasetOptions, SceneKind};
+    let embodiments = DatasetOptions::parse_embodiments(&a.embodiment).map_err(|e| e.to_string())?;
+    let mut o = DatasetOptions::new(embodiments, a.count, a.seed);
+    o.size = a.size;
+    o.paths_per_frame = a.paths_per_frame;
+    o.shard_size = a.shard_size;
+    if !a.kinds.is_empty() {
+        o.kinds = a.kinds.iter().map(|k| SceneKind::parse(k).ok_or_else(|| format!("unknown scene kind `{k}`; known: {}", SceneKind::ALL.map(|k| k.name()).join(", ")))).collect::<Result<_, _>>()?;
+    }
+    if let Some(path) = &a.tables {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        o.tables = TeacherTables::from_json(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    o.validate().map_err(|e| e.to_string())?;
+    let bar = indicatif::ProgressBar::new(a.count as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} samples, {per_sec}, ETA {eta}").expect("valid template"),
+    );
+    let m = embodied_diffusion_scenes::dataset::write_dataset(&a.out, &o, &|done| bar.set_position(done as u64)).map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    println!(
+        "{} samples ({}) in {:.1} s ({:.0} samples/s), {} shards, {} paths and {} frames redrawn -> {}",
+        m.count,
+        m.per_embodiment.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "),
+        m.seconds, m.count as f64 / m.seconds, m.shards.len(), m.rejected_paths, m.rejected_frames, a.out.display()
+    );
     Ok(())
 }
