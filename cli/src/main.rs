@@ -39,15 +39,36 @@ enum Command {
     Infer(InferArgs),
     /// Generate a dataset of procedural scenes: frames, depth, teacher maps, trajectories.
     Dataset(DatasetArgs),
+    /// Render one procedural scene: frame.png, depth.png (16-bit mm), teacher.png, scene.json.
+    Render(RenderArgs),
+}
+
+#[derive(clap::Args)]
+struct RenderArgs {
+    /// Scene kind: room, corridor, gate, two_gates, gate_obstacle, narrow_gap, overhang.
+    #[arg(long, default_value = "gate")]
+    kind: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value = "ugv")]
+    embodiment: String,
+    #[arg(long, default_value_t = 224)]
+    size: usize,
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
 struct DatasetArgs {
     /// `ugv`, `uav` or `both` (alternating).
-    #[arg(long)]
-    embodiment: String,
-    #[arg(long)]
-    count: usize,
+    #[arg(long, required_unless_present = "from_list")]
+    embodiment: Option<String>,
+    #[arg(long, required_unless_present = "from_list")]
+    count: Option<usize>,
+    /// Real frames with external teacher maps instead of generated scenes: a JSON Lines
+    /// file, one {"image", "teacher", "state", "embodiment", optional "depth"} per line.
+    #[arg(long, conflicts_with_all = ["embodiment", "count", "kinds"])]
+    from_list: Option<PathBuf>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Frame width and height in pixels.
@@ -203,6 +224,15 @@ fn plan_json(plan: &Plan) -> serde_json::Value {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None };
+    if let Command::Render(args) = &cli.command {
+        return match render_scene(args) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     if let Command::Dataset(args) = &cli.command {
         return match dataset(args) {
             Ok(()) => ExitCode::SUCCESS,
@@ -233,7 +263,7 @@ fn main() -> ExitCode {
             println!("{}", ctx.report);
             ExitCode::SUCCESS
         }
-        Command::Infer(_) | Command::Dataset(_) => unreachable!("handled above"),
+        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) => unreachable!("handled above"),
         Command::Conformance { files } => {
             eprintln!("adapter: {}", ctx.report);
             let (mut passed, mut failed) = (0usize, 0usize);
@@ -371,8 +401,13 @@ fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
 fn dataset(a: &DatasetArgs) -> Result<(), String> {
     use embodied_diffusion_scenes::teacher::TeacherTables;
     use embodied_diffusion_scenes::{DatasetOptions, SceneKind};
-    let embodiments = DatasetOptions::parse_embodiments(&a.embodiment).map_err(|e| e.to_string())?;
-    let mut o = DatasetOptions::new(embodiments, a.count, a.seed);
+    let embodiments = DatasetOptions::parse_embodiments(a.embodiment.as_deref().unwrap_or("both")).map_err(|e| e.to_string())?;
+    let frames = match &a.from_list {
+        Some(list) => Some(embodied_diffusion_scenes::dataset::ExternalFrame::read_list(list).map_err(|e| e.to_string())?),
+        None => None,
+    };
+    let count = frames.as_ref().map_or(a.count.unwrap_or(0), Vec::len);
+    let mut o = DatasetOptions::new(embodiments, count, a.seed);
     o.size = a.size;
     o.paths_per_frame = a.paths_per_frame;
     o.shard_size = a.shard_size;
@@ -384,11 +419,16 @@ fn dataset(a: &DatasetArgs) -> Result<(), String> {
         o.tables = TeacherTables::from_json(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     }
     o.validate().map_err(|e| e.to_string())?;
-    let bar = indicatif::ProgressBar::new(a.count as u64);
+    let bar = indicatif::ProgressBar::new(count as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} samples, {per_sec}, ETA {eta}").expect("valid template"),
     );
-    let m = embodied_diffusion_scenes::dataset::write_dataset(&a.out, &o, &|done| bar.set_position(done as u64)).map_err(|e| e.to_string())?;
+    let progress = |done: usize| bar.set_position(done as u64);
+    let m = match &frames {
+        Some(f) => embodied_diffusion_scenes::dataset::write_external_dataset(&a.out, f, &o, &progress),
+        None => embodied_diffusion_scenes::dataset::write_dataset(&a.out, &o, &progress),
+    }
+    .map_err(|e| e.to_string())?;
     bar.finish_and_clear();
     println!(
         "{} samples ({}) in {:.1} s ({:.0} samples/s), {} shards, {} paths and {} frames redrawn -> {}",
@@ -396,5 +436,35 @@ fn dataset(a: &DatasetArgs) -> Result<(), String> {
         m.per_embodiment.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "),
         m.seconds, m.count as f64 / m.seconds, m.shards.len(), m.rejected_paths, m.rejected_frames, a.out.display()
     );
+    Ok(())
+}
+
+fn render_scene(a: &RenderArgs) -> Result<(), String> {
+    use embodied_diffusion_scenes::render::{intrinsics_for, render};
+    use embodied_diffusion_scenes::teacher::{teacher_map, TeacherTables};
+    use embodied_diffusion_scenes::{generate, Embodiment, SceneKind};
+    use rand::SeedableRng;
+    let kind = SceneKind::parse(&a.kind).ok_or_else(|| format!("unknown scene kind `{}`; known: {}", a.kind, SceneKind::ALL.map(|k| k.name()).join(", ")))?;
+    let e = Embodiment::named(&a.embodiment).map_err(|e| e.to_string())?;
+    if !(8..=4096).contains(&a.size) {
+        return Err(format!("size {} must be 8-4096", a.size));
+    }
+    let scene = generate(kind, a.seed);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
+    let state = e.sample_pose(&scene, &mut rng);
+    let k = intrinsics_for(a.size, a.size, 70.0);
+    let r = render(&scene, &state, &k);
+    let tables = TeacherTables::builtin();
+    let t = teacher_map(&r, &scene, &e, state[2], tables.get(e.name).map_err(|e| e.to_string())?, 64);
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let n = a.size as u32;
+    let err = |f: &str, e: image::ImageError| format!("{f}: {e}");
+    image::RgbImage::from_raw(n, n, r.rgb).expect("size matches").save(a.out.join("frame.png")).map_err(|e| err("frame.png", e))?;
+    let mm: Vec<u16> = r.depth.iter().map(|&z| (z * 1000.0).round().clamp(0.0, 65535.0) as u16).collect();
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(n, n, mm).expect("size matches").save(a.out.join("depth.png")).map_err(|e| err("depth.png", e))?;
+    image::GrayImage::from_fn(64, 64, |x, y| image::Luma([(t[(y * 64 + x) as usize] * 255.0).round() as u8])).save(a.out.join("teacher.png")).map_err(|e| err("teacher.png", e))?;
+    std::fs::write(a.out.join("scene.json"), serde_json::to_string_pretty(&json!({ "scene": scene, "state": state, "embodiment": e.name })).expect("serialises")).map_err(|e| format!("scene.json: {e}"))?;
+    println!("state {}", state.map(|v| format!("{v:.4}")).join(","));
+    println!("intrinsics {:.4},{:.4},{:.4},{:.4}", k.fx, k.fy, k.cx, k.cy);
     Ok(())
 }

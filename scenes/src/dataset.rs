@@ -8,7 +8,8 @@
 //!   `state` f32 [n, 6] ([x, y, z, roll, pitch, yaw] of the camera), `embodiment` u8 [n]
 //!   (index into the manifest's `embodiments`), `teacher` f32 [n, M, M], `trajectories` u8
 //!   [n, S, M, M] (0/1 traces), `start` f32 [n, S, 2], `goal` f32 [n, S, 2] (map cells);
-//! - `shard-NNNNN.scenes.jsonl`: one line per sample: its scene (replayable) and pose;
+//! - `shard-NNNNN.scenes.jsonl`: one line per sample: its scene (replayable; null for real
+//!   frames) and pose;
 //! - `preview.png`: frame | teacher map | traces over the frame, for the first samples.
 //!
 //! Sample i draws from its own random stream (ChaCha8, stream i of the dataset seed), so a
@@ -232,6 +233,17 @@ fn write_shard(dir: &Path, file: &str, samples: &[Sample], o: &DatasetOptions) -
 
 /// Generates and writes a dataset; `progress` is called with the number of samples done.
 pub fn write_dataset(dir: &Path, o: &DatasetOptions, progress: &(dyn Fn(usize) + Sync)) -> Result<Manifest, Error> {
+    write_samples(dir, o, &|i| generate_sample(i, o), progress)
+}
+
+/// Writes a dataset of real frames with external teacher maps (`o.count` is ignored: one
+/// sample per frame); supervision is drawn from the teacher maps as for generated scenes.
+pub fn write_external_dataset(dir: &Path, frames: &[ExternalFrame], o: &DatasetOptions, progress: &(dyn Fn(usize) + Sync)) -> Result<Manifest, Error> {
+    let o = DatasetOptions { count: frames.len(), ..o.clone() };
+    write_samples(dir, &o, &|i| external_sample(i, &frames[i], &o), progress)
+}
+
+fn write_samples(dir: &Path, o: &DatasetOptions, make: &(dyn Fn(usize) -> Result<Sample, Error> + Sync), progress: &(dyn Fn(usize) + Sync)) -> Result<Manifest, Error> {
     o.validate()?;
     std::fs::create_dir_all(dir).map_err(|e| Error::Io(format!("{}: {e}", dir.display())))?;
     let started = std::time::Instant::now();
@@ -245,7 +257,7 @@ pub fn write_dataset(dir: &Path, o: &DatasetOptions, progress: &(dyn Fn(usize) +
         let samples: Vec<Sample> = (first..last)
             .into_par_iter()
             .map(|i| {
-                let s = generate_sample(i, o);
+                let s = make(i);
                 progress(done.fetch_add(1, Ordering::Relaxed) + 1);
                 s
             })
@@ -285,6 +297,80 @@ pub fn write_dataset(dir: &Path, o: &DatasetOptions, progress: &(dyn Fn(usize) +
 }
 
 const PREVIEW_ROWS: usize = 8;
+
+/// One real frame with an external teacher map (for example a VLM teacher's output).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct ExternalFrame {
+    /// RGB frame (PNG or JPEG), any size: resized to the dataset's size.
+    pub image: PathBuf,
+    /// Teacher map PNG (0 = not traversable, 255 = traversable), any size.
+    pub teacher: PathBuf,
+    /// Camera state [x, y, z, roll, pitch, yaw].
+    pub state: [f32; 6],
+    pub embodiment: String,
+    /// Optional 16-bit depth PNG in millimetres, the frame's size; zeros when absent.
+    #[serde(default)]
+    pub depth: Option<PathBuf>,
+}
+
+impl ExternalFrame {
+    /// A JSON Lines list: one object per line (`image`, `teacher`, `state`, `embodiment`,
+    /// optional `depth`); relative paths are relative to the list's folder.
+    pub fn read_list(path: &Path) -> Result<Vec<ExternalFrame>, Error> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Io(format!("{}: {e}", path.display())))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        text.lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+            .map(|(i, l)| {
+                let mut f: ExternalFrame = serde_json::from_str(l).map_err(|e| Error::Invalid(format!("{} line {}: {e}", path.display(), i + 1)))?;
+                for p in [Some(&mut f.image), Some(&mut f.teacher), f.depth.as_mut()].into_iter().flatten() {
+                    if p.is_relative() {
+                        *p = base.join(&*p);
+                    }
+                }
+                if f.state.iter().any(|v| !v.is_finite()) {
+                    return Err(Error::Invalid(format!("{} line {}: state {:?} is not finite", path.display(), i + 1, f.state)));
+                }
+                Ok(f)
+            })
+            .collect()
+    }
+}
+
+fn external_sample(index: usize, f: &ExternalFrame, o: &DatasetOptions) -> Result<Sample, Error> {
+    let e = Embodiment::named(&f.embodiment)?;
+    let open = |p: &Path| image::open(p).map_err(|err| Error::Invalid(format!("{}: {err}", p.display())));
+    let size = o.size as u32;
+    let rgb = image::imageops::resize(&open(&f.image)?.to_rgb8(), size, size, image::imageops::FilterType::Triangle).into_raw();
+    let depth_mm = match &f.depth {
+        Some(p) => match open(p)? {
+            image::DynamicImage::ImageLuma16(d) => image::imageops::resize(&d, size, size, image::imageops::FilterType::Nearest).into_raw(),
+            _ => return Err(Error::Invalid(format!("{}: depth must be a 16-bit grayscale PNG in millimetres", p.display()))),
+        },
+        None => vec![0; o.size * o.size],
+    };
+    let teacher = crate::teacher::load_teacher_png(&f.teacher, o.map_size)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(o.seed);
+    rng.set_stream(index as u64);
+    let sup = supervise(&teacher, o.map_size, o.paths_per_frame, &mut rng, &o.supervision)?;
+    if sup.paths.len() < o.paths_per_frame {
+        return Err(Error::Invalid(format!("{}: the teacher map has no distant traversable region to put a goal in", f.teacher.display())));
+    }
+    Ok(Sample {
+        embodiment: e.index(),
+        state: f.state,
+        rgb,
+        depth_mm,
+        teacher,
+        start: sup.paths.iter().map(|p| p.start.into()).collect(),
+        goal: sup.paths.iter().map(|p| p.goal.into()).collect(),
+        trajectories: sup.paths.into_iter().map(|p| p.trace).collect(),
+        scene: None,
+        rejected_paths: sup.rejected,
+        rejected_frames: 0,
+    })
+}
 
 /// A dataset on disk.
 #[derive(Debug)]
@@ -343,7 +429,7 @@ impl Dataset {
         let state: [f32; 6] = f32s(row("state", Dtype::F32, 6, 4)?).try_into().expect("6 values");
         let line = scenes.get(j).ok_or_else(|| Error::Invalid(format!("{}: scenes file has no line {j}", info.file)))?;
         let doc: serde_json::Value = serde_json::from_str(line).map_err(|e| Error::Invalid(format!("{}: scenes line {j}: {e}", info.file)))?;
-        let scene = Scene::from_json(&doc["scene"].to_string())?;
+        let scene = if doc["scene"].is_null() { None } else { Some(Scene::from_json(&doc["scene"].to_string())?) };
         Ok(Sample {
             embodiment: row("embodiment", Dtype::U8, 1, 1)?[0],
             state,
@@ -353,7 +439,7 @@ impl Dataset {
             trajectories: row("trajectories", Dtype::U8, s * mm, 1)?.chunks(mm).map(<[u8]>::to_vec).collect(),
             start: pairs(f32s(row("start", Dtype::F32, s * 2, 4)?)),
             goal: pairs(f32s(row("goal", Dtype::F32, s * 2, 4)?)),
-            scene: Some(scene),
+            scene,
             rejected_paths: 0,
             rejected_frames: 0,
         })

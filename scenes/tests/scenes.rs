@@ -252,3 +252,39 @@ fn bad_dataset_requests_are_clear_errors() {
     let o = DatasetOptions { size: 4, ..DatasetOptions::new(DatasetOptions::parse_embodiments("ugv").unwrap(), 1, 0) };
     assert!(o.validate().is_err());
 }
+
+#[test]
+fn real_frames_with_external_teacher_maps_make_a_dataset() {
+    let dir = std::env::temp_dir().join(format!("ed-external-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // A 100x80 frame, its teacher map (lower 60% traversable) at another size, and a depth.
+    image::RgbImage::from_fn(100, 80, |x, y| image::Rgb([x as u8, y as u8, 90])).save(dir.join("f.png")).unwrap();
+    image::GrayImage::from_fn(50, 40, |_, y| image::Luma([if y >= 16 { 255 } else { 0 }])).save(dir.join("t.png")).unwrap();
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(100, 80, image::Luma([1234])).save(dir.join("d.png")).unwrap();
+    std::fs::write(
+        dir.join("list.jsonl"),
+        "{\"image\": \"f.png\", \"teacher\": \"t.png\", \"state\": [0, 0, 0.3, 0, 0.1, 0], \"embodiment\": \"ugv\", \"depth\": \"d.png\"}\n\
+         {\"image\": \"f.png\", \"teacher\": \"t.png\", \"state\": [0, 0, 1.2, 0, 0, 0], \"embodiment\": \"uav\"}\n",
+    )
+    .unwrap();
+    let frames = embodied_diffusion_scenes::dataset::ExternalFrame::read_list(&dir.join("list.jsonl")).unwrap();
+    let mut o = DatasetOptions::new(DatasetOptions::parse_embodiments("both").unwrap(), 0, 3);
+    o.size = 64;
+    let m = embodied_diffusion_scenes::dataset::write_external_dataset(&dir.join("ds"), &frames, &o, &|_| {}).unwrap();
+    assert_eq!(m.count, 2);
+    let mut ds = Dataset::open(dir.join("ds")).unwrap();
+    let s0 = ds.get(0).unwrap();
+    assert_eq!((s0.embodiment, s0.state[2]), (0, 0.3));
+    assert!(s0.depth_mm.iter().all(|&d| d == 1234));
+    assert!(s0.scene.is_none());
+    // Teacher resampled to 64x64: rows 0-25 not traversable (40% of the height), the rest yes.
+    assert_eq!(s0.teacher[10 * 64 + 5], 0.0);
+    assert_eq!(s0.teacher[40 * 64 + 5], 1.0);
+    assert!(s0.goal[0][1] >= 25.0, "goal on the traversable part: {:?}", s0.goal);
+    let s1 = ds.get(1).unwrap();
+    assert_eq!(s1.embodiment, 1);
+    assert!(s1.depth_mm.iter().all(|&d| d == 0));
+    std::fs::write(dir.join("bad.jsonl"), "{\"image\": \"f.png\"}\n").unwrap();
+    assert!(embodied_diffusion_scenes::dataset::ExternalFrame::read_list(&dir.join("bad.jsonl")).unwrap_err().to_string().contains("line 1"));
+}
