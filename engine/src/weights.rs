@@ -141,19 +141,25 @@ impl TensorStore {
 
     /// Takes a tensor as f32 with whatever shape it has (finite values checked).
     pub fn take_any(&mut self, name: &str) -> Result<HostTensor> {
-        let t = self.take_raw(name)?;
+        let t = self.read(name)?;
         if let Some(i) = t.data.iter().position(|v| !v.is_finite()) {
             return Err(Error::InvalidValue { what: format!("tensor `{name}` in {}", self.file), detail: format!("element {i} is {}", t.data[i]) });
         }
+        self.taken.insert(name.to_string());
         Ok(t)
     }
 
     /// Takes a tensor as f32 without checking finiteness (data where NaN means "no value",
     /// such as holes in a depth image).
     pub fn take_raw(&mut self, name: &str) -> Result<HostTensor> {
+        let t = self.read(name)?;
+        self.taken.insert(name.to_string());
+        Ok(t)
+    }
+
+    fn read(&self, name: &str) -> Result<HostTensor> {
         let stored = self.tensors.get(name).ok_or_else(|| Error::MissingTensor { name: format!("{name} (in {})", self.file) })?;
         let data = convert_f32(stored).map_err(|d| Error::Format { file: self.file.clone(), detail: format!("tensor `{name}`: {d}") })?;
-        self.taken.insert(name.to_string());
         Ok(HostTensor { shape: stored.shape.clone(), data })
     }
 

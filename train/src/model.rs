@@ -1,0 +1,99 @@
+//! The whole network in candle, built from the engine's `NetworkConfig` so that names,
+//! shapes and the exported metadata are the engine's.
+
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Result, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use embodied_diffusion::model::network::{NetworkConfig, METADATA_KEY};
+
+use crate::student::{Student, StudentOutput};
+use crate::unet::UNet;
+use crate::vit::Vit;
+
+pub struct Model {
+    pub config: NetworkConfig,
+    pub varmap: VarMap,
+    pub vit: Vit,
+    pub student: Student,
+    pub unet: UNet,
+    pub device: Device,
+}
+
+pub struct Perception {
+    pub tokens: Tensor,
+    pub student: StudentOutput,
+}
+
+impl Model {
+    /// A freshly initialised model (candle's default initialisers, seeded by `seed`).
+    pub fn new(config: NetworkConfig, seed: u64) -> Result<Self> {
+        let device = Device::Cpu;
+        device.set_seed(seed)?;
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &device);
+        let vit = Vit::new(&config.backbone, vb.pp("backbone"))?;
+        let (gh, gw) = config.grid();
+        let student = Student::new(&config.student, config.backbone.hidden_size, (gh, gw), vb.pp("student"))?;
+        let unet = UNet::new(&config.unet, vb.pp("unet"))?;
+        Ok(Model { config, varmap, vit, student, unet, device })
+    }
+
+    /// Normalised pixels [B, 3, H, W] and normalised states [B, 6] -> tokens, T, Z_film.
+    pub fn perceive(&self, pixels: &Tensor, state: &Tensor) -> Result<Perception> {
+        let tokens = self.vit.forward(pixels)?;
+        let (gh, gw) = self.config.grid();
+        let features = Vit::patch_map(&tokens, gh, gw)?;
+        let student = self.student.forward(&features, state)?;
+        Ok(Perception { tokens, student })
+    }
+
+    /// Every trainable tensor by its weights-file name.
+    pub fn named_tensors(&self) -> Vec<(String, Tensor)> {
+        let data = self.varmap.data().lock().expect("varmap lock");
+        let mut v: Vec<(String, Tensor)> = data.iter().map(|(k, var)| (k.clone(), var.as_tensor().clone())).collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    /// The engine's weights format: every tensor f32 under its name, the config as metadata.
+    pub fn to_weights_bytes(&self) -> Result<Vec<u8>> {
+        let tensors = self.named_tensors();
+        let flat: Vec<(String, Vec<usize>, Vec<f32>)> = tensors
+            .iter()
+            .map(|(n, t)| Ok((n.clone(), t.dims().to_vec(), t.flatten_all()?.to_vec1::<f32>()?)))
+            .collect::<Result<_>>()?;
+        let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = flat.into_iter().map(|(n, s, d)| (n, s, d.iter().flat_map(|v| v.to_le_bytes()).collect())).collect();
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+            .iter()
+            .map(|(n, s, b)| Ok((n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).map_err(|e| candle_core::Error::Msg(e.to_string()))?)))
+            .collect::<Result<_>>()?;
+        let metadata = HashMap::from([(METADATA_KEY.to_string(), self.config.to_json().to_string())]);
+        safetensors::serialize(views, Some(metadata)).map_err(|e| candle_core::Error::Msg(e.to_string()))
+    }
+
+    /// Loads tensors of a weights file or checkpoint into the model (names must match;
+    /// `prefix` restricts to one part, e.g. "backbone.").
+    pub fn load_tensors(&self, bytes: &[u8], prefix: &str) -> Result<usize> {
+        let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let data = self.varmap.data().lock().expect("varmap lock");
+        let mut loaded = 0;
+        for (name, var) in data.iter() {
+            if !name.starts_with(prefix) {
+                continue;
+            }
+            let view = st.tensor(name).map_err(|e| candle_core::Error::Msg(format!("`{name}`: {e}")))?;
+            if view.dtype() != safetensors::Dtype::F32 {
+                return Err(candle_core::Error::Msg(format!("`{name}` is {:?}; checkpoints are f32", view.dtype())));
+            }
+            let values: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+            let t = Tensor::from_vec(values, view.shape(), &self.device)?;
+            if t.dims() != var.dims() {
+                return Err(candle_core::Error::Msg(format!("`{name}`: shape {:?}, the model has {:?}", t.dims(), var.dims())));
+            }
+            var.set(&t)?;
+            loaded += 1;
+        }
+        Ok(loaded)
+    }
+}

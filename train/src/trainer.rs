@@ -1,0 +1,314 @@
+//! The training loop: batches from a scenes dataset, the method's losses, AdamW, checkpoints
+//! and resume, loss curves. A step's batch (samples, paths, timesteps, noise) is a pure
+//! function of (seed, step), so a run resumed from a checkpoint draws what the uninterrupted
+//! run would have drawn.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use embodied_diffusion::model::network::{Embodiment as StateStats, NetworkConfig};
+use embodied_diffusion::model::unet::timestep_embedding;
+use embodied_diffusion::ops::preprocess_params;
+use embodied_diffusion::sampler::cosine_alphas_cumprod;
+use embodied_diffusion::engine::{IMAGENET_MEAN, IMAGENET_STD};
+use embodied_diffusion_scenes::embodiment::EMBODIMENTS;
+use embodied_diffusion_scenes::{Dataset, Sample};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::losses::{bin_masks, cell_coordinates, losses, LossWeights};
+use crate::model::Model;
+use crate::Error;
+
+/// What trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Backbone, student and UNet.
+    Full,
+    /// Full, but the backbone (loaded from a checkpoint, e.g. real DINOv2) stays frozen.
+    FrozenBackbone,
+    /// Embodiment adaptation: backbone and UNet frozen; adapter, FiLM heads, state encoder
+    /// and decoder (the student) train.
+    Adapt,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainOptions {
+    pub steps: usize,
+    pub batch: usize,
+    pub learning_rate: f64,
+    pub weight_decay: f64,
+    pub seed: u64,
+    pub mode: Mode,
+    #[serde(skip)]
+    pub losses: LossWeights,
+    /// Sigma (cells) of the start and goal blobs of S_g, as at inference.
+    pub blob_sigma: f32,
+    pub checkpoint_every: usize,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        TrainOptions { steps: 1000, batch: 16, learning_rate: 1e-3, weight_decay: 1e-4, seed: 0, mode: Mode::Full, losses: LossWeights::default(), blob_sigma: 2.0, checkpoint_every: 500 }
+    }
+}
+
+/// The training set in memory, preprocessed for the network's input size.
+pub struct TrainData {
+    pub pixels: Vec<Vec<f32>>,
+    pub states: Vec<[f32; 6]>,
+    pub embodiment: Vec<u8>,
+    pub teacher: Vec<Vec<f32>>,
+    pub traces: Vec<Vec<Vec<u8>>>,
+    pub starts: Vec<Vec<[f32; 2]>>,
+    pub goals: Vec<Vec<[f32; 2]>>,
+    pub map_size: usize,
+}
+
+impl TrainData {
+    /// Reads every sample of a dataset, resizing frames to `input_size` with the engine's
+    /// own preprocessing (bilinear, ImageNet normalisation).
+    pub fn load(dir: &Path, input_size: (usize, usize)) -> Result<Self, Error> {
+        let mut ds = Dataset::open(dir).map_err(|e| Error(e.to_string()))?;
+        let m = ds.manifest.clone();
+        let p = preprocess_params(m.height, m.width, input_size.0, input_size.1, IMAGENET_MEAN, IMAGENET_STD).map_err(|e| Error(e.to_string()))?;
+        let mut d = TrainData { pixels: vec![], states: vec![], embodiment: vec![], teacher: vec![], traces: vec![], starts: vec![], goals: vec![], map_size: m.map_size };
+        for i in 0..ds.len() {
+            let s: Sample = ds.get(i).map_err(|e| Error(e.to_string()))?;
+            let mut px = vec![0.0; 3 * input_size.0 * input_size.1];
+            embodied_diffusion::cpu::resample::preprocess_rgb8(&p, &s.rgb, &mut px);
+            d.pixels.push(px);
+            d.states.push(s.state);
+            d.embodiment.push(s.embodiment);
+            d.teacher.push(s.teacher);
+            d.traces.push(s.trajectories);
+            d.starts.push(s.start);
+            d.goals.push(s.goal);
+        }
+        if d.pixels.is_empty() {
+            return Err(Error(format!("{}: the dataset is empty", dir.display())));
+        }
+        Ok(d)
+    }
+
+    pub fn len(&self) -> usize {
+        self.pixels.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.pixels.is_empty()
+    }
+
+    /// Per-embodiment state mean and std (std floored at 0.05 so that a nearly constant
+    /// component, such as a ground robot's camera height, does not blow up small deviations).
+    pub fn state_stats(&self) -> BTreeMap<String, StateStats> {
+        let mut out = BTreeMap::new();
+        for (k, name) in EMBODIMENTS.iter().enumerate() {
+            let rows: Vec<&[f32; 6]> = self.states.iter().zip(&self.embodiment).filter(|(_, &e)| e as usize == k).map(|(s, _)| s).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let n = rows.len() as f64;
+            let mut mean = [0.0f32; 6];
+            let mut std = [0.0f32; 6];
+            for c in 0..6 {
+                let m = rows.iter().map(|r| r[c] as f64).sum::<f64>() / n;
+                let v = rows.iter().map(|r| (r[c] as f64 - m).powi(2)).sum::<f64>() / n;
+                mean[c] = m as f32;
+                std[c] = (v.sqrt() as f32).max(0.05);
+            }
+            out.insert(name.to_string(), StateStats { state_mean: mean, state_std: std });
+        }
+        out
+    }
+}
+
+/// One step's losses.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepReport {
+    pub step: usize,
+    pub total: f32,
+    pub noise: f32,
+    pub trav: f32,
+    pub distil: f32,
+    pub path: f32,
+}
+
+/// A batch, as tensors.
+pub struct Batch {
+    pub pixels: Tensor,
+    pub state: Tensor,
+    pub teacher: Tensor,
+    pub x0: Tensor,
+    pub eps: Tensor,
+    pub cond: Tensor,
+    pub timestep_features: Tensor,
+    pub sqrt_ab: Tensor,
+    pub sqrt_1mab: Tensor,
+    pub starts: Vec<[f32; 2]>,
+    pub goals: Vec<[f32; 2]>,
+}
+
+/// The start-goal map S_g: max of Gaussian blobs (the engine's `start_goal_map`).
+pub fn start_goal_map(start: [f32; 2], goal: [f32; 2], map: usize, sigma: f32) -> Vec<f32> {
+    let k = -0.5 / (sigma * sigma);
+    (0..map * map)
+        .map(|i| {
+            let (x, y) = ((i % map) as f32, (i / map) as f32);
+            let ds = (x - start[0]).powi(2) + (y - start[1]).powi(2);
+            let dg = (x - goal[0]).powi(2) + (y - goal[1]).powi(2);
+            (k * ds).exp().max((k * dg).exp())
+        })
+        .collect()
+}
+
+pub fn make_batch(data: &TrainData, config: &NetworkConfig, o: &TrainOptions, step: usize, alphas_cumprod: &[f64], device: &Device) -> Result<Batch, Error> {
+    let mut rng = ChaCha8Rng::seed_from_u64(o.seed);
+    rng.set_stream(step as u64 + 1);
+    let map = data.map_size;
+    let (h, w) = config.input_size;
+    let (mut pixels, mut state, mut teacher, mut x0, mut eps, mut cond, mut tfeat, mut sab, mut s1mab) = (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut starts, mut goals) = (vec![], vec![]);
+    let c0 = config.unet.block_out_channels[0];
+    for _ in 0..o.batch {
+        let i = rng.random_range(0..data.len());
+        let e = EMBODIMENTS[data.embodiment[i] as usize];
+        let stats = &config.embodiments[e];
+        pixels.extend_from_slice(&data.pixels[i]);
+        state.extend((0..6).map(|c| (data.states[i][c] - stats.state_mean[c]) / stats.state_std[c]));
+        teacher.extend_from_slice(&data.teacher[i]);
+        let k = rng.random_range(0..data.traces[i].len());
+        x0.extend(data.traces[i][k].iter().map(|&v| 2.0 * v as f32 - 1.0));
+        eps.extend((0..map * map).map(|_| { let v: f32 = StandardNormal.sample(&mut rng); v }));
+        let sg = start_goal_map(data.starts[i][k], data.goals[i][k], map, o.blob_sigma);
+        cond.extend(sg);
+        let t = rng.random_range(0..alphas_cumprod.len());
+        tfeat.extend(timestep_embedding(&[t as f32], c0, config.unet.flip_sin_to_cos, config.unet.freq_shift));
+        sab.push(alphas_cumprod[t].sqrt() as f32);
+        s1mab.push((1.0 - alphas_cumprod[t]).sqrt() as f32);
+        starts.push(data.starts[i][k]);
+        goals.push(data.goals[i][k]);
+    }
+    let b = o.batch;
+    let t = |v: Vec<f32>, shape: &[usize]| Tensor::from_vec(v, shape, device).map_err(Error::from);
+    Ok(Batch {
+        pixels: t(pixels, &[b, 3, h, w])?,
+        state: t(state, &[b, 6])?,
+        teacher: t(teacher, &[b, 1, map, map])?,
+        x0: t(x0, &[b, 1, map, map])?,
+        eps: t(eps, &[b, 1, map, map])?,
+        cond: t(cond, &[b, 1, map, map])?,
+        timestep_features: t(tfeat, &[b, c0])?,
+        sqrt_ab: t(sab, &[b, 1, 1, 1])?,
+        sqrt_1mab: t(s1mab, &[b, 1, 1, 1])?,
+        starts,
+        goals,
+    })
+}
+
+/// Forward pass and losses of one batch.
+pub fn batch_losses(model: &Model, batch: &Batch, w: &LossWeights) -> Result<crate::losses::Losses, Error> {
+    let map = model.config.student.map_size;
+    let p = model.perceive(&batch.pixels, &batch.state)?;
+    let x_t = (batch.x0.broadcast_mul(&batch.sqrt_ab)? + batch.eps.broadcast_mul(&batch.sqrt_1mab)?)?;
+    // The UNet sees the student's own map, as at inference (no gradient into the student
+    // from the denoiser through T; Z_film still carries the UNet's gradient).
+    let input = Tensor::cat(&[&x_t, &batch.cond, &p.student.traversability.detach()], 1)?;
+    let eps_hat = model.unet.forward(&input, &batch.timestep_features, &p.student.z_film)?;
+    let masks = bin_masks(&batch.starts, &batch.goals, map, w.waypoints, &model.device)?;
+    let coords = cell_coordinates(map, &model.device)?;
+    Ok(losses(&eps_hat, &batch.eps, &x_t, &batch.sqrt_ab, &batch.sqrt_1mab, &p.student.traversability, &batch.teacher, &masks, &coords, w)?)
+}
+
+/// The variables a mode trains.
+pub fn trainable(model: &Model, mode: Mode) -> Vec<Var> {
+    let data = model.varmap.data().lock().expect("varmap lock");
+    let mut v: Vec<(String, Var)> = data
+        .iter()
+        .filter(|(name, _)| match mode {
+            Mode::Full => true,
+            Mode::FrozenBackbone => !name.starts_with("backbone."),
+            Mode::Adapt => name.starts_with("student."),
+        })
+        .map(|(n, v)| (n.clone(), v.clone()))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v.into_iter().map(|(_, v)| v).collect()
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointInfo {
+    pub step: usize,
+    pub options: TrainOptions,
+    pub config: serde_json::Value,
+}
+
+/// Trains `model` from step `first_step`; calls `report` after every step and writes a
+/// checkpoint (`checkpoint.safetensors` + `checkpoint.json`) to `dir` every
+/// `checkpoint_every` steps and at the end. Loss rows go to `dir/losses.csv`.
+pub fn train(model: &Model, data: &TrainData, o: &TrainOptions, first_step: usize, dir: &Path, report: &mut dyn FnMut(&StepReport)) -> Result<Vec<StepReport>, Error> {
+    if o.batch == 0 || o.steps == 0 {
+        return Err(Error(format!("batch {} and steps {} must be at least 1", o.batch, o.steps)));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error(format!("{}: {e}", dir.display())))?;
+    let alphas = cosine_alphas_cumprod(model.config.scheduler.num_train_timesteps);
+    let vars = trainable(model, o.mode);
+    let mut opt = AdamW::new(vars, ParamsAdamW { lr: o.learning_rate, weight_decay: o.weight_decay, ..Default::default() })?;
+    let csv_path = dir.join("losses.csv");
+    let mut csv = if first_step == 0 { String::from("step,total,noise,trav,distil,path\n") } else { std::fs::read_to_string(&csv_path).unwrap_or_default() };
+    let mut history = Vec::new();
+    for step in first_step..o.steps {
+        // Cosine decay to 10% of the learning rate, after 2% warm-up.
+        let warm = (o.steps / 50).max(1);
+        let lr = if step < warm { o.learning_rate * (step + 1) as f64 / warm as f64 } else {
+            let f = (step - warm) as f64 / (o.steps - warm).max(1) as f64;
+            o.learning_rate * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * f).cos()))
+        };
+        opt.set_learning_rate(lr);
+        let batch = make_batch(data, &model.config, o, step, &alphas, &model.device)?;
+        let l = batch_losses(model, &batch, &o.losses)?;
+        let total: f32 = l.total.to_scalar()?;
+        if !total.is_finite() {
+            return Err(Error(format!("step {step}: the loss is {total}; lower the learning rate")));
+        }
+        opt.backward_step(&l.total)?;
+        let r = StepReport { step, total, noise: l.noise, trav: l.trav, distil: l.distil, path: l.path };
+        csv.push_str(&format!("{},{},{},{},{},{}\n", r.step, r.total, r.noise, r.trav, r.distil, r.path));
+        report(&r);
+        history.push(r);
+        if (step + 1) % o.checkpoint_every == 0 || step + 1 == o.steps {
+            save_checkpoint(model, o, step + 1, dir)?;
+            std::fs::write(&csv_path, &csv).map_err(|e| Error(format!("{}: {e}", csv_path.display())))?;
+        }
+    }
+    Ok(history)
+}
+
+pub fn save_checkpoint(model: &Model, o: &TrainOptions, step: usize, dir: &Path) -> Result<(), Error> {
+    let bytes = model.to_weights_bytes()?;
+    let path = dir.join("checkpoint.safetensors");
+    std::fs::write(&path, bytes).map_err(|e| Error(format!("{}: {e}", path.display())))?;
+    let info = CheckpointInfo { step, options: o.clone(), config: model.config.to_json() };
+    let path = dir.join("checkpoint.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&info).expect("serialises")).map_err(|e| Error(format!("{}: {e}", path.display())))
+}
+
+/// Restores a checkpoint into `model`; returns the step to continue from. The optimizer's
+/// moments restart (AdamW state is not saved): resumed runs match uninterrupted ones in
+/// their data but not bit for bit in their weights.
+pub fn load_checkpoint(model: &Model, dir: &Path) -> Result<usize, Error> {
+    let info: CheckpointInfo = serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint.json")).map_err(|e| Error(format!("{}: {e}", dir.join("checkpoint.json").display())))?)
+        .map_err(|e| Error(format!("checkpoint.json: {e}")))?;
+    let bytes = std::fs::read(dir.join("checkpoint.safetensors")).map_err(|e| Error(format!("checkpoint.safetensors: {e}")))?;
+    model.load_tensors(&bytes, "")?;
+    Ok(info.step)
+}
+
+pub fn default_out(dir: &Path) -> PathBuf {
+    dir.join("weights.safetensors")
+}
