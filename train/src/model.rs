@@ -26,17 +26,62 @@ pub struct Perception {
 }
 
 impl Model {
-    /// A freshly initialised model (candle's default initialisers, seeded by `seed`).
+    /// A freshly initialised model; the same seed gives the same weights (see
+    /// [`Model::initialise`]).
     pub fn new(config: NetworkConfig, seed: u64) -> Result<Self> {
         let device = Device::Cpu;
-        device.set_seed(seed)?;
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &device);
         let vit = Vit::new(&config.backbone, vb.pp("backbone"))?;
         let (gh, gw) = config.grid();
         let student = Student::new(&config.student, config.backbone.hidden_size, (gh, gw), vb.pp("student"))?;
         let unet = UNet::new(&config.unet, vb.pp("unet"))?;
-        Ok(Model { config, varmap, vit, student, unet, device })
+        let model = Model { config, varmap, vit, student, unet, device };
+        model.initialise(seed)?;
+        Ok(model)
+    }
+
+    /// Deterministic initialisation (candle's CPU initialisers cannot be seeded): PyTorch's
+    /// defaults, drawn from a ChaCha stream per tensor name: conv and linear weights and
+    /// their biases uniform in +-1/sqrt(fan_in), norm scales 1 and shifts 0, CLS token and
+    /// position embeddings N(0, 0.02^2), LayerScale 1.
+    pub fn initialise(&self, seed: u64) -> Result<()> {
+        use rand::{Rng, SeedableRng};
+        use rand_distr::{Distribution, Normal};
+        let data = self.varmap.data().lock().expect("varmap lock");
+        let dims_of = |name: &str| data.get(name).map(|v| v.dims().to_vec());
+        let mut names: Vec<&String> = data.keys().collect();
+        names.sort();
+        for name in names {
+            let var = &data[name];
+            let dims = var.dims().to_vec();
+            let n: usize = dims.iter().product();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3)));
+            let uniform = |rng: &mut rand_chacha::ChaCha8Rng, fan_in: usize| -> Vec<f32> {
+                let b = 1.0 / (fan_in.max(1) as f32).sqrt();
+                (0..n).map(|_| rng.random_range(-b..=b)).collect()
+            };
+            let values: Vec<f32> = if name.ends_with("cls_token") || name.ends_with("position_embeddings") {
+                let d = Normal::new(0.0f32, 0.02).expect("valid");
+                (0..n).map(|_| d.sample(&mut rng)).collect()
+            } else if name.ends_with("lambda1") {
+                vec![1.0; n]
+            } else if name.ends_with(".weight") && dims.len() == 1 {
+                vec![1.0; n]
+            } else if name.ends_with(".weight") {
+                uniform(&mut rng, dims[1..].iter().product())
+            } else if let Some(stem) = name.strip_suffix(".bias") {
+                match dims_of(&format!("{stem}.weight")) {
+                    Some(w) if w.len() > 1 => uniform(&mut rng, w[1..].iter().product()),
+                    _ => vec![0.0; n],
+                }
+            } else {
+                return Err(candle_core::Error::Msg(format!("no initialiser for `{name}`")));
+            };
+            var.set(&Tensor::from_vec(values, dims.as_slice(), &self.device)?)?;
+        }
+        Ok(())
     }
 
     /// Normalised pixels [B, 3, H, W] and normalised states [B, 6] -> tokens, T, Z_film.
