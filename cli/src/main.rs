@@ -41,6 +41,59 @@ enum Command {
     Dataset(DatasetArgs),
     /// Render one procedural scene: frame.png, depth.png (16-bit mm), teacher.png, scene.json.
     Render(RenderArgs),
+    /// Train (no expert demonstrations) on a dataset and export the engine's weights format.
+    Train(TrainArgs),
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ModeArg {
+    Full,
+    FrozenBackbone,
+    Adapt,
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Dataset folder (from `dataset`); frames are resized to the preset's input size.
+    #[arg(long)]
+    data: PathBuf,
+    /// Held-out dataset for the final metrics (traversability L1 and IoU per embodiment).
+    #[arg(long)]
+    eval_data: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "tiny")]
+    preset: PresetArg,
+    #[arg(long, default_value_t = 1000)]
+    steps: usize,
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, value_enum, default_value = "full")]
+    mode: ModeArg,
+    /// Start from these weights (engine format): required by adapt and frozen-backbone.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Continue from OUT/checkpoint.* (same options).
+    #[arg(long)]
+    resume: bool,
+    #[arg(long, default_value_t = 250)]
+    checkpoint_every: usize,
+    /// Loss weights lambda_trav, lambda_distil, lambda_g.
+    #[arg(long, value_parser = parse_triple, default_value = "0.1,1.0,0.05")]
+    loss_weights: [f32; 3],
+    /// Output folder: weights.safetensors, checkpoint.*, losses.csv, losses.png, metrics.json.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn parse_triple(s: &str) -> Result<[f32; 3], String> {
+    let v = parse_floats::<3>(s, "the loss weights")?;
+    if v.iter().any(|x| *x < 0.0) {
+        return Err("loss weights must be non-negative".into());
+    }
+    Ok(v)
 }
 
 #[derive(clap::Args)]
@@ -224,26 +277,16 @@ fn plan_json(plan: &Plan) -> serde_json::Value {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None };
-    if let Command::Render(args) = &cli.command {
-        return match render_scene(args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
-            }
-        };
-    }
-    if let Command::Dataset(args) = &cli.command {
-        return match dataset(args) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::FAILURE
-            }
-        };
-    }
-    if let Command::Infer(args) = &cli.command {
-        return match infer(args, options) {
+    // Commands that do not need a GPU context up front.
+    let host_only = match &cli.command {
+        Command::Train(a) => Some(train(a)),
+        Command::Render(a) => Some(render_scene(a)),
+        Command::Dataset(a) => Some(dataset(a)),
+        Command::Infer(a) => Some(infer(a, options.clone())),
+        Command::Conformance { .. } | Command::Adapter => None,
+    };
+    if let Some(result) = host_only {
+        return match result {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e}");
@@ -263,7 +306,7 @@ fn main() -> ExitCode {
             println!("{}", ctx.report);
             ExitCode::SUCCESS
         }
-        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) => unreachable!("handled above"),
+        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) | Command::Train(_) => unreachable!("handled above"),
         Command::Conformance { files } => {
             eprintln!("adapter: {}", ctx.report);
             let (mut passed, mut failed) = (0usize, 0usize);
@@ -466,5 +509,74 @@ fn render_scene(a: &RenderArgs) -> Result<(), String> {
     std::fs::write(a.out.join("scene.json"), serde_json::to_string_pretty(&json!({ "scene": scene, "state": state, "embodiment": e.name })).expect("serialises")).map_err(|e| format!("scene.json: {e}"))?;
     println!("state {}", state.map(|v| format!("{v:.4}")).join(","));
     println!("intrinsics {:.4},{:.4},{:.4},{:.4}", k.fx, k.fy, k.cx, k.cy);
+    Ok(())
+}
+
+fn train(a: &TrainArgs) -> Result<(), String> {
+    use embodied_diffusion::model::network::NetworkConfig;
+    use embodied_diffusion_train::trainer::{load_checkpoint, Mode, TrainData, TrainOptions};
+    // Reuse freed memory instead of returning it to the kernel: the trainer allocates and
+    // frees large tensors every op, and fresh pages cost page faults (about 25% here).
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, i32::MAX);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+    let preset = match a.preset { PresetArg::Tiny => Preset::Tiny, PresetArg::Paper => Preset::Paper };
+    let mode = match a.mode { ModeArg::Full => Mode::Full, ModeArg::FrozenBackbone => Mode::FrozenBackbone, ModeArg::Adapt => Mode::Adapt };
+    if mode != Mode::Full && a.init.is_none() && !a.resume {
+        return Err("--mode adapt and frozen-backbone start from trained weights: pass --init FILE".into());
+    }
+    let mut config = NetworkConfig::preset(preset);
+    let t0 = std::time::Instant::now();
+    let data = TrainData::load(&a.data, config.input_size).map_err(|e| e.to_string())?;
+    eprintln!("loaded {} samples in {:.1} s", data.len(), t0.elapsed().as_secs_f64());
+    config.embodiments = data.state_stats();
+    let model = embodied_diffusion_train::Model::new(config, a.seed).map_err(|e| e.to_string())?;
+    if let Some(init) = &a.init {
+        let bytes = std::fs::read(init).map_err(|e| format!("{}: {e}", init.display()))?;
+        let n = model.load_tensors(&bytes, "").map_err(|e| format!("{}: {e}", init.display()))?;
+        eprintln!("initialised {n} tensors from {}", init.display());
+    }
+    let first = if a.resume { load_checkpoint(&model, &a.out).map_err(|e| e.to_string())? } else { 0 };
+    let mut o = TrainOptions { steps: a.steps, batch: a.batch, learning_rate: a.lr, seed: a.seed, mode, checkpoint_every: a.checkpoint_every.max(1), ..Default::default() };
+    (o.losses.trav, o.losses.distil, o.losses.path) = (a.loss_weights[0] as f64, a.loss_weights[1] as f64, a.loss_weights[2] as f64);
+    let bar = indicatif::ProgressBar::new(a.steps as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} [{elapsed_precise}, ETA {eta}]").expect("valid template"));
+    bar.set_position(first as u64);
+    let started = std::time::Instant::now();
+    let history = embodied_diffusion_train::trainer::train(&model, &data, &o, first, &a.out, &mut |r| {
+        bar.set_position(r.step as u64 + 1);
+        bar.set_message(format!("loss {:.4} (noise {:.4}, trav {:.3}, distil {:.4}, path {:.3})", r.total, r.noise, r.trav, r.distil, r.path));
+    })
+    .map_err(|e| e.to_string())?;
+    bar.finish();
+    let seconds = started.elapsed().as_secs_f64();
+    let weights = a.out.join("weights.safetensors");
+    std::fs::write(&weights, model.to_weights_bytes().map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", weights.display()))?;
+    let csv = std::fs::read_to_string(a.out.join("losses.csv")).unwrap_or_default();
+    let all: Vec<embodied_diffusion_train::trainer::StepReport> = csv.lines().skip(1).filter_map(|l| {
+        let v: Vec<f32> = l.split(',').filter_map(|x| x.parse().ok()).collect();
+        (v.len() == 6).then(|| embodied_diffusion_train::trainer::StepReport { step: v[0] as usize, total: v[1], noise: v[2], trav: v[3], distil: v[4], path: v[5] })
+    }).collect();
+    embodied_diffusion_train::plot::loss_curves(&all, 800, 400).save(a.out.join("losses.png")).map_err(|e| format!("losses.png: {e}"))?;
+    let metrics = match &a.eval_data {
+        Some(dir) => {
+            let held_out = TrainData::load(dir, model.config.input_size).map_err(|e| e.to_string())?;
+            Some(embodied_diffusion_train::evaluate::traversability_metrics(&model, &held_out, 16).map_err(|e| e.to_string())?)
+        }
+        None => None,
+    };
+    let doc = json!({
+        "preset": preset.name(), "mode": format!("{:?}", o.mode), "steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
+        "train_samples": data.len(), "seconds": seconds, "samples_per_second": (history.len() * a.batch) as f64 / seconds,
+        "final_losses": history.last(), "held_out": metrics,
+    });
+    std::fs::write(a.out.join("metrics.json"), serde_json::to_string_pretty(&doc).expect("serialises")).map_err(|e| format!("metrics.json: {e}"))?;
+    println!("{} steps in {:.0} s ({:.1} samples/s) -> {}", history.len(), seconds, (history.len() * a.batch) as f64 / seconds, weights.display());
+    if let Some(m) = metrics {
+        for (e, v) in m {
+            println!("held-out {e}: traversability L1 {:.4}, IoU(T > 0.5) {:.3} over {} samples", v.l1, v.iou, v.samples);
+        }
+    }
     Ok(())
 }

@@ -3,8 +3,11 @@
 //! numerics), the method's losses, a trainer with checkpoints, and export to the engine's
 //! weights format.
 
+pub mod conv;
+pub mod evaluate;
 pub mod losses;
 pub mod model;
+pub mod plot;
 pub mod student;
 pub mod trainer;
 pub mod unet;

@@ -2,31 +2,31 @@
 //! as `engine/src/model/STUDENT.md` specifies it.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{conv2d, group_norm, linear, Conv2d, Conv2dConfig, GroupNorm, Linear, VarBuilder};
+use candle_nn::{group_norm, linear, GroupNorm, Linear, VarBuilder};
 use embodied_diffusion::model::student::{StudentConfig, STATE_DIM};
 
 struct AdapterBlock {
     norm1: GroupNorm,
-    conv1: Conv2d,
+    conv1: crate::conv::Conv,
     norm2: GroupNorm,
-    conv2: Conv2d,
+    conv2: crate::conv::Conv,
 }
 
 struct Stage {
-    conv: Conv2d,
+    conv: crate::conv::Conv,
     film: Linear,
     norm: GroupNorm,
 }
 
 pub struct Student {
     config: StudentConfig,
-    proj: Conv2d,
+    proj: crate::conv::Conv,
     blocks: Vec<AdapterBlock>,
     fc1: Linear,
     fc2: Linear,
     film: Linear,
     stages: Vec<Stage>,
-    out: Conv2d,
+    out: crate::conv::Conv,
 }
 
 pub struct StudentOutput {
@@ -49,16 +49,15 @@ pub fn film(x: &Tensor, gamma_beta: &Tensor, c: usize) -> Result<Tensor> {
 impl Student {
     pub fn new(config: &StudentConfig, d: usize, grid: (usize, usize), vb: VarBuilder) -> Result<Self> {
         let (c, e, g, eps) = (config.channels, config.state_dim, config.norm_groups, config.norm_eps as f64);
-        let pad1 = Conv2dConfig { padding: 1, ..Default::default() };
-        let proj = conv2d(d, c, 1, Default::default(), vb.pp("adapter").pp("proj"))?;
+        let proj = crate::conv::conv(d, c, 1, 1, 0, vb.pp("adapter").pp("proj"))?;
         let mut blocks = Vec::new();
         for i in 0..config.adapter_blocks {
             let p = vb.pp("adapter").pp("blocks").pp(i);
             blocks.push(AdapterBlock {
                 norm1: group_norm(g, c, eps, p.pp("norm1"))?,
-                conv1: conv2d(c, c, 3, pad1, p.pp("conv1"))?,
+                conv1: crate::conv::conv(c, c, 3, 1, 1, p.pp("conv1"))?,
                 norm2: group_norm(g, c, eps, p.pp("norm2"))?,
-                conv2: conv2d(c, c, 3, pad1, p.pp("conv2"))?,
+                conv2: crate::conv::conv(c, c, 3, 1, 1, p.pp("conv2"))?,
             });
         }
         let fc1 = linear(STATE_DIM, e, vb.pp("state").pp("fc1"))?;
@@ -70,10 +69,10 @@ impl Student {
         let mut cin = c;
         for (j, &cj) in config.decoder_channels.iter().enumerate() {
             let p = vb.pp("decoder").pp("stages").pp(j);
-            stages.push(Stage { conv: conv2d(cin, cj, 3, pad1, p.pp("conv"))?, film: linear(e, 2 * cj, p.pp("film"))?, norm: group_norm(g, cj, eps, p.pp("norm"))? });
+            stages.push(Stage { conv: crate::conv::conv(cin, cj, 3, 1, 1, p.pp("conv"))?, film: linear(e, 2 * cj, p.pp("film"))?, norm: group_norm(g, cj, eps, p.pp("norm"))? });
             cin = cj;
         }
-        let out = conv2d(cin, 1, 1, Default::default(), vb.pp("decoder").pp("out"))?;
+        let out = crate::conv::conv(cin, 1, 1, 1, 0, vb.pp("decoder").pp("out"))?;
         Ok(Student { config: config.clone(), proj, blocks, fc1, fc2, film, stages, out })
     }
 

@@ -2,32 +2,31 @@
 //! with the same names, channel bookkeeping and numerics.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{conv2d, group_norm, layer_norm, linear, linear_no_bias, Conv2d, Conv2dConfig, GroupNorm, LayerNorm, Linear, VarBuilder};
+use candle_nn::{group_norm, layer_norm, linear, linear_no_bias, GroupNorm, LayerNorm, Linear, VarBuilder};
 use embodied_diffusion::model::unet::{DownBlockType, UNetConfig, UpBlockType};
 
 use crate::vit::attention;
 
 struct Resnet {
     norm1: GroupNorm,
-    conv1: Conv2d,
+    conv1: crate::conv::Conv,
     time_emb_proj: Linear,
     norm2: GroupNorm,
-    conv2: Conv2d,
-    shortcut: Option<Conv2d>,
+    conv2: crate::conv::Conv,
+    shortcut: Option<crate::conv::Conv>,
     output_scale_factor: f64,
 }
 
 impl Resnet {
     fn new(cin: usize, cout: usize, cfg: &UNetConfig, osf: f32, vb: VarBuilder) -> Result<Self> {
         let (g, eps) = (cfg.norm_num_groups, cfg.norm_eps as f64);
-        let pad1 = Conv2dConfig { padding: 1, ..Default::default() };
         Ok(Resnet {
             norm1: group_norm(g, cin, eps, vb.pp("norm1"))?,
-            conv1: conv2d(cin, cout, 3, pad1, vb.pp("conv1"))?,
+            conv1: crate::conv::conv(cin, cout, 3, 1, 1, vb.pp("conv1"))?,
             time_emb_proj: linear(cfg.time_embed_dim, cout, vb.pp("time_emb_proj"))?,
             norm2: group_norm(g, cout, eps, vb.pp("norm2"))?,
-            conv2: conv2d(cout, cout, 3, pad1, vb.pp("conv2"))?,
-            shortcut: if cin != cout { Some(conv2d(cin, cout, 1, Default::default(), vb.pp("conv_shortcut"))?) } else { None },
+            conv2: crate::conv::conv(cout, cout, 3, 1, 1, vb.pp("conv2"))?,
+            shortcut: if cin != cout { Some(crate::conv::conv(cin, cout, 1, 1, 0, vb.pp("conv_shortcut"))?) } else { None },
             output_scale_factor: osf as f64,
         })
     }
@@ -49,7 +48,7 @@ impl Resnet {
 struct Transformer {
     heads: usize,
     norm: GroupNorm,
-    proj_in: Conv2d,
+    proj_in: crate::conv::Conv,
     norm1: LayerNorm,
     attn1: [Linear; 3],
     attn1_out: Linear,
@@ -59,7 +58,7 @@ struct Transformer {
     norm3: LayerNorm,
     ff_proj: Linear,
     ff_out: Linear,
-    proj_out: Conv2d,
+    proj_out: crate::conv::Conv,
 }
 
 impl Transformer {
@@ -72,7 +71,7 @@ impl Transformer {
         Ok(Transformer {
             heads,
             norm: group_norm(cfg.norm_num_groups, c, 1e-6, vb.pp("norm"))?,
-            proj_in: conv2d(c, c, 1, Default::default(), vb.pp("proj_in"))?,
+            proj_in: crate::conv::conv(c, c, 1, 1, 0, vb.pp("proj_in"))?,
             norm1: layer_norm(c, 1e-5, b.pp("norm1"))?,
             attn1: [linear_no_bias(c, c, a1.pp("to_q"))?, linear_no_bias(c, c, a1.pp("to_k"))?, linear_no_bias(c, c, a1.pp("to_v"))?],
             attn1_out: linear(c, c, a1.pp("to_out").pp(0))?,
@@ -82,7 +81,7 @@ impl Transformer {
             norm3: layer_norm(c, 1e-5, b.pp("norm3"))?,
             ff_proj: linear(c, 2 * inner, b.pp("ff").pp("net").pp(0).pp("proj"))?,
             ff_out: linear(inner, c, b.pp("ff").pp("net").pp(2))?,
-            proj_out: conv2d(c, c, 1, Default::default(), vb.pp("proj_out"))?,
+            proj_out: crate::conv::conv(c, c, 1, 1, 0, vb.pp("proj_out"))?,
         })
     }
 
@@ -109,19 +108,19 @@ impl Transformer {
 struct Block {
     resnets: Vec<Resnet>,
     attentions: Vec<Transformer>,
-    resample: Option<Conv2d>,
+    resample: Option<crate::conv::Conv>,
 }
 
 pub struct UNet {
     config: UNetConfig,
-    conv_in: Conv2d,
+    conv_in: crate::conv::Conv,
     time_1: Linear,
     time_2: Linear,
     down: Vec<Block>,
     mid: Option<(Resnet, Transformer, Resnet)>,
     up: Vec<Block>,
     norm_out: GroupNorm,
-    conv_out: Conv2d,
+    conv_out: crate::conv::Conv,
 }
 
 impl UNet {
@@ -129,7 +128,7 @@ impl UNet {
         let ch = &cfg.block_out_channels;
         let n = ch.len();
         let osf = cfg.resnet_out_scale_factor;
-        let conv_in = conv2d(cfg.in_channels, ch[0], cfg.conv_in_kernel, Conv2dConfig { padding: cfg.conv_in_kernel / 2, ..Default::default() }, vb.pp("conv_in"))?;
+        let conv_in = crate::conv::conv(cfg.in_channels, ch[0], cfg.conv_in_kernel, 1, cfg.conv_in_kernel / 2, vb.pp("conv_in"))?;
         let time_1 = linear(ch[0], cfg.time_embed_dim, vb.pp("time_embedding").pp("linear_1"))?;
         let time_2 = linear(cfg.time_embed_dim, cfg.time_embed_dim, vb.pp("time_embedding").pp("linear_2"))?;
         let mut down = Vec::new();
@@ -146,7 +145,7 @@ impl UNet {
                 }
             }
             if i + 1 < n {
-                block.resample = Some(conv2d(out_c, out_c, 3, Conv2dConfig { stride: 2, padding: cfg.downsample_padding, ..Default::default() }, p.pp("downsamplers").pp(0).pp("conv"))?);
+                block.resample = Some(crate::conv::conv(out_c, out_c, 3, 2, cfg.downsample_padding, p.pp("downsamplers").pp(0).pp("conv"))?);
             }
             down.push(block);
         }
@@ -182,12 +181,12 @@ impl UNet {
                 }
             }
             if i + 1 < n {
-                block.resample = Some(conv2d(out_c, out_c, 3, Conv2dConfig { padding: 1, ..Default::default() }, p.pp("upsamplers").pp(0).pp("conv"))?);
+                block.resample = Some(crate::conv::conv(out_c, out_c, 3, 1, 1, p.pp("upsamplers").pp(0).pp("conv"))?);
             }
             up.push(block);
         }
         let norm_out = group_norm(cfg.norm_num_groups, ch[0], cfg.norm_eps as f64, vb.pp("conv_norm_out"))?;
-        let conv_out = conv2d(ch[0], cfg.out_channels, cfg.conv_out_kernel, Conv2dConfig { padding: cfg.conv_out_kernel / 2, ..Default::default() }, vb.pp("conv_out"))?;
+        let conv_out = crate::conv::conv(ch[0], cfg.out_channels, cfg.conv_out_kernel, 1, cfg.conv_out_kernel / 2, vb.pp("conv_out"))?;
         Ok(UNet { config: cfg.clone(), conv_in, time_1, time_2, down, mid, up, norm_out, conv_out })
     }
 
