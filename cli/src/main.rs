@@ -60,6 +60,10 @@ struct TrainArgs {
     /// Held-out dataset for the final metrics (traversability L1 and IoU per embodiment).
     #[arg(long)]
     eval_data: Option<PathBuf>,
+    /// Also sample trajectories (4 candidates, 20 DDIM steps) on this many held-out frames
+    /// per embodiment: heat on traversable cells, reaching the goal, gate openings crossed.
+    #[arg(long, default_value_t = 0)]
+    eval_paths: usize,
     #[arg(long, value_enum, default_value = "tiny")]
     preset: PresetArg,
     #[arg(long, default_value_t = 1000)]
@@ -530,7 +534,13 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     let t0 = std::time::Instant::now();
     let data = TrainData::load(&a.data, config.input_size).map_err(|e| e.to_string())?;
     eprintln!("loaded {} samples in {:.1} s", data.len(), t0.elapsed().as_secs_f64());
+    // State normalisation: from the training data, or the checkpoint's when resuming.
     config.embodiments = data.state_stats();
+    if a.resume {
+        let info = std::fs::read_to_string(a.out.join("checkpoint.json")).map_err(|e| format!("{}: {e}", a.out.join("checkpoint.json").display()))?;
+        let v: serde_json::Value = serde_json::from_str(&info).map_err(|e| format!("checkpoint.json: {e}"))?;
+        config = NetworkConfig::from_json(&v["config"]).map_err(|e| format!("checkpoint.json: {e}"))?;
+    }
     let model = embodied_diffusion_train::Model::new(config, a.seed).map_err(|e| e.to_string())?;
     if let Some(init) = &a.init {
         let bytes = std::fs::read(init).map_err(|e| format!("{}: {e}", init.display()))?;
@@ -559,23 +569,33 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         (v.len() == 6).then(|| embodied_diffusion_train::trainer::StepReport { step: v[0] as usize, total: v[1], noise: v[2], trav: v[3], distil: v[4], path: v[5] })
     }).collect();
     embodied_diffusion_train::plot::loss_curves(&all, 800, 400).save(a.out.join("losses.png")).map_err(|e| format!("losses.png: {e}"))?;
-    let metrics = match &a.eval_data {
+    let (metrics, paths) = match &a.eval_data {
         Some(dir) => {
             let held_out = TrainData::load(dir, model.config.input_size).map_err(|e| e.to_string())?;
-            Some(embodied_diffusion_train::evaluate::traversability_metrics(&model, &held_out, 16).map_err(|e| e.to_string())?)
+            let t = embodied_diffusion_train::evaluate::traversability_metrics(&model, &held_out, 16).map_err(|e| e.to_string())?;
+            let p = if a.eval_paths > 0 { Some(embodied_diffusion_train::evaluate::path_metrics(&model, &held_out, a.eval_paths, 4, 20).map_err(|e| e.to_string())?) } else { None };
+            (Some(t), p)
         }
-        None => None,
+        None => (None, None),
     };
     let doc = json!({
         "preset": preset.name(), "mode": format!("{:?}", o.mode), "steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
         "train_samples": data.len(), "seconds": seconds, "samples_per_second": (history.len() * a.batch) as f64 / seconds,
-        "final_losses": history.last(), "held_out": metrics,
+        "final_losses": history.last(), "held_out": metrics, "held_out_paths": paths,
     });
     std::fs::write(a.out.join("metrics.json"), serde_json::to_string_pretty(&doc).expect("serialises")).map_err(|e| format!("metrics.json: {e}"))?;
     println!("{} steps in {:.0} s ({:.1} samples/s) -> {}", history.len(), seconds, (history.len() * a.batch) as f64 / seconds, weights.display());
     if let Some(m) = metrics {
         for (e, v) in m {
             println!("held-out {e}: traversability L1 {:.4}, IoU(T > 0.5) {:.3} over {} samples", v.l1, v.iou, v.samples);
+        }
+    }
+    if let Some(m) = paths {
+        for (e, v) in m {
+            println!(
+                "held-out {e} paths: heat on traversable {:.3}, reach the goal {:.3}, through a gate opening {} ({} candidates of {} frames)",
+                v.mass_on_traversable, v.reaches_goal, v.through_gate_opening.map_or("n/a".into(), |f| format!("{f:.3} of {}", v.gate_candidates)), v.candidates, v.frames
+            );
         }
     }
     Ok(())

@@ -17,7 +17,7 @@ fn train_exports_weights_the_engine_loads_and_resumes() {
     let run = dir.join("run");
     let train = |steps: &str, resume: bool| {
         let mut c = bin();
-        c.args(["train", "--steps", steps, "--batch", "2", "--checkpoint-every", "1"]).arg("--data").arg(&data).arg("--eval-data").arg(&data).arg("--out").arg(&run);
+        c.args(["train", "--steps", steps, "--batch", "2", "--checkpoint-every", "1"]).arg("--data").arg(&data).arg("--eval-data").arg(&data).args(["--eval-paths", "1"]).arg("--out").arg(&run);
         if resume {
             c.arg("--resume");
         }
@@ -27,6 +27,7 @@ fn train_exports_weights_the_engine_loads_and_resumes() {
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let stdout = String::from_utf8_lossy(&r.stdout);
     assert!(stdout.contains("held-out ugv: traversability L1") && stdout.contains("held-out uav"), "{stdout}");
+    assert!(stdout.contains("held-out ugv paths: heat on traversable"), "{stdout}");
     for f in ["weights.safetensors", "checkpoint.safetensors", "checkpoint.json", "losses.csv", "losses.png", "metrics.json"] {
         assert!(run.join(f).exists(), "{f}");
     }

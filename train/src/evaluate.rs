@@ -49,3 +49,117 @@ pub fn traversability_metrics(model: &Model, data: &TrainData, batch: usize) -> 
     }
     Ok(acc.into_iter().map(|(k, (n, l1, inter, union))| (k, TraversabilityMetrics { samples: n, l1: l1 / n as f64, iou: if union == 0 { 1.0 } else { inter as f64 / union as f64 } })).collect())
 }
+
+/// Heatmap metrics of sampled trajectories (the method's sampler, DDIM by default, through
+/// the trainer's forward pass), against each sample's teacher map and supervision goal.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct PathMetrics {
+    pub frames: usize,
+    pub candidates: usize,
+    /// Mean fraction of heat (h > 0) on teacher-traversable cells (teacher > 0.5).
+    pub mass_on_traversable: f64,
+    /// Fraction of candidates whose trace (h > 0.5) comes within 4 cells of the goal.
+    pub reaches_goal: f64,
+    /// Gate frames only: fraction of candidates whose trace crosses the gate opening (uav
+    /// should, ugv should not); `None` without gate frames.
+    pub through_gate_opening: Option<f64>,
+    pub gate_candidates: usize,
+}
+
+/// Samples `candidates` heatmaps per frame with `steps` denoising steps.
+#[allow(clippy::too_many_arguments)]
+pub fn sample_heatmaps(model: &Model, pixels: &[f32], state: &[f32; 6], start: [f32; 2], goal: [f32; 2], candidates: usize, steps: usize, seed: u64) -> Result<Vec<Vec<f32>>, Error> {
+    use embodied_diffusion::model::unet::timestep_embedding;
+    use embodied_diffusion::sampler::{step_coefficients, SamplerKind, SchedulerConfig};
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let (h, w) = model.config.input_size;
+    let map = model.config.student.map_size;
+    let d = &model.device;
+    let p = model.perceive(&Tensor::from_vec(pixels.to_vec(), (1, 3, h, w), d)?, &Tensor::from_vec(state.to_vec(), (1, 6), d)?)?;
+    let t_map = p.student.traversability.repeat((candidates, 1, 1, 1))?;
+    let z = p.student.z_film.repeat((candidates, 1, 1))?;
+    let sg = crate::trainer::start_goal_map(start, goal, map, 2.0);
+    let cond = Tensor::from_vec(sg, (1, 1, map, map), d)?.repeat((candidates, 1, 1, 1))?;
+    let cfg = SchedulerConfig { kind: SamplerKind::Ddim { eta: 0.0 }, ..model.config.scheduler.clone() };
+    let (timesteps, coefficients) = step_coefficients(&cfg, steps).map_err(|e| Error(e.to_string()))?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let noise: Vec<f32> = (0..candidates * map * map).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let mut x = Tensor::from_vec(noise, (candidates, 1, map, map), d)?;
+    let c0 = model.config.unet.block_out_channels[0];
+    for (&t, c) in timesteps.iter().zip(&coefficients) {
+        let tf: Vec<f32> = (0..candidates).flat_map(|_| timestep_embedding(&[t as f32], c0, model.config.unet.flip_sin_to_cos, model.config.unet.freq_shift)).collect();
+        let eps = model.unet.forward(&Tensor::cat(&[&x, &cond, &t_map], 1)?, &Tensor::from_vec(tf, (candidates, c0), d)?, &z)?;
+        let mut x0 = ((&x * c.x0_from_x as f64)? + (&eps * c.x0_from_model as f64)?)?;
+        if c.clip > 0.0 {
+            x0 = x0.clamp(-c.clip, c.clip)?;
+        }
+        x = (((x0 * c.c_x0 as f64)? + (&x * c.c_x as f64)?)? + (eps * c.c_model as f64)?)?;
+    }
+    let flat = x.flatten_all()?.to_vec1::<f32>()?;
+    Ok(flat.chunks(map * map).map(|c| c.iter().map(|v| ((v + 1.0) / 2.0).clamp(0.0, 1.0)).collect()).collect())
+}
+
+/// Map cells (64x64) that see a gate opening, from a re-render of the sample's scene.
+pub fn gate_opening_cells(scene: &embodied_diffusion_scenes::Scene, state: &[f32; 6], size: usize, map: usize) -> Vec<bool> {
+    use embodied_diffusion_scenes::scene::PortalClass;
+    let k = embodied_diffusion_scenes::render::intrinsics_for(size, size, 70.0);
+    let r = embodied_diffusion_scenes::render::render(scene, state, &k);
+    let mut cells = vec![false; map * map];
+    for v in 0..size {
+        for u in 0..size {
+            if r.portals[v * size + u] & PortalClass::GateOpening.bit() != 0 {
+                cells[(v * map / size) * map + u * map / size] = true;
+            }
+        }
+    }
+    cells
+}
+
+/// Path metrics per embodiment over the first `frames` samples of each embodiment.
+pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: usize, steps: usize) -> Result<BTreeMap<String, PathMetrics>, Error> {
+    let map = data.map_size;
+    let mut out: BTreeMap<String, PathMetrics> = BTreeMap::new();
+    let mut through: BTreeMap<String, (usize, usize)> = BTreeMap::new();
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    for i in 0..data.len() {
+        let name = EMBODIMENTS[data.embodiment[i] as usize].to_string();
+        let n = counts.entry(name.clone()).or_default();
+        if *n >= frames {
+            continue;
+        }
+        *n += 1;
+        let s = &model.config.embodiments[&name];
+        let state: [f32; 6] = std::array::from_fn(|c| (data.states[i][c] - s.state_mean[c]) / s.state_std[c]);
+        let (start, goal) = (data.starts[i][0], data.goals[i][0]);
+        let heats = sample_heatmaps(model, &data.pixels[i], &state, start, goal, candidates, steps, i as u64)?;
+        let opening = data.scenes[i].as_ref().map(|scene| gate_opening_cells(scene, &data.states[i], data.frame_size, map));
+        let m = out.entry(name.clone()).or_default();
+        m.frames += 1;
+        for heat in &heats {
+            m.candidates += 1;
+            let total: f64 = heat.iter().map(|&v| v as f64).sum();
+            let on: f64 = heat.iter().zip(&data.teacher[i]).filter(|(_, t)| **t > 0.5).map(|(&v, _)| v as f64).sum();
+            m.mass_on_traversable += if total > 0.0 { on / total } else { 0.0 };
+            let near = (0..map * map).any(|c| heat[c] > 0.5 && ((c % map) as f32 - goal[0]).hypot((c / map) as f32 - goal[1]) <= 4.0);
+            m.reaches_goal += near as u8 as f64;
+            if let Some(cells) = &opening {
+                if cells.iter().any(|&c| c) {
+                    let t = through.entry(name.clone()).or_default();
+                    t.1 += 1;
+                    t.0 += (0..map * map).any(|c| cells[c] && heat[c] > 0.5) as usize;
+                }
+            }
+        }
+    }
+    for (name, m) in out.iter_mut() {
+        let n = m.candidates.max(1) as f64;
+        m.mass_on_traversable /= n;
+        m.reaches_goal /= n;
+        if let Some(&(k, total)) = through.get(name) {
+            m.gate_candidates = total;
+            m.through_gate_opening = (total > 0).then(|| k as f64 / total as f64);
+        }
+    }
+    Ok(out)
+}

@@ -67,6 +67,10 @@ pub struct TrainData {
     pub traces: Vec<Vec<Vec<u8>>>,
     pub starts: Vec<Vec<[f32; 2]>>,
     pub goals: Vec<Vec<[f32; 2]>>,
+    /// The generated scene of each sample (None for real frames), for evaluation.
+    pub scenes: Vec<Option<embodied_diffusion_scenes::Scene>>,
+    /// Side of the dataset's frames.
+    pub frame_size: usize,
     pub map_size: usize,
 }
 
@@ -77,7 +81,7 @@ impl TrainData {
         let mut ds = Dataset::open(dir).map_err(|e| Error(e.to_string()))?;
         let m = ds.manifest.clone();
         let p = preprocess_params(m.height, m.width, input_size.0, input_size.1, IMAGENET_MEAN, IMAGENET_STD).map_err(|e| Error(e.to_string()))?;
-        let mut d = TrainData { pixels: vec![], states: vec![], embodiment: vec![], teacher: vec![], traces: vec![], starts: vec![], goals: vec![], map_size: m.map_size };
+        let mut d = TrainData { pixels: vec![], states: vec![], embodiment: vec![], teacher: vec![], traces: vec![], starts: vec![], goals: vec![], scenes: vec![], frame_size: m.width, map_size: m.map_size };
         for i in 0..ds.len() {
             let s: Sample = ds.get(i).map_err(|e| Error(e.to_string()))?;
             let mut px = vec![0.0; 3 * input_size.0 * input_size.1];
@@ -89,6 +93,7 @@ impl TrainData {
             d.traces.push(s.trajectories);
             d.starts.push(s.start);
             d.goals.push(s.goal);
+            d.scenes.push(s.scene);
         }
         if d.pixels.is_empty() {
             return Err(Error(format!("{}: the dataset is empty", dir.display())));
