@@ -4,7 +4,7 @@
 //! run would have drawn.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
@@ -312,8 +312,4 @@ pub fn load_checkpoint(model: &Model, dir: &Path) -> Result<usize, Error> {
     let bytes = std::fs::read(dir.join("checkpoint.safetensors")).map_err(|e| Error(format!("checkpoint.safetensors: {e}")))?;
     model.load_tensors(&bytes, "")?;
     Ok(info.step)
-}
-
-pub fn default_out(dir: &Path) -> PathBuf {
-    dir.join("weights.safetensors")
 }

@@ -1,7 +1,7 @@
 //! DINOv2 (HF `Dinov2Model` names and semantics) in candle, at the configured input size
 //! (the trained position grid: no interpolation), exact GELU, LayerScale.
 
-use candle_core::{Module, Result, Tensor, D};
+use candle_core::{Module, Result, Tensor};
 use candle_nn::{conv2d, layer_norm, linear, Conv2d, Conv2dConfig, LayerNorm, Linear, VarBuilder};
 use embodied_diffusion::model::dinov2::Dinov2Config;
 
@@ -93,9 +93,4 @@ impl Vit {
         let (b, t, d) = tokens.dims3()?;
         tokens.narrow(1, 1, t - 1)?.transpose(1, 2)?.reshape((b, d, gh, gw))
     }
-}
-
-#[allow(dead_code)]
-fn _last_dim_is_d(t: &Tensor) -> Result<usize> {
-    t.dim(D::Minus1)
 }
