@@ -60,8 +60,9 @@ pub struct PathMetrics {
     pub mass_on_traversable: f64,
     /// Fraction of candidates whose trace (h > 0.5) comes within 4 cells of the goal.
     pub reaches_goal: f64,
-    /// Gate frames only: fraction of candidates whose trace crosses the gate opening (uav
-    /// should, ugv should not); `None` without gate frames.
+    /// Gate frames only: fraction of candidates whose heat concentrates in the gate opening
+    /// (mean heat there at least twice the mean elsewhere; uav should, ugv should not);
+    /// `None` without gate frames.
     pub through_gate_opening: Option<f64>,
     pub gate_candidates: usize,
 }
@@ -147,7 +148,11 @@ pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: 
                 if cells.iter().any(|&c| c) {
                     let t = through.entry(name.clone()).or_default();
                     t.1 += 1;
-                    t.0 += (0..map * map).any(|c| cells[c] && heat[c] > 0.5) as usize;
+                    // Through the opening: its cells hold at least twice the mean heat of
+                    // the rest of the map (a diffuse map, ratio ~1, does not count).
+                    let (inside, n_in) = (0..map * map).filter(|&c| cells[c]).fold((0.0f64, 0usize), |(s, n), c| (s + heat[c] as f64, n + 1));
+                    let outside = (heat.iter().map(|&v| v as f64).sum::<f64>() - inside) / (map * map - n_in).max(1) as f64;
+                    t.0 += (inside / n_in as f64 >= 2.0 * outside && inside > 0.0) as usize;
                 }
             }
         }
