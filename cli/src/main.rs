@@ -507,7 +507,7 @@ fn render_scene(a: &RenderArgs) -> Result<(), String> {
     let n = a.size as u32;
     let err = |f: &str, e: image::ImageError| format!("{f}: {e}");
     image::RgbImage::from_raw(n, n, r.rgb).expect("size matches").save(a.out.join("frame.png")).map_err(|e| err("frame.png", e))?;
-    let mm: Vec<u16> = r.depth.iter().map(|&z| (z * 1000.0).round().clamp(0.0, 65535.0) as u16).collect();
+    let mm = embodied_diffusion_scenes::render::depth_millimetres(&r.depth);
     image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(n, n, mm).expect("size matches").save(a.out.join("depth.png")).map_err(|e| err("depth.png", e))?;
     image::GrayImage::from_fn(64, 64, |x, y| image::Luma([(t[(y * 64 + x) as usize] * 255.0).round() as u8])).save(a.out.join("teacher.png")).map_err(|e| err("teacher.png", e))?;
     std::fs::write(a.out.join("scene.json"), serde_json::to_string_pretty(&json!({ "scene": scene, "state": state, "embodiment": e.name })).expect("serialises")).map_err(|e| format!("scene.json: {e}"))?;
@@ -563,11 +563,7 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     let seconds = started.elapsed().as_secs_f64();
     let weights = a.out.join("weights.safetensors");
     std::fs::write(&weights, model.to_weights_bytes().map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", weights.display()))?;
-    let csv = std::fs::read_to_string(a.out.join("losses.csv")).unwrap_or_default();
-    let all: Vec<embodied_diffusion_train::trainer::StepReport> = csv.lines().skip(1).filter_map(|l| {
-        let v: Vec<f32> = l.split(',').filter_map(|x| x.parse().ok()).collect();
-        (v.len() == 6).then(|| embodied_diffusion_train::trainer::StepReport { step: v[0] as usize, total: v[1], noise: v[2], trav: v[3], distil: v[4], path: v[5] })
-    }).collect();
+    let all = embodied_diffusion_train::trainer::read_losses(&a.out.join("losses.csv"));
     embodied_diffusion_train::plot::loss_curves(&all, 800, 400).save(a.out.join("losses.png")).map_err(|e| format!("losses.png: {e}"))?;
     let (metrics, paths) = match &a.eval_data {
         Some(dir) => {

@@ -151,7 +151,7 @@ pub fn generate_sample(index: usize, o: &DatasetOptions) -> Result<Sample, Error
             embodiment: e.index(),
             state,
             rgb: r.rgb,
-            depth_mm: r.depth.iter().map(|&z| (z * 1000.0).round().clamp(0.0, u16::MAX as f32) as u16).collect(),
+            depth_mm: crate::render::depth_millimetres(&r.depth),
             teacher,
             start: sup.paths.iter().map(|p| p.start.into()).collect(),
             goal: sup.paths.iter().map(|p| p.goal.into()).collect(),

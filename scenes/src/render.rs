@@ -3,18 +3,16 @@
 //! Rows are rendered in parallel (rayon); every pixel is a pure function of the scene and
 //! the camera, so the output does not depend on the thread count.
 
-use embodied_diffusion::geometry::camera::optical_to_body;
+pub use embodied_diffusion::geometry::camera_to_world;
 use embodied_diffusion::geometry::Intrinsics;
-use glam::{Affine3A, EulerRot, Mat3, Quat, Vec2, Vec3};
+use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 
 use crate::scene::*;
 
-/// Camera-to-world of the method's state [x, y, z, roll, pitch, yaw] (camera position and
-/// orientation in the world; positive pitch looks down).
-pub fn camera_to_world(pose: &[f32; 6]) -> Affine3A {
-    let body = Quat::from_euler(EulerRot::ZYX, pose[5], pose[4], pose[3]);
-    Affine3A::from_mat3_translation(Mat3::from_quat(body) * optical_to_body(), Vec3::new(pose[0], pose[1], pose[2]))
+/// z-depth in metres to 16-bit millimetres (the RealSense convention: 0 = no return).
+pub fn depth_millimetres(metres: &[f32]) -> Vec<u16> {
+    metres.iter().map(|&z| (z * 1000.0).round().clamp(0.0, u16::MAX as f32) as u16).collect()
 }
 
 /// Square pinhole intrinsics with a horizontal field of view, principal point at the centre.

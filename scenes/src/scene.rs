@@ -142,11 +142,6 @@ impl Obb {
         let l = self.to_local(Vec3::new(xy.x, xy.y, self.center.z));
         l.x.abs() <= self.half.x + margin && l.y.abs() <= self.half.y + margin
     }
-
-    pub fn contains(&self, p: Vec3) -> bool {
-        let l = self.to_local(p);
-        l.x.abs() <= self.half.x && l.y.abs() <= self.half.y && l.z.abs() <= self.half.z
-    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -244,12 +239,6 @@ impl Scene {
             return Err(crate::Error::Invalid(format!("scene JSON: a material index is out of range ({n} materials)")));
         }
         Ok(scene)
-    }
-
-    /// Whether a point is inside the room and outside every solid.
-    pub fn is_free(&self, p: Vec3) -> bool {
-        let r = &self.room;
-        p.cmpgt(r.min).all() && p.cmplt(r.max).all() && !self.solids.iter().any(|s| s.shape.contains(p))
     }
 
     /// Whether a vertical cylinder of `radius` over the floor point `xy`, spanning heights

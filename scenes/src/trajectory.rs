@@ -66,41 +66,31 @@ pub struct Supervision {
     pub rejected: usize,
 }
 
-/// 5x5 box-smoothed map (edges averaged over the cells that exist).
-pub fn smooth5(t: &[f32], size: usize) -> Vec<f32> {
-    let mut out = vec![0.0; size * size];
-    for y in 0..size {
-        for x in 0..size {
-            let (mut s, mut n) = (0.0, 0.0);
-            for yy in y.saturating_sub(2)..(y + 3).min(size) {
-                for xx in x.saturating_sub(2)..(x + 3).min(size) {
-                    s += t[yy * size + xx];
-                    n += 1.0;
-                }
-            }
-            out[y * size + x] = s / n;
-        }
-    }
-    out
-}
-
 /// Goal cells: distant and highly traversable, per [`SupervisionOptions`].
 pub fn goal_candidates(teacher: &[f32], size: usize, start: Vec2, o: &SupervisionOptions) -> Vec<Vec2> {
-    let smooth = smooth5(teacher, size);
-    let max_d = size as f32 * std::f32::consts::SQRT_2; // as the engine: the map diagonal
-    let mut scored = Vec::new();
-    for y in 0..size {
-        for x in 0..size {
-            let c = Vec2::new(x as f32, y as f32);
-            let d = c.distance(start);
-            let t = smooth[y * size + x];
-            if d >= o.goal_min_distance && t >= o.goal_min_traversability {
-                scored.push((c, t * (0.5 + 0.5 * d / max_d)));
-            }
-        }
-    }
+    use embodied_diffusion::cpu::planning::{goal_score, smoothed};
+    let p = goal_params(size, start, o.goal_min_distance);
+    let scored: Vec<(Vec2, f32)> = (0..size * size)
+        .filter(|&i| smoothed(&p, teacher, (i % size) as i32, (i / size) as i32) >= o.goal_min_traversability)
+        .filter_map(|i| goal_score(&p, teacher, i).map(|s| (Vec2::new((i % size) as f32, (i / size) as f32), s)))
+        .collect();
     let best = scored.iter().map(|s| s.1).fold(0.0f32, f32::max);
     scored.into_iter().filter(|s| s.1 >= o.goal_score_fraction * best).map(|s| s.0).collect()
+}
+
+/// The engine's goal parameters (5x5 smoothing, distance weight 0.5) for a start cell.
+fn goal_params(size: usize, start: Vec2, exclude_radius: f32) -> embodied_diffusion::ops::GoalParams {
+    embodied_diffusion::ops::GoalParams {
+        width: size as u32,
+        height: size as u32,
+        smooth_radius: 2,
+        start_x: start.x,
+        start_y: start.y,
+        exclude_radius,
+        distance_weight: 0.5,
+        blob_sigma: 2.0,
+        ..bytemuck::Zeroable::zeroed()
+    }
 }
 
 /// Natural cubic spline through `points`, parametrised by cumulative chord length, sampled

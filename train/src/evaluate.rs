@@ -88,14 +88,16 @@ pub fn sample_heatmaps(model: &Model, pixels: &[f32], state: &[f32; 6], start: [
     let noise: Vec<f32> = (0..candidates * map * map).map(|_| StandardNormal.sample(&mut rng)).collect();
     let mut x = Tensor::from_vec(noise, (candidates, 1, map, map), d)?;
     let c0 = model.config.unet.block_out_channels[0];
-    for (&t, c) in timesteps.iter().zip(&coefficients) {
+    let n = candidates * map * map;
+    for (step, &t) in timesteps.iter().enumerate() {
         let tf: Vec<f32> = (0..candidates).flat_map(|_| timestep_embedding(&[t as f32], c0, model.config.unet.flip_sin_to_cos, model.config.unet.freq_shift)).collect();
         let eps = model.unet.forward(&Tensor::cat(&[&x, &cond, &t_map], 1)?, &Tensor::from_vec(tf, (candidates, c0), d)?, &z)?;
-        let mut x0 = ((&x * c.x0_from_x as f64)? + (&eps * c.x0_from_model as f64)?)?;
-        if c.clip > 0.0 {
-            x0 = x0.clamp(-c.clip, c.clip)?;
-        }
-        x = (((x0 * c.c_x0 as f64)? + (&x * c.c_x as f64)?)? + (eps * c.c_model as f64)?)?;
+        // The engine's own scheduler step (CPU mirror of the GPU kernel), deterministic here.
+        let params = embodied_diffusion::ops::SamplerParams { n: n as u32, step: step as u32, ..Default::default() };
+        let mut next = vec![0.0f32; n];
+        let (xv, ev) = (x.flatten_all()?.to_vec1::<f32>()?, eps.flatten_all()?.to_vec1::<f32>()?);
+        embodied_diffusion::cpu::sampler::scheduler_step(&params, &xv, &ev, embodied_diffusion::cpu::sampler::NoiseSource::None, &coefficients, &mut next);
+        x = Tensor::from_vec(next, (candidates, 1, map, map), d)?;
     }
     let flat = x.flatten_all()?.to_vec1::<f32>()?;
     Ok(flat.chunks(map * map).map(|c| c.iter().map(|v| ((v + 1.0) / 2.0).clamp(0.0, 1.0)).collect()).collect())

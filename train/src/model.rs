@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use embodied_diffusion::model::network::{NetworkConfig, METADATA_KEY};
+use embodied_diffusion::weights::{HostTensor, TensorStore};
 
 use crate::student::{Student, StudentOutput};
 use crate::unet::UNet;
@@ -103,40 +104,23 @@ impl Model {
 
     /// The engine's weights format: every tensor f32 under its name, the config as metadata.
     pub fn to_weights_bytes(&self) -> Result<Vec<u8>> {
-        let tensors = self.named_tensors();
-        let flat: Vec<(String, Vec<usize>, Vec<f32>)> = tensors
-            .iter()
-            .map(|(n, t)| Ok((n.clone(), t.dims().to_vec(), t.flatten_all()?.to_vec1::<f32>()?)))
-            .collect::<Result<_>>()?;
-        let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = flat.into_iter().map(|(n, s, d)| (n, s, d.iter().flat_map(|v| v.to_le_bytes()).collect())).collect();
-        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
-            .iter()
-            .map(|(n, s, b)| Ok((n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).map_err(|e| candle_core::Error::Msg(e.to_string()))?)))
-            .collect::<Result<_>>()?;
+        let mut store = TensorStore::empty("trained weights");
+        for (name, t) in self.named_tensors() {
+            store.insert(&name, HostTensor { shape: t.dims().to_vec(), data: t.flatten_all()?.to_vec1::<f32>()? });
+        }
         let metadata = HashMap::from([(METADATA_KEY.to_string(), self.config.to_json().to_string())]);
-        safetensors::serialize(views, Some(metadata)).map_err(|e| candle_core::Error::Msg(e.to_string()))
+        store.to_safetensors("", Some(metadata)).map_err(|e| candle_core::Error::Msg(e.to_string()))
     }
 
-    /// Loads tensors of a weights file or checkpoint into the model (names must match;
-    /// `prefix` restricts to one part, e.g. "backbone.").
+    /// Loads the tensors under `prefix` (every one when empty) of a weights file or
+    /// checkpoint into the model: each must be present, of the model's shape, and finite.
     pub fn load_tensors(&self, bytes: &[u8], prefix: &str) -> Result<usize> {
-        let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let mut store = TensorStore::from_bytes(bytes, "weights").map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         let data = self.varmap.data().lock().expect("varmap lock");
         let mut loaded = 0;
-        for (name, var) in data.iter() {
-            if !name.starts_with(prefix) {
-                continue;
-            }
-            let view = st.tensor(name).map_err(|e| candle_core::Error::Msg(format!("`{name}`: {e}")))?;
-            if view.dtype() != safetensors::Dtype::F32 {
-                return Err(candle_core::Error::Msg(format!("`{name}` is {:?}; checkpoints are f32", view.dtype())));
-            }
-            let values: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
-            let t = Tensor::from_vec(values, view.shape(), &self.device)?;
-            if t.dims() != var.dims() {
-                return Err(candle_core::Error::Msg(format!("`{name}`: shape {:?}, the model has {:?}", t.dims(), var.dims())));
-            }
-            var.set(&t)?;
+        for (name, var) in data.iter().filter(|(n, _)| n.starts_with(prefix)) {
+            let t = store.take(name, var.dims()).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+            var.set(&Tensor::from_vec(t.data, var.dims(), &self.device)?)?;
             loaded += 1;
         }
         Ok(loaded)

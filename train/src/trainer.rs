@@ -159,17 +159,14 @@ pub struct Batch {
     pub goals: Vec<[f32; 2]>,
 }
 
-/// The start-goal map S_g: max of Gaussian blobs (the engine's `start_goal_map`).
+/// The start-goal map S_g [map * map]: the engine's own `start_goal_map` (max of Gaussian
+/// blobs at start and goal).
 pub fn start_goal_map(start: [f32; 2], goal: [f32; 2], map: usize, sigma: f32) -> Vec<f32> {
-    let k = -0.5 / (sigma * sigma);
-    (0..map * map)
-        .map(|i| {
-            let (x, y) = ((i % map) as f32, (i / map) as f32);
-            let ds = (x - start[0]).powi(2) + (y - start[1]).powi(2);
-            let dg = (x - goal[0]).powi(2) + (y - goal[1]).powi(2);
-            (k * ds).exp().max((k * dg).exp())
-        })
-        .collect()
+    let p = embodied_diffusion::ops::GoalParams { width: map as u32, height: map as u32, start_x: start[0], start_y: start[1], blob_sigma: sigma, ..bytemuck::Zeroable::zeroed() };
+    let mut cond = vec![0.0; 2 * map * map];
+    embodied_diffusion::cpu::planning::start_goal_map(&p, &vec![0.0; map * map], &goal, &mut cond);
+    cond.truncate(map * map);
+    cond
 }
 
 pub fn make_batch(data: &TrainData, config: &NetworkConfig, o: &TrainOptions, step: usize, alphas_cumprod: &[f64], device: &Device) -> Result<Batch, Error> {
@@ -292,6 +289,18 @@ pub fn train(model: &Model, data: &TrainData, o: &TrainOptions, first_step: usiz
         }
     }
     Ok(history)
+}
+
+/// The rows of a `losses.csv` that `train` wrote (empty when there is none).
+pub fn read_losses(path: &Path) -> Vec<StepReport> {
+    let csv = std::fs::read_to_string(path).unwrap_or_default();
+    csv.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let v: Vec<f32> = l.split(',').filter_map(|x| x.parse().ok()).collect();
+            (v.len() == 6).then(|| StepReport { step: v[0] as usize, total: v[1], noise: v[2], trav: v[3], distil: v[4], path: v[5] })
+        })
+        .collect()
 }
 
 pub fn save_checkpoint(model: &Model, o: &TrainOptions, step: usize, dir: &Path) -> Result<(), Error> {

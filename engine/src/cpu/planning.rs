@@ -1,6 +1,8 @@
 use crate::ops::GoalParams;
 
-fn smoothed(p: &GoalParams, trav: &[f32], x: i32, y: i32) -> f32 {
+/// Box-smoothed traversability at cell (x, y), radius `smooth_radius` (edges average the
+/// cells that exist).
+pub fn smoothed(p: &GoalParams, trav: &[f32], x: i32, y: i32) -> f32 {
     let r = p.smooth_radius as i32;
     let (mut s, mut n) = (0.0f32, 0.0f32);
     for dy in -r..=r {
@@ -15,20 +17,29 @@ fn smoothed(p: &GoalParams, trav: &[f32], x: i32, y: i32) -> f32 {
     s / n
 }
 
+/// The goal score of cell `i`: smoothed T * (1 - w + w * d / d_max); `None` within
+/// `exclude_radius` of the start. The formula of `select_goal`, shared with the trainer's
+/// synthetic supervision so that training goals follow the same definition.
+pub fn goal_score(p: &GoalParams, trav: &[f32], i: usize) -> Option<f32> {
+    let w = p.width as usize;
+    let d_max = ((p.width * p.width + p.height * p.height) as f32).sqrt();
+    let (x, y) = ((i % w) as f32, (i / w) as f32);
+    let d = ((x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y)).sqrt();
+    if d < p.exclude_radius {
+        return None;
+    }
+    Some(smoothed(p, trav, (i % w) as i32, (i / w) as i32) * (1.0 - p.distance_weight + p.distance_weight * d / d_max))
+}
+
 /// CPU mirror of `shaders/planning.wgsl::select_goal` (per-lane best, then tree reduce).
 pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f32]) {
     let wg = crate::kernels::planning::WG as usize;
     let n = (p.width * p.height) as usize;
-    let w = p.width as usize;
-    let d_max = ((p.width * p.width + p.height * p.height) as f32).sqrt();
     let mut best: Vec<(f32, u32)> = (0..wg)
         .map(|lane| {
             let (mut score, mut index) = (-1.0f32, 0u32);
             for i in (lane..n).step_by(wg) {
-                let (x, y) = ((i % w) as f32, (i / w) as f32);
-                let d = ((x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y)).sqrt();
-                if d < p.exclude_radius { continue; }
-                let s = smoothed(p, trav, (i % w) as i32, (i / w) as i32) * (1.0 - p.distance_weight + p.distance_weight * d / d_max);
+                let Some(s) = goal_score(p, trav, i) else { continue };
                 if s > score { score = s; index = i as u32; }
             }
             (score, index)

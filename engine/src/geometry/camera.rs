@@ -61,6 +61,14 @@ pub fn optical_to_body() -> Mat3 {
     Mat3::from_cols(Vec3::new(0.0, -1.0, 0.0), Vec3::new(0.0, 0.0, -1.0), Vec3::new(1.0, 0.0, 0.0))
 }
 
+/// Camera-to-world of the method's state [x, y, z, roll, pitch, yaw]: the camera's position
+/// and orientation in the world (body rotation Rz(yaw) Ry(pitch) Rx(roll), positive pitch
+/// looks down), composed with the optical-to-body axes.
+pub fn camera_to_world(pose: &[f32; 6]) -> Affine3A {
+    let body = Quat::from_euler(EulerRot::ZYX, pose[5], pose[4], pose[3]);
+    Affine3A::from_mat3_translation(Mat3::from_quat(body) * optical_to_body(), Vec3::new(pose[0], pose[1], pose[2]))
+}
+
 /// Camera-to-base transform from the method's state vector [x, y, z, roll, pitch, yaw] when
 /// the robot gives no calibrated extrinsics: the base frame is gravity-aligned, on the floor
 /// (z = 0) right below the camera, heading along the camera's yaw. So only z (the camera's
@@ -69,9 +77,7 @@ pub fn camera_to_base_from_state(pose: &[f32; 6]) -> Result<Affine3A> {
     if pose.iter().any(|v| !v.is_finite()) {
         return Err(Error::InvalidValue { what: "camera pose".into(), detail: format!("{pose:?} has a NaN or infinite entry") });
     }
-    let body = Quat::from_euler(EulerRot::ZYX, 0.0, pose[4], pose[3]);
-    let rotation = Mat3::from_quat(body) * optical_to_body();
-    Ok(Affine3A::from_mat3_translation(rotation, Vec3::new(0.0, 0.0, pose[2])))
+    Ok(camera_to_world(&[0.0, 0.0, pose[2], pose[3], pose[4], 0.0]))
 }
 
 /// Checks that a camera-to-base transform is finite and its rotation part is a rotation.
