@@ -55,8 +55,16 @@ enum ModeArg {
 #[derive(clap::Args)]
 struct TrainArgs {
     /// Dataset folder (from `dataset`); frames are resized to the preset's input size.
-    #[arg(long)]
-    data: PathBuf,
+    #[arg(long, required_unless_present = "generate")]
+    data: Option<PathBuf>,
+    /// Generate this many training samples (ugv + uav, every scene kind, at the preset's
+    /// input size, seed 1000 + --seed) into OUT/data first, instead of --data.
+    #[arg(long, conflicts_with = "data")]
+    generate: Option<usize>,
+    /// Generate this many held-out samples (seed 9000 + --seed) into OUT/held-out and
+    /// evaluate on them, instead of --eval-data.
+    #[arg(long, conflicts_with = "eval_data")]
+    generate_eval: Option<usize>,
     /// Held-out dataset for the final metrics (traversability L1 and IoU per embodiment).
     #[arg(long)]
     eval_data: Option<PathBuf>,
@@ -531,8 +539,28 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         return Err("--mode adapt and frozen-backbone start from trained weights: pass --init FILE".into());
     }
     let mut config = NetworkConfig::preset(preset);
+    let generate = |count: usize, seed: u64, dir: PathBuf| -> Result<PathBuf, String> {
+        let mut o = embodied_diffusion_scenes::DatasetOptions::new(embodied_diffusion_scenes::DatasetOptions::parse_embodiments("both").map_err(|e| e.to_string())?, count, seed);
+        o.size = config.input_size.0;
+        let m = embodied_diffusion_scenes::dataset::write_dataset(&dir, &o, &|_| {}).map_err(|e| e.to_string())?;
+        eprintln!("generated {} samples in {:.1} s -> {}", m.count, m.seconds, dir.display());
+        Ok(dir)
+    };
+    let data_dir = match (&a.data, a.generate) {
+        (Some(d), _) => d.clone(),
+        (None, Some(n)) => generate(n, 1000 + a.seed, a.out.join("data"))?,
+        (None, None) => return Err("pass --data DIR or --generate COUNT".into()),
+    };
+    let eval_dir = match (&a.eval_data, a.generate_eval) {
+        (Some(d), _) => Some(d.clone()),
+        (None, Some(n)) => Some(generate(n, 9000 + a.seed, a.out.join("held-out"))?),
+        (None, None) => None,
+    };
+    // Data-parallel workers with one thread each (see TrainOptions::workers); candle's
+    // matmul reads this to run its gemm single-threaded inside a worker.
+    std::env::set_var("RAYON_NUM_THREADS", "1");
     let t0 = std::time::Instant::now();
-    let data = TrainData::load(&a.data, config.input_size).map_err(|e| e.to_string())?;
+    let data = TrainData::load(&data_dir, config.input_size).map_err(|e| e.to_string())?;
     eprintln!("loaded {} samples in {:.1} s", data.len(), t0.elapsed().as_secs_f64());
     // State normalisation: from the training data, or the checkpoint's when resuming.
     config.embodiments = data.state_stats();
@@ -565,7 +593,7 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     std::fs::write(&weights, model.to_weights_bytes().map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", weights.display()))?;
     let all = embodied_diffusion_train::trainer::read_losses(&a.out.join("losses.csv"));
     embodied_diffusion_train::plot::loss_curves(&all, 800, 400).save(a.out.join("losses.png")).map_err(|e| format!("losses.png: {e}"))?;
-    let (metrics, paths) = match &a.eval_data {
+    let (metrics, paths) = match &eval_dir {
         Some(dir) => {
             let held_out = TrainData::load(dir, model.config.input_size).map_err(|e| e.to_string())?;
             let t = embodied_diffusion_train::evaluate::traversability_metrics(&model, &held_out, 16).map_err(|e| e.to_string())?;

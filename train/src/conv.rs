@@ -1,6 +1,7 @@
-//! 2-D convolution for training: stride-1 convolutions as im2col (shifted copies) times a
-//! matrix, so that the backward pass is two matrix products instead of candle's CPU
-//! transposed convolution (about 4x slower here); other strides use candle's conv2d.
+//! 2-D convolution for training: stride-1 convolutions as im2col (`fused::im2col`) times a
+//! matrix, so that the backward pass is two matrix products and a col2im instead of
+//! candle's CPU transposed convolution (about 4x slower here); other strides use candle's
+//! conv2d.
 //! Weights are OIHW with bias, the engine's layout.
 
 use candle_core::{Module, Result, Tensor};
@@ -26,20 +27,7 @@ impl Module for Conv {
         let o = self.weight.dim(0)?;
         let k = self.kernel;
         if self.stride == 1 && 2 * self.padding + 1 == k {
-            let cols = if k == 1 {
-                x.reshape((b, c, h * w))?
-            } else {
-                let p = self.padding;
-                let padded = x.pad_with_zeros(2, p, p)?.pad_with_zeros(3, p, p)?;
-                let mut shifted = Vec::with_capacity(k * k);
-                for dy in 0..k {
-                    for dx in 0..k {
-                        shifted.push(padded.narrow(2, dy, h)?.narrow(3, dx, w)?);
-                    }
-                }
-                // [B, C, k*k, H, W]: columns ordered (c, ky, kx) like the OIHW weight rows.
-                Tensor::stack(&shifted, 2)?.reshape((b, c * k * k, h * w))?
-            };
+            let cols = if k == 1 { x.reshape((b, c, h * w))? } else { crate::fused::im2col(x, k, self.padding)? };
             let wm = self.weight.reshape((o, c * k * k))?;
             let y = wm.broadcast_matmul(&cols)?.broadcast_add(&self.bias.reshape((1, o, 1))?)?;
             return y.reshape((b, o, h, w));

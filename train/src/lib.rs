@@ -5,6 +5,7 @@
 
 pub mod conv;
 pub mod evaluate;
+pub mod fused;
 pub mod losses;
 pub mod model;
 pub mod plot;

@@ -2,7 +2,9 @@
 //! as `engine/src/model/STUDENT.md` specifies it.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{group_norm, linear, GroupNorm, Linear, VarBuilder};
+use candle_nn::{linear, Linear, VarBuilder};
+
+use crate::fused::{group_norm, GroupNorm};
 use embodied_diffusion::model::student::{StudentConfig, STATE_DIM};
 
 struct AdapterBlock {
@@ -81,8 +83,8 @@ impl Student {
         let c = self.config.channels;
         let mut f = self.proj.forward(features)?;
         for b in &self.blocks {
-            let h = b.conv1.forward(&b.norm1.forward(&f)?.silu()?)?;
-            f = (b.conv2.forward(&b.norm2.forward(&h)?.silu()?)? + f)?;
+            let h = b.conv1.forward(&b.norm1.forward_silu(&f)?)?;
+            f = (b.conv2.forward(&b.norm2.forward_silu(&h)?)? + f)?;
         }
         let e = self.fc2.forward(&self.fc1.forward(state)?.silu()?)?.silu()?;
         let modulated = film(&f, &self.film.forward(&e)?, c)?;

@@ -50,11 +50,21 @@ pub struct TrainOptions {
     /// Sigma (cells) of the start and goal blobs of S_g, as at inference.
     pub blob_sigma: f32,
     pub checkpoint_every: usize,
+    /// Data-parallel workers, each on its own share of the batch with one thread (candle's
+    /// ops on these small tensors do not scale across threads: one thread per op ran faster
+    /// than two here). The gradient is their size-weighted mean, so results do not depend on
+    /// the count beyond float rounding.
+    #[serde(default = "default_workers")]
+    pub workers: usize,
+}
+
+fn default_workers() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        TrainOptions { steps: 1000, batch: 16, learning_rate: 1e-3, weight_decay: 1e-4, seed: 0, mode: Mode::Full, losses: LossWeights::default(), blob_sigma: 2.0, checkpoint_every: 500 }
+        TrainOptions { steps: 1000, batch: 16, learning_rate: 1e-3, weight_decay: 1e-4, seed: 0, mode: Mode::Full, losses: LossWeights::default(), blob_sigma: 2.0, checkpoint_every: 500, workers: default_workers() }
     }
 }
 
@@ -213,6 +223,98 @@ pub fn make_batch(data: &TrainData, config: &NetworkConfig, o: &TrainOptions, st
     })
 }
 
+impl Batch {
+    pub fn len(&self) -> usize {
+        self.starts.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.starts.is_empty()
+    }
+
+    /// Samples `start .. start + len` of the batch.
+    pub fn slice(&self, start: usize, len: usize) -> Result<Batch, Error> {
+        let n = |t: &Tensor| t.narrow(0, start, len).map_err(Error::from);
+        Ok(Batch {
+            pixels: n(&self.pixels)?,
+            state: n(&self.state)?,
+            teacher: n(&self.teacher)?,
+            x0: n(&self.x0)?,
+            eps: n(&self.eps)?,
+            cond: n(&self.cond)?,
+            timestep_features: n(&self.timestep_features)?,
+            sqrt_ab: n(&self.sqrt_ab)?,
+            sqrt_1mab: n(&self.sqrt_1mab)?,
+            starts: self.starts[start..start + len].to_vec(),
+            goals: self.goals[start..start + len].to_vec(),
+        })
+    }
+}
+
+/// Losses and the gradient of one batch, split over `pools` (one worker each): the loss
+/// components and gradients are the size-weighted means of the shares', i.e. those of the
+/// whole batch (every loss is a mean over samples).
+pub fn batch_gradients(model: &Model, batch: &Batch, w: &LossWeights, vars: &[Var], pools: &[rayon::ThreadPool]) -> Result<(StepReport, candle_core::backprop::GradStore), Error> {
+    let b = batch.len();
+    let workers = pools.len().clamp(1, b.max(1));
+    let shares: Vec<(usize, usize)> = (0..workers).map(|i| (i * b / workers, (i + 1) * b / workers - i * b / workers)).collect();
+    let results: Vec<Result<(crate::losses::Losses, candle_core::backprop::GradStore), Error>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = shares
+            .iter()
+            .zip(pools)
+            .map(|(&(start, len), pool)| {
+                scope.spawn(move || {
+                    pool.install(|| {
+                        let part = batch.slice(start, len)?;
+                        let l = batch_losses(model, &part, w)?;
+                        let g = l.total.backward()?;
+                        Ok((l, g))
+                    })
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(Error("a training worker panicked".into())))).collect()
+    });
+    let mut report = StepReport { step: 0, total: 0.0, noise: 0.0, trav: 0.0, distil: 0.0, path: 0.0 };
+    let mut combined: Option<candle_core::backprop::GradStore> = None;
+    let mut parts = Vec::new();
+    for (r, &(_, len)) in results.into_iter().zip(&shares) {
+        let (l, g) = r?;
+        let f = len as f32 / b as f32;
+        report.total += f * l.total.to_scalar::<f32>()?;
+        report.noise += f * l.noise;
+        report.trav += f * l.trav;
+        report.distil += f * l.distil;
+        report.path += f * l.path;
+        parts.push((f as f64, g));
+    }
+    for (f, g) in parts {
+        match combined.as_mut() {
+            None => {
+                let mut first = g;
+                for v in vars {
+                    if let Some(t) = first.remove(v.as_tensor()) {
+                        first.insert(v.as_tensor(), (t * f)?);
+                    }
+                }
+                combined = Some(first);
+            }
+            Some(acc) => {
+                for v in vars {
+                    if let Some(t) = g.get(v.as_tensor()) {
+                        let sum = match acc.remove(v.as_tensor()) {
+                            Some(a) => (a + (t * f)?)?,
+                            None => (t * f)?,
+                        };
+                        acc.insert(v.as_tensor(), sum);
+                    }
+                }
+            }
+        }
+    }
+    Ok((report, combined.expect("at least one worker")))
+}
+
 /// Forward pass and losses of one batch.
 pub fn batch_losses(model: &Model, batch: &Batch, w: &LossWeights) -> Result<crate::losses::Losses, Error> {
     let map = model.config.student.map_size;
@@ -260,7 +362,10 @@ pub fn train(model: &Model, data: &TrainData, o: &TrainOptions, first_step: usiz
     std::fs::create_dir_all(dir).map_err(|e| Error(format!("{}: {e}", dir.display())))?;
     let alphas = cosine_alphas_cumprod(model.config.scheduler.num_train_timesteps);
     let vars = trainable(model, o.mode);
-    let mut opt = AdamW::new(vars, ParamsAdamW { lr: o.learning_rate, weight_decay: o.weight_decay, ..Default::default() })?;
+    let pools: Vec<rayon::ThreadPool> = (0..o.workers.max(1))
+        .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build().map_err(|e| Error(format!("training worker pool: {e}"))))
+        .collect::<Result<_, _>>()?;
+    let mut opt = AdamW::new(vars.clone(), ParamsAdamW { lr: o.learning_rate, weight_decay: o.weight_decay, ..Default::default() })?;
     let csv_path = dir.join("losses.csv");
     let mut csv = if first_step == 0 { String::from("step,total,noise,trav,distil,path\n") } else { std::fs::read_to_string(&csv_path).unwrap_or_default() };
     let mut history = Vec::new();
@@ -273,13 +378,12 @@ pub fn train(model: &Model, data: &TrainData, o: &TrainOptions, first_step: usiz
         };
         opt.set_learning_rate(lr);
         let batch = make_batch(data, &model.config, o, step, &alphas, &model.device)?;
-        let l = batch_losses(model, &batch, &o.losses)?;
-        let total: f32 = l.total.to_scalar()?;
-        if !total.is_finite() {
-            return Err(Error(format!("step {step}: the loss is {total}; lower the learning rate")));
+        let (mut r, grads) = batch_gradients(model, &batch, &o.losses, &vars, &pools)?;
+        r.step = step;
+        if !r.total.is_finite() {
+            return Err(Error(format!("step {step}: the loss is {}; lower the learning rate", r.total)));
         }
-        opt.backward_step(&l.total)?;
-        let r = StepReport { step, total, noise: l.noise, trav: l.trav, distil: l.distil, path: l.path };
+        opt.step(&grads)?;
         csv.push_str(&format!("{},{},{},{},{},{}\n", r.step, r.total, r.noise, r.trav, r.distil, r.path));
         report(&r);
         history.push(r);

@@ -2,7 +2,9 @@
 //! with the same names, channel bookkeeping and numerics.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{group_norm, layer_norm, linear, linear_no_bias, GroupNorm, LayerNorm, Linear, VarBuilder};
+use candle_nn::{layer_norm, linear, linear_no_bias, LayerNorm, Linear, VarBuilder};
+
+use crate::fused::{group_norm, GroupNorm};
 use embodied_diffusion::model::unet::{DownBlockType, UNetConfig, UpBlockType};
 
 use crate::vit::attention;
@@ -33,10 +35,10 @@ impl Resnet {
 
     /// `temb` is SiLU(time embedding) [B, E].
     fn forward(&self, x: &Tensor, temb: &Tensor) -> Result<Tensor> {
-        let h = self.conv1.forward(&self.norm1.forward(x)?.silu()?)?;
+        let h = self.conv1.forward(&self.norm1.forward_silu(x)?)?;
         let t = self.time_emb_proj.forward(temb)?.unsqueeze(2)?.unsqueeze(3)?;
         let h = h.broadcast_add(&t)?;
-        let h = self.conv2.forward(&self.norm2.forward(&h)?.silu()?)?;
+        let h = self.conv2.forward(&self.norm2.forward_silu(&h)?)?;
         let shortcut = match &self.shortcut {
             Some(s) => s.forward(x)?,
             None => x.clone(),
@@ -225,7 +227,7 @@ impl UNet {
                 h = conv.forward(&h.upsample_nearest2d(target.dim(2)?, target.dim(3)?)?)?;
             }
         }
-        self.conv_out.forward(&self.norm_out.forward(&h)?.silu()?)
+        self.conv_out.forward(&self.norm_out.forward_silu(&h)?)
     }
 
     pub fn config(&self) -> &UNetConfig {
