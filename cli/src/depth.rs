@@ -7,11 +7,20 @@ use embodied_diffusion::geometry::DepthImage;
 use embodied_diffusion::weights::TensorStore;
 
 pub fn load(path: &Path) -> Result<DepthImage, String> {
-    let name = path.display();
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-    match ext.as_str() {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    decode(&path.display().to_string(), &ext, &bytes)
+}
+
+/// Decodes a depth file's bytes; `ext` (lower case, no dot) says which format.
+pub fn decode(name: &str, ext: &str, bytes: &[u8]) -> Result<DepthImage, String> {
+    match ext {
         "png" => {
-            let img = image::open(path).map_err(|e| format!("{name}: {e}"))?;
+            let mut reader = image::ImageReader::with_format(std::io::Cursor::new(bytes), image::ImageFormat::Png);
+            let mut limits = image::Limits::default();
+            (limits.max_image_width, limits.max_image_height) = (Some(crate::frame::MAX_SIDE), Some(crate::frame::MAX_SIDE));
+            reader.limits(limits);
+            let img = reader.decode().map_err(|e| format!("{name}: {e}"))?;
             match img {
                 image::DynamicImage::ImageLuma16(d) => {
                     let (w, h) = d.dimensions();
@@ -24,7 +33,7 @@ pub fn load(path: &Path) -> Result<DepthImage, String> {
             }
         }
         "safetensors" => {
-            let mut store = TensorStore::load(path).map_err(|e| e.to_string())?;
+            let mut store = TensorStore::from_bytes(bytes, name).map_err(|e| e.to_string())?;
             let t = store.take_raw("depth").map_err(|e| e.to_string())?;
             let [h, w] = t.shape[..] else {
                 return Err(format!("{name}: tensor `depth` must be [height, width], got {:?}", t.shape));

@@ -1,7 +1,9 @@
 //! `embodied-diffusion`: the command line of the engine.
 
-mod depth;
 mod render;
+
+use embodied_diffusion_cli::args::{parse_intrinsics, parse_pair, parse_state, parse_triple};
+use embodied_diffusion_cli::depth;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -43,6 +45,31 @@ enum Command {
     Render(RenderArgs),
     /// Train (no expert demonstrations) on a dataset and export the engine's weights format.
     Train(TrainArgs),
+    /// Many inferences on one engine: latency p50/p99, host and GPU memory, pipelines and
+    /// bind groups after warm-up vs at the end, determinism (a robot runs for hours).
+    Soak(SoakArgs),
+}
+
+#[derive(clap::Args)]
+struct SoakArgs {
+    /// Weights file; default: random weights of --preset.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "tiny")]
+    preset: PresetArg,
+    /// RGB frame (PNG or JPEG); default: a generated 224x224 pattern.
+    #[arg(long)]
+    image: Option<PathBuf>,
+    #[arg(long, default_value_t = 2000)]
+    iterations: usize,
+    #[arg(long, default_value_t = 50)]
+    warmup: usize,
+    #[arg(long, default_value_t = 4)]
+    candidates: usize,
+    #[arg(long, default_value_t = 20)]
+    steps: usize,
+    #[arg(long, value_enum, default_value = "gpu")]
+    backend: BackendArg,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -100,13 +127,6 @@ struct TrainArgs {
     out: PathBuf,
 }
 
-fn parse_triple(s: &str) -> Result<[f32; 3], String> {
-    let v = parse_floats::<3>(s, "the loss weights")?;
-    if v.iter().any(|x| *x < 0.0) {
-        return Err("loss weights must be non-negative".into());
-    }
-    Ok(v)
-}
 
 #[derive(clap::Args)]
 struct RenderArgs {
@@ -226,31 +246,6 @@ struct InferArgs {
     out: PathBuf,
 }
 
-fn parse_floats<const N: usize>(s: &str, what: &str) -> Result<[f32; N], String> {
-    let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>().map_err(|_| format!("`{x}` is not a number"))).collect::<Result<_, _>>()?;
-    let arr: [f32; N] = v.try_into().map_err(|v: Vec<f32>| format!("{what} needs {N} comma-separated numbers, got {}", v.len()))?;
-    if arr.iter().any(|x| !x.is_finite()) {
-        return Err(format!("{what} must be finite"));
-    }
-    Ok(arr)
-}
-
-fn parse_state(s: &str) -> Result<[f32; 6], String> {
-    parse_floats::<6>(s, "the state x,y,z,roll,pitch,yaw")
-}
-
-fn parse_pair(s: &str) -> Result<[f32; 2], String> {
-    parse_floats::<2>(s, "the goal x,y")
-}
-
-fn parse_intrinsics(s: &str) -> Result<[f32; 4], String> {
-    let k = parse_floats::<4>(s, "the intrinsics fx,fy,cx,cy")?;
-    if k[0] <= 0.0 || k[1] <= 0.0 {
-        return Err("the focal lengths fx, fy must be positive".into());
-    }
-    Ok(k)
-}
-
 /// A finite number for JSON (which has no infinity): `null` when there is none.
 fn finite(v: f32) -> serde_json::Value {
     if v.is_finite() { json!(v) } else { serde_json::Value::Null }
@@ -295,6 +290,7 @@ fn main() -> ExitCode {
         Command::Render(a) => Some(render_scene(a)),
         Command::Dataset(a) => Some(dataset(a)),
         Command::Infer(a) => Some(infer(a, options.clone())),
+        Command::Soak(a) => Some(soak(a, options.clone())),
         Command::Conformance { .. } | Command::Adapter => None,
     };
     if let Some(result) = host_only {
@@ -318,7 +314,7 @@ fn main() -> ExitCode {
             println!("{}", ctx.report);
             ExitCode::SUCCESS
         }
-        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) | Command::Train(_) => unreachable!("handled above"),
+        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) | Command::Train(_) | Command::Soak(_) => unreachable!("handled above"),
         Command::Conformance { files } => {
             eprintln!("adapter: {}", ctx.report);
             let (mut passed, mut failed) = (0usize, 0usize);
@@ -348,6 +344,34 @@ fn main() -> ExitCode {
     }
 }
 
+fn soak(a: &SoakArgs, gpu: GpuOptions) -> Result<(), String> {
+    let backend = match a.backend { BackendArg::Gpu => BackendChoice::Gpu, BackendArg::Cpu => BackendChoice::Cpu, BackendArg::Auto => BackendChoice::Auto };
+    let options = EngineOptions { backend, gpu };
+    let preset = match a.preset { PresetArg::Tiny => Preset::Tiny, PresetArg::Paper => Preset::Paper };
+    let mut engine = match &a.weights {
+        Some(path) => Engine::load(path, &options),
+        None => Engine::random(preset, 0, &options),
+    }
+    .map_err(|e| e.to_string())?;
+    let frame = match &a.image {
+        Some(p) => embodied_diffusion_cli::frame::load(p)?,
+        None => image::RgbImage::from_fn(224, 224, |x, y| image::Rgb([(x * 255 / 223) as u8, (y * 255 / 223) as u8, ((x + y) % 256) as u8])),
+    };
+    let (w, h) = frame.dimensions();
+    let f = Frame { width: w as usize, height: h as usize, rgb: frame.as_raw() };
+    let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: "ugv" };
+    let o = InferOptions { candidates: a.candidates, steps: a.steps, ..Default::default() };
+    eprintln!("soak on {}: {} inferences, K = {}, {} steps", engine.backend_name(), a.iterations, a.candidates, a.steps);
+    let bar = indicatif::ProgressBar::new(a.iterations as u64);
+    let r = embodied_diffusion_conformance::soak::soak(&mut engine, &f, &state, &o, a.iterations, a.warmup, 4, &mut |i| bar.set_position(i as u64)).map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    println!("{r}");
+    if r.mismatches > 0 || r.resources_end != r.resources_after_warmup {
+        return Err("results or GPU resources changed during the soak".into());
+    }
+    Ok(())
+}
+
 fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
     let backend = match a.backend { BackendArg::Gpu => BackendChoice::Gpu, BackendArg::Cpu => BackendChoice::Cpu, BackendArg::Auto => BackendChoice::Auto };
     let options = EngineOptions { backend, gpu };
@@ -362,7 +386,7 @@ fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
     if let Some(w) = &engine.warning {
         eprintln!("warning: {w}");
     }
-    let frame = image::open(&a.image).map_err(|e| format!("{}: {e}", a.image.display()))?.to_rgb8();
+    let frame = embodied_diffusion_cli::frame::load(&a.image)?;
     let (w, h) = frame.dimensions();
     let o = InferOptions {
         candidates: a.candidates,

@@ -129,4 +129,5 @@ pub fn check_gpu_against_cpu(
         .collect()
 }
 
+pub mod soak;
 pub mod vectors;

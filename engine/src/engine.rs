@@ -101,6 +101,15 @@ struct PlanKey {
     sigma: u32,
 }
 
+/// GPU resources an engine holds (see `Engine::resources`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Resources {
+    pub plans: usize,
+    pub pipelines: usize,
+    pub bind_groups: usize,
+    pub plan_memory_bytes: u64,
+}
+
 /// The inference engine. Reusable across frames.
 pub struct Engine {
     network: Network,
@@ -160,6 +169,27 @@ impl Engine {
     /// Number of GPU plans built so far (one per frame size and options).
     pub fn plan_count(&self) -> usize {
         self.plans.len()
+    }
+
+    /// What the engine holds on the GPU: plans, compiled pipelines, bind groups and plan
+    /// memory. After the first inference of each frame size and option set these stay
+    /// constant however long the engine serves (the soak test checks it).
+    pub fn resources(&self) -> Resources {
+        Resources {
+            plans: self.plans.len(),
+            pipelines: self.gpu.as_ref().map_or(0, |c| c.pipeline_count()),
+            bind_groups: self.plans.values().map(|p| p.plan.stats().bind_groups).sum(),
+            plan_memory_bytes: self.plans.values().map(|p| p.plan.stats().memory_bytes()).sum(),
+        }
+    }
+
+    /// Destroys this engine's GPU device, as a driver reset would: the next `infer`
+    /// returns `Error::DeviceLost`, and a new engine (which opens its own device) serves
+    /// again. For fault-injection tests; does nothing on the CPU backend.
+    pub fn force_device_loss(&self) {
+        if let Some(c) = &self.gpu {
+            c.force_device_loss();
+        }
     }
 
     pub fn infer(&mut self, frame: &Frame<'_>, state: &RobotState<'_>, options: &InferOptions) -> Result<Prediction> {

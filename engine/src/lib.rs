@@ -22,7 +22,7 @@ pub mod sampler;
 pub mod shaders;
 pub mod weights;
 
-pub use engine::{BackendChoice, Engine, EngineOptions, Frame, Prediction, RobotState};
+pub use engine::{BackendChoice, Engine, EngineOptions, Frame, Prediction, Resources, RobotState};
 pub use error::{Error, Result};
 pub use geometry::{DepthImage, Intrinsics, Plan, PlanOptions};
 pub use pipeline::InferOptions;

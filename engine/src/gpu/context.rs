@@ -171,6 +171,13 @@ impl GpuContext {
         }
     }
 
+    /// Destroys the device, as a driver reset or GPU removal would: every later use of
+    /// this context returns `Error::DeviceLost`. For fault-injection tests and drills.
+    pub fn force_device_loss(&self) {
+        self.device.destroy();
+        let _ = self.device.poll(wgpu::PollType::Poll);
+    }
+
     /// Number of distinct compiled pipelines (a soak test watches it stay flat).
     pub fn pipeline_count(&self) -> usize {
         self.pipelines.lock().unwrap_or_else(|p| p.into_inner()).len()

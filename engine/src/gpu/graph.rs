@@ -280,6 +280,7 @@ impl Graph {
         }
         ctx.check()?;
         stats.dispatches_per_run = dispatches.len();
+        stats.bind_groups = dispatches.len();
         stats.bytes_read_back_per_run = staging_bytes;
         let input_written = vec![false; inputs.len()];
         Ok(Plan {
@@ -314,6 +315,8 @@ struct PlanOutput {
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct PlanStats {
     pub dispatches_per_run: usize,
+    /// Bind groups the plan holds (created once at build, one per dispatch).
+    pub bind_groups: usize,
     pub bytes_read_back_per_run: u64,
     pub runs: u64,
     pub submissions: u64,
@@ -439,7 +442,11 @@ impl Plan {
         self.ctx.wait_idle()?;
         match rx.recv() {
             Ok(Ok(())) => {}
-            Ok(Err(e)) => return Err(Error::Gpu(format!("mapping the readback buffer: {e}"))),
+            Ok(Err(e)) => {
+                // A lost device fails the mapping too: report the loss, not its symptom.
+                self.ctx.check()?;
+                return Err(Error::Gpu(format!("mapping the readback buffer: {e}")));
+            }
             Err(_) => return Err(Error::DeviceLost("the readback never completed".into())),
         }
         self.stats.readbacks += 1;
