@@ -1,5 +1,5 @@
 //! CI-sized soak (its own test binary, so that the host memory it watches is its own):
-//! hundreds of inferences on one GPU engine with host memory, plan memory, pipelines and
+//! a hundred inferences on one GPU engine with host memory, plan memory, pipelines and
 //! bind groups flat after warm-up and every result reproducible. The long run is
 //! `embodied-diffusion soak` (README, "Robustness").
 
@@ -14,14 +14,14 @@ fn many_inferences_keep_memory_and_resources_flat_and_results_deterministic() {
     let frame = Frame { width: 32, height: 32, rgb: &rgb };
     let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: "ugv" };
     let o = InferOptions { candidates: 1, steps: 1, seed: 5, ..Default::default() };
-    let r = soak(&mut e, &frame, &state, &o, 300, 30, 3, &mut |_| {}).unwrap();
+    let r = soak(&mut e, &frame, &state, &o, 120, 20, 3, &mut |_| {}).unwrap();
     eprintln!("soak: {r}");
     assert_eq!(r.mismatches, 0, "same seed, same output: {r}");
     assert_eq!(r.resources_end, r.resources_after_warmup, "GPU resources grew: {r}");
     assert_eq!(r.resources_end.plans, 1);
     assert!(r.resources_end.bind_groups > 0 && r.resources_end.pipelines > 0, "{r}");
-    // Host memory: a leak of one readback (~16 KiB) per inference would add ~4 MiB here.
+    // Host memory: a leak of one readback (~16 KiB) per inference would add ~1.6 MiB here.
     let growth = r.rss_growth_bytes();
-    assert!(growth < 2 << 20, "host memory grew by {growth} bytes after warm-up: {r}");
+    assert!(growth < 1 << 20, "host memory grew by {growth} bytes after warm-up: {r}");
     assert!(r.p99_ms >= r.p50_ms && r.p50_ms > 0.0);
 }
