@@ -53,7 +53,8 @@ pub struct TrainOptions {
     /// Data-parallel workers, each on its own share of the batch with one thread (candle's
     /// ops on these small tensors do not scale across threads: one thread per op ran faster
     /// than two here). The gradient is their size-weighted mean, so results do not depend on
-    /// the count beyond float rounding.
+    /// the count beyond float rounding. Set `RAYON_NUM_THREADS=1` before candle's first op
+    /// (the CLI does) so that candle's gemm does not split work inside a worker.
     #[serde(default = "default_workers")]
     pub workers: usize,
 }
