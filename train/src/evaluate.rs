@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 
 use candle_core::Tensor;
+use embodied_diffusion::geometry::{heatmap_waypoints, WaypointOptions, Waypoints};
 use embodied_diffusion_scenes::embodiment::EMBODIMENTS;
 use serde::Serialize;
 
@@ -58,7 +59,9 @@ pub struct PathMetrics {
     pub candidates: usize,
     /// Mean fraction of heat (h > 0) on teacher-traversable cells (teacher > 0.5).
     pub mass_on_traversable: f64,
-    /// Fraction of candidates whose trace (h > 0.5) comes within 4 cells of the goal.
+    /// Fraction of candidates whose path ends within 4 cells of the goal: the engine's
+    /// waypoints of the heatmap (`geometry::heatmap_waypoints`, default options) exist and
+    /// the last one is that close (a flat or broken heatmap draws no path and fails).
     pub reaches_goal: f64,
     /// Gate frames only: fraction of candidates whose heat concentrates in the gate opening
     /// (mean heat there at least twice the mean elsewhere; uav should, ugv should not);
@@ -144,7 +147,11 @@ pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: 
             let total: f64 = heat.iter().map(|&v| v as f64).sum();
             let on: f64 = heat.iter().zip(&data.teacher[i]).filter(|(_, t)| **t > 0.5).map(|(&v, _)| v as f64).sum();
             m.mass_on_traversable += if total > 0.0 { on / total } else { 0.0 };
-            let near = (0..map * map).any(|c| heat[c] > 0.5 && ((c % map) as f32 - goal[0]).hypot((c / map) as f32 - goal[1]) <= 4.0);
+            let (s, g) = (glam::Vec2::from(start), glam::Vec2::from(goal));
+            let near = match heatmap_waypoints(heat, map, s, g, &WaypointOptions::default()).map_err(|e| Error(e.to_string()))? {
+                Waypoints::Path(p) => p.last().is_some_and(|w| w.distance(g) <= 4.0),
+                Waypoints::NoPath(_) => false,
+            };
             m.reaches_goal += near as u8 as f64;
             if let Some(cells) = &opening {
                 if cells.iter().any(|&c| c) {
