@@ -188,6 +188,12 @@ enum BackendArg {
     Auto,
 }
 
+impl BackendArg {
+    fn choice(self) -> BackendChoice {
+        match self { BackendArg::Gpu => BackendChoice::Gpu, BackendArg::Cpu => BackendChoice::Cpu, BackendArg::Auto => BackendChoice::Auto }
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum MobilityArg {
     Ground,
@@ -198,6 +204,12 @@ enum MobilityArg {
 enum PresetArg {
     Tiny,
     Paper,
+}
+
+impl PresetArg {
+    fn preset(self) -> Preset {
+        match self { PresetArg::Tiny => Preset::Tiny, PresetArg::Paper => Preset::Paper }
+    }
 }
 
 #[derive(clap::Args)]
@@ -345,9 +357,9 @@ fn main() -> ExitCode {
 }
 
 fn soak(a: &SoakArgs, gpu: GpuOptions) -> Result<(), String> {
-    let backend = match a.backend { BackendArg::Gpu => BackendChoice::Gpu, BackendArg::Cpu => BackendChoice::Cpu, BackendArg::Auto => BackendChoice::Auto };
+    let backend = a.backend.choice();
     let options = EngineOptions { backend, gpu };
-    let preset = match a.preset { PresetArg::Tiny => Preset::Tiny, PresetArg::Paper => Preset::Paper };
+    let preset = a.preset.preset();
     let mut engine = match &a.weights {
         Some(path) => Engine::load(path, &options),
         None => Engine::random(preset, 0, &options),
@@ -373,12 +385,12 @@ fn soak(a: &SoakArgs, gpu: GpuOptions) -> Result<(), String> {
 }
 
 fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
-    let backend = match a.backend { BackendArg::Gpu => BackendChoice::Gpu, BackendArg::Cpu => BackendChoice::Cpu, BackendArg::Auto => BackendChoice::Auto };
+    let backend = a.backend.choice();
     let options = EngineOptions { backend, gpu };
     let (mut engine, weights_label) = match &a.weights {
         Some(path) => (Engine::load(path, &options).map_err(|e| e.to_string())?, path.display().to_string()),
         None => {
-            let preset = match a.preset { PresetArg::Tiny => Preset::Tiny, PresetArg::Paper => Preset::Paper };
+            let preset = a.preset.preset();
             eprintln!("warning: RANDOM (untrained) {} weights: the outputs show the pipeline, not a trained model", preset.name());
             (Engine::random(preset, 0, &options).map_err(|e| e.to_string())?, format!("random (untrained) {} preset, seed 0", preset.name()))
         }
@@ -557,7 +569,7 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         libc::mallopt(libc::M_MMAP_THRESHOLD, i32::MAX);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }
-    let preset = match a.preset { PresetArg::Tiny => Preset::Tiny, PresetArg::Paper => Preset::Paper };
+    let preset = a.preset.preset();
     let mode = match a.mode { ModeArg::Full => Mode::Full, ModeArg::FrozenBackbone => Mode::FrozenBackbone, ModeArg::Adapt => Mode::Adapt };
     if mode != Mode::Full && a.init.is_none() && !a.resume {
         return Err("--mode adapt and frozen-backbone start from trained weights: pass --init FILE".into());

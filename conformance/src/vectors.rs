@@ -9,7 +9,7 @@ use embodied_diffusion::model::dinov2::{Dinov2, Dinov2Config};
 use embodied_diffusion::model::unet::{UNet, UNetConfig};
 use embodied_diffusion::ops::{coefficient_table, Backend, Noise, STEP_COEFFICIENT_FLOATS};
 use embodied_diffusion::sampler::{cosine_alphas_cumprod, step_coefficients, SamplerKind, SchedulerConfig};
-use embodied_diffusion::weights::TensorStore;
+use embodied_diffusion::weights::{HostTensor, TensorStore};
 use embodied_diffusion::{Error, Result};
 
 use crate::compare;
@@ -59,28 +59,97 @@ fn config(store: &TensorStore) -> Result<serde_json::Value> {
     serde_json::from_str(metadata(store, "config")?).map_err(|e| Error::Format { file: store.file().into(), detail: format!("metadata `config` is not JSON: {e}") })
 }
 
+/// A vector file, parsed and checked on the host: the module built from its `weights.*`
+/// tensors, its inputs and the expected outputs. Everything a file can get wrong is found
+/// here, before any GPU work (the fuzz target `vectors` calls this).
+pub enum Vector {
+    Dinov2 { model: Dinov2, pixels: HostTensor, last_hidden_state: HostTensor, pooler_output: HostTensor },
+    UNet { model: UNet, sample: HostTensor, timestep: HostTensor, context: HostTensor, want: HostTensor },
+    Scheduler { kind: SamplerKind, config: SchedulerConfig, steps: usize, sample: HostTensor, model_outputs: HostTensor, noises: HostTensor, timesteps: Vec<f64>, alphas_cumprod: Vec<f64>, trajectory: HostTensor },
+}
+
+impl Vector {
+    pub fn module(&self) -> &'static str {
+        match self {
+            Vector::Dinov2 { .. } => "dinov2",
+            Vector::UNet { .. } => "unet2d_condition",
+            Vector::Scheduler { kind: SamplerKind::Ddpm, .. } => "ddpm_scheduler",
+            Vector::Scheduler { .. } => "ddim_scheduler",
+        }
+    }
+}
+
+/// Parses a vector file's bytes; `file` names it in errors.
+pub fn parse(bytes: &[u8], file: &str) -> Result<Vector> {
+    let mut store = TensorStore::from_bytes(bytes, file)?;
+    let module = metadata(&store, "module")?.to_string();
+    match module.as_str() {
+        "dinov2" => {
+            let config = Dinov2Config::from_json(&config(&store)?)?;
+            let mut weights = store.split_prefix("weights.");
+            let model = Dinov2::from_store(config, &mut weights)?;
+            Ok(Vector::Dinov2 {
+                model,
+                pixels: store.take_any("inputs.pixel_values")?,
+                last_hidden_state: store.take_any("outputs.last_hidden_state")?,
+                pooler_output: store.take_any("outputs.pooler_output")?,
+            })
+        }
+        "unet2d_condition" => {
+            let config = UNetConfig::from_json(&config(&store)?)?;
+            let mut weights = store.split_prefix("weights.");
+            let model = UNet::from_store(config, &mut weights)?;
+            Ok(Vector::UNet {
+                model,
+                sample: store.take_any("inputs.sample")?,
+                timestep: store.take_any("inputs.timestep")?,
+                context: store.take_any("inputs.encoder_hidden_states")?,
+                want: store.take_any("outputs.sample")?,
+            })
+        }
+        "ddpm_scheduler" | "ddim_scheduler" => {
+            let kind = if module == "ddpm_scheduler" { SamplerKind::Ddpm } else { SamplerKind::Ddim { eta: 0.0 } };
+            let cfg_json = config(&store)?;
+            let steps = cfg_json["num_inference_steps"].as_u64().ok_or_else(|| Error::Format { file: store.file().into(), detail: "config has no num_inference_steps".into() })? as usize;
+            if let SamplerKind::Ddim { .. } = kind {
+                if cfg_json.get("eta").and_then(|e| e.as_f64()).unwrap_or(0.0) != 0.0 {
+                    return Err(Error::Unsupported { option: "vector eta".into(), value: cfg_json["eta"].to_string() });
+                }
+            }
+            let config = SchedulerConfig::from_json(&cfg_json, kind)?;
+            step_coefficients(&config, steps)?;
+            Ok(Vector::Scheduler {
+                kind,
+                config,
+                steps,
+                sample: store.take_any("inputs.sample")?,
+                model_outputs: store.take_any("inputs.model_outputs")?,
+                noises: store.take_any("inputs.noises")?,
+                timesteps: store.take_f64("outputs.timesteps")?.1,
+                alphas_cumprod: store.take_f64("outputs.alphas_cumprod")?.1,
+                trajectory: store.take_any("outputs.trajectory")?,
+            })
+        }
+        other => Err(Error::Unsupported { option: "vector module".into(), value: other.into() }),
+    }
+}
+
 /// Runs one vector file on the GPU.
 pub fn run_file(ctx: &Arc<GpuContext>, path: &Path) -> Result<FileReport> {
-    let mut store = TensorStore::load(path)?;
-    let module = metadata(&store, "module")?.to_string();
-    let checks = match module.as_str() {
-        "dinov2" => run_dinov2(ctx, &mut store)?,
-        "unet2d_condition" => run_unet(ctx, &mut store)?,
-        "ddpm_scheduler" => run_scheduler(ctx, &mut store, SamplerKind::Ddpm)?,
-        "ddim_scheduler" => run_scheduler(ctx, &mut store, SamplerKind::Ddim { eta: 0.0 })?,
-        other => return Err(Error::Unsupported { option: "vector module".into(), value: other.into() }),
+    let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+    let vector = parse(&bytes, &path.display().to_string())?;
+    let module = vector.module().to_string();
+    let checks = match vector {
+        Vector::Dinov2 { model, pixels, last_hidden_state, pooler_output } => run_dinov2(ctx, &model, &pixels, &last_hidden_state, &pooler_output)?,
+        Vector::UNet { model, sample, timestep, context, want } => run_unet(ctx, &model, &sample, &timestep, &context, &want)?,
+        Vector::Scheduler { config, steps, sample, model_outputs, noises, timesteps, alphas_cumprod, trajectory, .. } => {
+            run_scheduler(ctx, &config, steps, &sample, &model_outputs, &noises, &timesteps, &alphas_cumprod, &trajectory)?
+        }
     };
     Ok(FileReport { file: path.display().to_string(), module, checks })
 }
 
-fn run_dinov2(ctx: &Arc<GpuContext>, store: &mut TensorStore) -> Result<Vec<OutputCheck>> {
-    let config = Dinov2Config::from_json(&config(store)?)?;
-    let mut weights = store.split_prefix("weights.");
-    let model = Dinov2::from_store(config, &mut weights)?;
-    let pixels = store.take_any("inputs.pixel_values")?;
-    let lhs = store.take_any("outputs.last_hidden_state")?;
-    let pooler = store.take_any("outputs.pooler_output")?;
-
+fn run_dinov2(ctx: &Arc<GpuContext>, model: &Dinov2, pixels: &HostTensor, lhs: &HostTensor, pooler: &HostTensor) -> Result<Vec<OutputCheck>> {
     let mut g = Graph::new(ctx);
     let x = g.input("pixel_values", &pixels.shape);
     let out = model.forward(&mut g, &x)?;
@@ -98,16 +167,8 @@ fn run_dinov2(ctx: &Arc<GpuContext>, store: &mut TensorStore) -> Result<Vec<Outp
     ])
 }
 
-fn run_unet(ctx: &Arc<GpuContext>, store: &mut TensorStore) -> Result<Vec<OutputCheck>> {
-    let config = UNetConfig::from_json(&config(store)?)?;
-    let mut weights = store.split_prefix("weights.");
-    let model = UNet::from_store(config, &mut weights)?;
-    let sample = store.take_any("inputs.sample")?;
-    let timestep = store.take_any("inputs.timestep")?;
-    let context = store.take_any("inputs.encoder_hidden_states")?;
-    let want = store.take_any("outputs.sample")?;
+fn run_unet(ctx: &Arc<GpuContext>, model: &UNet, sample: &HostTensor, timestep: &HostTensor, context: &HostTensor, want: &HostTensor) -> Result<Vec<OutputCheck>> {
     let features = model.timestep_features(&timestep.data);
-
     let mut g = Graph::new(ctx);
     let x = g.input("sample", &sample.shape);
     let t = g.input("timestep_features", &[timestep.data.len(), features.len() / timestep.data.len().max(1)]);
@@ -123,22 +184,9 @@ fn run_unet(ctx: &Arc<GpuContext>, store: &mut TensorStore) -> Result<Vec<Output
     Ok(vec![OutputCheck::new("sample", &got, &want.data, MODULE_TOLERANCE)?])
 }
 
-fn run_scheduler(ctx: &Arc<GpuContext>, store: &mut TensorStore, kind: SamplerKind) -> Result<Vec<OutputCheck>> {
-    let cfg_json = config(store)?;
-    let steps = cfg_json["num_inference_steps"].as_u64().ok_or_else(|| Error::Format { file: store.file().into(), detail: "config has no num_inference_steps".into() })? as usize;
-    if let SamplerKind::Ddim { .. } = kind {
-        if cfg_json.get("eta").and_then(|e| e.as_f64()).unwrap_or(0.0) != 0.0 {
-            return Err(Error::Unsupported { option: "vector eta".into(), value: cfg_json["eta"].to_string() });
-        }
-    }
-    let cfg = SchedulerConfig::from_json(&cfg_json, kind)?;
-    let (timesteps, coefficients) = step_coefficients(&cfg, steps)?;
-    let sample = store.take_any("inputs.sample")?;
-    let model_outputs = store.take_any("inputs.model_outputs")?;
-    let noises = store.take_any("inputs.noises")?;
-    let (_, want_timesteps) = store.take_f64("outputs.timesteps")?;
-    let (_, want_alphas) = store.take_f64("outputs.alphas_cumprod")?;
-    let trajectory = store.take_any("outputs.trajectory")?;
+#[allow(clippy::too_many_arguments)]
+fn run_scheduler(ctx: &Arc<GpuContext>, cfg: &SchedulerConfig, steps: usize, sample: &HostTensor, model_outputs: &HostTensor, noises: &HostTensor, want_timesteps: &[f64], want_alphas: &[f64], trajectory: &HostTensor) -> Result<Vec<OutputCheck>> {
+    let (timesteps, coefficients) = step_coefficients(cfg, steps)?;
     let n = sample.data.len();
 
     let mut g = Graph::new(ctx);

@@ -12,10 +12,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use embodied_diffusion::model::dinov2::{Dinov2, Dinov2Config};
 use embodied_diffusion::model::network::{Network, Preset};
-use embodied_diffusion::model::unet::{UNet, UNetConfig};
-use embodied_diffusion::weights::TensorStore;
 
 /// Refuses any single allocation above `LIMIT` bytes by aborting with a message: a loader
 /// that trusts a size field from the file shows up as a failed fuzz run, not as a machine
@@ -53,8 +50,9 @@ pub enum Target {
     /// A weights file: `Network::from_bytes` (safetensors header, metadata config JSON,
     /// tensor names, shapes, dtypes, finiteness).
     Weights,
-    /// A conformance vector file up to the GPU work: store, `module` / `config` metadata,
-    /// the module built from its `weights.*` tensors.
+    /// A conformance vector file up to the GPU work (`conformance::vectors::parse`: store,
+    /// `module` / `config` metadata, the module built from its `weights.*` tensors, the
+    /// inputs and expected outputs).
     Vectors,
     /// A camera frame in any encoded format (`cli::frame::decode`).
     Frame,
@@ -85,7 +83,7 @@ impl Target {
     pub fn run(self, bytes: &[u8]) -> Result<(), String> {
         match self {
             Target::Weights => Network::from_bytes(bytes, "fuzz input").map(|_| ()).map_err(|e| e.to_string()),
-            Target::Vectors => vector_front_end(bytes).map_err(|e| e.to_string()),
+            Target::Vectors => embodied_diffusion_conformance::vectors::parse(bytes, "fuzz input").map(|_| ()).map_err(|e| e.to_string()),
             Target::Frame => embodied_diffusion_cli::frame::decode("fuzz input", bytes).map(|_| ()),
             Target::Depth => {
                 let (ext, rest) = match bytes.split_first() {
@@ -152,28 +150,6 @@ fn small_safetensors() -> Vec<u8> {
         ("config".to_string(), r#"{"hidden_size": 8, "num_hidden_layers": 1, "num_attention_heads": 2, "patch_size": 2, "image_size": 4}"#.to_string()),
     ]);
     safetensors::serialize([("weights.embeddings.cls_token", a), ("inputs.pixel_values", b)], Some(meta)).expect("serialises")
-}
-
-/// What `conformance::vectors::run_file` does before it touches the GPU.
-fn vector_front_end(bytes: &[u8]) -> embodied_diffusion::Result<()> {
-    use embodied_diffusion::Error;
-    let mut store = TensorStore::from_bytes(bytes, "fuzz input")?;
-    let meta = |key: &str| store.metadata.get(key).cloned().ok_or_else(|| Error::Format { file: "fuzz input".into(), detail: format!("no `{key}` metadata") });
-    let module = meta("module")?;
-    let config: serde_json::Value = serde_json::from_str(&meta("config")?).map_err(|e| Error::Format { file: "fuzz input".into(), detail: e.to_string() })?;
-    let mut weights = store.split_prefix("weights.");
-    match module.as_str() {
-        "dinov2" => {
-            Dinov2::from_store(Dinov2Config::from_json(&config)?, &mut weights)?;
-            store.take_any("inputs.pixel_values")?;
-        }
-        "unet2d_condition" => {
-            UNet::from_store(UNetConfig::from_json(&config)?, &mut weights)?;
-            store.take_any("inputs.sample")?;
-        }
-        other => return Err(Error::Unsupported { option: "vector module".into(), value: other.into() }),
-    }
-    Ok(())
 }
 
 /// A small deterministic generator (xorshift64*), so that a run replays from its seed.

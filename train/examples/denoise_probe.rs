@@ -28,14 +28,14 @@ fn main() {
         let p = model.perceive(&Tensor::from_vec(data.pixels[i].clone(), (1, 3, h, w), d).unwrap(), &Tensor::from_vec(state, (1, 6), d).unwrap()).unwrap();
         let x0: Vec<f32> = data.traces[i][0].iter().map(|&v| 2.0 * v as f32 - 1.0).collect();
         let cond = start_goal_map(data.starts[i][0], data.goals[i][0], map, 2.0);
-        // The sampler's own trajectory: DDIM (eta 0) from pure noise, x0_hat per step.
+        // The sampling trajectory: DDIM (eta 0) from pure noise with the engine's step, x0_hat per step.
         {
             use embodied_diffusion::sampler::{step_coefficients, SamplerKind, SchedulerConfig};
             let mut cfg = SchedulerConfig { kind: SamplerKind::Ddim { eta: 0.0 }, ..model.config.scheduler.clone() };
             if std::env::var("LEADING").is_ok() {
                 (cfg.spacing, cfg.steps_offset) = (embodied_diffusion::sampler::TimestepSpacing::Leading, 1);
             }
-            let (ts, _) = step_coefficients(&cfg, 20).unwrap();
+            let (ts, coefficients) = step_coefficients(&cfg, 20).unwrap();
             let mut x: Vec<f32> = (0..map * map).map(|k| embodied_diffusion::rng::normal(9, i as u32, k as u32)).collect();
             for (j, &t) in ts.iter().enumerate() {
                 let t = t as usize;
@@ -44,10 +44,11 @@ fn main() {
                 let eps = model.unet.forward(&input, &tf, &p.student.z_film).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
                 let (a, b) = (ab[t].sqrt() as f32, (1.0 - ab[t]).sqrt() as f32);
                 let x0h: Vec<f32> = x.iter().zip(&eps).map(|(x, e)| ((x - b * e) / a).clamp(-1.0, 1.0)).collect();
-                let prev = if j + 1 < ts.len() { ab[ts[j + 1] as usize] } else { 1.0 };
-                let (pa, pb) = (prev.sqrt() as f32, (1.0 - prev).sqrt() as f32);
-                // eps consistent with the clipped x0 (as diffusers recomputes it).
-                x = x.iter().zip(&x0h).map(|(x, x0)| pa * x0 + pb * (x - a * x0) / b).collect();
+                // The engine's own scheduler step (CPU mirror of the GPU kernel).
+                let params = embodied_diffusion::ops::SamplerParams { n: x.len() as u32, step: j as u32, ..Default::default() };
+                let mut next = vec![0.0f32; x.len()];
+                embodied_diffusion::cpu::sampler::scheduler_step(&params, &x, &eps, embodied_diffusion::cpu::sampler::NoiseSource::None, &coefficients, &mut next);
+                x = next;
                 let mean_bg: f32 = x0h.iter().zip(&x0).filter(|(_, t)| **t < 0.0).map(|(v, _)| *v).sum::<f32>() / x0.iter().filter(|t| **t < 0.0).count() as f32;
                 let std_x: f32 = (x.iter().map(|v| v * v).sum::<f32>() / x.len() as f32).sqrt();
                 println!("sample {i} step {j:2} t {t:3}: x0_hat background mean {mean_bg:.3}, x rms {std_x:.3}, eps rms {:.3}", (eps.iter().map(|v| v * v).sum::<f32>() / eps.len() as f32).sqrt());

@@ -29,11 +29,27 @@ struct Col2im {
     w: usize,
 }
 
-/// Output columns x in [x0, x1) whose tap kx reads inside the row (x + kx - p in [0, w)).
-fn span(kx: usize, p: isize, w: usize) -> (usize, usize) {
-    let x0 = (p - kx as isize).max(0) as usize;
-    let x1 = (w as isize + p - kx as isize).clamp(0, w as isize) as usize;
-    (x0, x1)
+/// The copies of a stride-1 k x k im2col of one h x w channel, as row runs: for each tap
+/// (ky, kx) and output row y, `f(tap, column, pixel, len)` pairs `len` consecutive entries
+/// of column row `tap` starting at `column` (= y * w + x0) with the pixels starting at
+/// `pixel` (= sy * w + sx0). Im2col copies along the runs, col2im adds back along them.
+fn tap_runs(k: usize, pad: usize, h: usize, w: usize, mut f: impl FnMut(usize, usize, usize, usize)) {
+    let p = pad as isize;
+    for ky in 0..k {
+        for kx in 0..k {
+            // Output columns x in [x0, x1) whose tap reads inside the row (x + kx - p in [0, w)).
+            let x0 = (p - kx as isize).max(0) as usize;
+            let x1 = (w as isize + p - kx as isize).clamp(0, w as isize) as usize;
+            for y in 0..h {
+                let sy = y as isize + ky as isize - p;
+                if sy < 0 || sy >= h as isize || x0 >= x1 {
+                    continue;
+                }
+                let sx0 = (x0 as isize + kx as isize - p) as usize;
+                f(ky * k + kx, y * w + x0, sy as usize * w + sx0, x1 - x0);
+            }
+        }
+    }
 }
 
 impl CustomOp1 for Im2col {
@@ -44,25 +60,14 @@ impl CustomOp1 for Im2col {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (b, c, h, w) = l.shape().dims4()?;
         let x = contiguous(s, l, "im2col")?;
-        let (k, p) = (self.k, self.pad as isize);
+        let k = self.k;
         let mut out = vec![0.0f32; b * c * k * k * h * w];
         out.par_chunks_mut(k * k * h * w).enumerate().for_each(|(bc, dst)| {
             let src = &x[bc * h * w..(bc + 1) * h * w];
-            for ky in 0..k {
-                for kx in 0..k {
-                    let row = &mut dst[(ky * k + kx) * h * w..(ky * k + kx + 1) * h * w];
-                    let (x0, x1) = span(kx, p, w);
-                    for y in 0..h {
-                        let sy = y as isize + ky as isize - p;
-                        if sy < 0 || sy >= h as isize || x0 >= x1 {
-                            continue;
-                        }
-                        let s0 = sy as usize * w;
-                        let (a, b) = ((x0 as isize + kx as isize - p) as usize, (x1 as isize + kx as isize - p) as usize);
-                        row[y * w + x0..y * w + x1].copy_from_slice(&src[s0 + a..s0 + b]);
-                    }
-                }
-            }
+            tap_runs(k, self.pad, h, w, |tap, col, pixel, len| {
+                let row = tap * h * w + col;
+                dst[row..row + len].copy_from_slice(&src[pixel..pixel + len]);
+            });
         });
         Ok((CpuStorage::F32(out), Shape::from((b, c * k * k, h * w))))
     }
@@ -80,30 +85,19 @@ impl CustomOp1 for Col2im {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (b, ckk, hw) = l.shape().dims3()?;
-        let (k, p, h, w) = (self.k, self.pad as isize, self.h, self.w);
+        let (k, h, w) = (self.k, self.h, self.w);
         let c = ckk / (k * k);
         let g = contiguous(s, l, "col2im")?;
         debug_assert_eq!(hw, h * w);
         let mut out = vec![0.0f32; b * c * h * w];
         out.par_chunks_mut(h * w).enumerate().for_each(|(bc, dst)| {
             let src = &g[bc * k * k * h * w..(bc + 1) * k * k * h * w];
-            for ky in 0..k {
-                for kx in 0..k {
-                    let row = &src[(ky * k + kx) * h * w..(ky * k + kx + 1) * h * w];
-                    let (x0, x1) = span(kx, p, w);
-                    for y in 0..h {
-                        let sy = y as isize + ky as isize - p;
-                        if sy < 0 || sy >= h as isize || x0 >= x1 {
-                            continue;
-                        }
-                        let s0 = sy as usize * w;
-                        let a = (x0 as isize + kx as isize - p) as usize;
-                        for (d, g) in dst[s0 + a..s0 + a + (x1 - x0)].iter_mut().zip(&row[y * w + x0..y * w + x1]) {
-                            *d += g;
-                        }
-                    }
+            tap_runs(k, self.pad, h, w, |tap, col, pixel, len| {
+                let row = tap * h * w + col;
+                for (d, g) in dst[pixel..pixel + len].iter_mut().zip(&src[row..row + len]) {
+                    *d += g;
                 }
-            }
+            });
         });
         Ok((CpuStorage::F32(out), Shape::from((b, c, h, w))))
     }

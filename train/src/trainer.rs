@@ -277,7 +277,6 @@ pub fn batch_gradients(model: &Model, batch: &Batch, w: &LossWeights, vars: &[Va
         handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(Error("a training worker panicked".into())))).collect()
     });
     let mut report = StepReport { step: 0, total: 0.0, noise: 0.0, trav: 0.0, distil: 0.0, path: 0.0 };
-    let mut combined: Option<candle_core::backprop::GradStore> = None;
     let mut parts = Vec::new();
     for (r, &(_, len)) in results.into_iter().zip(&shares) {
         let (l, g) = r?;
@@ -289,31 +288,25 @@ pub fn batch_gradients(model: &Model, batch: &Batch, w: &LossWeights, vars: &[Va
         report.path += f * l.path;
         parts.push((f as f64, g));
     }
-    for (f, g) in parts {
-        match combined.as_mut() {
-            None => {
-                let mut first = g;
-                for v in vars {
-                    if let Some(t) = first.remove(v.as_tensor()) {
-                        first.insert(v.as_tensor(), (t * f)?);
-                    }
-                }
-                combined = Some(first);
-            }
-            Some(acc) => {
-                for v in vars {
-                    if let Some(t) = g.get(v.as_tensor()) {
-                        let sum = match acc.remove(v.as_tensor()) {
-                            Some(a) => (a + (t * f)?)?,
-                            None => (t * f)?,
-                        };
-                        acc.insert(v.as_tensor(), sum);
-                    }
-                }
+    // Weighted sum per variable, stored back into the first share's gradient store.
+    let mut sums = Vec::with_capacity(vars.len());
+    for v in vars {
+        let mut sum: Option<Tensor> = None;
+        for (f, g) in &parts {
+            if let Some(t) = g.get(v.as_tensor()) {
+                let t = (t * *f)?;
+                sum = Some(match sum { Some(s) => (s + t)?, None => t });
             }
         }
+        sums.push(sum);
     }
-    Ok((report, combined.expect("at least one worker")))
+    let mut combined = parts.into_iter().next().expect("at least one worker").1;
+    for (v, sum) in vars.iter().zip(sums) {
+        if let Some(s) = sum {
+            combined.insert(v.as_tensor(), s);
+        }
+    }
+    Ok((report, combined))
 }
 
 /// Forward pass and losses of one batch.
