@@ -122,11 +122,22 @@ struct TrainArgs {
     /// Loss weights lambda_trav, lambda_distil, lambda_g.
     #[arg(long, value_parser = parse_triple, default_value = "0.1,1.0,0.05")]
     loss_weights: [f32; 3],
+    /// What the UNet predicts: `epsilon` (the method's L_noise) or `sample` (x0; the
+    /// denoising term becomes the x0 MSE). The shipped weights use `sample`: see
+    /// weights/README.md.
+    #[arg(long, value_enum, default_value = "epsilon")]
+    prediction: PredictionArg,
     /// Output folder: weights.safetensors, checkpoint.*, losses.csv, losses.png, metrics.json.
     #[arg(long)]
     out: PathBuf,
 }
 
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum PredictionArg {
+    Epsilon,
+    Sample,
+}
 
 #[derive(clap::Args)]
 struct RenderArgs {
@@ -562,6 +573,7 @@ fn render_scene(a: &RenderArgs) -> Result<(), String> {
 
 fn train(a: &TrainArgs) -> Result<(), String> {
     use embodied_diffusion::model::network::NetworkConfig;
+    use embodied_diffusion::sampler::Prediction;
     use embodied_diffusion_train::trainer::{load_checkpoint, Mode, TrainData, TrainOptions};
     // Reuse freed memory instead of returning it to the kernel: the trainer allocates and
     // frees large tensors every op, and fresh pages cost page faults (about 25% here).
@@ -575,6 +587,7 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         return Err("--mode adapt and frozen-backbone start from trained weights: pass --init FILE".into());
     }
     let mut config = NetworkConfig::preset(preset);
+    config.scheduler.prediction = match a.prediction { PredictionArg::Epsilon => Prediction::Epsilon, PredictionArg::Sample => Prediction::Sample };
     let generate = |count: usize, seed: u64, dir: PathBuf| -> Result<PathBuf, String> {
         let mut o = embodied_diffusion_scenes::DatasetOptions::new(embodied_diffusion_scenes::DatasetOptions::parse_embodiments("both").map_err(|e| e.to_string())?, count, seed);
         o.size = config.input_size.0;
@@ -633,13 +646,13 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         Some(dir) => {
             let held_out = TrainData::load(dir, model.config.input_size).map_err(|e| e.to_string())?;
             let t = embodied_diffusion_train::evaluate::traversability_metrics(&model, &held_out, 16).map_err(|e| e.to_string())?;
-            let p = if a.eval_paths > 0 { Some(embodied_diffusion_train::evaluate::path_metrics(&model, &held_out, a.eval_paths, 4, 20).map_err(|e| e.to_string())?) } else { None };
+            let p = if a.eval_paths > 0 { Some(embodied_diffusion_train::evaluate::path_metrics(&model, &held_out, a.eval_paths, 4, 20, o.workers).map_err(|e| e.to_string())?) } else { None };
             (Some(t), p)
         }
         None => (None, None),
     };
     let doc = json!({
-        "preset": preset.name(), "mode": format!("{:?}", o.mode), "steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
+        "preset": preset.name(), "mode": format!("{:?}", o.mode), "prediction": model.config.to_json()["scheduler"]["prediction_type"].clone(), "steps": a.steps, "batch": a.batch, "lr": a.lr, "seed": a.seed,
         "train_samples": data.len(), "seconds": seconds, "samples_per_second": (history.len() * a.batch) as f64 / seconds,
         "final_losses": history.last(), "held_out": metrics, "held_out_paths": paths,
     });

@@ -122,47 +122,84 @@ pub fn gate_opening_cells(scene: &embodied_diffusion_scenes::Scene, state: &[f32
     cells
 }
 
-/// Path metrics per embodiment over the first `frames` samples of each embodiment.
-pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: usize, steps: usize) -> Result<BTreeMap<String, PathMetrics>, Error> {
+/// What one sampled candidate did.
+struct CandidateOutcome {
+    mass_on_traversable: f64,
+    reaches_goal: bool,
+    /// Some(crossed) on gate frames.
+    through_gate_opening: Option<bool>,
+}
+
+fn frame_outcomes(model: &Model, data: &TrainData, i: usize, candidates: usize, steps: usize) -> Result<Vec<CandidateOutcome>, Error> {
     let map = data.map_size;
+    let name = EMBODIMENTS[data.embodiment[i] as usize];
+    let s = &model.config.embodiments[name];
+    let state: [f32; 6] = std::array::from_fn(|c| (data.states[i][c] - s.state_mean[c]) / s.state_std[c]);
+    let (start, goal) = (data.starts[i][0], data.goals[i][0]);
+    let heats = sample_heatmaps(model, &data.pixels[i], &state, start, goal, candidates, steps, i as u64)?;
+    let opening = data.scenes[i].as_ref().map(|scene| gate_opening_cells(scene, &data.states[i], data.frame_size, map)).filter(|cells| cells.iter().any(|&c| c));
+    let mut out = Vec::with_capacity(heats.len());
+    for heat in &heats {
+        let total: f64 = heat.iter().map(|&v| v as f64).sum();
+        let on: f64 = heat.iter().zip(&data.teacher[i]).filter(|(_, t)| **t > 0.5).map(|(&v, _)| v as f64).sum();
+        let (s, g) = (glam::Vec2::from(start), glam::Vec2::from(goal));
+        let reaches_goal = match heatmap_waypoints(heat, map, s, g, &WaypointOptions::default()).map_err(|e| Error(e.to_string()))? {
+            Waypoints::Path(p) => p.last().is_some_and(|w| w.distance(g) <= 4.0),
+            Waypoints::NoPath(_) => false,
+        };
+        // Through the opening: its cells hold at least twice the mean heat of the rest of
+        // the map (a diffuse map, ratio ~1, does not count).
+        let through_gate_opening = opening.as_ref().map(|cells| {
+            let (inside, n_in) = (0..map * map).filter(|&c| cells[c]).fold((0.0f64, 0usize), |(s, n), c| (s + heat[c] as f64, n + 1));
+            let outside = (total - inside) / (map * map - n_in).max(1) as f64;
+            inside / n_in as f64 >= 2.0 * outside && inside > 0.0
+        });
+        out.push(CandidateOutcome { mass_on_traversable: if total > 0.0 { on / total } else { 0.0 }, reaches_goal, through_gate_opening });
+    }
+    Ok(out)
+}
+
+/// Path metrics per embodiment over the first `frames` samples of each embodiment. Frames
+/// are shared among `workers` threads (call with `RAYON_NUM_THREADS=1`, as training does,
+/// so that candle does not split ops inside a worker).
+pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: usize, steps: usize, workers: usize) -> Result<BTreeMap<String, PathMetrics>, Error> {
+    let mut counts: BTreeMap<usize, usize> = BTreeMap::new();
+    let chosen: Vec<usize> = (0..data.len())
+        .filter(|&i| {
+            let n = counts.entry(data.embodiment[i] as usize).or_default();
+            *n += 1;
+            *n <= frames
+        })
+        .collect();
+    let workers = workers.clamp(1, chosen.len().max(1));
+    let results: Vec<Result<Vec<(usize, Vec<CandidateOutcome>)>, Error>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|w| {
+                let chosen = &chosen;
+                scope.spawn(move || chosen.iter().skip(w).step_by(workers).map(|&i| Ok((i, frame_outcomes(model, data, i, candidates, steps)?))).collect())
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(Error("an evaluation worker panicked".into())))).collect()
+    });
+    let mut per_frame: Vec<(usize, Vec<CandidateOutcome>)> = Vec::new();
+    for r in results {
+        per_frame.extend(r?);
+    }
+    per_frame.sort_by_key(|(i, _)| *i);
     let mut out: BTreeMap<String, PathMetrics> = BTreeMap::new();
     let mut through: BTreeMap<String, (usize, usize)> = BTreeMap::new();
-    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
-    for i in 0..data.len() {
+    for (i, outcomes) in per_frame {
         let name = EMBODIMENTS[data.embodiment[i] as usize].to_string();
-        let n = counts.entry(name.clone()).or_default();
-        if *n >= frames {
-            continue;
-        }
-        *n += 1;
-        let s = &model.config.embodiments[&name];
-        let state: [f32; 6] = std::array::from_fn(|c| (data.states[i][c] - s.state_mean[c]) / s.state_std[c]);
-        let (start, goal) = (data.starts[i][0], data.goals[i][0]);
-        let heats = sample_heatmaps(model, &data.pixels[i], &state, start, goal, candidates, steps, i as u64)?;
-        let opening = data.scenes[i].as_ref().map(|scene| gate_opening_cells(scene, &data.states[i], data.frame_size, map));
         let m = out.entry(name.clone()).or_default();
         m.frames += 1;
-        for heat in &heats {
+        for c in outcomes {
             m.candidates += 1;
-            let total: f64 = heat.iter().map(|&v| v as f64).sum();
-            let on: f64 = heat.iter().zip(&data.teacher[i]).filter(|(_, t)| **t > 0.5).map(|(&v, _)| v as f64).sum();
-            m.mass_on_traversable += if total > 0.0 { on / total } else { 0.0 };
-            let (s, g) = (glam::Vec2::from(start), glam::Vec2::from(goal));
-            let near = match heatmap_waypoints(heat, map, s, g, &WaypointOptions::default()).map_err(|e| Error(e.to_string()))? {
-                Waypoints::Path(p) => p.last().is_some_and(|w| w.distance(g) <= 4.0),
-                Waypoints::NoPath(_) => false,
-            };
-            m.reaches_goal += near as u8 as f64;
-            if let Some(cells) = &opening {
-                if cells.iter().any(|&c| c) {
-                    let t = through.entry(name.clone()).or_default();
-                    t.1 += 1;
-                    // Through the opening: its cells hold at least twice the mean heat of
-                    // the rest of the map (a diffuse map, ratio ~1, does not count).
-                    let (inside, n_in) = (0..map * map).filter(|&c| cells[c]).fold((0.0f64, 0usize), |(s, n), c| (s + heat[c] as f64, n + 1));
-                    let outside = (heat.iter().map(|&v| v as f64).sum::<f64>() - inside) / (map * map - n_in).max(1) as f64;
-                    t.0 += (inside / n_in as f64 >= 2.0 * outside && inside > 0.0) as usize;
-                }
+            m.mass_on_traversable += c.mass_on_traversable;
+            m.reaches_goal += c.reaches_goal as u8 as f64;
+            if let Some(crossed) = c.through_gate_opening {
+                let t = through.entry(name.clone()).or_default();
+                t.0 += crossed as usize;
+                t.1 += 1;
             }
         }
     }

@@ -1,8 +1,11 @@
 //! The method's objectives (candle, differentiable), and the host-side tensors they need.
 //!
-//! - L_noise = mean (eps_hat - eps)^2 (DDPM epsilon MSE, cosine schedule);
+//! - L_noise = mean (eps_hat - eps)^2 (DDPM epsilon MSE, cosine schedule) with epsilon
+//!   prediction, the method's; with sample prediction (`prediction_type: sample`, see
+//!   weights/README.md for why the shipped weights use it) the denoising term is the x0 MSE
+//!   mean (x0_hat - x0)^2;
 //! - L_trav = 1 - E_p[T_teacher], p = softmax(x0_hat / tau) over the map, x0_hat recovered
-//!   from eps_hat and clamped to [-1, 1];
+//!   from eps_hat (or the UNet's output itself with sample prediction), clamped to [-1, 1];
 //! - L_distil = mean |T_hat - T_teacher|;
 //! - L_g = sum ||p_{i+1} - p_i|| + alpha sum ||p_{i+1} - 2 p_i + p_{i-1}||^2 over the
 //!   waypoints of x0_hat, with the engine's waypoint definition
@@ -11,6 +14,7 @@
 //!   map widths.
 
 use candle_core::{Device, Result, Tensor, D};
+use embodied_diffusion::sampler::Prediction;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LossWeights {
@@ -33,6 +37,7 @@ impl Default for LossWeights {
 
 pub struct Losses {
     pub total: Tensor,
+    /// The denoising term: eps MSE or x0 MSE, per the prediction type.
     pub noise: f32,
     pub trav: f32,
     pub distil: f32,
@@ -87,8 +92,10 @@ pub fn path_loss(p: &Tensor, alpha: f64) -> Result<Tensor> {
 
 #[allow(clippy::too_many_arguments)]
 pub fn losses(
-    eps_hat: &Tensor,
+    prediction: Prediction,
+    model_output: &Tensor,
     eps: &Tensor,
+    x0_true: &Tensor,
     x_t: &Tensor,
     sqrt_ab: &Tensor,
     sqrt_1mab: &Tensor,
@@ -99,10 +106,16 @@ pub fn losses(
     w: &LossWeights,
 ) -> Result<Losses> {
     let b = eps.dim(0)?;
-    let noise = (eps_hat - eps)?.sqr()?.mean_all()?;
     let distil = (t_hat - t_teacher)?.abs()?.mean_all()?;
-    // x0_hat = (x_t - sqrt(1 - ab) eps_hat) / sqrt(ab), per sample.
-    let x0 = x_t.broadcast_sub(&eps_hat.broadcast_mul(sqrt_1mab)?)?.broadcast_div(sqrt_ab)?.clamp(-1.0, 1.0)?;
+    let (noise, x0) = match prediction {
+        Prediction::Epsilon => {
+            // x0_hat = (x_t - sqrt(1 - ab) eps_hat) / sqrt(ab), per sample.
+            let x0 = x_t.broadcast_sub(&model_output.broadcast_mul(sqrt_1mab)?)?.broadcast_div(sqrt_ab)?;
+            ((model_output - eps)?.sqr()?.mean_all()?, x0)
+        }
+        Prediction::Sample => ((model_output - x0_true)?.sqr()?.mean_all()?, model_output.clone()),
+    };
+    let x0 = x0.clamp(-1.0, 1.0)?;
     let flat = x0.reshape((b, ()))?;
     let p = candle_nn::ops::softmax_last_dim(&(&flat / w.trav_temperature)?)?;
     let expected_t = (p * t_teacher.reshape((b, ()))?)?.sum(1)?;
@@ -112,4 +125,36 @@ pub fn losses(
     let path = path_loss(&wp, w.smoothness)?;
     let total = (&noise + (&trav * w.trav)? + (&distil * w.distil)? + (&path * w.path)?)?;
     Ok(Losses { noise: noise.to_scalar()?, trav: trav.to_scalar()?, distil: distil.to_scalar()?, path: path.to_scalar()?, total })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A perfect model under either parameterisation gives a zero denoising term and the
+    /// same x0_hat, hence the same L_trav and L_g; a wrong output does not.
+    #[test]
+    fn epsilon_and_sample_prediction_agree_on_a_perfect_model() {
+        let d = Device::Cpu;
+        let (b, m) = (2, 8);
+        let x0: Vec<f32> = (0..b * m * m).map(|i| if i % 7 == 0 { 1.0 } else { -1.0 }).collect();
+        let eps: Vec<f32> = (0..b * m * m).map(|i| ((i * 37 % 11) as f32 - 5.0) / 3.0).collect();
+        let (sab, s1mab) = ([0.8f32, 0.3], [0.6f32, (1.0f32 - 0.09).sqrt()]);
+        let x_t: Vec<f32> = (0..b * m * m).map(|i| sab[i / (m * m)] * x0[i] + s1mab[i / (m * m)] * eps[i]).collect();
+        let t = |v: Vec<f32>, s: &[usize]| Tensor::from_vec(v, s, &d).unwrap();
+        let (x0, eps, x_t) = (t(x0, &[b, 1, m, m]), t(eps, &[b, 1, m, m]), t(x_t, &[b, 1, m, m]));
+        let (sab, s1mab) = (t(sab.to_vec(), &[b, 1, 1, 1]), t(s1mab.to_vec(), &[b, 1, 1, 1]));
+        let teacher = t((0..b * m * m).map(|i| (i % 3) as f32 / 2.0).collect(), &[b, 1, m, m]);
+        let masks = bin_masks(&[[1.0, 7.0], [0.0, 6.0]], &[[6.0, 1.0], [7.0, 0.0]], m, 4, &d).unwrap();
+        let coords = cell_coordinates(m, &d).unwrap();
+        let w = LossWeights { waypoints: 4, ..Default::default() };
+        let run = |p: Prediction, out: &Tensor| losses(p, out, &eps, &x0, &x_t, &sab, &s1mab, &teacher, &teacher, &masks, &coords, &w).unwrap();
+        let e = run(Prediction::Epsilon, &eps);
+        let s = run(Prediction::Sample, &x0);
+        assert!(e.noise < 1e-12 && s.noise < 1e-12, "noise terms {} {}", e.noise, s.noise);
+        assert!((e.trav - s.trav).abs() < 1e-5 && (e.path - s.path).abs() < 1e-5, "trav {} vs {}, path {} vs {}", e.trav, s.trav, e.path, s.path);
+        let wrong = run(Prediction::Sample, &eps);
+        let expected = (eps.clone() - &x0).unwrap().sqr().unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap();
+        assert!((wrong.noise - expected).abs() < 1e-6 && wrong.noise > 0.1, "x0 MSE {} vs {expected}", wrong.noise);
+    }
 }

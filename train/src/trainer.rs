@@ -317,10 +317,10 @@ pub fn batch_losses(model: &Model, batch: &Batch, w: &LossWeights) -> Result<cra
     // The UNet sees the student's own map, as at inference (no gradient into the student
     // from the denoiser through T; Z_film still carries the UNet's gradient).
     let input = Tensor::cat(&[&x_t, &batch.cond, &p.student.traversability.detach()], 1)?;
-    let eps_hat = model.unet.forward(&input, &batch.timestep_features, &p.student.z_film)?;
+    let output = model.unet.forward(&input, &batch.timestep_features, &p.student.z_film)?;
     let masks = bin_masks(&batch.starts, &batch.goals, map, w.waypoints, &model.device)?;
     let coords = cell_coordinates(map, &model.device)?;
-    Ok(losses(&eps_hat, &batch.eps, &x_t, &batch.sqrt_ab, &batch.sqrt_1mab, &p.student.traversability, &batch.teacher, &masks, &coords, w)?)
+    Ok(losses(model.config.scheduler.prediction, &output, &batch.eps, &batch.x0, &x_t, &batch.sqrt_ab, &batch.sqrt_1mab, &p.student.traversability, &batch.teacher, &masks, &coords, w)?)
 }
 
 /// The variables a mode trains.

@@ -31,6 +31,8 @@ fn engine_reproduces_the_trainer_after_a_few_steps() {
     let mut config = NetworkConfig::preset(Preset::Tiny);
     let data = TrainData::load(&dir.join("data"), config.input_size).unwrap();
     config.embodiments = data.state_stats();
+    // The shipped weights' parameterisation (x0 prediction; the UNet pass is the same).
+    config.scheduler.prediction = embodied_diffusion::sampler::Prediction::Sample;
     let model = Model::new(config, 1).unwrap();
     let opts = TrainOptions { steps: 3, batch: 2, learning_rate: 1e-3, mode: Mode::Full, checkpoint_every: 100, ..Default::default() };
     let history = train(&model, &data, &opts, 0, &dir.join("run"), &mut |_| {}).unwrap();
