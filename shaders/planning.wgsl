@@ -3,12 +3,13 @@
 //   smooth_radius) * (1 - w + w * d / d_max), cells within exclude_radius of the start
 //   excluded; argmax (lowest index on ties). A caller's goal (request flag > 0.5) wins.
 //   Writes goal = (x, y, score, source).
-// - start_goal_map: cond[0] = max of Gaussian blobs at start and goal, cond[1] = T.
+// - start_goal_map: cond[0] = max of Gaussian blobs at start and goal, cond[1] = T, each
+//   times its gain (1 as trained, 0 ablates the input).
 
 struct GoalParams {
     width: u32, height: u32, smooth_radius: u32, _pad0: u32,
     start_x: f32, start_y: f32, exclude_radius: f32, distance_weight: f32,
-    blob_sigma: f32, _pad1: f32, _pad2: f32, _pad3: f32,
+    blob_sigma: f32, start_goal_gain: f32, traversability_gain: f32, _pad1: f32,
 }
 
 override WG: u32 = 256u;
@@ -93,6 +94,6 @@ fn start_goal_map(@builtin(global_invocation_id) gid: vec3<u32>) {
     let k = -0.5 / (p.blob_sigma * p.blob_sigma);
     let ds = (x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y);
     let dg = (x - goal_in[0]) * (x - goal_in[0]) + (y - goal_in[1]) * (y - goal_in[1]);
-    cond[i] = max(exp(k * ds), exp(k * dg));
-    cond[n + i] = trav[i];
+    cond[i] = p.start_goal_gain * max(exp(k * ds), exp(k * dg));
+    cond[n + i] = p.traversability_gain * trav[i];
 }

@@ -48,6 +48,24 @@ enum Command {
     /// Many inferences on one engine: latency p50/p99, host and GPU memory, pipelines and
     /// bind groups after warm-up vs at the end, determinism (a robot runs for hours).
     Soak(SoakArgs),
+    /// Closed-loop navigation in generated scenes: success, clearance, baselines and
+    /// ablations of a suite (eval/suites/*.json) -> report.md, episodes.csv, plots/.
+    Eval(EvalArgs),
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Suite file (JSON; eval/suites/smoke.json, eval/suites/full.json or your own).
+    #[arg(long)]
+    suite: PathBuf,
+    /// Weights for the diffusion policies (default: weights/default.safetensors).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendArg,
+    /// Output folder: report.md, episodes.csv, plots/*.png.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -314,6 +332,7 @@ fn main() -> ExitCode {
         Command::Dataset(a) => Some(dataset(a)),
         Command::Infer(a) => Some(infer(a, options.clone())),
         Command::Soak(a) => Some(soak(a, options.clone())),
+        Command::Eval(a) => Some(eval(a, options.clone())),
         Command::Conformance { .. } | Command::Adapter => None,
     };
     if let Some(result) = host_only {
@@ -337,7 +356,7 @@ fn main() -> ExitCode {
             println!("{}", ctx.report);
             ExitCode::SUCCESS
         }
-        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) | Command::Train(_) | Command::Soak(_) => unreachable!("handled above"),
+        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) | Command::Train(_) | Command::Soak(_) | Command::Eval(_) => unreachable!("handled above"),
         Command::Conformance { files } => {
             eprintln!("adapter: {}", ctx.report);
             let (mut passed, mut failed) = (0usize, 0usize);
@@ -365,6 +384,39 @@ fn main() -> ExitCode {
             if failed == 0 { ExitCode::SUCCESS } else { ExitCode::FAILURE }
         }
     }
+}
+
+fn eval(a: &EvalArgs, gpu: GpuOptions) -> Result<(), String> {
+    use embodied_diffusion_eval::{report, run_suite, Suite};
+    let suite = Suite::load(&a.suite).map_err(|e| e.to_string())?;
+    let mut engine = if suite.needs_engine() {
+        let path = a.weights.clone().unwrap_or_else(|| PathBuf::from("weights/default.safetensors"));
+        let e = Engine::load(&path, &EngineOptions { backend: a.backend.choice(), gpu }).map_err(|e| format!("{}: {e}", path.display()))?;
+        if let Some(w) = &e.warning {
+            eprintln!("warning: {w}");
+        }
+        eprintln!("suite `{}`: {} episodes, weights {} on {}", suite.name, suite.episode_count(), path.display(), e.backend_name());
+        Some((e, path))
+    } else {
+        eprintln!("suite `{}`: {} episodes (no diffusion policy)", suite.name, suite.episode_count());
+        None
+    };
+    let bar = indicatif::ProgressBar::new(suite.episode_count() as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg} [{elapsed_precise}, ETA {eta}]").expect("valid template"));
+    let started = std::time::Instant::now();
+    let results = run_suite(&suite, engine.as_mut().map(|(e, _)| e), &mut |done, _, r| {
+        bar.set_position(done as u64);
+        bar.set_message(format!("{} {} seed {} {}: {:?}", r.embodiment, r.scenario, r.seed, r.policy, r.outcome));
+    })
+    .map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    let header = match &engine {
+        Some((e, path)) => format!("Weights `{}` on {}; {} episodes in {:.0} s wall time.", path.display(), e.backend_name(), results.len(), started.elapsed().as_secs_f64()),
+        None => format!("{} episodes in {:.0} s wall time.", results.len(), started.elapsed().as_secs_f64()),
+    };
+    report::write_all(&a.out, &suite, &results, &header).map_err(|e| e.to_string())?;
+    println!("{} episodes -> {}", results.len(), a.out.join("report.md").display());
+    Ok(())
 }
 
 fn soak(a: &SoakArgs, gpu: GpuOptions) -> Result<(), String> {
@@ -666,8 +718,8 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     if let Some(m) = paths {
         for (e, v) in m {
             println!(
-                "held-out {e} paths: heat on traversable {:.3}, reach the goal {:.3}, through a gate opening {} ({} candidates of {} frames)",
-                v.mass_on_traversable, v.reaches_goal, v.through_gate_opening.map_or("n/a".into(), |f| format!("{f:.3} of {}", v.gate_candidates)), v.candidates, v.frames
+                "held-out {e} paths: heat on traversable {:.3}, reach the goal {:.3} (supervision traces {:.3}), through a gate opening {} ({} candidates of {} frames)",
+                v.mass_on_traversable, v.reaches_goal, v.supervision_reaches_goal, v.through_gate_opening.map_or("n/a".into(), |f| format!("{f:.3} of {}", v.gate_candidates)), v.candidates, v.frames
             );
         }
     }

@@ -479,7 +479,7 @@ fn film_transpose_and_patch_map_match_cpu_mirror() {
 fn goal_selection_and_start_goal_map_match_cpu_mirror() {
     use embodied_diffusion::ops::GoalParams;
     let seed = seed_for("planning");
-    let p = GoalParams { width: 64, height: 64, smooth_radius: 2, _pad0: 0, start_x: 31.5, start_y: 63.0, exclude_radius: 12.0, distance_weight: 0.5, blob_sigma: 2.0, _pad1: [0.0; 3] };
+    let p = GoalParams { width: 64, height: 64, smooth_radius: 2, _pad0: 0, start_x: 31.5, start_y: 63.0, exclude_radius: 12.0, distance_weight: 0.5, blob_sigma: 2.0, start_goal_gain: 1.0, traversability_gain: 1.0, _pad1: 0.0 };
     for (i, request) in [[0.0f32, 0.0, 0.0, 0.0], [1.0, 10.0, 5.0, 0.0]].into_iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
         let mut t = Input::randn("t", &[1, 1, 64, 64], s, 0, 1.0);
@@ -492,6 +492,16 @@ fn goal_selection_and_start_goal_map_match_cpu_mirror() {
         }
         let c = check_gpu_against_cpu(&format!("planning request {request:?}"), s, &inputs, |g, x| run(g, x, &p), |cpu, x| run(cpu, x, &p), TOL);
         assert_eq!(c.len(), 2);
+        // Conditioning gains (input ablations): GPU against CPU, and the CPU output is the
+        // gains times the full conditioning.
+        let ablated = GoalParams { start_goal_gain: 0.5, traversability_gain: 0.0, ..p };
+        check_gpu_against_cpu(&format!("planning ablated request {request:?}"), s, &inputs, |g, x| run(g, x, &ablated), |cpu, x| run(cpu, x, &ablated), TOL);
+        let mut cpu = embodied_diffusion::cpu::CpuBackend;
+        let x: Vec<_> = inputs.iter().map(|i| embodied_diffusion::cpu::CpuTensor::new(i.data.clone(), &i.shape).unwrap()).collect();
+        let (full, half) = (run(&mut cpu, &x, &p).unwrap(), run(&mut cpu, &x, &ablated).unwrap());
+        let n = 64 * 64;
+        assert!(half[1].data[..n].iter().zip(&full[1].data[..n]).all(|(h, f)| *h == 0.5 * f), "S_g gain 0.5");
+        assert!(half[1].data[n..].iter().all(|v| *v == 0.0) && full[1].data[n..].iter().any(|v| *v != 0.0), "T gain 0");
     }
 }
 
@@ -501,7 +511,7 @@ fn goal_selection_prefers_distant_traversable_cells() {
     use embodied_diffusion::ops::GoalParams;
     // Traversable only in a corridor x in 40..48 up to y >= 10; the goal must land in it, far from the start.
     let map: Vec<f32> = (0..64 * 64).map(|i| { let (x, y) = (i % 64, i / 64); if (40..48).contains(&x) && y >= 10 { 1.0 } else { 0.0 } }).collect();
-    let p = GoalParams { width: 64, height: 64, smooth_radius: 2, _pad0: 0, start_x: 44.0, start_y: 63.0, exclude_radius: 12.0, distance_weight: 0.5, blob_sigma: 2.0, _pad1: [0.0; 3] };
+    let p = GoalParams { width: 64, height: 64, smooth_radius: 2, _pad0: 0, start_x: 44.0, start_y: 63.0, exclude_radius: 12.0, distance_weight: 0.5, blob_sigma: 2.0, start_goal_gain: 1.0, traversability_gain: 1.0, _pad1: 0.0 };
     let t = CpuTensor::new(map, &[1, 1, 64, 64]).unwrap();
     let req = CpuTensor::new(vec![0.0; 4], &[4]).unwrap();
     let g = CpuBackend.select_goal(&t, &req, &p).unwrap();

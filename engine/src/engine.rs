@@ -99,6 +99,7 @@ struct PlanKey {
     sampler: String,
     start: Option<[u32; 2]>,
     sigma: u32,
+    conditioning: crate::pipeline::Conditioning,
 }
 
 /// GPU resources an engine holds (see `Engine::resources`).
@@ -209,6 +210,7 @@ impl Engine {
             sampler: format!("{:?}", options.sampler),
             start: options.start.map(|s| s.map(f32::to_bits)),
             sigma: options.blob_sigma.to_bits(),
+            conditioning: options.conditioning,
         };
         let started = Instant::now();
         let (outputs, build_ms) = match self.gpu.clone() {

@@ -25,4 +25,4 @@ pub mod weights;
 pub use engine::{BackendChoice, Engine, EngineOptions, Frame, Prediction, Resources, RobotState};
 pub use error::{Error, Result};
 pub use geometry::{DepthImage, Intrinsics, Plan, PlanOptions};
-pub use pipeline::InferOptions;
+pub use pipeline::{Conditioning, InferOptions};

@@ -227,7 +227,10 @@ pub struct GoalParams {
     /// Weight of distance in the goal score: smoothed_T * (1 - w + w * distance / max_distance).
     pub distance_weight: f32,
     /// Sigma (cells) of the Gaussian blobs of the start-goal map.
-    pub blob_sigma: f32, pub _pad1: [f32; 3],
+    pub blob_sigma: f32,
+    /// Gains of the UNet's two conditioning channels, S_g and T: 1 as trained; 0 removes
+    /// the input (the input ablations of closed-loop evaluation).
+    pub start_goal_gain: f32, pub traversability_gain: f32, pub _pad1: f32,
 }
 
 // ---- shape rules ----

@@ -23,11 +23,29 @@ pub struct InferOptions {
     pub start: Option<[f32; 2]>,
     /// Sigma of the start and goal blobs, in cells.
     pub blob_sigma: f32,
+    /// Which conditioning inputs the UNet sees (both, as trained, by default).
+    pub conditioning: Conditioning,
+}
+
+/// The UNet's conditioning channels beside x_t. Turning one off feeds zeros in its place:
+/// an inference-time input ablation of weights trained with both (closed-loop evaluation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Conditioning {
+    /// The start-goal map S_g.
+    pub start_goal: bool,
+    /// The traversability map T.
+    pub traversability: bool,
+}
+
+impl Default for Conditioning {
+    fn default() -> Self {
+        Conditioning { start_goal: true, traversability: true }
+    }
 }
 
 impl Default for InferOptions {
     fn default() -> Self {
-        InferOptions { candidates: 4, steps: 20, sampler: SamplerKind::Ddim { eta: 0.0 }, seed: 0, goal: None, start: None, blob_sigma: 2.0 }
+        InferOptions { candidates: 4, steps: 20, sampler: SamplerKind::Ddim { eta: 0.0 }, seed: 0, goal: None, start: None, blob_sigma: 2.0, conditioning: Conditioning::default() }
     }
 }
 
@@ -74,7 +92,10 @@ impl StepPlan {
             goal: GoalParams {
                 width: map as u32, height: map as u32, smooth_radius: 2, _pad0: 0,
                 start_x: start[0], start_y: start[1], exclude_radius: map as f32 / 4.0, distance_weight: 0.5,
-                blob_sigma: o.blob_sigma, _pad1: [0.0; 3],
+                blob_sigma: o.blob_sigma,
+                start_goal_gain: o.conditioning.start_goal as u8 as f32,
+                traversability_gain: o.conditioning.traversability as u8 as f32,
+                _pad1: 0.0,
             },
             stochastic,
         })

@@ -89,6 +89,8 @@ fn goal_params(size: usize, start: Vec2, exclude_radius: f32) -> embodied_diffus
         exclude_radius,
         distance_weight: 0.5,
         blob_sigma: 2.0,
+        start_goal_gain: 1.0,
+        traversability_gain: 1.0,
         ..bytemuck::Zeroable::zeroed()
     }
 }

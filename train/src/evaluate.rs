@@ -63,6 +63,10 @@ pub struct PathMetrics {
     /// waypoints of the heatmap (`geometry::heatmap_waypoints`, default options) exist and
     /// the last one is that close (a flat or broken heatmap draws no path and fails).
     pub reaches_goal: f64,
+    /// The same test on each frame's first supervision trace (the rasterised spline the
+    /// denoiser learns from), as a ceiling: a trace that curves back along the axis leaves
+    /// a bin empty and draws no path.
+    pub supervision_reaches_goal: f64,
     /// Gate frames only: fraction of candidates whose heat concentrates in the gate opening
     /// (mean heat there at least twice the mean elsewhere; uav should, ugv should not);
     /// `None` without gate frames.
@@ -123,6 +127,14 @@ pub fn gate_opening_cells(scene: &embodied_diffusion_scenes::Scene, state: &[f32
 }
 
 /// What one sampled candidate did.
+fn path_reaches_goal(heat: &[f32], map: usize, start: [f32; 2], goal: [f32; 2]) -> Result<bool, Error> {
+    let (s, g) = (glam::Vec2::from(start), glam::Vec2::from(goal));
+    Ok(match heatmap_waypoints(heat, map, s, g, &WaypointOptions::default()).map_err(|e| Error(e.to_string()))? {
+        Waypoints::Path(p) => p.last().is_some_and(|w| w.distance(g) <= 4.0),
+        Waypoints::NoPath(_) => false,
+    })
+}
+
 struct CandidateOutcome {
     mass_on_traversable: f64,
     reaches_goal: bool,
@@ -130,7 +142,8 @@ struct CandidateOutcome {
     through_gate_opening: Option<bool>,
 }
 
-fn frame_outcomes(model: &Model, data: &TrainData, i: usize, candidates: usize, steps: usize) -> Result<Vec<CandidateOutcome>, Error> {
+/// The candidates' outcomes and whether the frame's first supervision trace reaches the goal.
+fn frame_outcomes(model: &Model, data: &TrainData, i: usize, candidates: usize, steps: usize) -> Result<(Vec<CandidateOutcome>, bool), Error> {
     let map = data.map_size;
     let name = EMBODIMENTS[data.embodiment[i] as usize];
     let s = &model.config.embodiments[name];
@@ -142,11 +155,7 @@ fn frame_outcomes(model: &Model, data: &TrainData, i: usize, candidates: usize, 
     for heat in &heats {
         let total: f64 = heat.iter().map(|&v| v as f64).sum();
         let on: f64 = heat.iter().zip(&data.teacher[i]).filter(|(_, t)| **t > 0.5).map(|(&v, _)| v as f64).sum();
-        let (s, g) = (glam::Vec2::from(start), glam::Vec2::from(goal));
-        let reaches_goal = match heatmap_waypoints(heat, map, s, g, &WaypointOptions::default()).map_err(|e| Error(e.to_string()))? {
-            Waypoints::Path(p) => p.last().is_some_and(|w| w.distance(g) <= 4.0),
-            Waypoints::NoPath(_) => false,
-        };
+        let reaches_goal = path_reaches_goal(heat, map, start, goal)?;
         // Through the opening: its cells hold at least twice the mean heat of the rest of
         // the map (a diffuse map, ratio ~1, does not count).
         let through_gate_opening = opening.as_ref().map(|cells| {
@@ -156,7 +165,8 @@ fn frame_outcomes(model: &Model, data: &TrainData, i: usize, candidates: usize, 
         });
         out.push(CandidateOutcome { mass_on_traversable: if total > 0.0 { on / total } else { 0.0 }, reaches_goal, through_gate_opening });
     }
-    Ok(out)
+    let trace: Vec<f32> = data.traces[i][0].iter().map(|&v| v as f32).collect();
+    Ok((out, path_reaches_goal(&trace, map, start, goal)?))
 }
 
 /// Path metrics per embodiment over the first `frames` samples of each embodiment. Frames
@@ -172,7 +182,7 @@ pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: 
         })
         .collect();
     let workers = workers.clamp(1, chosen.len().max(1));
-    let results: Vec<Result<Vec<(usize, Vec<CandidateOutcome>)>, Error>> = std::thread::scope(|scope| {
+    let results: Vec<Result<Vec<(usize, (Vec<CandidateOutcome>, bool))>, Error>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..workers)
             .map(|w| {
                 let chosen = &chosen;
@@ -181,17 +191,18 @@ pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: 
             .collect();
         handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(Error("an evaluation worker panicked".into())))).collect()
     });
-    let mut per_frame: Vec<(usize, Vec<CandidateOutcome>)> = Vec::new();
+    let mut per_frame: Vec<(usize, (Vec<CandidateOutcome>, bool))> = Vec::new();
     for r in results {
         per_frame.extend(r?);
     }
     per_frame.sort_by_key(|(i, _)| *i);
     let mut out: BTreeMap<String, PathMetrics> = BTreeMap::new();
     let mut through: BTreeMap<String, (usize, usize)> = BTreeMap::new();
-    for (i, outcomes) in per_frame {
+    for (i, (outcomes, trace_reaches)) in per_frame {
         let name = EMBODIMENTS[data.embodiment[i] as usize].to_string();
         let m = out.entry(name.clone()).or_default();
         m.frames += 1;
+        m.supervision_reaches_goal += trace_reaches as u8 as f64;
         for c in outcomes {
             m.candidates += 1;
             m.mass_on_traversable += c.mass_on_traversable;
@@ -207,6 +218,7 @@ pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: 
         let n = m.candidates.max(1) as f64;
         m.mass_on_traversable /= n;
         m.reaches_goal /= n;
+        m.supervision_reaches_goal /= m.frames.max(1) as f64;
         if let Some(&(k, total)) = through.get(name) {
             m.gate_candidates = total;
             m.through_gate_opening = (total > 0).then(|| k as f64 / total as f64);

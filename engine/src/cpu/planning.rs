@@ -70,7 +70,7 @@ pub fn start_goal_map(p: &GoalParams, trav: &[f32], goal: &[f32], cond: &mut [f3
         let (x, y) = ((i % p.width as usize) as f32, (i / p.width as usize) as f32);
         let ds = (x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y);
         let dg = (x - goal[0]) * (x - goal[0]) + (y - goal[1]) * (y - goal[1]);
-        cond[i] = (k * ds).exp().max((k * dg).exp());
-        cond[n + i] = trav[i];
+        cond[i] = p.start_goal_gain * (k * ds).exp().max((k * dg).exp());
+        cond[n + i] = p.traversability_gain * trav[i];
     }
 }

@@ -1,0 +1,345 @@
+//! What picks the robot's next path: the diffusion planner (the engine's `infer`, then the
+//! geometry module's lifting and potential-field selection, or its first candidate without
+//! scoring, as NoMaD does) and two baselines in the same loop: a potential field on the
+//! teacher map and a straight line to the goal.
+//!
+//! How the world goal enters the image-space goal ([`goal_cell`]): the goal (on the floor
+//! for ground robots, at flight height for drones) is projected into the current frame;
+//! when it lies in front of the camera and inside the image its map cell is the goal. Else
+//! the goal is replaced by the point 2.5 m away in its direction, its bearing clamped to
+//! the field of view minus 5 degrees, and that point's cell is used: the planner heads
+//! toward the goal and the goal comes into view as the robot turns.
+
+use embodied_diffusion::geometry::{camera_to_base_from_state, camera_to_world, project_cell, DepthImage, Intrinsics, Mobility, PlanOptions};
+use embodied_diffusion::sampler::SamplerKind;
+use embodied_diffusion::{Conditioning, Engine, Frame, InferOptions, RobotState};
+use embodied_diffusion_scenes::teacher::{teacher_map, TeacherTables};
+use embodied_diffusion_scenes::Render;
+use glam::{Affine3A, Vec2, Vec3};
+use serde::{Deserialize, Serialize};
+
+use crate::robot::RobotPose;
+use crate::world::Scenario;
+use crate::Error;
+
+/// How the diffusion planner chooses among its candidates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Selection {
+    /// The geometry module's score (goal progress and obstacle clearance).
+    #[default]
+    Score,
+    /// The first candidate, unscored.
+    First,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SamplerName {
+    #[default]
+    Ddim,
+    Ddpm,
+}
+
+fn yes() -> bool {
+    true
+}
+fn four() -> usize {
+    4
+}
+fn twenty() -> usize {
+    20
+}
+
+/// A policy as a suite names it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum PolicyKind {
+    Diffusion {
+        #[serde(default = "four")]
+        candidates: usize,
+        #[serde(default = "twenty")]
+        steps: usize,
+        #[serde(default)]
+        sampler: SamplerName,
+        #[serde(default)]
+        selection: Selection,
+        /// Feed S_g to the UNet (false: zeros, an inference-time input ablation).
+        #[serde(default = "yes")]
+        start_goal: bool,
+        /// Feed T to the UNet (false: zeros).
+        #[serde(default = "yes")]
+        traversability: bool,
+    },
+    /// Gradient descent on an attractive (goal) plus repulsive (teacher-untraversable cells)
+    /// potential over the teacher map, lifted through depth like the diffusion paths.
+    TeacherPotentialField,
+    /// The straight segment to the goal, obstacles ignored.
+    StraightLine,
+}
+
+/// A named policy of a suite; `group` sorts it into the report's tables ("method",
+/// "baseline", "ablation").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicySpec {
+    pub name: String,
+    #[serde(default = "method")]
+    pub group: String,
+    #[serde(flatten)]
+    pub kind: PolicyKind,
+}
+
+fn method() -> String {
+    "method".into()
+}
+
+impl PolicySpec {
+    pub fn uses_engine(&self) -> bool {
+        matches!(self.kind, PolicyKind::Diffusion { .. })
+    }
+
+    pub fn validate(&self) -> Result<(), Error> {
+        if let PolicyKind::Diffusion { candidates, steps, .. } = self.kind {
+            if candidates == 0 || steps == 0 {
+                return Err(Error(format!("policy `{}`: candidates {candidates} and steps {steps} must be at least 1", self.name)));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What the robot sees: the render at its camera and the camera model.
+pub struct Observation {
+    pub pose: [f32; 6],
+    pub render: Render,
+    pub intrinsics: Intrinsics,
+}
+
+/// One planning decision.
+#[derive(Debug, Clone, Default)]
+pub struct Decision {
+    /// The path to track (world, starting at the robot); `None`: no usable path.
+    pub path: Option<Vec<Vec3>>,
+    /// Every candidate that got a 3D path (world), for the plots.
+    pub candidates: Vec<Vec<Vec3>>,
+    /// Inference time of the engine (milliseconds), diffusion only.
+    pub inference_ms: Option<f64>,
+}
+
+/// Base frame (floor under the camera, heading along its yaw) to world.
+pub fn base_to_world(pose: &[f32; 6]) -> Affine3A {
+    Affine3A::from_rotation_translation(glam::Quat::from_rotation_z(pose[5]), Vec3::new(pose[0], pose[1], 0.0))
+}
+
+/// The goal's map cell (see the module documentation); always inside the map.
+pub fn goal_cell(goal: Vec3, pose: &[f32; 6], k: &Intrinsics, map: usize) -> Vec2 {
+    let world_to_camera = camera_to_world(pose).inverse();
+    let to_cell = |pixel: Vec2| {
+        let m = map as f32;
+        Vec2::new(((pixel.x + 0.5) * m / k.width as f32 - 0.5).clamp(0.0, m - 1.0), ((pixel.y + 0.5) * m / k.height as f32 - 0.5).clamp(0.0, m - 1.0))
+    };
+    let in_image = |p: Vec2| p.x >= 0.0 && p.y >= 0.0 && p.x <= k.width as f32 - 1.0 && p.y <= k.height as f32 - 1.0;
+    let optical = world_to_camera.transform_point3(goal);
+    if let Some(pixel) = k.project(optical).filter(|&p| optical.z > 0.1 && in_image(p)) {
+        return to_cell(pixel);
+    }
+    let camera = Vec2::new(pose[0], pose[1]);
+    let to_goal = goal.truncate() - camera;
+    let half_fov = (k.width as f32 * 0.5 / k.fx).atan() - 5f32.to_radians();
+    let bearing = (to_goal.y.atan2(to_goal.x) - pose[5] + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+    let b = pose[5] + bearing.clamp(-half_fov, half_fov);
+    let d = to_goal.length().min(2.5);
+    let toward = Vec3::new(camera.x + d * b.cos(), camera.y + d * b.sin(), goal.z);
+    let optical = world_to_camera.transform_point3(toward);
+    match k.project(optical).filter(|_| optical.z > 0.1) {
+        Some(pixel) => to_cell(pixel),
+        // Straight down or behind (cannot happen with a level camera): the map's centre.
+        None => Vec2::splat((map as f32 - 1.0) * 0.5),
+    }
+}
+
+/// The geometry module's options for an embodiment's body.
+pub fn plan_options(s: &Scenario) -> PlanOptions {
+    match s.embodiment.mobility {
+        Mobility::Ground => PlanOptions::ground(s.embodiment.body_height),
+        Mobility::Aerial => PlanOptions::aerial(),
+    }
+}
+
+/// Runs a policy on an observation.
+#[allow(clippy::too_many_arguments)]
+pub fn decide(policy: &PolicySpec, engine: Option<&mut Engine>, s: &Scenario, robot: &RobotPose, obs: &Observation, seed: u32) -> Result<Decision, Error> {
+    let to_world = base_to_world(&obs.pose);
+    let depth = DepthImage::from_metres(obs.render.width, obs.render.height, obs.render.depth.clone())?;
+    let camera_to_base = camera_to_base_from_state(&obs.pose)?;
+    let options = plan_options(s);
+    match &policy.kind {
+        PolicyKind::StraightLine => Ok(Decision { path: Some(vec![robot.position, Vec3::new(s.goal.x, s.goal.y, robot.position.z)]), ..Default::default() }),
+        PolicyKind::Diffusion { candidates, steps, sampler, selection, start_goal, traversability } => {
+            let engine = engine.ok_or_else(|| Error(format!("policy `{}` needs an engine (pass --weights)", policy.name)))?;
+            let map = engine.network().config.student.map_size;
+            let o = InferOptions {
+                candidates: *candidates,
+                steps: *steps,
+                sampler: match sampler { SamplerName::Ddim => SamplerKind::Ddim { eta: 0.0 }, SamplerName::Ddpm => SamplerKind::Ddpm },
+                seed,
+                goal: Some(goal_cell(s.goal, &obs.pose, &obs.intrinsics, map).into()),
+                conditioning: Conditioning { start_goal: *start_goal, traversability: *traversability },
+                ..Default::default()
+            };
+            let frame = Frame { width: obs.render.width, height: obs.render.height, rgb: &obs.render.rgb };
+            let p = engine.infer(&frame, &RobotState { pose: obs.pose, embodiment: s.embodiment.name }, &o)?;
+            let plan = p.plan(&depth, &obs.intrinsics, &camera_to_base, &options)?;
+            let lift = |c: &embodied_diffusion::geometry::CandidatePlan| -> Option<Vec<Vec3>> {
+                (!c.waypoints_base.is_empty()).then(|| std::iter::once(plan.robot).chain(c.waypoints_base.iter().copied()).map(|b| to_world.transform_point3(b)).collect())
+            };
+            let chosen = match selection {
+                Selection::Score => plan.selected_candidate(),
+                Selection::First => plan.candidates.first(),
+            };
+            Ok(Decision { path: chosen.and_then(lift), candidates: plan.candidates.iter().filter_map(lift).collect(), inference_ms: Some(p.timings.inference_ms) })
+        }
+        PolicyKind::TeacherPotentialField => {
+            let map = 64;
+            let table = TeacherTables::builtin();
+            let teacher = teacher_map(&obs.render, &s.scene, &s.embodiment, obs.pose[2], table.get(s.embodiment.name)?, map);
+            let start = Vec2::new((map as f32 - 1.0) / 2.0, map as f32 - 1.0);
+            let goal = goal_cell(s.goal, &obs.pose, &obs.intrinsics, map);
+            let cells = potential_field_path(&teacher, map, start, goal, &PotentialField::default());
+            // Up to 8 points evenly along the descent, each lifted like a waypoint.
+            let picks: Vec<Vec2> = (1..=8).map(|i| cells[(i * (cells.len() - 1)) / 8]).collect();
+            let lifted: Vec<Vec3> = picks.iter().filter_map(|&c| project_cell(c, map, &depth, &obs.intrinsics, &camera_to_base, &options.projection)).collect();
+            let robot_base = match s.embodiment.mobility {
+                Mobility::Ground => Vec3::new(camera_to_base.translation.x, camera_to_base.translation.y, 0.0),
+                Mobility::Aerial => camera_to_base.translation.into(),
+            };
+            let path: Vec<Vec3> = std::iter::once(robot_base).chain(lifted).map(|b| to_world.transform_point3(b)).collect();
+            let path = (path.len() > 1).then_some(path);
+            Ok(Decision { candidates: path.iter().cloned().collect(), path, inference_ms: None })
+        }
+    }
+}
+
+/// Gains of the map-space potential field.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PotentialField {
+    /// Untraversable: teacher value below this.
+    pub obstacle_below: f32,
+    /// Repulsion acts within this many cells.
+    pub influence: f32,
+    pub attraction: f32,
+    pub repulsion: f32,
+    pub max_steps: usize,
+}
+
+impl Default for PotentialField {
+    fn default() -> Self {
+        PotentialField { obstacle_below: 0.5, influence: 6.0, attraction: 1.0, repulsion: 40.0, max_steps: 256 }
+    }
+}
+
+/// Steepest descent over the 8-neighbourhood of U = attraction |c - goal| + sum over
+/// obstacle cells within `influence` of 0.5 repulsion (1/d - 1/influence)^2, from `start`
+/// until the goal cell or a local minimum (the classic failure of potential fields, kept:
+/// this is the baseline). Returns the visited cells, `start` first.
+pub fn potential_field_path(teacher: &[f32], map: usize, start: Vec2, goal: Vec2, o: &PotentialField) -> Vec<Vec2> {
+    let r = o.influence.ceil() as i32;
+    let obstacles: Vec<(i32, i32)> = (0..map * map).filter(|&i| teacher[i] < o.obstacle_below).map(|i| ((i % map) as i32, (i / map) as i32)).collect();
+    let mut near = vec![Vec::new(); map * map];
+    for &(x, y) in &obstacles {
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (cx, cy) = (x + dx, y + dy);
+                if cx >= 0 && cy >= 0 && (cx as usize) < map && (cy as usize) < map {
+                    near[cy as usize * map + cx as usize].push((dx * dx + dy * dy) as f32);
+                }
+            }
+        }
+    }
+    let potential = |x: i32, y: i32| -> f32 {
+        let c = Vec2::new(x as f32, y as f32);
+        let rep: f32 = near[y as usize * map + x as usize]
+            .iter()
+            .map(|&d2| {
+                let d = d2.sqrt().max(0.5);
+                if d < o.influence { 0.5 * o.repulsion * (1.0 / d - 1.0 / o.influence).powi(2) } else { 0.0 }
+            })
+            .sum();
+        o.attraction * c.distance(goal) + rep
+    };
+    let (mut x, mut y) = (start.x.round() as i32, start.y.round() as i32);
+    let (gx, gy) = (goal.x.round() as i32, goal.y.round() as i32);
+    let mut path = vec![Vec2::new(x as f32, y as f32)];
+    for _ in 0..o.max_steps {
+        if (x, y) == (gx, gy) {
+            break;
+        }
+        let here = potential(x, y);
+        let best = (-1..=1)
+            .flat_map(|dy| (-1..=1).map(move |dx| (dx, dy)))
+            .filter(|&(dx, dy)| (dx, dy) != (0, 0))
+            .map(|(dx, dy)| (x + dx, y + dy))
+            .filter(|&(nx, ny)| nx >= 0 && ny >= 0 && (nx as usize) < map && (ny as usize) < map)
+            .map(|(nx, ny)| (potential(nx, ny), nx, ny))
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        match best {
+            Some((u, nx, ny)) if u < here => {
+                (x, y) = (nx, ny);
+                path.push(Vec2::new(x as f32, y as f32));
+            }
+            _ => break,
+        }
+    }
+    path
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn k() -> Intrinsics {
+        embodied_diffusion_scenes::render::intrinsics_for(112, 112, 70.0)
+    }
+
+    #[test]
+    fn a_goal_ahead_projects_into_the_map_and_one_behind_is_clamped_toward_it() {
+        let pose = [0.0, 0.0, 0.3, 0.0, 0.12, 0.0];
+        // On the floor ahead: centre column; 4 m away it sits 0.075 rad below the horizon,
+        // above the optical axis (pitched down 0.12), 1.5 m away 0.2 rad, below the axis.
+        let far = goal_cell(Vec3::new(4.0, 0.0, 0.0), &pose, &k(), 64);
+        let near = goal_cell(Vec3::new(1.5, 0.0, 0.0), &pose, &k(), 64);
+        let row = |angle_below_axis: f32| 31.5 + angle_below_axis.tan() * k().fy * 64.0 / 112.0;
+        assert!((far.x - 31.5).abs() < 0.6 && (far.y - row(0.075 - 0.12)).abs() < 0.5, "{far} vs row {}", row(0.075 - 0.12));
+        assert!((near.y - row((0.3f32 / 1.5).atan() - 0.12)).abs() < 0.5, "{near}");
+        // To the left (+y) and behind: clamped to the left edge of the view.
+        let l = goal_cell(Vec3::new(-2.0, 3.0, 0.0), &pose, &k(), 64);
+        assert!(l.x < 8.0, "{l}");
+        let r = goal_cell(Vec3::new(1.0, -5.0, 0.0), &pose, &k(), 64);
+        assert!(r.x > 56.0, "{r}");
+        // A goal to the right of a robot turned left projects right of centre.
+        let turned = [0.0, 0.0, 0.3, 0.0, 0.12, 0.5];
+        assert!(goal_cell(Vec3::new(4.0, 0.0, 0.0), &turned, &k(), 64).x > 40.0);
+    }
+
+    #[test]
+    fn potential_field_walks_around_a_wall_or_stops_in_a_local_minimum() {
+        let m = 64;
+        // Free map: a straight descent to the goal.
+        let free = vec![1.0; m * m];
+        let p = potential_field_path(&free, m, Vec2::new(31.0, 63.0), Vec2::new(31.0, 10.0), &PotentialField::default());
+        assert_eq!(*p.last().unwrap(), Vec2::new(31.0, 10.0));
+        assert_eq!(p.len(), 54);
+        // A wall across the middle with a gap on the right: the straight line is blocked;
+        // the descent must never enter an obstacle cell.
+        let mut wall = vec![1.0; m * m];
+        for x in 0..50 {
+            for y in 30..33 {
+                wall[y * m + x] = 0.0;
+            }
+        }
+        let p = potential_field_path(&wall, m, Vec2::new(31.0, 63.0), Vec2::new(31.0, 10.0), &PotentialField::default());
+        assert!(p.iter().all(|c| wall[c.y as usize * m + c.x as usize] > 0.5));
+        let end = *p.last().unwrap();
+        assert!(end.y > 32.0, "a wide wall traps the field below it (local minimum), ended at {end}");
+    }
+}

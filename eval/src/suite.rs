@@ -1,0 +1,170 @@
+//! Scenario suites as JSON: which scenes (kind and seeds), which embodiments, which policies
+//! (the method, baselines, ablations) and the loop's settings. `eval/suites/` holds the
+//! smoke suite (CI) and the full suite; a user adds their own file in the same format.
+
+use std::path::Path;
+
+use embodied_diffusion::Engine;
+use embodied_diffusion_scenes::{Embodiment, SceneKind};
+use serde::{Deserialize, Serialize};
+
+use crate::episode::{run_episode, EpisodeResult};
+use crate::policy::PolicySpec;
+use crate::world::Scenario;
+use crate::Error;
+
+/// Settings of the loop; every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Settings {
+    /// Side of the square rendered frame (pixels).
+    pub frame_size: usize,
+    pub hfov_degrees: f32,
+    /// Seconds the robot tracks one plan before the next.
+    pub planning_period_s: f32,
+    /// Integration step (seconds).
+    pub dt_s: f32,
+    /// Fixed time limit; `None`: time_limit_factor x straight distance / speed + 10 s.
+    pub time_limit_s: Option<f32>,
+    pub time_limit_factor: f32,
+    /// Success: the body centre within this horizontal distance of the goal.
+    pub goal_radius_m: f32,
+    /// Safe_min / Safe_max count trajectory points whose body surface keeps this margin.
+    pub safe_margin_m: f32,
+    /// Planning steps per episode kept for the plots.
+    pub snapshots: usize,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings { frame_size: 112, hfov_degrees: 70.0, planning_period_s: 2.0, dt_s: 0.05, time_limit_s: None, time_limit_factor: 3.0, goal_radius_m: 0.5, safe_margin_m: 0.2, snapshots: 4 }
+    }
+}
+
+/// A named group of scenes: one scene kind over several seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioSpec {
+    /// Short name in the report ("G", "2G", "GO", ...).
+    pub name: String,
+    /// A scene kind of the generator (room, corridor, gate, two_gates, gate_obstacle, ...).
+    pub kind: String,
+    pub seeds: Vec<u64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Suite {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub embodiments: Vec<String>,
+    pub scenarios: Vec<ScenarioSpec>,
+    pub policies: Vec<PolicySpec>,
+    #[serde(default)]
+    pub settings: Settings,
+}
+
+impl Suite {
+    pub fn from_json(text: &str, what: &str) -> Result<Suite, Error> {
+        let suite: Suite = serde_json::from_str(text).map_err(|e| Error(format!("{what}: not a valid suite: {e} (see eval/suites/smoke.json for the format)")))?;
+        suite.validate().map_err(|e| Error(format!("{what}: {}", e.0)))?;
+        Ok(suite)
+    }
+
+    pub fn load(path: &Path) -> Result<Suite, Error> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error(format!("{}: {e}", path.display())))?;
+        Suite::from_json(&text, &path.display().to_string())
+    }
+
+    pub fn validate(&self) -> Result<(), Error> {
+        if self.embodiments.is_empty() || self.scenarios.is_empty() || self.policies.is_empty() {
+            return Err(Error("a suite needs at least one embodiment, one scenario and one policy".into()));
+        }
+        for e in &self.embodiments {
+            Embodiment::named(e)?;
+        }
+        for s in &self.scenarios {
+            if SceneKind::parse(&s.kind).is_none() {
+                let known: Vec<&str> = SceneKind::ALL.iter().map(|k| k.name()).collect();
+                return Err(Error(format!("scenario `{}`: unknown scene kind `{}`; known: {}", s.name, s.kind, known.join(", "))));
+            }
+            if s.seeds.is_empty() {
+                return Err(Error(format!("scenario `{}` lists no seeds", s.name)));
+            }
+        }
+        let mut names = std::collections::BTreeSet::new();
+        for p in &self.policies {
+            p.validate()?;
+            if !names.insert(&p.name) {
+                return Err(Error(format!("two policies are named `{}`", p.name)));
+            }
+        }
+        let st = &self.settings;
+        let positive = [("planning_period_s", st.planning_period_s), ("dt_s", st.dt_s), ("goal_radius_m", st.goal_radius_m), ("hfov_degrees", st.hfov_degrees), ("time_limit_factor", st.time_limit_factor)];
+        if let Some((name, v)) = positive.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
+            return Err(Error(format!("settings.{name} = {v} must be a positive number")));
+        }
+        if st.hfov_degrees >= 170.0 || st.frame_size < 8 || st.time_limit_s.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+            return Err(Error(format!("settings: hfov_degrees {} must be below 170, frame_size {} at least 8, time_limit_s {:?} positive", st.hfov_degrees, st.frame_size, st.time_limit_s)));
+        }
+        Ok(())
+    }
+
+    pub fn needs_engine(&self) -> bool {
+        self.policies.iter().any(PolicySpec::uses_engine)
+    }
+
+    /// Episodes in the order they run: embodiment, scenario, seed, policy.
+    pub fn episode_count(&self) -> usize {
+        self.embodiments.len() * self.scenarios.iter().map(|s| s.seeds.len()).sum::<usize>() * self.policies.len()
+    }
+}
+
+/// Runs every episode of a suite; `progress` hears about each as it finishes.
+pub fn run_suite(suite: &Suite, mut engine: Option<&mut Engine>, progress: &mut dyn FnMut(usize, usize, &EpisodeResult)) -> Result<Vec<EpisodeResult>, Error> {
+    if suite.needs_engine() && engine.is_none() {
+        return Err(Error(format!("suite `{}` runs the diffusion planner: pass --weights FILE (or --random-weights)", suite.name)));
+    }
+    let total = suite.episode_count();
+    let mut results = Vec::with_capacity(total);
+    for e in &suite.embodiments {
+        for spec in &suite.scenarios {
+            let kind = SceneKind::parse(&spec.kind).expect("validated");
+            for &seed in &spec.seeds {
+                let scenario = Scenario::new(&spec.name, kind, seed, e)?;
+                for p in &suite.policies {
+                    let r = run_episode(&scenario, p, engine.as_deref_mut(), &suite.settings).map_err(|err| Error(format!("{e} {} seed {seed}, policy `{}`: {}", spec.name, p.name, err.0)))?;
+                    progress(results.len() + 1, total, &r);
+                    results.push(r);
+                }
+            }
+        }
+    }
+    Ok(results)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_suites_parse_and_bad_ones_say_what_is_wrong() {
+        for f in ["smoke.json", "full.json"] {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("suites").join(f);
+            let s = Suite::load(&path).unwrap();
+            assert!(s.episode_count() > 0);
+        }
+        let full = Suite::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("suites/full.json")).unwrap();
+        assert!(full.scenarios.iter().all(|s| s.seeds.len() >= 5), "the full suite runs at least 5 seeds per scenario");
+        let err = |text: &str| Suite::from_json(text, "t").unwrap_err().0;
+        let base = r#"{"name":"x","embodiments":["ugv"],"scenarios":[{"name":"G","kind":"gate","seeds":[0]}],"policies":[{"name":"s","type":"straight_line"}]}"#;
+        Suite::from_json(base, "t").unwrap();
+        assert!(err(&base.replace("gate", "castle")).contains("unknown scene kind `castle`"));
+        assert!(err(&base.replace("\"ugv\"", "\"boat\"")).contains("unknown embodiment `boat`"));
+        assert!(err(&base.replace("[0]", "[]")).contains("lists no seeds"));
+        assert!(err(&base.replace("straight_line", "teleport")).contains("not a valid suite"));
+        assert!(err(&base.replace(r#""type":"straight_line""#, r#""type":"diffusion","candidates":0"#)).contains("must be at least 1"));
+        assert!(err(&base.replace(r#""name":"x","#, r#""name":"x","settings":{"dt_s":-1},"#)).contains("settings.dt_s"));
+    }
+}
