@@ -119,6 +119,7 @@ struct TrainArgs {
     eval_paths: usize,
     #[arg(long, value_enum, default_value = "tiny")]
     preset: PresetArg,
+    /// Training steps; 0 with --init only evaluates those weights on the held-out data.
     #[arg(long, default_value_t = 1000)]
     steps: usize,
     #[arg(long, default_value_t = 16)]
@@ -670,6 +671,11 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         let v: serde_json::Value = serde_json::from_str(&info).map_err(|e| format!("checkpoint.json: {e}"))?;
         config = NetworkConfig::from_json(&v["config"]).map_err(|e| format!("checkpoint.json: {e}"))?;
     }
+    if let (0, Some(init)) = (a.steps, &a.init) {
+        // Evaluating existing weights: their own config (prediction type, state statistics).
+        config = embodied_diffusion::model::network::Network::load(init).map_err(|e| format!("{}: {e}", init.display()))?.config.clone();
+    }
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let model = embodied_diffusion_train::Model::new(config, a.seed).map_err(|e| e.to_string())?;
     if let Some(init) = &a.init {
         let bytes = std::fs::read(init).map_err(|e| format!("{}: {e}", init.display()))?;
@@ -683,11 +689,19 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} [{elapsed_precise}, ETA {eta}]").expect("valid template"));
     bar.set_position(first as u64);
     let started = std::time::Instant::now();
-    let history = embodied_diffusion_train::trainer::train(&model, &data, &o, first, &a.out, &mut |r| {
-        bar.set_position(r.step as u64 + 1);
-        bar.set_message(format!("loss {:.4} (noise {:.4}, trav {:.3}, distil {:.4}, path {:.3})", r.total, r.noise, r.trav, r.distil, r.path));
-    })
-    .map_err(|e| e.to_string())?;
+    // --steps 0 with --init: no training, only the export and the held-out evaluation.
+    let history = if a.steps == 0 {
+        if a.init.is_none() {
+            return Err("--steps 0 evaluates existing weights: pass --init FILE".into());
+        }
+        Vec::new()
+    } else {
+        embodied_diffusion_train::trainer::train(&model, &data, &o, first, &a.out, &mut |r| {
+            bar.set_position(r.step as u64 + 1);
+            bar.set_message(format!("loss {:.4} (noise {:.4}, trav {:.3}, distil {:.4}, path {:.3})", r.total, r.noise, r.trav, r.distil, r.path));
+        })
+        .map_err(|e| e.to_string())?
+    };
     bar.finish();
     let seconds = started.elapsed().as_secs_f64();
     let weights = a.out.join("weights.safetensors");

@@ -45,7 +45,8 @@ pub struct Losses {
 }
 
 /// Bin membership [B, bins, M*M] of every cell along each sample's start -> goal axis, as
-/// the engine's waypoint definition bins them (cells outside [0, 1] along the axis: none).
+/// the engine's waypoint definition bins them (slabs centred on s = 1/bins, ..., 1; cells
+/// outside them: none).
 pub fn bin_masks(starts: &[[f32; 2]], goals: &[[f32; 2]], map: usize, bins: usize, device: &Device) -> Result<Tensor> {
     let mut m = vec![0.0f32; starts.len() * bins * map * map];
     for (b, (s, g)) in starts.iter().zip(goals).enumerate() {
@@ -53,9 +54,9 @@ pub fn bin_masks(starts: &[[f32; 2]], goals: &[[f32; 2]], map: usize, bins: usiz
         let l2 = (ax * ax + ay * ay).max(1e-6);
         for y in 0..map {
             for x in 0..map {
-                let t = ((x as f32 - s[0]) * ax + (y as f32 - s[1]) * ay) / l2;
-                if (0.0..=1.0).contains(&t) {
-                    let bin = ((t * bins as f32) as usize).min(bins - 1);
+                let u = ((x as f32 - s[0]) * ax + (y as f32 - s[1]) * ay) / l2 * bins as f32 - 0.5;
+                if (0.0..bins as f32).contains(&u) {
+                    let bin = (u as usize).min(bins - 1);
                     m[(b * bins + bin) * map * map + y * map + x] = 1.0;
                 }
             }
@@ -130,6 +131,34 @@ pub fn losses(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// L_g's differentiable waypoints are the engine's (`geometry::heatmap_waypoints`) on
+    /// the same heat: one definition of the path a heatmap draws.
+    #[test]
+    fn soft_waypoints_match_the_engines_waypoints() {
+        use embodied_diffusion::geometry::{heatmap_waypoints, WaypointOptions, Waypoints};
+        let d = Device::Cpu;
+        let m = 64;
+        let (start, goal) = ([31.5f32, 63.0], [50.0f32, 9.0]);
+        // A noisy band along the axis, so every bin has heat.
+        let heat: Vec<f32> = (0..m * m)
+            .map(|i| {
+                let (x, y) = ((i % m) as f32, (i / m) as f32);
+                let t = ((x - start[0]) * (goal[0] - start[0]) + (y - start[1]) * (goal[1] - start[1])) / ((goal[0] - start[0]).powi(2) + (goal[1] - start[1]).powi(2));
+                let off = ((x - start[0] - t * (goal[0] - start[0])).powi(2) + (y - start[1] - t * (goal[1] - start[1])).powi(2)).sqrt();
+                (0.9 - 0.15 * off).max(0.0) + 0.05 * ((i * 7919 % 13) as f32 / 13.0)
+            })
+            .collect();
+        let o = WaypointOptions::default();
+        let Waypoints::Path(engine) = heatmap_waypoints(&heat, m, start.into(), goal.into(), &o).unwrap() else { panic!("no path") };
+        let masks = bin_masks(&[start], &[goal], m, o.count, &d).unwrap();
+        let soft = soft_waypoints(&Tensor::from_vec(heat, (1, m * m), &d).unwrap(), &masks, &cell_coordinates(m, &d).unwrap(), o.temperature as f64).unwrap();
+        let soft = soft.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for (b, w) in engine.iter().enumerate() {
+            let (x, y) = (soft[2 * b] * m as f32, soft[2 * b + 1] * m as f32);
+            assert!((x - w.x).abs() < 1e-3 && (y - w.y).abs() < 1e-3, "waypoint {b}: trainer ({x}, {y}) vs engine {w}");
+        }
+    }
 
     /// A perfect model under either parameterisation gives a zero denoising term and the
     /// same x0_hat, hence the same L_trav and L_g; a wrong output does not.

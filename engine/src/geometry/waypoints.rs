@@ -4,9 +4,13 @@
 //!
 //! For a heatmap h (values in [0, 1], the engine's output), cell weights are
 //! w_i = exp((h_i - max h) / temperature). Each cell centre c_i is placed along the axis at
-//! s_i = (c_i - start) . (goal - start) / |goal - start|^2; cells with s outside [0, 1] are
-//! ignored, the rest fall in bin floor(s * count) (s = 1 in the last). Waypoint b is the
-//! w-weighted mean of the cell centres of bin b, ordered from start to goal.
+//! s_i = (c_i - start) . (goal - start) / |goal - start|^2. The bins are slabs of width
+//! 1/count centred on s = 1/count, 2/count, ..., 1: cell i falls in bin
+//! floor(s_i * count - 1/2) when that lies in 0..count, and is ignored otherwise (within half
+//! a bin of the start, where the robot already is, or more than half a bin past the goal).
+//! Waypoint b is the w-weighted mean of the cell centres of bin b, ordered from start to
+//! goal, so a trace that reaches the goal puts the last waypoint there (with bins ending at
+//! the goal instead, the last centroid sat half a bin short of it by construction).
 
 use glam::Vec2;
 
@@ -119,11 +123,11 @@ pub fn heatmap_waypoints(heat: &[f32], map_size: usize, start: Vec2, goal: Vec2,
     for y in 0..map_size {
         for x in 0..map_size {
             let c = Vec2::new(x as f32, y as f32);
-            let s = (c - start).dot(axis) / length2;
-            if !(0.0..=1.0).contains(&s) {
+            let u = (c - start).dot(axis) / length2 * o.count as f32 - 0.5;
+            if !(0.0..o.count as f32).contains(&u) {
                 continue;
             }
-            let b = ((s * o.count as f32) as usize).min(o.count - 1);
+            let b = (u as usize).min(o.count - 1);
             let h = heat[y * map_size + x];
             let w = (((h - peak) / o.temperature) as f64).exp();
             mass[b] += w;
@@ -171,8 +175,13 @@ mod tests {
             let off = (*w - start).perp_dot(axis).abs();
             assert!(off < 0.8, "waypoint {i} {w} is {off} cells off the trace");
             let s = (*w - start).dot(goal - start) / (goal - start).length_squared();
-            assert!(s >= i as f32 / o.count as f32 - 0.02 && s <= (i + 1) as f32 / o.count as f32 + 0.02, "waypoint {i} at s = {s}");
+            let n = o.count as f32;
+            assert!(s >= (i as f32 + 0.5) / n - 0.02 && s <= (i as f32 + 1.5) / n + 0.02, "waypoint {i} at s = {s}");
         }
+        // The trace ends at the goal, so does the path: the last bin is centred on it and
+        // holds the trace's last 1/16 (centroid 1/32 of the axis, 1.75 cells, short).
+        let end = p.last().unwrap().distance(goal);
+        assert!(end < 2.0, "the last waypoint is {end} cells from the goal");
     }
 
     #[test]
