@@ -213,10 +213,17 @@ pub fn plot(s: &Scenario, r: &EpisodeResult, goal_radius: f32) -> RgbImage {
     for (a, b) in [(lo, Vec2::new(hi.x, lo.y)), (Vec2::new(hi.x, lo.y), hi), (hi, Vec2::new(lo.x, hi.y)), (Vec2::new(lo.x, hi.y), lo)] {
         c.line(a, b, [0, 0, 0], 1);
     }
-    for solid in &s.scene.solids {
+    // Out-of-band solids first, so that a barrier's in-band panel stays dark where a panel
+    // above or below the body shares its footprint.
+    let in_band = |solid: &embodied_diffusion_scenes::scene::Solid| {
         let (lo, hi) = solid.shape.z_range();
-        let colour = if solid.class == Class::Rug { [235, 215, 180] } else if lo < band.1 && hi > band.0 { [70, 70, 70] } else { [200, 200, 200] };
-        c.fill_obb(&solid.shape, colour);
+        solid.class != Class::Rug && lo < band.1 && hi > band.0
+    };
+    for solid in s.scene.solids.iter().filter(|o| !in_band(o)) {
+        c.fill_obb(&solid.shape, if solid.class == Class::Rug { [235, 215, 180] } else { [200, 200, 200] });
+    }
+    for solid in s.scene.solids.iter().filter(|o| in_band(o)) {
+        c.fill_obb(&solid.shape, [70, 70, 70]);
     }
     c.circle(s.goal.truncate(), goal_radius, [120, 220, 120]);
     for snap in &r.snapshots {

@@ -150,7 +150,7 @@ mod tests {
 
     #[test]
     fn shipped_suites_parse_and_bad_ones_say_what_is_wrong() {
-        for f in ["smoke.json", "full.json"] {
+        for f in ["smoke.json", "quick.json", "full.json"] {
             let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("suites").join(f);
             let s = Suite::load(&path).unwrap();
             assert!(s.episode_count() > 0);

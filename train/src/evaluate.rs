@@ -135,6 +135,9 @@ fn path_reaches_goal(heat: &[f32], map: usize, start: [f32; 2], goal: [f32; 2]) 
     })
 }
 
+/// A frame's candidates and whether its first supervision trace reaches the goal.
+type FrameOutcomes = (Vec<CandidateOutcome>, bool);
+
 struct CandidateOutcome {
     mass_on_traversable: f64,
     reaches_goal: bool,
@@ -143,7 +146,7 @@ struct CandidateOutcome {
 }
 
 /// The candidates' outcomes and whether the frame's first supervision trace reaches the goal.
-fn frame_outcomes(model: &Model, data: &TrainData, i: usize, candidates: usize, steps: usize) -> Result<(Vec<CandidateOutcome>, bool), Error> {
+fn frame_outcomes(model: &Model, data: &TrainData, i: usize, candidates: usize, steps: usize) -> Result<FrameOutcomes, Error> {
     let map = data.map_size;
     let name = EMBODIMENTS[data.embodiment[i] as usize];
     let s = &model.config.embodiments[name];
@@ -182,7 +185,7 @@ pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: 
         })
         .collect();
     let workers = workers.clamp(1, chosen.len().max(1));
-    let results: Vec<Result<Vec<(usize, (Vec<CandidateOutcome>, bool))>, Error>> = std::thread::scope(|scope| {
+    let results: Vec<Result<Vec<(usize, FrameOutcomes)>, Error>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..workers)
             .map(|w| {
                 let chosen = &chosen;
@@ -191,7 +194,7 @@ pub fn path_metrics(model: &Model, data: &TrainData, frames: usize, candidates: 
             .collect();
         handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(Error("an evaluation worker panicked".into())))).collect()
     });
-    let mut per_frame: Vec<(usize, (Vec<CandidateOutcome>, bool))> = Vec::new();
+    let mut per_frame: Vec<(usize, FrameOutcomes)> = Vec::new();
     for r in results {
         per_frame.extend(r?);
     }
