@@ -90,3 +90,38 @@ fn infer_rejects_bad_arguments_with_a_message() {
     let out = base(&["--depth", small.to_str().unwrap(), "--intrinsics", "nan,200,111.5,111.5"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("finite"), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+/// README's main job, verbatim apart from the output folder: the shipped weights draw every
+/// candidate from the robot into the gate's low passage (the goal cell given), and one of
+/// them is selected.
+#[test]
+fn the_main_job_on_the_default_weights_draws_paths_into_the_passage() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = std::env::temp_dir().join(format!("ed-main-job-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = bin()
+        .current_dir(&root)
+        .args(["infer", "--weights", "weights/default.safetensors", "--backend", "gpu"])
+        .args(["--image", "examples/gate_ugv.png", "--depth", "examples/gate_ugv_depth.png"])
+        .args(["--intrinsics", "159.9526,159.9526,111.5,111.5"])
+        .args(["--state", "0.0395,-0.0780,0.2718,0.0067,0.0749,-0.0501", "--embodiment", "ugv"])
+        .args(["--goal", "19,29", "--candidates", "2", "--steps", "5"])
+        .arg("--out").arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&status.stderr);
+    assert!(status.status.success(), "{stderr}");
+    assert!(!stderr.contains("RANDOM"), "trained weights are not labelled random: {stderr}");
+    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap()).unwrap();
+    let paths = doc["waypoints_map"].as_array().unwrap();
+    assert_eq!(paths.len(), 2);
+    for (k, p) in paths.iter().enumerate() {
+        let p = p.as_array().unwrap_or_else(|| panic!("candidate {k} draws no path: {}", doc["waypoints_map"]));
+        let first = (p[0][0].as_f64().unwrap(), p[0][1].as_f64().unwrap());
+        let last = (p[p.len() - 1][0].as_f64().unwrap(), p[p.len() - 1][1].as_f64().unwrap());
+        assert!(first.1 > 50.0, "candidate {k} starts at the robot (bottom of the map): {first:?}");
+        assert!(((last.0 - 19.0).powi(2) + (last.1 - 29.0).powi(2)).sqrt() < 4.0, "candidate {k} ends at {last:?}, not in the passage (19, 29)");
+    }
+    assert!(doc["path_plan"]["selected"].as_u64().is_some(), "{}", doc["path_plan"]);
+    let _ = std::fs::remove_dir_all(&out);
+}
