@@ -54,14 +54,9 @@ impl Scenario {
         Ok(Scenario { name: name.to_string(), seed, embodiment: e, scene, start, goal })
     }
 
-    /// The body's height band at the robot's current height.
+    /// The body's height band for a robot pose (its z is the camera height).
     pub fn body_band(&self, pose: &RobotPose) -> (f32, f32) {
-        self.embodiment.body_band(self.camera_height(pose))
-    }
-
-    /// The camera height of a robot pose (ground robots: the fixed mount height).
-    pub fn camera_height(&self, pose: &RobotPose) -> f32 {
-        pose.position.z
+        self.embodiment.body_band(pose.position.z)
     }
 }
 
