@@ -201,19 +201,17 @@ pub fn decide(policy: &PolicySpec, engine: Option<&mut Engine>, s: &Scenario, ro
         }
         PolicyKind::TeacherPotentialField => {
             let map = 64;
-            let table = TeacherTables::builtin();
-            let teacher = teacher_map(&obs.render, &s.scene, &s.embodiment, obs.pose[2], table.get(s.embodiment.name)?, map);
+            // The built-in tables, parsed once per process rather than per planning step.
+            static TABLES: std::sync::OnceLock<TeacherTables> = std::sync::OnceLock::new();
+            let table = TABLES.get_or_init(TeacherTables::builtin).get(s.embodiment.name)?;
+            let teacher = teacher_map(&obs.render, &s.scene, &s.embodiment, obs.pose[2], table, map);
             let start = Vec2::new((map as f32 - 1.0) / 2.0, map as f32 - 1.0);
             let goal = goal_cell(s.goal, &obs.pose, &obs.intrinsics, map);
             let cells = potential_field_path(&teacher, map, start, goal, &PotentialField::default());
             // Up to 8 points evenly along the descent, each lifted like a waypoint.
             let picks: Vec<Vec2> = (1..=8).map(|i| cells[(i * (cells.len() - 1)) / 8]).collect();
             let lifted: Vec<Vec3> = picks.iter().filter_map(|&c| project_cell(c, map, &depth, &obs.intrinsics, &camera_to_base, &options.projection)).collect();
-            let robot_base = match s.embodiment.mobility {
-                Mobility::Ground => Vec3::new(camera_to_base.translation.x, camera_to_base.translation.y, 0.0),
-                Mobility::Aerial => camera_to_base.translation.into(),
-            };
-            let path: Vec<Vec3> = std::iter::once(robot_base).chain(lifted).map(|b| to_world.transform_point3(b)).collect();
+            let path: Vec<Vec3> = std::iter::once(s.embodiment.mobility.path_origin(&camera_to_base)).chain(lifted).map(|b| to_world.transform_point3(b)).collect();
             let path = (path.len() > 1).then_some(path);
             Ok(Decision { candidates: path.iter().cloned().collect(), path, inference_ms: None })
         }

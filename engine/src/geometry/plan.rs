@@ -25,6 +25,15 @@ impl Mobility {
     pub fn of_embodiment(name: &str) -> Mobility {
         if name.eq_ignore_ascii_case("uav") || name.eq_ignore_ascii_case("drone") { Mobility::Aerial } else { Mobility::Ground }
     }
+
+    /// Where every path starts, in the base frame: on the floor below the camera for ground
+    /// robots, at the camera for drones.
+    pub fn path_origin(self, camera_to_base: &Affine3A) -> Vec3 {
+        match self {
+            Mobility::Ground => Vec3::new(camera_to_base.translation.x, camera_to_base.translation.y, 0.0),
+            Mobility::Aerial => camera_to_base.translation.into(),
+        }
+    }
 }
 
 /// How a map cell is lifted to 3D.
@@ -158,11 +167,7 @@ pub fn plan_paths(
         return Err(Error::InvalidValue { what: "projection standoff".into(), detail: format!("{} must be finite and non-negative", o.projection.standoff) });
     }
     let obstacles = point_cloud(depth, intrinsics, camera_to_base, &o.cloud)?;
-    let camera = camera_to_base.translation.into();
-    let robot = match o.mobility {
-        Mobility::Ground => Vec3::new(camera_to_base.translation.x, camera_to_base.translation.y, 0.0),
-        Mobility::Aerial => camera,
-    };
+    let robot = o.mobility.path_origin(camera_to_base);
     let (goal_base, goal_depth_valid) = match project_cell(goal, map_size, depth, intrinsics, camera_to_base, &o.projection) {
         Some(p) => (p, true),
         None => {
