@@ -128,11 +128,20 @@ struct TrainArgs {
     lr: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(long, value_enum, default_value = "full")]
-    mode: ModeArg,
-    /// Start from these weights (engine format): required by adapt and frozen-backbone.
+    /// What trains: `full` (the default), `frozen-backbone` (the default with --backbone)
+    /// or `adapt` (only the student: adapter, FiLM heads, state encoder, decoder).
+    #[arg(long, value_enum)]
+    mode: Option<ModeArg>,
+    /// Start from these weights (engine format): required by adapt, and by frozen-backbone
+    /// without --backbone.
     #[arg(long)]
     init: Option<PathBuf>,
+    /// A pretrained DINOv2 as the backbone: HF `model.safetensors` (`facebook/dinov2-small`
+    /// and the like) with its `config.json` beside it, a timm / facebookresearch state dict
+    /// with a `config.json`, or an engine weights file. Its position table is resampled to
+    /// the preset's input size as HF does; the student reads its hidden size.
+    #[arg(long, conflicts_with = "init")]
+    backbone: Option<PathBuf>,
     /// Continue from OUT/checkpoint.* (same options).
     #[arg(long)]
     resume: bool,
@@ -635,9 +644,18 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }
     let preset = a.preset.preset();
-    let mode = match a.mode { ModeArg::Full => Mode::Full, ModeArg::FrozenBackbone => Mode::FrozenBackbone, ModeArg::Adapt => Mode::Adapt };
-    if mode != Mode::Full && a.init.is_none() && !a.resume {
-        return Err("--mode adapt and frozen-backbone start from trained weights: pass --init FILE".into());
+    let mode = match a.mode {
+        Some(ModeArg::Full) => Mode::Full,
+        Some(ModeArg::FrozenBackbone) => Mode::FrozenBackbone,
+        Some(ModeArg::Adapt) => Mode::Adapt,
+        None if a.backbone.is_some() => Mode::FrozenBackbone,
+        None => Mode::Full,
+    };
+    if mode == Mode::Adapt && a.init.is_none() && !a.resume {
+        return Err("--mode adapt starts from trained weights: pass --init FILE".into());
+    }
+    if mode == Mode::FrozenBackbone && a.init.is_none() && a.backbone.is_none() && !a.resume {
+        return Err("--mode frozen-backbone needs a trained backbone: pass --backbone DINOV2_FILE or --init FILE".into());
     }
     let mut config = NetworkConfig::preset(preset);
     config.scheduler.prediction = match a.prediction { PredictionArg::Epsilon => Prediction::Epsilon, PredictionArg::Sample => Prediction::Sample };
@@ -664,8 +682,14 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     let t0 = std::time::Instant::now();
     let data = TrainData::load(&data_dir, config.input_size).map_err(|e| e.to_string())?;
     eprintln!("loaded {} samples in {:.1} s", data.len(), t0.elapsed().as_secs_f64());
-    // State normalisation: from the training data, or the checkpoint's when resuming.
+    // State normalisation: from the training data, or the checkpoint's when resuming. With
+    // --init, embodiments the weights already know keep their statistics (the network was
+    // trained on those inputs); only new ones take the data's.
     config.embodiments = data.state_stats();
+    if let Some(init) = &a.init {
+        let known = embodied_diffusion::model::network::Network::load(init).map_err(|e| format!("{}: {e}", init.display()))?.config.embodiments.clone();
+        config.embodiments.extend(known);
+    }
     if a.resume {
         let info = std::fs::read_to_string(a.out.join("checkpoint.json")).map_err(|e| format!("{}: {e}", a.out.join("checkpoint.json").display()))?;
         let v: serde_json::Value = serde_json::from_str(&info).map_err(|e| format!("checkpoint.json: {e}"))?;
@@ -676,7 +700,14 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         config = embodied_diffusion::model::network::Network::load(init).map_err(|e| format!("{}: {e}", init.display()))?.config.clone();
     }
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
-    let model = embodied_diffusion_train::Model::new(config, a.seed).map_err(|e| e.to_string())?;
+    let model = match &a.backbone {
+        Some(path) if !a.resume => {
+            let backbone = embodied_diffusion::model::dinov2::Dinov2::load_checkpoint(path).map_err(|e| format!("--backbone {}: {e}", path.display()))?;
+            eprintln!("backbone: DINOv2 from {} (hidden {}, {} layers, trained grid {} -> {})", path.display(), backbone.config.hidden_size, backbone.config.num_hidden_layers, backbone.config.trained_grid(), config.input_size.0 / backbone.config.patch_size);
+            embodied_diffusion_train::Model::with_pretrained_backbone(config, &backbone, a.seed).map_err(|e| format!("--backbone {}: {e}", path.display()))?
+        }
+        _ => embodied_diffusion_train::Model::new(config, a.seed).map_err(|e| e.to_string())?,
+    };
     if let Some(init) = &a.init {
         let bytes = std::fs::read(init).map_err(|e| format!("{}: {e}", init.display()))?;
         let n = model.load_tensors(&bytes, "").map_err(|e| format!("{}: {e}", init.display()))?;

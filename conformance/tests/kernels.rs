@@ -519,3 +519,46 @@ fn goal_selection_prefers_distant_traversable_cells() {
     assert!((42.0..=45.0).contains(&x) && y <= 14.0, "goal at ({x}, {y})");
     assert_eq!(g.data[3], 0.0);
 }
+
+#[test]
+fn device_limit_kernels_match_cpu_mirror() {
+    use embodied_diffusion::cpu::{peak, CpuTensor};
+    use embodied_diffusion::kernels::peak as gpu_peak;
+    use embodied_diffusion::ops::{copy_peak_params, fma_peak_params};
+    let seed = seed_for("peak");
+    // Contracting coefficients (|a| < 1) keep 300 rounds finite and the chains distinct.
+    let mut x = Input::randn("x", &[4 * 37], seed, 0, 1.0);
+    for l in 0..4 {
+        x.data[l] = 0.9 + 0.02 * l as f32;
+        x.data[4 + l] = 0.01 * (l as f32 - 1.5);
+    }
+    let (threads, iterations) = (1000, 300);
+    check_gpu_against_cpu(
+        "fma_peak",
+        seed,
+        std::slice::from_ref(&x),
+        |g, ids| Ok(vec![gpu_peak::fma_peak(g, &ids[0], threads, iterations)?]),
+        |_, xs| {
+            let p = fma_peak_params(threads, iterations, xs[0].data.len())?;
+            let mut y = vec![0.0; threads * 4];
+            peak::fma_peak(&p, &xs[0].data, &mut y);
+            Ok(vec![CpuTensor::new(y, &[threads * 4])?])
+        },
+        TOL,
+    );
+    let big = Input::randn("x", &[4 * 70001], seed, 1, 1.0);
+    check_gpu_against_cpu(
+        "copy_peak",
+        seed,
+        std::slice::from_ref(&big),
+        |g, ids| Ok(vec![gpu_peak::copy_peak(g, &ids[0])?]),
+        |_, xs| {
+            let p = copy_peak_params(xs[0].data.len())?;
+            let mut y = vec![0.0; xs[0].data.len()];
+            peak::copy_peak(&p, &xs[0].data, &mut y);
+            Ok(vec![CpuTensor::new(y, &xs[0].shape)?])
+        },
+        1e-12,
+    );
+    assert!(fma_peak_params(10, 1, 8).is_err() && copy_peak_params(6).is_err(), "bad lengths are errors");
+}

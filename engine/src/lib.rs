@@ -8,6 +8,7 @@
 //! - [`cpu`]: CPU mirrors of the kernels, loop for loop, and the CPU reference backend;
 //! - [`geometry`]: heatmaps -> waypoints -> 3D paths through depth, and candidate selection.
 
+pub mod cost;
 pub mod cpu;
 pub mod engine;
 pub mod error;

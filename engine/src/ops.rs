@@ -176,6 +176,37 @@ pub struct ReduceParams {
     pub maps: u32, pub height: u32, pub width: u32, pub inv_temperature: f32,
 }
 
+/// Parameters of the device-limit kernels (`shaders/peak.wgsl`); `n` and `x_len` count vec4s.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
+pub struct PeakParams {
+    pub n: u32, pub iterations: u32, pub x_len: u32, pub _pad: u32,
+}
+
+/// FLOPs of one `fma_peak` dispatch: 8 vec4 FMA chains of 2 FLOPs per lane per round.
+pub fn fma_peak_flops(p: &PeakParams) -> u64 {
+    p.n as u64 * p.iterations as u64 * 64
+}
+
+/// `fma_peak` over `threads` threads reading `x_len` floats: its parameters (the seeds and
+/// coefficients need at least 3 vec4s).
+pub fn fma_peak_params(threads: usize, iterations: u32, x_len: usize) -> Result<PeakParams> {
+    if x_len % 4 != 0 || x_len < 12 {
+        return Err(Error::Shape { what: "fma_peak input".into(), expected: "a multiple of 4 floats, at least 12".into(), got: format!("{x_len} floats") });
+    }
+    check_len("fma_peak threads", threads)?;
+    Ok(PeakParams { n: threads as u32, iterations, x_len: (x_len / 4) as u32, _pad: 0 })
+}
+
+/// `copy_peak` of `len` floats (a multiple of 4).
+pub fn copy_peak_params(len: usize) -> Result<PeakParams> {
+    if len % 4 != 0 || len == 0 {
+        return Err(Error::Shape { what: "copy_peak input".into(), expected: "a positive multiple of 4 floats".into(), got: format!("{len} floats") });
+    }
+    check_len("copy_peak", len)?;
+    Ok(PeakParams { n: (len / 4) as u32, iterations: 0, x_len: (len / 4) as u32, _pad: 0 })
+}
+
 /// One sampler step as affine coefficients (see `shaders/sampler.wgsl`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default, PartialEq)]

@@ -16,6 +16,7 @@ pub const FAMILIES: &[(&str, &str)] = &[
     ("reduce", include_str!("../../shaders/reduce.wgsl")),
     ("sampler", include_str!("../../shaders/sampler.wgsl")),
     ("planning", include_str!("../../shaders/planning.wgsl")),
+    ("peak", include_str!("../../shaders/peak.wgsl")),
 ];
 
 /// The full source of a family (common helpers + family file), or `None` if unknown.

@@ -2,9 +2,11 @@
 //! shapes and the exported metadata are the engine's.
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use embodied_diffusion::model::dinov2::Dinov2;
 use embodied_diffusion::model::network::{NetworkConfig, METADATA_KEY};
 use embodied_diffusion::weights::{HostTensor, TensorStore};
 
@@ -19,6 +21,9 @@ pub struct Model {
     pub student: Student,
     pub unet: UNet,
     pub device: Device,
+    /// When set, the backbone's output is detached: no gradient flows into (or is computed
+    /// through) it. `trainer::train` sets it from the mode.
+    pub backbone_frozen: AtomicBool,
 }
 
 pub struct Perception {
@@ -37,7 +42,7 @@ impl Model {
         let (gh, gw) = config.grid();
         let student = Student::new(&config.student, config.backbone.hidden_size, (gh, gw), vb.pp("student"))?;
         let unet = UNet::new(&config.unet, vb.pp("unet"))?;
-        let model = Model { config, varmap, vit, student, unet, device };
+        let model = Model { config, varmap, vit, student, unet, device, backbone_frozen: AtomicBool::new(false) };
         model.initialise(seed)?;
         Ok(model)
     }
@@ -88,10 +93,42 @@ impl Model {
     /// Normalised pixels [B, 3, H, W] and normalised states [B, 6] -> tokens, T, Z_film.
     pub fn perceive(&self, pixels: &Tensor, state: &Tensor) -> Result<Perception> {
         let tokens = self.vit.forward(pixels)?;
+        let tokens = if self.backbone_frozen.load(Ordering::Relaxed) { tokens.detach() } else { tokens };
         let (gh, gw) = self.config.grid();
         let features = Vit::patch_map(&tokens, gh, gw)?;
         let student = self.student.forward(&features, state)?;
         Ok(Perception { tokens, student })
+    }
+
+    /// A fresh model whose backbone is a pretrained DINOv2 (`Dinov2::load_checkpoint`): the
+    /// config's backbone becomes the checkpoint's, re-gridded to the input size as HF
+    /// interpolates at run time (`Dinov2::at_grid`), and every backbone tensor loads. The
+    /// student reads the checkpoint's hidden size; the rest initialises from `seed`.
+    pub fn with_pretrained_backbone(mut config: NetworkConfig, backbone: &Dinov2, seed: u64) -> Result<Self> {
+        let (h, w) = config.input_size;
+        let p = backbone.config.patch_size;
+        if h != w || h % p != 0 {
+            return Err(candle_core::Error::Msg(format!("a pretrained backbone needs a square input that is a multiple of its patch size {p}: the preset's input is {w}x{h}")));
+        }
+        let (backbone_config, tensors) = backbone.at_grid(h / p).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        config.backbone = backbone_config;
+        config.validate().map_err(|e| candle_core::Error::Msg(format!("the preset with this backbone: {e}")))?;
+        let model = Model::new(config, seed)?;
+        {
+            let data = model.varmap.data().lock().expect("varmap lock");
+            let expected = data.keys().filter(|n| n.starts_with("backbone.")).count();
+            if expected != tensors.len() {
+                return Err(candle_core::Error::Msg(format!("the backbone has {expected} tensors, the checkpoint gave {}", tensors.len())));
+            }
+            for (name, t) in tensors {
+                let var = data.get(&format!("backbone.{name}")).ok_or_else(|| candle_core::Error::Msg(format!("the trainer has no backbone tensor `{name}`")))?;
+                if var.elem_count() != t.data.len() {
+                    return Err(candle_core::Error::Msg(format!("backbone tensor `{name}`: the trainer's shape is {:?}, the checkpoint's {:?}", var.dims(), t.shape)));
+                }
+                var.set(&Tensor::from_vec(t.data, var.dims(), &model.device)?)?;
+            }
+        }
+        Ok(model)
     }
 
     /// Every trainable tensor by its weights-file name.

@@ -356,6 +356,7 @@ pub fn train(model: &Model, data: &TrainData, o: &TrainOptions, first_step: usiz
     std::fs::create_dir_all(dir).map_err(|e| Error(format!("{}: {e}", dir.display())))?;
     let alphas = cosine_alphas_cumprod(model.config.scheduler.num_train_timesteps);
     let vars = trainable(model, o.mode);
+    model.backbone_frozen.store(o.mode != Mode::Full, std::sync::atomic::Ordering::Relaxed);
     let pools: Vec<rayon::ThreadPool> = (0..o.workers.max(1))
         .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build().map_err(|e| Error(format!("training worker pool: {e}"))))
         .collect::<Result<_, _>>()?;

@@ -10,6 +10,7 @@ pub mod embed;
 pub mod matmul;
 pub mod norm;
 pub mod reduce;
+pub mod peak;
 pub mod planning;
 pub mod resample;
 pub mod sampler;

@@ -8,6 +8,7 @@ pub(crate) mod elementwise;
 pub(crate) mod embed;
 pub(crate) mod matmul;
 pub(crate) mod norm;
+pub mod peak;
 pub(crate) mod planning;
 pub(crate) mod reduce;
 pub(crate) mod resample;

@@ -254,6 +254,81 @@ impl Dinov2 {
         Ok(HostTensor { shape: vec![1 + gh * gw, d], data })
     }
 
+    /// Reads a DINOv2 checkpoint as published: HF `model.safetensors` (`Dinov2Model`, or
+    /// `Dinov2For*` with a `dinov2.` prefix; transformers 4.x or 5.x names) with its
+    /// `config.json` beside it, a facebookresearch / timm state dict (with `config.json`), a
+    /// conformance vector (`weights.` prefix, metadata `config`) or an engine weights file
+    /// (`backbone.` prefix, metadata `embodied_diffusion`). Heads and tensors outside the
+    /// backbone are ignored; a missing or wrong backbone tensor is an error.
+    pub fn load_checkpoint(path: &std::path::Path) -> Result<Self> {
+        let mut store = TensorStore::load(path)?;
+        let config_file = path.with_file_name("config.json");
+        let config_json: Value = if let Some(c) = store.metadata.get(super::network::METADATA_KEY) {
+            let v: Value = serde_json::from_str(c).map_err(|e| Error::Format { file: path.display().to_string(), detail: format!("metadata `{}`: {e}", super::network::METADATA_KEY) })?;
+            v["backbone"].clone()
+        } else if let Some(c) = store.metadata.get("config") {
+            serde_json::from_str(c).map_err(|e| Error::Format { file: path.display().to_string(), detail: format!("metadata `config`: {e}") })?
+        } else {
+            let text = std::fs::read_to_string(&config_file).map_err(|e| Error::Io {
+                path: config_file.display().to_string(),
+                detail: format!("{e}: a DINOv2 checkpoint needs its HF `config.json` beside it (as the model repository ships it)"),
+            })?;
+            serde_json::from_str(&text).map_err(|e| Error::Format { file: config_file.display().to_string(), detail: e.to_string() })?
+        };
+        let config = Dinov2Config::from_json(&config_json)?;
+        let has = |s: &TensorStore, prefix: &str| s.contains(&format!("{prefix}embeddings.cls_token")) || s.contains(&format!("{prefix}cls_token"));
+        let prefix = ["", "dinov2.", "backbone.", "weights.", "model."].into_iter().find(|p| has(&store, p)).ok_or_else(|| Error::Format {
+            file: path.display().to_string(),
+            detail: "no DINOv2 backbone in it: expected `embeddings.cls_token` (HF) or `cls_token` (timm), optionally under `dinov2.`, `backbone.`, `weights.` or `model.`".into(),
+        })?;
+        let mut backbone = store.split_prefix(prefix);
+        // The rest of the file (a classifier head, the student and UNet of an engine file) is
+        // not the backbone's concern.
+        for name in backbone.names().filter(|n| n.starts_with("head") || n.starts_with("classifier") || n.starts_with("pooler")).map(String::from).collect::<Vec<_>>() {
+            backbone.ignore(&name);
+        }
+        Self::from_store(config, &mut backbone)
+    }
+
+    /// The backbone as a checkpoint trained at a `grid` x `grid` patch grid: HF 5.x names,
+    /// the position table resampled as HF does at run time (bicubic, `align_corners=False`)
+    /// and `image_size = grid * patch_size`, so it computes what this one computes at that
+    /// grid without interpolating. What a trainer that keeps the position table at its input
+    /// size (no interpolation in the graph) loads.
+    pub fn at_grid(&self, grid: usize) -> Result<(Dinov2Config, Vec<(String, HostTensor)>)> {
+        let c = &self.config;
+        let d = c.hidden_size;
+        let config = Dinov2Config { image_size: grid * c.patch_size, ..c.clone() };
+        let mut out = vec![
+            ("embeddings.cls_token".to_string(), self.cls_token.clone()),
+            ("embeddings.position_embeddings".to_string(), self.position_embeddings_for(grid, grid)?),
+            ("embeddings.patch_embeddings.projection.weight".to_string(), self.patch_weight.clone()),
+            ("embeddings.patch_embeddings.projection.bias".to_string(), self.patch_bias.clone()),
+            ("layernorm.weight".to_string(), self.final_norm.0.clone()),
+            ("layernorm.bias".to_string(), self.final_norm.1.clone()),
+        ];
+        let rows = |t: &HostTensor, k: usize| {
+            let per = t.data.len() / 3;
+            let mut shape = t.shape.clone();
+            shape[0] = d;
+            HostTensor { shape, data: t.data[k * per..(k + 1) * per].to_vec() }
+        };
+        for (i, l) in self.layers.iter().enumerate() {
+            let p = format!("encoder.layer.{i}.");
+            for (k, n) in ["q_proj", "k_proj", "v_proj"].iter().enumerate() {
+                out.push((format!("{p}attention.{n}.weight"), rows(&l.qkv.0, k)));
+                out.push((format!("{p}attention.{n}.bias"), rows(&l.qkv.1, k)));
+            }
+            for (n, (w, b)) in [("attention.o_proj", &l.out), ("norm1", &l.norm1), ("norm2", &l.norm2), ("mlp.fc1", &l.fc1), ("mlp.fc2", &l.fc2)] {
+                out.push((format!("{p}{n}.weight"), w.clone()));
+                out.push((format!("{p}{n}.bias"), b.clone()));
+            }
+            out.push((format!("{p}layer_scale1.lambda1"), l.ls1.clone()));
+            out.push((format!("{p}layer_scale2.lambda1"), l.ls2.clone()));
+        }
+        Ok((config, out))
+    }
+
     /// The forward pass on normalised pixels [B, C, H, W].
     pub fn forward<B: Backend>(&self, be: &mut B, pixels: &B::Tensor) -> Result<Dinov2Output<B::Tensor>> {
         let c = &self.config;

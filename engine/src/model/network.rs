@@ -168,7 +168,8 @@ impl NetworkConfig {
         (self.input_size.0 / self.backbone.patch_size, self.input_size.1 / self.backbone.patch_size)
     }
 
-    fn validate(&self) -> Result<()> {
+    /// Whether the parts fit together (patch grid, student and UNet widths, channels).
+    pub fn validate(&self) -> Result<()> {
         let (gh, gw) = self.grid();
         if gh == 0 || gw == 0 {
             return Err(Error::Unsupported { option: "input_size".into(), value: format!("{:?} is smaller than one patch", self.input_size) });
