@@ -36,3 +36,79 @@ pub fn repeated_plan(
     }
     plan
 }
+
+/// What the adapter reaches on FMAs and on a plain copy (`shaders/peak.wgsl`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviceLimits {
+    /// FLOP/s of `fma_peak` (8 independent vec4 FMA chains per thread).
+    pub fma_flops: f64,
+    /// Bytes read plus written per second by `copy_peak`.
+    pub copy_bytes_per_second: f64,
+    /// Wall time of the timed runs the figures come from (submission and readback
+    /// included, so the figures are lower bounds of the limits).
+    pub fma_ms: f64,
+    pub copy_ms: f64,
+}
+
+/// Runs `plan` until one run takes at least `target_ms`, doubling the work through
+/// `reps`; returns (reps, best wall ms over 3 runs).
+fn time_adaptive(mut make: impl FnMut(usize) -> Result<Plan>, target_ms: f64) -> Result<(usize, f64)> {
+    let mut reps = 1;
+    loop {
+        let mut plan = make(reps)?;
+        plan.run()?;
+        let best = (0..3)
+            .map(|_| {
+                let t0 = std::time::Instant::now();
+                plan.run().map(|_| t0.elapsed().as_secs_f64() * 1e3)
+            })
+            .collect::<Result<Vec<f64>>>()?
+            .into_iter()
+            .fold(f64::INFINITY, f64::min);
+        if best >= target_ms || reps >= 1 << 12 {
+            return Ok((reps, best));
+        }
+        reps *= 2;
+    }
+}
+
+/// Measures [`DeviceLimits`]: repeated dispatches in one submission until a run takes at
+/// least 100 ms, so that submission and readback are a small share.
+pub fn measure_limits(ctx: &Arc<GpuContext>) -> Result<DeviceLimits> {
+    use embodied_diffusion::kernels::peak::{copy_peak, fma_peak};
+    let (threads, iterations) = (1usize << 18, 256u32);
+    let coefficients: Vec<f32> = [0.999f32, 0.999, 0.999, 0.999, 1e-4, 1e-4, 1e-4, 1e-4].into_iter().chain((0..56).map(|i| i as f32 * 0.01)).collect();
+    let fma_plan = |reps: usize| -> Result<Plan> {
+        let mut g = Graph::new(ctx);
+        let x = g.input("coefficients", &[coefficients.len()]);
+        let mut last = None;
+        for _ in 0..reps {
+            last = Some(fma_peak(&mut g, &x, threads, iterations)?);
+        }
+        g.output(last.expect("reps > 0"))?;
+        let mut plan = g.build()?;
+        plan.write(x, &coefficients)?;
+        Ok(plan)
+    };
+    let (fma_reps, fma_ms) = time_adaptive(fma_plan, 100.0)?;
+    let fma_flops = embodied_diffusion::ops::fma_peak_flops(&embodied_diffusion::ops::fma_peak_params(threads, iterations, coefficients.len())?) as f64 * fma_reps as f64 / (fma_ms / 1e3);
+    // 16 MiB per copy: past the last-level caches of current GPUs. Each rep copies the
+    // previous copy; the last copy is read back, so its readback is in the timed run too
+    // (amortised over the reps).
+    let len = 1usize << 22;
+    let copy_plan = |reps: usize| -> Result<Plan> {
+        let mut g = Graph::new(ctx);
+        let x = g.input("x", &[len]);
+        let mut cur = x;
+        for _ in 0..reps {
+            cur = copy_peak(&mut g, &cur)?;
+        }
+        g.output(cur)?;
+        let mut plan = g.build()?;
+        plan.write(x, &vec![1.0; len])?;
+        Ok(plan)
+    };
+    let (copy_reps, copy_ms) = time_adaptive(copy_plan, 100.0)?;
+    let copy_bytes_per_second = (8 * len) as f64 * copy_reps as f64 / (copy_ms / 1e3);
+    Ok(DeviceLimits { fma_flops, copy_bytes_per_second, fma_ms, copy_ms })
+}

@@ -33,3 +33,17 @@ pub fn parse_triple(s: &str) -> Result<[f32; 3], String> {
     }
     Ok(v)
 }
+
+/// `name:weight,...` (e.g. `uav:2,ugv:1`): sampling weights per embodiment, non-negative.
+pub fn parse_embodiment_weights(s: &str) -> Result<std::collections::BTreeMap<String, f64>, String> {
+    let mut out = std::collections::BTreeMap::new();
+    for part in s.split(',') {
+        let (name, w) = part.split_once(':').ok_or_else(|| format!("`{part}`: expected NAME:WEIGHT, e.g. uav:2"))?;
+        let w: f64 = w.trim().parse().map_err(|_| format!("`{part}`: the weight is not a number"))?;
+        if !(w.is_finite() && w >= 0.0) {
+            return Err(format!("`{part}`: the weight must be finite and non-negative"));
+        }
+        out.insert(name.trim().to_string(), w);
+    }
+    Ok(out)
+}

@@ -2,7 +2,7 @@
 
 mod render;
 
-use embodied_diffusion_cli::args::{parse_intrinsics, parse_pair, parse_state, parse_triple};
+use embodied_diffusion_cli::args::{parse_embodiment_weights, parse_intrinsics, parse_pair, parse_state, parse_triple};
 use embodied_diffusion_cli::depth;
 
 use std::path::PathBuf;
@@ -155,6 +155,10 @@ struct TrainArgs {
     /// weights/README.md.
     #[arg(long, value_enum, default_value = "epsilon")]
     prediction: PredictionArg,
+    /// Sampling weight per embodiment, e.g. `uav:2,ugv:1` (two thirds of the draws are uav
+    /// samples); default: uniform over the data.
+    #[arg(long, value_parser = parse_embodiment_weights)]
+    embodiment_weights: Option<std::collections::BTreeMap<String, f64>>,
     /// Output folder: weights.safetensors, checkpoint.*, losses.csv, losses.png, metrics.json.
     #[arg(long)]
     out: PathBuf,
@@ -714,7 +718,7 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         eprintln!("initialised {n} tensors from {}", init.display());
     }
     let first = if a.resume { load_checkpoint(&model, &a.out).map_err(|e| e.to_string())? } else { 0 };
-    let mut o = TrainOptions { steps: a.steps, batch: a.batch, learning_rate: a.lr, seed: a.seed, mode, checkpoint_every: a.checkpoint_every.max(1), ..Default::default() };
+    let mut o = TrainOptions { steps: a.steps, batch: a.batch, learning_rate: a.lr, seed: a.seed, mode, checkpoint_every: a.checkpoint_every.max(1), embodiment_weights: a.embodiment_weights.clone().unwrap_or_default(), ..Default::default() };
     (o.losses.trav, o.losses.distil, o.losses.path) = (a.loss_weights[0] as f64, a.loss_weights[1] as f64, a.loss_weights[2] as f64);
     let bar = indicatif::ProgressBar::new(a.steps as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} [{elapsed_precise}, ETA {eta}]").expect("valid template"));

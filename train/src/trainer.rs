@@ -57,6 +57,10 @@ pub struct TrainOptions {
     /// (the CLI does) so that candle's gemm does not split work inside a worker.
     #[serde(default = "default_workers")]
     pub workers: usize,
+    /// Relative sampling weight per embodiment name (e.g. uav 2, ugv 1: two thirds of each
+    /// batch's draws are uav samples); empty draws samples uniformly from the whole set.
+    #[serde(default)]
+    pub embodiment_weights: BTreeMap<String, f64>,
 }
 
 fn default_workers() -> usize {
@@ -65,7 +69,7 @@ fn default_workers() -> usize {
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        TrainOptions { steps: 1000, batch: 16, learning_rate: 1e-3, weight_decay: 1e-4, seed: 0, mode: Mode::Full, losses: LossWeights::default(), blob_sigma: 2.0, checkpoint_every: 500, workers: default_workers() }
+        TrainOptions { steps: 1000, batch: 16, learning_rate: 1e-3, weight_decay: 1e-4, seed: 0, mode: Mode::Full, losses: LossWeights::default(), blob_sigma: 2.0, checkpoint_every: 500, workers: default_workers(), embodiment_weights: BTreeMap::new() }
     }
 }
 
@@ -188,8 +192,28 @@ pub fn make_batch(data: &TrainData, config: &NetworkConfig, o: &TrainOptions, st
     let (mut pixels, mut state, mut teacher, mut x0, mut eps, mut cond, mut tfeat, mut sab, mut s1mab) = (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
     let (mut starts, mut goals) = (vec![], vec![]);
     let c0 = config.unet.block_out_channels[0];
+    // Per embodiment, its samples and its share of the draws (when weights are given).
+    let pools: Vec<(Vec<usize>, f64)> = if o.embodiment_weights.is_empty() {
+        Vec::new()
+    } else {
+        EMBODIMENTS.iter().enumerate().map(|(k, name)| {
+            let idx: Vec<usize> = (0..data.len()).filter(|&i| data.embodiment[i] as usize == k).collect();
+            let w = if idx.is_empty() { 0.0 } else { o.embodiment_weights.get(*name).copied().unwrap_or(0.0).max(0.0) };
+            (idx, w)
+        }).collect()
+    };
+    let total_weight: f64 = pools.iter().map(|p| p.1).sum();
+    if !pools.is_empty() && !(total_weight > 0.0) {
+        return Err(Error(format!("embodiment weights {:?} give no embodiment of the data a positive weight", o.embodiment_weights)));
+    }
     for _ in 0..o.batch {
-        let i = rng.random_range(0..data.len());
+        let i = if pools.is_empty() {
+            rng.random_range(0..data.len())
+        } else {
+            let mut u = rng.random::<f64>() * total_weight;
+            let pool = pools.iter().find(|p| { u -= p.1; u < 0.0 && p.1 > 0.0 }).or_else(|| pools.iter().rev().find(|p| p.1 > 0.0)).expect("a positive weight");
+            pool.0[rng.random_range(0..pool.0.len())]
+        };
         let e = EMBODIMENTS[data.embodiment[i] as usize];
         let stats = &config.embodiments[e];
         pixels.extend_from_slice(&data.pixels[i]);

@@ -89,7 +89,7 @@ impl NetworkConfig {
                     in_channels: 3, out_channels: 1, block_out_channels: vec![16, 16, 32],
                     down_block_types: vec![DownBlockType::Down, DownBlockType::Down, DownBlockType::CrossAttnDown],
                     up_block_types: vec![UpBlockType::CrossAttnUp, UpBlockType::Up, UpBlockType::Up],
-                    mid_block: true, layers_per_block: vec![1, 1, 1], attention_heads: vec![2, 2, 4], cross_attention_dim: 32,
+                    mid_block: true, layers_per_block: vec![1, 1, 1], attention_heads: vec![2, 2, 4], cross_attention_dim: 64,
                     norm_num_groups: 8, norm_eps: 1e-5, flip_sin_to_cos: true, freq_shift: 0.0, use_linear_projection: false,
                     downsample_padding: 1, mid_block_scale_factor: 1.0, resnet_out_scale_factor: 1.0, time_embed_dim: 64,
                     conv_in_kernel: 3, conv_out_kernel: 3,

@@ -24,7 +24,7 @@ pub struct StudentConfig {
 
 impl StudentConfig {
     pub fn tiny() -> Self {
-        StudentConfig { channels: 32, state_dim: 32, adapter_blocks: 1, decoder_channels: vec![32, 16, 16], norm_groups: 8, norm_eps: 1e-5, map_size: 64 }
+        StudentConfig { channels: 64, state_dim: 64, adapter_blocks: 2, decoder_channels: vec![32, 16, 16], norm_groups: 8, norm_eps: 1e-5, map_size: 64 }
     }
 
     pub fn paper() -> Self {

@@ -1,0 +1,186 @@
+//! The figures BENCHMARKS.md tabulates, in one run on one adapter: the adapter's measured
+//! limits (FMA throughput, copy bandwidth), then per preset and candidate count the cost
+//! model's FLOPs and bytes, the roofline floor at the measured limits, host-side figures
+//! (recording, plan build, dispatches, readback, plan memory) and the measured inference
+//! time with its achieved throughput. `--peer-vectors FILE` also writes the engine's outputs
+//! on fixed inputs for `benches/peer/peer.py check`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use clap::Parser;
+use embodied_diffusion::cost::inference_cost;
+use embodied_diffusion::gpu::{GpuContext, Graph};
+use embodied_diffusion::model::network::{Network, Preset};
+use embodied_diffusion::pipeline::{run_inference, InferOptions, StepPlan};
+use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, RobotState};
+use embodied_diffusion_benches::{gpu, measure_limits, DeviceLimits};
+use serde_json::json;
+
+#[derive(Parser)]
+#[command(about = "Engine figures for BENCHMARKS.md on the first (or ED_ADAPTER) GPU adapter")]
+struct Args {
+    /// Weights files to measure (default: random weights at --presets).
+    #[arg(long, value_delimiter = ',')]
+    weights: Vec<PathBuf>,
+    /// Presets with random weights, when no --weights: tiny, paper.
+    #[arg(long, value_delimiter = ',', default_value = "tiny,paper")]
+    presets: Vec<String>,
+    #[arg(long, value_delimiter = ',', default_value = "1,4,8")]
+    candidates: Vec<usize>,
+    #[arg(long, default_value_t = 20)]
+    steps: usize,
+    /// Timed inferences per configuration (after one warm-up).
+    #[arg(long, default_value_t = 5)]
+    reps: usize,
+    /// Skip the device-limit microbenchmarks (achieved / peak then reads n/a).
+    #[arg(long)]
+    skip_limits: bool,
+    /// Write every figure as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write the engine's outputs on fixed inputs (CPU reference) for the PyTorch peer's
+    /// `check`, for the first network measured.
+    #[arg(long)]
+    peer_vectors: Option<PathBuf>,
+}
+
+fn networks(a: &Args) -> Result<Vec<(String, Network)>, String> {
+    if !a.weights.is_empty() {
+        return a.weights.iter().map(|p| Network::load(p).map(|n| (p.display().to_string(), n)).map_err(|e| format!("{}: {e}", p.display()))).collect();
+    }
+    a.presets
+        .iter()
+        .map(|p| {
+            let preset = match p.as_str() { "tiny" => Preset::Tiny, "paper" => Preset::Paper, other => return Err(format!("unknown preset `{other}` (tiny, paper)")) };
+            Network::random(preset, 7).map(|n| (format!("{p} (random weights)"), n)).map_err(|e| e.to_string())
+        })
+        .collect()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+/// Time to record the inference into a graph, and to build the plan from it, in ms.
+fn record_and_build(ctx: &Arc<GpuContext>, net: &Network, o: &InferOptions) -> Result<(f64, f64), String> {
+    let (h, w) = net.config.input_size;
+    let steps = StepPlan::new(net, o).map_err(|e| e.to_string())?;
+    let t0 = Instant::now();
+    let mut g = Graph::new(ctx);
+    let pixels = g.input("pixels", &[1, 3, h, w]);
+    let state = g.input("state", &[1, 6]);
+    let request = g.input("request", &[4]);
+    let seed = g.input_words("seed", 1);
+    let out = run_inference(&mut g, net, &steps, o.candidates, &pixels, &state, &request, &seed).map_err(|e| e.to_string())?;
+    for t in [out.traversability, out.goal, out.samples] {
+        g.output(t).map_err(|e| e.to_string())?;
+    }
+    let record_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let t1 = Instant::now();
+    let _plan = g.build().map_err(|e| e.to_string())?;
+    Ok((record_ms, t1.elapsed().as_secs_f64() * 1e3))
+}
+
+fn write_peer_vectors(net: &Network, path: &PathBuf) -> Result<(), String> {
+    use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
+    use embodied_diffusion::model::unet::timestep_embedding;
+    use embodied_diffusion::weights::{HostTensor, TensorStore};
+    let e = |e: embodied_diffusion::Error| e.to_string();
+    let (h, w) = net.config.input_size;
+    let map = net.config.student.map_size;
+    let randn = |stream: u32, n: usize, s: f32| (0..n).map(|i| s * embodied_diffusion::rng::normal(99, stream, i as u32)).collect::<Vec<f32>>();
+    let pixels = randn(0, 2 * 3 * h * w, 1.0);
+    let state = randn(1, 12, 1.0);
+    let xs = randn(2, 2 * 2 * map * map, 0.7);
+    let timesteps = [17.0f32, 803.0];
+    let c0 = net.config.unet.block_out_channels[0];
+    let tfeat = timestep_embedding(&timesteps, c0, net.config.unet.flip_sin_to_cos, net.config.unet.freq_shift);
+    let mut cpu = CpuBackend;
+    let t = |d: &[f32], s: &[usize]| CpuTensor::new(d.to_vec(), s).map_err(e);
+    let p = net.perceive(&mut cpu, &t(&pixels, &[2, 3, h, w])?, &t(&state, &[2, 6])?).map_err(e)?;
+    let input = cpu_concat(&mut cpu, &t(&xs, &[2, 2, map, map])?, &p.student.traversability)?;
+    let out = net.unet.forward(&mut cpu, &input, &t(&tfeat, &[2, c0])?, &p.student.z_film).map_err(e)?;
+    let mut store = TensorStore::empty("peer vectors");
+    for (name, shape, data) in [
+        ("pixels", vec![2, 3, h, w], pixels),
+        ("state", vec![2, 6], state),
+        ("x_t_and_s_g", vec![2, 2, map, map], xs),
+        ("timestep", vec![2], timesteps.to_vec()),
+        ("last_hidden_state", p.tokens.shape.clone(), p.tokens.data.to_vec()),
+        ("traversability", p.student.traversability.shape.clone(), p.student.traversability.data.to_vec()),
+        ("z_film", p.student.z_film.shape.clone(), p.student.z_film.data.to_vec()),
+        ("unet_output", out.shape.clone(), out.data.to_vec()),
+    ] {
+        store.insert(name, HostTensor { shape, data });
+    }
+    std::fs::write(path, store.to_safetensors("", None).map_err(e)?).map_err(|err| format!("{}: {err}", path.display()))
+}
+
+fn cpu_concat(cpu: &mut embodied_diffusion::cpu::CpuBackend, a: &embodied_diffusion::cpu::CpuTensor, b: &embodied_diffusion::cpu::CpuTensor) -> Result<embodied_diffusion::cpu::CpuTensor, String> {
+    use embodied_diffusion::ops::Backend;
+    cpu.concat_channels(a, b).map_err(|e| e.to_string())
+}
+
+fn main() -> Result<(), String> {
+    let a = Args::parse();
+    let ctx = gpu();
+    let limits = if a.skip_limits { None } else { Some(measure_limits(&ctx).map_err(|e| e.to_string())?) };
+    if let Some(DeviceLimits { fma_flops, copy_bytes_per_second, .. }) = limits {
+        println!("device limits: FMA {:.1} GFLOP/s, copy {:.1} GB/s", fma_flops / 1e9, copy_bytes_per_second / 1e9);
+    }
+    let nets = networks(&a)?;
+    if let (Some(path), Some((_, net))) = (&a.peer_vectors, nets.first()) {
+        write_peer_vectors(net, path)?;
+        println!("peer vectors -> {}", path.display());
+    }
+    let mut rows = Vec::new();
+    println!("| network | K | steps | GFLOP | MB moved | floor ms | record ms | build ms | dispatches | readback KB | plan MB | inference ms | GFLOP/s | of FMA peak | x floor |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for (name, net) in &nets {
+        for &k in &a.candidates {
+            let o = InferOptions { candidates: k, steps: a.steps, goal: Some([20.0, 30.0]), ..Default::default() };
+            let cost = inference_cost(net, &o).map_err(|e| e.to_string())?;
+            let floor_ms = limits.map(|l| 1e3 * cost.whole.floor_seconds(l.fma_flops, l.copy_bytes_per_second));
+            let (record_ms, build_ms) = record_and_build(&ctx, net, &o)?;
+            let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: embodied_diffusion::gpu::GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None } }).map_err(|e| e.to_string())?;
+            let (h, w) = net.config.input_size;
+            let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+            let frame = Frame { width: w, height: h, rgb: &rgb };
+            let embodiment = net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into());
+            let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: &embodiment };
+            engine.infer(&frame, &state, &o).map_err(|e| e.to_string())?;
+            let times: Vec<f64> = (0..a.reps.max(1)).map(|i| engine.infer(&frame, &state, &InferOptions { seed: i as u32 + 1, ..o.clone() }).map(|p| p.timings.inference_ms)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+            let ms = median(times);
+            let stats = engine.last_stats().cloned().unwrap_or_default();
+            let gflops = cost.whole.flops as f64 / 1e9;
+            let achieved = gflops / (ms / 1e3);
+            let of_peak = limits.map(|l| achieved * 1e9 / l.fma_flops);
+            let fmt = |v: Option<f64>, p: usize| v.map_or("n/a".into(), |v| format!("{v:.p$}"));
+            println!(
+                "| {name} | {k} | {} | {gflops:.2} | {:.1} | {} | {record_ms:.1} | {build_ms:.0} | {} | {:.1} | {:.1} | {ms:.1} | {achieved:.1} | {} | {} |",
+                a.steps, cost.whole.bytes as f64 / 1e6, fmt(floor_ms, 2), stats.dispatches_per_run, stats.bytes_read_back_per_run as f64 / 1e3, stats.memory_bytes() as f64 / 1e6,
+                fmt(of_peak.map(|p| 100.0 * p), 1).to_string() + "%", fmt(floor_ms.map(|f| ms / f), 1)
+            );
+            rows.push(json!({
+                "network": name, "candidates": k, "steps": a.steps, "flops": cost.whole.flops, "bytes": cost.whole.bytes,
+                "backbone_flops": cost.backbone.flops, "student_flops": cost.student.flops, "unet_step_flops": cost.unet_step.flops,
+                "flops_by_op": cost.whole.by_op.iter().map(|(k, v)| (k.to_string(), json!({"ops": v.0, "flops": v.1, "bytes": v.2}))).collect::<serde_json::Map<_, _>>(),
+                "floor_ms": floor_ms, "record_ms": record_ms, "build_ms": build_ms, "dispatches": stats.dispatches_per_run,
+                "readback_bytes": stats.bytes_read_back_per_run, "plan_memory_bytes": stats.memory_bytes(), "inference_ms": ms, "achieved_gflops": achieved,
+            }));
+        }
+    }
+    if let Some(path) = &a.json {
+        let doc = json!({
+            "adapter": ctx.report.to_string(),
+            "limits": limits.map(|l| json!({"fma_flops": l.fma_flops, "copy_bytes_per_second": l.copy_bytes_per_second, "fma_ms": l.fma_ms, "copy_ms": l.copy_ms})),
+            "rows": rows,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&doc).expect("serialises")).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
