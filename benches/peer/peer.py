@@ -231,9 +231,9 @@ def time_all(args):
         except Exception as e:  # a mode that does not run here is reported, not fatal
             results["modes"][name] = {"error": f"{type(e).__name__}: {e}"[:300]}
         print(name, results["modes"][name], flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+        if args.json:  # after every mode: a run cut short keeps what it measured
+            with open(args.json, "w") as f:
+                json.dump(results, f, indent=2)
     return 0
 
 

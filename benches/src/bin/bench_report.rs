@@ -21,12 +21,17 @@ use serde_json::json;
 #[derive(Parser)]
 #[command(about = "Engine figures for BENCHMARKS.md on the first (or ED_ADAPTER) GPU adapter")]
 struct Args {
-    /// Weights files to measure (default: random weights at --presets).
+    /// Weights files to measure.
     #[arg(long, value_delimiter = ',')]
     weights: Vec<PathBuf>,
-    /// Presets with random weights, when no --weights: tiny, paper.
-    #[arg(long, value_delimiter = ',', default_value = "tiny,paper")]
-    presets: Vec<String>,
+    /// Presets to measure with random weights: tiny, paper (default: both, when no
+    /// --weights is given).
+    #[arg(long, value_delimiter = ',')]
+    presets: Option<Vec<String>>,
+    /// Also write each preset's random weights here as `<preset>-random.safetensors` (the
+    /// PyTorch peer loads the same file).
+    #[arg(long)]
+    save_weights: Option<PathBuf>,
     #[arg(long, value_delimiter = ',', default_value = "1,4,8")]
     candidates: Vec<usize>,
     #[arg(long, default_value_t = 20)]
@@ -37,6 +42,16 @@ struct Args {
     /// Skip the device-limit microbenchmarks (achieved / peak then reads n/a).
     #[arg(long)]
     skip_limits: bool,
+    /// Only the cost model (no adapter needed): FLOPs, bytes and the roofline floor at
+    /// --peak-tflops and --peak-tbps (a card's datasheet figures).
+    #[arg(long)]
+    cost_only: bool,
+    /// Datasheet fp32 peak for --cost-only, TFLOP/s (H100 SXM: 67).
+    #[arg(long, default_value_t = 67.0)]
+    peak_tflops: f64,
+    /// Datasheet memory bandwidth for --cost-only, TB/s (H100 SXM: 3.35).
+    #[arg(long, default_value_t = 3.35)]
+    peak_tbps: f64,
     /// Write every figure as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -47,16 +62,18 @@ struct Args {
 }
 
 fn networks(a: &Args) -> Result<Vec<(String, Network)>, String> {
-    if !a.weights.is_empty() {
-        return a.weights.iter().map(|p| Network::load(p).map(|n| (p.display().to_string(), n)).map_err(|e| format!("{}: {e}", p.display()))).collect();
+    let mut out: Vec<(String, Network)> = a.weights.iter().map(|p| Network::load(p).map(|n| (p.display().to_string(), n)).map_err(|e| format!("{}: {e}", p.display()))).collect::<Result<_, _>>()?;
+    let default = if a.weights.is_empty() { vec!["tiny".to_string(), "paper".to_string()] } else { Vec::new() };
+    for p in a.presets.as_ref().unwrap_or(&default) {
+        let preset = match p.as_str() { "tiny" => Preset::Tiny, "paper" => Preset::Paper, other => return Err(format!("unknown preset `{other}` (tiny, paper)")) };
+        if let Some(dir) = &a.save_weights {
+            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            let path = dir.join(format!("{p}-random.safetensors"));
+            std::fs::write(&path, Network::random_file(preset, 7).map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", path.display()))?;
+        }
+        out.push((format!("{p} (random weights)"), Network::random(preset, 7).map_err(|e| e.to_string())?));
     }
-    a.presets
-        .iter()
-        .map(|p| {
-            let preset = match p.as_str() { "tiny" => Preset::Tiny, "paper" => Preset::Paper, other => return Err(format!("unknown preset `{other}` (tiny, paper)")) };
-            Network::random(preset, 7).map(|n| (format!("{p} (random weights)"), n)).map_err(|e| e.to_string())
-        })
-        .collect()
+    Ok(out)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -124,8 +141,33 @@ fn cpu_concat(cpu: &mut embodied_diffusion::cpu::CpuBackend, a: &embodied_diffus
     cpu.concat_channels(a, b).map_err(|e| e.to_string())
 }
 
+/// The cost model's table: per network and K, FLOPs (whole, and per part), bytes, and the
+/// floors at the given peaks.
+fn cost_table(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
+    let (flops, bw) = (a.peak_tflops * 1e12, a.peak_tbps * 1e12);
+    println!("| network | K | steps | GFLOP | backbone | student | UNet step | MB moved | FLOP/byte | FLOP floor ms | roofline floor ms |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for (name, net) in nets {
+        for &k in &a.candidates {
+            let o = InferOptions { candidates: k, steps: a.steps, goal: Some([20.0, 30.0]), ..Default::default() };
+            let c = inference_cost(net, &o).map_err(|e| e.to_string())?;
+            let g = |r: &embodied_diffusion::cost::CostReport| r.flops as f64 / 1e9;
+            println!(
+                "| {name} | {k} | {} | {:.2} | {:.3} | {:.3} | {:.3} | {:.1} | {:.1} | {:.3} | {:.3} |",
+                a.steps, g(&c.whole), g(&c.backbone), g(&c.student), g(&c.unet_step), c.whole.bytes as f64 / 1e6, c.whole.intensity(),
+                1e3 * c.whole.flops as f64 / flops, 1e3 * c.whole.floor_seconds(flops, bw)
+            );
+        }
+    }
+    println!("(peaks: {} TFLOP/s fp32, {} TB/s)", a.peak_tflops, a.peak_tbps);
+    Ok(())
+}
+
 fn main() -> Result<(), String> {
     let a = Args::parse();
+    if a.cost_only {
+        return cost_table(&a, &networks(&a)?);
+    }
     let ctx = gpu();
     let limits = if a.skip_limits { None } else { Some(measure_limits(&ctx).map_err(|e| e.to_string())?) };
     if let Some(DeviceLimits { fma_flops, copy_bytes_per_second, .. }) = limits {
