@@ -19,12 +19,14 @@ for l in sys.stdin:
     m = json.loads(l)
     if m.get("reason") == "compiler-artifact" and m.get("executable") and "bench" in m["target"]["kind"]:
         print(m["target"]["name"], m["executable"])' \
-  | while read -r name exe; do cp "$exe" ".device/bin/$name"; done
+  | while read -r name exe; do [ "$name" = scenes ] || cp "$exe" ".device/bin/$name"; done
 strip .device/bin/* || true
 
 ( cd .device/gl && apt-get download libvulkan1 >/dev/null 2>&1 ) || echo "warning: could not download libvulkan1 (the GPU machine must have a loader)"
-python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
-  --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform any -d .device/whl \
-  diffusers==0.43.0 importlib_metadata==8.7.0
+# diffusers needs importlib_metadata beyond the image (its other needs are there, with
+# huggingface-hub >= 1.32 and safetensors >= 0.8). Pure-Python wheels, one pip call each.
+for w in diffusers==0.43.0 importlib_metadata; do
+  python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp --platform any -d .device/whl "$w"
+done
 du -sh .device .device/*
 echo "carry .device in the run call; command: bash benches/device/run.sh"
