@@ -47,3 +47,17 @@ pub fn parse_embodiment_weights(s: &str) -> Result<std::collections::BTreeMap<St
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::parse_embodiment_weights;
+
+    #[test]
+    fn embodiment_weights_parse_and_refuse_malformed_input() {
+        let w = parse_embodiment_weights("uav:3, ugv:2").unwrap();
+        assert_eq!((w["uav"], w["ugv"]), (3.0, 2.0));
+        for bad in ["uav", "uav:x", "uav:-1", "uav:inf", "uav:1,ugv"] {
+            assert!(parse_embodiment_weights(bad).is_err(), "`{bad}` was accepted");
+        }
+    }
+}

@@ -445,3 +445,54 @@ pub fn load_checkpoint(model: &Model, dir: &Path) -> Result<usize, Error> {
     model.load_tensors(&bytes, "")?;
     Ok(info.step)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use embodied_diffusion::model::network::Preset;
+
+    /// `n` samples alternating ugv, uav, with blank frames and one flat trace each.
+    fn synthetic(n: usize, config: &NetworkConfig) -> TrainData {
+        let (h, w) = config.input_size;
+        let map = config.student.map_size;
+        TrainData {
+            pixels: vec![vec![0.0; 3 * h * w]; n],
+            states: vec![[0.0, 0.0, 0.3, 0.0, 0.0, 0.0]; n],
+            embodiment: (0..n).map(|i| (i % 2) as u8).collect(),
+            teacher: vec![vec![1.0; map * map]; n],
+            traces: vec![vec![vec![0; map * map]]; n],
+            starts: vec![vec![[31.5, 63.0]]; n],
+            goals: vec![vec![[31.5, 20.0]]; n],
+            scenes: vec![None; n],
+            frame_size: w,
+            map_size: map,
+        }
+    }
+
+    #[test]
+    fn embodiment_weights_set_each_embodiments_share_of_the_draws() {
+        let config = NetworkConfig::preset(Preset::Tiny);
+        let data = synthetic(10, &config);
+        let alphas = cosine_alphas_cumprod(1000);
+        let share_of_uav = |weights: &[(&str, f64)]| -> f64 {
+            let o = TrainOptions { batch: 50, embodiment_weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(), ..Default::default() };
+            let mut count = 0;
+            for step in 0..20 {
+                let b = make_batch(&data, &config, &o, step, &alphas, &Device::Cpu).unwrap();
+                // The state's z, normalised with the drawn sample's embodiment statistics, tells which one it was.
+                let z: Vec<f32> = b.state.narrow(1, 2, 1).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                let uav_z = (0.3 - config.embodiments["uav"].state_mean[2]) / config.embodiments["uav"].state_std[2];
+                count += z.iter().filter(|v| (**v - uav_z).abs() < 1e-6).count();
+            }
+            count as f64 / 1000.0
+        };
+        assert_eq!(share_of_uav(&[("uav", 1.0), ("ugv", 0.0)]), 1.0);
+        assert_eq!(share_of_uav(&[("uav", 0.0), ("ugv", 2.0)]), 0.0);
+        let s = share_of_uav(&[("uav", 3.0), ("ugv", 2.0)]);
+        assert!((0.55..0.65).contains(&s), "uav share {s} for 3 : 2");
+        let uniform = share_of_uav(&[]);
+        assert!((0.44..0.56).contains(&uniform), "uniform draws: uav share {uniform}");
+        let o = TrainOptions { embodiment_weights: [("drone".to_string(), 1.0)].into(), ..Default::default() };
+        assert!(make_batch(&data, &config, &o, 0, &alphas, &Device::Cpu).is_err(), "weights for no embodiment of the data are an error");
+    }
+}
