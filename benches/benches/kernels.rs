@@ -16,7 +16,18 @@ enum Work {
     Bytes(u64),
 }
 
+/// The adapter's measured limits, printed once so that each throughput below reads as a
+/// share of them (`measure_limits`: `shaders/peak.wgsl`).
+fn print_limits() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| match embodied_diffusion_benches::measure_limits(&gpu()) {
+        Ok(l) => eprintln!("device limits: FMA {:.1} GFLOP/s, copy {:.1} GB/s (read + written)", l.fma_flops / 1e9, l.copy_bytes_per_second / 1e9),
+        Err(e) => eprintln!("device limits not measured: {e}"),
+    });
+}
+
 fn bench(c: &mut Criterion, family: &str, name: &str, inputs: &[(&str, Vec<usize>)], work: Work, op: impl Fn(&mut Graph, &[TensorId]) -> embodied_diffusion::Result<TensorId>) {
+    print_limits();
     let ctx = gpu();
     let mut plan = repeated_plan(&ctx, inputs, REPS, op);
     let mut group = c.benchmark_group(family);

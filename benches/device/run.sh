@@ -39,9 +39,10 @@ fi
 cat "$OUT/env.txt"
 
 if [ "${QUICK:-0}" = 1 ]; then
-  K=1; STEPS=2; REPS=1; PRESETS=tiny; PEER_REPS=2; BENCHES=kernels; FILTER=elementwise_bytes
+  K=1; STEPS=2; REPS=1; PRESETS=tiny; BENCH_PRESETS=tiny; PEER_REPS=2; BENCHES=kernels; FILTER=elementwise_bytes
 else
-  K=1,4,8; STEPS=20; REPS=5; PRESETS=tiny,paper; PEER_REPS=10; BENCHES="kernels inference"; FILTER=
+  # The default weights are the tiny preset; the paper preset runs on random weights.
+  K=1,4,8; STEPS=20; REPS=5; PRESETS=paper; BENCH_PRESETS=tiny,paper; PEER_REPS=10; BENCHES="kernels inference"; FILTER=
 fi
 
 # 1. Engine: limits, cost, host figures, inference (default weights + random paper preset).
@@ -58,7 +59,7 @@ if [ -e "$WORK/paper-random.safetensors" ]; then
 fi
 
 # 3. Criterion: every kernel at paper shapes, the network's parts, the whole inference.
-export ED_BENCH_PRESETS=$PRESETS ED_BENCH_CANDIDATES=$K
+export ED_BENCH_PRESETS=$BENCH_PRESETS ED_BENCH_CANDIDATES=$K
 for b in $BENCHES; do
   [ -x "$BIN/$b" ] && timeout 90 "$BIN/$b" --bench --noplot $FILTER 2>&1 | grep -E "^[a-z_0-9]+/|time:|thrpt:" >> "$OUT/criterion.txt"
 done
