@@ -81,6 +81,10 @@ class Network:
 
         self.meta, self.device, self.dtype = meta, device, dtype
         self.backbone = Dinov2Model(Dinov2Config(**meta["backbone"]))
+        # The engine accepts squeezed shapes (cls_token [D], position table [N, D]); HF wants
+        # its own ([1, 1, D], [1, N, D]): same elements, so reshape.
+        own = self.backbone.state_dict()
+        backbone = {k: v.reshape(own[k].shape) if k in own and v.numel() == own[k].numel() else v for k, v in backbone.items()}
         missing, unexpected = self.backbone.load_state_dict(backbone, strict=False)
         if unexpected or [m for m in missing if "mask_token" not in m]:
             raise SystemExit(f"backbone tensors: missing {missing}, unexpected {unexpected}")
