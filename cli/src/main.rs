@@ -689,19 +689,22 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     // State normalisation: from the training data, or the checkpoint's when resuming. With
     // --init, embodiments the weights already know keep their statistics (the network was
     // trained on those inputs); only new ones take the data's.
+    let init_config = match &a.init {
+        Some(init) => Some(embodied_diffusion::model::network::Network::load(init).map_err(|e| format!("{}: {e}", init.display()))?.config),
+        None => None,
+    };
     config.embodiments = data.state_stats();
-    if let Some(init) = &a.init {
-        let known = embodied_diffusion::model::network::Network::load(init).map_err(|e| format!("{}: {e}", init.display()))?.config.embodiments.clone();
-        config.embodiments.extend(known);
+    if let Some(c) = &init_config {
+        config.embodiments.extend(c.embodiments.clone());
     }
     if a.resume {
         let info = std::fs::read_to_string(a.out.join("checkpoint.json")).map_err(|e| format!("{}: {e}", a.out.join("checkpoint.json").display()))?;
         let v: serde_json::Value = serde_json::from_str(&info).map_err(|e| format!("checkpoint.json: {e}"))?;
         config = NetworkConfig::from_json(&v["config"]).map_err(|e| format!("checkpoint.json: {e}"))?;
     }
-    if let (0, Some(init)) = (a.steps, &a.init) {
+    if let (0, Some(c)) = (a.steps, init_config) {
         // Evaluating existing weights: their own config (prediction type, state statistics).
-        config = embodied_diffusion::model::network::Network::load(init).map_err(|e| format!("{}: {e}", init.display()))?.config.clone();
+        config = c;
     }
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let model = match &a.backbone {

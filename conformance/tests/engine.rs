@@ -63,6 +63,7 @@ fn one_submission_and_one_readback_per_inference_and_plans_are_reused() {
     // Read back: T (64x64), goal (4), K heatmaps; nothing else.
     assert_eq!(second.bytes_read_back_per_run, (4096 + 4 + 2 * 4096) * 4);
     assert!(b.timings.plan_build_ms == 0.0 && a.timings.plan_build_ms > 0.0);
+    assert!(a.timings.plan_record_ms > 0.0 && a.timings.plan_record_ms < a.timings.plan_build_ms && b.timings.plan_record_ms == 0.0, "{:?}", a.timings);
     assert_eq!(a.heatmaps, b.heatmaps, "same seed, same output");
     let c = e.infer(&f, &STATE, &InferOptions { seed: 99, ..o.clone() }).unwrap();
     assert_ne!(a.heatmaps, c.heatmaps, "another seed must change the samples");

@@ -59,6 +59,9 @@ pub struct RobotState<'a> {
 pub struct Timings {
     /// Building the plan (first inference of a frame size and option set only), milliseconds.
     pub plan_build_ms: f64,
+    /// The part of `plan_build_ms` spent recording the ops into a graph (GPU; the rest
+    /// creates pipelines, buffers and bind groups), milliseconds.
+    pub plan_record_ms: f64,
     /// The inference itself (upload, execution, readback), milliseconds.
     pub inference_ms: f64,
 }
@@ -88,6 +91,8 @@ struct GpuPlan {
     state: TensorId,
     request: TensorId,
     seed: TensorId,
+    /// Time spent recording it (see `Timings::plan_record_ms`).
+    record_ms: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
@@ -213,7 +218,7 @@ impl Engine {
             conditioning: options.conditioning,
         };
         let started = Instant::now();
-        let (outputs, build_ms) = match self.gpu.clone() {
+        let (outputs, build_ms, record_ms) = match self.gpu.clone() {
             Some(ctx) => self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)?,
             None => self.infer_cpu(key, frame, &norm_state, &request, options)?,
         };
@@ -229,12 +234,12 @@ impl Engine {
             start: plan_start,
             goal: [goal[0], goal[1]],
             goal_from_caller: goal[3] > 0.5,
-            timings: Timings { plan_build_ms: build_ms, inference_ms },
+            timings: Timings { plan_build_ms: build_ms, plan_record_ms: record_ms, inference_ms },
             backend: self.backend_name(),
         })
     }
 
-    fn infer_cpu(&mut self, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64)> {
+    fn infer_cpu(&mut self, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64, f64)> {
         let mut build_ms = 0.0;
         if !self.cpu_steps.contains_key(&key) {
             let t0 = Instant::now();
@@ -254,15 +259,16 @@ impl Engine {
         let request = CpuTensor::new(request.to_vec(), &[4])?;
         let seed = CpuTensor::new(seed_tensor_data(o.seed).to_vec(), &[1])?;
         let out = run_inference(&mut cpu, net, plan, o.candidates, &pixels, &state, &request, &seed)?;
-        Ok(([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()], build_ms))
+        Ok(([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()], build_ms, 0.0))
     }
 
-    fn infer_gpu(&mut self, ctx: &Arc<GpuContext>, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64)> {
-        let mut build_ms = 0.0;
+    fn infer_gpu(&mut self, ctx: &Arc<GpuContext>, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64, f64)> {
+        let (mut build_ms, mut record_ms) = (0.0, 0.0);
         if !self.plans.contains_key(&key) {
             let t0 = Instant::now();
             let plan = self.build_plan(ctx, frame, o)?;
             build_ms = t0.elapsed().as_secs_f64() * 1e3;
+            record_ms = plan.record_ms;
             self.plans.insert(key.clone(), plan);
         }
         let gp = self.plans.get_mut(&key).expect("plan just built");
@@ -276,13 +282,14 @@ impl Engine {
         let samples = out.pop().expect("three outputs");
         let goal = out.pop().expect("three outputs");
         let t = out.pop().expect("three outputs");
-        Ok(([t, goal, samples], build_ms))
+        Ok(([t, goal, samples], build_ms, record_ms))
     }
 
     fn build_plan(&self, ctx: &Arc<GpuContext>, frame: &Frame<'_>, o: &InferOptions) -> Result<GpuPlan> {
         let net = &self.network;
         let (h, w) = net.config.input_size;
         let steps = StepPlan::new(net, o)?;
+        let recording = Instant::now();
         let mut g = Graph::new(ctx);
         let frame_t = g.input_words("frame", crate::ops::rgb8_words(frame.width * frame.height * 3));
         let state = g.input("state", &[1, 6]);
@@ -293,8 +300,9 @@ impl Engine {
         g.output(out.traversability)?;
         g.output(out.goal)?;
         g.output(out.samples)?;
+        let record_ms = recording.elapsed().as_secs_f64() * 1e3;
         let plan = g.build()?;
-        Ok(GpuPlan { plan, frame_words: Vec::new(), frame: frame_t, state, request, seed })
+        Ok(GpuPlan { plan, frame_words: Vec::new(), frame: frame_t, state, request, seed, record_ms })
     }
 }
 

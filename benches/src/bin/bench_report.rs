@@ -6,14 +6,11 @@
 //! on fixed inputs for `benches/peer/peer.py check`.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::time::Instant;
 
 use clap::Parser;
 use embodied_diffusion::cost::inference_cost;
-use embodied_diffusion::gpu::{GpuContext, Graph};
 use embodied_diffusion::model::network::{Network, Preset};
-use embodied_diffusion::pipeline::{run_inference, InferOptions, StepPlan};
+use embodied_diffusion::pipeline::InferOptions;
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, RobotState};
 use embodied_diffusion_benches::{gpu, measure_limits, DeviceLimits};
 use serde_json::json;
@@ -81,29 +78,10 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Time to record the inference into a graph, and to build the plan from it, in ms.
-fn record_and_build(ctx: &Arc<GpuContext>, net: &Network, o: &InferOptions) -> Result<(f64, f64), String> {
-    let (h, w) = net.config.input_size;
-    let steps = StepPlan::new(net, o).map_err(|e| e.to_string())?;
-    let t0 = Instant::now();
-    let mut g = Graph::new(ctx);
-    let pixels = g.input("pixels", &[1, 3, h, w]);
-    let state = g.input("state", &[1, 6]);
-    let request = g.input("request", &[4]);
-    let seed = g.input_words("seed", 1);
-    let out = run_inference(&mut g, net, &steps, o.candidates, &pixels, &state, &request, &seed).map_err(|e| e.to_string())?;
-    for t in [out.traversability, out.goal, out.samples] {
-        g.output(t).map_err(|e| e.to_string())?;
-    }
-    let record_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let t1 = Instant::now();
-    let _plan = g.build().map_err(|e| e.to_string())?;
-    Ok((record_ms, t1.elapsed().as_secs_f64() * 1e3))
-}
-
 fn write_peer_vectors(net: &Network, path: &PathBuf) -> Result<(), String> {
     use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
     use embodied_diffusion::model::unet::timestep_embedding;
+    use embodied_diffusion::ops::Backend;
     use embodied_diffusion::weights::{HostTensor, TensorStore};
     let e = |e: embodied_diffusion::Error| e.to_string();
     let (h, w) = net.config.input_size;
@@ -118,7 +96,7 @@ fn write_peer_vectors(net: &Network, path: &PathBuf) -> Result<(), String> {
     let mut cpu = CpuBackend;
     let t = |d: &[f32], s: &[usize]| CpuTensor::new(d.to_vec(), s).map_err(e);
     let p = net.perceive(&mut cpu, &t(&pixels, &[2, 3, h, w])?, &t(&state, &[2, 6])?).map_err(e)?;
-    let input = cpu_concat(&mut cpu, &t(&xs, &[2, 2, map, map])?, &p.student.traversability)?;
+    let input = cpu.concat_channels(&t(&xs, &[2, 2, map, map])?, &p.student.traversability).map_err(e)?;
     let out = net.unet.forward(&mut cpu, &input, &t(&tfeat, &[2, c0])?, &p.student.z_film).map_err(e)?;
     let mut store = TensorStore::empty("peer vectors");
     for (name, shape, data) in [
@@ -134,11 +112,6 @@ fn write_peer_vectors(net: &Network, path: &PathBuf) -> Result<(), String> {
         store.insert(name, HostTensor { shape, data });
     }
     std::fs::write(path, store.to_safetensors("", None).map_err(e)?).map_err(|err| format!("{}: {err}", path.display()))
-}
-
-fn cpu_concat(cpu: &mut embodied_diffusion::cpu::CpuBackend, a: &embodied_diffusion::cpu::CpuTensor, b: &embodied_diffusion::cpu::CpuTensor) -> Result<embodied_diffusion::cpu::CpuTensor, String> {
-    use embodied_diffusion::ops::Backend;
-    cpu.concat_channels(a, b).map_err(|e| e.to_string())
 }
 
 /// The cost model's table: per network and K, FLOPs (whole, and per part), bytes, and the
@@ -182,18 +155,20 @@ fn main() -> Result<(), String> {
     println!("| network | K | steps | GFLOP | MB moved | floor ms | record ms | build ms | dispatches | readback KB | plan MB | inference ms | GFLOP/s | of FMA peak | x floor |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for (name, net) in &nets {
+        // One engine per network: the first K's plan build compiles the pipelines, later
+        // ones reuse them (as an embedding application would).
+        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: embodied_diffusion::gpu::GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None } }).map_err(|e| e.to_string())?;
+        let (h, w) = net.config.input_size;
+        let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let frame = Frame { width: w, height: h, rgb: &rgb };
+        let embodiment = net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into());
+        let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: &embodiment };
         for &k in &a.candidates {
             let o = InferOptions { candidates: k, steps: a.steps, goal: Some([20.0, 30.0]), ..Default::default() };
             let cost = inference_cost(net, &o).map_err(|e| e.to_string())?;
             let floor_ms = limits.map(|l| 1e3 * cost.whole.floor_seconds(l.fma_flops, l.copy_bytes_per_second));
-            let (record_ms, build_ms) = record_and_build(&ctx, net, &o)?;
-            let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: embodied_diffusion::gpu::GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None } }).map_err(|e| e.to_string())?;
-            let (h, w) = net.config.input_size;
-            let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
-            let frame = Frame { width: w, height: h, rgb: &rgb };
-            let embodiment = net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into());
-            let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: &embodiment };
-            engine.infer(&frame, &state, &o).map_err(|e| e.to_string())?;
+            let first = engine.infer(&frame, &state, &o).map_err(|e| e.to_string())?.timings;
+            let (record_ms, build_ms) = (first.plan_record_ms, first.plan_build_ms);
             let times: Vec<f64> = (0..a.reps.max(1)).map(|i| engine.infer(&frame, &state, &InferOptions { seed: i as u32 + 1, ..o.clone() }).map(|p| p.timings.inference_ms)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
             let ms = median(times);
             let stats = engine.last_stats().cloned().unwrap_or_default();
@@ -204,7 +179,7 @@ fn main() -> Result<(), String> {
             println!(
                 "| {name} | {k} | {} | {gflops:.2} | {:.1} | {} | {record_ms:.1} | {build_ms:.0} | {} | {:.1} | {:.1} | {ms:.1} | {achieved:.1} | {} | {} |",
                 a.steps, cost.whole.bytes as f64 / 1e6, fmt(floor_ms, 2), stats.dispatches_per_run, stats.bytes_read_back_per_run as f64 / 1e3, stats.memory_bytes() as f64 / 1e6,
-                fmt(of_peak.map(|p| 100.0 * p), 1).to_string() + "%", fmt(floor_ms.map(|f| ms / f), 1)
+                of_peak.map_or("n/a".into(), |p| format!("{:.1}%", 100.0 * p)), fmt(floor_ms.map(|f| ms / f), 1)
             );
             rows.push(json!({
                 "network": name, "candidates": k, "steps": a.steps, "flops": cost.whole.flops, "bytes": cost.whole.bytes,
