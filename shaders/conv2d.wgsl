@@ -5,6 +5,9 @@
 // one row of a per-step table), + residual[b * residual_batch_stride + co, pixel] (stride 0
 // broadcasts one sample, e.g. conditioning shared by all candidates), then * out_scale
 // (diffusers' output_scale_factor is applied as 1 / factor).
+//
+// GEMM rows are output channels, columns output pixels; the tiling (WG_X, WG_Y, TM, TN,
+// TILE_K) is chosen per adapter as for matmul.wgsl, each output summed over k in order.
 
 struct Conv2dParams {
     batch: u32, in_channels: u32, in_h: u32, in_w: u32,
@@ -17,9 +20,13 @@ override HAS_BIAS: bool = false;
 override HAS_CHANNEL_ADD: bool = false;
 override HAS_RESIDUAL: bool = false;
 
-const TILE_M: u32 = 64u;
-const TILE_N: u32 = 64u;
-const TILE_K: u32 = 16u;
+override WG_X: u32 = 16u;
+override WG_Y: u32 = 16u;
+override TM: u32 = 4u;
+override TN: u32 = 4u;
+override TILE_K: u32 = 16u;
+
+const MAX_T: u32 = 8u; // largest TM / TN a variant may ask for
 
 @group(0) @binding(0) var<uniform> p: Conv2dParams;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
@@ -29,8 +36,9 @@ const TILE_K: u32 = 16u;
 @group(0) @binding(5) var<storage, read> residual: array<f32>;
 @group(0) @binding(6) var<storage, read_write> y: array<f32>;
 
-var<workgroup> w_tile: array<f32, 1024>; // [TILE_K][TILE_M]
-var<workgroup> x_tile: array<f32, 1024>; // [TILE_K][TILE_N]
+// [TILE_K][tile + 1], padded as in matmul.wgsl.
+var<workgroup> w_tile: array<f32, TILE_K * (WG_Y * TM + 1u)>;
+var<workgroup> x_tile: array<f32, TILE_K * (WG_X * TN + 1u)>;
 
 fn load_weight(co: u32, kk: u32, k_total: u32) -> f32 {
     if (co >= p.out_channels || kk >= k_total) { return 0.0; }
@@ -52,50 +60,55 @@ fn load_patch(b: u32, kk: u32, pixel: u32, k_total: u32) -> f32 {
     return x[((b * p.in_channels + ci) * p.in_h + u32(iy)) * p.in_w + u32(ix)];
 }
 
-@compute @workgroup_size(16, 16, 1)
+@compute @workgroup_size(WG_X, WG_Y, 1)
 fn conv2d(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let tile_m = WG_Y * TM;
+    let tile_n = WG_X * TN;
+    let threads = WG_X * WG_Y;
     let b = wg.z;
-    let co0 = wg.y * TILE_M;
-    let px0 = wg.x * TILE_N;
+    let co0 = wg.y * tile_m;
+    let px0 = wg.x * tile_n;
     let k_total = p.in_channels * p.kernel_h * p.kernel_w;
     let pixels = p.out_h * p.out_w;
-    let tid = lid.y * 16u + lid.x;
+    let tid = lid.y * WG_X + lid.x;
 
-    var acc: array<f32, 16>;
-    for (var i = 0u; i < 16u; i++) { acc[i] = 0.0; }
+    var acc: array<f32, MAX_T * MAX_T>;
+    for (var i = 0u; i < TM * TN; i++) { acc[i] = 0.0; }
 
     for (var k0 = 0u; k0 < k_total; k0 += TILE_K) {
-        for (var e = 0u; e < 4u; e++) {
-            let idx = tid + e * 256u;
-            let kk = idx / TILE_M;
-            let col = idx % TILE_M;
-            w_tile[idx] = load_weight(co0 + col, k0 + kk, k_total);
-            x_tile[idx] = load_patch(b, k0 + kk, px0 + col, k_total);
+        // Weights are contiguous along k, the input along pixels: load along each.
+        for (var idx = tid; idx < TILE_K * tile_m; idx += threads) {
+            let kk = idx % TILE_K;
+            let mm = idx / TILE_K;
+            w_tile[kk * (tile_m + 1u) + mm] = load_weight(co0 + mm, k0 + kk, k_total);
+        }
+        for (var idx = tid; idx < TILE_K * tile_n; idx += threads) {
+            let kk = idx / tile_n;
+            let nn = idx % tile_n;
+            x_tile[kk * (tile_n + 1u) + nn] = load_patch(b, k0 + kk, px0 + nn, k_total);
         }
         workgroupBarrier();
         for (var kk = 0u; kk < TILE_K; kk++) {
-            var wv: array<f32, 4>;
-            var xv: array<f32, 4>;
-            for (var i = 0u; i < 4u; i++) {
-                wv[i] = w_tile[kk * TILE_M + lid.y * 4u + i];
-                xv[i] = x_tile[kk * TILE_N + lid.x * 4u + i];
-            }
-            for (var i = 0u; i < 4u; i++) {
-                for (var j = 0u; j < 4u; j++) {
-                    acc[i * 4u + j] = fma(wv[i], xv[j], acc[i * 4u + j]);
+            var wv: array<f32, MAX_T>;
+            var xv: array<f32, MAX_T>;
+            for (var i = 0u; i < TM; i++) { wv[i] = w_tile[kk * (tile_m + 1u) + lid.y + i * WG_Y]; }
+            for (var j = 0u; j < TN; j++) { xv[j] = x_tile[kk * (tile_n + 1u) + lid.x + j * WG_X]; }
+            for (var i = 0u; i < TM; i++) {
+                for (var j = 0u; j < TN; j++) {
+                    acc[i * TN + j] = fma(wv[i], xv[j], acc[i * TN + j]);
                 }
             }
         }
         workgroupBarrier();
     }
 
-    for (var i = 0u; i < 4u; i++) {
-        let co = co0 + lid.y * 4u + i;
+    for (var i = 0u; i < TM; i++) {
+        let co = co0 + lid.y + i * WG_Y;
         if (co >= p.out_channels) { continue; }
-        for (var j = 0u; j < 4u; j++) {
-            let px = px0 + lid.x * 4u + j;
+        for (var j = 0u; j < TN; j++) {
+            let px = px0 + lid.x + j * WG_X;
             if (px >= pixels) { continue; }
-            var v = acc[i * 4u + j];
+            var v = acc[i * TN + j];
             if (HAS_BIAS) { v += bias[co]; }
             if (HAS_CHANNEL_ADD) { v += channel_add[p.channel_add_offset + b * p.channel_add_stride + co]; }
             let out_index = (b * p.out_channels + co) * pixels + px;

@@ -2,7 +2,11 @@
 // either broadcast (batch stride 0). op(A) is M x K, op(B) is K x N. Epilogue, in order:
 // + bias[n] (or bias[m] with BIAS_PER_ROW), activation,
 // then residual[m, n] + scale[n] * value (LayerScale) when a residual is bound.
-// Tiles of TILE_M x TILE_N per workgroup, TILE_K deep; each thread owns a 4x4 block.
+//
+// Tiling is chosen per adapter at plan build (`gpu::tuning`): WG_X x WG_Y threads, each
+// owning TM x TN outputs strided by the workgroup size (so that neighbouring threads read
+// neighbouring tile entries and write neighbouring outputs); tiles of (WG_Y TM) x (WG_X TN),
+// TILE_K deep. Each output sums over k in order, whatever the tiling: one CPU mirror.
 
 struct MatmulParams {
     m: u32, n: u32, k: u32, batch: u32,
@@ -19,9 +23,13 @@ override BIAS_PER_ROW: bool = false;
 override HAS_RESIDUAL: bool = false;
 override HAS_SCALE: bool = false;
 
-const TILE_M: u32 = 64u;
-const TILE_N: u32 = 64u;
-const TILE_K: u32 = 16u;
+override WG_X: u32 = 16u;
+override WG_Y: u32 = 16u;
+override TM: u32 = 4u;
+override TN: u32 = 4u;
+override TILE_K: u32 = 16u;
+
+const MAX_T: u32 = 8u; // largest TM / TN a variant may ask for
 
 @group(0) @binding(0) var<uniform> p: MatmulParams;
 @group(0) @binding(1) var<storage, read> a: array<f32>;
@@ -31,8 +39,9 @@ const TILE_K: u32 = 16u;
 @group(0) @binding(5) var<storage, read> residual: array<f32>;
 @group(0) @binding(6) var<storage, read_write> c: array<f32>;
 
-var<workgroup> a_tile: array<f32, 1024>; // [TILE_K][TILE_M]
-var<workgroup> b_tile: array<f32, 1024>; // [TILE_K][TILE_N]
+// [TILE_K][tile + 1]: the pad keeps k-major stores (below) off a single bank.
+var<workgroup> a_tile: array<f32, TILE_K * (WG_Y * TM + 1u)>;
+var<workgroup> b_tile: array<f32, TILE_K * (WG_X * TN + 1u)>;
 
 fn load_a(base: u32, row: u32, col: u32) -> f32 {
     if (row >= p.m || col >= p.k) { return 0.0; }
@@ -46,52 +55,57 @@ fn load_b(base: u32, row: u32, col: u32) -> f32 {
     return b[base + row * p.ldb + col];
 }
 
-@compute @workgroup_size(16, 16, 1)
+@compute @workgroup_size(WG_X, WG_Y, 1)
 fn matmul(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let tile_m = WG_Y * TM;
+    let tile_n = WG_X * TN;
+    let threads = WG_X * WG_Y;
     let batch = wg.z;
-    let row0 = wg.y * TILE_M;
-    let col0 = wg.x * TILE_N;
+    let row0 = wg.y * tile_m;
+    let col0 = wg.x * tile_n;
     let a_base = batch * p.a_batch_stride;
     let b_base = batch * p.b_batch_stride;
-    let tid = lid.y * 16u + lid.x;
+    let tid = lid.y * WG_X + lid.x;
 
-    var acc: array<f32, 16>;
-    for (var i = 0u; i < 16u; i++) { acc[i] = 0.0; }
+    var acc: array<f32, MAX_T * MAX_T>;
+    for (var i = 0u; i < TM * TN; i++) { acc[i] = 0.0; }
 
     for (var k0 = 0u; k0 < p.k; k0 += TILE_K) {
-        // 256 threads load 1024 elements of each tile, 4 apiece.
-        for (var e = 0u; e < 4u; e++) {
-            let idx = tid + e * 256u;
-            let kk = idx / TILE_M;
-            let mm = idx % TILE_M;
-            a_tile[idx] = load_a(a_base, row0 + mm, k0 + kk);
-            let nn = idx % TILE_N;
-            b_tile[idx] = load_b(b_base, k0 + kk, col0 + nn);
+        // Neighbouring threads load along each operand's contiguous dimension.
+        for (var idx = tid; idx < TILE_K * tile_m; idx += threads) {
+            var kk = idx / tile_m;
+            var mm = idx % tile_m;
+            if (!TRANS_A) { kk = idx % TILE_K; mm = idx / TILE_K; }
+            a_tile[kk * (tile_m + 1u) + mm] = load_a(a_base, row0 + mm, k0 + kk);
+        }
+        for (var idx = tid; idx < TILE_K * tile_n; idx += threads) {
+            var kk = idx / tile_n;
+            var nn = idx % tile_n;
+            if (TRANS_B) { kk = idx % TILE_K; nn = idx / TILE_K; }
+            b_tile[kk * (tile_n + 1u) + nn] = load_b(b_base, k0 + kk, col0 + nn);
         }
         workgroupBarrier();
         for (var kk = 0u; kk < TILE_K; kk++) {
-            var av: array<f32, 4>;
-            var bv: array<f32, 4>;
-            for (var i = 0u; i < 4u; i++) {
-                av[i] = a_tile[kk * TILE_M + lid.y * 4u + i];
-                bv[i] = b_tile[kk * TILE_N + lid.x * 4u + i];
-            }
-            for (var i = 0u; i < 4u; i++) {
-                for (var j = 0u; j < 4u; j++) {
-                    acc[i * 4u + j] = fma(av[i], bv[j], acc[i * 4u + j]);
+            var av: array<f32, MAX_T>;
+            var bv: array<f32, MAX_T>;
+            for (var i = 0u; i < TM; i++) { av[i] = a_tile[kk * (tile_m + 1u) + lid.y + i * WG_Y]; }
+            for (var j = 0u; j < TN; j++) { bv[j] = b_tile[kk * (tile_n + 1u) + lid.x + j * WG_X]; }
+            for (var i = 0u; i < TM; i++) {
+                for (var j = 0u; j < TN; j++) {
+                    acc[i * TN + j] = fma(av[i], bv[j], acc[i * TN + j]);
                 }
             }
         }
         workgroupBarrier();
     }
 
-    for (var i = 0u; i < 4u; i++) {
-        let row = row0 + lid.y * 4u + i;
+    for (var i = 0u; i < TM; i++) {
+        let row = row0 + lid.y + i * WG_Y;
         if (row >= p.m) { continue; }
-        for (var j = 0u; j < 4u; j++) {
-            let col = col0 + lid.x * 4u + j;
+        for (var j = 0u; j < TN; j++) {
+            let col = col0 + lid.x + j * WG_X;
             if (col >= p.n) { continue; }
-            var v = p.alpha * acc[i * 4u + j];
+            var v = p.alpha * acc[i * TN + j];
             if (HAS_BIAS) { v += bias[select(col, row, BIAS_PER_ROW)]; }
             v = activate(v, ACT);
             if (HAS_RESIDUAL) {

@@ -2,12 +2,22 @@
 
 use std::sync::Arc;
 
-use embodied_diffusion::gpu::{GpuContext, GpuOptions, Graph, Plan, TensorId};
+use embodied_diffusion::gpu::{GpuContext, GpuOptions, Graph, Plan, TensorId, Tuning};
 use embodied_diffusion::Result;
 
-/// The adapter for benchmarks (`ED_ADAPTER` picks one by name); panics without one.
+/// Options for benchmarks: `ED_ADAPTER` picks an adapter by name, `ED_TUNING=measure`
+/// tunes the GEMM tilings at plan build (default: the default tiling).
+pub fn gpu_options() -> GpuOptions {
+    let tuning = match std::env::var("ED_TUNING").as_deref() {
+        Ok("measure") => Tuning::Measure,
+        _ => Tuning::Default,
+    };
+    GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None, tuning }
+}
+
+/// The adapter for benchmarks (see [`gpu_options`]); panics without one.
 pub fn gpu() -> Arc<GpuContext> {
-    let options = GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None };
+    let options = gpu_options();
     let ctx = GpuContext::new(&options).unwrap_or_else(|e| panic!("benchmarks need a GPU adapter: {e}"));
     eprintln!("benchmark adapter: {}", ctx.report);
     ctx

@@ -10,7 +10,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use embodied_diffusion::geometry::{camera_to_base_from_state, CandidateStatus, Intrinsics, Mobility, Plan, PlanOptions, WaypointOptions, Waypoints};
-use embodied_diffusion::gpu::{GpuContext, GpuOptions};
+use embodied_diffusion::gpu::{GpuContext, GpuOptions, Tuning};
 use embodied_diffusion::model::network::Preset;
 use embodied_diffusion::sampler::SamplerKind;
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
@@ -23,6 +23,10 @@ struct Cli {
     /// Use the first GPU adapter whose name contains this (e.g. "llvmpipe", "nvidia").
     #[arg(long, global = true)]
     adapter: Option<String>,
+    /// Time the GEMM kernels' candidate tilings on this adapter when a plan is built and
+    /// keep the fastest per problem (a slower first inference, faster ones after).
+    #[arg(long, global = true)]
+    tune: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -338,7 +342,8 @@ fn plan_json(plan: &Plan) -> serde_json::Value {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None };
+    let tuning = if cli.tune { Tuning::Measure } else { Tuning::Default };
+    let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None, tuning };
     // Commands that do not need a GPU context up front.
     let host_only = match &cli.command {
         Command::Train(a) => Some(train(a)),

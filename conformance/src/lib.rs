@@ -104,8 +104,20 @@ pub fn check_gpu_against_cpu(
     cpu_case: impl Fn(&mut CpuBackend, &[CpuTensor]) -> Result<Vec<CpuTensor>>,
     tol: f64,
 ) -> Vec<Comparison> {
-    let ctx = gpu();
-    let mut g = Graph::new(&ctx);
+    check_gpu_against_cpu_on(&gpu(), what, seed, inputs, gpu_case, cpu_case, tol)
+}
+
+/// [`check_gpu_against_cpu`] on a given context (e.g. one pinned to a GEMM tiling).
+pub fn check_gpu_against_cpu_on(
+    ctx: &Arc<GpuContext>,
+    what: &str,
+    seed: u32,
+    inputs: &[Input],
+    gpu_case: impl Fn(&mut Graph, &[TensorId]) -> Result<Vec<TensorId>>,
+    cpu_case: impl Fn(&mut CpuBackend, &[CpuTensor]) -> Result<Vec<CpuTensor>>,
+    tol: f64,
+) -> Vec<Comparison> {
+    let mut g = Graph::new(ctx);
     let ids: Vec<TensorId> = inputs.iter().map(|i| g.input(i.name, &i.shape)).collect();
     let outs = gpu_case(&mut g, &ids).unwrap_or_else(|e| panic!("{what}: recording failed: {e}"));
     for o in &outs {

@@ -2,9 +2,56 @@
 //! several shapes including ones that are no multiple of any tile size.
 
 use embodied_diffusion::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, SeqView};
-use embodied_diffusion_conformance::{check_gpu_against_cpu, seed_for, Input};
+use std::sync::Arc;
+
+use embodied_diffusion::gpu::{GemmTiling, GpuContext, GpuOptions, Graph, TensorId, Tuning};
+use embodied_diffusion_conformance::{check_gpu_against_cpu, check_gpu_against_cpu_on, seed_for, Input};
 
 const TOL: f64 = 1e-5;
+
+/// One context per GEMM tiling candidate, each pinned to it.
+fn tiling_contexts() -> Vec<(GemmTiling, Arc<GpuContext>)> {
+    GemmTiling::CANDIDATES
+        .iter()
+        .map(|&t| (t, GpuContext::new(&GpuOptions { tuning: Tuning::Fixed(t), ..Default::default() }).unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"))))
+        .collect()
+}
+
+/// The GPU outputs of a case on one context (outputs poisoned first).
+fn run_on(ctx: &Arc<GpuContext>, inputs: &[Input], case: impl Fn(&mut Graph, &[TensorId]) -> embodied_diffusion::Result<Vec<TensorId>>) -> Vec<Vec<f32>> {
+    let mut g = Graph::new(ctx);
+    let ids: Vec<TensorId> = inputs.iter().map(|i| g.input(i.name, &i.shape)).collect();
+    for o in case(&mut g, &ids).unwrap() {
+        g.output(o).unwrap();
+    }
+    let mut plan = g.build().unwrap();
+    for (id, i) in ids.iter().zip(inputs) {
+        plan.write(*id, &i.data).unwrap();
+    }
+    plan.poison();
+    plan.run().unwrap()
+}
+
+/// Every tiling candidate matches the CPU mirror, and all give the same bits as the
+/// default tiling: they sum each output over k in the same order.
+fn check_every_tiling(
+    what: &str,
+    seed: u32,
+    inputs: &[Input],
+    contexts: &[(GemmTiling, Arc<GpuContext>)],
+    gpu_case: impl Fn(&mut Graph, &[TensorId]) -> embodied_diffusion::Result<Vec<TensorId>> + Copy,
+    cpu_case: impl Fn(&mut embodied_diffusion::cpu::CpuBackend, &[embodied_diffusion::cpu::CpuTensor]) -> embodied_diffusion::Result<Vec<embodied_diffusion::cpu::CpuTensor>> + Copy,
+) {
+    let reference = run_on(&contexts[0].1, inputs, gpu_case);
+    for (t, ctx) in contexts {
+        check_gpu_against_cpu_on(ctx, &format!("{what} tiling {t}"), seed, inputs, gpu_case, cpu_case, TOL);
+        let got = run_on(ctx, inputs, gpu_case);
+        for (k, (g, r)) in got.iter().zip(&reference).enumerate() {
+            let differ = g.iter().zip(r).position(|(a, b)| a.to_bits() != b.to_bits());
+            assert!(differ.is_none(), "{what} output {k}: tiling {t} differs from {} at index {differ:?} (seed {seed})", contexts[0].0);
+        }
+    }
+}
 
 #[derive(Clone, Copy, Debug)]
 struct MatmulCase {
@@ -64,9 +111,11 @@ fn matmul_matches_cpu_mirror() {
         // Transformer2DModel's proj_out: a weight [C, K] against batched tokens^T, bias per row.
         MatmulCase { batch: 2, a_batched: false, b_batched: true, m: 32, n: 64, k: 32, trans_b: true, bias: true, row_bias: true, residual: true, ..base },
     ];
+    let contexts = tiling_contexts();
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
-        check_gpu_against_cpu(&format!("matmul {c:?}"), s, &matmul_inputs(c, s), |g, x| matmul_case(g, x, *c), |cpu, x| matmul_case(cpu, x, *c), TOL);
+        let c = *c;
+        check_every_tiling(&format!("matmul {c:?}"), s, &matmul_inputs(&c, s), &contexts, move |g, x| matmul_case(g, x, c), move |cpu, x| matmul_case(cpu, x, c));
     }
 }
 
@@ -231,6 +280,7 @@ fn conv2d_matches_cpu_mirror() {
         ConvCase { batch: 3, cin: 5, cout: 70, h: 11, w: 13, channel_add: true, residual: true, bias: false, ..base },
         ConvCase { batch: 4, cin: 1, cout: 32, h: 64, w: 64, channel_add: true, residual: true, broadcast: true, ..base },
     ];
+    let contexts = tiling_contexts();
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
         let (oh, ow) = c.out_hw();
@@ -241,8 +291,58 @@ fn conv2d_matches_cpu_mirror() {
             Input::randn("channel_add", &[if c.broadcast { 3 } else { c.batch }, c.cout], s, 3, 1.0),
             Input::randn("residual", &[if c.broadcast { 1 } else { c.batch }, c.cout, oh, ow], s, 4, 1.0),
         ];
-        check_gpu_against_cpu(&format!("conv2d {c:?}"), s, &inputs, |g, x| conv_case(g, x, *c), |cpu, x| conv_case(cpu, x, *c), TOL);
+        let c = *c;
+        check_every_tiling(&format!("conv2d {c:?}"), s, &inputs, &contexts, move |g, x| conv_case(g, x, c), move |cpu, x| conv_case(cpu, x, c));
     }
+}
+
+#[test]
+fn measured_tuning_times_every_candidate_once_per_problem() {
+    let ctx = GpuContext::new(&GpuOptions { tuning: Tuning::Measure, ..Default::default() }).unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"));
+    let seed = seed_for("tuning");
+    let mc = MatmulCase { batch: 2, a_batched: true, b_batched: false, row_bias: false, m: 96, n: 80, k: 48, trans_a: false, trans_b: true, bias: true, act: Activation::Gelu, residual: false, scale: false };
+    let cc = ConvCase { batch: 2, cin: 8, cout: 24, h: 20, w: 20, k: 3, stride: 1, pad: 1, bias: true, channel_add: false, residual: false, out_scale: 1.0, broadcast: false };
+    let mut inputs = matmul_inputs(&mc, seed);
+    let conv_x = inputs.len();
+    inputs.push(Input::randn("x", &[cc.batch, cc.cin, cc.h, cc.w], seed, 5, 1.0));
+    inputs.push(Input::randn("w", &[cc.cout, cc.cin, 3, 3], seed, 6, 0.3));
+    inputs.push(Input::randn("conv_bias", &[cc.cout], seed, 7, 1.0));
+    // The matmul twice (one problem), then the conv: two decisions.
+    fn both<B: embodied_diffusion::ops::Backend>(be: &mut B, x: &[B::Tensor], mc: MatmulCase, cc: ConvCase, conv_x: usize) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+        let first = matmul_case(be, x, mc)?;
+        let again = matmul_case(be, x, mc)?;
+        let conv_inputs = [x[conv_x].clone(), x[conv_x + 1].clone(), x[conv_x + 2].clone(), x[conv_x + 2].clone(), x[conv_x + 2].clone()];
+        let conv = conv_case(be, &conv_inputs, cc)?;
+        Ok([first, again, conv].concat())
+    }
+    check_gpu_against_cpu_on(&ctx, "tuned matmul and conv2d", seed, &inputs, |g, x| both(g, x, mc, cc, conv_x), |cpu, x| both(cpu, x, mc, cc, conv_x), TOL);
+    let report = ctx.tuning_report();
+    assert_eq!(report.len(), 2, "one decision per distinct problem: {report:#?}");
+    for choice in &report {
+        assert_eq!(choice.candidates.len(), GemmTiling::CANDIDATES.len(), "lavapipe fits every candidate: {choice:#?}");
+        assert!(choice.candidates.iter().all(|(_, s)| s.is_finite() && *s > 0.0), "{choice:#?}");
+        let fastest = choice.candidates.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap().0;
+        assert_eq!(choice.chosen, fastest, "{choice:#?}");
+        assert!(choice.speedup_over_default() >= 1.0);
+        eprintln!("{} {}: {} ({:.2}x the default; measured in {:.0} ms)", choice.kernel, choice.problem, choice.chosen, choice.speedup_over_default(), choice.measure_seconds * 1e3);
+    }
+    assert!(report.iter().any(|c| c.kernel == "matmul" && c.problem.contains("M 96, N 80, K 48, batch 2, B transposed")), "{report:#?}");
+    assert!(report.iter().any(|c| c.kernel == "conv2d" && c.problem.contains("8 -> 24 channels, 3x3 kernel")), "{report:#?}");
+    // A second plan of the same problems measures nothing new.
+    let spent = ctx.tuning_seconds();
+    check_gpu_against_cpu_on(&ctx, "tuned again", seed, &inputs, |g, x| both(g, x, mc, cc, conv_x), |cpu, x| both(cpu, x, mc, cc, conv_x), TOL);
+    assert_eq!(ctx.tuning_report().len(), 2);
+    assert_eq!(ctx.tuning_seconds(), spent);
+}
+
+#[test]
+fn a_tiling_the_adapter_cannot_run_is_an_error() {
+    let too_big = GemmTiling { threads_x: 16, threads_y: 16, per_thread_m: 8, per_thread_n: 8, tile_k: 64 };
+    let ctx = GpuContext::new(&GpuOptions { tuning: Tuning::Fixed(too_big), ..Default::default() }).unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"));
+    let mut g = Graph::new(&ctx);
+    let a = g.input("a", &[8, 8]);
+    let err = g.matmul(&a, &a, MatmulDesc::default()).unwrap_err().to_string();
+    assert!(err.contains("workgroup memory") && err.contains("CANDIDATES"), "{err}");
 }
 
 #[test]

@@ -62,6 +62,9 @@ pub struct Timings {
     /// The part of `plan_build_ms` spent recording the ops into a graph (GPU; the rest
     /// creates pipelines, buffers and bind groups), milliseconds.
     pub plan_record_ms: f64,
+    /// The part of `plan_record_ms` spent timing GEMM tilings (`Tuning::Measure`, for
+    /// problems this context had not tuned yet), milliseconds.
+    pub plan_tuning_ms: f64,
     /// The inference itself (upload, execution, readback), milliseconds.
     pub inference_ms: f64,
 }
@@ -167,6 +170,11 @@ impl Engine {
         }
     }
 
+    /// The GPU context (adapter report, tuning report); `None` on the CPU backend.
+    pub fn gpu_context(&self) -> Option<&Arc<GpuContext>> {
+        self.gpu.as_ref()
+    }
+
     /// Counters of the plan used by the last GPU inference.
     pub fn last_stats(&self) -> Option<&PlanStats> {
         self.last_stats.as_ref()
@@ -218,11 +226,11 @@ impl Engine {
             conditioning: options.conditioning,
         };
         let started = Instant::now();
-        let (outputs, build_ms, record_ms) = match self.gpu.clone() {
+        let (outputs, built) = match self.gpu.clone() {
             Some(ctx) => self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)?,
             None => self.infer_cpu(key, frame, &norm_state, &request, options)?,
         };
-        let inference_ms = started.elapsed().as_secs_f64() * 1e3 - build_ms;
+        let inference_ms = started.elapsed().as_secs_f64() * 1e3 - built.plan_build_ms;
         let [t, goal, samples] = outputs;
         let map = self.network.config.student.map_size;
         let plan_start = options.start.unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
@@ -234,12 +242,12 @@ impl Engine {
             start: plan_start,
             goal: [goal[0], goal[1]],
             goal_from_caller: goal[3] > 0.5,
-            timings: Timings { plan_build_ms: build_ms, plan_record_ms: record_ms, inference_ms },
+            timings: Timings { inference_ms, ..built },
             backend: self.backend_name(),
         })
     }
 
-    fn infer_cpu(&mut self, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64, f64)> {
+    fn infer_cpu(&mut self, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], Timings)> {
         let mut build_ms = 0.0;
         if !self.cpu_steps.contains_key(&key) {
             let t0 = Instant::now();
@@ -259,16 +267,19 @@ impl Engine {
         let request = CpuTensor::new(request.to_vec(), &[4])?;
         let seed = CpuTensor::new(seed_tensor_data(o.seed).to_vec(), &[1])?;
         let out = run_inference(&mut cpu, net, plan, o.candidates, &pixels, &state, &request, &seed)?;
-        Ok(([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()], build_ms, 0.0))
+        Ok(([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()], Timings { plan_build_ms: build_ms, ..Default::default() }))
     }
 
-    fn infer_gpu(&mut self, ctx: &Arc<GpuContext>, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], f64, f64)> {
-        let (mut build_ms, mut record_ms) = (0.0, 0.0);
+    /// Outputs, and the plan-build part of the timings (zero when the plan was cached).
+    fn infer_gpu(&mut self, ctx: &Arc<GpuContext>, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], Timings)> {
+        let mut built = Timings::default();
         if !self.plans.contains_key(&key) {
             let t0 = Instant::now();
+            let tuned_before = ctx.tuning_seconds();
             let plan = self.build_plan(ctx, frame, o)?;
-            build_ms = t0.elapsed().as_secs_f64() * 1e3;
-            record_ms = plan.record_ms;
+            built.plan_build_ms = t0.elapsed().as_secs_f64() * 1e3;
+            built.plan_record_ms = plan.record_ms;
+            built.plan_tuning_ms = (ctx.tuning_seconds() - tuned_before) * 1e3;
             self.plans.insert(key.clone(), plan);
         }
         let gp = self.plans.get_mut(&key).expect("plan just built");
@@ -282,7 +293,7 @@ impl Engine {
         let samples = out.pop().expect("three outputs");
         let goal = out.pop().expect("three outputs");
         let t = out.pop().expect("three outputs");
-        Ok(([t, goal, samples], build_ms, record_ms))
+        Ok(([t, goal, samples], built))
     }
 
     fn build_plan(&self, ctx: &Arc<GpuContext>, frame: &Frame<'_>, o: &InferOptions) -> Result<GpuPlan> {

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 
 use clap::Parser;
 use embodied_diffusion::cost::inference_cost;
+use embodied_diffusion::gpu::{GemmTiling, GpuOptions, Tuning, TuningChoice};
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::pipeline::InferOptions;
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, RobotState};
@@ -56,6 +57,10 @@ struct Args {
     /// `check`, for the first network measured.
     #[arg(long)]
     peer_vectors: Option<PathBuf>,
+    /// GEMM tilings: `default`, `measure` (tuned per problem at plan build, with the
+    /// choices tabulated), or `both` (every network twice).
+    #[arg(long, default_value = "default", value_parser = ["default", "measure", "both"])]
+    tuning: String,
 }
 
 fn networks(a: &Args) -> Result<Vec<(String, Network)>, String> {
@@ -136,6 +141,23 @@ fn cost_table(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
     Ok(())
 }
 
+fn engine_tuning(engine: &Engine) -> Vec<TuningChoice> {
+    engine.gpu_context().map(|c| c.tuning_report()).unwrap_or_default()
+}
+
+/// Per tuned problem: the choice, its throughput, and the default tiling's.
+fn print_tuning(network: &str, choices: &[TuningChoice]) {
+    let gflops = |s: f64, flops: u64| flops as f64 / s / 1e9;
+    println!("\ntuned GEMM tilings, {network} ({} problems, {:.1} s measuring):", choices.len(), choices.iter().map(|c| c.measure_seconds).sum::<f64>());
+    println!("| kernel | problem | chosen | GFLOP/s | default GFLOP/s | x default |");
+    println!("| --- | --- | --- | --- | --- | --- |");
+    for c in choices {
+        let time = |t: GemmTiling| c.candidates.iter().find(|(x, _)| *x == t).map(|(_, s)| *s);
+        let fmt = |s: Option<f64>| s.map_or("n/a".into(), |s| format!("{:.2}", gflops(s, c.flops)));
+        println!("| {} | {} | {} | {} | {} | {:.2} |", c.kernel, c.problem, c.chosen, fmt(time(c.chosen)), fmt(time(GemmTiling::DEFAULT)), c.speedup_over_default());
+    }
+}
+
 fn main() -> Result<(), String> {
     let a = Args::parse();
     if a.cost_only {
@@ -151,13 +173,22 @@ fn main() -> Result<(), String> {
         write_peer_vectors(net, path)?;
         println!("peer vectors -> {}", path.display());
     }
+    let modes: &[Tuning] = match a.tuning.as_str() {
+        "measure" => &[Tuning::Measure],
+        "both" => &[Tuning::Default, Tuning::Measure],
+        _ => &[Tuning::Default],
+    };
     let mut rows = Vec::new();
-    println!("| network | K | steps | GFLOP | MB moved | floor ms | record ms | build ms | dispatches | readback KB | plan MB | inference ms | GFLOP/s | of FMA peak | x floor |");
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
-    for (name, net) in &nets {
-        // One engine per network: the first K's plan build compiles the pipelines, later
-        // ones reuse them (as an embedding application would).
-        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: embodied_diffusion::gpu::GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None } }).map_err(|e| e.to_string())?;
+    let mut tuning_rows = Vec::new();
+    println!("| network | tiling | K | steps | GFLOP | MB moved | floor ms | record ms | tuning ms | build ms | dispatches | readback KB | plan MB | inference ms | GFLOP/s | of FMA peak | x floor |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    let runs: Vec<(&String, &Network, Tuning)> = nets.iter().flat_map(|(n, net)| modes.iter().map(move |&m| (n, net, m))).collect();
+    for (name, net, mode) in runs {
+        let tiling = if mode == Tuning::Measure { "tuned" } else { "default" };
+        // One engine per network and tiling mode: the first K's plan build compiles the
+        // pipelines (and tunes), later ones reuse them, as an embedding application would.
+        let options = GpuOptions { tuning: mode, ..embodied_diffusion_benches::gpu_options() };
+        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: options }).map_err(|e| e.to_string())?;
         let (h, w) = net.config.input_size;
         let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
         let frame = Frame { width: w, height: h, rgb: &rgb };
@@ -168,7 +199,7 @@ fn main() -> Result<(), String> {
             let cost = inference_cost(net, &o).map_err(|e| e.to_string())?;
             let floor_ms = limits.map(|l| 1e3 * cost.whole.floor_seconds(l.fma_flops, l.copy_bytes_per_second));
             let first = engine.infer(&frame, &state, &o).map_err(|e| e.to_string())?.timings;
-            let (record_ms, build_ms) = (first.plan_record_ms, first.plan_build_ms);
+            let (record_ms, tuning_ms, build_ms) = (first.plan_record_ms, first.plan_tuning_ms, first.plan_build_ms);
             let times: Vec<f64> = (0..a.reps.max(1)).map(|i| engine.infer(&frame, &state, &InferOptions { seed: i as u32 + 1, ..o.clone() }).map(|p| p.timings.inference_ms)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
             let ms = median(times);
             let stats = engine.last_stats().cloned().unwrap_or_default();
@@ -177,24 +208,34 @@ fn main() -> Result<(), String> {
             let of_peak = limits.map(|l| achieved * 1e9 / l.fma_flops);
             let fmt = |v: Option<f64>, p: usize| v.map_or("n/a".into(), |v| format!("{v:.p$}"));
             println!(
-                "| {name} | {k} | {} | {gflops:.2} | {:.1} | {} | {record_ms:.1} | {build_ms:.0} | {} | {:.1} | {:.1} | {ms:.1} | {achieved:.1} | {} | {} |",
+                "| {name} | {tiling} | {k} | {} | {gflops:.2} | {:.1} | {} | {record_ms:.1} | {tuning_ms:.0} | {build_ms:.0} | {} | {:.1} | {:.1} | {ms:.1} | {achieved:.1} | {} | {} |",
                 a.steps, cost.whole.bytes as f64 / 1e6, fmt(floor_ms, 2), stats.dispatches_per_run, stats.bytes_read_back_per_run as f64 / 1e3, stats.memory_bytes() as f64 / 1e6,
                 of_peak.map_or("n/a".into(), |p| format!("{:.1}%", 100.0 * p)), fmt(floor_ms.map(|f| ms / f), 1)
             );
             rows.push(json!({
-                "network": name, "candidates": k, "steps": a.steps, "flops": cost.whole.flops, "bytes": cost.whole.bytes,
+                "network": name, "tiling": tiling, "tuning_ms": tuning_ms, "candidates": k, "steps": a.steps, "flops": cost.whole.flops, "bytes": cost.whole.bytes,
                 "backbone_flops": cost.backbone.flops, "student_flops": cost.student.flops, "unet_step_flops": cost.unet_step.flops,
                 "flops_by_op": cost.whole.by_op.iter().map(|(k, v)| (k.to_string(), json!({"ops": v.0, "flops": v.1, "bytes": v.2}))).collect::<serde_json::Map<_, _>>(),
                 "floor_ms": floor_ms, "record_ms": record_ms, "build_ms": build_ms, "dispatches": stats.dispatches_per_run,
                 "readback_bytes": stats.bytes_read_back_per_run, "plan_memory_bytes": stats.memory_bytes(), "inference_ms": ms, "achieved_gflops": achieved,
             }));
         }
+        if mode == Tuning::Measure {
+            tuning_rows.push((name.clone(), engine_tuning(&engine)));
+        }
+    }
+    for (name, choices) in &tuning_rows {
+        print_tuning(name, choices);
     }
     if let Some(path) = &a.json {
         let doc = json!({
             "adapter": ctx.report.to_string(),
             "limits": limits.map(|l| json!({"fma_flops": l.fma_flops, "copy_bytes_per_second": l.copy_bytes_per_second, "fma_ms": l.fma_ms, "copy_ms": l.copy_ms})),
             "rows": rows,
+            "tuning": tuning_rows.iter().map(|(name, choices)| json!({"network": name, "choices": choices.iter().map(|c| json!({
+                "kernel": c.kernel, "problem": c.problem, "chosen": c.chosen.to_string(), "flops": c.flops, "measure_seconds": c.measure_seconds,
+                "candidates": c.candidates.iter().map(|(t, s)| json!({"tiling": t.to_string(), "seconds": s})).collect::<Vec<_>>(),
+            })).collect::<Vec<_>>()})).collect::<Vec<_>>(),
         });
         std::fs::write(path, serde_json::to_string_pretty(&doc).expect("serialises")).map_err(|e| format!("{}: {e}", path.display()))?;
     }

@@ -4,6 +4,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use crate::error::{Error, Result};
+use super::tuning::{Tuning, TuningTable};
 use crate::shaders;
 
 /// How to choose the GPU adapter.
@@ -13,6 +14,8 @@ pub struct GpuOptions {
     pub adapter_name: Option<String>,
     /// Backends to consider. `None`: the `WGPU_BACKEND` environment variable, else all.
     pub backends: Option<wgpu::Backends>,
+    /// How the GEMM kernels' tiling is chosen (see [`Tuning`]).
+    pub tuning: Tuning,
 }
 
 /// What was chosen, for logs and benchmark reports.
@@ -64,6 +67,8 @@ pub struct GpuContext {
     pub report: AdapterReport,
     modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
     pipelines: Mutex<HashMap<PipelineKey, wgpu::ComputePipeline>>,
+    pub(crate) tuning: Tuning,
+    pub(crate) tuning_table: Mutex<TuningTable>,
     /// First uncaptured error or device loss, taken by `check`.
     fault: Arc<Mutex<Option<Error>>>,
 }
@@ -153,6 +158,8 @@ impl GpuContext {
             report,
             modules: Mutex::new(HashMap::new()),
             pipelines: Mutex::new(HashMap::new()),
+            tuning: options.tuning,
+            tuning_table: Mutex::new(TuningTable::default()),
             fault,
         }))
     }

@@ -150,6 +150,11 @@ impl Graph {
         &self.tensors[t.0].shape
     }
 
+    /// Bytes of the storage behind a tensor (a view binds all of it).
+    pub(crate) fn storage_bytes_of(&self, t: TensorId) -> u64 {
+        self.storages[self.tensors[t.0].storage].bytes
+    }
+
     pub fn dtype_of(&self, t: TensorId) -> DType {
         self.tensors[t.0].dtype
     }

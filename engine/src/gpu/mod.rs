@@ -2,6 +2,8 @@
 pub mod arena;
 pub mod context;
 pub mod graph;
+pub mod tuning;
 
 pub use context::{AdapterReport, GpuContext, GpuOptions};
 pub use graph::{DType, Graph, Plan, PlanStats, TensorId};
+pub use tuning::{GemmTiling, Tuning, TuningChoice};

@@ -1,10 +1,8 @@
-use super::{bind, dispatch, flag};
+use super::{bind, dispatch_gemm, flag};
 use crate::error::Result;
 use crate::gpu::graph::Bind;
 use crate::gpu::{Graph, TensorId};
 use crate::ops::{matmul_params, MatmulDesc};
-
-const TILE: u32 = 64;
 
 /// `shaders/matmul.wgsl::matmul`: batched GEMM with fused bias, activation, residual, scale.
 pub fn matmul(g: &mut Graph, a: &TensorId, b: &TensorId, d: MatmulDesc<'_, TensorId>) -> Result<TensorId> {
@@ -15,7 +13,7 @@ pub fn matmul(g: &mut Graph, a: &TensorId, b: &TensorId, d: MatmulDesc<'_, Tenso
         bias_s.as_deref(), d.row_bias, res_s.as_deref(), scale_s.as_deref(),
     )?;
     let out = g.activation("matmul", &out_shape);
-    dispatch(
+    dispatch_gemm(
         g, "matmul", "matmul",
         &[
             ("TRANS_A", flag(d.trans_a)), ("TRANS_B", flag(d.trans_b)), ("ACT", d.act as u32 as f64),
@@ -23,7 +21,12 @@ pub fn matmul(g: &mut Graph, a: &TensorId, b: &TensorId, d: MatmulDesc<'_, Tenso
         ],
         &p,
         &[(1, Bind::Tensor(*a)), (2, Bind::Tensor(*b)), (3, bind(d.bias)), (4, bind(d.scale)), (5, bind(d.residual)), (6, Bind::Tensor(out))],
-        [p.n.div_ceil(TILE), p.m.div_ceil(TILE), p.batch],
-    );
+        |t| [p.n.div_ceil(t.tile_n()), p.m.div_ceil(t.tile_m()), p.batch],
+        2 * [p.m, p.n, p.k, p.batch].iter().map(|&v| v as u64).product::<u64>(),
+        || {
+            let trans = match (d.trans_a, d.trans_b) { (false, false) => "", (true, false) => ", A transposed", (false, true) => ", B transposed", (true, true) => ", A and B transposed" };
+            format!("M {}, N {}, K {}, batch {}{trans}", p.m, p.n, p.k, p.batch)
+        },
+    )?;
     Ok(out)
 }

@@ -28,6 +28,7 @@ pub use sampler::{sample_noise, scheduler_step};
 use crate::error::Result;
 use crate::gpu::context::PipelineKey;
 use crate::gpu::graph::{Bind, OpRecord};
+use crate::gpu::tuning::{tiled_key, GemmProblem, GemmTiling};
 use crate::gpu::{Graph, TensorId};
 use crate::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SeqView};
 
@@ -49,6 +50,38 @@ pub(crate) fn dispatch<P: bytemuck::Pod>(
         binds: binds.to_vec(),
         workgroups,
     });
+}
+
+/// Records one dispatch of a GEMM-shaped kernel, its tiling chosen by the context
+/// (`gpu::tuning`): `workgroups` gives the grid for a tiling, `describe` the problem in words.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn dispatch_gemm<P: bytemuck::Pod>(
+    g: &mut Graph,
+    family: &'static str,
+    entry: &'static str,
+    constants: &[(&'static str, f64)],
+    params: &P,
+    binds: &[(u32, Bind)],
+    workgroups: impl Fn(GemmTiling) -> [u32; 3],
+    flops: u64,
+    describe: impl Fn() -> String,
+) -> Result<()> {
+    let mut sorted: Vec<(&'static str, u64)> = constants.iter().map(|(n, v)| (*n, v.to_bits())).collect();
+    sorted.sort();
+    let key = PipelineKey { family, entry, constants: sorted };
+    let buffers: Vec<(u32, Option<u64>)> = binds
+        .iter()
+        .map(|(binding, b)| (*binding, match b { Bind::Tensor(t) => Some(g.storage_bytes_of(*t)), Bind::Unused => None }))
+        .collect();
+    let problem = GemmProblem { key: &key, params: bytemuck::bytes_of(params), buffers: &buffers, workgroups: &workgroups, flops, describe: &describe };
+    let tiling = g.context().gemm_tiling(&problem)?;
+    g.record(OpRecord {
+        key: tiled_key(&key, tiling),
+        params: bytemuck::bytes_of(params).to_vec(),
+        binds: binds.to_vec(),
+        workgroups: workgroups(tiling),
+    });
+    Ok(())
 }
 
 pub(crate) fn bind(t: Option<&TensorId>) -> Bind {

@@ -1,0 +1,338 @@
+//! Per-adapter choice of the GEMM-shaped kernels' tiling (`matmul`, `conv2d`).
+//!
+//! The best tile shape depends on the adapter (warp width, register file, workgroup
+//! memory, an emulator's SIMD width) and on the problem (a 64-channel conv on a 64x64 map
+//! wants other tiles than a 257 x 1152 x 384 projection). With [`Tuning::Measure`] the
+//! first recording of each distinct problem on a context times every candidate that fits
+//! the adapter's limits on scratch buffers of the problem's real sizes, and keeps the
+//! fastest; later recordings (other plans, other engines on the same context) reuse the
+//! choice. [`GpuContext::tuning_report`] lists what was chosen and every candidate's time.
+//! All tilings sum each output over k in the same order, so they share one CPU mirror and
+//! give bit-identical results.
+
+use std::collections::HashMap;
+use std::num::NonZeroU64;
+use std::time::Instant;
+
+use super::context::{GpuContext, PipelineKey};
+use crate::error::{Error, Result};
+
+/// How the GEMM kernels' tiling is chosen.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Tuning {
+    /// [`GemmTiling::DEFAULT`] everywhere: no measurement, the quickest plan build.
+    #[default]
+    Default,
+    /// Time every candidate on each distinct problem once per context, keep the fastest.
+    Measure,
+    /// One tiling everywhere (pinning a choice, comparing tilings); an error at plan build
+    /// when the adapter cannot run it.
+    Fixed(GemmTiling),
+}
+
+/// One tiling of the GEMM kernels: `threads_x` x `threads_y` threads per workgroup, each
+/// owning `per_thread_m` x `per_thread_n` outputs; tiles `tile_k` deep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct GemmTiling {
+    pub threads_x: u32,
+    pub threads_y: u32,
+    pub per_thread_m: u32,
+    pub per_thread_n: u32,
+    pub tile_k: u32,
+}
+
+/// The shaders' per-thread register block limit (`MAX_T` in matmul.wgsl / conv2d.wgsl).
+const MAX_PER_THREAD: u32 = 8;
+
+const fn tiling(threads_x: u32, threads_y: u32, per_thread_m: u32, per_thread_n: u32, tile_k: u32) -> GemmTiling {
+    GemmTiling { threads_x, threads_y, per_thread_m, per_thread_n, tile_k }
+}
+
+impl GemmTiling {
+    /// 64 x 64 x 16, 256 threads of 4 x 4: a safe middle on every adapter.
+    pub const DEFAULT: GemmTiling = tiling(16, 16, 4, 4, 16);
+
+    /// What `Tuning::Measure` tries: small tiles for problems too small to fill the device,
+    /// tall and wide 8 x 4 blocks, 8 x 8 blocks for large problems, one 128-thread shape.
+    pub const CANDIDATES: [GemmTiling; 7] = [
+        GemmTiling::DEFAULT,
+        tiling(8, 8, 4, 4, 16),
+        tiling(16, 8, 4, 4, 16),
+        tiling(16, 16, 8, 4, 8),
+        tiling(16, 16, 4, 8, 8),
+        tiling(16, 16, 8, 8, 8),
+        tiling(16, 8, 8, 8, 8),
+    ];
+
+    pub fn tile_m(&self) -> u32 {
+        self.threads_y * self.per_thread_m
+    }
+
+    pub fn tile_n(&self) -> u32 {
+        self.threads_x * self.per_thread_n
+    }
+
+    pub fn threads(&self) -> u32 {
+        self.threads_x * self.threads_y
+    }
+
+    /// Workgroup memory the shaders declare for it (two padded tiles of f32).
+    pub fn workgroup_bytes(&self) -> u32 {
+        4 * self.tile_k * (self.tile_m() + 1 + self.tile_n() + 1)
+    }
+
+    /// Whether the shaders accept it and the adapter can run it.
+    pub fn fits(&self, max_workgroup_bytes: u32, max_invocations: u32, max_size_x: u32, max_size_y: u32) -> bool {
+        let sane = self.threads() > 0
+            && self.tile_k > 0
+            && (1..=MAX_PER_THREAD).contains(&self.per_thread_m)
+            && (1..=MAX_PER_THREAD).contains(&self.per_thread_n);
+        sane && self.workgroup_bytes() <= max_workgroup_bytes
+            && self.threads() <= max_invocations
+            && self.threads_x <= max_size_x
+            && self.threads_y <= max_size_y
+    }
+
+    /// The override constants that select it in the shaders.
+    pub(crate) fn constants(&self) -> [(&'static str, f64); 5] {
+        [
+            ("WG_X", self.threads_x as f64),
+            ("WG_Y", self.threads_y as f64),
+            ("TM", self.per_thread_m as f64),
+            ("TN", self.per_thread_n as f64),
+            ("TILE_K", self.tile_k as f64),
+        ]
+    }
+}
+
+impl std::fmt::Display for GemmTiling {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}x{}x{} ({}x{} threads of {}x{})",
+            self.tile_m(), self.tile_n(), self.tile_k, self.threads_x, self.threads_y, self.per_thread_m, self.per_thread_n
+        )
+    }
+}
+
+/// One decision, for reports.
+#[derive(Debug, Clone)]
+pub struct TuningChoice {
+    /// Kernel family: "matmul" or "conv2d".
+    pub kernel: &'static str,
+    /// The problem in words, e.g. "M 257, N 1152, K 384, batch 1, B transposed".
+    pub problem: String,
+    pub chosen: GemmTiling,
+    /// Dense FLOPs of one dispatch (2 per multiply-add), for throughput figures.
+    pub flops: u64,
+    /// Seconds per dispatch of each candidate measured, in `CANDIDATES` order (empty when
+    /// the choice was not measured).
+    pub candidates: Vec<(GemmTiling, f64)>,
+    /// Time spent measuring, seconds.
+    pub measure_seconds: f64,
+}
+
+impl TuningChoice {
+    /// Measured time of the default tiling over the chosen one (1 when not measured).
+    pub fn speedup_over_default(&self) -> f64 {
+        let time = |t: GemmTiling| self.candidates.iter().find(|(c, _)| *c == t).map(|(_, s)| *s);
+        match (time(GemmTiling::DEFAULT), time(self.chosen)) {
+            (Some(d), Some(c)) if c > 0.0 => d / c,
+            _ => 1.0,
+        }
+    }
+}
+
+/// A problem to tile: the op's pipeline key without tiling constants, its uniform params,
+/// the byte size of each bound buffer, and its description, which names every size that
+/// matters for speed (offsets into per-step tables do not): key and description identify
+/// the problem, so the 20 denoising steps' convolutions are tuned once.
+pub(crate) struct GemmProblem<'a> {
+    pub key: &'a PipelineKey,
+    pub params: &'a [u8],
+    /// (binding, bytes); `None` for an operand the op does not use.
+    pub buffers: &'a [(u32, Option<u64>)],
+    pub workgroups: &'a dyn Fn(GemmTiling) -> [u32; 3],
+    pub flops: u64,
+    pub describe: &'a dyn Fn() -> String,
+}
+
+/// The per-context table of choices.
+#[derive(Default)]
+pub(crate) struct TuningTable {
+    choices: HashMap<(PipelineKey, String), TuningChoice>,
+}
+
+impl TuningTable {
+    pub fn report(&self) -> Vec<TuningChoice> {
+        let mut all: Vec<TuningChoice> = self.choices.values().cloned().collect();
+        all.sort_by(|a, b| (a.kernel, &a.problem).cmp(&(b.kernel, &b.problem)));
+        all
+    }
+}
+
+/// The key with the tiling's override constants added (kept sorted, as `dispatch` does).
+pub(crate) fn tiled_key(key: &PipelineKey, t: GemmTiling) -> PipelineKey {
+    let mut k = key.clone();
+    k.constants.extend(t.constants().iter().map(|(n, v)| (*n, v.to_bits())));
+    k.constants.sort();
+    k
+}
+
+impl GpuContext {
+    /// The tiling for one problem: the default, or (measuring) the fastest candidate.
+    pub(crate) fn gemm_tiling(&self, problem: &GemmProblem<'_>) -> Result<GemmTiling> {
+        match self.tuning {
+            Tuning::Default => return Ok(GemmTiling::DEFAULT),
+            Tuning::Fixed(t) => {
+                let l = self.device.limits();
+                if !t.fits(l.max_compute_workgroup_storage_size, l.max_compute_invocations_per_workgroup, l.max_compute_workgroup_size_x, l.max_compute_workgroup_size_y) {
+                    return Err(Error::InvalidValue {
+                        what: format!("GEMM tiling {t}"),
+                        detail: format!(
+                            "needs {} bytes of workgroup memory and {} threads (blocks of at most {MAX_PER_THREAD} x {MAX_PER_THREAD}); this adapter allows {} bytes and {} threads: pick one of GemmTiling::CANDIDATES that fits, or Tuning::Measure",
+                            t.workgroup_bytes(), t.threads(), l.max_compute_workgroup_storage_size, l.max_compute_invocations_per_workgroup
+                        ),
+                    });
+                }
+                return Ok(t);
+            }
+            Tuning::Measure => {}
+        }
+        let description = (problem.describe)();
+        let table_key = (problem.key.clone(), description.clone());
+        if let Some(c) = self.tuning_table().choices.get(&table_key) {
+            return Ok(c.chosen);
+        }
+        let started = Instant::now();
+        let candidates = self.measure_candidates(problem)?;
+        let chosen = candidates
+            .iter()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(t, _)| *t)
+            .unwrap_or(GemmTiling::DEFAULT);
+        let choice = TuningChoice {
+            kernel: problem.key.family,
+            problem: description,
+            chosen,
+            flops: problem.flops,
+            candidates,
+            measure_seconds: started.elapsed().as_secs_f64(),
+        };
+        self.tuning_table().choices.insert(table_key, choice);
+        Ok(chosen)
+    }
+
+    /// Every decision so far, sorted by kernel and problem.
+    pub fn tuning_report(&self) -> Vec<TuningChoice> {
+        self.tuning_table().report()
+    }
+
+    /// Total time spent measuring tilings on this context, seconds.
+    pub fn tuning_seconds(&self) -> f64 {
+        self.tuning_table().choices.values().map(|c| c.measure_seconds).sum()
+    }
+
+    fn tuning_table(&self) -> std::sync::MutexGuard<'_, TuningTable> {
+        self.tuning_table.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Seconds per dispatch of each candidate that fits, on zero-filled scratch buffers.
+    fn measure_candidates(&self, problem: &GemmProblem<'_>) -> Result<Vec<(GemmTiling, f64)>> {
+        let limits = self.device.limits();
+        let storage = wgpu::BufferUsages::STORAGE;
+        let mut scratch = Vec::new();
+        for (binding, bytes) in problem.buffers {
+            scratch.push((*binding, self.create_buffer("tuning scratch", bytes.unwrap_or(16), storage)?));
+        }
+        let uniforms = self.create_buffer("tuning params", problem.params.len() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
+        self.queue.write_buffer(&uniforms, 0, problem.params);
+        let mut measured = Vec::new();
+        for t in GemmTiling::CANDIDATES {
+            let fits = t.fits(
+                limits.max_compute_workgroup_storage_size,
+                limits.max_compute_invocations_per_workgroup,
+                limits.max_compute_workgroup_size_x,
+                limits.max_compute_workgroup_size_y,
+            );
+            if !fits {
+                continue;
+            }
+            let pipeline = self.pipeline(&tiled_key(problem.key, t))?;
+            let mut entries = vec![wgpu::BindGroupEntry {
+                binding: 0,
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: &uniforms,
+                    offset: 0,
+                    size: NonZeroU64::new(problem.params.len() as u64),
+                }),
+            }];
+            entries.extend(scratch.iter().map(|(binding, b)| wgpu::BindGroupEntry { binding: *binding, resource: b.as_entire_binding() }));
+            let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+            let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("tuning"),
+                layout: &pipeline.get_bind_group_layout(0),
+                entries: &entries,
+            });
+            if let Some(e) = pollster::block_on(scope.pop()) {
+                return Err(Error::Gpu(format!("tuning {}: {e}", problem.key.family)));
+            }
+            let groups = (problem.workgroups)(t);
+            let run = |reps: u32| -> Result<f64> {
+                let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("tuning") });
+                {
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("tuning"), timestamp_writes: None });
+                    pass.set_pipeline(&pipeline);
+                    pass.set_bind_group(0, &bind_group, &[]);
+                    for _ in 0..reps {
+                        pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+                    }
+                }
+                let start = Instant::now();
+                self.queue.submit([encoder.finish()]);
+                self.wait_idle()?;
+                Ok(start.elapsed().as_secs_f64() / reps as f64)
+            };
+            // Warm up (first use compiles lazily on some drivers), then enough repetitions
+            // that a trial lasts about 2 ms; the best of three trials.
+            let first = run(1)?;
+            let reps = ((2e-3 / first.max(1e-7)).ceil() as u32).clamp(1, 256);
+            let mut best = if reps == 1 { first } else { f64::INFINITY };
+            for _ in 0..3 {
+                best = best.min(run(reps)?);
+            }
+            measured.push((t, best));
+        }
+        Ok(measured)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_candidate_fits_webgpu_default_limits() {
+        let l = wgpu::Limits::default();
+        for t in GemmTiling::CANDIDATES {
+            assert!(
+                t.fits(l.max_compute_workgroup_storage_size, l.max_compute_invocations_per_workgroup, l.max_compute_workgroup_size_x, l.max_compute_workgroup_size_y),
+                "{t} needs {} bytes of workgroup memory and {} threads",
+                t.workgroup_bytes(),
+                t.threads()
+            );
+        }
+        assert!(!tiling(16, 16, 16, 4, 8).fits(1 << 20, 1024, 1024, 1024), "a block past the shaders' MAX_T must be refused");
+        assert!(!tiling(16, 16, 8, 8, 64).fits(16384, 1024, 1024, 1024), "a tile past the workgroup memory limit must be refused");
+    }
+
+    #[test]
+    fn tiled_keys_differ_per_tiling_and_stay_sorted() {
+        let key = PipelineKey { family: "matmul", entry: "matmul", constants: vec![("ACT", 0f64.to_bits())] };
+        let a = tiled_key(&key, GemmTiling::CANDIDATES[0]);
+        let b = tiled_key(&key, GemmTiling::CANDIDATES[1]);
+        assert_ne!(a, b);
+        assert!(a.constants.windows(2).all(|w| w[0].0 < w[1].0));
+        assert_eq!(a.constants.len(), 6);
+    }
+}
