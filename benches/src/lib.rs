@@ -12,7 +12,7 @@ pub fn gpu_options() -> GpuOptions {
         Ok("measure") => Tuning::Measure,
         _ => Tuning::Default,
     };
-    GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None, tuning }
+    GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None, tuning, tuning_table: None }
 }
 
 /// The adapter for benchmarks (see [`gpu_options`]); panics without one.

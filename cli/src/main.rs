@@ -27,6 +27,10 @@ struct Cli {
     /// keep the fastest per problem (a slower first inference, faster ones after).
     #[arg(long, global = true)]
     tune: bool,
+    /// A GEMM tiling table written by `tune` on this adapter: its choices are used instead
+    /// of the default tiling (and, with --tune, instead of measuring again).
+    #[arg(long, global = true)]
+    tuning_table: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
@@ -55,6 +59,27 @@ enum Command {
     /// Closed-loop navigation in generated scenes: success, clearance, baselines and
     /// ablations of a suite (eval/suites/*.json) -> report.md, episodes.csv, plots/.
     Eval(EvalArgs),
+    /// Time every GEMM tiling candidate on this adapter for one network and inference
+    /// configuration, print the choices and write them as a table for --tuning-table.
+    Tune(TuneArgs),
+}
+
+#[derive(clap::Args)]
+struct TuneArgs {
+    /// Weights file (default: weights/default.safetensors); or --init random --preset P.
+    #[arg(long, conflicts_with = "init")]
+    weights: Option<PathBuf>,
+    #[arg(long, value_parser = ["random"])]
+    init: Option<String>,
+    #[arg(long, value_enum, default_value = "tiny")]
+    preset: PresetArg,
+    #[arg(long, default_value_t = 4)]
+    candidates: usize,
+    #[arg(long, default_value_t = 20)]
+    steps: usize,
+    /// Where to write the table (JSON).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -343,7 +368,7 @@ fn plan_json(plan: &Plan) -> serde_json::Value {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let tuning = if cli.tune { Tuning::Measure } else { Tuning::Default };
-    let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None, tuning };
+    let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None, tuning, tuning_table: cli.tuning_table.clone() };
     // Commands that do not need a GPU context up front.
     let host_only = match &cli.command {
         Command::Train(a) => Some(train(a)),
@@ -352,6 +377,7 @@ fn main() -> ExitCode {
         Command::Infer(a) => Some(infer(a, options.clone())),
         Command::Soak(a) => Some(soak(a, options.clone())),
         Command::Eval(a) => Some(eval(a, options.clone())),
+        Command::Tune(a) => Some(tune(a, options.clone())),
         Command::Conformance { .. } | Command::Adapter => None,
     };
     if let Some(result) = host_only {
@@ -375,7 +401,7 @@ fn main() -> ExitCode {
             println!("{}", ctx.report);
             ExitCode::SUCCESS
         }
-        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) | Command::Train(_) | Command::Soak(_) | Command::Eval(_) => unreachable!("handled above"),
+        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) | Command::Train(_) | Command::Soak(_) | Command::Eval(_) | Command::Tune(_) => unreachable!("handled above"),
         Command::Conformance { files } => {
             eprintln!("adapter: {}", ctx.report);
             let (mut passed, mut failed) = (0usize, 0usize);
@@ -463,6 +489,43 @@ fn soak(a: &SoakArgs, gpu: GpuOptions) -> Result<(), String> {
     if r.mismatches > 0 || r.resources_end != r.resources_after_warmup {
         return Err("results or GPU resources changed during the soak".into());
     }
+    Ok(())
+}
+
+fn tune(a: &TuneArgs, gpu: GpuOptions) -> Result<(), String> {
+    let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Measure, ..gpu } };
+    let mut engine = match (&a.weights, &a.init) {
+        (_, Some(_)) => Engine::random(a.preset.preset(), 0, &options),
+        (Some(path), None) => Engine::load(path, &options),
+        (None, None) => Engine::load("weights/default.safetensors", &options),
+    }
+    .map_err(|e| e.to_string())?;
+    let net = engine.network().clone();
+    let (h, w) = net.config.input_size;
+    let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+    let embodiment = net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into());
+    let o = InferOptions { candidates: a.candidates, steps: a.steps, goal: Some([32.0, 20.0]), ..Default::default() };
+    eprintln!("measuring GEMM tilings on {} (one plan build)...", engine.backend_name());
+    let built = engine
+        .infer(&Frame { width: w, height: h, rgb: &rgb }, &RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], embodiment: &embodiment }, &o)
+        .map_err(|e| e.to_string())?
+        .timings;
+    let problems = {
+        let ctx = engine.gpu_context().ok_or("tuning needs a GPU adapter")?;
+        let choices = ctx.tuning_report();
+        for c in &choices {
+            println!("{:7} {:80} {} ({:.2}x the default)", c.kernel, c.problem, c.chosen, c.speedup_over_baseline());
+        }
+        ctx.save_tuning(&a.out).map_err(|e| e.to_string())?;
+        choices.len()
+    };
+    let tuned = engine.infer(&Frame { width: w, height: h, rgb: &rgb }, &RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], embodiment: &embodiment }, &o).map_err(|e| e.to_string())?;
+    println!(
+        "{problems} problems tuned in {:.1} s; inference with the tuned tilings {:.1} ms; table -> {} (use it with --tuning-table)",
+        built.plan_tuning_ms / 1e3,
+        tuned.timings.inference_ms,
+        a.out.display()
+    );
     Ok(())
 }
 

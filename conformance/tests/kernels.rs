@@ -323,8 +323,8 @@ fn measured_tuning_times_every_candidate_once_per_problem() {
         assert!(choice.candidates.iter().all(|(_, s)| s.is_finite() && *s > 0.0), "{choice:#?}");
         let fastest = choice.candidates.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap().0;
         assert_eq!(choice.chosen, fastest, "{choice:#?}");
-        assert!(choice.speedup_over_default() >= 1.0);
-        eprintln!("{} {}: {} ({:.2}x the default; measured in {:.0} ms)", choice.kernel, choice.problem, choice.chosen, choice.speedup_over_default(), choice.measure_seconds * 1e3);
+        assert!(choice.speedup_over_baseline() >= 1.0);
+        eprintln!("{} {}: {} ({:.2}x the default; measured in {:.0} ms)", choice.kernel, choice.problem, choice.chosen, choice.speedup_over_baseline(), choice.measure_seconds * 1e3);
     }
     assert!(report.iter().any(|c| c.kernel == "matmul" && c.problem.contains("M 96, N 80, K 48, batch 2, B transposed")), "{report:#?}");
     assert!(report.iter().any(|c| c.kernel == "conv2d" && c.problem.contains("8 -> 24 channels, 3x3 kernel")), "{report:#?}");
@@ -333,6 +333,32 @@ fn measured_tuning_times_every_candidate_once_per_problem() {
     check_gpu_against_cpu_on(&ctx, "tuned again", seed, &inputs, |g, x| both(g, x, mc, cc, conv_x), |cpu, x| both(cpu, x, mc, cc, conv_x), TOL);
     assert_eq!(ctx.tuning_report().len(), 2);
     assert_eq!(ctx.tuning_seconds(), spent);
+
+    // Saved, then loaded by a fresh context: the same choices, nothing measured.
+    let dir = std::env::temp_dir().join(format!("ed-tuning-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let table = dir.join("tuning.json");
+    ctx.save_tuning(&table).unwrap();
+    let loaded = GpuContext::new(&GpuOptions { tuning: Tuning::Measure, tuning_table: Some(table.clone()), ..Default::default() }).unwrap();
+    check_gpu_against_cpu_on(&loaded, "tuned from a table", seed, &inputs, |g, x| both(g, x, mc, cc, conv_x), |cpu, x| both(cpu, x, mc, cc, conv_x), TOL);
+    let (before, after) = (ctx.tuning_report(), loaded.tuning_report());
+    assert_eq!(after.len(), 2);
+    assert_eq!(loaded.tuning_seconds(), 0.0, "a loaded table measures nothing");
+    for (b, a) in before.iter().zip(&after) {
+        assert_eq!((&b.problem, b.chosen), (&a.problem, a.chosen));
+    }
+
+    // A table from another adapter, or not a table at all, is an error that says what to do.
+    let text = std::fs::read_to_string(&table).unwrap();
+    let other = dir.join("other.json");
+    std::fs::write(&other, text.replacen(&ctx.report.name, "Some Other GPU", 1)).unwrap();
+    let err = GpuContext::new(&GpuOptions { tuning_table: Some(other), ..Default::default() }).err().expect("another adapter's table is refused").to_string();
+    assert!(err.contains("Some Other GPU") && err.contains("tune again"), "{err}");
+    let junk = dir.join("junk.json");
+    std::fs::write(&junk, "{ not json").unwrap();
+    let err = GpuContext::new(&GpuOptions { tuning_table: Some(junk), ..Default::default() }).err().expect("junk is refused").to_string();
+    assert!(err.contains("not a tuning table") && err.contains("tune --out"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

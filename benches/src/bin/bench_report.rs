@@ -57,10 +57,11 @@ struct Args {
     /// `check`, for the first network measured.
     #[arg(long)]
     peer_vectors: Option<PathBuf>,
-    /// GEMM tilings: `default`, `measure` (tuned per problem at plan build, with the
-    /// choices tabulated), or `both` (every network twice).
-    #[arg(long, default_value = "default", value_parser = ["default", "measure", "both"])]
-    tuning: String,
+    /// GEMM tilings, each network once per entry: `default` (the adapter type's),
+    /// `measure` (tuned per problem at plan build, the choices tabulated), or `cN`
+    /// (GemmTiling::CANDIDATES[N] everywhere).
+    #[arg(long, value_delimiter = ',', default_value = "default", value_parser = parse_tuning)]
+    tuning: Vec<Tuning>,
 }
 
 fn networks(a: &Args) -> Result<Vec<(String, Network)>, String> {
@@ -141,6 +142,19 @@ fn cost_table(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
     Ok(())
 }
 
+fn parse_tuning(s: &str) -> Result<Tuning, String> {
+    match s {
+        "default" => Ok(Tuning::Default),
+        "measure" => Ok(Tuning::Measure),
+        _ => s
+            .strip_prefix('c')
+            .and_then(|n| n.parse::<usize>().ok())
+            .and_then(|n| GemmTiling::CANDIDATES.get(n).copied())
+            .map(Tuning::Fixed)
+            .ok_or_else(|| format!("`{s}`: expected default, measure or c0..c{}", GemmTiling::CANDIDATES.len() - 1)),
+    }
+}
+
 fn engine_tuning(engine: &Engine) -> Vec<TuningChoice> {
     engine.gpu_context().map(|c| c.tuning_report()).unwrap_or_default()
 }
@@ -149,12 +163,12 @@ fn engine_tuning(engine: &Engine) -> Vec<TuningChoice> {
 fn print_tuning(network: &str, choices: &[TuningChoice]) {
     let gflops = |s: f64, flops: u64| flops as f64 / s / 1e9;
     println!("\ntuned GEMM tilings, {network} ({} problems, {:.1} s measuring):", choices.len(), choices.iter().map(|c| c.measure_seconds).sum::<f64>());
-    println!("| kernel | problem | chosen | GFLOP/s | default GFLOP/s | x default |");
+    println!("| kernel | problem | chosen | GFLOP/s | unmeasured default GFLOP/s | x default |");
     println!("| --- | --- | --- | --- | --- | --- |");
     for c in choices {
         let time = |t: GemmTiling| c.candidates.iter().find(|(x, _)| *x == t).map(|(_, s)| *s);
         let fmt = |s: Option<f64>| s.map_or("n/a".into(), |s| format!("{:.2}", gflops(s, c.flops)));
-        println!("| {} | {} | {} | {} | {} | {:.2} |", c.kernel, c.problem, c.chosen, fmt(time(c.chosen)), fmt(time(GemmTiling::DEFAULT)), c.speedup_over_default());
+        println!("| {} | {} | {} | {} | {} | {:.2} |", c.kernel, c.problem, c.chosen, fmt(time(c.chosen)), fmt(time(c.baseline)), c.speedup_over_baseline());
     }
 }
 
@@ -173,18 +187,18 @@ fn main() -> Result<(), String> {
         write_peer_vectors(net, path)?;
         println!("peer vectors -> {}", path.display());
     }
-    let modes: &[Tuning] = match a.tuning.as_str() {
-        "measure" => &[Tuning::Measure],
-        "both" => &[Tuning::Default, Tuning::Measure],
-        _ => &[Tuning::Default],
-    };
+    let modes = &a.tuning;
     let mut rows = Vec::new();
     let mut tuning_rows = Vec::new();
     println!("| network | tiling | K | steps | GFLOP | MB moved | floor ms | record ms | tuning ms | build ms | dispatches | readback KB | plan MB | inference ms | GFLOP/s | of FMA peak | x floor |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     let runs: Vec<(&String, &Network, Tuning)> = nets.iter().flat_map(|(n, net)| modes.iter().map(move |&m| (n, net, m))).collect();
     for (name, net, mode) in runs {
-        let tiling = if mode == Tuning::Measure { "tuned" } else { "default" };
+        let tiling = match mode {
+            Tuning::Measure => "tuned".to_string(),
+            Tuning::Default => format!("default {}", ctx.default_tiling()),
+            Tuning::Fixed(t) => t.to_string(),
+        };
         // One engine per network and tiling mode: the first K's plan build compiles the
         // pipelines (and tunes), later ones reuse them, as an embedding application would.
         let options = GpuOptions { tuning: mode, ..embodied_diffusion_benches::gpu_options() };
@@ -233,7 +247,7 @@ fn main() -> Result<(), String> {
             "limits": limits.map(|l| json!({"fma_flops": l.fma_flops, "copy_bytes_per_second": l.copy_bytes_per_second, "fma_ms": l.fma_ms, "copy_ms": l.copy_ms})),
             "rows": rows,
             "tuning": tuning_rows.iter().map(|(name, choices)| json!({"network": name, "choices": choices.iter().map(|c| json!({
-                "kernel": c.kernel, "problem": c.problem, "chosen": c.chosen.to_string(), "flops": c.flops, "measure_seconds": c.measure_seconds,
+                "kernel": c.kernel, "problem": c.problem, "chosen": c.chosen.to_string(), "baseline": c.baseline.to_string(), "flops": c.flops, "measure_seconds": c.measure_seconds,
                 "candidates": c.candidates.iter().map(|(t, s)| json!({"tiling": t.to_string(), "seconds": s})).collect::<Vec<_>>(),
             })).collect::<Vec<_>>()})).collect::<Vec<_>>(),
         });

@@ -16,6 +16,8 @@ pub struct GpuOptions {
     pub backends: Option<wgpu::Backends>,
     /// How the GEMM kernels' tiling is chosen (see [`Tuning`]).
     pub tuning: Tuning,
+    /// A table saved by `GpuContext::save_tuning` on this adapter, loaded at creation.
+    pub tuning_table: Option<std::path::PathBuf>,
 }
 
 /// What was chosen, for logs and benchmark reports.
@@ -68,6 +70,7 @@ pub struct GpuContext {
     modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
     pipelines: Mutex<HashMap<PipelineKey, wgpu::ComputePipeline>>,
     pub(crate) tuning: Tuning,
+    pub(crate) device_type: wgpu::DeviceType,
     pub(crate) tuning_table: Mutex<TuningTable>,
     /// First uncaptured error or device loss, taken by `check`.
     fault: Arc<Mutex<Option<Error>>>,
@@ -152,16 +155,21 @@ impl GpuContext {
             max_compute_invocations_per_workgroup: limits.max_compute_invocations_per_workgroup,
             max_storage_buffers_per_shader_stage: limits.max_storage_buffers_per_shader_stage,
         };
-        Ok(Arc::new(GpuContext {
+        let ctx = GpuContext {
             device,
             queue,
             report,
             modules: Mutex::new(HashMap::new()),
             pipelines: Mutex::new(HashMap::new()),
             tuning: options.tuning,
+            device_type: info.device_type,
             tuning_table: Mutex::new(TuningTable::default()),
             fault,
-        }))
+        };
+        if let Some(path) = &options.tuning_table {
+            ctx.load_tuning(path)?;
+        }
+        Ok(Arc::new(ctx))
     }
 
     /// Returns the first GPU fault seen since the last check (device loss, OOM, validation).

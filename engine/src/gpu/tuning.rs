@@ -20,7 +20,8 @@ use crate::error::{Error, Result};
 /// How the GEMM kernels' tiling is chosen.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum Tuning {
-    /// [`GemmTiling::DEFAULT`] everywhere: no measurement, the quickest plan build.
+    /// [`GemmTiling::default_for`] the adapter's type: no measurement, the quickest
+    /// plan build (problems in a loaded table use the table's choice).
     #[default]
     Default,
     /// Time every candidate on each distinct problem once per context, keep the fastest.
@@ -32,7 +33,7 @@ pub enum Tuning {
 
 /// One tiling of the GEMM kernels: `threads_x` x `threads_y` threads per workgroup, each
 /// owning `per_thread_m` x `per_thread_n` outputs; tiles `tile_k` deep.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub struct GemmTiling {
     pub threads_x: u32,
     pub threads_y: u32,
@@ -49,8 +50,20 @@ const fn tiling(threads_x: u32, threads_y: u32, per_thread_m: u32, per_thread_n:
 }
 
 impl GemmTiling {
-    /// 64 x 64 x 16, 256 threads of 4 x 4: a safe middle on every adapter.
+    /// 64 x 64 x 16, 256 threads of 4 x 4: a safe middle on GPUs.
     pub const DEFAULT: GemmTiling = tiling(16, 16, 4, 4, 16);
+
+    /// 32 x 64 x 16, 128 threads of 4 x 4: what measuring picks on CPU adapters (lavapipe)
+    /// for most of the network's problems (BENCHMARKS.md).
+    pub const CPU_DEFAULT: GemmTiling = tiling(16, 8, 4, 4, 16);
+
+    /// The unmeasured choice for an adapter type.
+    pub fn default_for(device_type: wgpu::DeviceType) -> GemmTiling {
+        match device_type {
+            wgpu::DeviceType::Cpu => GemmTiling::CPU_DEFAULT,
+            _ => GemmTiling::DEFAULT,
+        }
+    }
 
     /// What `Tuning::Measure` tries: small tiles for problems too small to fill the device,
     /// tall and wide 8 x 4 blocks, 8 x 8 blocks for large problems, one 128-thread shape.
@@ -116,27 +129,29 @@ impl std::fmt::Display for GemmTiling {
 }
 
 /// One decision, for reports.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct TuningChoice {
     /// Kernel family: "matmul" or "conv2d".
-    pub kernel: &'static str,
-    /// The problem in words, e.g. "M 257, N 1152, K 384, batch 1, B transposed".
+    pub kernel: String,
+    /// The problem in words, e.g. "M 257, N 1152, K 384, batch 1, B transposed; bias, gelu".
     pub problem: String,
     pub chosen: GemmTiling,
+    /// The unmeasured choice on this adapter ([`GemmTiling::default_for`]).
+    pub baseline: GemmTiling,
     /// Dense FLOPs of one dispatch (2 per multiply-add), for throughput figures.
     pub flops: u64,
     /// Seconds per dispatch of each candidate measured, in `CANDIDATES` order (empty when
     /// the choice was not measured).
     pub candidates: Vec<(GemmTiling, f64)>,
-    /// Time spent measuring, seconds.
+    /// Time spent measuring, seconds (0 for a choice loaded from a table).
     pub measure_seconds: f64,
 }
 
 impl TuningChoice {
-    /// Measured time of the default tiling over the chosen one (1 when not measured).
-    pub fn speedup_over_default(&self) -> f64 {
+    /// Measured time of the baseline tiling over the chosen one (1 when not measured).
+    pub fn speedup_over_baseline(&self) -> f64 {
         let time = |t: GemmTiling| self.candidates.iter().find(|(c, _)| *c == t).map(|(_, s)| *s);
-        match (time(GemmTiling::DEFAULT), time(self.chosen)) {
+        match (time(self.baseline), time(self.chosen)) {
             (Some(d), Some(c)) if c > 0.0 => d / c,
             _ => 1.0,
         }
@@ -157,18 +172,25 @@ pub(crate) struct GemmProblem<'a> {
     pub describe: &'a dyn Fn() -> String,
 }
 
-/// The per-context table of choices.
+/// The per-context table of choices, keyed by [`table_key`].
 #[derive(Default)]
 pub(crate) struct TuningTable {
-    choices: HashMap<(PipelineKey, String), TuningChoice>,
+    choices: HashMap<String, TuningChoice>,
 }
 
-impl TuningTable {
-    pub fn report(&self) -> Vec<TuningChoice> {
-        let mut all: Vec<TuningChoice> = self.choices.values().cloned().collect();
-        all.sort_by(|a, b| (a.kernel, &a.problem).cmp(&(b.kernel, &b.problem)));
-        all
-    }
+/// A table as saved to disk: the adapter it was measured on, then its choices.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct SavedTable {
+    adapter: String,
+    driver: String,
+    /// (table key, choice).
+    choices: Vec<(String, TuningChoice)>,
+}
+
+/// Family, entry, the pipeline's other override constants and the problem's description.
+fn table_key(key: &PipelineKey, description: &str) -> String {
+    let constants: Vec<String> = key.constants.iter().map(|(n, bits)| format!("{n}={}", f64::from_bits(*bits))).collect();
+    format!("{}::{} [{}] {description}", key.family, key.entry, constants.join(" "))
 }
 
 /// The key with the tiling's override constants added (kept sorted, as `dispatch` does).
@@ -180,57 +202,109 @@ pub(crate) fn tiled_key(key: &PipelineKey, t: GemmTiling) -> PipelineKey {
 }
 
 impl GpuContext {
-    /// The tiling for one problem: the default, or (measuring) the fastest candidate.
+    /// The tiling problems get without measuring or a table on this adapter.
+    pub fn default_tiling(&self) -> GemmTiling {
+        GemmTiling::default_for(self.device_type)
+    }
+
+    fn fits(&self, t: GemmTiling) -> bool {
+        let l = self.device.limits();
+        t.fits(l.max_compute_workgroup_storage_size, l.max_compute_invocations_per_workgroup, l.max_compute_workgroup_size_x, l.max_compute_workgroup_size_y)
+    }
+
+    /// The tiling for one problem: pinned, from the table, the adapter's default, or (when
+    /// measuring) the fastest candidate.
     pub(crate) fn gemm_tiling(&self, problem: &GemmProblem<'_>) -> Result<GemmTiling> {
-        match self.tuning {
-            Tuning::Default => return Ok(GemmTiling::DEFAULT),
-            Tuning::Fixed(t) => {
+        if let Tuning::Fixed(t) = self.tuning {
+            if !self.fits(t) {
                 let l = self.device.limits();
-                if !t.fits(l.max_compute_workgroup_storage_size, l.max_compute_invocations_per_workgroup, l.max_compute_workgroup_size_x, l.max_compute_workgroup_size_y) {
-                    return Err(Error::InvalidValue {
-                        what: format!("GEMM tiling {t}"),
-                        detail: format!(
-                            "needs {} bytes of workgroup memory and {} threads (blocks of at most {MAX_PER_THREAD} x {MAX_PER_THREAD}); this adapter allows {} bytes and {} threads: pick one of GemmTiling::CANDIDATES that fits, or Tuning::Measure",
-                            t.workgroup_bytes(), t.threads(), l.max_compute_workgroup_storage_size, l.max_compute_invocations_per_workgroup
-                        ),
-                    });
-                }
-                return Ok(t);
+                return Err(Error::InvalidValue {
+                    what: format!("GEMM tiling {t}"),
+                    detail: format!(
+                        "needs {} bytes of workgroup memory and {} threads (blocks of at most {MAX_PER_THREAD} x {MAX_PER_THREAD}); this adapter allows {} bytes and {} threads: pick one of GemmTiling::CANDIDATES that fits, or Tuning::Measure",
+                        t.workgroup_bytes(), t.threads(), l.max_compute_workgroup_storage_size, l.max_compute_invocations_per_workgroup
+                    ),
+                });
             }
-            Tuning::Measure => {}
+            return Ok(t);
         }
         let description = (problem.describe)();
-        let table_key = (problem.key.clone(), description.clone());
-        if let Some(c) = self.tuning_table().choices.get(&table_key) {
+        let key = table_key(problem.key, &description);
+        if let Some(c) = self.tuning_table().choices.get(&key) {
             return Ok(c.chosen);
+        }
+        let baseline = self.default_tiling();
+        if self.tuning == Tuning::Default {
+            return Ok(baseline);
         }
         let started = Instant::now();
         let candidates = self.measure_candidates(problem)?;
-        let chosen = candidates
-            .iter()
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .map(|(t, _)| *t)
-            .unwrap_or(GemmTiling::DEFAULT);
+        let chosen = candidates.iter().min_by(|a, b| a.1.total_cmp(&b.1)).map(|(t, _)| *t).unwrap_or(baseline);
         let choice = TuningChoice {
-            kernel: problem.key.family,
+            kernel: problem.key.family.to_string(),
             problem: description,
             chosen,
+            baseline,
             flops: problem.flops,
             candidates,
             measure_seconds: started.elapsed().as_secs_f64(),
         };
-        self.tuning_table().choices.insert(table_key, choice);
+        self.tuning_table().choices.insert(key, choice);
         Ok(chosen)
     }
 
-    /// Every decision so far, sorted by kernel and problem.
+    /// Every decision so far (measured or loaded), sorted by kernel and problem.
     pub fn tuning_report(&self) -> Vec<TuningChoice> {
-        self.tuning_table().report()
+        let mut all: Vec<TuningChoice> = self.tuning_table().choices.values().cloned().collect();
+        all.sort_by(|a, b| (&a.kernel, &a.problem).cmp(&(&b.kernel, &b.problem)));
+        all
     }
 
     /// Total time spent measuring tilings on this context, seconds.
     pub fn tuning_seconds(&self) -> f64 {
         self.tuning_table().choices.values().map(|c| c.measure_seconds).sum()
+    }
+
+    /// Writes the table (JSON) so that a later run on the same adapter and driver can load
+    /// it instead of measuring again.
+    pub fn save_tuning(&self, path: &std::path::Path) -> Result<()> {
+        let mut choices: Vec<(String, TuningChoice)> = self.tuning_table().choices.iter().map(|(k, c)| (k.clone(), c.clone())).collect();
+        choices.sort_by(|a, b| a.0.cmp(&b.0));
+        let saved = SavedTable { adapter: self.report.name.clone(), driver: self.report.driver.clone(), choices };
+        let text = serde_json::to_string_pretty(&saved).map_err(|e| Error::InvalidValue { what: "tuning table".into(), detail: e.to_string() })?;
+        std::fs::write(path, text).map_err(|e| Error::Io { path: path.display().to_string(), detail: format!("writing the tuning table: {e}") })
+    }
+
+    /// Loads a table saved by [`GpuContext::save_tuning`] on this adapter and driver; its
+    /// choices then take precedence over the default and over measuring. Returns how many
+    /// choices it held. Choices the adapter cannot run, or a table from another adapter or
+    /// driver, are errors.
+    pub fn load_tuning(&self, path: &std::path::Path) -> Result<usize> {
+        let what = format!("tuning table {}", path.display());
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: format!("reading the tuning table: {e}") })?;
+        let saved: SavedTable = serde_json::from_str(&text).map_err(|e| Error::InvalidValue {
+            what: what.clone(),
+            detail: format!("not a tuning table ({e}); write one with `embodied-diffusion tune --out FILE`"),
+        })?;
+        if saved.adapter != self.report.name || saved.driver != self.report.driver {
+            return Err(Error::InvalidValue {
+                what,
+                detail: format!(
+                    "was measured on {} (driver {}), this adapter is {} (driver {}): tune again on this one",
+                    saved.adapter, saved.driver, self.report.name, self.report.driver
+                ),
+            });
+        }
+        if let Some((key, c)) = saved.choices.iter().find(|(_, c)| !self.fits(c.chosen)) {
+            return Err(Error::InvalidValue { what, detail: format!("choice {} for `{key}` does not fit this adapter's limits", c.chosen) });
+        }
+        let n = saved.choices.len();
+        let mut table = self.tuning_table();
+        for (key, mut c) in saved.choices {
+            c.measure_seconds = 0.0;
+            table.choices.insert(key, c);
+        }
+        Ok(n)
     }
 
     fn tuning_table(&self) -> std::sync::MutexGuard<'_, TuningTable> {
@@ -239,7 +313,6 @@ impl GpuContext {
 
     /// Seconds per dispatch of each candidate that fits, on zero-filled scratch buffers.
     fn measure_candidates(&self, problem: &GemmProblem<'_>) -> Result<Vec<(GemmTiling, f64)>> {
-        let limits = self.device.limits();
         let storage = wgpu::BufferUsages::STORAGE;
         let mut scratch = Vec::new();
         for (binding, bytes) in problem.buffers {
@@ -249,13 +322,7 @@ impl GpuContext {
         self.queue.write_buffer(&uniforms, 0, problem.params);
         let mut measured = Vec::new();
         for t in GemmTiling::CANDIDATES {
-            let fits = t.fits(
-                limits.max_compute_workgroup_storage_size,
-                limits.max_compute_invocations_per_workgroup,
-                limits.max_compute_workgroup_size_x,
-                limits.max_compute_workgroup_size_y,
-            );
-            if !fits {
+            if !self.fits(t) {
                 continue;
             }
             let pipeline = self.pipeline(&tiled_key(problem.key, t))?;

@@ -22,8 +22,10 @@ pub fn conv2d(g: &mut Graph, x: &TensorId, w: &TensorId, d: Conv2dDesc<'_, Tenso
         |t| [(p.out_h * p.out_w).div_ceil(t.tile_n()), p.out_channels.div_ceil(t.tile_m()), p.batch],
         2 * [p.batch, p.out_channels, p.out_h * p.out_w, p.in_channels * p.kernel_h * p.kernel_w].iter().map(|&v| v as u64).product::<u64>(),
         || {
+            let epilogue: Vec<&str> = [d.bias.map(|_| "bias"), d.channel_add.map(|_| "channel add"), d.residual.map(|_| "residual")].into_iter().flatten().collect();
+            let epilogue = if epilogue.is_empty() { String::new() } else { format!("; {}", epilogue.join(", ")) };
             format!(
-                "{} -> {} channels, {}x{} kernel stride {} pad {}, {}x{} -> {}x{}, batch {}",
+                "{} -> {} channels, {}x{} kernel stride {} pad {}, {}x{} -> {}x{}, batch {}{epilogue}",
                 p.in_channels, p.out_channels, p.kernel_h, p.kernel_w, p.stride, p.pad, p.in_h, p.in_w, p.out_h, p.out_w, p.batch
             )
         },

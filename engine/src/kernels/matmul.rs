@@ -25,7 +25,16 @@ pub fn matmul(g: &mut Graph, a: &TensorId, b: &TensorId, d: MatmulDesc<'_, Tenso
         2 * [p.m, p.n, p.k, p.batch].iter().map(|&v| v as u64).product::<u64>(),
         || {
             let trans = match (d.trans_a, d.trans_b) { (false, false) => "", (true, false) => ", A transposed", (false, true) => ", B transposed", (true, true) => ", A and B transposed" };
-            format!("M {}, N {}, K {}, batch {}{trans}", p.m, p.n, p.k, p.batch)
+            let epilogue: Vec<String> = [
+                d.bias.map(|_| if d.row_bias { "row bias".to_string() } else { "bias".to_string() }),
+                (d.act != crate::ops::Activation::None).then(|| format!("{:?}", d.act).to_lowercase()),
+                d.residual.map(|_| if d.scale.is_some() { "scaled residual".to_string() } else { "residual".to_string() }),
+            ]
+            .into_iter()
+            .flatten()
+            .collect();
+            let epilogue = if epilogue.is_empty() { String::new() } else { format!("; {}", epilogue.join(", ")) };
+            format!("M {}, N {}, K {}, batch {}{trans}{epilogue}", p.m, p.n, p.k, p.batch)
         },
     )?;
     Ok(out)
