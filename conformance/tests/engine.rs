@@ -101,3 +101,24 @@ fn engine_is_send_and_network_is_shareable() {
     });
     assert_eq!(handle.join().unwrap().unwrap(), 1);
 }
+
+#[test]
+fn every_gemm_tiling_gives_the_same_inference_bits() {
+    // Tilings only regroup the work; each output sums over k in the same order, so a
+    // whole inference (backbone, student, 2 UNet steps) is bit-identical across them.
+    use embodied_diffusion::gpu::{GemmTiling, GpuOptions, Tuning};
+    let rgb = frame(5, 64, 48);
+    let f = Frame { width: 64, height: 48, rgb: &rgb };
+    let o = InferOptions { candidates: 2, steps: 2, seed: 11, ..Default::default() };
+    let mut reference = engine(BackendChoice::Gpu, 4);
+    let want = reference.infer(&f, &STATE, &o).unwrap();
+    assert_eq!(want.timings.plan_tuning_ms, 0.0, "the default tiling measures nothing");
+    let default = reference.gpu_context().unwrap().default_tiling();
+    for t in [GemmTiling::DEFAULT, GemmTiling::CANDIDATES[5], GemmTiling::CANDIDATES[7]] {
+        assert!(GemmTiling::CANDIDATES.contains(&t));
+        let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Fixed(t), ..Default::default() } };
+        let mut e = Engine::random(Preset::Tiny, 4, &options).unwrap();
+        let got = e.infer(&f, &STATE, &o).unwrap();
+        assert!(got.traversability == want.traversability && got.heatmaps == want.heatmaps, "tiling {t} changes the output against {default}");
+    }
+}

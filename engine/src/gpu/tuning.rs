@@ -66,8 +66,10 @@ impl GemmTiling {
     }
 
     /// What `Tuning::Measure` tries: small tiles for problems too small to fill the device,
-    /// tall and wide 8 x 4 blocks, 8 x 8 blocks for large problems, one 128-thread shape.
-    pub const CANDIDATES: [GemmTiling; 7] = [
+    /// tall and wide 8 x 4 blocks, 8 x 8 blocks for large problems, 128-thread shapes, and
+    /// one row of 256 columns for single-row problems (a 1-channel output conv, the state
+    /// MLP), which waste most of any taller tile.
+    pub const CANDIDATES: [GemmTiling; 8] = [
         GemmTiling::DEFAULT,
         tiling(8, 8, 4, 4, 16),
         tiling(16, 8, 4, 4, 16),
@@ -75,6 +77,7 @@ impl GemmTiling {
         tiling(16, 16, 4, 8, 8),
         tiling(16, 16, 8, 8, 8),
         tiling(16, 8, 8, 8, 8),
+        tiling(64, 1, 1, 4, 8),
     ];
 
     pub fn tile_m(&self) -> u32 {
