@@ -3,6 +3,8 @@
 # here, carrying .device: every figure BENCHMARKS.md needs, written to $OUT:
 #   env.txt             card, driver, versions, date, Vulkan adapter
 #   engine.json/.md     bench-report: device limits, cost model, host figures, inference times
+#                       with the default GEMM tiling and tuned (the choices tabulated)
+#   tuning.json         the tuned tilings (a table for --tuning-table / ED_TUNING_TABLE)
 #   peer_check.txt      the PyTorch peer against the engine's outputs (must say "matches")
 #   peer_tiny.json, peer_paper.json   PyTorch timings (eager fp32/fp16, CUDA graphs, compile)
 #   criterion.txt       kernel and network benches (throughput per kernel at paper shapes)
@@ -46,21 +48,25 @@ else
 fi
 
 # 1. Engine: limits, cost, host figures, inference (default weights + random paper preset).
-timeout 150 "$BIN/bench-report" --weights weights/default.safetensors --presets "$PRESETS" --save-weights "$WORK" \
+timeout 215 "$BIN/bench-report" --weights weights/default.safetensors --presets "$PRESETS" --save-weights "$WORK" \
   --candidates "$K" --steps "$STEPS" --reps "$REPS" --json "$OUT/engine.json" --peer-vectors "$WORK/peer_vectors.safetensors" \
+  --tuning default,measure --save-tuning "$OUT/tuning.json" \
   2>&1 | tee "$OUT/engine.md"
 
 # 2. Peer: correctness first, then timings at K = 4 (the target configuration).
-timeout 45 python3 benches/peer/peer.py check --weights weights/default.safetensors --vectors "$WORK/peer_vectors.safetensors" 2>&1 | tee "$OUT/peer_check.txt"
+timeout 40 python3 benches/peer/peer.py check --weights weights/default.safetensors --vectors "$WORK/peer_vectors.safetensors" 2>&1 | tee "$OUT/peer_check.txt"
 PEER_K=$([ "${QUICK:-0}" = 1 ] && echo 1 || echo 4)
-timeout 60 python3 benches/peer/peer.py time --weights weights/default.safetensors --candidates "$PEER_K" --steps "$STEPS" --reps "$PEER_REPS" --json "$OUT/peer_tiny.json" 2>&1 | tail -8
+timeout 50 python3 benches/peer/peer.py time --weights weights/default.safetensors --candidates "$PEER_K" --steps "$STEPS" --reps "$PEER_REPS" --json "$OUT/peer_tiny.json" 2>&1 | tail -8
 if [ -e "$WORK/paper-random.safetensors" ]; then
-  timeout 120 python3 benches/peer/peer.py time --weights "$WORK/paper-random.safetensors" --candidates "$PEER_K" --steps "$STEPS" --reps "$PEER_REPS" --json "$OUT/peer_paper.json" 2>&1 | tail -8
+  timeout 100 python3 benches/peer/peer.py time --weights "$WORK/paper-random.safetensors" --candidates "$PEER_K" --steps "$STEPS" --reps "$PEER_REPS" --json "$OUT/peer_paper.json" 2>&1 | tail -8
 fi
 
-# 3. Criterion: every kernel at paper shapes, the network's parts, the whole inference.
+# 3. Criterion: every kernel at paper shapes (each tuned on the spot), the network's parts
+# and the whole inference (with the tilings bench-report tuned).
 export ED_BENCH_PRESETS=$BENCH_PRESETS ED_BENCH_CANDIDATES=$K
+[ -e "$OUT/tuning.json" ] && export ED_TUNING_TABLE="$OUT/tuning.json"
 for b in $BENCHES; do
-  [ -x "$BIN/$b" ] && timeout 90 "$BIN/$b" --bench --noplot $FILTER 2>&1 | grep -E "^[a-z_0-9]+/|time:|thrpt:" >> "$OUT/criterion.txt"
+  tuning=$([ "$b" = kernels ] && echo measure || echo default)
+  [ -x "$BIN/$b" ] && ED_TUNING=$tuning timeout 75 "$BIN/$b" --bench --noplot $FILTER 2>&1 | grep -E "^[a-z_0-9]+/|time:|thrpt:" >> "$OUT/criterion.txt"
 done
 ls -la "$OUT"

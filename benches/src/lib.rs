@@ -6,13 +6,14 @@ use embodied_diffusion::gpu::{GpuContext, GpuOptions, Graph, Plan, TensorId, Tun
 use embodied_diffusion::Result;
 
 /// Options for benchmarks: `ED_ADAPTER` picks an adapter by name, `ED_TUNING=measure`
-/// tunes the GEMM tilings at plan build (default: the default tiling).
+/// tunes the GEMM tilings at plan build (default: the adapter's default tiling), and
+/// `ED_TUNING_TABLE` loads a table saved by `bench-report --save-tuning` or `tune`.
 pub fn gpu_options() -> GpuOptions {
     let tuning = match std::env::var("ED_TUNING").as_deref() {
         Ok("measure") => Tuning::Measure,
         _ => Tuning::Default,
     };
-    GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None, tuning, tuning_table: None }
+    GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None, tuning, tuning_table: std::env::var_os("ED_TUNING_TABLE").map(Into::into) }
 }
 
 /// The adapter for benchmarks (see [`gpu_options`]); panics without one.

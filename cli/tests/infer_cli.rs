@@ -125,3 +125,44 @@ fn the_main_job_on_the_default_weights_draws_paths_into_the_passage() {
     assert!(doc["path_plan"]["selected"].as_u64().is_some(), "{}", doc["path_plan"]);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn tune_writes_a_table_that_infer_uses_without_changing_the_output() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = std::env::temp_dir().join(format!("ed-tune-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let table = dir.join("tuning.json");
+    let tuned = bin().args(["tune", "--init", "random", "--preset", "tiny", "--candidates", "1", "--steps", "1"]).arg("--out").arg(&table).output().unwrap();
+    let stdout = String::from_utf8_lossy(&tuned.stdout);
+    assert!(tuned.status.success(), "{}", String::from_utf8_lossy(&tuned.stderr));
+    assert!(stdout.contains("problems tuned") && stdout.contains("conv2d") && stdout.contains("matmul"), "{stdout}");
+    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&table).unwrap()).unwrap();
+    assert!(doc["choices"].as_array().unwrap().len() > 10, "{doc}");
+
+    // The same inference with and without the table: tilings do not change the bits.
+    let infer = |extra: &[&std::ffi::OsStr], out: &std::path::Path| {
+        let o = bin()
+            .args(extra)
+            .args(["infer", "--init", "random", "--preset", "tiny", "--backend", "gpu", "--candidates", "1", "--steps", "1", "--seed", "3"])
+            .args(["--state", "0,0,0.3,0,0,0", "--goal", "30,10"])
+            .arg("--image").arg(root.join("examples/corridor.png"))
+            .arg("--out").arg(out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap()).unwrap();
+        (doc["heatmaps"].clone(), doc["traversability"].clone())
+    };
+    let with_table = infer(&["--tuning-table".as_ref(), table.as_os_str()], &dir.join("a"));
+    let without = infer(&[], &dir.join("b"));
+    assert_eq!(with_table, without);
+
+    // Not a table: an error that names the file and says how to make one.
+    let junk = dir.join("junk.json");
+    std::fs::write(&junk, "[]").unwrap();
+    let o = bin().arg("--tuning-table").arg(&junk).arg("adapter").output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("junk.json") && err.contains("tune --out"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

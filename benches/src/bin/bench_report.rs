@@ -62,6 +62,10 @@ struct Args {
     /// (GemmTiling::CANDIDATES[N] everywhere).
     #[arg(long, value_delimiter = ',', default_value = "default", value_parser = parse_tuning)]
     tuning: Vec<Tuning>,
+    /// Write the measured tilings of every network (one table, JSON) here, for
+    /// `--tuning-table` / `ED_TUNING_TABLE`.
+    #[arg(long)]
+    save_tuning: Option<PathBuf>,
 }
 
 fn networks(a: &Args) -> Result<Vec<(String, Network)>, String> {
@@ -190,6 +194,7 @@ fn main() -> Result<(), String> {
     let modes = &a.tuning;
     let mut rows = Vec::new();
     let mut tuning_rows = Vec::new();
+    let mut table_written = false;
     println!("| network | tiling | K | steps | GFLOP | MB moved | floor ms | record ms | tuning ms | build ms | dispatches | readback KB | plan MB | inference ms | GFLOP/s | of FMA peak | x floor |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     let runs: Vec<(&String, &Network, Tuning)> = nets.iter().flat_map(|(n, net)| modes.iter().map(move |&m| (n, net, m))).collect();
@@ -203,6 +208,17 @@ fn main() -> Result<(), String> {
         // pipelines (and tunes), later ones reuse them, as an embedding application would.
         let options = GpuOptions { tuning: mode, ..embodied_diffusion_benches::gpu_options() };
         let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: options }).map_err(|e| e.to_string())?;
+        // The table accumulates: an earlier network's choices are loaded (problems they
+        // share are not measured twice), then saved with this network's.
+        let accumulate = match (&a.save_tuning, mode) {
+            (Some(path), Tuning::Measure) => {
+                if table_written {
+                    engine.gpu_context().expect("GPU engine").load_tuning(path).map_err(|e| e.to_string())?;
+                }
+                Some(path.clone())
+            }
+            _ => None,
+        };
         let (h, w) = net.config.input_size;
         let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
         let frame = Frame { width: w, height: h, rgb: &rgb };
@@ -236,6 +252,10 @@ fn main() -> Result<(), String> {
         }
         if mode == Tuning::Measure {
             tuning_rows.push((name.clone(), engine_tuning(&engine)));
+        }
+        if let Some(path) = accumulate {
+            engine.gpu_context().expect("GPU engine").save_tuning(&path).map_err(|e| e.to_string())?;
+            table_written = true;
         }
     }
     for (name, choices) in &tuning_rows {
