@@ -26,8 +26,6 @@ override TM: u32 = 4u;
 override TN: u32 = 4u;
 override TILE_K: u32 = 16u;
 
-const MAX_T: u32 = 8u; // largest TM / TN a variant may ask for
-
 @group(0) @binding(0) var<uniform> p: Conv2dParams;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read> weight: array<f32>;
@@ -60,6 +58,19 @@ fn load_patch(b: u32, kk: u32, pixel: u32, k_total: u32) -> f32 {
     return x[((b * p.in_channels + ci) * p.in_h + u32(iy)) * p.in_w + u32(ix)];
 }
 
+// Row i of this thread's block at tile offset `base` (0 past TM: folded away).
+fn w_at(base: u32, i: u32) -> f32 {
+    if (i < TM) { return w_tile[base + i * WG_Y]; }
+    return 0.0;
+}
+
+// Columns 4q .. 4q + 3 of this thread's block (0 past TN).
+fn x_quad(base: u32, q: u32) -> vec4<f32> {
+    if (4u * q >= TN) { return vec4<f32>(); }
+    let o = base + 4u * q * WG_X;
+    return vec4<f32>(x_tile[o], x_tile[o + WG_X], x_tile[o + 2u * WG_X], x_tile[o + 3u * WG_X]);
+}
+
 @compute @workgroup_size(WG_X, WG_Y, 1)
 fn conv2d(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let tile_m = WG_Y * TM;
@@ -72,8 +83,7 @@ fn conv2d(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
     let pixels = p.out_h * p.out_w;
     let tid = lid.y * WG_X + lid.x;
 
-    var acc: array<f32, MAX_T * MAX_T>;
-    for (var i = 0u; i < TM * TN; i++) { acc[i] = 0.0; }
+    var acc: GemmBlock; // zeroed
 
     for (var k0 = 0u; k0 < k_total; k0 += TILE_K) {
         // Weights are contiguous along k, the input along pixels: load along each.
@@ -89,15 +99,11 @@ fn conv2d(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
         }
         workgroupBarrier();
         for (var kk = 0u; kk < TILE_K; kk++) {
-            var wv: array<f32, MAX_T>;
-            var xv: array<f32, MAX_T>;
-            for (var i = 0u; i < TM; i++) { wv[i] = w_tile[kk * (tile_m + 1u) + lid.y + i * WG_Y]; }
-            for (var j = 0u; j < TN; j++) { xv[j] = x_tile[kk * (tile_n + 1u) + lid.x + j * WG_X]; }
-            for (var i = 0u; i < TM; i++) {
-                for (var j = 0u; j < TN; j++) {
-                    acc[i * TN + j] = fma(wv[i], xv[j], acc[i * TN + j]);
-                }
-            }
+            let ab = kk * (tile_m + 1u) + lid.y;
+            let bb = kk * (tile_n + 1u) + lid.x;
+            gemm_block_step(&acc, TM, TN == 8u,
+                w_at(ab, 0u), w_at(ab, 1u), w_at(ab, 2u), w_at(ab, 3u), w_at(ab, 4u), w_at(ab, 5u), w_at(ab, 6u), w_at(ab, 7u),
+                x_quad(bb, 0u), x_quad(bb, 1u));
         }
         workgroupBarrier();
     }
@@ -108,7 +114,7 @@ fn conv2d(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
         for (var j = 0u; j < TN; j++) {
             let px = px0 + lid.x + j * WG_X;
             if (px >= pixels) { continue; }
-            var v = acc[i * TN + j];
+            var v = gemm_block_value(&acc, i, j);
             if (HAS_BIAS) { v += bias[co]; }
             if (HAS_CHANNEL_ADD) { v += channel_add[p.channel_add_offset + b * p.channel_add_stride + co]; }
             let out_index = (b * p.out_channels + co) * pixels + px;

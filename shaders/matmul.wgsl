@@ -29,8 +29,6 @@ override TM: u32 = 4u;
 override TN: u32 = 4u;
 override TILE_K: u32 = 16u;
 
-const MAX_T: u32 = 8u; // largest TM / TN a variant may ask for
-
 @group(0) @binding(0) var<uniform> p: MatmulParams;
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
@@ -55,6 +53,19 @@ fn load_b(base: u32, row: u32, col: u32) -> f32 {
     return b[base + row * p.ldb + col];
 }
 
+// Row i of this thread's block at tile offset `base` (0 past TM: folded away).
+fn a_at(base: u32, i: u32) -> f32 {
+    if (i < TM) { return a_tile[base + i * WG_Y]; }
+    return 0.0;
+}
+
+// Columns 4q .. 4q + 3 of this thread's block (0 past TN).
+fn b_quad(base: u32, q: u32) -> vec4<f32> {
+    if (4u * q >= TN) { return vec4<f32>(); }
+    let o = base + 4u * q * WG_X;
+    return vec4<f32>(b_tile[o], b_tile[o + WG_X], b_tile[o + 2u * WG_X], b_tile[o + 3u * WG_X]);
+}
+
 @compute @workgroup_size(WG_X, WG_Y, 1)
 fn matmul(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let tile_m = WG_Y * TM;
@@ -67,8 +78,7 @@ fn matmul(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
     let b_base = batch * p.b_batch_stride;
     let tid = lid.y * WG_X + lid.x;
 
-    var acc: array<f32, MAX_T * MAX_T>;
-    for (var i = 0u; i < TM * TN; i++) { acc[i] = 0.0; }
+    var acc: GemmBlock; // zeroed
 
     for (var k0 = 0u; k0 < p.k; k0 += TILE_K) {
         // Neighbouring threads load along each operand's contiguous dimension.
@@ -86,15 +96,11 @@ fn matmul(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
         }
         workgroupBarrier();
         for (var kk = 0u; kk < TILE_K; kk++) {
-            var av: array<f32, MAX_T>;
-            var bv: array<f32, MAX_T>;
-            for (var i = 0u; i < TM; i++) { av[i] = a_tile[kk * (tile_m + 1u) + lid.y + i * WG_Y]; }
-            for (var j = 0u; j < TN; j++) { bv[j] = b_tile[kk * (tile_n + 1u) + lid.x + j * WG_X]; }
-            for (var i = 0u; i < TM; i++) {
-                for (var j = 0u; j < TN; j++) {
-                    acc[i * TN + j] = fma(av[i], bv[j], acc[i * TN + j]);
-                }
-            }
+            let ab = kk * (tile_m + 1u) + lid.y;
+            let bb = kk * (tile_n + 1u) + lid.x;
+            gemm_block_step(&acc, TM, TN == 8u,
+                a_at(ab, 0u), a_at(ab, 1u), a_at(ab, 2u), a_at(ab, 3u), a_at(ab, 4u), a_at(ab, 5u), a_at(ab, 6u), a_at(ab, 7u),
+                b_quad(bb, 0u), b_quad(bb, 1u));
         }
         workgroupBarrier();
     }
@@ -105,7 +111,7 @@ fn matmul(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
         for (var j = 0u; j < TN; j++) {
             let col = col0 + lid.x + j * WG_X;
             if (col >= p.n) { continue; }
-            var v = p.alpha * acc[i * TN + j];
+            var v = p.alpha * gemm_block_value(&acc, i, j);
             if (HAS_BIAS) { v += bias[select(col, row, BIAS_PER_ROW)]; }
             v = activate(v, ACT);
             if (HAS_RESIDUAL) {

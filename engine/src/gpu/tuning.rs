@@ -32,7 +32,7 @@ pub enum Tuning {
 }
 
 /// One tiling of the GEMM kernels: `threads_x` x `threads_y` threads per workgroup, each
-/// owning `per_thread_m` x `per_thread_n` outputs; tiles `tile_k` deep.
+/// owning `per_thread_m` (1 to 8) x `per_thread_n` (4 or 8) outputs; tiles `tile_k` deep.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub struct GemmTiling {
     pub threads_x: u32,
@@ -42,7 +42,7 @@ pub struct GemmTiling {
     pub tile_k: u32,
 }
 
-/// The shaders' per-thread register block limit (`MAX_T` in matmul.wgsl / conv2d.wgsl).
+/// The register block's limits (`GemmBlock` in common.wgsl): up to 8 rows, 4 or 8 columns.
 const MAX_PER_THREAD: u32 = 8;
 
 const fn tiling(threads_x: u32, threads_y: u32, per_thread_m: u32, per_thread_n: u32, tile_k: u32) -> GemmTiling {
@@ -68,8 +68,8 @@ impl GemmTiling {
     /// What `Tuning::Measure` tries: small tiles for problems too small to fill the device,
     /// tall and wide 8 x 4 blocks, 8 x 8 blocks for large problems, 128-thread shapes, and
     /// one row of 256 columns for single-row problems (a 1-channel output conv, the state
-    /// MLP), which waste most of any taller tile.
-    pub const CANDIDATES: [GemmTiling; 8] = [
+    /// MLP), which waste most of any taller tile, and a 32-deep variant of the CPU default.
+    pub const CANDIDATES: [GemmTiling; 9] = [
         GemmTiling::DEFAULT,
         tiling(8, 8, 4, 4, 16),
         tiling(16, 8, 4, 4, 16),
@@ -78,6 +78,7 @@ impl GemmTiling {
         tiling(16, 16, 8, 8, 8),
         tiling(16, 8, 8, 8, 8),
         tiling(64, 1, 1, 4, 8),
+        tiling(16, 8, 4, 4, 32),
     ];
 
     pub fn tile_m(&self) -> u32 {
@@ -102,7 +103,7 @@ impl GemmTiling {
         let sane = self.threads() > 0
             && self.tile_k > 0
             && (1..=MAX_PER_THREAD).contains(&self.per_thread_m)
-            && (1..=MAX_PER_THREAD).contains(&self.per_thread_n);
+            && (self.per_thread_n == 4 || self.per_thread_n == 8);
         sane && self.workgroup_bytes() <= max_workgroup_bytes
             && self.threads() <= max_invocations
             && self.threads_x <= max_size_x
@@ -392,7 +393,8 @@ mod tests {
                 t.threads()
             );
         }
-        assert!(!tiling(16, 16, 16, 4, 8).fits(1 << 20, 1024, 1024, 1024), "a block past the shaders' MAX_T must be refused");
+        assert!(!tiling(16, 16, 16, 4, 8).fits(1 << 20, 1024, 1024, 1024), "a block past 8 rows must be refused");
+        assert!(!tiling(16, 16, 4, 2, 8).fits(1 << 20, 1024, 1024, 1024), "blocks are 4 or 8 columns wide");
         assert!(!tiling(16, 16, 8, 8, 64).fits(16384, 1024, 1024, 1024), "a tile past the workgroup memory limit must be refused");
     }
 
