@@ -232,6 +232,9 @@ impl GpuContext {
             }
             return Ok(t);
         }
+        if self.tuning == Tuning::Default && self.tuning_table().choices.is_empty() {
+            return Ok(self.default_tiling()); // nothing to look up: skip describing
+        }
         let description = (problem.describe)();
         let key = table_key(problem.key, &description);
         if let Some(c) = self.tuning_table().choices.get(&key) {
