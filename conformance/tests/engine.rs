@@ -113,12 +113,11 @@ fn every_gemm_tiling_gives_the_same_inference_bits() {
     let mut reference = engine(BackendChoice::Gpu, 4);
     let want = reference.infer(&f, &STATE, &o).unwrap();
     assert_eq!(want.timings.plan_tuning_ms, 0.0, "the default tiling measures nothing");
-    let default = reference.gpu_context().unwrap().default_tiling();
     for t in [GemmTiling::DEFAULT, GemmTiling::CANDIDATES[5], GemmTiling::CANDIDATES[7]] {
         assert!(GemmTiling::CANDIDATES.contains(&t));
         let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Fixed(t), ..Default::default() } };
         let mut e = Engine::random(Preset::Tiny, 4, &options).unwrap();
         let got = e.infer(&f, &STATE, &o).unwrap();
-        assert!(got.traversability == want.traversability && got.heatmaps == want.heatmaps, "tiling {t} changes the output against {default}");
+        assert!(got.traversability == want.traversability && got.heatmaps == want.heatmaps, "tiling {t} changes the output against the default tilings");
     }
 }

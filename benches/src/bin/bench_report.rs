@@ -201,7 +201,7 @@ fn main() -> Result<(), String> {
     for (name, net, mode) in runs {
         let tiling = match mode {
             Tuning::Measure => "tuned".to_string(),
-            Tuning::Default => format!("default {}", ctx.default_tiling()),
+            Tuning::Default => "default".to_string(),
             Tuning::Fixed(t) => t.to_string(),
         };
         // One engine per network and tiling mode: the first K's plan build compiles the

@@ -20,8 +20,8 @@ use crate::error::{Error, Result};
 /// How the GEMM kernels' tiling is chosen.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum Tuning {
-    /// [`GemmTiling::default_for`] the adapter's type: no measurement, the quickest
-    /// plan build (problems in a loaded table use the table's choice).
+    /// [`GemmTiling::default_for`] the adapter's type and the problem's size: no
+    /// measurement, the quickest plan build (problems in a loaded table use its choice).
     #[default]
     Default,
     /// Time every candidate on each distinct problem once per context, keep the fastest.
@@ -54,12 +54,17 @@ impl GemmTiling {
     pub const DEFAULT: GemmTiling = tiling(16, 16, 4, 4, 16);
 
     /// 32 x 64 x 16, 128 threads of 4 x 4: what measuring picks on CPU adapters (lavapipe)
-    /// for most of the network's problems (BENCHMARKS.md).
+    /// for most of the tiny network's problems (BENCHMARKS.md).
     pub const CPU_DEFAULT: GemmTiling = tiling(16, 8, 4, 4, 16);
 
-    /// The unmeasured choice for an adapter type.
-    pub fn default_for(device_type: wgpu::DeviceType) -> GemmTiling {
+    /// The unmeasured choice for a problem of `rows` x `cols` outputs (per batch entry) on
+    /// an adapter type. GPUs: [`GemmTiling::DEFAULT`] until GPU measurements say more. CPU
+    /// adapters, from lavapipe's measurements: 1 x 256 tiles for single rows, 64 x 128 tiles
+    /// of 8 x 8 blocks from 64 x 512 outputs up, else [`GemmTiling::CPU_DEFAULT`].
+    pub fn default_for(device_type: wgpu::DeviceType, rows: u32, cols: u32) -> GemmTiling {
         match device_type {
+            wgpu::DeviceType::Cpu if rows == 1 => tiling(64, 1, 1, 4, 8),
+            wgpu::DeviceType::Cpu if rows >= 64 && cols >= 512 => tiling(16, 8, 8, 8, 8),
             wgpu::DeviceType::Cpu => GemmTiling::CPU_DEFAULT,
             _ => GemmTiling::DEFAULT,
         }
@@ -140,7 +145,7 @@ pub struct TuningChoice {
     /// The problem in words, e.g. "M 257, N 1152, K 384, batch 1, B transposed; bias, gelu".
     pub problem: String,
     pub chosen: GemmTiling,
-    /// The unmeasured choice on this adapter ([`GemmTiling::default_for`]).
+    /// The unmeasured choice for this problem on this adapter ([`GemmTiling::default_for`]).
     pub baseline: GemmTiling,
     /// Dense FLOPs of one dispatch (2 per multiply-add), for throughput figures.
     pub flops: u64,
@@ -172,6 +177,9 @@ pub(crate) struct GemmProblem<'a> {
     /// (binding, bytes); `None` for an operand the op does not use.
     pub buffers: &'a [(u32, Option<u64>)],
     pub workgroups: &'a dyn Fn(GemmTiling) -> [u32; 3],
+    /// GEMM rows and columns of one batch entry (the default tiling depends on them).
+    pub rows: u32,
+    pub cols: u32,
     pub flops: u64,
     pub describe: &'a dyn Fn() -> String,
 }
@@ -206,9 +214,10 @@ pub(crate) fn tiled_key(key: &PipelineKey, t: GemmTiling) -> PipelineKey {
 }
 
 impl GpuContext {
-    /// The tiling problems get without measuring or a table on this adapter.
-    pub fn default_tiling(&self) -> GemmTiling {
-        GemmTiling::default_for(self.device_type)
+    /// The tiling a problem of `rows` x `cols` outputs gets on this adapter without
+    /// measuring or a table.
+    pub fn default_tiling(&self, rows: u32, cols: u32) -> GemmTiling {
+        GemmTiling::default_for(self.device_type, rows, cols)
     }
 
     fn fits(&self, t: GemmTiling) -> bool {
@@ -233,14 +242,14 @@ impl GpuContext {
             return Ok(t);
         }
         if self.tuning == Tuning::Default && self.tuning_table().choices.is_empty() {
-            return Ok(self.default_tiling()); // nothing to look up: skip describing
+            return Ok(self.default_tiling(problem.rows, problem.cols)); // nothing to look up: skip describing
         }
         let description = (problem.describe)();
         let key = table_key(problem.key, &description);
         if let Some(c) = self.tuning_table().choices.get(&key) {
             return Ok(c.chosen);
         }
-        let baseline = self.default_tiling();
+        let baseline = self.default_tiling(problem.rows, problem.cols);
         if self.tuning == Tuning::Default {
             return Ok(baseline);
         }
@@ -399,6 +408,19 @@ mod tests {
         assert!(!tiling(16, 16, 16, 4, 8).fits(1 << 20, 1024, 1024, 1024), "a block past 8 rows must be refused");
         assert!(!tiling(16, 16, 4, 2, 8).fits(1 << 20, 1024, 1024, 1024), "blocks are 4 or 8 columns wide");
         assert!(!tiling(16, 16, 8, 8, 64).fits(16384, 1024, 1024, 1024), "a tile past the workgroup memory limit must be refused");
+    }
+
+    #[test]
+    fn unmeasured_defaults_are_candidates_and_follow_the_problem_size_on_cpus() {
+        use wgpu::DeviceType::{Cpu, DiscreteGpu, IntegratedGpu};
+        for (device, rows, cols) in [(Cpu, 1, 4096), (Cpu, 257, 1152), (Cpu, 16, 4096), (Cpu, 64, 256), (DiscreteGpu, 1, 64), (IntegratedGpu, 384, 4096)] {
+            let t = GemmTiling::default_for(device, rows, cols);
+            assert!(GemmTiling::CANDIDATES.contains(&t), "{t} for {rows} x {cols} on {device:?} is not measured beside the others");
+        }
+        assert_eq!(GemmTiling::default_for(Cpu, 1, 4096).tile_m(), 1);
+        assert_eq!(GemmTiling::default_for(Cpu, 257, 1152).per_thread_m, 8);
+        assert_eq!(GemmTiling::default_for(Cpu, 16, 4096), GemmTiling::CPU_DEFAULT);
+        assert_eq!(GemmTiling::default_for(DiscreteGpu, 1, 64), GemmTiling::DEFAULT);
     }
 
     #[test]

@@ -20,6 +20,7 @@ pub fn conv2d(g: &mut Graph, x: &TensorId, w: &TensorId, d: Conv2dDesc<'_, Tenso
         &p,
         &[(1, Bind::Tensor(*x)), (2, Bind::Tensor(*w)), (3, bind(d.bias)), (4, bind(d.channel_add)), (5, bind(d.residual)), (6, Bind::Tensor(out))],
         |t| [(p.out_h * p.out_w).div_ceil(t.tile_n()), p.out_channels.div_ceil(t.tile_m()), p.batch],
+        (p.out_channels, p.out_h * p.out_w),
         2 * [p.batch, p.out_channels, p.out_h * p.out_w, p.in_channels * p.kernel_h * p.kernel_w].iter().map(|&v| v as u64).product::<u64>(),
         || {
             let epilogue: Vec<&str> = [d.bias.map(|_| "bias"), d.channel_add.map(|_| "channel add"), d.residual.map(|_| "residual")].into_iter().flatten().collect();

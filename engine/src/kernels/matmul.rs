@@ -22,6 +22,7 @@ pub fn matmul(g: &mut Graph, a: &TensorId, b: &TensorId, d: MatmulDesc<'_, Tenso
         &p,
         &[(1, Bind::Tensor(*a)), (2, Bind::Tensor(*b)), (3, bind(d.bias)), (4, bind(d.scale)), (5, bind(d.residual)), (6, Bind::Tensor(out))],
         |t| [p.n.div_ceil(t.tile_n()), p.m.div_ceil(t.tile_m()), p.batch],
+        (p.m, p.n),
         2 * [p.m, p.n, p.k, p.batch].iter().map(|&v| v as u64).product::<u64>(),
         || {
             let trans = match (d.trans_a, d.trans_b) { (false, false) => "", (true, false) => ", A transposed", (false, true) => ", B transposed", (true, true) => ", A and B transposed" };

@@ -53,7 +53,8 @@ pub(crate) fn dispatch<P: bytemuck::Pod>(
 }
 
 /// Records one dispatch of a GEMM-shaped kernel, its tiling chosen by the context
-/// (`gpu::tuning`): `workgroups` gives the grid for a tiling, `describe` the problem in words.
+/// (`gpu::tuning`): `workgroups` gives the grid for a tiling, (rows, cols) the GEMM's
+/// output size per batch entry, `describe` the problem in words.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn dispatch_gemm<P: bytemuck::Pod>(
     g: &mut Graph,
@@ -63,6 +64,7 @@ pub(crate) fn dispatch_gemm<P: bytemuck::Pod>(
     params: &P,
     binds: &[(u32, Bind)],
     workgroups: impl Fn(GemmTiling) -> [u32; 3],
+    (rows, cols): (u32, u32),
     flops: u64,
     describe: impl Fn() -> String,
 ) -> Result<()> {
@@ -73,7 +75,7 @@ pub(crate) fn dispatch_gemm<P: bytemuck::Pod>(
         .iter()
         .map(|(binding, b)| (*binding, match b { Bind::Tensor(t) => Some(g.storage_bytes_of(*t)), Bind::Unused => None }))
         .collect();
-    let problem = GemmProblem { key: &key, params: bytemuck::bytes_of(params), buffers: &buffers, workgroups: &workgroups, flops, describe: &describe };
+    let problem = GemmProblem { key: &key, params: bytemuck::bytes_of(params), buffers: &buffers, workgroups: &workgroups, rows, cols, flops, describe: &describe };
     let tiling = g.context().gemm_tiling(&problem)?;
     g.record(OpRecord {
         key: tiled_key(&key, tiling),
