@@ -60,11 +60,11 @@ impl GemmTiling {
     /// The unmeasured choice for a problem of `rows` x `cols` outputs (per batch entry) on
     /// an adapter type. GPUs: [`GemmTiling::DEFAULT`] until GPU measurements say more. CPU
     /// adapters, from lavapipe's measurements: 1 x 256 tiles for single rows, 64 x 128 tiles
-    /// of 8 x 8 blocks from 64 x 512 outputs up, else [`GemmTiling::CPU_DEFAULT`].
+    /// of 8 x 8 blocks from 64 x 256 outputs up, else [`GemmTiling::CPU_DEFAULT`].
     pub fn default_for(device_type: wgpu::DeviceType, rows: u32, cols: u32) -> GemmTiling {
         match device_type {
             wgpu::DeviceType::Cpu if rows == 1 => tiling(64, 1, 1, 4, 8),
-            wgpu::DeviceType::Cpu if rows >= 64 && cols >= 512 => tiling(16, 8, 8, 8, 8),
+            wgpu::DeviceType::Cpu if rows >= 64 && cols >= 256 => tiling(16, 8, 8, 8, 8),
             wgpu::DeviceType::Cpu => GemmTiling::CPU_DEFAULT,
             _ => GemmTiling::DEFAULT,
         }
@@ -419,6 +419,7 @@ mod tests {
         }
         assert_eq!(GemmTiling::default_for(Cpu, 1, 4096).tile_m(), 1);
         assert_eq!(GemmTiling::default_for(Cpu, 257, 1152).per_thread_m, 8);
+        assert_eq!(GemmTiling::default_for(Cpu, 257, 384).per_thread_m, 8);
         assert_eq!(GemmTiling::default_for(Cpu, 16, 4096), GemmTiling::CPU_DEFAULT);
         assert_eq!(GemmTiling::default_for(DiscreteGpu, 1, 64), GemmTiling::DEFAULT);
     }
