@@ -32,6 +32,13 @@ use crate::gpu::tuning::{tiled_key, GemmProblem, GemmTiling};
 use crate::gpu::{Graph, TensorId};
 use crate::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SeqView};
 
+/// The pipeline key of `family::entry` with these override constants (kept sorted).
+fn pipeline_key(family: &'static str, entry: &'static str, constants: &[(&'static str, f64)]) -> PipelineKey {
+    let mut constants: Vec<(&'static str, u64)> = constants.iter().map(|(n, v)| (*n, v.to_bits())).collect();
+    constants.sort();
+    PipelineKey { family, entry, constants }
+}
+
 /// Records one dispatch of `family::entry` with override constants and uniform params.
 pub(crate) fn dispatch<P: bytemuck::Pod>(
     g: &mut Graph,
@@ -42,10 +49,8 @@ pub(crate) fn dispatch<P: bytemuck::Pod>(
     binds: &[(u32, Bind)],
     workgroups: [u32; 3],
 ) {
-    let mut constants: Vec<(&'static str, u64)> = constants.iter().map(|(n, v)| (*n, v.to_bits())).collect();
-    constants.sort();
     g.record(OpRecord {
-        key: PipelineKey { family, entry, constants },
+        key: pipeline_key(family, entry, constants),
         params: bytemuck::bytes_of(params).to_vec(),
         binds: binds.to_vec(),
         workgroups,
@@ -68,9 +73,7 @@ pub(crate) fn dispatch_gemm<P: bytemuck::Pod>(
     flops: u64,
     describe: impl Fn() -> String,
 ) -> Result<()> {
-    let mut sorted: Vec<(&'static str, u64)> = constants.iter().map(|(n, v)| (*n, v.to_bits())).collect();
-    sorted.sort();
-    let key = PipelineKey { family, entry, constants: sorted };
+    let key = pipeline_key(family, entry, constants);
     let buffers: Vec<(u32, Option<u64>)> = binds
         .iter()
         .map(|(binding, b)| (*binding, match b { Bind::Tensor(t) => Some(g.storage_bytes_of(*t)), Bind::Unused => None }))
