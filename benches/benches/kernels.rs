@@ -28,15 +28,19 @@ fn print_limits() {
 
 fn bench(c: &mut Criterion, family: &str, name: &str, inputs: &[(&str, Vec<usize>)], work: Work, op: impl Fn(&mut Graph, &[TensorId]) -> embodied_diffusion::Result<TensorId>) {
     print_limits();
-    let ctx = gpu();
-    let mut plan = repeated_plan(&ctx, inputs, REPS, op);
+    // Built on first use: criterion calls the routine only for benches its filter keeps,
+    // and building may tune (ED_TUNING=measure), which is slow on emulated adapters.
+    let mut plan = None;
     let mut group = c.benchmark_group(family);
     group.sample_size(10).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
     match work {
         Work::Flops(f) => group.throughput(Throughput::Elements(f * REPS as u64)),
         Work::Bytes(b) => group.throughput(Throughput::Bytes(b * REPS as u64)),
     };
-    group.bench_function(name, |b| b.iter(|| plan.run().unwrap()));
+    group.bench_function(name, |b| {
+        let plan = plan.get_or_insert_with(|| repeated_plan(&gpu(), inputs, REPS, &op));
+        b.iter(|| plan.run().unwrap())
+    });
     group.finish();
 }
 
