@@ -27,6 +27,8 @@ pub struct AdapterReport {
     pub backend: String,
     pub device_type: String,
     pub driver: String,
+    /// What the engine uses (WebGPU core only), then the optional features the adapter
+    /// offers that kernel variants could use (subgroups, f16, timestamp queries).
     pub features: String,
     pub max_storage_buffer_binding_size: u64,
     pub max_buffer_size: u64,
@@ -148,7 +150,20 @@ impl GpuContext {
             backend: format!("{:?}", info.backend),
             device_type: format!("{:?}", info.device_type),
             driver: format!("{} {}", info.driver, info.driver_info),
-            features: "none beyond WebGPU core".to_string(),
+            features: {
+                let offered = adapter.features();
+                let optional: Vec<&str> = [
+                    (wgpu::Features::SUBGROUP, "subgroup"),
+                    (wgpu::Features::SHADER_F16, "shader-f16"),
+                    (wgpu::Features::TIMESTAMP_QUERY, "timestamp-query"),
+                ]
+                .iter()
+                .filter(|(f, _)| offered.contains(*f))
+                .map(|(_, name)| *name)
+                .collect();
+                let optional = if optional.is_empty() { "none".to_string() } else { optional.join(", ") };
+                format!("WebGPU core in use; adapter also offers: {optional}")
+            },
             max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size as u64,
             max_buffer_size: limits.max_buffer_size,
             max_compute_workgroup_storage_size: limits.max_compute_workgroup_storage_size,
