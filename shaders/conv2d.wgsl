@@ -19,6 +19,11 @@ struct Conv2dParams {
 override HAS_BIAS: bool = false;
 override HAS_CHANNEL_ADD: bool = false;
 override HAS_RESIDUAL: bool = false;
+// The kernel's size and stride as pipeline constants: the patch gather divides by them for
+// every element it loads, and constant divisors compile to multiplies and shifts.
+override KERNEL_H: u32 = 3u;
+override KERNEL_W: u32 = 3u;
+override STRIDE: u32 = 1u;
 
 override WG_X: u32 = 16u;
 override WG_Y: u32 = 16u;
@@ -45,15 +50,15 @@ fn load_weight(co: u32, kk: u32, k_total: u32) -> f32 {
 
 fn load_patch(b: u32, kk: u32, pixel: u32, k_total: u32) -> f32 {
     if (kk >= k_total || pixel >= p.out_h * p.out_w) { return 0.0; }
-    let taps = p.kernel_h * p.kernel_w;
+    let taps = KERNEL_H * KERNEL_W;
     let ci = kk / taps;
     let r = kk % taps;
-    let ky = r / p.kernel_w;
-    let kx = r % p.kernel_w;
+    let ky = r / KERNEL_W;
+    let kx = r % KERNEL_W;
     let oy = pixel / p.out_w;
     let ox = pixel % p.out_w;
-    let iy = i32(oy * p.stride + ky) - i32(p.pad);
-    let ix = i32(ox * p.stride + kx) - i32(p.pad);
+    let iy = i32(oy * STRIDE + ky) - i32(p.pad);
+    let ix = i32(ox * STRIDE + kx) - i32(p.pad);
     if (iy < 0 || ix < 0 || iy >= i32(p.in_h) || ix >= i32(p.in_w)) { return 0.0; }
     return x[((b * p.in_channels + ci) * p.in_h + u32(iy)) * p.in_w + u32(ix)];
 }
@@ -79,7 +84,7 @@ fn conv2d(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) li
     let b = wg.z;
     let co0 = wg.y * tile_m;
     let px0 = wg.x * tile_n;
-    let k_total = p.in_channels * p.kernel_h * p.kernel_w;
+    let k_total = p.in_channels * KERNEL_H * KERNEL_W;
     let pixels = p.out_h * p.out_w;
     let tid = lid.y * WG_X + lid.x;
 

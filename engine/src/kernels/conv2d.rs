@@ -16,7 +16,10 @@ pub fn conv2d(g: &mut Graph, x: &TensorId, w: &TensorId, d: Conv2dDesc<'_, Tenso
     let out = g.activation("conv2d", &out_shape);
     dispatch_gemm(
         g, "conv2d", "conv2d",
-        &[("HAS_BIAS", flag(d.bias.is_some())), ("HAS_CHANNEL_ADD", flag(d.channel_add.is_some())), ("HAS_RESIDUAL", flag(d.residual.is_some()))],
+        &[
+            ("HAS_BIAS", flag(d.bias.is_some())), ("HAS_CHANNEL_ADD", flag(d.channel_add.is_some())), ("HAS_RESIDUAL", flag(d.residual.is_some())),
+            ("KERNEL_H", p.kernel_h as f64), ("KERNEL_W", p.kernel_w as f64), ("STRIDE", p.stride as f64),
+        ],
         &p,
         &[(1, Bind::Tensor(*x)), (2, Bind::Tensor(*w)), (3, bind(d.bias)), (4, bind(d.channel_add)), (5, bind(d.residual)), (6, Bind::Tensor(out))],
         |t| [(p.out_h * p.out_w).div_ceil(t.tile_n()), p.out_channels.div_ceil(t.tile_m()), p.batch],
