@@ -493,7 +493,7 @@ fn soak(a: &SoakArgs, gpu: GpuOptions) -> Result<(), String> {
 }
 
 fn tune(a: &TuneArgs, gpu: GpuOptions) -> Result<(), String> {
-    let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Measure, ..gpu } };
+    let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Measure, ..gpu.clone() } };
     let mut engine = match (&a.weights, &a.init) {
         (_, Some(_)) => Engine::random(a.preset.preset(), 0, &options),
         (Some(path), None) => Engine::load(path, &options),
@@ -503,27 +503,29 @@ fn tune(a: &TuneArgs, gpu: GpuOptions) -> Result<(), String> {
     let net = engine.network().clone();
     let (h, w) = net.config.input_size;
     let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+    let frame = Frame { width: w, height: h, rgb: &rgb };
     let embodiment = net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into());
+    let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], embodiment: &embodiment };
     let o = InferOptions { candidates: a.candidates, steps: a.steps, goal: Some([32.0, 20.0]), ..Default::default() };
-    eprintln!("measuring GEMM tilings on {} (one plan build)...", engine.backend_name());
-    let built = engine
-        .infer(&Frame { width: w, height: h, rgb: &rgb }, &RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], embodiment: &embodiment }, &o)
-        .map_err(|e| e.to_string())?
-        .timings;
-    let problems = {
-        let ctx = engine.gpu_context().ok_or("tuning needs a GPU adapter")?;
-        let choices = ctx.tuning_report();
-        for c in &choices {
-            println!("{:7} {:80} {} ({:.2}x the default)", c.kernel, c.problem, c.chosen, c.speedup_over_baseline());
-        }
-        ctx.save_tuning(&a.out).map_err(|e| e.to_string())?;
-        choices.len()
+    // The first inference builds the plan (and tunes); the second is the timed one.
+    let timed = |engine: &mut Engine| -> Result<(f64, f64), String> {
+        let built = engine.infer(&frame, &state, &o).map_err(|e| e.to_string())?.timings.plan_tuning_ms;
+        Ok((built, engine.infer(&frame, &state, &o).map_err(|e| e.to_string())?.timings.inference_ms))
     };
-    let tuned = engine.infer(&Frame { width: w, height: h, rgb: &rgb }, &RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], embodiment: &embodiment }, &o).map_err(|e| e.to_string())?;
+    eprintln!("measuring GEMM tilings on {} (one plan build)...", engine.backend_name());
+    let (tuning_ms, tuned_ms) = timed(&mut engine)?;
+    let ctx = engine.gpu_context().ok_or("tuning needs a GPU adapter")?;
+    let choices = ctx.tuning_report();
+    for c in &choices {
+        println!("{:7} {:80} {} ({:.2}x the default)", c.kernel, c.problem, c.chosen, c.speedup_over_baseline());
+    }
+    ctx.save_tuning(&a.out).map_err(|e| e.to_string())?;
+    let untuned = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Default, tuning_table: None, ..gpu } };
+    let (_, default_ms) = timed(&mut Engine::new(net, &untuned).map_err(|e| e.to_string())?)?;
     println!(
-        "{problems} problems tuned in {:.1} s; inference with the tuned tilings {:.1} ms; table -> {} (use it with --tuning-table)",
-        built.plan_tuning_ms / 1e3,
-        tuned.timings.inference_ms,
+        "{} problems tuned in {:.1} s; one inference: {tuned_ms:.1} ms tuned, {default_ms:.1} ms with the default tilings; table -> {} (use it with --tuning-table)",
+        choices.len(),
+        tuning_ms / 1e3,
         a.out.display()
     );
     Ok(())
