@@ -318,6 +318,8 @@ fn measured_tuning_times_every_candidate_once_per_problem() {
     check_gpu_against_cpu_on(&ctx, "tuned matmul and conv2d", seed, &inputs, |g, x| both(g, x, mc, cc, conv_x), |cpu, x| both(cpu, x, mc, cc, conv_x), TOL);
     let report = ctx.tuning_report();
     assert_eq!(report.len(), 2, "one decision per distinct problem: {report:#?}");
+    // The plan reuses the pipelines compiled while measuring: no key of its own.
+    assert_eq!(ctx.pipeline_count(), 2 * GemmTiling::CANDIDATES.len());
     for choice in &report {
         assert_eq!(choice.candidates.len(), GemmTiling::CANDIDATES.len(), "lavapipe fits every candidate: {choice:#?}");
         assert!(choice.candidates.iter().all(|(_, s)| s.is_finite() && *s > 0.0), "{choice:#?}");

@@ -170,9 +170,8 @@ fn print_tuning(network: &str, choices: &[TuningChoice]) {
     println!("| kernel | problem | chosen | GFLOP/s | unmeasured default GFLOP/s | x default |");
     println!("| --- | --- | --- | --- | --- | --- |");
     for c in choices {
-        let time = |t: GemmTiling| c.candidates.iter().find(|(x, _)| *x == t).map(|(_, s)| *s);
         let fmt = |s: Option<f64>| s.map_or("n/a".into(), |s| format!("{:.2}", gflops(s, c.flops)));
-        println!("| {} | {} | {} | {} | {} | {:.2} |", c.kernel, c.problem, c.chosen, fmt(time(c.chosen)), fmt(time(c.baseline)), c.speedup_over_baseline());
+        println!("| {} | {} | {} | {} | {} | {:.2} |", c.kernel, c.problem, c.chosen, fmt(c.seconds_of(c.chosen)), fmt(c.seconds_of(c.baseline)), c.speedup_over_baseline());
     }
 }
 

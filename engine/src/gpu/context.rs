@@ -178,7 +178,7 @@ impl GpuContext {
             pipelines: Mutex::new(HashMap::new()),
             tuning: options.tuning,
             device_type: info.device_type,
-            tuning_table: Mutex::new(TuningTable::default()),
+            tuning_table: Mutex::new(TuningTable::new()),
             fault,
         };
         if let Some(path) = &options.tuning_table {

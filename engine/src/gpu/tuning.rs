@@ -57,14 +57,20 @@ impl GemmTiling {
     /// for most of the tiny network's problems (BENCHMARKS.md).
     pub const CPU_DEFAULT: GemmTiling = tiling(16, 8, 4, 4, 16);
 
+    /// 1 x 256 x 8, 64 threads of 1 x 4: for single-row problems.
+    pub const SINGLE_ROW: GemmTiling = tiling(64, 1, 1, 4, 8);
+
+    /// 64 x 128 x 8, 128 threads of 8 x 8: large problems on CPU adapters.
+    pub const CPU_LARGE: GemmTiling = tiling(16, 8, 8, 8, 8);
+
     /// The unmeasured choice for a problem of `rows` x `cols` outputs (per batch entry) on
     /// an adapter type. GPUs: [`GemmTiling::DEFAULT`] until GPU measurements say more. CPU
     /// adapters, from lavapipe's measurements: 1 x 256 tiles for single rows, 64 x 128 tiles
     /// of 8 x 8 blocks from 64 x 256 outputs up, else [`GemmTiling::CPU_DEFAULT`].
     pub fn default_for(device_type: wgpu::DeviceType, rows: u32, cols: u32) -> GemmTiling {
         match device_type {
-            wgpu::DeviceType::Cpu if rows == 1 => tiling(64, 1, 1, 4, 8),
-            wgpu::DeviceType::Cpu if rows >= 64 && cols >= 256 => tiling(16, 8, 8, 8, 8),
+            wgpu::DeviceType::Cpu if rows == 1 => GemmTiling::SINGLE_ROW,
+            wgpu::DeviceType::Cpu if rows >= 64 && cols >= 256 => GemmTiling::CPU_LARGE,
             wgpu::DeviceType::Cpu => GemmTiling::CPU_DEFAULT,
             _ => GemmTiling::DEFAULT,
         }
@@ -77,12 +83,12 @@ impl GemmTiling {
     pub const CANDIDATES: [GemmTiling; 9] = [
         GemmTiling::DEFAULT,
         tiling(8, 8, 4, 4, 16),
-        tiling(16, 8, 4, 4, 16),
+        GemmTiling::CPU_DEFAULT,
         tiling(16, 16, 8, 4, 8),
         tiling(16, 16, 4, 8, 8),
         tiling(16, 16, 8, 8, 8),
-        tiling(16, 8, 8, 8, 8),
-        tiling(64, 1, 1, 4, 8),
+        GemmTiling::CPU_LARGE,
+        GemmTiling::SINGLE_ROW,
         tiling(16, 8, 4, 4, 32),
     ];
 
@@ -157,10 +163,14 @@ pub struct TuningChoice {
 }
 
 impl TuningChoice {
+    /// Measured seconds per dispatch of one candidate, if it was measured.
+    pub fn seconds_of(&self, t: GemmTiling) -> Option<f64> {
+        self.candidates.iter().find(|(c, _)| *c == t).map(|(_, s)| *s)
+    }
+
     /// Measured time of the baseline tiling over the chosen one (1 when not measured).
     pub fn speedup_over_baseline(&self) -> f64 {
-        let time = |t: GemmTiling| self.candidates.iter().find(|(c, _)| *c == t).map(|(_, s)| *s);
-        match (time(self.baseline), time(self.chosen)) {
+        match (self.seconds_of(self.baseline), self.seconds_of(self.chosen)) {
             (Some(d), Some(c)) if c > 0.0 => d / c,
             _ => 1.0,
         }
@@ -185,10 +195,7 @@ pub(crate) struct GemmProblem<'a> {
 }
 
 /// The per-context table of choices, keyed by [`table_key`].
-#[derive(Default)]
-pub(crate) struct TuningTable {
-    choices: HashMap<String, TuningChoice>,
-}
+pub(crate) type TuningTable = HashMap<String, TuningChoice>;
 
 /// A table as saved to disk: the adapter it was measured on, then its choices.
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -205,7 +212,8 @@ fn table_key(key: &PipelineKey, description: &str) -> String {
     format!("{}::{} [{}] {description}", key.family, key.entry, constants.join(" "))
 }
 
-/// The key with the tiling's override constants added (kept sorted, as `dispatch` does).
+/// The key with the tiling's override constants added, sorted as `kernels::dispatch` sorts
+/// them, so that the pipelines measured here are the ones plans then use.
 pub(crate) fn tiled_key(key: &PipelineKey, t: GemmTiling) -> PipelineKey {
     let mut k = key.clone();
     k.constants.extend(t.constants().iter().map(|(n, v)| (*n, v.to_bits())));
@@ -241,12 +249,12 @@ impl GpuContext {
             }
             return Ok(t);
         }
-        if self.tuning == Tuning::Default && self.tuning_table().choices.is_empty() {
+        if self.tuning == Tuning::Default && self.tuning_table().is_empty() {
             return Ok(self.default_tiling(problem.rows, problem.cols)); // nothing to look up: skip describing
         }
         let description = (problem.describe)();
         let key = table_key(problem.key, &description);
-        if let Some(c) = self.tuning_table().choices.get(&key) {
+        if let Some(c) = self.tuning_table().get(&key) {
             return Ok(c.chosen);
         }
         let baseline = self.default_tiling(problem.rows, problem.cols);
@@ -265,26 +273,26 @@ impl GpuContext {
             candidates,
             measure_seconds: started.elapsed().as_secs_f64(),
         };
-        self.tuning_table().choices.insert(key, choice);
+        self.tuning_table().insert(key, choice);
         Ok(chosen)
     }
 
     /// Every decision so far (measured or loaded), sorted by kernel and problem.
     pub fn tuning_report(&self) -> Vec<TuningChoice> {
-        let mut all: Vec<TuningChoice> = self.tuning_table().choices.values().cloned().collect();
+        let mut all: Vec<TuningChoice> = self.tuning_table().values().cloned().collect();
         all.sort_by(|a, b| (&a.kernel, &a.problem).cmp(&(&b.kernel, &b.problem)));
         all
     }
 
     /// Total time spent measuring tilings on this context, seconds.
     pub fn tuning_seconds(&self) -> f64 {
-        self.tuning_table().choices.values().map(|c| c.measure_seconds).sum()
+        self.tuning_table().values().map(|c| c.measure_seconds).sum()
     }
 
     /// Writes the table (JSON) so that a later run on the same adapter and driver can load
     /// it instead of measuring again.
     pub fn save_tuning(&self, path: &std::path::Path) -> Result<()> {
-        let mut choices: Vec<(String, TuningChoice)> = self.tuning_table().choices.iter().map(|(k, c)| (k.clone(), c.clone())).collect();
+        let mut choices: Vec<(String, TuningChoice)> = self.tuning_table().iter().map(|(k, c)| (k.clone(), c.clone())).collect();
         choices.sort_by(|a, b| a.0.cmp(&b.0));
         let saved = SavedTable { adapter: self.report.name.clone(), driver: self.report.driver.clone(), choices };
         let text = serde_json::to_string_pretty(&saved).map_err(|e| Error::InvalidValue { what: "tuning table".into(), detail: e.to_string() })?;
@@ -318,7 +326,7 @@ impl GpuContext {
         let mut table = self.tuning_table();
         for (key, mut c) in saved.choices {
             c.measure_seconds = 0.0;
-            table.choices.insert(key, c);
+            table.insert(key, c);
         }
         Ok(n)
     }

@@ -28,7 +28,7 @@ pub use sampler::{sample_noise, scheduler_step};
 use crate::error::Result;
 use crate::gpu::context::PipelineKey;
 use crate::gpu::graph::{Bind, OpRecord};
-use crate::gpu::tuning::{tiled_key, GemmProblem, GemmTiling};
+use crate::gpu::tuning::{GemmProblem, GemmTiling};
 use crate::gpu::{Graph, TensorId};
 use crate::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SeqView};
 
@@ -80,12 +80,7 @@ pub(crate) fn dispatch_gemm<P: bytemuck::Pod>(
         .collect();
     let problem = GemmProblem { key: &key, params: bytemuck::bytes_of(params), buffers: &buffers, workgroups: &workgroups, rows, cols, flops, describe: &describe };
     let tiling = g.context().gemm_tiling(&problem)?;
-    g.record(OpRecord {
-        key: tiled_key(&key, tiling),
-        params: bytemuck::bytes_of(params).to_vec(),
-        binds: binds.to_vec(),
-        workgroups: workgroups(tiling),
-    });
+    dispatch(g, family, entry, &[constants, &tiling.constants()].concat(), params, binds, workgroups(tiling));
     Ok(())
 }
 
