@@ -7,6 +7,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use embodied_diffusion::cpu::common::pcg_hash;
 use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
 use embodied_diffusion::gpu::{GpuContext, GpuOptions, Graph, TensorId};
+use embodied_diffusion::native::{NativeGraph, NativeOptions, NativeTensor};
 use embodied_diffusion::Result;
 
 /// The GPU context for tests. There is no silent skip: without an adapter every GPU test
@@ -139,6 +140,35 @@ pub fn check_gpu_against_cpu_on(
         .enumerate()
         .map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, &w.data, tol))
         .collect()
+}
+
+/// A native-backend worker pool of `threads` threads (0: rayon's default).
+pub fn native_pool(threads: usize) -> Arc<rayon::ThreadPool> {
+    embodied_diffusion::native::thread_pool(&NativeOptions { threads }).expect("a thread pool")
+}
+
+/// The native backend's outputs of a case (activations poisoned with NaN first).
+pub fn run_native(pool: &Arc<rayon::ThreadPool>, what: &str, inputs: &[Input], case: impl Fn(&mut NativeGraph, &[NativeTensor]) -> Result<Vec<NativeTensor>>) -> Vec<Vec<f32>> {
+    let mut g = NativeGraph::new(pool);
+    let ids: Vec<NativeTensor> = inputs.iter().map(|i| g.input(i.name, &i.shape)).collect();
+    let outs = case(&mut g, &ids).unwrap_or_else(|e| panic!("{what}: native recording failed: {e}"));
+    for o in &outs {
+        g.output(o).unwrap();
+    }
+    let mut plan = g.build().unwrap_or_else(|e| panic!("{what}: native plan build failed: {e}"));
+    for (id, i) in ids.iter().zip(inputs) {
+        plan.write(id, &i.data).unwrap();
+    }
+    plan.poison();
+    plan.run();
+    plan.outputs()
+}
+
+/// The CPU mirror's outputs of a case.
+pub fn run_cpu(what: &str, inputs: &[Input], case: impl Fn(&mut CpuBackend, &[CpuTensor]) -> Result<Vec<CpuTensor>>) -> Vec<Vec<f32>> {
+    let x: Vec<CpuTensor> = inputs.iter().map(|i| CpuTensor::new(i.data.clone(), &i.shape).unwrap()).collect();
+    let out = case(&mut CpuBackend, &x).unwrap_or_else(|e| panic!("{what}: CPU reference failed: {e}"));
+    out.into_iter().map(|t| t.data.to_vec()).collect()
 }
 
 pub mod soak;

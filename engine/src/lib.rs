@@ -6,6 +6,7 @@
 //! - [`gpu`]: device context, the recording [`gpu::Graph`] and the executable [`gpu::Plan`];
 //! - [`kernels`]: GPU wrappers, one per WGSL kernel, that record dispatches;
 //! - [`cpu`]: CPU mirrors of the kernels, loop for loop, and the CPU reference backend;
+//! - [`native`]: the fast CPU backend (SIMD GEMM, threads), recorded into a plan like the GPU's;
 //! - [`geometry`]: heatmaps -> waypoints -> 3D paths through depth, and candidate selection.
 
 pub mod cost;
@@ -16,6 +17,7 @@ pub mod geometry;
 pub mod gpu;
 pub mod kernels;
 pub mod model;
+pub mod native;
 pub mod ops;
 pub mod pipeline;
 pub mod rng;

@@ -1,0 +1,293 @@
+//! The native backend's hot kernels: GEMM-shaped work through the GEMM crate in tiles of
+//! fixed size spread over rayon's pool, with each op's epilogue applied to a tile while it
+//! is still in cache. The reference for every one is the CPU mirror of the same name
+//! (`crate::cpu`); the conformance tests check them against it at odd shapes.
+
+use std::sync::Mutex;
+
+use rayon::prelude::*;
+
+use super::gemm::{sgemm, MatMut, MatRef, SharedOut};
+use crate::cpu::common::{activate, silu};
+use crate::ops::{Activation, AttentionParams, Conv2dParams, MatmulParams, NormParams};
+
+/// Output rows and columns per matmul tile.
+pub const MATMUL_TILE_ROWS: usize = 64;
+pub const MATMUL_TILE_COLS: usize = 256;
+/// Output pixels per convolution tile (its im2col block is in_channels * taps x this).
+pub const CONV_TILE_PIXELS: usize = 256;
+/// Queries per attention tile (its score block is this x keys).
+pub const ATTENTION_TILE_QUERIES: usize = 64;
+
+/// Per-thread scratch blocks (im2col columns, attention scores), sized when the plan is
+/// built so that running it allocates nothing.
+pub struct Scratch {
+    blocks: Vec<Mutex<Vec<f32>>>,
+}
+
+impl Scratch {
+    pub fn new(threads: usize, floats: usize) -> Self {
+        Scratch { blocks: (0..threads.max(1)).map(|_| Mutex::new(vec![0.0; floats])).collect() }
+    }
+
+    pub fn bytes(&self) -> u64 {
+        self.blocks.iter().map(|b| b.lock().map_or(0, |b| b.len() as u64 * 4)).sum()
+    }
+
+    /// Runs `f` on the calling worker's block (its first `floats` elements).
+    fn with<R>(&self, floats: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+        let i = rayon::current_thread_index().unwrap_or(0) % self.blocks.len();
+        let mut block = self.blocks[i].lock().unwrap_or_else(|p| p.into_inner());
+        f(&mut block[..floats])
+    }
+}
+
+/// Scratch floats one conv2d tile needs.
+pub fn conv2d_scratch(p: &Conv2dParams) -> usize {
+    if is_pointwise(p) { 0 } else { (p.in_channels * p.kernel_h * p.kernel_w) as usize * CONV_TILE_PIXELS.min((p.out_h * p.out_w) as usize) }
+}
+
+/// Scratch floats one attention tile needs.
+pub fn attention_scratch(p: &AttentionParams) -> usize {
+    ATTENTION_TILE_QUERIES.min(p.q_len as usize) * p.kv_len as usize
+}
+
+fn is_pointwise(p: &Conv2dParams) -> bool {
+    p.kernel_h == 1 && p.kernel_w == 1 && p.stride == 1 && p.pad == 0
+}
+
+/// Native `matmul`: `epilogue(alpha * op(A) op(B))` in tiles of output rows x columns.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul(
+    p: &MatmulParams,
+    trans_a: bool,
+    trans_b: bool,
+    row_bias: bool,
+    act: Activation,
+    a: &[f32],
+    b: &[f32],
+    bias: Option<&[f32]>,
+    scale: Option<&[f32]>,
+    residual: Option<&[f32]>,
+    c: &mut [f32],
+) {
+    let u = |v: u32| v as usize;
+    let (m, n, k) = (u(p.m), u(p.n), u(p.k));
+    let (row_tiles, col_tiles) = (m.div_ceil(MATMUL_TILE_ROWS), n.div_ceil(MATMUL_TILE_COLS));
+    let tiles = u(p.batch) * row_tiles * col_tiles;
+    let out = SharedOut::new(c);
+    let (lda, ldb, ldc) = (p.lda as isize, p.ldb as isize, u(p.ldc));
+    let (a_rs, a_cs) = if trans_a { (1, lda) } else { (lda, 1) };
+    let (b_rs, b_cs) = if trans_b { (1, ldb) } else { (ldb, 1) };
+    (0..tiles).into_par_iter().for_each(|t| {
+        let batch = t / (row_tiles * col_tiles);
+        let (r0, c0) = ((t / col_tiles) % row_tiles * MATMUL_TILE_ROWS, t % col_tiles * MATMUL_TILE_COLS);
+        let (rows, cols) = (MATMUL_TILE_ROWS.min(m - r0), MATMUL_TILE_COLS.min(n - c0));
+        let c_base = batch * u(p.c_batch_stride) + r0 * ldc + c0;
+        // SAFETY: `ops::matmul_params` checked that every view lies inside its operand, and
+        // this tile alone writes rows r0.. x columns c0.. of the output.
+        unsafe {
+            let a_ptr = a.as_ptr().add(batch * u(p.a_batch_stride)).offset(r0 as isize * a_rs);
+            let b_ptr = b.as_ptr().add(batch * u(p.b_batch_stride)).offset(c0 as isize * b_cs);
+            let c_ptr = out.ptr().add(c_base);
+            sgemm(rows, cols, k, p.alpha, MatRef { ptr: a_ptr, rs: a_rs, cs: a_cs }, MatRef { ptr: b_ptr, rs: b_rs, cs: b_cs }, MatMut { ptr: c_ptr, rs: ldc as isize, cs: 1 });
+            if bias.is_none() && act == Activation::None && residual.is_none() {
+                return;
+            }
+            for r in 0..rows {
+                let row = std::slice::from_raw_parts_mut(c_ptr.add(r * ldc), cols);
+                let r_base = batch * u(p.r_batch_stride) + (r0 + r) * u(p.ldr) + c0;
+                for (j, v) in row.iter_mut().enumerate() {
+                    let mut x = *v;
+                    if let Some(bias) = bias { x += bias[if row_bias { r0 + r } else { c0 + j }]; }
+                    x = activate(x, act);
+                    if let Some(res) = residual {
+                        let s = scale.map_or(1.0, |s| s[c0 + j]);
+                        x = res[r_base + j] + s * x;
+                    }
+                    *v = x;
+                }
+            }
+        }
+    });
+}
+
+/// Native `conv2d`: implicit GEMM per (sample, block of output pixels); the block's im2col
+/// columns live in per-thread scratch, 1x1 stride-1 convolutions read the input directly.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d(
+    p: &Conv2dParams,
+    x: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    channel_add: Option<&[f32]>,
+    residual: Option<&[f32]>,
+    y: &mut [f32],
+    scratch: &Scratch,
+) {
+    let u = |v: u32| v as usize;
+    let (ci_n, ih, iw, co_n) = (u(p.in_channels), u(p.in_h), u(p.in_w), u(p.out_channels));
+    let (kh, kw, stride, pad) = (u(p.kernel_h), u(p.kernel_w), u(p.stride), u(p.pad) as isize);
+    let (oh, ow) = (u(p.out_h), u(p.out_w));
+    let k_total = ci_n * kh * kw;
+    let pixels = oh * ow;
+    let pixel_tiles = pixels.div_ceil(CONV_TILE_PIXELS);
+    let pointwise = is_pointwise(p);
+    let out = SharedOut::new(y);
+    (0..u(p.batch) * pixel_tiles).into_par_iter().for_each(|t| {
+        let (b, px0) = (t / pixel_tiles, t % pixel_tiles * CONV_TILE_PIXELS);
+        let len = CONV_TILE_PIXELS.min(pixels - px0);
+        let x_sample = &x[b * ci_n * ih * iw..(b + 1) * ci_n * ih * iw];
+        let run = |cols: MatRef| {
+            // SAFETY: this tile alone writes pixels px0..px0 + len of sample b; the shapes
+            // were checked by `ops::conv2d_params`.
+            unsafe {
+                let y_ptr = out.ptr().add(b * co_n * pixels + px0);
+                sgemm(co_n, len, k_total, 1.0, MatRef { ptr: weight.as_ptr(), rs: k_total as isize, cs: 1 }, cols, MatMut { ptr: y_ptr, rs: pixels as isize, cs: 1 });
+                for co in 0..co_n {
+                    let row = std::slice::from_raw_parts_mut(y_ptr.add(co * pixels), len);
+                    let mut add = bias.map_or(0.0, |bias| bias[co]);
+                    if let Some(ca) = channel_add { add += ca[u(p.channel_add_offset) + b * u(p.channel_add_stride) + co]; }
+                    match residual {
+                        Some(r) => {
+                            let r_row = &r[b * u(p.residual_batch_stride) + co * pixels + px0..][..len];
+                            for (v, rv) in row.iter_mut().zip(r_row) { *v = (*v + add + rv) * p.out_scale; }
+                        }
+                        None => for v in row.iter_mut() { *v = (*v + add) * p.out_scale; },
+                    }
+                }
+            }
+        };
+        if pointwise {
+            run(MatRef { ptr: x_sample[px0..].as_ptr(), rs: pixels as isize, cs: 1 });
+            return;
+        }
+        scratch.with(k_total * len, |cols| {
+            im2col(x_sample, (ih, iw), (kh, kw), stride, pad, ow, px0, len, cols);
+            run(MatRef { ptr: cols.as_ptr(), rs: len as isize, cs: 1 });
+        });
+    });
+}
+
+/// Columns [ci * kh * kw, len] of output pixels px0.. of one sample, in the mirror's k order
+/// (ci, ky, kx); taps outside the input are zero.
+#[allow(clippy::too_many_arguments)]
+fn im2col(x: &[f32], (ih, iw): (usize, usize), (kh, kw): (usize, usize), stride: usize, pad: isize, ow: usize, px0: usize, len: usize, cols: &mut [f32]) {
+    for (kk, col) in cols.chunks_exact_mut(len).enumerate() {
+        let (ci, r) = (kk / (kh * kw), kk % (kh * kw));
+        let (ky, kx) = ((r / kw) as isize, (r % kw) as isize);
+        let plane = &x[ci * ih * iw..(ci + 1) * ih * iw];
+        let mut j = 0;
+        while j < len {
+            let (oy, ox0) = ((px0 + j) / ow, (px0 + j) % ow);
+            let run = (ow - ox0).min(len - j);
+            let iy = (oy * stride) as isize + ky - pad;
+            let dst = &mut col[j..j + run];
+            if iy < 0 || iy >= ih as isize {
+                dst.fill(0.0);
+            } else {
+                let src = &plane[iy as usize * iw..(iy as usize + 1) * iw];
+                for (t, d) in dst.iter_mut().enumerate() {
+                    let ix = ((ox0 + t) * stride) as isize + kx - pad;
+                    *d = if ix < 0 || ix >= iw as isize { 0.0 } else { src[ix as usize] };
+                }
+            }
+            j += run;
+        }
+    }
+}
+
+/// Native `attention`: per (sample, head, block of queries) the scores S = scale * Q K^T as
+/// one GEMM into scratch, a row softmax, then O = P V as a second GEMM.
+pub fn attention(p: &AttentionParams, q: &[f32], k: &[f32], v: &[f32], o: &mut [f32], scratch: &Scratch) {
+    let u = |x: u32| x as usize;
+    let (dh, q_len, kv_len, heads) = (u(p.head_dim), u(p.q_len), u(p.kv_len), u(p.heads));
+    let q_tiles = q_len.div_ceil(ATTENTION_TILE_QUERIES);
+    let out = SharedOut::new(o);
+    (0..u(p.batch) * heads * q_tiles).into_par_iter().for_each(|t| {
+        let (b, head, q0) = (t / (heads * q_tiles), t / q_tiles % heads, t % q_tiles * ATTENTION_TILE_QUERIES);
+        let rows = ATTENTION_TILE_QUERIES.min(q_len - q0);
+        scratch.with(rows * kv_len, |scores| {
+            let mut inv_sum = [0.0f32; ATTENTION_TILE_QUERIES];
+            // SAFETY: `ops::attention_params` checked each view against its tensor; this tile
+            // alone writes rows q0.. x head `head` of the output.
+            unsafe {
+                let q_ptr = q.as_ptr().add(u(p.q_offset) + b * u(p.q_batch_stride) + q0 * u(p.q_row_stride) + head * dh);
+                let k_ptr = k.as_ptr().add(u(p.k_offset) + b * u(p.k_batch_stride) + head * dh);
+                let v_ptr = v.as_ptr().add(u(p.v_offset) + b * u(p.v_batch_stride) + head * dh);
+                let o_ptr = out.ptr().add(u(p.o_offset) + b * u(p.o_batch_stride) + q0 * u(p.o_row_stride) + head * dh);
+                sgemm(rows, kv_len, dh, p.scale, MatRef { ptr: q_ptr, rs: p.q_row_stride as isize, cs: 1 }, MatRef { ptr: k_ptr, rs: 1, cs: p.k_row_stride as isize }, MatMut { ptr: scores.as_mut_ptr(), rs: kv_len as isize, cs: 1 });
+                for (row, inv) in scores.chunks_exact_mut(kv_len).zip(inv_sum.iter_mut()) {
+                    let max = row.iter().fold(f32::NEG_INFINITY, |m, &s| m.max(s));
+                    let mut sum = 0.0f32;
+                    for s in row.iter_mut() {
+                        *s = (*s - max).exp();
+                        sum += *s;
+                    }
+                    *inv = 1.0 / sum;
+                }
+                sgemm(rows, dh, kv_len, 1.0, MatRef { ptr: scores.as_ptr(), rs: kv_len as isize, cs: 1 }, MatRef { ptr: v_ptr, rs: p.v_row_stride as isize, cs: 1 }, MatMut { ptr: o_ptr, rs: p.o_row_stride as isize, cs: 1 });
+                for (r, inv) in inv_sum.iter().enumerate().take(rows) {
+                    let row = std::slice::from_raw_parts_mut(o_ptr.add(r * u(p.o_row_stride)), dh);
+                    for x in row { *x *= inv; }
+                }
+            }
+        });
+    });
+}
+
+/// Mean and variance of `values`, two passes over eight f32 lanes (vectorisable and, for
+/// the sizes here, within 1e-7 of an f64 sum).
+fn mean_var(values: &[f32]) -> (f32, f32) {
+    fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+        let mut lanes = [0.0f32; 8];
+        let chunks = values.chunks_exact(8);
+        let rest: f32 = chunks.remainder().iter().map(|&x| f(x)).sum();
+        for c in chunks {
+            for (l, &x) in lanes.iter_mut().zip(c) { *l += f(x); }
+        }
+        lanes.iter().sum::<f32>() + rest
+    }
+    let n = values.len() as f32;
+    let mean = lane_sum(values, |x| x) / n;
+    let var = lane_sum(values, |x| (x - mean) * (x - mean)) / n;
+    (mean, var)
+}
+
+/// Native `layer_norm`, rows in parallel.
+pub fn layer_norm(p: &NormParams, x: &[f32], weight: &[f32], bias: &[f32], y: &mut [f32]) {
+    let d = p.channels as usize;
+    y.par_chunks_mut(d).zip(x.par_chunks(d)).with_min_len(16).for_each(|(yr, xr)| {
+        let (mean, var) = mean_var(xr);
+        let inv = 1.0 / (var + p.eps).sqrt();
+        for i in 0..d {
+            yr[i] = (xr[i] - mean) * inv * weight[i] + bias[i];
+        }
+    });
+}
+
+/// Native `group_norm` with its FiLM and SiLU fused, one (sample, group) per task.
+pub fn group_norm(p: &NormParams, x: &[f32], weight: &[f32], bias: &[f32], film: Option<&[f32]>, fuse_silu: bool, y: &mut [f32]) {
+    let (channels, hw, groups) = (p.channels as usize, p.hw as usize, p.groups as usize);
+    let cpg = channels / groups;
+    let count = cpg * hw;
+    y.par_chunks_mut(count).zip(x.par_chunks(count)).enumerate().for_each(|(t, (yg, xg))| {
+        let (b, g) = (t / groups, t % groups);
+        let (mean, var) = mean_var(xg);
+        let inv = 1.0 / (var + p.eps).sqrt();
+        for ((yc, xc), c) in yg.chunks_exact_mut(hw).zip(xg.chunks_exact(hw)).zip(g * cpg..) {
+            // (x - mean) * inv * w + b, then FiLM: one multiply-add per element.
+            let (mut mul, mut add) = (inv * weight[c], bias[c] - mean * inv * weight[c]);
+            if let Some(film) = film {
+                let f = b * p.film_stride as usize + c;
+                let (gamma, beta) = (film[f], film[f + p.film_beta_offset as usize]);
+                (mul, add) = (mul * (1.0 + gamma), add * (1.0 + gamma) + beta);
+            }
+            if fuse_silu {
+                for (o, &v) in yc.iter_mut().zip(xc) { *o = silu(v * mul + add); }
+            } else {
+                for (o, &v) in yc.iter_mut().zip(xc) { *o = v * mul + add; }
+            }
+        }
+    });
+}
