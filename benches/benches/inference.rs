@@ -61,8 +61,8 @@ fn parts(c: &mut Criterion) {
         let tokens = gh * gw;
         let c_ctx = net.config.student.channels;
         let mut plan = part_plan(&[("cond", vec![1, 2, map, map]), ("z_film", vec![1, tokens, c_ctx]), ("x_t", vec![4, 1, map, map])], |g, x| {
-            let prepared = net.unet.prepare_denoising(g, &x[0], &x[1], &steps.time_tables)?;
-            net.unet.denoise(g, &x[2], &prepared, 0)
+            let mut prepared = net.unet.prepare_denoising(g, &x[0], &x[1], &steps.time_tables)?;
+            net.unet.denoise(g, &x[2], &mut prepared, 0)
         });
         group.throughput(Throughput::Elements(cost.unet_step.flops));
         group.bench_function("unet_step_k4", |b| b.iter(|| plan.run().unwrap()));

@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use embodied_diffusion::geometry::{camera_to_base_from_state, CandidateStatus, Intrinsics, Mobility, Plan, PlanOptions, WaypointOptions, Waypoints};
 use embodied_diffusion::gpu::{GpuContext, GpuOptions, Tuning};
 use embodied_diffusion::model::network::Preset;
+use embodied_diffusion::native::NativeOptions;
 use embodied_diffusion::sampler::SamplerKind;
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
 use embodied_diffusion_conformance::vectors;
@@ -31,6 +32,9 @@ struct Cli {
     /// of the default tiling (and, with --tune, instead of measuring again).
     #[arg(long, global = true)]
     tuning_table: Option<PathBuf>,
+    /// Worker threads of the native CPU backend (default: RAYON_NUM_THREADS, else one per core).
+    #[arg(long, global = true, default_value_t = 0)]
+    threads: usize,
     #[command(subcommand)]
     command: Command,
 }
@@ -253,16 +257,36 @@ enum Sampler {
     Ddpm,
 }
 
+/// `gpu`: any wgpu adapter, software ones included; `cpu`: the native CPU backend;
+/// `reference`: the kernels' CPU mirrors (slow); `auto`: a hardware GPU, else `cpu`.
 #[derive(Clone, Copy, ValueEnum)]
 enum BackendArg {
     Gpu,
     Cpu,
+    Reference,
     Auto,
 }
 
 impl BackendArg {
     fn choice(self) -> BackendChoice {
-        match self { BackendArg::Gpu => BackendChoice::Gpu, BackendArg::Cpu => BackendChoice::Cpu, BackendArg::Auto => BackendChoice::Auto }
+        match self {
+            BackendArg::Gpu => BackendChoice::Gpu,
+            BackendArg::Cpu => BackendChoice::Cpu,
+            BackendArg::Reference => BackendChoice::Reference,
+            BackendArg::Auto => BackendChoice::Auto,
+        }
+    }
+
+    fn options(self, base: &EngineOptions) -> EngineOptions {
+        EngineOptions { backend: self.choice(), ..base.clone() }
+    }
+}
+
+/// Prints which backend an engine runs on and why, and any warning about it.
+fn announce(engine: &Engine) {
+    eprintln!("backend: {}", engine.selection);
+    if let Some(w) = &engine.warning {
+        eprintln!("warning: {w}");
     }
 }
 
@@ -369,15 +393,16 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let tuning = if cli.tune { Tuning::Measure } else { Tuning::Default };
     let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None, tuning, tuning_table: cli.tuning_table.clone() };
+    let engine_options = EngineOptions { backend: BackendChoice::Auto, gpu: options.clone(), cpu: NativeOptions { threads: cli.threads } };
     // Commands that do not need a GPU context up front.
     let host_only = match &cli.command {
         Command::Train(a) => Some(train(a)),
         Command::Render(a) => Some(render_scene(a)),
         Command::Dataset(a) => Some(dataset(a)),
-        Command::Infer(a) => Some(infer(a, options.clone())),
-        Command::Soak(a) => Some(soak(a, options.clone())),
-        Command::Eval(a) => Some(eval(a, options.clone())),
-        Command::Tune(a) => Some(tune(a, options.clone())),
+        Command::Infer(a) => Some(infer(a, &engine_options)),
+        Command::Soak(a) => Some(soak(a, &engine_options)),
+        Command::Eval(a) => Some(eval(a, &engine_options)),
+        Command::Tune(a) => Some(tune(a, &engine_options)),
         Command::Conformance { .. } | Command::Adapter => None,
     };
     if let Some(result) = host_only {
@@ -431,15 +456,13 @@ fn main() -> ExitCode {
     }
 }
 
-fn eval(a: &EvalArgs, gpu: GpuOptions) -> Result<(), String> {
+fn eval(a: &EvalArgs, base: &EngineOptions) -> Result<(), String> {
     use embodied_diffusion_eval::{report, run_suite, Suite};
     let suite = Suite::load(&a.suite).map_err(|e| e.to_string())?;
     let mut engine = if suite.needs_engine() {
         let path = a.weights.clone().unwrap_or_else(|| PathBuf::from("weights/default.safetensors"));
-        let e = Engine::load(&path, &EngineOptions { backend: a.backend.choice(), gpu }).map_err(|e| format!("{}: {e}", path.display()))?;
-        if let Some(w) = &e.warning {
-            eprintln!("warning: {w}");
-        }
+        let e = Engine::load(&path, &a.backend.options(base)).map_err(|e| format!("{}: {e}", path.display()))?;
+        announce(&e);
         eprintln!("suite `{}`: {} episodes, weights {} on {}", suite.name, suite.episode_count(), path.display(), e.backend_name());
         Some((e, path))
     } else {
@@ -464,15 +487,15 @@ fn eval(a: &EvalArgs, gpu: GpuOptions) -> Result<(), String> {
     Ok(())
 }
 
-fn soak(a: &SoakArgs, gpu: GpuOptions) -> Result<(), String> {
-    let backend = a.backend.choice();
-    let options = EngineOptions { backend, gpu };
+fn soak(a: &SoakArgs, base: &EngineOptions) -> Result<(), String> {
+    let options = a.backend.options(base);
     let preset = a.preset.preset();
     let mut engine = match &a.weights {
         Some(path) => Engine::load(path, &options),
         None => Engine::random(preset, 0, &options),
     }
     .map_err(|e| e.to_string())?;
+    announce(&engine);
     let frame = match &a.image {
         Some(p) => embodied_diffusion_cli::frame::load(p)?,
         None => image::RgbImage::from_fn(224, 224, |x, y| image::Rgb([(x * 255 / 223) as u8, (y * 255 / 223) as u8, ((x + y) % 256) as u8])),
@@ -492,8 +515,9 @@ fn soak(a: &SoakArgs, gpu: GpuOptions) -> Result<(), String> {
     Ok(())
 }
 
-fn tune(a: &TuneArgs, gpu: GpuOptions) -> Result<(), String> {
-    let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Measure, ..gpu.clone() } };
+fn tune(a: &TuneArgs, base: &EngineOptions) -> Result<(), String> {
+    let gpu = base.gpu.clone();
+    let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Measure, ..gpu.clone() }, ..base.clone() };
     let mut engine = match (&a.weights, &a.init) {
         (_, Some(_)) => Engine::random(a.preset.preset(), 0, &options),
         (Some(path), None) => Engine::load(path, &options),
@@ -520,7 +544,7 @@ fn tune(a: &TuneArgs, gpu: GpuOptions) -> Result<(), String> {
         println!("{:7} {:80} {} ({:.2}x the default)", c.kernel, c.problem, c.chosen, c.speedup_over_baseline());
     }
     ctx.save_tuning(&a.out).map_err(|e| e.to_string())?;
-    let untuned = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Default, tuning_table: None, ..gpu } };
+    let untuned = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Default, tuning_table: None, ..gpu }, ..base.clone() };
     let (_, default_ms) = timed(&mut Engine::new(net, &untuned).map_err(|e| e.to_string())?)?;
     println!(
         "{} problems tuned in {:.1} s; one inference: {tuned_ms:.1} ms tuned, {default_ms:.1} ms with the default tilings; table -> {} (use it with --tuning-table)",
@@ -531,9 +555,8 @@ fn tune(a: &TuneArgs, gpu: GpuOptions) -> Result<(), String> {
     Ok(())
 }
 
-fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
-    let backend = a.backend.choice();
-    let options = EngineOptions { backend, gpu };
+fn infer(a: &InferArgs, base: &EngineOptions) -> Result<(), String> {
+    let options = a.backend.options(base);
     let (mut engine, weights_label) = match &a.weights {
         Some(path) => (Engine::load(path, &options).map_err(|e| e.to_string())?, path.display().to_string()),
         None => {
@@ -542,9 +565,7 @@ fn infer(a: &InferArgs, gpu: GpuOptions) -> Result<(), String> {
             (Engine::random(preset, 0, &options).map_err(|e| e.to_string())?, format!("random (untrained) {} preset, seed 0", preset.name()))
         }
     };
-    if let Some(w) = &engine.warning {
-        eprintln!("warning: {w}");
-    }
+    announce(&engine);
     let frame = embodied_diffusion_cli::frame::load(&a.image)?;
     let (w, h) = frame.dimensions();
     let o = InferOptions {

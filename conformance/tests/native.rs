@@ -213,7 +213,7 @@ fn native_norms_match_cpu_mirror() {
     }
 }
 
-/// The ops the native backend runs with the mirror's own code: the same bits.
+/// Ops whose native version does the mirror's arithmetic (or is the mirror): the same bits.
 fn assert_identical(what: &str, want: &[Vec<f32>], got: &[Vec<f32>]) {
     for (k, (w, g)) in want.iter().zip(got).enumerate() {
         let differ = w.iter().zip(g).position(|(a, b)| a.to_bits() != b.to_bits());
@@ -240,14 +240,17 @@ fn native_mirror_run_ops_are_wired_as_the_mirror() {
         let maps = be.reshape(&x[0], &[b * c, h, w])?;
         let (probs, centroid) = be.softmax_centroid(&maps, 0.3)?;
         Ok(vec![
-            be.unary(&x[0], Activation::Gelu)?, be.unary(&x[0], Activation::Silu)?, be.unary(&x[0], Activation::Sigmoid)?,
             be.binary(&x[0], &x[6], BinaryOp::Add)?, be.binary(&x[0], &x[0], BinaryOp::Mul)?,
-            be.geglu(&x[3])?, be.concat_channels(&x[0], &x[1])?, be.film(&x[0], &x[2])?, be.transpose(&flat)?,
+            be.concat_channels(&x[0], &x[1])?, be.film(&x[0], &x[2])?, be.transpose(&flat)?,
             patches.clone(), be.vit_tokens(&patches, &x[4], &x[5])?,
             be.resize_nearest(&x[0], 11, 4)?, be.resize_bicubic(&x[0], 4, 13)?, probs, centroid,
         ])
     });
-    assert_identical("mirror-run ops", &want, &got);
+    assert_identical("copies, products and mirror-run ops", &want, &got);
+    // The activations use the native backend's vectorised exp: close, not identical.
+    let _ = check!("native activations".to_string(), seed, inputs, TOL, |be, x| {
+        Ok(vec![be.unary(&x[0], Activation::Gelu)?, be.unary(&x[0], Activation::Silu)?, be.unary(&x[0], Activation::Sigmoid)?, be.geglu(&x[3])?])
+    });
 
     let cfg = SchedulerConfig { kind: SamplerKind::Ddim { eta: 1.0 }, prediction: Prediction::Epsilon, ..Default::default() };
     let (_, coeffs) = step_coefficients(&cfg, 5).unwrap();

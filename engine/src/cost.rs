@@ -310,9 +310,9 @@ pub fn inference_cost(net: &crate::model::network::Network, o: &crate::pipeline:
     let map = net.config.student.map_size;
     let cond = ShapeOnly::new(&[1, 2, map, map]);
     let mut be = CostBackend::new();
-    let prepared = net.unet.prepare_denoising(&mut be, &cond, &student.z_film, &plan.time_tables)?;
+    let mut prepared = net.unet.prepare_denoising(&mut be, &cond, &student.z_film, &plan.time_tables)?;
     let mut be = CostBackend::new();
-    net.unet.denoise(&mut be, &ShapeOnly::new(&[o.candidates, 1, map, map]), &prepared, 0)?;
+    net.unet.denoise(&mut be, &ShapeOnly::new(&[o.candidates, 1, map, map]), &mut prepared, 0)?;
     let unet_step = be.report();
 
     let mut be = CostBackend::new();

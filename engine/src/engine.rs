@@ -15,6 +15,7 @@ use crate::error::{Error, Result};
 use crate::gpu::{GpuContext, GpuOptions, Graph, Plan, PlanStats, TensorId};
 use crate::kernels::preprocess_rgb8;
 use crate::model::network::{Network, Preset};
+use crate::native::{NativeGraph, NativeOptions, NativePlan, NativePlanStats, NativeTensor};
 use crate::ops::{pack_rgb8_into, preprocess_params, seed_tensor_data};
 use crate::pipeline::{goal_request, run_inference, InferOptions, StepPlan};
 
@@ -25,19 +26,36 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// Which backend runs inference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BackendChoice {
-    /// The GPU; fails without an adapter.
+    /// A wgpu adapter, software ones (lavapipe, llvmpipe) included; fails without one.
     Gpu,
-    /// The CPU reference (slow, exact mirror of the kernels).
+    /// The native CPU backend (SIMD GEMM on all cores).
     Cpu,
-    /// The GPU when an adapter exists, else the CPU reference with a warning.
+    /// The CPU reference: the kernels' loop-for-loop mirrors (slow; for conformance).
+    Reference,
+    /// A hardware GPU when wgpu finds one (adapter type not `Cpu`), else the native CPU
+    /// backend: a CPU-emulated GPU is much slower than the native backend on the same cores.
     #[default]
     Auto,
+}
+
+impl BackendChoice {
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "gpu" => Ok(BackendChoice::Gpu),
+            "cpu" => Ok(BackendChoice::Cpu),
+            "reference" => Ok(BackendChoice::Reference),
+            "auto" => Ok(BackendChoice::Auto),
+            other => Err(Error::InvalidValue { what: "backend".into(), detail: format!("`{other}` (expected gpu, cpu, reference or auto)") }),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Default)]
 pub struct EngineOptions {
     pub backend: BackendChoice,
     pub gpu: GpuOptions,
+    /// The native CPU backend's options (threads).
+    pub cpu: NativeOptions,
 }
 
 /// An RGB8 frame, row-major, 3 bytes per pixel, any size.
@@ -110,6 +128,23 @@ struct PlanKey {
     conditioning: crate::pipeline::Conditioning,
 }
 
+/// A built native plan and its input tensors.
+struct CpuPlan {
+    plan: NativePlan,
+    pixels: NativeTensor,
+    state: NativeTensor,
+    request: NativeTensor,
+    seed: NativeTensor,
+    record_ms: f64,
+}
+
+/// Where an engine runs.
+enum Runner {
+    Gpu(Arc<GpuContext>),
+    Native(Arc<rayon::ThreadPool>),
+    Reference,
+}
+
 /// GPU resources an engine holds (see `Engine::resources`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Resources {
@@ -122,26 +157,46 @@ pub struct Resources {
 /// The inference engine. Reusable across frames.
 pub struct Engine {
     network: Network,
+    runner: Runner,
     gpu: Option<Arc<GpuContext>>,
     plans: HashMap<PlanKey, GpuPlan>,
-    /// The CPU backend's host-side plans (coefficients, time tables), built once per key.
+    native_plans: HashMap<PlanKey, CpuPlan>,
+    /// The CPU reference's host-side plans (coefficients, time tables), built once per key.
     cpu_steps: HashMap<PlanKey, StepPlan>,
     last_stats: Option<PlanStats>,
-    /// Set when `Auto` fell back to the CPU.
+    /// Which backend runs and why (e.g. what `Auto` found).
+    pub selection: String,
+    /// Set when the chosen backend is a slow one the caller may not have meant.
     pub warning: Option<String>,
 }
 
 impl Engine {
     pub fn new(network: Network, options: &EngineOptions) -> Result<Self> {
-        let (gpu, warning) = match options.backend {
-            BackendChoice::Cpu => (None, None),
-            BackendChoice::Gpu => (Some(GpuContext::new(&options.gpu)?), None),
-            BackendChoice::Auto => match GpuContext::new(&options.gpu) {
-                Ok(c) => (Some(c), None),
-                Err(e) => (None, Some(format!("no GPU, running the (slow) CPU reference backend: {e}"))),
+        let native = |why: String| -> Result<(Runner, String)> {
+            let pool = crate::native::thread_pool(&options.cpu)?;
+            let why = format!("{why}; {} threads", pool.current_num_threads());
+            Ok((Runner::Native(pool), why))
+        };
+        let (runner, selection) = match options.backend {
+            BackendChoice::Cpu => native("native CPU backend, as asked".into())?,
+            BackendChoice::Reference => (Runner::Reference, "CPU reference (the kernels' mirrors), as asked".into()),
+            BackendChoice::Gpu => {
+                let c = GpuContext::new(&options.gpu)?;
+                let why = format!("GPU {} ({}), as asked", c.report.name, c.report.device_type);
+                (Runner::Gpu(c), why)
+            }
+            BackendChoice::Auto => match crate::gpu::context::hardware_adapter(&options.gpu) {
+                Ok(name) => {
+                    let c = GpuContext::new(&GpuOptions { adapter_name: Some(name), ..options.gpu.clone() })?;
+                    let why = format!("auto: hardware GPU {} ({})", c.report.name, c.report.device_type);
+                    (Runner::Gpu(c), why)
+                }
+                Err(found) => native(format!("auto: no hardware GPU ({found}), native CPU backend"))?,
             },
         };
-        Ok(Engine { network, gpu, plans: HashMap::new(), cpu_steps: HashMap::new(), last_stats: None, warning })
+        let gpu = match &runner { Runner::Gpu(c) => Some(c.clone()), _ => None };
+        let warning = matches!(runner, Runner::Reference).then(|| "the CPU reference is slow (minutes per inference at the method's settings); use `cpu` for the native backend".to_string());
+        Ok(Engine { network, runner, gpu, plans: HashMap::new(), native_plans: HashMap::new(), cpu_steps: HashMap::new(), last_stats: None, selection, warning })
     }
 
     /// Loads a weights file (see `model::network` for the format).
@@ -162,12 +217,18 @@ impl Engine {
         &self.network
     }
 
-    /// "gpu: <adapter>" or "cpu reference".
+    /// "gpu: <adapter>", "cpu: native, N threads" or "cpu reference".
     pub fn backend_name(&self) -> String {
-        match &self.gpu {
-            Some(c) => format!("gpu: {}", c.report.name),
-            None => "cpu reference".into(),
+        match &self.runner {
+            Runner::Gpu(c) => format!("gpu: {}", c.report.name),
+            Runner::Native(pool) => format!("cpu: native, {} threads", pool.current_num_threads()),
+            Runner::Reference => "cpu reference".into(),
         }
+    }
+
+    /// Counters of the native plans (one per frame size and options), in no particular order.
+    pub fn native_stats(&self) -> Vec<NativePlanStats> {
+        self.native_plans.values().map(|p| p.plan.stats()).collect()
     }
 
     /// The GPU context (adapter report, tuning report); `None` on the CPU backend.
@@ -182,7 +243,7 @@ impl Engine {
 
     /// Number of GPU plans built so far (one per frame size and options).
     pub fn plan_count(&self) -> usize {
-        self.plans.len()
+        self.plans.len() + self.native_plans.len()
     }
 
     /// What the engine holds on the GPU: plans, compiled pipelines, bind groups and plan
@@ -190,10 +251,11 @@ impl Engine {
     /// constant however long the engine serves (the soak test checks it).
     pub fn resources(&self) -> Resources {
         Resources {
-            plans: self.plans.len(),
+            plans: self.plan_count(),
             pipelines: self.gpu.as_ref().map_or(0, |c| c.pipeline_count()),
             bind_groups: self.plans.values().map(|p| p.plan.stats().bind_groups).sum(),
-            plan_memory_bytes: self.plans.values().map(|p| p.plan.stats().memory_bytes()).sum(),
+            plan_memory_bytes: self.plans.values().map(|p| p.plan.stats().memory_bytes()).sum::<u64>()
+                + self.native_plans.values().map(|p| p.plan.stats().memory_bytes()).sum::<u64>(),
         }
     }
 
@@ -226,9 +288,10 @@ impl Engine {
             conditioning: options.conditioning,
         };
         let started = Instant::now();
-        let (outputs, built) = match self.gpu.clone() {
-            Some(ctx) => self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)?,
-            None => self.infer_cpu(key, frame, &norm_state, &request, options)?,
+        let (outputs, built) = match &self.runner {
+            Runner::Gpu(ctx) => { let ctx = ctx.clone(); self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)? }
+            Runner::Native(pool) => { let pool = pool.clone(); self.infer_native(&pool, key, frame, &norm_state, &request, options)? }
+            Runner::Reference => self.infer_cpu(key, frame, &norm_state, &request, options)?,
         };
         let inference_ms = started.elapsed().as_secs_f64() * 1e3 - built.plan_build_ms;
         let [t, goal, samples] = outputs;
@@ -268,6 +331,44 @@ impl Engine {
         let seed = CpuTensor::new(seed_tensor_data(o.seed).to_vec(), &[1])?;
         let out = run_inference(&mut cpu, net, plan, o.candidates, &pixels, &state, &request, &seed)?;
         Ok(([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()], Timings { plan_build_ms: build_ms, ..Default::default() }))
+    }
+
+    fn infer_native(&mut self, pool: &Arc<rayon::ThreadPool>, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], Timings)> {
+        let mut built = Timings::default();
+        if !self.native_plans.contains_key(&key) {
+            let t0 = Instant::now();
+            let plan = self.build_native_plan(pool, o)?;
+            built.plan_build_ms = t0.elapsed().as_secs_f64() * 1e3;
+            built.plan_record_ms = plan.record_ms;
+            self.native_plans.insert(key.clone(), plan);
+        }
+        let (h, w) = self.network.config.input_size;
+        let p = preprocess_params(frame.height, frame.width, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
+        let cp = self.native_plans.get_mut(&key).expect("plan just built");
+        cpu_preprocess(&p, frame.rgb, cp.plan.input_mut(&cp.pixels)?);
+        cp.plan.write(&cp.state, state)?;
+        cp.plan.write(&cp.request, request)?;
+        cp.plan.write(&cp.seed, &seed_tensor_data(o.seed))?;
+        cp.plan.run();
+        Ok(([cp.plan.output(0).to_vec(), cp.plan.output(1).to_vec(), cp.plan.output(2).to_vec()], built))
+    }
+
+    fn build_native_plan(&self, pool: &Arc<rayon::ThreadPool>, o: &InferOptions) -> Result<CpuPlan> {
+        let net = &self.network;
+        let (h, w) = net.config.input_size;
+        let steps = StepPlan::new(net, o)?;
+        let recording = Instant::now();
+        let mut g = NativeGraph::new(pool);
+        let pixels = g.input("pixels", &[1, 3, h, w]);
+        let state = g.input("state", &[1, 6]);
+        let request = g.input("goal request", &[4]);
+        let seed = g.input("seed", &[1]);
+        let out = run_inference(&mut g, net, &steps, o.candidates, &pixels, &state, &request, &seed)?;
+        g.output(&out.traversability)?;
+        g.output(&out.goal)?;
+        g.output(&out.samples)?;
+        let record_ms = recording.elapsed().as_secs_f64() * 1e3;
+        Ok(CpuPlan { plan: g.build()?, pixels, state, request, seed, record_ms })
     }
 
     /// Outputs, and the plan-build part of the timings (zero when the plan was cached).

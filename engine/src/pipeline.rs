@@ -136,13 +136,13 @@ pub fn run_inference<B: Backend>(
     let t = p.student.traversability;
     let goal = be.select_goal(&t, request, &plan.goal)?;
     let cond = be.start_goal_map(&t, &goal, &plan.goal)?;
-    let prepared = net.unet.prepare_denoising(be, &cond, &p.student.z_film, &plan.time_tables)?;
+    let mut prepared = net.unet.prepare_denoising(be, &cond, &p.student.z_film, &plan.time_tables)?;
     let coefficients = be.constant("step coefficients", &plan.coefficients.data, &plan.coefficients.shape)?;
     let map = net.config.student.map_size;
     // Noise key: (seed, stream = step (0 for x_T), element = candidate * map^2 + cell).
     let mut x = be.sample_noise(&[candidates, 1, map, map], seed, 0)?;
     for step in 0..plan.timesteps.len() {
-        let eps = net.unet.denoise(be, &x, &prepared, step)?;
+        let eps = net.unet.denoise(be, &x, &mut prepared, step)?;
         let noise = if plan.stochastic { Noise::Seeded { seed, stream: 1 + step as u32 } } else { Noise::None };
         x = be.scheduler_step(&x, &eps, 0, noise, &coefficients, step)?;
     }

@@ -64,6 +64,35 @@ pub(crate) struct PipelineKey {
     pub constants: Vec<(&'static str, u64)>,
 }
 
+/// Names of adapters that emulate a GPU on the CPU, whatever device type they report.
+const SOFTWARE_ADAPTERS: [&str; 4] = ["llvmpipe", "lavapipe", "swiftshader", "softpipe"];
+
+/// Whether an adapter is a CPU emulation of a GPU (lavapipe, llvmpipe through GL, ...).
+pub fn is_software_adapter(info: &wgpu::AdapterInfo) -> bool {
+    let name = info.name.to_lowercase();
+    info.device_type == wgpu::DeviceType::Cpu || SOFTWARE_ADAPTERS.iter().any(|s| name.contains(s))
+}
+
+/// The name of the first hardware adapter on the options' backends (the options' adapter
+/// name, when given, must match too); else, as the error, a list of what was found.
+/// Enumerates without opening a device.
+pub fn hardware_adapter(options: &GpuOptions) -> std::result::Result<String, String> {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+    if let Some(b) = options.backends {
+        desc.backends = b;
+    }
+    let backends = desc.backends;
+    let instance = wgpu::Instance::new(desc);
+    let infos: Vec<wgpu::AdapterInfo> = pollster::block_on(instance.enumerate_adapters(backends)).iter().map(|a| a.get_info()).collect();
+    let wanted = options.adapter_name.as_ref().map(|n| n.to_lowercase());
+    let hardware = infos.iter().filter(|i| wanted.as_ref().is_none_or(|n| i.name.to_lowercase().contains(n))).find(|i| !is_software_adapter(i));
+    match hardware {
+        Some(i) => Ok(i.name.clone()),
+        None if infos.is_empty() => Err("no adapters at all".into()),
+        None => Err(format!("found only {}", infos.iter().map(|i| format!("{} ({:?}, {:?})", i.name, i.backend, i.device_type)).collect::<Vec<_>>().join(", "))),
+    }
+}
+
 /// One wgpu device with the engine's caches. Cheap to share behind an `Arc`.
 pub struct GpuContext {
     pub device: wgpu::Device,

@@ -10,6 +10,8 @@
 //! refuses it), `attention_head_dim` is the number of heads of each block, and each head
 //! has `channels / heads` dimensions.
 
+use std::collections::HashMap;
+
 use serde_json::{json, Value};
 
 use super::concat_rows;
@@ -333,15 +335,24 @@ pub struct UNet {
     conv_out: Affine,
 }
 
-/// Backend tensors of the weights, uploaded once per graph.
+/// Binds host weights as backend constants. With a cache (denoising), each weight is bound
+/// once per graph however many steps use it; without, once per call (single forwards).
 struct Bound<'m, B: Backend> {
     be: &'m mut B,
     prefix: &'static str,
+    cache: Option<&'m mut HashMap<String, B::Tensor>>,
 }
 
 impl<B: Backend> Bound<'_, B> {
     fn w(&mut self, label: &str, t: &HostTensor) -> Result<B::Tensor> {
-        self.be.constant(&format!("{}{label}", self.prefix), &t.data, &t.shape)
+        let name = format!("{}{label}", self.prefix);
+        let Some(cache) = self.cache.as_deref_mut() else { return self.be.constant(&name, &t.data, &t.shape) };
+        if let Some(bound) = cache.get(&name) {
+            return Ok(bound.clone());
+        }
+        let bound = self.be.constant(&name, &t.data, &t.shape)?;
+        cache.insert(name, bound.clone());
+        Ok(bound)
     }
     fn affine(&mut self, label: &str, a: &Affine) -> Result<(B::Tensor, Option<B::Tensor>)> {
         let w = self.w(&format!("{label}.weight"), &a.weight)?;
@@ -438,7 +449,7 @@ impl UNet {
 
     /// `SiLU(time_embedding(features))` [B, time_embed_dim]: what every resnet consumes.
     pub fn time_embedding<B: Backend>(&self, be: &mut B, features: &B::Tensor) -> Result<B::Tensor> {
-        let mut w = Bound { be, prefix: "unet." };
+        let mut w = Bound { be, prefix: "unet.", cache: None };
         let (w1, b1) = w.affine("time_embedding.linear_1", &self.time_linear_1)?;
         let (w2, b2) = w.affine("time_embedding.linear_2", &self.time_linear_2)?;
         let h = w.be.linear(features, &w1, b1.as_ref(), Activation::Silu)?;
@@ -463,7 +474,7 @@ impl UNet {
         if cs.len() != 3 || cs[0] != s[0] || cs[2] != c.cross_attention_dim {
             return Err(Error::Shape { what: "UNet encoder_hidden_states".into(), expected: format!("[{}, L, {}]", s[0], c.cross_attention_dim), got: format!("{cs:?}") });
         }
-        let mut w = Bound { be, prefix: "unet." };
+        let mut w = Bound { be, prefix: "unet.", cache: None };
         let (wi, bi) = w.affine("conv_in", &self.conv_in)?;
         let h = w.be.conv2d(sample, &wi, Conv2dDesc { padding: c.conv_in_kernel / 2, bias: bi.as_ref(), ..Default::default() })?;
         self.walk(&mut w, h, &TimeSource::PerSample(temb), &ContextSource::Raw(context))
@@ -507,7 +518,7 @@ impl UNet {
         if cs.len() != 4 || cs[0] != 1 || cs[1] != c.in_channels - 1 {
             return Err(Error::Shape { what: "denoising conditioning".into(), expected: format!("[1, {}, H, W]", c.in_channels - 1), got: format!("{cs:?}") });
         }
-        let mut w = Bound { be, prefix: "unet." };
+        let mut w = Bound { be, prefix: "unet.", cache: None };
         let (split_x, split_c) = split_input_channels(&self.conv_in.weight, 1);
         let wc = w.w("conv_in.weight.cond", &split_c)?;
         let bias = w.w("conv_in.bias", self.conv_in.bias.as_ref().expect("conv_in has a bias"))?;
@@ -526,16 +537,19 @@ impl UNet {
         if time_tables.len() != self.resnets_in_order().len() {
             return Err(Error::InvalidValue { what: "time tables".into(), detail: format!("{} tables for {} resnets", time_tables.len(), self.resnets_in_order().len()) });
         }
-        Ok(Denoising { conv_in_x, cond_features, context_kv, time_tables })
+        Ok(Denoising { conv_in_x, cond_features, context_kv, time_tables, weights: HashMap::new() })
     }
 
     /// Predicts the noise of `x_t` [K, 1, H, W] at inference step `step` with the prepared
     /// conditioning, which all K candidates share (broadcast, never copied).
-    pub fn denoise<B: Backend>(&self, be: &mut B, x_t: &B::Tensor, prepared: &Denoising<B::Tensor>, step: usize) -> Result<B::Tensor> {
+    /// The UNet's weights are bound on the first step and reused by every later one (the
+    /// cache in `prepared`), so a plan holds one copy of them whatever the step count.
+    pub fn denoise<B: Backend>(&self, be: &mut B, x_t: &B::Tensor, prepared: &mut Denoising<B::Tensor>, step: usize) -> Result<B::Tensor> {
         let c = &self.config;
-        let mut w = Bound { be, prefix: "unet." };
-        let h = w.be.conv2d(x_t, &prepared.conv_in_x, Conv2dDesc { padding: c.conv_in_kernel / 2, residual: Some(&prepared.cond_features), ..Default::default() })?;
-        self.walk(&mut w, h, &TimeSource::Table { tables: &prepared.time_tables, row: step }, &ContextSource::Projected(&prepared.context_kv))
+        let Denoising { conv_in_x, cond_features, context_kv, time_tables, weights } = prepared;
+        let mut w = Bound { be, prefix: "unet.", cache: Some(weights) };
+        let h = w.be.conv2d(x_t, conv_in_x, Conv2dDesc { padding: c.conv_in_kernel / 2, residual: Some(cond_features), ..Default::default() })?;
+        self.walk(&mut w, h, &TimeSource::Table { tables: time_tables, row: step }, &ContextSource::Projected(context_kv))
     }
 
     fn walk<B: Backend>(&self, w: &mut Bound<'_, B>, mut h: B::Tensor, time: &TimeSource<'_, B::Tensor>, ctx: &ContextSource<'_, B::Tensor>) -> Result<B::Tensor> {
@@ -698,6 +712,8 @@ pub struct Denoising<T> {
     cond_features: T,
     context_kv: Vec<T>,
     time_tables: Vec<T>,
+    /// The step-shared weights, bound by the first `denoise` (by label).
+    weights: HashMap<String, T>,
 }
 
 /// Splits an OIHW conv weight along its input channels at `at`.

@@ -8,7 +8,7 @@ use std::sync::Mutex;
 use rayon::prelude::*;
 
 use super::gemm::{sgemm, MatMut, MatRef, SharedOut};
-use crate::cpu::common::{activate, silu};
+use super::math::{self, silu};
 use crate::ops::{Activation, AttentionParams, Conv2dParams, MatmulParams, NormParams};
 
 /// Output rows and columns per matmul tile.
@@ -100,7 +100,7 @@ pub fn matmul(
                 for (j, v) in row.iter_mut().enumerate() {
                     let mut x = *v;
                     if let Some(bias) = bias { x += bias[if row_bias { r0 + r } else { c0 + j }]; }
-                    x = activate(x, act);
+                    x = match act { Activation::None => x, Activation::Gelu => math::gelu(x), Activation::Silu => silu(x), Activation::Sigmoid => math::sigmoid(x) };
                     if let Some(res) = residual {
                         let s = scale.map_or(1.0, |s| s[c0 + j]);
                         x = res[r_base + j] + s * x;
@@ -187,9 +187,21 @@ fn im2col(x: &[f32], (ih, iw): (usize, usize), (kh, kw): (usize, usize), stride:
                 dst.fill(0.0);
             } else {
                 let src = &plane[iy as usize * iw..(iy as usize + 1) * iw];
-                for (t, d) in dst.iter_mut().enumerate() {
-                    let ix = ((ox0 + t) * stride) as isize + kx - pad;
-                    *d = if ix < 0 || ix >= iw as isize { 0.0 } else { src[ix as usize] };
+                // Taps t with 0 <= (ox0 + t) * stride + kx - pad < iw read the row; the rest
+                // fall in the padding.
+                let first = (pad - kx).max(0) as usize;
+                let lo = (first.div_ceil(stride)).saturating_sub(ox0).min(run);
+                let end = (iw as isize + pad - kx).max(0) as usize;
+                let hi = (end.div_ceil(stride)).saturating_sub(ox0).clamp(lo, run);
+                dst[..lo].fill(0.0);
+                dst[hi..].fill(0.0);
+                let start = ((ox0 + lo) * stride) as isize + kx - pad;
+                if stride == 1 {
+                    dst[lo..hi].copy_from_slice(&src[start as usize..start as usize + (hi - lo)]);
+                } else {
+                    for (t, d) in dst[lo..hi].iter_mut().enumerate() {
+                        *d = src[start as usize + t * stride];
+                    }
                 }
             }
             j += run;
@@ -221,7 +233,9 @@ pub fn attention(p: &AttentionParams, q: &[f32], k: &[f32], v: &[f32], o: &mut [
                     let max = row.iter().fold(f32::NEG_INFINITY, |m, &s| m.max(s));
                     let mut sum = 0.0f32;
                     for s in row.iter_mut() {
-                        *s = (*s - max).exp();
+                        *s = math::exp(*s - max);
+                    }
+                    for s in row.iter() {
                         sum += *s;
                     }
                     *inv = 1.0 / sum;

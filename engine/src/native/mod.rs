@@ -4,15 +4,18 @@
 //! slot) and the per-thread scratch, so that [`NativePlan::run`] allocates nothing.
 //!
 //! GEMM-shaped ops (matmul, conv2d, attention) and the norms have native kernels
-//! ([`kernels`]); the cheap ops (elementwise, resampling, goal selection, sampler steps)
-//! run the CPU mirrors themselves, so they agree with the reference bit for bit.
+//! ([`kernels`]), the memory-bound ops that run per step too ([`elementwise`]); the ones
+//! that run once per inference (embedding, bicubic resampling, goal selection, softmax
+//! centroid, sampler steps) run the CPU mirrors themselves and agree with them bit for bit.
 
+pub mod elementwise;
 pub mod gemm;
 pub mod kernels;
+pub mod math;
 
 use std::sync::Arc;
 
-use crate::cpu::{elementwise, embed, planning, reduce, resample, sampler};
+use crate::cpu::{embed, planning, reduce, resample, sampler};
 use crate::error::{Error, Result};
 use crate::gpu::arena::{plan_arena, Lifetime};
 use crate::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SamplerParams, SeqView, StepCoefficients};
@@ -75,6 +78,7 @@ const MAX_INPUTS: usize = 6;
 const MAX_OUTPUTS: usize = 2;
 
 struct OpRecord {
+    name: &'static str,
     inputs: Vec<usize>,
     outputs: Vec<usize>,
     kernel: Kernel,
@@ -119,7 +123,7 @@ impl NativeGraph {
     /// `scratch` floats of per-thread scratch.
     fn record(
         &mut self,
-        label: &str,
+        label: &'static str,
         inputs: &[&NativeTensor],
         out_shapes: &[&[usize]],
         scratch: usize,
@@ -134,6 +138,7 @@ impl NativeGraph {
         let outs: Vec<NativeTensor> = out_shapes.iter().map(|s| self.new_storage(label, s, StorageKind::Activation)).collect();
         self.scratch_floats = self.scratch_floats.max(scratch);
         self.ops.push(OpRecord {
+            name: label,
             inputs: inputs.iter().map(|t| t.storage).collect(),
             outputs: outs.iter().map(|t| t.storage).collect(),
             kernel: Box::new(kernel),
@@ -143,7 +148,7 @@ impl NativeGraph {
 
     fn record1(
         &mut self,
-        label: &str,
+        label: &'static str,
         inputs: &[&NativeTensor],
         out_shape: &[usize],
         scratch: usize,
@@ -283,6 +288,26 @@ impl NativePlan {
         self.runs += 1;
     }
 
+    /// Runs once, timing each op: seconds per op name, in order of first appearance.
+    pub fn profile(&mut self) -> Vec<(&'static str, usize, f64)> {
+        let pool = self.pool.clone();
+        let mut times: Vec<(&'static str, usize, f64)> = Vec::new();
+        pool.install(|| {
+            for i in 0..self.ops.len() {
+                let t0 = std::time::Instant::now();
+                self.run_op(i);
+                let dt = t0.elapsed().as_secs_f64();
+                let name = self.ops[i].name;
+                match times.iter_mut().find(|t| t.0 == name) {
+                    Some(t) => { t.1 += 1; t.2 += dt; }
+                    None => times.push((name, 1, dt)),
+                }
+            }
+        });
+        self.runs += 1;
+        times
+    }
+
     fn run_op(&mut self, index: usize) {
         let op = &self.ops[index];
         let mut taken: [Vec<f32>; MAX_OUTPUTS] = Default::default();
@@ -415,7 +440,7 @@ impl Backend for NativeGraph {
 
     fn resize_nearest(&mut self, x: &NativeTensor, out_h: usize, out_w: usize) -> Result<NativeTensor> {
         let (p, out) = ops::resize_params(&x.shape, out_h, out_w)?;
-        Ok(self.record1("resize_nearest", &[x], &out, 0, move |i, y, _| resample::resize_nearest(&p, i[0], y)))
+        Ok(self.record1("resize_nearest", &[x], &out, 0, move |i, y, _| elementwise::resize_nearest(&p, i[0], y)))
     }
 
     fn resize_bicubic(&mut self, x: &NativeTensor, out_h: usize, out_w: usize) -> Result<NativeTensor> {
@@ -460,7 +485,7 @@ impl Backend for NativeGraph {
 
     fn transpose(&mut self, x: &NativeTensor) -> Result<NativeTensor> {
         let (p, out) = ops::transpose_params(&x.shape)?;
-        Ok(self.record1("transpose", &[x], &out, 0, move |i, y, _| elementwise::transpose(&p, i[0], y)))
+        Ok(self.record1("transpose", &[x], &out, 0, move |i, y, _| crate::cpu::elementwise::transpose(&p, i[0], y)))
     }
 
     fn softmax_centroid(&mut self, x: &NativeTensor, temperature: f32) -> Result<(NativeTensor, NativeTensor)> {

@@ -1,0 +1,103 @@
+//! Branch-free transcendental functions for the native kernels' inner loops. `std`'s `exp`
+//! is a libm call per element and keeps those loops scalar; these inline and vectorise.
+//! Accuracy: `exp` within 2 ulp of the correctly rounded value on [-87, 88] (tested), so
+//! the activations built on it stay within ~1e-7 relative of the mirrors'.
+
+use crate::ops::Activation;
+
+/// e^x for f32, Cephes' `expf` scheme: x = n ln2 + r with |r| <= ln2 / 2, a degree-6
+/// polynomial for e^r, and 2^n put into the exponent bits. Clamped to the normal range.
+/// Plain multiplies and adds only: without a target feature for them, `mul_add` and
+/// `round` are library calls that keep the loop scalar (and `fmaf` is emulated).
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // Adding and removing 1.5 * 2^23 rounds to the nearest integer in the FPU's mode.
+    const ROUND: f32 = 12_582_912.0;
+    // Below -87.3 e^x is subnormal, above 88.0 n would reach 128: clamp to keep 2^n normal.
+    let x = if x < -87.3 { -87.3 } else if x > 88.0 { 88.0 } else { x };
+    let n = (x * LOG2E + ROUND) - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.987_569_1e-4f32;
+    let p = p * r + 1.398_2e-3;
+    let p = p * r + 8.333_452e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 1.666_666_5e-1;
+    let p = p * r + 5.000_000_1e-1;
+    let er = p * r * r + r + 1.0;
+    // SAFETY: n is an integer in [-126, 127] here (x was clamped), so the conversion is
+    // exact; the checked `as` saturates with extra instructions that cost a tenth of a step.
+    let ni = unsafe { n.to_int_unchecked::<i32>() };
+    er * f32::from_bits(((ni + 127) as u32) << 23)
+}
+
+/// The mirrors' `erf_nr` (the same Chebyshev fit as the WGSL kernels) on this `exp`.
+#[inline(always)]
+pub fn erf(x: f32) -> f32 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let poly = -1.265_512_2 + t * (1.000_023_7 + t * (0.374_091_96 + t * (0.096_784_18 + t * (-0.186_288_06
+        + t * (0.278_868_07 + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let erfc = t * exp(-z * z + poly);
+    let e = 1.0 - erfc;
+    if x >= 0.0 { e } else { -e }
+}
+
+#[inline(always)]
+pub fn gelu(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+#[inline(always)]
+pub fn silu(x: f32) -> f32 {
+    x / (1.0 + exp(-x))
+}
+
+#[inline(always)]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp(-x))
+}
+
+/// Applies `act` to every element (one loop per activation, so each vectorises).
+pub fn activate_slice(values: &mut [f32], act: Activation) {
+    match act {
+        Activation::None => {}
+        Activation::Gelu => values.iter_mut().for_each(|v| *v = gelu(*v)),
+        Activation::Silu => values.iter_mut().for_each(|v| *v = silu(*v)),
+        Activation::Sigmoid => values.iter_mut().for_each(|v| *v = sigmoid(*v)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ulps(a: f32, b: f32) -> u32 {
+        (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs() as u32
+    }
+
+    #[test]
+    fn exp_is_within_two_ulp_of_f64() {
+        let mut worst = 0;
+        for i in 0..=200_000 {
+            let x = -87.0 + 175.0 * i as f32 / 200_000.0;
+            worst = worst.max(ulps(exp(x), (x as f64).exp() as f32));
+        }
+        assert!(worst <= 2, "worst error {worst} ulp");
+        assert!((0.0..1e-37).contains(&exp(-1000.0)), "clamped below");
+        assert!(exp(1000.0).is_finite() && exp(0.0) == 1.0);
+    }
+
+    #[test]
+    fn activations_match_the_mirrors() {
+        use crate::cpu::common::{gelu_erf, sigmoid as ref_sigmoid, silu as ref_silu};
+        for i in 0..=20_000 {
+            let x = -12.0 + 24.0 * i as f32 / 20_000.0;
+            for (got, want) in [(gelu(x), gelu_erf(x)), (silu(x), ref_silu(x)), (sigmoid(x), ref_sigmoid(x))] {
+                assert!((got - want).abs() <= 2e-7 * want.abs().max(1.0), "x {x}: {got} vs {want}");
+            }
+        }
+    }
+}
