@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::math::{activate_slice, gelu};
+use super::math::{activate_slice, geglu_row};
 use crate::ops::{Activation, BinaryOp, ElementwiseParams, ResampleParams};
 
 /// Elements per parallel chunk of the flat loops (big enough to amortise a task).
@@ -37,7 +37,7 @@ pub fn geglu(p: &ElementwiseParams, a: &[f32], y: &mut [f32]) {
     let width = p.width as usize;
     y[..p.n as usize].par_chunks_mut(width).zip(a.par_chunks(2 * width)).with_min_len(16).for_each(|(y, a)| {
         let (value, gate) = a.split_at(width);
-        y.iter_mut().zip(value.iter().zip(gate)).for_each(|(y, (v, g))| *y = v * gelu(*g));
+        geglu_row(y, value, gate);
     });
 }
 
@@ -68,10 +68,12 @@ pub fn resize_nearest(p: &ResampleParams, x: &[f32], y: &mut [f32]) {
     let (sy_scale, sx_scale) = (p.in_h as f32 / p.out_h as f32, p.in_w as f32 / p.out_w as f32);
     y[..u(p.planes) * oh * ow].par_chunks_mut(oh * ow).zip(x.par_chunks(ih * iw)).for_each(|(y, x)| {
         for (oy, row) in y.chunks_exact_mut(ow).enumerate() {
-            let sy = ((oy as f32 * sy_scale).floor() as usize).min(ih - 1);
+            // `as usize` truncates, which is the mirror's floor for these non-negative values
+            // (and, unlike `floor` on a baseline x86 target, no library call per element).
+            let sy = ((oy as f32 * sy_scale) as usize).min(ih - 1);
             let src = &x[sy * iw..(sy + 1) * iw];
             for (ox, v) in row.iter_mut().enumerate() {
-                *v = src[((ox as f32 * sx_scale).floor() as usize).min(iw - 1)];
+                *v = src[((ox as f32 * sx_scale) as usize).min(iw - 1)];
             }
         }
     });

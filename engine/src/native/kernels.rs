@@ -8,7 +8,7 @@ use std::sync::Mutex;
 use rayon::prelude::*;
 
 use super::gemm::{sgemm, MatMut, MatRef, SharedOut};
-use super::math::{self, silu};
+use super::math::{activate_slice, mean_var, scale_shift, softmax_numerators};
 use crate::ops::{Activation, AttentionParams, Conv2dParams, MatmulParams, NormParams};
 
 /// Output rows and columns per matmul tile.
@@ -96,16 +96,19 @@ pub fn matmul(
             }
             for r in 0..rows {
                 let row = std::slice::from_raw_parts_mut(c_ptr.add(r * ldc), cols);
-                let r_base = batch * u(p.r_batch_stride) + (r0 + r) * u(p.ldr) + c0;
-                for (j, v) in row.iter_mut().enumerate() {
-                    let mut x = *v;
-                    if let Some(bias) = bias { x += bias[if row_bias { r0 + r } else { c0 + j }]; }
-                    x = match act { Activation::None => x, Activation::Gelu => math::gelu(x), Activation::Silu => silu(x), Activation::Sigmoid => math::sigmoid(x) };
-                    if let Some(res) = residual {
-                        let s = scale.map_or(1.0, |s| s[c0 + j]);
-                        x = res[r_base + j] + s * x;
+                // One pass per epilogue stage over the row while it is in L1: each vectorises.
+                match (bias, row_bias) {
+                    (Some(bias), true) => row.iter_mut().for_each(|v| *v += bias[r0 + r]),
+                    (Some(bias), false) => row.iter_mut().zip(&bias[c0..c0 + cols]).for_each(|(v, b)| *v += b),
+                    (None, _) => {}
+                }
+                activate_slice(row, act);
+                if let Some(res) = residual {
+                    let r_row = &res[batch * u(p.r_batch_stride) + (r0 + r) * u(p.ldr) + c0..][..cols];
+                    match scale {
+                        Some(scale) => row.iter_mut().zip(r_row.iter().zip(&scale[c0..c0 + cols])).for_each(|(v, (r, s))| *v = r + s * *v),
+                        None => row.iter_mut().zip(r_row).for_each(|(v, r)| *v += r),
                     }
-                    *v = x;
                 }
             }
         }
@@ -230,15 +233,7 @@ pub fn attention(p: &AttentionParams, q: &[f32], k: &[f32], v: &[f32], o: &mut [
                 let o_ptr = out.ptr().add(u(p.o_offset) + b * u(p.o_batch_stride) + q0 * u(p.o_row_stride) + head * dh);
                 sgemm(rows, kv_len, dh, p.scale, MatRef { ptr: q_ptr, rs: p.q_row_stride as isize, cs: 1 }, MatRef { ptr: k_ptr, rs: 1, cs: p.k_row_stride as isize }, MatMut { ptr: scores.as_mut_ptr(), rs: kv_len as isize, cs: 1 });
                 for (row, inv) in scores.chunks_exact_mut(kv_len).zip(inv_sum.iter_mut()) {
-                    let max = row.iter().fold(f32::NEG_INFINITY, |m, &s| m.max(s));
-                    let mut sum = 0.0f32;
-                    for s in row.iter_mut() {
-                        *s = math::exp(*s - max);
-                    }
-                    for s in row.iter() {
-                        sum += *s;
-                    }
-                    *inv = 1.0 / sum;
+                    *inv = 1.0 / softmax_numerators(row);
                 }
                 sgemm(rows, dh, kv_len, 1.0, MatRef { ptr: scores.as_ptr(), rs: kv_len as isize, cs: 1 }, MatRef { ptr: v_ptr, rs: p.v_row_stride as isize, cs: 1 }, MatMut { ptr: o_ptr, rs: p.o_row_stride as isize, cs: 1 });
                 for (r, inv) in inv_sum.iter().enumerate().take(rows) {
@@ -248,24 +243,6 @@ pub fn attention(p: &AttentionParams, q: &[f32], k: &[f32], v: &[f32], o: &mut [
             }
         });
     });
-}
-
-/// Mean and variance of `values`, two passes over eight f32 lanes (vectorisable and, for
-/// the sizes here, within 1e-7 of an f64 sum).
-fn mean_var(values: &[f32]) -> (f32, f32) {
-    fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
-        let mut lanes = [0.0f32; 8];
-        let chunks = values.chunks_exact(8);
-        let rest: f32 = chunks.remainder().iter().map(|&x| f(x)).sum();
-        for c in chunks {
-            for (l, &x) in lanes.iter_mut().zip(c) { *l += f(x); }
-        }
-        lanes.iter().sum::<f32>() + rest
-    }
-    let n = values.len() as f32;
-    let mean = lane_sum(values, |x| x) / n;
-    let var = lane_sum(values, |x| (x - mean) * (x - mean)) / n;
-    (mean, var)
 }
 
 /// Native `layer_norm`, rows in parallel.
@@ -297,11 +274,7 @@ pub fn group_norm(p: &NormParams, x: &[f32], weight: &[f32], bias: &[f32], film:
                 let (gamma, beta) = (film[f], film[f + p.film_beta_offset as usize]);
                 (mul, add) = (mul * (1.0 + gamma), add * (1.0 + gamma) + beta);
             }
-            if fuse_silu {
-                for (o, &v) in yc.iter_mut().zip(xc) { *o = silu(v * mul + add); }
-            } else {
-                for (o, &v) in yc.iter_mut().zip(xc) { *o = v * mul + add; }
-            }
+            scale_shift(yc, xc, mul, add, fuse_silu);
         }
     });
 }

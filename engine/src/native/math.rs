@@ -5,6 +5,29 @@
 
 use crate::ops::Activation;
 
+/// Defines a slice function twice, once for the baseline target and once with AVX2 and FMA
+/// enabled, and picks at run time. Both versions do the same arithmetic in the same order
+/// (Rust never contracts `a * b + c` into an FMA), so results do not depend on the CPU;
+/// the wider registers only make the loops 2x faster.
+macro_rules! multiversion {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+        $(#[$meta])* $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn portable($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) $(-> $ret)? { portable($($arg),*) }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU has the features this version was compiled for.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            portable($($arg),*)
+        }
+    };
+}
+
 /// e^x for f32, Cephes' `expf` scheme: x = n ln2 + r with |r| <= ln2 / 2, a degree-6
 /// polynomial for e^r, and 2^n put into the exponent bits. Clamped to the normal range.
 /// Plain multiplies and adds only: without a target feature for them, `mul_add` and
@@ -60,13 +83,74 @@ pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + exp(-x))
 }
 
-/// Applies `act` to every element (one loop per activation, so each vectorises).
-pub fn activate_slice(values: &mut [f32], act: Activation) {
-    match act {
-        Activation::None => {}
-        Activation::Gelu => values.iter_mut().for_each(|v| *v = gelu(*v)),
-        Activation::Silu => values.iter_mut().for_each(|v| *v = silu(*v)),
-        Activation::Sigmoid => values.iter_mut().for_each(|v| *v = sigmoid(*v)),
+multiversion! {
+    /// Applies `act` to every element (one loop per activation, so each vectorises).
+    pub fn activate_slice(values: &mut [f32], act: Activation) {
+        match act {
+            Activation::None => {}
+            Activation::Gelu => values.iter_mut().for_each(|v| *v = gelu(*v)),
+            Activation::Silu => values.iter_mut().for_each(|v| *v = silu(*v)),
+            Activation::Sigmoid => values.iter_mut().for_each(|v| *v = sigmoid(*v)),
+        }
+    }
+}
+
+multiversion! {
+    /// `y = value * gelu(gate)` (GEGLU's row).
+    pub fn geglu_row(y: &mut [f32], value: &[f32], gate: &[f32]) {
+        y.iter_mut().zip(value.iter().zip(gate)).for_each(|(y, (v, g))| *y = v * gelu(*g));
+    }
+}
+
+multiversion! {
+    /// `y = x * mul + add`, then SiLU when `fuse_silu` (GroupNorm's per-channel apply).
+    pub fn scale_shift(y: &mut [f32], x: &[f32], mul: f32, add: f32, fuse_silu: bool) {
+        if fuse_silu {
+            y.iter_mut().zip(x).for_each(|(o, &v)| *o = silu(v * mul + add));
+        } else {
+            y.iter_mut().zip(x).for_each(|(o, &v)| *o = v * mul + add);
+        }
+    }
+}
+
+multiversion! {
+    /// Replaces a row of scores by exp(score - max) and returns their sum, over eight lanes
+    /// so that both reductions vectorise.
+    pub fn softmax_numerators(row: &mut [f32]) -> f32 {
+        let mut lanes = [f32::NEG_INFINITY; 8];
+        let chunks = row.chunks_exact(8);
+        let mut max = chunks.remainder().iter().fold(f32::NEG_INFINITY, |m, &s| if s > m { s } else { m });
+        for c in chunks {
+            for (l, &s) in lanes.iter_mut().zip(c) { *l = if s > *l { s } else { *l }; }
+        }
+        max = lanes.iter().fold(max, |m, &s| if s > m { s } else { m });
+        for s in row.iter_mut() {
+            *s = exp(*s - max);
+        }
+        lane_sum(row, |x| x)
+    }
+}
+
+/// Sum of `f(x)` over eight interleaved lanes, then the lanes and the tail in order.
+#[inline(always)]
+pub fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let chunks = values.chunks_exact(8);
+    let rest: f32 = chunks.remainder().iter().map(|&x| f(x)).sum();
+    for c in chunks {
+        for (l, &x) in lanes.iter_mut().zip(c) { *l += f(x); }
+    }
+    lanes.iter().sum::<f32>() + rest
+}
+
+multiversion! {
+    /// Mean and variance of `values` in two passes (vectorisable; for the sizes here within
+    /// 1e-7 of an f64 sum).
+    pub fn mean_var(values: &[f32]) -> (f32, f32) {
+        let n = values.len() as f32;
+        let mean = lane_sum(values, |x| x) / n;
+        let var = lane_sum(values, |x| (x - mean) * (x - mean)) / n;
+        (mean, var)
     }
 }
 
