@@ -41,11 +41,14 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run PyTorch conformance vectors (shared/reference format) on the GPU and compare.
+    /// Run PyTorch conformance vectors (shared/reference format) on a backend and compare.
     Conformance {
         /// Vector files (.safetensors).
         #[arg(required = true)]
         files: Vec<PathBuf>,
+        /// `auto` here: a hardware GPU, else the native CPU backend.
+        #[arg(long, value_enum, default_value = "gpu")]
+        backend: BackendArg,
     },
     /// Print the GPU adapter the engine would use.
     Adapter,
@@ -403,7 +406,8 @@ fn main() -> ExitCode {
         Command::Soak(a) => Some(soak(a, &engine_options)),
         Command::Eval(a) => Some(eval(a, &engine_options)),
         Command::Tune(a) => Some(tune(a, &engine_options)),
-        Command::Conformance { .. } | Command::Adapter => None,
+        Command::Conformance { files, backend } => return conformance(files, *backend, &engine_options),
+        Command::Adapter => None,
     };
     if let Some(result) = host_only {
         return match result {
@@ -427,32 +431,54 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Command::Infer(_) | Command::Dataset(_) | Command::Render(_) | Command::Train(_) | Command::Soak(_) | Command::Eval(_) | Command::Tune(_) => unreachable!("handled above"),
-        Command::Conformance { files } => {
-            eprintln!("adapter: {}", ctx.report);
-            let (mut passed, mut failed) = (0usize, 0usize);
-            for f in &files {
-                match vectors::run_file(&ctx, f) {
-                    Ok(report) => {
-                        for c in &report.checks {
-                            let ok = c.passed();
-                            if ok { passed += 1 } else { failed += 1 }
-                            println!(
-                                "{} {} [{}] {}: rel L2 {:.3e}, max abs {:.3e} (tolerance {:e}){}",
-                                if ok { "PASS" } else { "FAIL" },
-                                f.display(), report.module, c.name, c.rel_l2, c.max_abs, c.tolerance,
-                                if c.non_finite > 0 { format!(", {} non-finite", c.non_finite) } else { String::new() }
-                            );
-                        }
-                    }
-                    Err(e) => {
-                        failed += 1;
-                        println!("FAIL {}: {e}", f.display());
-                    }
-                }
-            }
-            println!("{passed} passed, {failed} failed");
-            if failed == 0 { ExitCode::SUCCESS } else { ExitCode::FAILURE }
+        Command::Conformance { .. } => unreachable!("handled above"),
+    }
+}
+
+fn conformance(files: &[PathBuf], backend: BackendArg, base: &EngineOptions) -> ExitCode {
+    let target = match conformance_target(backend, base) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::FAILURE;
         }
+    };
+    eprintln!("backend: {}", target.describe());
+    let (mut passed, mut failed) = (0usize, 0usize);
+    for f in files {
+        match vectors::run_file(&target, f) {
+            Ok(report) => {
+        for c in &report.checks {
+            let ok = c.passed();
+            if ok { passed += 1 } else { failed += 1 }
+            println!(
+                "{} {} [{}] {}: rel L2 {:.3e}, max abs {:.3e} (tolerance {:e}){}",
+                if ok { "PASS" } else { "FAIL" },
+                f.display(), report.module, c.name, c.rel_l2, c.max_abs, c.tolerance,
+                if c.non_finite > 0 { format!(", {} non-finite", c.non_finite) } else { String::new() }
+            );
+        }
+            }
+            Err(e) => {
+        failed += 1;
+        println!("FAIL {}: {e}", f.display());
+            }
+        }
+    }
+    println!("{passed} passed, {failed} failed");
+    if failed == 0 { ExitCode::SUCCESS } else { ExitCode::FAILURE }
+}
+
+fn conformance_target(backend: BackendArg, base: &EngineOptions) -> Result<vectors::Target, String> {
+    let native = || embodied_diffusion::native::thread_pool(&base.cpu).map(vectors::Target::Native).map_err(|e| e.to_string());
+    match backend {
+        BackendArg::Gpu => GpuContext::new(&base.gpu).map(vectors::Target::Gpu).map_err(|e| e.to_string()),
+        BackendArg::Cpu => native(),
+        BackendArg::Reference => Ok(vectors::Target::Reference),
+        BackendArg::Auto => match embodied_diffusion::gpu::context::hardware_adapter(&base.gpu) {
+            Ok(name) => GpuContext::new(&GpuOptions { adapter_name: Some(name), ..base.gpu.clone() }).map(vectors::Target::Gpu).map_err(|e| e.to_string()),
+            Err(_) => native(),
+        },
     }
 }
 

@@ -1,10 +1,13 @@
-//! Runs the PyTorch conformance vectors (format: `shared/reference/README.md`) through the
-//! engine's GPU path and compares every output.
+//! Runs the PyTorch conformance vectors (format: `shared/reference/README.md`) through one
+//! of the engine's backends (GPU plan, native CPU plan, CPU reference) and compares every
+//! output.
 
 use std::path::Path;
 use std::sync::Arc;
 
-use embodied_diffusion::gpu::{GpuContext, Graph};
+use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
+use embodied_diffusion::gpu::{GpuContext, Graph, TensorId};
+use embodied_diffusion::native::{NativeGraph, NativeTensor};
 use embodied_diffusion::model::dinov2::{Dinov2, Dinov2Config};
 use embodied_diffusion::model::unet::{UNet, UNetConfig};
 use embodied_diffusion::ops::{coefficient_table, Backend, Noise, STEP_COEFFICIENT_FLOATS};
@@ -134,30 +137,132 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Vector> {
     }
 }
 
-/// Runs one vector file on the GPU.
-pub fn run_file(ctx: &Arc<GpuContext>, path: &Path) -> Result<FileReport> {
+/// Which backend runs the vectors.
+#[derive(Clone)]
+pub enum Target {
+    Gpu(Arc<GpuContext>),
+    Native(Arc<rayon::ThreadPool>),
+    Reference,
+}
+
+impl Target {
+    pub fn describe(&self) -> String {
+        match self {
+            Target::Gpu(c) => format!("gpu: {}", c.report),
+            Target::Native(p) => format!("cpu: native, {} threads", p.current_num_threads()),
+            Target::Reference => "cpu reference".into(),
+        }
+    }
+}
+
+/// One backend's way to take inputs, run a recorded computation and read its outputs.
+trait Harness {
+    type B: Backend;
+    fn be(&mut self) -> &mut Self::B;
+    fn input(&mut self, label: &str, t: &HostTensor) -> Result<<Self::B as Backend>::Tensor>;
+    /// Runs (plans: builds, writes the inputs, poisons the activations, runs) and reads back.
+    fn finish(self, outputs: &[<Self::B as Backend>::Tensor]) -> Result<Vec<Vec<f32>>>;
+}
+
+struct GpuHarness {
+    g: Graph,
+    writes: Vec<(TensorId, Vec<f32>)>,
+}
+
+impl Harness for GpuHarness {
+    type B = Graph;
+    fn be(&mut self) -> &mut Graph {
+        &mut self.g
+    }
+    fn input(&mut self, label: &str, t: &HostTensor) -> Result<TensorId> {
+        let id = self.g.input(label, &t.shape);
+        self.writes.push((id, t.data.clone()));
+        Ok(id)
+    }
+    fn finish(mut self, outputs: &[TensorId]) -> Result<Vec<Vec<f32>>> {
+        for o in outputs {
+            self.g.output(*o)?;
+        }
+        let mut plan = self.g.build()?;
+        for (id, data) in &self.writes {
+            plan.write(*id, data)?;
+        }
+        plan.poison();
+        plan.run()
+    }
+}
+
+struct NativeHarness {
+    g: NativeGraph,
+    writes: Vec<(NativeTensor, Vec<f32>)>,
+}
+
+impl Harness for NativeHarness {
+    type B = NativeGraph;
+    fn be(&mut self) -> &mut NativeGraph {
+        &mut self.g
+    }
+    fn input(&mut self, label: &str, t: &HostTensor) -> Result<NativeTensor> {
+        let id = self.g.input(label, &t.shape);
+        self.writes.push((id.clone(), t.data.clone()));
+        Ok(id)
+    }
+    fn finish(mut self, outputs: &[NativeTensor]) -> Result<Vec<Vec<f32>>> {
+        for o in outputs {
+            self.g.output(o)?;
+        }
+        let mut plan = self.g.build()?;
+        for (id, data) in &self.writes {
+            plan.write(id, data)?;
+        }
+        plan.poison();
+        plan.run();
+        Ok(plan.outputs())
+    }
+}
+
+struct ReferenceHarness(CpuBackend);
+
+impl Harness for ReferenceHarness {
+    type B = CpuBackend;
+    fn be(&mut self) -> &mut CpuBackend {
+        &mut self.0
+    }
+    fn input(&mut self, _label: &str, t: &HostTensor) -> Result<CpuTensor> {
+        CpuTensor::new(t.data.clone(), &t.shape)
+    }
+    fn finish(self, outputs: &[CpuTensor]) -> Result<Vec<Vec<f32>>> {
+        Ok(outputs.iter().map(|t| t.data.to_vec()).collect())
+    }
+}
+
+/// Runs one vector file on a target.
+pub fn run_file(target: &Target, path: &Path) -> Result<FileReport> {
     let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
     let vector = parse(&bytes, &path.display().to_string())?;
     let module = vector.module().to_string();
-    let checks = match vector {
-        Vector::Dinov2 { model, pixels, last_hidden_state, pooler_output } => run_dinov2(ctx, &model, &pixels, &last_hidden_state, &pooler_output)?,
-        Vector::UNet { model, sample, timestep, context, want } => run_unet(ctx, &model, &sample, &timestep, &context, &want)?,
-        Vector::Scheduler { config, steps, sample, model_outputs, noises, timesteps, alphas_cumprod, trajectory, .. } => {
-            run_scheduler(ctx, &config, steps, &sample, &model_outputs, &noises, &timesteps, &alphas_cumprod, &trajectory)?
-        }
+    let checks = match target {
+        Target::Gpu(ctx) => run_vector(GpuHarness { g: Graph::new(ctx), writes: Vec::new() }, vector)?,
+        Target::Native(pool) => run_vector(NativeHarness { g: NativeGraph::new(pool), writes: Vec::new() }, vector)?,
+        Target::Reference => run_vector(ReferenceHarness(CpuBackend), vector)?,
     };
     Ok(FileReport { file: path.display().to_string(), module, checks })
 }
 
-fn run_dinov2(ctx: &Arc<GpuContext>, model: &Dinov2, pixels: &HostTensor, lhs: &HostTensor, pooler: &HostTensor) -> Result<Vec<OutputCheck>> {
-    let mut g = Graph::new(ctx);
-    let x = g.input("pixel_values", &pixels.shape);
-    let out = model.forward(&mut g, &x)?;
-    g.output(out.last_hidden_state)?;
-    let mut plan = g.build()?;
-    plan.write(x, &pixels.data)?;
-    plan.poison();
-    let got = plan.run()?.remove(0);
+fn run_vector<H: Harness>(h: H, vector: Vector) -> Result<Vec<OutputCheck>> {
+    Ok(match vector {
+        Vector::Dinov2 { model, pixels, last_hidden_state, pooler_output } => run_dinov2(h, &model, &pixels, &last_hidden_state, &pooler_output)?,
+        Vector::UNet { model, sample, timestep, context, want } => run_unet(h, &model, &sample, &timestep, &context, &want)?,
+        Vector::Scheduler { config, steps, sample, model_outputs, noises, timesteps, alphas_cumprod, trajectory, .. } => {
+            run_scheduler(h, &config, steps, &sample, &model_outputs, &noises, &timesteps, &alphas_cumprod, &trajectory)?
+        }
+    })
+}
+
+fn run_dinov2<H: Harness>(mut h: H, model: &Dinov2, pixels: &HostTensor, lhs: &HostTensor, pooler: &HostTensor) -> Result<Vec<OutputCheck>> {
+    let x = h.input("pixel_values", pixels)?;
+    let out = model.forward(h.be(), &x)?;
+    let got = h.finish(&[out.last_hidden_state])?.remove(0);
 
     let (b, t, d) = (lhs.shape[0], lhs.shape[1], lhs.shape[2]);
     let got_pooler: Vec<f32> = (0..b).flat_map(|i| got[i * t * d..i * t * d + d].to_vec()).collect();
@@ -167,45 +272,34 @@ fn run_dinov2(ctx: &Arc<GpuContext>, model: &Dinov2, pixels: &HostTensor, lhs: &
     ])
 }
 
-fn run_unet(ctx: &Arc<GpuContext>, model: &UNet, sample: &HostTensor, timestep: &HostTensor, context: &HostTensor, want: &HostTensor) -> Result<Vec<OutputCheck>> {
+fn run_unet<H: Harness>(mut h: H, model: &UNet, sample: &HostTensor, timestep: &HostTensor, context: &HostTensor, want: &HostTensor) -> Result<Vec<OutputCheck>> {
     let features = model.timestep_features(&timestep.data);
-    let mut g = Graph::new(ctx);
-    let x = g.input("sample", &sample.shape);
-    let t = g.input("timestep_features", &[timestep.data.len(), features.len() / timestep.data.len().max(1)]);
-    let c = g.input("encoder_hidden_states", &context.shape);
-    let y = model.forward(&mut g, &x, &t, &c)?;
-    g.output(y)?;
-    let mut plan = g.build()?;
-    plan.write(x, &sample.data)?;
-    plan.write(t, &features)?;
-    plan.write(c, &context.data)?;
-    plan.poison();
-    let got = plan.run()?.remove(0);
+    let x = h.input("sample", sample)?;
+    let features = HostTensor { shape: vec![timestep.data.len(), features.len() / timestep.data.len().max(1)], data: features };
+    let t = h.input("timestep_features", &features)?;
+    let c = h.input("encoder_hidden_states", context)?;
+    let y = model.forward(h.be(), &x, &t, &c)?;
+    let got = h.finish(&[y])?.remove(0);
     Ok(vec![OutputCheck::new("sample", &got, &want.data, MODULE_TOLERANCE)?])
 }
 
 #[allow(clippy::too_many_arguments)]
-fn run_scheduler(ctx: &Arc<GpuContext>, cfg: &SchedulerConfig, steps: usize, sample: &HostTensor, model_outputs: &HostTensor, noises: &HostTensor, want_timesteps: &[f64], want_alphas: &[f64], trajectory: &HostTensor) -> Result<Vec<OutputCheck>> {
+fn run_scheduler<H: Harness>(mut h: H, cfg: &SchedulerConfig, steps: usize, sample: &HostTensor, model_outputs: &HostTensor, noises: &HostTensor, want_timesteps: &[f64], want_alphas: &[f64], trajectory: &HostTensor) -> Result<Vec<OutputCheck>> {
     let (timesteps, coefficients) = step_coefficients(cfg, steps)?;
     let n = sample.data.len();
 
-    let mut g = Graph::new(ctx);
-    let x0 = g.input("sample", &sample.shape);
-    let m = g.input("model_outputs", &model_outputs.shape);
-    let noise = g.input("noises", &noises.shape);
+    let x0 = h.input("sample", sample)?;
+    let m = h.input("model_outputs", model_outputs)?;
+    let noise = h.input("noises", noises)?;
     let table = coefficient_table(&coefficients);
-    let table = g.constant("step coefficients", &table, &[steps, STEP_COEFFICIENT_FLOATS])?;
+    let table = h.be().constant("step coefficients", &table, &[steps, STEP_COEFFICIENT_FLOATS])?;
     let mut x = x0;
+    let mut states = Vec::new();
     for i in 0..steps {
-        x = g.scheduler_step(&x, &m, i * n, Noise::Buffer { tensor: &noise, offset: i * n }, &table, i)?;
-        g.output(x)?;
+        x = h.be().scheduler_step(&x, &m, i * n, Noise::Buffer { tensor: &noise, offset: i * n }, &table, i)?;
+        states.push(x.clone());
     }
-    let mut plan = g.build()?;
-    plan.write(x0, &sample.data)?;
-    plan.write(m, &model_outputs.data)?;
-    plan.write(noise, &noises.data)?;
-    plan.poison();
-    let states = plan.run()?;
+    let states = h.finish(&states)?;
     let mut got = sample.data.clone();
     for s in states {
         got.extend(s);

@@ -1,8 +1,10 @@
-//! The PyTorch reference vectors in `../shared/reference/` through the GPU path.
+//! The PyTorch reference vectors in `../shared/reference/` through every backend: the GPU
+//! plan, the native CPU plan and the CPU reference.
 
 use std::path::PathBuf;
 
-use embodied_diffusion_conformance::{gpu, vectors};
+use embodied_diffusion_conformance::vectors::Target;
+use embodied_diffusion_conformance::{gpu, native_pool, vectors};
 
 fn reference_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference")
@@ -11,13 +13,16 @@ fn reference_dir() -> PathBuf {
 fn run(name: &str) {
     let path = reference_dir().join(name);
     assert!(path.exists(), "missing reference vector {}: the shared/ folder must sit beside the checkout", path.display());
-    let report = vectors::run_file(&gpu(), &path).unwrap_or_else(|e| panic!("{name}: {e}"));
-    for c in &report.checks {
-        eprintln!("{name} {}: rel L2 {:.3e}, max abs {:.3e}", c.name, c.rel_l2, c.max_abs);
-    }
-    assert!(!report.checks.is_empty());
-    for c in &report.checks {
-        assert!(c.passed(), "{name} {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}, {} non-finite", c.name, c.rel_l2, c.tolerance, c.max_abs, c.non_finite);
+    for target in [Target::Gpu(gpu()), Target::Native(native_pool(0)), Target::Reference] {
+        let on = target.describe();
+        let report = vectors::run_file(&target, &path).unwrap_or_else(|e| panic!("{name} on {on}: {e}"));
+        for c in &report.checks {
+            eprintln!("{name} on {on}, {}: rel L2 {:.3e}, max abs {:.3e}", c.name, c.rel_l2, c.max_abs);
+        }
+        assert!(!report.checks.is_empty());
+        for c in &report.checks {
+            assert!(c.passed(), "{name} on {on}, {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}, {} non-finite", c.name, c.rel_l2, c.tolerance, c.max_abs, c.non_finite);
+        }
     }
 }
 
