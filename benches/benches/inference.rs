@@ -77,7 +77,7 @@ fn whole_inference(c: &mut Criterion) {
         let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
         let frame = Frame { width: w, height: h, rgb: &rgb };
         let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: "ugv" };
-        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: embodied_diffusion_benches::gpu_options() }).unwrap();
+        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: embodied_diffusion_benches::gpu_options(), ..Default::default() }).unwrap();
         let mut group = c.benchmark_group(format!("inference_flops_{name}"));
         group.sample_size(10).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(5));
         for k in candidate_counts() {

@@ -171,5 +171,20 @@ pub fn run_cpu(what: &str, inputs: &[Input], case: impl Fn(&mut CpuBackend, &[Cp
     out.into_iter().map(|t| t.data.to_vec()).collect()
 }
 
+/// Runs a case on the native backend and on the CPU mirror and compares every output.
+pub fn check_native_against_cpu(
+    what: &str,
+    seed: u32,
+    inputs: &[Input],
+    native_case: impl Fn(&mut NativeGraph, &[NativeTensor]) -> Result<Vec<NativeTensor>>,
+    cpu_case: impl Fn(&mut CpuBackend, &[CpuTensor]) -> Result<Vec<CpuTensor>>,
+    tol: f64,
+) -> Vec<Comparison> {
+    let got = run_native(&native_pool(0), what, inputs, native_case);
+    let want = run_cpu(what, inputs, cpu_case);
+    assert_eq!(got.len(), want.len());
+    got.iter().zip(&want).enumerate().map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, w, tol)).collect()
+}
+
 pub mod soak;
 pub mod vectors;

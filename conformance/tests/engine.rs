@@ -1,5 +1,6 @@
-//! The public inference API: the fused GPU plan against the CPU reference sampler, the
-//! one-submission / one-readback contract, determinism, and bad input.
+//! The public inference API: the fused GPU plan and the native CPU plan against the CPU
+//! reference sampler, the one-submission / one-readback contract, weights bound once,
+//! determinism (thread counts included), and bad input.
 
 use embodied_diffusion::model::network::Preset;
 use embodied_diffusion::sampler::SamplerKind;
@@ -18,16 +19,25 @@ const STATE: RobotState<'static> = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.02,
 
 #[test]
 fn gpu_sampler_matches_cpu_reference_sampler() {
-    let seed = seed_for("engine_gpu_cpu");
+    sampler_matches_cpu_reference_sampler(BackendChoice::Gpu, "gpu");
+}
+
+#[test]
+fn native_sampler_matches_cpu_reference_sampler() {
+    sampler_matches_cpu_reference_sampler(BackendChoice::Cpu, "cpu: native");
+}
+
+fn sampler_matches_cpu_reference_sampler(backend: BackendChoice, name: &str) {
+    let seed = seed_for(&format!("engine {name} vs reference"));
     let rgb = frame(seed, 96, 80);
     let f = Frame { width: 96, height: 80, rgb: &rgb };
-    let mut gpu = engine(BackendChoice::Gpu, seed);
-    let mut cpu = engine(BackendChoice::Cpu, seed);
+    let mut gpu = engine(backend, seed);
+    let mut cpu = engine(BackendChoice::Reference, seed);
     for (sampler, goal) in [(SamplerKind::Ddim { eta: 0.0 }, None), (SamplerKind::Ddpm, Some([20.0, 8.0]))] {
         let o = InferOptions { candidates: 2, steps: 2, sampler, seed: seed ^ 77, goal, ..Default::default() };
         let g = gpu.infer(&f, &STATE, &o).unwrap();
         let c = cpu.infer(&f, &STATE, &o).unwrap();
-        assert!(g.backend.starts_with("gpu") && c.backend == "cpu reference");
+        assert!(g.backend.starts_with(name) && c.backend == "cpu reference", "{} / {}", g.backend, c.backend);
         assert_close(&format!("{sampler:?} traversability"), seed, &g.traversability, &c.traversability, 1e-5);
         assert_eq!(g.goal, c.goal, "goal cells differ");
         assert_eq!(g.goal_from_caller, goal.is_some());
@@ -68,6 +78,54 @@ fn one_submission_and_one_readback_per_inference_and_plans_are_reused() {
     let c = e.infer(&f, &STATE, &InferOptions { seed: 99, ..o.clone() }).unwrap();
     assert_ne!(a.heatmaps, c.heatmaps, "another seed must change the samples");
     assert_eq!(e.plan_count(), 1, "the seed is a run input, not part of the plan");
+}
+
+#[test]
+fn native_inference_is_identical_on_any_thread_count() {
+    use embodied_diffusion::native::NativeOptions;
+    let rgb = frame(6, 64, 48);
+    let f = Frame { width: 64, height: 48, rgb: &rgb };
+    let o = InferOptions { candidates: 3, steps: 3, seed: 5, sampler: SamplerKind::Ddim { eta: 1.0 }, ..Default::default() };
+    let run = |threads: usize| {
+        let options = EngineOptions { backend: BackendChoice::Cpu, cpu: NativeOptions { threads }, ..Default::default() };
+        let mut e = Engine::random(Preset::Tiny, 8, &options).unwrap();
+        assert!(e.backend_name().contains(&format!("{threads} threads")), "{}", e.backend_name());
+        e.infer(&f, &STATE, &o).unwrap()
+    };
+    let one = run(1);
+    for threads in [2, 3] {
+        let p = run(threads);
+        assert!(p.traversability == one.traversability && p.heatmaps == one.heatmaps && p.goal == one.goal, "{threads} threads change the output");
+    }
+}
+
+/// Plan memory of a K = 1 inference at `steps` steps on a backend.
+fn plan_memory(backend: BackendChoice, steps: usize) -> (u64, u64) {
+    let mut e = engine(backend, 9);
+    let rgb = frame(2, 32, 32);
+    e.infer(&Frame { width: 32, height: 32, rgb: &rgb }, &STATE, &InferOptions { candidates: 1, steps, ..Default::default() }).unwrap();
+    match backend {
+        BackendChoice::Gpu => { let s = e.last_stats().unwrap(); (s.constant_bytes, s.memory_bytes()) }
+        _ => { let s = e.native_stats()[0]; (s.constant_bytes, s.memory_bytes()) }
+    }
+}
+
+#[test]
+fn plans_hold_one_copy_of_the_weights_whatever_the_step_count() {
+    // Each added step adds one row to the coefficient table and to every resnet's time
+    // table, and nothing else: the UNet's weights are bound once per graph.
+    use embodied_diffusion::pipeline::StepPlan;
+    let net = embodied_diffusion::model::network::Network::random(Preset::Tiny, 9).unwrap();
+    let plan = StepPlan::new(&net, &InferOptions { candidates: 1, steps: 1, ..Default::default() }).unwrap();
+    let per_step = 4 * (8 + plan.time_tables.iter().map(|t| t.shape[1] as u64).sum::<u64>());
+    for backend in [BackendChoice::Cpu, BackendChoice::Gpu] {
+        let (c6, m6) = plan_memory(backend, 6);
+        let (c20, m20) = plan_memory(backend, 20);
+        assert_eq!(c20 - c6, 14 * per_step, "{backend:?}: constants grow by {} bytes from 6 to 20 steps", c20 - c6);
+        // Activations reuse the same arena slots step after step (the first steps' edges
+        // aside, hence 6 and not 1 as the baseline).
+        assert_eq!(m20 - m6, c20 - c6, "{backend:?}: plan memory grows by {} bytes from 6 to 20 steps", m20 - m6);
+    }
 }
 
 #[test]
@@ -115,7 +173,7 @@ fn every_gemm_tiling_gives_the_same_inference_bits() {
     assert_eq!(want.timings.plan_tuning_ms, 0.0, "the default tiling measures nothing");
     for t in [GemmTiling::DEFAULT, GemmTiling::CANDIDATES[5], GemmTiling::CANDIDATES[7]] {
         assert!(GemmTiling::CANDIDATES.contains(&t));
-        let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Fixed(t), ..Default::default() } };
+        let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Fixed(t), ..Default::default() }, ..Default::default() };
         let mut e = Engine::random(Preset::Tiny, 4, &options).unwrap();
         let got = e.infer(&f, &STATE, &o).unwrap();
         assert!(got.traversability == want.traversability && got.heatmaps == want.heatmaps, "tiling {t} changes the output against the default tilings");

@@ -1,9 +1,9 @@
-//! The whole network (backbone, student, one UNet evaluation) on the GPU against the CPU
-//! reference, with random weights: at the tiny preset, and once at the paper preset.
+//! The whole network (backbone, student, one UNet evaluation) on the GPU and on the native
+//! CPU backend against the CPU reference, with random weights, at both presets.
 
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::ops::Backend;
-use embodied_diffusion_conformance::{check_gpu_against_cpu, seed_for, Input};
+use embodied_diffusion_conformance::{check_gpu_against_cpu, check_native_against_cpu, seed_for, Input};
 
 fn network_case<B: Backend>(be: &mut B, x: &[B::Tensor], net: &Network) -> embodied_diffusion::Result<Vec<B::Tensor>> {
     let p = net.perceive(be, &x[0], &x[1])?;
@@ -11,8 +11,7 @@ fn network_case<B: Backend>(be: &mut B, x: &[B::Tensor], net: &Network) -> embod
     Ok(vec![p.tokens, p.student.traversability, p.student.z_film, eps])
 }
 
-fn check(preset: Preset, tol: f64) {
-    let seed = seed_for(preset.name());
+fn network_inputs(preset: Preset, seed: u32) -> (Network, Vec<Input>) {
     let net = Network::random(preset, seed).unwrap();
     let (h, w) = net.config.input_size;
     let map = net.config.student.map_size;
@@ -24,8 +23,31 @@ fn check(preset: Preset, tol: f64) {
         Input::randn("sample", &[1, 3, map, map], seed, 1, 1.0),
         Input { name: "timestep_features", shape: vec![1, tfeat.len()], data: tfeat },
     ];
+    (net, inputs)
+}
+
+fn check(preset: Preset, tol: f64) {
+    let seed = seed_for(preset.name());
+    let (net, inputs) = network_inputs(preset, seed);
     let comparisons = check_gpu_against_cpu(&format!("network {}", preset.name()), seed, &inputs, |g, x| network_case(g, x, &net), |c, x| network_case(c, x, &net), tol);
     assert_eq!(comparisons.len(), 4);
+}
+
+fn check_native(preset: Preset, tol: f64) {
+    let seed = seed_for(&format!("native {}", preset.name()));
+    let (net, inputs) = network_inputs(preset, seed);
+    let comparisons = check_native_against_cpu(&format!("native network {}", preset.name()), seed, &inputs, |g, x| network_case(g, x, &net), |c, x| network_case(c, x, &net), tol);
+    assert_eq!(comparisons.len(), 4);
+}
+
+#[test]
+fn tiny_network_native_matches_cpu_reference() {
+    check_native(Preset::Tiny, 1e-5);
+}
+
+#[test]
+fn paper_network_native_matches_cpu_reference() {
+    check_native(Preset::Paper, 1e-5);
 }
 
 #[test]

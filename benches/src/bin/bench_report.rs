@@ -206,7 +206,7 @@ fn main() -> Result<(), String> {
         // One engine per network and tiling mode: the first K's plan build compiles the
         // pipelines (and tunes), later ones reuse them, as an embedding application would.
         let options = GpuOptions { tuning: mode, ..embodied_diffusion_benches::gpu_options() };
-        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: options }).map_err(|e| e.to_string())?;
+        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: options, ..Default::default() }).map_err(|e| e.to_string())?;
         // The table accumulates: an earlier network's choices are loaded (problems they
         // share are not measured twice), then saved with this network's.
         let accumulate = match (&a.save_tuning, mode) {
