@@ -5,10 +5,10 @@
 
 use crate::ops::Activation;
 
-/// Defines a slice function twice, once for the baseline target and once with AVX2 and FMA
-/// enabled, and picks at run time. Both versions do the same arithmetic in the same order
-/// (Rust never contracts `a * b + c` into an FMA), so results do not depend on the CPU;
-/// the wider registers only make the loops 2x faster.
+/// Defines a slice function for the baseline target, with AVX2 + FMA and with AVX-512
+/// enabled, and picks the widest the CPU has at run time. All versions do the same
+/// arithmetic in the same order (Rust never contracts `a * b + c` into an FMA), so results
+/// do not depend on the CPU; the wider registers only make the loops 2-4x faster.
 macro_rules! multiversion {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])* $vis fn $name($($arg: $ty),*) $(-> $ret)? {
@@ -16,10 +16,16 @@ macro_rules! multiversion {
             fn portable($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+                unsafe fn avx512($($arg: $ty),*) $(-> $ret)? { portable($($arg),*) }
                 #[target_feature(enable = "avx2,fma")]
                 unsafe fn avx2($($arg: $ty),*) $(-> $ret)? { portable($($arg),*) }
-                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512vl") {
                     // SAFETY: the CPU has the features this version was compiled for.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: as above.
                     return unsafe { avx2($($arg),*) };
                 }
             }
