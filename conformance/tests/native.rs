@@ -116,6 +116,9 @@ fn native_conv2d_matches_cpu_mirror() {
         ConvCase { batch: 3, cin: 5, cout: 70, h: 11, w: 13, channel_add: true, residual: true, bias: false, ..base },
         ConvCase { batch: 4, cin: 1, cout: 32, h: 64, w: 64, channel_add: true, residual: true, broadcast: true, ..base },
         ConvCase { batch: 1, cin: 4, cout: 3, h: 9, w: 9, k: 5, pad: 2, stride: 3, ..base },
+        // Per-tap GEMMs over a padded input: a 5x5 kernel, no padding, rows across tiles.
+        ConvCase { batch: 2, cin: 9, cout: 7, h: 23, w: 19, k: 5, pad: 2, channel_add: true, residual: true, ..base },
+        ConvCase { batch: 1, cin: 32, cout: 16, h: 40, w: 70, k: 3, pad: 0, ..base },
     ];
     for (i, c) in cases.into_iter().enumerate() {
         let s = seed.wrapping_add(i as u32);

@@ -21,6 +21,18 @@ pub struct MatMut {
     pub cs: isize,
 }
 
+/// `c = alpha * a @ b + beta * c` for an m x k `a` and a k x n `b` (with beta 0, c is
+/// only written).
+///
+/// # Safety
+/// As [`sgemm`].
+pub unsafe fn sgemm_beta(m: usize, n: usize, k: usize, alpha: f32, a: MatRef, b: MatRef, beta: f32, c: MatMut) {
+    if m == 0 || n == 0 || k == 0 {
+        return;
+    }
+    matrixmultiply::sgemm(m, k, n, alpha, a.ptr, a.rs, a.cs, b.ptr, b.rs, b.cs, beta, c.ptr, c.rs, c.cs);
+}
+
 /// `c = alpha * a @ b` for an m x k `a` and a k x n `b` (c is overwritten).
 ///
 /// # Safety

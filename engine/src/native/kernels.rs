@@ -7,7 +7,7 @@ use std::sync::Mutex;
 
 use rayon::prelude::*;
 
-use super::gemm::{sgemm, MatMut, MatRef, SharedOut};
+use super::gemm::{sgemm, sgemm_beta, MatMut, MatRef, SharedOut};
 use super::math::{activate_slice, mean_var, scale_shift, softmax_numerators};
 use crate::ops::{Activation, AttentionParams, Conv2dParams, MatmulParams, NormParams};
 
@@ -19,19 +19,42 @@ pub const CONV_TILE_PIXELS: usize = 256;
 /// Queries per attention tile (its score block is this x keys).
 pub const ATTENTION_TILE_QUERIES: usize = 64;
 
-/// Per-thread scratch blocks (im2col columns, attention scores), sized when the plan is
-/// built so that running it allocates nothing.
+/// Scratch floats an op needs: per worker thread, and once for the whole op.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ScratchSize {
+    pub per_thread: usize,
+    pub shared: usize,
+}
+
+impl ScratchSize {
+    pub const NONE: ScratchSize = ScratchSize { per_thread: 0, shared: 0 };
+
+    pub fn max(self, o: ScratchSize) -> ScratchSize {
+        ScratchSize { per_thread: self.per_thread.max(o.per_thread), shared: self.shared.max(o.shared) }
+    }
+}
+
+/// Scratch memory (im2col columns, attention scores, padded inputs), sized when the plan
+/// is built so that running it allocates nothing.
 pub struct Scratch {
     blocks: Vec<Mutex<Vec<f32>>>,
+    shared: Mutex<Vec<f32>>,
 }
 
 impl Scratch {
-    pub fn new(threads: usize, floats: usize) -> Self {
-        Scratch { blocks: (0..threads.max(1)).map(|_| Mutex::new(vec![0.0; floats])).collect() }
+    pub fn new(threads: usize, size: ScratchSize) -> Self {
+        Scratch { blocks: (0..threads.max(1)).map(|_| Mutex::new(vec![0.0; size.per_thread])).collect(), shared: Mutex::new(vec![0.0; size.shared]) }
     }
 
     pub fn bytes(&self) -> u64 {
-        self.blocks.iter().map(|b| b.lock().map_or(0, |b| b.len() as u64 * 4)).sum()
+        let len = |b: &Mutex<Vec<f32>>| b.lock().map_or(0, |b| b.len() as u64 * 4);
+        self.blocks.iter().map(len).sum::<u64>() + len(&self.shared)
+    }
+
+    /// Runs `f` on the op-wide block (its first `floats` elements); called outside the tiles.
+    fn with_shared<R>(&self, floats: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+        let mut block = self.shared.lock().unwrap_or_else(|p| p.into_inner());
+        f(&mut block[..floats])
     }
 
     /// Runs `f` on the calling worker's block (its first `floats` elements).
@@ -42,18 +65,53 @@ impl Scratch {
     }
 }
 
-/// Scratch floats one conv2d tile needs.
-pub fn conv2d_scratch(p: &Conv2dParams) -> usize {
-    if is_pointwise(p) { 0 } else { (p.in_channels * p.kernel_h * p.kernel_w) as usize * CONV_TILE_PIXELS.min((p.out_h * p.out_w) as usize) }
+/// Scratch a conv2d needs: the padded input and a tile's accumulator (shifted taps), or a
+/// tile's im2col columns.
+pub fn conv2d_scratch(p: &Conv2dParams) -> ScratchSize {
+    let u = |v: u32| v as usize;
+    match conv_method(p) {
+        ConvMethod::Pointwise => ScratchSize::NONE,
+        ConvMethod::ShiftedTaps => {
+            let (hp, wp) = (u(p.in_h) + 2 * u(p.pad), u(p.in_w) + 2 * u(p.pad));
+            ScratchSize { per_thread: u(p.out_channels) * shifted_tile_rows(p).min(u(p.out_h)) * wp, shared: u(p.batch) * u(p.in_channels) * hp * wp }
+        }
+        ConvMethod::Im2col => ScratchSize { per_thread: u(p.in_channels * p.kernel_h * p.kernel_w) * CONV_TILE_PIXELS.min(u(p.out_h * p.out_w)), shared: 0 },
+    }
 }
 
 /// Scratch floats one attention tile needs.
-pub fn attention_scratch(p: &AttentionParams) -> usize {
-    ATTENTION_TILE_QUERIES.min(p.q_len as usize) * p.kv_len as usize
+pub fn attention_scratch(p: &AttentionParams) -> ScratchSize {
+    ScratchSize { per_thread: ATTENTION_TILE_QUERIES.min(p.q_len as usize) * p.kv_len as usize, shared: 0 }
 }
 
-fn is_pointwise(p: &Conv2dParams) -> bool {
-    p.kernel_h == 1 && p.kernel_w == 1 && p.stride == 1 && p.pad == 0
+/// How a convolution becomes GEMMs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ConvMethod {
+    /// 1x1, stride 1, no padding: the input is the GEMM's B operand as it is.
+    Pointwise,
+    /// Stride 1 with enough input channels: one GEMM per kernel tap over a zero-padded copy
+    /// of the input (a strided view, no im2col), accumulated in a tile of padded width.
+    ShiftedTaps,
+    /// Anything else (strided, few input channels, the patch embedding): im2col columns.
+    Im2col,
+}
+
+/// Input channels from which per-tap GEMMs (inner dimension = channels) beat im2col's one.
+const SHIFTED_TAPS_MIN_CHANNELS: u32 = 8;
+
+fn conv_method(p: &Conv2dParams) -> ConvMethod {
+    if p.kernel_h == 1 && p.kernel_w == 1 && p.stride == 1 && p.pad == 0 {
+        ConvMethod::Pointwise
+    } else if p.stride == 1 && p.in_channels >= SHIFTED_TAPS_MIN_CHANNELS {
+        ConvMethod::ShiftedTaps
+    } else {
+        ConvMethod::Im2col
+    }
+}
+
+/// Output rows per shifted-taps tile: about `CONV_TILE_PIXELS` padded pixels.
+fn shifted_tile_rows(p: &Conv2dParams) -> usize {
+    (CONV_TILE_PIXELS / (p.in_w + 2 * p.pad) as usize).max(1)
 }
 
 /// Native `matmul`: `epilogue(alpha * op(A) op(B))` in tiles of output rows x columns.
@@ -134,8 +192,12 @@ pub fn conv2d(
     let (oh, ow) = (u(p.out_h), u(p.out_w));
     let k_total = ci_n * kh * kw;
     let pixels = oh * ow;
+    let method = conv_method(p);
+    if method == ConvMethod::ShiftedTaps {
+        return conv2d_shifted_taps(p, x, weight, bias, channel_add, residual, y, scratch);
+    }
     let pixel_tiles = pixels.div_ceil(CONV_TILE_PIXELS);
-    let pointwise = is_pointwise(p);
+    let pointwise = method == ConvMethod::Pointwise;
     let out = SharedOut::new(y);
     (0..u(p.batch) * pixel_tiles).into_par_iter().for_each(|t| {
         let (b, px0) = (t / pixel_tiles, t % pixel_tiles * CONV_TILE_PIXELS);
@@ -168,6 +230,78 @@ pub fn conv2d(
         scratch.with(k_total * len, |cols| {
             im2col(x_sample, (ih, iw), (kh, kw), stride, pad, ow, px0, len, cols);
             run(MatRef { ptr: cols.as_ptr(), rs: len as isize, cs: 1 });
+        });
+    });
+}
+
+/// Stride-1 convolution as kh * kw GEMMs per tile of output rows: W[:, :, ky, kx] (Cout x Cin,
+/// a strided view of the weight) times the padded input shifted by (ky, kx) (Cin x pixels,
+/// a strided view), accumulated over the taps in a tile of padded width whose valid columns
+/// the epilogue writes out.
+#[allow(clippy::too_many_arguments)]
+fn conv2d_shifted_taps(
+    p: &Conv2dParams,
+    x: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    channel_add: Option<&[f32]>,
+    residual: Option<&[f32]>,
+    y: &mut [f32],
+    scratch: &Scratch,
+) {
+    let u = |v: u32| v as usize;
+    let (batch, ci_n, ih, iw, co_n) = (u(p.batch), u(p.in_channels), u(p.in_h), u(p.in_w), u(p.out_channels));
+    let (kh, kw, pad) = (u(p.kernel_h), u(p.kernel_w), u(p.pad));
+    let (oh, ow) = (u(p.out_h), u(p.out_w));
+    let (hp, wp) = (ih + 2 * pad, iw + 2 * pad);
+    let (taps, pixels) = (kh * kw, oh * ow);
+    let tile_rows = shifted_tile_rows(p);
+    let row_tiles = oh.div_ceil(tile_rows);
+    let out = SharedOut::new(y);
+    scratch.with_shared(batch * ci_n * hp * wp, |padded| {
+        padded.par_chunks_mut(hp * wp).zip(x.par_chunks(ih * iw)).for_each(|(dst, src)| {
+            dst[..pad * wp].fill(0.0);
+            dst[(pad + ih) * wp..].fill(0.0);
+            for (row, s) in dst[pad * wp..(pad + ih) * wp].chunks_exact_mut(wp).zip(src.chunks_exact(iw)) {
+                row[..pad].fill(0.0);
+                row[pad..pad + iw].copy_from_slice(s);
+                row[pad + iw..].fill(0.0);
+            }
+        });
+        let padded: &[f32] = padded;
+        (0..batch * row_tiles).into_par_iter().for_each(|t| {
+            let (b, r0) = (t / row_tiles, t % row_tiles * tile_rows);
+            let rows = tile_rows.min(oh - r0);
+            // The last row stops at the last valid column, so no view leaves the plane.
+            let n = (rows - 1) * wp + ow;
+            scratch.with(co_n * n, |acc| {
+                // SAFETY: every view lies inside `padded`, `weight` or this tile's scratch,
+                // and this tile alone writes output rows r0..r0 + rows of sample b.
+                unsafe {
+                    for tap in 0..taps {
+                        let (ky, kx) = (tap / kw, tap % kw);
+                        let w = MatRef { ptr: weight.as_ptr().add(tap), rs: (ci_n * taps) as isize, cs: taps as isize };
+                        let xs = MatRef { ptr: padded.as_ptr().add(b * ci_n * hp * wp + (r0 + ky) * wp + kx), rs: (hp * wp) as isize, cs: 1 };
+                        sgemm_beta(co_n, n, ci_n, 1.0, w, xs, if tap == 0 { 0.0 } else { 1.0 }, MatMut { ptr: acc.as_mut_ptr(), rs: n as isize, cs: 1 });
+                    }
+                    for co in 0..co_n {
+                        let mut add = bias.map_or(0.0, |bias| bias[co]);
+                        if let Some(ca) = channel_add { add += ca[u(p.channel_add_offset) + b * u(p.channel_add_stride) + co]; }
+                        for r in 0..rows {
+                            let src = &acc[co * n + r * wp..][..ow];
+                            let at = (r0 + r) * ow;
+                            let dst = std::slice::from_raw_parts_mut(out.ptr().add((b * co_n + co) * pixels + at), ow);
+                            match residual {
+                                Some(res) => {
+                                    let res = &res[b * u(p.residual_batch_stride) + co * pixels + at..][..ow];
+                                    for ((d, s), rv) in dst.iter_mut().zip(src).zip(res) { *d = (s + add + rv) * p.out_scale; }
+                                }
+                                None => for (d, s) in dst.iter_mut().zip(src) { *d = (s + add) * p.out_scale; },
+                            }
+                        }
+                    }
+                }
+            });
         });
     });
 }

@@ -19,7 +19,7 @@ use crate::cpu::{embed, planning, reduce, resample, sampler};
 use crate::error::{Error, Result};
 use crate::gpu::arena::{plan_arena, Lifetime};
 use crate::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SamplerParams, SeqView, StepCoefficients};
-use kernels::Scratch;
+use kernels::{Scratch, ScratchSize};
 
 /// Options of the native backend.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -90,12 +90,12 @@ pub struct NativeGraph {
     storages: Vec<Storage>,
     ops: Vec<OpRecord>,
     outputs: Vec<usize>,
-    scratch_floats: usize,
+    scratch: ScratchSize,
 }
 
 impl NativeGraph {
     pub fn new(pool: &Arc<rayon::ThreadPool>) -> Self {
-        NativeGraph { pool: pool.clone(), storages: Vec::new(), ops: Vec::new(), outputs: Vec::new(), scratch_floats: 0 }
+        NativeGraph { pool: pool.clone(), storages: Vec::new(), ops: Vec::new(), outputs: Vec::new(), scratch: ScratchSize::NONE }
     }
 
     fn new_storage(&mut self, label: &str, shape: &[usize], kind: StorageKind) -> NativeTensor {
@@ -120,13 +120,13 @@ impl NativeGraph {
     }
 
     /// Records one op: it reads `inputs`, writes fresh tensors of `out_shapes`, and needs
-    /// `scratch` floats of per-thread scratch.
+    /// `scratch`.
     fn record(
         &mut self,
         label: &'static str,
         inputs: &[&NativeTensor],
         out_shapes: &[&[usize]],
-        scratch: usize,
+        scratch: ScratchSize,
         kernel: impl Fn(&[&[f32]], &mut [&mut [f32]], &Scratch) + Send + Sync + 'static,
     ) -> Vec<NativeTensor> {
         debug_assert!(inputs.len() <= MAX_INPUTS && out_shapes.len() <= MAX_OUTPUTS);
@@ -136,7 +136,7 @@ impl NativeGraph {
             s.last_use = s.last_use.max(at);
         }
         let outs: Vec<NativeTensor> = out_shapes.iter().map(|s| self.new_storage(label, s, StorageKind::Activation)).collect();
-        self.scratch_floats = self.scratch_floats.max(scratch);
+        self.scratch = self.scratch.max(scratch);
         self.ops.push(OpRecord {
             name: label,
             inputs: inputs.iter().map(|t| t.storage).collect(),
@@ -151,7 +151,7 @@ impl NativeGraph {
         label: &'static str,
         inputs: &[&NativeTensor],
         out_shape: &[usize],
-        scratch: usize,
+        scratch: ScratchSize,
         kernel: impl Fn(&[&[f32]], &mut [f32], &Scratch) + Send + Sync + 'static,
     ) -> NativeTensor {
         self.record(label, inputs, &[out_shape], scratch, move |ins, outs, s| kernel(ins, outs[0], s)).remove(0)
@@ -192,7 +192,7 @@ impl NativeGraph {
         let slots = layout.slot_bytes.iter().map(|&b| vec![0.0f32; b as usize / 4]).collect();
         let lens = self.storages.iter().map(|s| s.len).collect();
         let labels = self.storages.iter().map(|s| s.label.clone()).collect();
-        let scratch = Scratch::new(self.pool.current_num_threads(), self.scratch_floats);
+        let scratch = Scratch::new(self.pool.current_num_threads(), self.scratch);
         Ok(NativePlan { pool: self.pool, ops: self.ops, location, lens, labels, slots, inputs, constants, outputs: self.outputs, scratch, runs: 0 })
     }
 }
@@ -402,21 +402,21 @@ impl Backend for NativeGraph {
         let scale = push_opt(&mut inputs, d.scale);
         let residual = push_opt(&mut inputs, d.residual);
         let (ta, tb, rb, act) = (d.trans_a, d.trans_b, d.row_bias, d.act);
-        Ok(self.record1("matmul", &inputs, &out, 0, move |i, y, _| {
+        Ok(self.record1("matmul", &inputs, &out, ScratchSize::NONE, move |i, y, _| {
             kernels::matmul(&p, ta, tb, rb, act, i[0], i[1], bias.map(|k| i[k]), scale.map(|k| i[k]), residual.map(|k| i[k]), y)
         }))
     }
 
     fn layer_norm(&mut self, x: &NativeTensor, w: &NativeTensor, b: &NativeTensor, eps: f32) -> Result<NativeTensor> {
         let p = ops::layer_norm_params(&x.shape, &w.shape, &b.shape, eps)?;
-        Ok(self.record1("layer_norm", &[x, w, b], &x.shape.clone(), 0, move |i, y, _| kernels::layer_norm(&p, i[0], i[1], i[2], y)))
+        Ok(self.record1("layer_norm", &[x, w, b], &x.shape.clone(), ScratchSize::NONE, move |i, y, _| kernels::layer_norm(&p, i[0], i[1], i[2], y)))
     }
 
     fn group_norm(&mut self, x: &NativeTensor, w: &NativeTensor, b: &NativeTensor, groups: usize, eps: f32, film: Option<&NativeTensor>, silu: bool) -> Result<NativeTensor> {
         let p = ops::group_norm_params(&x.shape, &w.shape, &b.shape, groups, eps, opt_shape(film))?;
         let mut inputs = vec![x, w, b];
         let film = push_opt(&mut inputs, film);
-        Ok(self.record1("group_norm", &inputs, &x.shape.clone(), 0, move |i, y, _| kernels::group_norm(&p, i[0], i[1], i[2], film.map(|k| i[k]), silu, y)))
+        Ok(self.record1("group_norm", &inputs, &x.shape.clone(), ScratchSize::NONE, move |i, y, _| kernels::group_norm(&p, i[0], i[1], i[2], film.map(|k| i[k]), silu, y)))
     }
 
     fn attention(&mut self, q: SeqView<'_, NativeTensor>, k: SeqView<'_, NativeTensor>, v: SeqView<'_, NativeTensor>, d: AttentionDesc) -> Result<NativeTensor> {
@@ -440,58 +440,58 @@ impl Backend for NativeGraph {
 
     fn resize_nearest(&mut self, x: &NativeTensor, out_h: usize, out_w: usize) -> Result<NativeTensor> {
         let (p, out) = ops::resize_params(&x.shape, out_h, out_w)?;
-        Ok(self.record1("resize_nearest", &[x], &out, 0, move |i, y, _| elementwise::resize_nearest(&p, i[0], y)))
+        Ok(self.record1("resize_nearest", &[x], &out, ScratchSize::NONE, move |i, y, _| elementwise::resize_nearest(&p, i[0], y)))
     }
 
     fn resize_bicubic(&mut self, x: &NativeTensor, out_h: usize, out_w: usize) -> Result<NativeTensor> {
         let (p, out) = ops::resize_params(&x.shape, out_h, out_w)?;
-        Ok(self.record1("resize_bicubic", &[x], &out, 0, move |i, y, _| resample::resize_bicubic(&p, i[0], y)))
+        Ok(self.record1("resize_bicubic", &[x], &out, ScratchSize::NONE, move |i, y, _| resample::resize_bicubic(&p, i[0], y)))
     }
 
     fn unary(&mut self, x: &NativeTensor, act: Activation) -> Result<NativeTensor> {
         let p = ops::unary_params(&x.shape)?;
-        Ok(self.record1("unary", &[x], &x.shape.clone(), 0, move |i, y, _| elementwise::unary(&p, act, i[0], y)))
+        Ok(self.record1("unary", &[x], &x.shape.clone(), ScratchSize::NONE, move |i, y, _| elementwise::unary(&p, act, i[0], y)))
     }
 
     fn binary(&mut self, a: &NativeTensor, b: &NativeTensor, op: BinaryOp) -> Result<NativeTensor> {
         let p = ops::binary_params(&a.shape, &b.shape)?;
-        Ok(self.record1("binary", &[a, b], &a.shape.clone(), 0, move |i, y, _| elementwise::binary(&p, op, i[0], i[1], y)))
+        Ok(self.record1("binary", &[a, b], &a.shape.clone(), ScratchSize::NONE, move |i, y, _| elementwise::binary(&p, op, i[0], i[1], y)))
     }
 
     fn geglu(&mut self, x: &NativeTensor) -> Result<NativeTensor> {
         let (p, out) = ops::geglu_params(&x.shape)?;
-        Ok(self.record1("geglu", &[x], &out, 0, move |i, y, _| elementwise::geglu(&p, i[0], y)))
+        Ok(self.record1("geglu", &[x], &out, ScratchSize::NONE, move |i, y, _| elementwise::geglu(&p, i[0], y)))
     }
 
     fn concat_channels(&mut self, a: &NativeTensor, b: &NativeTensor) -> Result<NativeTensor> {
         let (p, out) = ops::concat_params(&a.shape, &b.shape)?;
-        Ok(self.record1("concat_channels", &[a, b], &out, 0, move |i, y, _| elementwise::concat_channels(&p, i[0], i[1], y)))
+        Ok(self.record1("concat_channels", &[a, b], &out, ScratchSize::NONE, move |i, y, _| elementwise::concat_channels(&p, i[0], i[1], y)))
     }
 
     fn vit_tokens(&mut self, patches: &NativeTensor, cls: &NativeTensor, pos: &NativeTensor) -> Result<NativeTensor> {
         let (p, out) = ops::vit_tokens_params(&patches.shape, &cls.shape, &pos.shape)?;
-        Ok(self.record1("vit_tokens", &[patches, cls, pos], &out, 0, move |i, y, _| embed::vit_tokens(&p, i[0], i[1], i[2], y)))
+        Ok(self.record1("vit_tokens", &[patches, cls, pos], &out, ScratchSize::NONE, move |i, y, _| embed::vit_tokens(&p, i[0], i[1], i[2], y)))
     }
 
     fn vit_patch_map(&mut self, tokens: &NativeTensor, gh: usize, gw: usize) -> Result<NativeTensor> {
         let (p, out) = ops::vit_patch_map_params(&tokens.shape, gh, gw)?;
-        Ok(self.record1("vit_patch_map", &[tokens], &out, 0, move |i, y, _| embed::vit_patch_map(&p, i[0], y)))
+        Ok(self.record1("vit_patch_map", &[tokens], &out, ScratchSize::NONE, move |i, y, _| embed::vit_patch_map(&p, i[0], y)))
     }
 
     fn film(&mut self, x: &NativeTensor, f: &NativeTensor) -> Result<NativeTensor> {
         let p = ops::film_params(&x.shape, &f.shape)?;
-        Ok(self.record1("film", &[x, f], &x.shape.clone(), 0, move |i, y, _| elementwise::film(&p, i[0], i[1], y)))
+        Ok(self.record1("film", &[x, f], &x.shape.clone(), ScratchSize::NONE, move |i, y, _| elementwise::film(&p, i[0], i[1], y)))
     }
 
     fn transpose(&mut self, x: &NativeTensor) -> Result<NativeTensor> {
         let (p, out) = ops::transpose_params(&x.shape)?;
-        Ok(self.record1("transpose", &[x], &out, 0, move |i, y, _| crate::cpu::elementwise::transpose(&p, i[0], y)))
+        Ok(self.record1("transpose", &[x], &out, ScratchSize::NONE, move |i, y, _| crate::cpu::elementwise::transpose(&p, i[0], y)))
     }
 
     fn softmax_centroid(&mut self, x: &NativeTensor, temperature: f32) -> Result<(NativeTensor, NativeTensor)> {
         let p = ops::softmax_centroid_params(&x.shape, temperature)?;
         let centroid_shape = [p.maps as usize, 2];
-        let mut outs = self.record("softmax_centroid", &[x], &[&x.shape.clone(), &centroid_shape], 0, move |i, o, _| {
+        let mut outs = self.record("softmax_centroid", &[x], &[&x.shape.clone(), &centroid_shape], ScratchSize::NONE, move |i, o, _| {
             let [probs, centroid] = o else { unreachable!("two outputs") };
             reduce::softmax_centroid(&p, i[0], probs, centroid)
         });
@@ -504,20 +504,20 @@ impl Backend for NativeGraph {
         ops::check_len("noise", n)?;
         check_seed(seed)?;
         let p = SamplerParams { n: n as u32, noise_stream: stream, ..Default::default() };
-        Ok(self.record1("sample_noise", &[seed], shape, 0, move |i, y, _| sampler::sample_noise(&p, i[0][0].to_bits(), y)))
+        Ok(self.record1("sample_noise", &[seed], shape, ScratchSize::NONE, move |i, y, _| sampler::sample_noise(&p, i[0][0].to_bits(), y)))
     }
 
     fn select_goal(&mut self, t: &NativeTensor, request: &NativeTensor, p: &GoalParams) -> Result<NativeTensor> {
         ops::planning_check(&t.shape, Some(&request.shape), None, p)?;
         let p = *p;
-        Ok(self.record1("select_goal", &[t, request], &[4], 0, move |i, y, _| planning::select_goal(&p, i[0], i[1], y)))
+        Ok(self.record1("select_goal", &[t, request], &[4], ScratchSize::NONE, move |i, y, _| planning::select_goal(&p, i[0], i[1], y)))
     }
 
     fn start_goal_map(&mut self, t: &NativeTensor, goal: &NativeTensor, p: &GoalParams) -> Result<NativeTensor> {
         ops::planning_check(&t.shape, None, Some(&goal.shape), p)?;
         let p = *p;
         let shape = [1, 2, p.height as usize, p.width as usize];
-        Ok(self.record1("start_goal_map", &[t, goal], &shape, 0, move |i, y, _| planning::start_goal_map(&p, i[0], i[1], y)))
+        Ok(self.record1("start_goal_map", &[t, goal], &shape, ScratchSize::NONE, move |i, y, _| planning::start_goal_map(&p, i[0], i[1], y)))
     }
 
     fn scheduler_step(&mut self, x: &NativeTensor, model: &NativeTensor, model_offset: usize, noise: Noise<'_, NativeTensor>, coefficients: &NativeTensor, step: usize) -> Result<NativeTensor> {
@@ -533,7 +533,7 @@ impl Backend for NativeGraph {
                 (2, push_opt(&mut inputs, Some(seed)))
             }
         };
-        Ok(self.record1("scheduler_step", &inputs, &x.shape.clone(), 0, move |i, y, _| {
+        Ok(self.record1("scheduler_step", &inputs, &x.shape.clone(), ScratchSize::NONE, move |i, y, _| {
             let source = match (source, at) {
                 (1, Some(k)) => sampler::NoiseSource::Buffer(i[k]),
                 (2, Some(k)) => sampler::NoiseSource::Seeded(i[k][0].to_bits()),
