@@ -2,8 +2,10 @@
 //! student, one UNet evaluation of K = 4 candidates, and the whole recorded inference at
 //! K = 1, 4, 8 and 20 steps (`Engine::infer`: one submission, one readback). Throughput is
 //! the cost model's dense FLOPs (`embodied_diffusion::cost`), so "elem/s" reads as FLOP/s.
-//! `ED_BENCH_PRESETS` picks presets (default `tiny,paper`; on lavapipe use `tiny`), and
-//! `ED_BENCH_CANDIDATES` the K of the whole inference (default `1,4,8`).
+//! `ED_BENCH_PRESETS` picks presets (default `tiny,paper`; on lavapipe use `tiny`),
+//! `ED_BENCH_CANDIDATES` the K of the whole inference (default `1,4,8`), and
+//! `ED_BENCH_BACKEND` its backend: `gpu` (default) or `cpu` (the native CPU backend, with
+//! `RAYON_NUM_THREADS` threads; the parts then are skipped, they are GPU plans).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use embodied_diffusion::cost::inference_cost;
@@ -37,7 +39,14 @@ fn part_plan(inputs: &[(&str, Vec<usize>)], record: impl Fn(&mut Graph, &[Tensor
     plan
 }
 
+fn native() -> bool {
+    std::env::var("ED_BENCH_BACKEND").is_ok_and(|b| b == "cpu")
+}
+
 fn parts(c: &mut Criterion) {
+    if native() {
+        return;
+    }
     for (name, preset) in presets() {
         let net = Network::random(preset, 7).unwrap();
         let o = InferOptions { candidates: 4, ..Default::default() };
@@ -77,8 +86,10 @@ fn whole_inference(c: &mut Criterion) {
         let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
         let frame = Frame { width: w, height: h, rgb: &rgb };
         let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: "ugv" };
-        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: embodied_diffusion_benches::gpu_options(), ..Default::default() }).unwrap();
-        let mut group = c.benchmark_group(format!("inference_flops_{name}"));
+        let backend = if native() { BackendChoice::Cpu } else { BackendChoice::Gpu };
+        let mut engine = Engine::new(net.clone(), &EngineOptions { backend, gpu: embodied_diffusion_benches::gpu_options(), ..Default::default() }).unwrap();
+        let suffix = if native() { "_cpu" } else { "" };
+        let mut group = c.benchmark_group(format!("inference_flops_{name}{suffix}"));
         group.sample_size(10).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(5));
         for k in candidate_counts() {
             let o = InferOptions { candidates: k, steps: 20, goal: Some([20.0, 30.0]), ..Default::default() };

@@ -35,9 +35,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     plan.run();
     println!("K = {k}, {steps} steps, {} threads: {:.1} ms per inference; {:?}", pool.current_num_threads(), t0.elapsed().as_secs_f64() * 1e3, plan.stats());
     let profile = plan.profile();
-    let total: f64 = profile.iter().map(|p| p.2).sum();
-    for (name, count, s) in profile {
-        println!("{name:16} {count:5} ops {:9.2} ms {:5.1}%", s * 1e3, 100.0 * s / total);
+    let total: f64 = profile.iter().map(|p| p.seconds).sum();
+    for t in profile {
+        println!("{:16} {:5} ops {:9.2} ms {:5.1}%", t.op, t.count, t.seconds * 1e3, 100.0 * t.seconds / total);
     }
     Ok(())
 }

@@ -123,3 +123,27 @@ pub fn measure_limits(ctx: &Arc<GpuContext>) -> Result<DeviceLimits> {
     let copy_bytes_per_second = (8 * len) as f64 * copy_reps as f64 / (copy_ms / 1e3);
     Ok(DeviceLimits { fma_flops, copy_bytes_per_second, fma_ms, copy_ms })
 }
+
+/// The CPU's practical GEMM peak as the native backend reaches it: a square product
+/// (`size`^3) through the GEMM crate in one call on one thread, and through the native
+/// backend's tiled matmul on all the pool's threads. GFLOP/s, best of `trials`.
+pub fn cpu_gemm_peak(pool: &Arc<rayon::ThreadPool>, size: usize, trials: usize) -> Result<(f64, f64)> {
+    use embodied_diffusion::native::NativeGraph;
+    use embodied_diffusion::ops::{Backend, MatmulDesc};
+    let flops = 2.0 * (size * size * size) as f64;
+    let a: Vec<f32> = (0..size * size).map(|i| (i % 13) as f32 * 0.01).collect();
+    let mut c = vec![0.0f32; size * size];
+    let best = |mut f: Box<dyn FnMut() + '_>| (0..trials.max(1)).map(|_| { let t = std::time::Instant::now(); f(); t.elapsed().as_secs_f64() }).fold(f64::MAX, f64::min);
+    let single = best(Box::new(|| unsafe {
+        let s = size as isize;
+        matrixmultiply::sgemm(size, size, size, 1.0, a.as_ptr(), s, 1, a.as_ptr(), s, 1, 0.0, c.as_mut_ptr(), s, 1);
+    }));
+    let mut g = NativeGraph::new(pool);
+    let x = g.input("a", &[size, size]);
+    let y = g.matmul(&x, &x, MatmulDesc::default())?;
+    g.output(&y)?;
+    let mut plan = g.build()?;
+    plan.write(&x, &a)?;
+    let threaded = best(Box::new(|| plan.run()));
+    Ok((flops / single / 1e9, flops / threaded / 1e9))
+}

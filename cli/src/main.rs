@@ -122,7 +122,7 @@ struct SoakArgs {
     candidates: usize,
     #[arg(long, default_value_t = 20)]
     steps: usize,
-    #[arg(long, value_enum, default_value = "gpu")]
+    #[arg(long, value_enum, default_value = "auto")]
     backend: BackendArg,
 }
 

@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::gpu::{GpuContext, GpuOptions, Graph, Plan, PlanStats, TensorId};
 use crate::kernels::preprocess_rgb8;
 use crate::model::network::{Network, Preset};
-use crate::native::{NativeGraph, NativeOptions, NativePlan, NativePlanStats, NativeTensor};
+use crate::native::{NativeGraph, NativeOptions, NativePlan, NativePlanStats, NativeTensor, OpTime};
 use crate::ops::{pack_rgb8_into, preprocess_params, seed_tensor_data};
 use crate::pipeline::{goal_request, run_inference, InferOptions, StepPlan};
 
@@ -164,6 +164,7 @@ pub struct Engine {
     /// The CPU reference's host-side plans (coefficients, time tables), built once per key.
     cpu_steps: HashMap<PlanKey, StepPlan>,
     last_stats: Option<PlanStats>,
+    last_native_stats: Option<NativePlanStats>,
     /// Which backend runs and why (e.g. what `Auto` found).
     pub selection: String,
     /// Set when the chosen backend is a slow one the caller may not have meant.
@@ -196,7 +197,7 @@ impl Engine {
         };
         let gpu = match &runner { Runner::Gpu(c) => Some(c.clone()), _ => None };
         let warning = matches!(runner, Runner::Reference).then(|| "the CPU reference is slow (minutes per inference at the method's settings); use `cpu` for the native backend".to_string());
-        Ok(Engine { network, runner, gpu, plans: HashMap::new(), native_plans: HashMap::new(), cpu_steps: HashMap::new(), last_stats: None, selection, warning })
+        Ok(Engine { network, runner, gpu, plans: HashMap::new(), native_plans: HashMap::new(), cpu_steps: HashMap::new(), last_stats: None, last_native_stats: None, selection, warning })
     }
 
     /// Loads a weights file (see `model::network` for the format).
@@ -229,6 +230,11 @@ impl Engine {
     /// Counters of the native plans (one per frame size and options), in no particular order.
     pub fn native_stats(&self) -> Vec<NativePlanStats> {
         self.native_plans.values().map(|p| p.plan.stats()).collect()
+    }
+
+    /// Counters of the plan used by the last native-backend inference.
+    pub fn last_native_stats(&self) -> Option<&NativePlanStats> {
+        self.last_native_stats.as_ref()
     }
 
     /// The GPU context (adapter report, tuning report); `None` on the CPU backend.
@@ -277,16 +283,7 @@ impl Engine {
         }
         let norm_state = self.network.normalize_state(state.embodiment, &state.pose)?;
         let request = goal_request(options.goal);
-        let key = PlanKey {
-            width: frame.width,
-            height: frame.height,
-            candidates: options.candidates,
-            steps: options.steps,
-            sampler: format!("{:?}", options.sampler),
-            start: options.start.map(|s| s.map(f32::to_bits)),
-            sigma: options.blob_sigma.to_bits(),
-            conditioning: options.conditioning,
-        };
+        let key = Self::plan_key(frame, options);
         let started = Instant::now();
         let (outputs, built) = match &self.runner {
             Runner::Gpu(ctx) => { let ctx = ctx.clone(); self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)? }
@@ -333,6 +330,30 @@ impl Engine {
         Ok(([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()], Timings { plan_build_ms: build_ms, ..Default::default() }))
     }
 
+    fn plan_key(frame: &Frame<'_>, options: &InferOptions) -> PlanKey {
+        PlanKey {
+            width: frame.width,
+            height: frame.height,
+            candidates: options.candidates,
+            steps: options.steps,
+            sampler: format!("{:?}", options.sampler),
+            start: options.start.map(|s| s.map(f32::to_bits)),
+            sigma: options.blob_sigma.to_bits(),
+            conditioning: options.conditioning,
+        }
+    }
+
+    /// The native backend only: one inference as `infer` runs it, timed op by op (time per
+    /// op family, for benchmark reports; slower than `infer` by the timing).
+    pub fn profile_native(&mut self, frame: &Frame<'_>, state: &RobotState<'_>, options: &InferOptions) -> Result<Vec<OpTime>> {
+        if !matches!(self.runner, Runner::Native(_)) {
+            return Err(Error::InvalidValue { what: "profile_native".into(), detail: format!("the engine runs on {}; profiling needs the native CPU backend", self.backend_name()) });
+        }
+        self.infer(frame, state, options)?;
+        let plan = self.native_plans.get_mut(&Self::plan_key(frame, options)).expect("infer built the plan");
+        Ok(plan.plan.profile())
+    }
+
     fn infer_native(&mut self, pool: &Arc<rayon::ThreadPool>, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], Timings)> {
         let mut built = Timings::default();
         if !self.native_plans.contains_key(&key) {
@@ -350,6 +371,8 @@ impl Engine {
         cp.plan.write(&cp.request, request)?;
         cp.plan.write(&cp.seed, &seed_tensor_data(o.seed))?;
         cp.plan.run();
+        self.last_native_stats = Some(cp.plan.stats());
+        let cp = &self.native_plans[&key];
         Ok(([cp.plan.output(0).to_vec(), cp.plan.output(1).to_vec(), cp.plan.output(2).to_vec()], built))
     }
 

@@ -17,8 +17,15 @@ use embodied_diffusion_benches::{gpu, measure_limits, DeviceLimits};
 use serde_json::json;
 
 #[derive(Parser)]
-#[command(about = "Engine figures for BENCHMARKS.md on the first (or ED_ADAPTER) GPU adapter")]
+#[command(about = "Engine figures for BENCHMARKS.md on the first (or ED_ADAPTER) GPU adapter, or on the native CPU backend")]
 struct Args {
+    /// `gpu`: the first (or ED_ADAPTER) wgpu adapter; `cpu`: the native CPU backend (limits:
+    /// the GEMM crate's square-product rate; a per-op-family table against it).
+    #[arg(long, default_value = "gpu", value_parser = ["gpu", "cpu"])]
+    backend: String,
+    /// Threads of the native CPU backend (0: RAYON_NUM_THREADS, else one per core).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
     /// Weights files to measure.
     #[arg(long, value_delimiter = ',')]
     weights: Vec<PathBuf>,
@@ -175,10 +182,80 @@ fn print_tuning(network: &str, choices: &[TuningChoice]) {
     }
 }
 
+/// The native CPU backend's figures: the GEMM peak, then per network and K the inference
+/// time against it, and per op family the time and throughput of one profiled inference.
+fn run_cpu(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
+    use embodied_diffusion::native::NativeOptions;
+    let e = |e: embodied_diffusion::Error| e.to_string();
+    let cpu = NativeOptions { threads: a.threads };
+    let pool = embodied_diffusion::native::thread_pool(&cpu).map_err(e)?;
+    let threads = pool.current_num_threads();
+    let peak = if a.skip_limits { None } else { Some(embodied_diffusion_benches::cpu_gemm_peak(&pool, 1024, 5).map_err(e)?) };
+    if let Some((single, all)) = peak {
+        println!("GEMM peak (1024^3, matrixmultiply): {single:.1} GFLOP/s on 1 thread (one call), {all:.1} GFLOP/s on {threads} threads (the native tiled matmul)");
+    }
+    let mut rows = Vec::new();
+    let mut op_tables = Vec::new();
+    println!("| network | backend | K | steps | GFLOP | build ms | ops | plan MB | inference ms | GFLOP/s | of GEMM peak |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for (name, net) in nets {
+        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Cpu, cpu: cpu.clone(), ..Default::default() }).map_err(e)?;
+        let (h, w) = net.config.input_size;
+        let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let frame = Frame { width: w, height: h, rgb: &rgb };
+        let embodiment = net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into());
+        let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: &embodiment };
+        for &k in &a.candidates {
+            let o = InferOptions { candidates: k, steps: a.steps, goal: Some([20.0, 30.0]), ..Default::default() };
+            let cost = inference_cost(net, &o).map_err(e)?;
+            let build_ms = engine.infer(&frame, &state, &o).map_err(e)?.timings.plan_build_ms;
+            let times: Vec<f64> = (0..a.reps.max(1)).map(|i| engine.infer(&frame, &state, &InferOptions { seed: i as u32 + 1, ..o.clone() }).map(|p| p.timings.inference_ms)).collect::<Result<_, _>>().map_err(e)?;
+            let ms = median(times);
+            let plan = engine.last_native_stats().copied().unwrap_or_default();
+            let gflop = cost.whole.flops as f64 / 1e9;
+            let achieved = gflop / (ms / 1e3);
+            let of_peak = peak.map_or("n/a".into(), |(_, all)| format!("{:.1}%", 100.0 * achieved / all));
+            println!("| {name} | cpu, {threads} threads | {k} | {} | {gflop:.2} | {build_ms:.0} | {} | {:.1} | {ms:.1} | {achieved:.1} | {of_peak} |", a.steps, plan.ops_per_run, plan.memory_bytes() as f64 / 1e6);
+            let profile = engine.profile_native(&frame, &state, &o).map_err(e)?;
+            op_tables.push((format!("{name}, K = {k}"), profile.clone(), cost.whole.by_op.clone()));
+            rows.push(json!({
+                "network": name, "backend": "cpu", "threads": threads, "candidates": k, "steps": a.steps, "flops": cost.whole.flops, "build_ms": build_ms,
+                "ops": plan.ops_per_run, "plan_memory_bytes": plan.memory_bytes(), "inference_ms": ms, "achieved_gflops": achieved,
+                "by_op": profile.iter().map(|t| (t.op.to_string(), json!({"count": t.count, "seconds": t.seconds, "flops": cost.whole.by_op.get(t.op).map_or(0, |v| v.1)}))).collect::<serde_json::Map<_, _>>(),
+            }));
+        }
+    }
+    for (what, profile, by_op) in &op_tables {
+        let total: f64 = profile.iter().map(|t| t.seconds).sum();
+        println!("\nper op family, {what} (one profiled inference, {:.1} ms):", total * 1e3);
+        println!("| op | ops | ms | share | GFLOP | GFLOP/s | of GEMM peak |");
+        println!("| --- | --- | --- | --- | --- | --- | --- |");
+        for t in profile {
+            let flops = by_op.get(t.op).map_or(0, |v| v.1) as f64;
+            let (gflop, rate) = (flops / 1e9, flops / t.seconds / 1e9);
+            let of_peak = match peak { Some((_, all)) if flops > 0.0 => format!("{:.1}%", 100.0 * rate / all), _ => "-".into() };
+            let rate = if flops > 0.0 { format!("{rate:.1}") } else { "-".into() };
+            println!("| {} | {} | {:.2} | {:.1}% | {gflop:.3} | {rate} | {of_peak} |", t.op, t.count, t.seconds * 1e3, 100.0 * t.seconds / total);
+        }
+    }
+    if let Some(path) = &a.json {
+        let doc = json!({ "backend": "cpu", "threads": threads, "gemm_peak": peak.map(|(s, m)| json!({"single_thread_gflops": s, "all_threads_gflops": m})), "rows": rows });
+        std::fs::write(path, serde_json::to_string_pretty(&doc).expect("serialises")).map_err(|err| format!("{}: {err}", path.display()))?;
+    }
+    Ok(())
+}
+
 fn main() -> Result<(), String> {
     let a = Args::parse();
     if a.cost_only {
         return cost_table(&a, &networks(&a)?);
+    }
+    if a.backend == "cpu" {
+        let nets = networks(&a)?;
+        if let (Some(path), Some((_, net))) = (&a.peer_vectors, nets.first()) {
+            write_peer_vectors(net, path)?;
+        }
+        return run_cpu(&a, &nets);
     }
     let ctx = gpu();
     let limits = if a.skip_limits { None } else { Some(measure_limits(&ctx).map_err(|e| e.to_string())?) };

@@ -204,6 +204,15 @@ enum Location {
     Constant(usize),
 }
 
+/// Time one op family took in a profiled run ([`NativePlan::profile`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OpTime {
+    /// The `ops::Backend` method's name, as the cost model names it.
+    pub op: &'static str,
+    pub count: usize,
+    pub seconds: f64,
+}
+
 /// Memory a native plan holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct NativePlanStats {
@@ -288,19 +297,22 @@ impl NativePlan {
         self.runs += 1;
     }
 
-    /// Runs once, timing each op: seconds per op name, in order of first appearance.
-    pub fn profile(&mut self) -> Vec<(&'static str, usize, f64)> {
+    /// Runs once, timing each op: time per op family, in order of first appearance.
+    pub fn profile(&mut self) -> Vec<OpTime> {
         let pool = self.pool.clone();
-        let mut times: Vec<(&'static str, usize, f64)> = Vec::new();
+        let mut times: Vec<OpTime> = Vec::new();
         pool.install(|| {
             for i in 0..self.ops.len() {
                 let t0 = std::time::Instant::now();
                 self.run_op(i);
-                let dt = t0.elapsed().as_secs_f64();
-                let name = self.ops[i].name;
-                match times.iter_mut().find(|t| t.0 == name) {
-                    Some(t) => { t.1 += 1; t.2 += dt; }
-                    None => times.push((name, 1, dt)),
+                let seconds = t0.elapsed().as_secs_f64();
+                let op = self.ops[i].name;
+                match times.iter_mut().find(|t| t.op == op) {
+                    Some(t) => {
+                        t.count += 1;
+                        t.seconds += seconds;
+                    }
+                    None => times.push(OpTime { op, count: 1, seconds }),
                 }
             }
         });
