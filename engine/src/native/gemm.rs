@@ -26,6 +26,7 @@ pub struct MatMut {
 ///
 /// # Safety
 /// As [`sgemm`].
+#[allow(clippy::too_many_arguments)]
 pub unsafe fn sgemm_beta(m: usize, n: usize, k: usize, alpha: f32, a: MatRef, b: MatRef, beta: f32, c: MatMut) {
     if m == 0 || n == 0 || k == 0 {
         return;

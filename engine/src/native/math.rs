@@ -46,7 +46,7 @@ pub fn exp(x: f32) -> f32 {
     // Adding and removing 1.5 * 2^23 rounds to the nearest integer in the FPU's mode.
     const ROUND: f32 = 12_582_912.0;
     // Below -87.3 e^x is subnormal, above 88.0 n would reach 128: clamp to keep 2^n normal.
-    let x = if x < -87.3 { -87.3 } else if x > 88.0 { 88.0 } else { x };
+    let x = x.clamp(-87.3, 88.0);
     let n = (x * LOG2E + ROUND) - ROUND;
     let r = x - n * LN2_HI - n * LN2_LO;
     let p = 1.987_569_1e-4f32;
@@ -54,7 +54,7 @@ pub fn exp(x: f32) -> f32 {
     let p = p * r + 8.333_452e-3;
     let p = p * r + 4.166_579_6e-2;
     let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 5.000_000_1e-1;
+    let p = p * r + 0.5;
     let er = p * r * r + r + 1.0;
     // SAFETY: n is an integer in [-126, 127] here (x was clamped), so the conversion is
     // exact; the checked `as` saturates with extra instructions that cost a tenth of a step.
@@ -68,7 +68,7 @@ pub fn erf(x: f32) -> f32 {
     let z = x.abs();
     let t = 1.0 / (1.0 + 0.5 * z);
     let poly = -1.265_512_2 + t * (1.000_023_7 + t * (0.374_091_96 + t * (0.096_784_18 + t * (-0.186_288_06
-        + t * (0.278_868_07 + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+        + t * (0.278_868_07 + t * (-1.135_204 + t * (1.488_515_9 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
     let erfc = t * exp(-z * z + poly);
     let e = 1.0 - erfc;
     if x >= 0.0 { e } else { -e }
