@@ -186,5 +186,6 @@ pub fn check_native_against_cpu(
     got.iter().zip(&want).enumerate().map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, w, tol)).collect()
 }
 
+pub mod cases;
 pub mod soak;
 pub mod vectors;

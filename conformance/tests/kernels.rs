@@ -1,10 +1,11 @@
 //! Every kernel on the GPU adapter against its CPU mirror, on fresh random inputs, at
 //! several shapes including ones that are no multiple of any tile size.
 
-use embodied_diffusion::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, MatmulDesc, SeqView};
+use embodied_diffusion::ops::{Activation, Backend, BinaryOp, MatmulDesc};
 use std::sync::Arc;
 
 use embodied_diffusion::gpu::{GemmTiling, GpuContext, GpuOptions, Graph, TensorId, Tuning};
+use embodied_diffusion_conformance::cases::{AttentionCase, ConvCase, MatmulCase};
 use embodied_diffusion_conformance::{check_gpu_against_cpu, check_gpu_against_cpu_on, seed_for, Input};
 
 const TOL: f64 = 1e-5;
@@ -53,53 +54,10 @@ fn check_every_tiling(
     }
 }
 
-#[derive(Clone, Copy, Debug)]
-struct MatmulCase {
-    batch: usize,
-    a_batched: bool,
-    b_batched: bool,
-    row_bias: bool,
-    m: usize,
-    n: usize,
-    k: usize,
-    trans_a: bool,
-    trans_b: bool,
-    bias: bool,
-    act: Activation,
-    residual: bool,
-    scale: bool,
-}
-
-fn matmul_inputs(c: &MatmulCase, seed: u32) -> Vec<Input> {
-    let a2 = if c.trans_a { [c.k, c.m] } else { [c.m, c.k] };
-    let a_shape: Vec<usize> = if c.a_batched { [&[c.batch][..], &a2].concat() } else { a2.to_vec() };
-    let b2 = if c.trans_b { [c.n, c.k] } else { [c.k, c.n] };
-    let b_shape: Vec<usize> = if c.b_batched { [&[c.batch][..], &b2].concat() } else { b2.to_vec() };
-    let mut v = vec![Input::randn("a", &a_shape, seed, 0, 1.0), Input::randn("b", &b_shape, seed, 1, 1.0)];
-    v.push(Input::randn("bias", &[if c.row_bias { c.m } else { c.n }], seed, 2, 1.0));
-    v.push(Input::randn("scale", &[c.n], seed, 3, 1.0));
-    v.push(Input::randn("residual", &[c.batch, c.m, c.n], seed, 4, 1.0));
-    v
-}
-
-fn matmul_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: MatmulCase) -> embodied_diffusion::Result<Vec<B::Tensor>> {
-    let d = MatmulDesc {
-        trans_a: c.trans_a,
-        trans_b: c.trans_b,
-        alpha: 0.75,
-        bias: c.bias.then_some(&x[2]),
-        row_bias: c.row_bias,
-        act: c.act,
-        residual: c.residual.then_some(&x[4]),
-        scale: c.scale.then_some(&x[3]),
-    };
-    Ok(vec![be.matmul(&x[0], &x[1], d)?])
-}
-
 #[test]
 fn matmul_matches_cpu_mirror() {
     let seed = seed_for("matmul");
-    let base = MatmulCase { batch: 1, a_batched: true, b_batched: false, row_bias: false, m: 64, n: 64, k: 16, trans_a: false, trans_b: false, bias: false, act: Activation::None, residual: false, scale: false };
+    let base = MatmulCase::BASE;
     let cases = [
         base,
         MatmulCase { m: 67, n: 45, k: 33, ..base },
@@ -115,7 +73,7 @@ fn matmul_matches_cpu_mirror() {
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
         let c = *c;
-        check_every_tiling(&format!("matmul {c:?}"), s, &matmul_inputs(&c, s), &contexts, move |g, x| matmul_case(g, x, c), move |cpu, x| matmul_case(cpu, x, c));
+        check_every_tiling(&format!("matmul {c:?}"), s, &c.inputs(s), &contexts, move |g, x| c.run(g, x), move |cpu, x| c.run(cpu, x));
     }
 }
 
@@ -160,34 +118,10 @@ fn group_norm_with_film_and_silu_matches_cpu_mirror() {
     }
 }
 
-#[derive(Clone, Copy, Debug)]
-struct AttentionCase {
-    batch: usize,
-    heads: usize,
-    head_dim: usize,
-    q_len: usize,
-    kv_len: usize,
-    /// Q, K and V as slices of one fused [B, L, 3 * width] projection (self-attention).
-    fused_qkv: bool,
-    /// One context broadcast over the batch (batch stride 0).
-    broadcast_kv: bool,
-}
-
-fn attention_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: AttentionCase) -> embodied_diffusion::Result<Vec<B::Tensor>> {
-    let width = c.heads * c.head_dim;
-    let d = AttentionDesc { batch: c.batch, heads: c.heads, head_dim: c.head_dim, scale: 1.0 / (c.head_dim as f32).sqrt() };
-    if c.fused_qkv {
-        let view = |offset| SeqView { tensor: &x[0], len: c.q_len, offset, row_stride: 3 * width, batch_stride: c.q_len * 3 * width };
-        return Ok(vec![be.attention(view(0), view(width), view(2 * width), d)?]);
-    }
-    let kv = |t| SeqView { tensor: t, len: c.kv_len, offset: 0, row_stride: width, batch_stride: if c.broadcast_kv { 0 } else { c.kv_len * width } };
-    Ok(vec![be.attention(SeqView::contiguous(&x[0], c.q_len, width), kv(&x[1]), kv(&x[2]), d)?])
-}
-
 #[test]
 fn attention_matches_cpu_mirror() {
     let seed = seed_for("attention");
-    let base = AttentionCase { batch: 1, heads: 1, head_dim: 8, q_len: 1, kv_len: 1, fused_qkv: false, broadcast_kv: false };
+    let base = AttentionCase::BASE;
     let cases = [
         base,
         AttentionCase { batch: 2, heads: 6, head_dim: 64, q_len: 65, kv_len: 65, fused_qkv: true, ..base },
@@ -202,18 +136,7 @@ fn attention_matches_cpu_mirror() {
     ];
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
-        let width = c.heads * c.head_dim;
-        let kv_batch = if c.broadcast_kv { 1 } else { c.batch };
-        let inputs = if c.fused_qkv {
-            vec![Input::randn("qkv", &[c.batch, c.q_len, 3 * width], s, 0, 1.0)]
-        } else {
-            vec![
-                Input::randn("q", &[c.batch, c.q_len, width], s, 0, 1.0),
-                Input::randn("k", &[kv_batch, c.kv_len, width], s, 1, 1.0),
-                Input::randn("v", &[kv_batch, c.kv_len, width], s, 2, 1.0),
-            ]
-        };
-        check_gpu_against_cpu(&format!("attention {c:?}"), s, &inputs, |g, x| attention_case(g, x, *c), |cpu, x| attention_case(cpu, x, *c), TOL);
+        check_gpu_against_cpu(&format!("attention {c:?}"), s, &c.inputs(s, 1.0), |g, x| c.run(g, x), |cpu, x| c.run(cpu, x), TOL);
     }
 }
 
@@ -221,56 +144,14 @@ fn attention_matches_cpu_mirror() {
 fn attention_is_stable_for_large_scores() {
     // Scores around 1e3 overflow a naive exp; the online softmax must stay finite.
     let seed = seed_for("attention_large");
-    let c = AttentionCase { batch: 1, heads: 2, head_dim: 32, q_len: 40, kv_len: 90, fused_qkv: false, broadcast_kv: false };
-    let inputs = vec![
-        Input::randn("q", &[1, 40, 64], seed, 0, 30.0),
-        Input::randn("k", &[1, 90, 64], seed, 1, 30.0),
-        Input::randn("v", &[1, 90, 64], seed, 2, 1.0),
-    ];
-    check_gpu_against_cpu("attention large scores", seed, &inputs, |g, x| attention_case(g, x, c), |cpu, x| attention_case(cpu, x, c), 1e-4);
-}
-
-#[derive(Clone, Copy, Debug)]
-struct ConvCase {
-    batch: usize,
-    cin: usize,
-    cout: usize,
-    h: usize,
-    w: usize,
-    k: usize,
-    stride: usize,
-    pad: usize,
-    bias: bool,
-    channel_add: bool,
-    residual: bool,
-    out_scale: f32,
-    /// Broadcast forms: one row of a [3, Cout] channel_add table, a batch-1 residual.
-    broadcast: bool,
-}
-
-impl ConvCase {
-    fn out_hw(&self) -> (usize, usize) {
-        ((self.h + 2 * self.pad - self.k) / self.stride + 1, (self.w + 2 * self.pad - self.k) / self.stride + 1)
-    }
-}
-
-fn conv_case<B: Backend>(be: &mut B, x: &[B::Tensor], c: ConvCase) -> embodied_diffusion::Result<Vec<B::Tensor>> {
-    let d = Conv2dDesc {
-        stride: c.stride,
-        padding: c.pad,
-        bias: c.bias.then_some(&x[2]),
-        channel_add: c.channel_add.then_some(&x[3]),
-        channel_add_row: c.broadcast.then_some(2),
-        residual: c.residual.then_some(&x[4]),
-        out_scale: c.out_scale,
-    };
-    Ok(vec![be.conv2d(&x[0], &x[1], d)?])
+    let c = AttentionCase { heads: 2, head_dim: 32, q_len: 40, kv_len: 90, ..AttentionCase::BASE };
+    check_gpu_against_cpu("attention large scores", seed, &c.inputs(seed, 30.0), |g, x| c.run(g, x), |cpu, x| c.run(cpu, x), 1e-4);
 }
 
 #[test]
 fn conv2d_matches_cpu_mirror() {
     let seed = seed_for("conv2d");
-    let base = ConvCase { batch: 1, cin: 3, cout: 16, h: 16, w: 16, k: 3, stride: 1, pad: 1, bias: true, channel_add: false, residual: false, out_scale: 1.0, broadcast: false };
+    let base = ConvCase::BASE;
     let cases = [
         base,
         ConvCase { batch: 2, cin: 16, cout: 32, h: 9, w: 7, stride: 2, ..base },
@@ -283,16 +164,8 @@ fn conv2d_matches_cpu_mirror() {
     let contexts = tiling_contexts();
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
-        let (oh, ow) = c.out_hw();
-        let inputs = vec![
-            Input::randn("x", &[c.batch, c.cin, c.h, c.w], s, 0, 1.0),
-            Input::randn("w", &[c.cout, c.cin, c.k, c.k], s, 1, 0.3),
-            Input::randn("bias", &[c.cout], s, 2, 1.0),
-            Input::randn("channel_add", &[if c.broadcast { 3 } else { c.batch }, c.cout], s, 3, 1.0),
-            Input::randn("residual", &[if c.broadcast { 1 } else { c.batch }, c.cout, oh, ow], s, 4, 1.0),
-        ];
         let c = *c;
-        check_every_tiling(&format!("conv2d {c:?}"), s, &inputs, &contexts, move |g, x| conv_case(g, x, c), move |cpu, x| conv_case(cpu, x, c));
+        check_every_tiling(&format!("conv2d {c:?}"), s, &c.inputs(s), &contexts, move |g, x| c.run(g, x), move |cpu, x| c.run(cpu, x));
     }
 }
 
@@ -302,17 +175,17 @@ fn measured_tuning_times_every_candidate_once_per_problem() {
     let seed = seed_for("tuning");
     let mc = MatmulCase { batch: 2, a_batched: true, b_batched: false, row_bias: false, m: 96, n: 80, k: 48, trans_a: false, trans_b: true, bias: true, act: Activation::Gelu, residual: false, scale: false };
     let cc = ConvCase { batch: 2, cin: 8, cout: 24, h: 20, w: 20, k: 3, stride: 1, pad: 1, bias: true, channel_add: false, residual: false, out_scale: 1.0, broadcast: false };
-    let mut inputs = matmul_inputs(&mc, seed);
+    let mut inputs = mc.inputs(seed);
     let conv_x = inputs.len();
     inputs.push(Input::randn("x", &[cc.batch, cc.cin, cc.h, cc.w], seed, 5, 1.0));
     inputs.push(Input::randn("w", &[cc.cout, cc.cin, 3, 3], seed, 6, 0.3));
     inputs.push(Input::randn("conv_bias", &[cc.cout], seed, 7, 1.0));
     // The matmul twice (one problem), then the conv: two decisions.
     fn both<B: embodied_diffusion::ops::Backend>(be: &mut B, x: &[B::Tensor], mc: MatmulCase, cc: ConvCase, conv_x: usize) -> embodied_diffusion::Result<Vec<B::Tensor>> {
-        let first = matmul_case(be, x, mc)?;
-        let again = matmul_case(be, x, mc)?;
+        let first = mc.run(be, x)?;
+        let again = mc.run(be, x)?;
         let conv_inputs = [x[conv_x].clone(), x[conv_x + 1].clone(), x[conv_x + 2].clone(), x[conv_x + 2].clone(), x[conv_x + 2].clone()];
-        let conv = conv_case(be, &conv_inputs, cc)?;
+        let conv = cc.run(be, &conv_inputs)?;
         Ok([first, again, conv].concat())
     }
     check_gpu_against_cpu_on(&ctx, "tuned matmul and conv2d", seed, &inputs, |g, x| both(g, x, mc, cc, conv_x), |cpu, x| both(cpu, x, mc, cc, conv_x), TOL);

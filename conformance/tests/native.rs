@@ -4,8 +4,9 @@
 
 use std::sync::{Arc, OnceLock};
 
-use embodied_diffusion::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SeqView, STEP_COEFFICIENT_FLOATS};
+use embodied_diffusion::ops::{self, Activation, Backend, BinaryOp, GoalParams, Noise, STEP_COEFFICIENT_FLOATS};
 use embodied_diffusion::sampler::{step_coefficients, Prediction, SamplerKind, SchedulerConfig};
+use embodied_diffusion_conformance::cases::{AttentionCase, ConvCase, MatmulCase};
 use embodied_diffusion_conformance::{assert_close, native_pool, run_cpu, run_native, seed_for, Input};
 
 const TOL: f64 = 1e-5;
@@ -35,27 +36,10 @@ macro_rules! check {
     }};
 }
 
-#[derive(Clone, Copy, Debug)]
-struct MatmulCase {
-    batch: usize,
-    a_batched: bool,
-    b_batched: bool,
-    m: usize,
-    n: usize,
-    k: usize,
-    trans_a: bool,
-    trans_b: bool,
-    bias: bool,
-    row_bias: bool,
-    act: Activation,
-    residual: bool,
-    scale: bool,
-}
-
 #[test]
 fn native_matmul_matches_cpu_mirror() {
     let seed = seed_for("native matmul");
-    let base = MatmulCase { batch: 1, a_batched: true, b_batched: false, m: 64, n: 64, k: 16, trans_a: false, trans_b: false, bias: false, row_bias: false, act: Activation::None, residual: false, scale: false };
+    let base = MatmulCase::BASE;
     let cases = [
         base,
         MatmulCase { m: 130, n: 300, k: 70, ..base },
@@ -68,45 +52,14 @@ fn native_matmul_matches_cpu_mirror() {
     ];
     for (i, c) in cases.into_iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
-        let a2 = if c.trans_a { [c.k, c.m] } else { [c.m, c.k] };
-        let b2 = if c.trans_b { [c.n, c.k] } else { [c.k, c.n] };
-        let lead = |batched: bool| if batched { vec![c.batch] } else { vec![] };
-        let inputs = [
-            Input::randn("a", &[lead(c.a_batched), a2.to_vec()].concat(), s, 0, 1.0),
-            Input::randn("b", &[lead(c.b_batched), b2.to_vec()].concat(), s, 1, 1.0),
-            Input::randn("bias", &[if c.row_bias { c.m } else { c.n }], s, 2, 1.0),
-            Input::randn("scale", &[c.n], s, 3, 1.0),
-            Input::randn("residual", &[c.batch, c.m, c.n], s, 4, 1.0),
-        ];
-        let _ = check!(format!("native matmul {c:?}"), s, inputs, TOL, |be, x| {
-            let d = MatmulDesc { trans_a: c.trans_a, trans_b: c.trans_b, alpha: 0.75, bias: c.bias.then_some(&x[2]), row_bias: c.row_bias, act: c.act, residual: c.residual.then_some(&x[4]), scale: c.scale.then_some(&x[3]) };
-            Ok(vec![be.matmul(&x[0], &x[1], d)?])
-        });
+        let _ = check!(format!("native matmul {c:?}"), s, c.inputs(s), TOL, |be, x| c.run(be, x));
     }
-}
-
-#[derive(Clone, Copy, Debug)]
-struct ConvCase {
-    batch: usize,
-    cin: usize,
-    cout: usize,
-    h: usize,
-    w: usize,
-    k: usize,
-    stride: usize,
-    pad: usize,
-    bias: bool,
-    channel_add: bool,
-    residual: bool,
-    out_scale: f32,
-    /// One row of a [3, Cout] channel_add table and a batch-1 residual.
-    broadcast: bool,
 }
 
 #[test]
 fn native_conv2d_matches_cpu_mirror() {
     let seed = seed_for("native conv2d");
-    let base = ConvCase { batch: 1, cin: 3, cout: 16, h: 16, w: 16, k: 3, stride: 1, pad: 1, bias: true, channel_add: false, residual: false, out_scale: 1.0, broadcast: false };
+    let base = ConvCase::BASE;
     let cases = [
         base,
         ConvCase { batch: 3, cin: 16, cout: 16, h: 64, w: 64, channel_add: true, residual: true, out_scale: 0.5, ..base },
@@ -116,46 +69,20 @@ fn native_conv2d_matches_cpu_mirror() {
         ConvCase { batch: 3, cin: 5, cout: 70, h: 11, w: 13, channel_add: true, residual: true, bias: false, ..base },
         ConvCase { batch: 4, cin: 1, cout: 32, h: 64, w: 64, channel_add: true, residual: true, broadcast: true, ..base },
         ConvCase { batch: 1, cin: 4, cout: 3, h: 9, w: 9, k: 5, pad: 2, stride: 3, ..base },
-        // Per-tap GEMMs over a padded input: a 5x5 kernel, no padding, rows across tiles.
+        // Per-tap GEMMs over a padded input: 5x5 with padding 2, 3x3 without; rows across tiles.
         ConvCase { batch: 2, cin: 9, cout: 7, h: 23, w: 19, k: 5, pad: 2, channel_add: true, residual: true, ..base },
         ConvCase { batch: 1, cin: 32, cout: 16, h: 40, w: 70, k: 3, pad: 0, ..base },
     ];
     for (i, c) in cases.into_iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
-        let (oh, ow) = ((c.h + 2 * c.pad - c.k) / c.stride + 1, (c.w + 2 * c.pad - c.k) / c.stride + 1);
-        let inputs = [
-            Input::randn("x", &[c.batch, c.cin, c.h, c.w], s, 0, 1.0),
-            Input::randn("w", &[c.cout, c.cin, c.k, c.k], s, 1, 0.3),
-            Input::randn("bias", &[c.cout], s, 2, 1.0),
-            Input::randn("channel_add", &[if c.broadcast { 3 } else { c.batch }, c.cout], s, 3, 1.0),
-            Input::randn("residual", &[if c.broadcast { 1 } else { c.batch }, c.cout, oh, ow], s, 4, 1.0),
-        ];
-        let _ = check!(format!("native conv2d {c:?}"), s, inputs, TOL, |be, x| {
-            let d = Conv2dDesc {
-                stride: c.stride, padding: c.pad, bias: c.bias.then_some(&x[2]), channel_add: c.channel_add.then_some(&x[3]),
-                channel_add_row: c.broadcast.then_some(2), residual: c.residual.then_some(&x[4]), out_scale: c.out_scale,
-            };
-            Ok(vec![be.conv2d(&x[0], &x[1], d)?])
-        });
+        let _ = check!(format!("native conv2d {c:?}"), s, c.inputs(s), TOL, |be, x| c.run(be, x));
     }
-}
-
-#[derive(Clone, Copy, Debug)]
-struct AttentionCase {
-    batch: usize,
-    heads: usize,
-    head_dim: usize,
-    q_len: usize,
-    kv_len: usize,
-    fused_qkv: bool,
-    broadcast_kv: bool,
-    scale: f32,
 }
 
 #[test]
 fn native_attention_matches_cpu_mirror() {
     let seed = seed_for("native attention");
-    let base = AttentionCase { batch: 1, heads: 1, head_dim: 8, q_len: 1, kv_len: 1, fused_qkv: false, broadcast_kv: false, scale: 1.0 };
+    let base = AttentionCase::BASE;
     let cases = [
         base,
         AttentionCase { batch: 2, heads: 6, head_dim: 64, q_len: 65, kv_len: 65, fused_qkv: true, ..base },
@@ -163,34 +90,14 @@ fn native_attention_matches_cpu_mirror() {
         AttentionCase { batch: 1, heads: 8, head_dim: 4, q_len: 256, kv_len: 300, ..base },
         AttentionCase { batch: 2, heads: 1, head_dim: 128, q_len: 33, kv_len: 20, ..base },
         AttentionCase { batch: 1, heads: 2, head_dim: 8, q_len: 300, kv_len: 4096, ..base },
-        // Scores near 1e3: the softmax must subtract the row maximum.
-        AttentionCase { batch: 1, heads: 2, head_dim: 32, q_len: 40, kv_len: 90, scale: 30.0, ..base },
     ];
     for (i, c) in cases.into_iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
-        let width = c.heads * c.head_dim;
-        let kv_batch = if c.broadcast_kv { 1 } else { c.batch };
-        let inputs = if c.fused_qkv {
-            vec![Input::randn("qkv", &[c.batch, c.q_len, 3 * width], s, 0, 1.0)]
-        } else {
-            vec![
-                Input::randn("q", &[c.batch, c.q_len, width], s, 0, c.scale),
-                Input::randn("k", &[kv_batch, c.kv_len, width], s, 1, c.scale),
-                Input::randn("v", &[kv_batch, c.kv_len, width], s, 2, 1.0),
-            ]
-        };
-        let tol = if c.scale > 1.0 { 1e-4 } else { TOL };
-        let _ = check!(format!("native attention {c:?}"), s, inputs, tol, |be, x| {
-            let d = AttentionDesc { batch: c.batch, heads: c.heads, head_dim: c.head_dim, scale: 1.0 / (c.head_dim as f32).sqrt() };
-            if c.fused_qkv {
-                let view = |offset| SeqView { tensor: &x[0], len: c.q_len, offset, row_stride: 3 * width, batch_stride: c.q_len * 3 * width };
-                Ok(vec![be.attention(view(0), view(width), view(2 * width), d)?])
-            } else {
-                let kv = |t| SeqView { tensor: t, len: c.kv_len, offset: 0, row_stride: width, batch_stride: if c.broadcast_kv { 0 } else { c.kv_len * width } };
-                Ok(vec![be.attention(SeqView::contiguous(&x[0], c.q_len, width), kv(&x[1]), kv(&x[2]), d)?])
-            }
-        });
+        let _ = check!(format!("native attention {c:?}"), s, c.inputs(s, 1.0), TOL, |be, x| c.run(be, x));
     }
+    // Scores near 1e3: the softmax must subtract the row maximum.
+    let c = AttentionCase { heads: 2, head_dim: 32, q_len: 40, kv_len: 90, ..base };
+    let _ = check!("native attention, large scores".to_string(), seed, c.inputs(seed, 30.0), 1e-4, |be, x| c.run(be, x));
 }
 
 #[test]

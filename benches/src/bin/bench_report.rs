@@ -90,6 +90,13 @@ fn networks(a: &Args) -> Result<Vec<(String, Network)>, String> {
     Ok(out)
 }
 
+/// A fixed frame at the network's input size and the first embodiment it knows.
+fn bench_inputs(net: &Network) -> (Vec<u8>, String) {
+    let (h, w) = net.config.input_size;
+    let rgb = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
+    (rgb, net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into()))
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -200,10 +207,9 @@ fn run_cpu(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for (name, net) in nets {
         let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Cpu, cpu: cpu.clone(), ..Default::default() }).map_err(e)?;
+        let (rgb, embodiment) = bench_inputs(net);
         let (h, w) = net.config.input_size;
-        let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
         let frame = Frame { width: w, height: h, rgb: &rgb };
-        let embodiment = net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into());
         let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: &embodiment };
         for &k in &a.candidates {
             let o = InferOptions { candidates: k, steps: a.steps, goal: Some([20.0, 30.0]), ..Default::default() };
@@ -295,10 +301,9 @@ fn main() -> Result<(), String> {
             }
             _ => None,
         };
+        let (rgb, embodiment) = bench_inputs(net);
         let (h, w) = net.config.input_size;
-        let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
         let frame = Frame { width: w, height: h, rgb: &rgb };
-        let embodiment = net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into());
         let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: &embodiment };
         for &k in &a.candidates {
             let o = InferOptions { candidates: k, steps: a.steps, goal: Some([20.0, 30.0]), ..Default::default() };

@@ -173,19 +173,37 @@ pub fn matmul(
     });
 }
 
+/// A convolution's operands: input, weight and the epilogue's optional addends.
+#[derive(Clone, Copy)]
+pub struct ConvOperands<'a> {
+    pub x: &'a [f32],
+    pub weight: &'a [f32],
+    pub bias: Option<&'a [f32]>,
+    pub channel_add: Option<&'a [f32]>,
+    pub residual: Option<&'a [f32]>,
+}
+
+/// The epilogue on output pixels at..at + values.len() of (sample b, channel co), in place:
+/// `(acc + bias + channel_add + residual) * out_scale`, the mirror's order.
+fn conv_epilogue(p: &Conv2dParams, o: &ConvOperands<'_>, b: usize, co: usize, at: usize, values: &mut [f32]) {
+    let u = |v: u32| v as usize;
+    let mut add = o.bias.map_or(0.0, |bias| bias[co]);
+    if let Some(ca) = o.channel_add {
+        add += ca[u(p.channel_add_offset) + b * u(p.channel_add_stride) + co];
+    }
+    match o.residual {
+        Some(r) => {
+            let r = &r[b * u(p.residual_batch_stride) + co * u(p.out_h * p.out_w) + at..][..values.len()];
+            values.iter_mut().zip(r).for_each(|(v, rv)| *v = (*v + add + rv) * p.out_scale);
+        }
+        None => values.iter_mut().for_each(|v| *v = (*v + add) * p.out_scale),
+    }
+}
+
 /// Native `conv2d`: implicit GEMM per (sample, block of output pixels); the block's im2col
 /// columns live in per-thread scratch, 1x1 stride-1 convolutions read the input directly.
-#[allow(clippy::too_many_arguments)]
-pub fn conv2d(
-    p: &Conv2dParams,
-    x: &[f32],
-    weight: &[f32],
-    bias: Option<&[f32]>,
-    channel_add: Option<&[f32]>,
-    residual: Option<&[f32]>,
-    y: &mut [f32],
-    scratch: &Scratch,
-) {
+pub fn conv2d(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &Scratch) {
+    let (x, weight) = (o.x, o.weight);
     let u = |v: u32| v as usize;
     let (ci_n, ih, iw, co_n) = (u(p.in_channels), u(p.in_h), u(p.in_w), u(p.out_channels));
     let (kh, kw, stride, pad) = (u(p.kernel_h), u(p.kernel_w), u(p.stride), u(p.pad) as isize);
@@ -194,7 +212,7 @@ pub fn conv2d(
     let pixels = oh * ow;
     let method = conv_method(p);
     if method == ConvMethod::ShiftedTaps {
-        return conv2d_shifted_taps(p, x, weight, bias, channel_add, residual, y, scratch);
+        return conv2d_shifted_taps(p, o, y, scratch);
     }
     let pixel_tiles = pixels.div_ceil(CONV_TILE_PIXELS);
     let pointwise = method == ConvMethod::Pointwise;
@@ -210,16 +228,7 @@ pub fn conv2d(
                 let y_ptr = out.ptr().add(b * co_n * pixels + px0);
                 sgemm(co_n, len, k_total, 1.0, MatRef { ptr: weight.as_ptr(), rs: k_total as isize, cs: 1 }, cols, MatMut { ptr: y_ptr, rs: pixels as isize, cs: 1 });
                 for co in 0..co_n {
-                    let row = std::slice::from_raw_parts_mut(y_ptr.add(co * pixels), len);
-                    let mut add = bias.map_or(0.0, |bias| bias[co]);
-                    if let Some(ca) = channel_add { add += ca[u(p.channel_add_offset) + b * u(p.channel_add_stride) + co]; }
-                    match residual {
-                        Some(r) => {
-                            let r_row = &r[b * u(p.residual_batch_stride) + co * pixels + px0..][..len];
-                            for (v, rv) in row.iter_mut().zip(r_row) { *v = (*v + add + rv) * p.out_scale; }
-                        }
-                        None => for v in row.iter_mut() { *v = (*v + add) * p.out_scale; },
-                    }
+                    conv_epilogue(p, o, b, co, px0, std::slice::from_raw_parts_mut(y_ptr.add(co * pixels), len));
                 }
             }
         };
@@ -238,17 +247,8 @@ pub fn conv2d(
 /// a strided view of the weight) times the padded input shifted by (ky, kx) (Cin x pixels,
 /// a strided view), accumulated over the taps in a tile of padded width whose valid columns
 /// the epilogue writes out.
-#[allow(clippy::too_many_arguments)]
-fn conv2d_shifted_taps(
-    p: &Conv2dParams,
-    x: &[f32],
-    weight: &[f32],
-    bias: Option<&[f32]>,
-    channel_add: Option<&[f32]>,
-    residual: Option<&[f32]>,
-    y: &mut [f32],
-    scratch: &Scratch,
-) {
+fn conv2d_shifted_taps(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &Scratch) {
+    let (x, weight) = (o.x, o.weight);
     let u = |v: u32| v as usize;
     let (batch, ci_n, ih, iw, co_n) = (u(p.batch), u(p.in_channels), u(p.in_h), u(p.in_w), u(p.out_channels));
     let (kh, kw, pad) = (u(p.kernel_h), u(p.kernel_w), u(p.pad));
@@ -285,19 +285,11 @@ fn conv2d_shifted_taps(
                         sgemm_beta(co_n, n, ci_n, 1.0, w, xs, if tap == 0 { 0.0 } else { 1.0 }, MatMut { ptr: acc.as_mut_ptr(), rs: n as isize, cs: 1 });
                     }
                     for co in 0..co_n {
-                        let mut add = bias.map_or(0.0, |bias| bias[co]);
-                        if let Some(ca) = channel_add { add += ca[u(p.channel_add_offset) + b * u(p.channel_add_stride) + co]; }
                         for r in 0..rows {
-                            let src = &acc[co * n + r * wp..][..ow];
                             let at = (r0 + r) * ow;
                             let dst = std::slice::from_raw_parts_mut(out.ptr().add((b * co_n + co) * pixels + at), ow);
-                            match residual {
-                                Some(res) => {
-                                    let res = &res[b * u(p.residual_batch_stride) + co * pixels + at..][..ow];
-                                    for ((d, s), rv) in dst.iter_mut().zip(src).zip(res) { *d = (s + add + rv) * p.out_scale; }
-                                }
-                                None => for (d, s) in dst.iter_mut().zip(src) { *d = (s + add) * p.out_scale; },
-                            }
+                            dst.copy_from_slice(&acc[co * n + r * wp..][..ow]);
+                            conv_epilogue(p, o, b, co, at, dst);
                         }
                     }
                 }

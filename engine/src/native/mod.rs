@@ -446,7 +446,8 @@ impl Backend for NativeGraph {
         let residual = push_opt(&mut inputs, d.residual);
         let scratch = kernels::conv2d_scratch(&p);
         Ok(self.record1("conv2d", &inputs, &out, scratch, move |i, y, s| {
-            kernels::conv2d(&p, i[0], i[1], bias.map(|k| i[k]), add.map(|k| i[k]), residual.map(|k| i[k]), y, s)
+            let operands = kernels::ConvOperands { x: i[0], weight: i[1], bias: bias.map(|k| i[k]), channel_add: add.map(|k| i[k]), residual: residual.map(|k| i[k]) };
+            kernels::conv2d(&p, &operands, y, s)
         }))
     }
 
