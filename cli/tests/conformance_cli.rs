@@ -5,6 +5,15 @@ use std::process::Command;
 
 #[test]
 fn conformance_cli_passes_every_shared_reference_vector() {
+    passes_every_shared_reference_vector(&[]);
+}
+
+#[test]
+fn conformance_cli_passes_every_shared_reference_vector_on_the_native_cpu_backend() {
+    passes_every_shared_reference_vector(&["--backend", "cpu"]);
+}
+
+fn passes_every_shared_reference_vector(backend: &[&str]) {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| panic!("{}: {e} (shared/ must sit beside the checkout)", dir.display()))
@@ -13,7 +22,7 @@ fn conformance_cli_passes_every_shared_reference_vector() {
         .collect();
     files.sort();
     assert!(files.len() >= 4, "expected the reference vectors in {}", dir.display());
-    let out = Command::new(env!("CARGO_BIN_EXE_embodied-diffusion")).arg("conformance").args(&files).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_embodied-diffusion")).arg("conformance").args(backend).args(&files).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     eprintln!("{stdout}{}", String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "conformance failed:\n{stdout}");

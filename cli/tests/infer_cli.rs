@@ -96,25 +96,37 @@ fn infer_rejects_bad_arguments_with_a_message() {
 /// them is selected.
 #[test]
 fn the_main_job_on_the_default_weights_draws_paths_into_the_passage() {
+    main_job("gpu", 2, 5);
+}
+
+/// README's main job as written (the method's K = 4 x 20 steps), on the native CPU backend
+/// that `auto` picks on a machine without a GPU.
+#[test]
+fn the_main_job_at_the_methods_defaults_on_the_native_cpu_backend() {
+    main_job("cpu", 4, 20);
+}
+
+fn main_job(backend: &str, candidates: usize, steps: usize) {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let out = std::env::temp_dir().join(format!("ed-main-job-{}", std::process::id()));
+    let out = std::env::temp_dir().join(format!("ed-main-job-{backend}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let status = bin()
         .current_dir(&root)
-        .args(["infer", "--weights", "weights/default.safetensors", "--backend", "gpu"])
+        .args(["infer", "--weights", "weights/default.safetensors", "--backend", backend])
         .args(["--image", "examples/gate_ugv.png", "--depth", "examples/gate_ugv_depth.png"])
         .args(["--intrinsics", "159.9526,159.9526,111.5,111.5"])
         .args(["--state", "0.0395,-0.0780,0.2718,0.0067,0.0749,-0.0501", "--embodiment", "ugv"])
-        .args(["--goal", "19,29", "--candidates", "2", "--steps", "5"])
+        .args(["--goal", "19,29", "--candidates", &candidates.to_string(), "--steps", &steps.to_string()])
         .arg("--out").arg(&out)
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&status.stderr);
     assert!(status.status.success(), "{stderr}");
     assert!(!stderr.contains("RANDOM"), "trained weights are not labelled random: {stderr}");
+    assert!(stderr.contains("backend: ") && stderr.contains(if backend == "cpu" { "native CPU backend" } else { "GPU" }), "the backend and why: {stderr}");
     let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap()).unwrap();
     let paths = doc["waypoints_map"].as_array().unwrap();
-    assert_eq!(paths.len(), 2);
+    assert_eq!(paths.len(), candidates);
     for (k, p) in paths.iter().enumerate() {
         let p = p.as_array().unwrap_or_else(|| panic!("candidate {k} draws no path: {}", doc["waypoints_map"]));
         let first = (p[0][0].as_f64().unwrap(), p[0][1].as_f64().unwrap());

@@ -129,6 +129,25 @@ fn plans_hold_one_copy_of_the_weights_whatever_the_step_count() {
 }
 
 #[test]
+fn auto_takes_a_hardware_gpu_or_else_the_native_cpu_backend() {
+    use embodied_diffusion::gpu::context::{adapter_infos, hardware_adapter, is_software_adapter};
+    use embodied_diffusion::gpu::GpuOptions;
+    let e = engine(BackendChoice::Auto, 1);
+    match hardware_adapter(&GpuOptions::default()) {
+        Ok(name) => assert!(e.backend_name() == format!("gpu: {name}") && e.selection.starts_with("auto: hardware GPU"), "{}", e.selection),
+        Err(found) => {
+            assert!(e.backend_name().starts_with("cpu: native") && e.selection.contains("no hardware GPU") && e.selection.contains(&found), "{}", e.selection);
+            // The adapter the GPU tests use is then a software one.
+            let ctx = embodied_diffusion_conformance::gpu();
+            let info = adapter_infos(&GpuOptions::default()).into_iter().find(|i| i.name == ctx.report.name);
+            assert!(info.is_some_and(|i| is_software_adapter(&i)), "{} is not classed as software", ctx.report.name);
+        }
+    }
+    let e = engine(BackendChoice::Reference, 1);
+    assert!(e.backend_name() == "cpu reference" && e.warning.is_some());
+}
+
+#[test]
 fn bad_inputs_are_clear_errors() {
     let mut e = engine(BackendChoice::Cpu, 5);
     let rgb = frame(1, 32, 32);

@@ -73,17 +73,22 @@ pub fn is_software_adapter(info: &wgpu::AdapterInfo) -> bool {
     info.device_type == wgpu::DeviceType::Cpu || SOFTWARE_ADAPTERS.iter().any(|s| name.contains(s))
 }
 
-/// The name of the first hardware adapter on the options' backends (the options' adapter
-/// name, when given, must match too); else, as the error, a list of what was found.
-/// Enumerates without opening a device.
-pub fn hardware_adapter(options: &GpuOptions) -> std::result::Result<String, String> {
+/// What wgpu reports of every adapter on the options' backends (no device is opened).
+pub fn adapter_infos(options: &GpuOptions) -> Vec<wgpu::AdapterInfo> {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
     if let Some(b) = options.backends {
         desc.backends = b;
     }
     let backends = desc.backends;
     let instance = wgpu::Instance::new(desc);
-    let infos: Vec<wgpu::AdapterInfo> = pollster::block_on(instance.enumerate_adapters(backends)).iter().map(|a| a.get_info()).collect();
+    pollster::block_on(instance.enumerate_adapters(backends)).iter().map(|a| a.get_info()).collect()
+}
+
+/// The name of the first hardware adapter on the options' backends (the options' adapter
+/// name, when given, must match too); else, as the error, a list of what was found.
+/// Enumerates without opening a device.
+pub fn hardware_adapter(options: &GpuOptions) -> std::result::Result<String, String> {
+    let infos = adapter_infos(options);
     let wanted = options.adapter_name.as_ref().map(|n| n.to_lowercase());
     let hardware = infos.iter().filter(|i| wanted.as_ref().is_none_or(|n| i.name.to_lowercase().contains(n))).find(|i| !is_software_adapter(i));
     match hardware {
