@@ -1,5 +1,6 @@
-//! The public inference API: [`Engine`] holds the network and, on the GPU, one built plan
-//! per (frame size, options) and runs each inference as one submission and one readback.
+//! The public inference API: [`Engine`] holds the network and one built plan per (frame
+//! size, options): on the GPU, each inference is one submission and one readback; on the
+//! native CPU backend, one pass over the recorded kernels that allocates no tensors.
 //!
 //! Threading: `Engine` is `Send` (move it to a worker thread) and `infer` takes `&mut self`;
 //! share one engine across threads behind a `Mutex`, or give each thread its own. `infer`
