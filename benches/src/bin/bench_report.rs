@@ -234,14 +234,16 @@ fn run_cpu(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
     for (what, profile, by_op) in &op_tables {
         let total: f64 = profile.iter().map(|t| t.seconds).sum();
         println!("\nper op family, {what} (one profiled inference, {:.1} ms):", total * 1e3);
-        println!("| op | ops | ms | share | GFLOP | GFLOP/s | of GEMM peak |");
-        println!("| --- | --- | --- | --- | --- | --- | --- |");
+        println!("| op | ops | ms | share | GFLOP | GFLOP/s | of GEMM peak | GB/s |");
+        println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
         for t in profile {
             let flops = by_op.get(t.op).map_or(0, |v| v.1) as f64;
+            let bytes = by_op.get(t.op).map_or(0, |v| v.2) as f64;
             let (gflop, rate) = (flops / 1e9, flops / t.seconds / 1e9);
             let of_peak = match peak { Some((_, all)) if flops > 0.0 => format!("{:.1}%", 100.0 * rate / all), _ => "-".into() };
             let rate = if flops > 0.0 { format!("{rate:.1}") } else { "-".into() };
-            println!("| {} | {} | {:.2} | {:.1}% | {gflop:.3} | {rate} | {of_peak} |", t.op, t.count, t.seconds * 1e3, 100.0 * t.seconds / total);
+            let bandwidth = if bytes > 0.0 { format!("{:.1}", bytes / t.seconds / 1e9) } else { "-".into() };
+            println!("| {} | {} | {:.2} | {:.1}% | {gflop:.3} | {rate} | {of_peak} | {bandwidth} |", t.op, t.count, t.seconds * 1e3, 100.0 * t.seconds / total);
         }
     }
     if let Some(path) = &a.json {
