@@ -19,7 +19,7 @@ pub const CONV_TILE_PIXELS: usize = 256;
 /// Head dimensions up to which attention's O = P V runs transposed through `gemm`.
 const SMALL_HEAD_DIM: usize = 16;
 /// Queries per attention tile (its score block is this x keys).
-pub const ATTENTION_TILE_QUERIES: usize = 64;
+pub const ATTENTION_TILE_QUERIES: usize = 256;
 
 /// Scratch floats an op needs: per worker thread, and once for the whole op.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
