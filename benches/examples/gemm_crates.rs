@@ -24,16 +24,41 @@ fn seconds(mut f: impl FnMut()) -> f64 {
 
 fn main() {
     let shapes = [
-        (16, 256, 144, "conv tile: 16 -> 16 channels, 3x3 im2col, 256 px"),
+        (
+            16,
+            256,
+            144,
+            "conv tile: 16 -> 16 channels, 3x3 im2col, 256 px",
+        ),
         (16, 256, 288, "conv tile: 32 -> 16 channels, 3x3 im2col"),
         (32, 256, 288, "conv tile: 32 -> 32 channels, 3x3 im2col"),
-        (16, 264, 16, "conv tap: 16 -> 16 channels, one tap of 4 padded rows"),
+        (
+            16,
+            264,
+            16,
+            "conv tap: 16 -> 16 channels, one tap of 4 padded rows",
+        ),
         (64, 256, 576, "student conv tile: 64 -> 64 channels"),
         (64, 96, 32, "linear tile: 64 tokens, C 32 -> qkv"),
         (64, 192, 64, "ViT qkv tile: 64 tokens, D 64"),
-        (64, 256, 8, "attention S tile: 64 queries x 256 keys, head 8"),
-        (8, 64, 256, "attention O^T tile: head 8 x 64 queries, 256 keys"),
-        (64, 1024, 8, "attention S tile: 64 queries x 1024 keys, head 8 (paper)"),
+        (
+            64,
+            256,
+            8,
+            "attention S tile: 64 queries x 256 keys, head 8",
+        ),
+        (
+            8,
+            64,
+            256,
+            "attention O^T tile: head 8 x 64 queries, 256 keys",
+        ),
+        (
+            64,
+            1024,
+            8,
+            "attention S tile: 64 queries x 1024 keys, head 8 (paper)",
+        ),
         (8, 64, 1024, "attention O^T tile: head 8, 1024 keys (paper)"),
         (1024, 1024, 1024, "square 1024 (the practical peak)"),
     ];
@@ -45,10 +70,51 @@ fn main() {
         let mut c = vec![0f32; m * n];
         let flops = 2.0 * (m * n * k) as f64;
         // SAFETY: the operands are contiguous row-major buffers of the given sizes.
-        let mm = seconds(|| unsafe { matrixmultiply::sgemm(m, k, n, 1.0, a.as_ptr(), k as isize, 1, b.as_ptr(), n as isize, 1, 0.0, c.as_mut_ptr(), n as isize, 1) });
-        let gm = seconds(|| unsafe {
-            gemm::gemm(m, n, k, c.as_mut_ptr(), 1, n as isize, false, a.as_ptr(), 1, k as isize, b.as_ptr(), 1, n as isize, 0.0, 1.0, false, false, false, gemm::Parallelism::None)
+        let mm = seconds(|| unsafe {
+            matrixmultiply::sgemm(
+                m,
+                k,
+                n,
+                1.0,
+                a.as_ptr(),
+                k as isize,
+                1,
+                b.as_ptr(),
+                n as isize,
+                1,
+                0.0,
+                c.as_mut_ptr(),
+                n as isize,
+                1,
+            )
         });
-        println!("| {m} x {n} x {k} | {what} | {:.1} | {:.1} |", flops / mm / 1e9, flops / gm / 1e9);
+        let gm = seconds(|| unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                c.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                a.as_ptr(),
+                1,
+                k as isize,
+                b.as_ptr(),
+                1,
+                n as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            )
+        });
+        println!(
+            "| {m} x {n} x {k} | {what} | {:.1} | {:.1} |",
+            flops / mm / 1e9,
+            flops / gm / 1e9
+        );
     }
 }

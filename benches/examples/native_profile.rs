@@ -15,7 +15,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let k: usize = args.get(1).map_or(Ok(4), |s| s.parse())?;
     let steps: usize = args.get(2).map_or(Ok(20), |s| s.parse())?;
-    let o = InferOptions { candidates: k, steps, goal: Some([32.0, 20.0]), ..Default::default() };
+    let o = InferOptions {
+        candidates: k,
+        steps,
+        goal: Some([32.0, 20.0]),
+        ..Default::default()
+    };
     let pool = thread_pool(&NativeOptions::default())?;
     let plan_steps = StepPlan::new(&net, &o)?;
     let (h, w) = net.config.input_size;
@@ -24,20 +29,45 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let state = g.input("state", &[1, 6]);
     let request = g.input("request", &[4]);
     let seed = g.input("seed", &[1]);
-    let out = run_inference(&mut g, &net, &plan_steps, k, &pixels, &state, &request, &seed)?;
+    let out = run_inference(
+        &mut g,
+        &net,
+        &plan_steps,
+        k,
+        &pixels,
+        &state,
+        &request,
+        &seed,
+    )?;
     g.output(&out.samples)?;
     let mut plan = g.build()?;
-    plan.write(&pixels, &(0..3 * h * w).map(|i| ((i * 37 % 251) as f32 / 125.0) - 1.0).collect::<Vec<_>>())?;
+    plan.write(
+        &pixels,
+        &(0..3 * h * w)
+            .map(|i| ((i * 37 % 251) as f32 / 125.0) - 1.0)
+            .collect::<Vec<_>>(),
+    )?;
     plan.write(&request, &[1.0, 32.0, 20.0, 0.0])?;
     plan.write(&seed, &seed_tensor_data(1))?;
     plan.run();
     let t0 = std::time::Instant::now();
     plan.run();
-    println!("K = {k}, {steps} steps, {} threads: {:.1} ms per inference; {:?}", pool.current_num_threads(), t0.elapsed().as_secs_f64() * 1e3, plan.stats());
+    println!(
+        "K = {k}, {steps} steps, {} threads: {:.1} ms per inference; {:?}",
+        pool.current_num_threads(),
+        t0.elapsed().as_secs_f64() * 1e3,
+        plan.stats()
+    );
     let profile = plan.profile();
     let total: f64 = profile.iter().map(|p| p.seconds).sum();
     for t in profile {
-        println!("{:16} {:5} ops {:9.2} ms {:5.1}%", t.op, t.count, t.seconds * 1e3, 100.0 * t.seconds / total);
+        println!(
+            "{:16} {:5} ops {:9.2} ms {:5.1}%",
+            t.op,
+            t.count,
+            t.seconds * 1e3,
+            100.0 * t.seconds / total
+        );
     }
     Ok(())
 }

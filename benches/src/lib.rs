@@ -13,13 +13,19 @@ pub fn gpu_options() -> GpuOptions {
         Ok("measure") => Tuning::Measure,
         _ => Tuning::Default,
     };
-    GpuOptions { adapter_name: std::env::var("ED_ADAPTER").ok(), backends: None, tuning, tuning_table: std::env::var_os("ED_TUNING_TABLE").map(Into::into) }
+    GpuOptions {
+        adapter_name: std::env::var("ED_ADAPTER").ok(),
+        backends: None,
+        tuning,
+        tuning_table: std::env::var_os("ED_TUNING_TABLE").map(Into::into),
+    }
 }
 
 /// The adapter for benchmarks (see [`gpu_options`]); panics without one.
 pub fn gpu() -> Arc<GpuContext> {
     let options = gpu_options();
-    let ctx = GpuContext::new(&options).unwrap_or_else(|e| panic!("benchmarks need a GPU adapter: {e}"));
+    let ctx =
+        GpuContext::new(&options).unwrap_or_else(|e| panic!("benchmarks need a GPU adapter: {e}"));
     eprintln!("benchmark adapter: {}", ctx.report);
     ctx
 }
@@ -42,7 +48,9 @@ pub fn repeated_plan(
     let mut plan = g.build().expect("building the benchmark plan");
     for ((_, shape), id) in inputs.iter().zip(&ids) {
         let n: usize = shape.iter().product();
-        let data: Vec<f32> = (0..n).map(|i| embodied_diffusion::rng::normal(1, 0, i as u32)).collect();
+        let data: Vec<f32> = (0..n)
+            .map(|i| embodied_diffusion::rng::normal(1, 0, i as u32))
+            .collect();
         plan.write(*id, &data).unwrap();
     }
     plan
@@ -63,7 +71,10 @@ pub struct DeviceLimits {
 
 /// Runs `plan` until one run takes at least `target_ms`, doubling the work through
 /// `reps`; returns (reps, best wall ms over 3 runs).
-fn time_adaptive(mut make: impl FnMut(usize) -> Result<Plan>, target_ms: f64) -> Result<(usize, f64)> {
+fn time_adaptive(
+    mut make: impl FnMut(usize) -> Result<Plan>,
+    target_ms: f64,
+) -> Result<(usize, f64)> {
     let mut reps = 1;
     loop {
         let mut plan = make(reps)?;
@@ -88,7 +99,10 @@ fn time_adaptive(mut make: impl FnMut(usize) -> Result<Plan>, target_ms: f64) ->
 pub fn measure_limits(ctx: &Arc<GpuContext>) -> Result<DeviceLimits> {
     use embodied_diffusion::kernels::peak::{copy_peak, fma_peak};
     let (threads, iterations) = (1usize << 18, 256u32);
-    let coefficients: Vec<f32> = [0.999f32, 0.999, 0.999, 0.999, 1e-4, 1e-4, 1e-4, 1e-4].into_iter().chain((0..56).map(|i| i as f32 * 0.01)).collect();
+    let coefficients: Vec<f32> = [0.999f32, 0.999, 0.999, 0.999, 1e-4, 1e-4, 1e-4, 1e-4]
+        .into_iter()
+        .chain((0..56).map(|i| i as f32 * 0.01))
+        .collect();
     let fma_plan = |reps: usize| -> Result<Plan> {
         let mut g = Graph::new(ctx);
         let x = g.input("coefficients", &[coefficients.len()]);
@@ -102,7 +116,11 @@ pub fn measure_limits(ctx: &Arc<GpuContext>) -> Result<DeviceLimits> {
         Ok(plan)
     };
     let (fma_reps, fma_ms) = time_adaptive(fma_plan, 100.0)?;
-    let fma_flops = embodied_diffusion::ops::fma_peak_flops(&embodied_diffusion::ops::fma_peak_params(threads, iterations, coefficients.len())?) as f64 * fma_reps as f64 / (fma_ms / 1e3);
+    let fma_flops = embodied_diffusion::ops::fma_peak_flops(
+        &embodied_diffusion::ops::fma_peak_params(threads, iterations, coefficients.len())?,
+    ) as f64
+        * fma_reps as f64
+        / (fma_ms / 1e3);
     // 16 MiB per copy: past the last-level caches of current GPUs. Each rep copies the
     // previous copy; the last copy is read back, so its readback is in the timed run too
     // (amortised over the reps).
@@ -121,22 +139,54 @@ pub fn measure_limits(ctx: &Arc<GpuContext>) -> Result<DeviceLimits> {
     };
     let (copy_reps, copy_ms) = time_adaptive(copy_plan, 100.0)?;
     let copy_bytes_per_second = (8 * len) as f64 * copy_reps as f64 / (copy_ms / 1e3);
-    Ok(DeviceLimits { fma_flops, copy_bytes_per_second, fma_ms, copy_ms })
+    Ok(DeviceLimits {
+        fma_flops,
+        copy_bytes_per_second,
+        fma_ms,
+        copy_ms,
+    })
 }
 
 /// The CPU's practical GEMM peak as the native backend reaches it: a square product
 /// (`size`^3) through the GEMM crate in one call on one thread, and through the native
 /// backend's tiled matmul on all the pool's threads. GFLOP/s, best of `trials`.
-pub fn cpu_gemm_peak(pool: &Arc<rayon::ThreadPool>, size: usize, trials: usize) -> Result<(f64, f64)> {
+pub fn cpu_gemm_peak(
+    pool: &Arc<rayon::ThreadPool>,
+    size: usize,
+    trials: usize,
+) -> Result<(f64, f64)> {
     use embodied_diffusion::native::NativeGraph;
     use embodied_diffusion::ops::{Backend, MatmulDesc};
     let flops = 2.0 * (size * size * size) as f64;
     let a: Vec<f32> = (0..size * size).map(|i| (i % 13) as f32 * 0.01).collect();
     let mut c = vec![0.0f32; size * size];
-    let best = |mut f: Box<dyn FnMut() + '_>| (0..trials.max(1)).map(|_| { let t = std::time::Instant::now(); f(); t.elapsed().as_secs_f64() }).fold(f64::MAX, f64::min);
+    let best = |mut f: Box<dyn FnMut() + '_>| {
+        (0..trials.max(1))
+            .map(|_| {
+                let t = std::time::Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .fold(f64::MAX, f64::min)
+    };
     let single = best(Box::new(|| unsafe {
         let s = size as isize;
-        matrixmultiply::sgemm(size, size, size, 1.0, a.as_ptr(), s, 1, a.as_ptr(), s, 1, 0.0, c.as_mut_ptr(), s, 1);
+        matrixmultiply::sgemm(
+            size,
+            size,
+            size,
+            1.0,
+            a.as_ptr(),
+            s,
+            1,
+            a.as_ptr(),
+            s,
+            1,
+            0.0,
+            c.as_mut_ptr(),
+            s,
+            1,
+        );
     }));
     let mut g = NativeGraph::new(pool);
     let x = g.input("a", &[size, size]);

@@ -2,8 +2,17 @@
 //! every malformed value is an error that says what was expected.
 
 pub fn parse_floats<const N: usize>(s: &str, what: &str) -> Result<[f32; N], String> {
-    let v: Vec<f32> = s.split(',').map(|x| x.trim().parse::<f32>().map_err(|_| format!("`{x}` is not a number"))).collect::<Result<_, _>>()?;
-    let arr: [f32; N] = v.try_into().map_err(|v: Vec<f32>| format!("{what} needs {N} comma-separated numbers, got {}", v.len()))?;
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f32>()
+                .map_err(|_| format!("`{x}` is not a number"))
+        })
+        .collect::<Result<_, _>>()?;
+    let arr: [f32; N] = v.try_into().map_err(|v: Vec<f32>| {
+        format!("{what} needs {N} comma-separated numbers, got {}", v.len())
+    })?;
     if arr.iter().any(|x| !x.is_finite()) {
         return Err(format!("{what} must be finite"));
     }
@@ -35,13 +44,22 @@ pub fn parse_triple(s: &str) -> Result<[f32; 3], String> {
 }
 
 /// `name:weight,...` (e.g. `uav:2,ugv:1`): sampling weights per embodiment, non-negative.
-pub fn parse_embodiment_weights(s: &str) -> Result<std::collections::BTreeMap<String, f64>, String> {
+pub fn parse_embodiment_weights(
+    s: &str,
+) -> Result<std::collections::BTreeMap<String, f64>, String> {
     let mut out = std::collections::BTreeMap::new();
     for part in s.split(',') {
-        let (name, w) = part.split_once(':').ok_or_else(|| format!("`{part}`: expected NAME:WEIGHT, e.g. uav:2"))?;
-        let w: f64 = w.trim().parse().map_err(|_| format!("`{part}`: the weight is not a number"))?;
+        let (name, w) = part
+            .split_once(':')
+            .ok_or_else(|| format!("`{part}`: expected NAME:WEIGHT, e.g. uav:2"))?;
+        let w: f64 = w
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{part}`: the weight is not a number"))?;
         if !(w.is_finite() && w >= 0.0) {
-            return Err(format!("`{part}`: the weight must be finite and non-negative"));
+            return Err(format!(
+                "`{part}`: the weight must be finite and non-negative"
+            ));
         }
         out.insert(name.trim().to_string(), w);
     }
@@ -57,7 +75,10 @@ mod tests {
         let w = parse_embodiment_weights("uav:3, ugv:2").unwrap();
         assert_eq!((w["uav"], w["ugv"]), (3.0, 2.0));
         for bad in ["uav", "uav:x", "uav:-1", "uav:inf", "uav:1,ugv"] {
-            assert!(parse_embodiment_weights(bad).is_err(), "`{bad}` was accepted");
+            assert!(
+                parse_embodiment_weights(bad).is_err(),
+                "`{bad}` was accepted"
+            );
         }
     }
 }

@@ -7,7 +7,11 @@ use embodied_diffusion::geometry::DepthImage;
 use embodied_diffusion::weights::TensorStore;
 
 pub fn load(path: &Path) -> Result<DepthImage, String> {
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
     decode(&path.display().to_string(), &ext, &bytes)
 }

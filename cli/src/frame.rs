@@ -18,11 +18,21 @@ fn limits() -> image::Limits {
 
 /// Decodes an encoded frame (PNG, JPEG, ...); `name` is used in messages.
 pub fn decode(name: &str, bytes: &[u8]) -> Result<RgbImage, String> {
-    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| format!("{name}: {e}"))?;
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| format!("{name}: {e}"))?;
     reader.limits(limits());
-    let img = reader.decode().map_err(|e| format!("{name}: {e} (frames up to {MAX_SIDE}x{MAX_SIDE} in a format the image crate reads)"))?;
+    let img = reader.decode().map_err(|e| {
+        format!(
+            "{name}: {e} (frames up to {MAX_SIDE}x{MAX_SIDE} in a format the image crate reads)"
+        )
+    })?;
     if img.width() == 0 || img.height() == 0 {
-        return Err(format!("{name}: the frame is empty ({}x{})", img.width(), img.height()));
+        return Err(format!(
+            "{name}: the frame is empty ({}x{})",
+            img.width(),
+            img.height()
+        ));
     }
     Ok(img.to_rgb8())
 }

@@ -2,14 +2,19 @@
 
 mod render;
 
-use embodied_diffusion_cli::args::{parse_embodiment_weights, parse_intrinsics, parse_pair, parse_state, parse_triple};
+use embodied_diffusion_cli::args::{
+    parse_embodiment_weights, parse_intrinsics, parse_pair, parse_state, parse_triple,
+};
 use embodied_diffusion_cli::depth;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use embodied_diffusion::geometry::{camera_to_base_from_state, CandidateStatus, Intrinsics, Mobility, Plan, PlanOptions, WaypointOptions, Waypoints};
+use embodied_diffusion::geometry::{
+    camera_to_base_from_state, CandidateStatus, Intrinsics, Mobility, Plan, PlanOptions,
+    WaypointOptions, Waypoints,
+};
 use embodied_diffusion::gpu::{GpuContext, GpuOptions, Tuning};
 use embodied_diffusion::model::network::Preset;
 use embodied_diffusion::native::NativeOptions;
@@ -19,7 +24,11 @@ use embodied_diffusion_conformance::vectors;
 use serde_json::json;
 
 #[derive(Parser)]
-#[command(name = "embodied-diffusion", version, about = "Traversability-guided visual diffusion navigation on wgpu")]
+#[command(
+    name = "embodied-diffusion",
+    version,
+    about = "Traversability-guided visual diffusion navigation on wgpu"
+)]
 struct Cli {
     /// Use the first GPU adapter whose name contains this (e.g. "llvmpipe", "nvidia").
     #[arg(long, global = true)]
@@ -200,7 +209,6 @@ struct TrainArgs {
     out: PathBuf,
 }
 
-
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum PredictionArg {
     Epsilon,
@@ -281,7 +289,10 @@ impl BackendArg {
     }
 
     fn options(self, base: &EngineOptions) -> EngineOptions {
-        EngineOptions { backend: self.choice(), ..base.clone() }
+        EngineOptions {
+            backend: self.choice(),
+            ..base.clone()
+        }
     }
 }
 
@@ -307,7 +318,10 @@ enum PresetArg {
 
 impl PresetArg {
     fn preset(self) -> Preset {
-        match self { PresetArg::Tiny => Preset::Tiny, PresetArg::Paper => Preset::Paper }
+        match self {
+            PresetArg::Tiny => Preset::Tiny,
+            PresetArg::Paper => Preset::Paper,
+        }
     }
 }
 
@@ -359,14 +373,20 @@ struct InferArgs {
 
 /// A finite number for JSON (which has no infinity): `null` when there is none.
 fn finite(v: f32) -> serde_json::Value {
-    if v.is_finite() { json!(v) } else { serde_json::Value::Null }
+    if v.is_finite() {
+        json!(v)
+    } else {
+        serde_json::Value::Null
+    }
 }
 
 fn status_text(s: &CandidateStatus) -> String {
     match s {
         CandidateStatus::Scored => "scored".into(),
         CandidateStatus::NoPath(why) => format!("no path: {why}"),
-        CandidateStatus::NoDepth { waypoint } => format!("no valid depth under waypoint {waypoint}"),
+        CandidateStatus::NoDepth { waypoint } => {
+            format!("no valid depth under waypoint {waypoint}")
+        }
     }
 }
 
@@ -394,9 +414,24 @@ fn plan_json(plan: &Plan) -> serde_json::Value {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let tuning = if cli.tune { Tuning::Measure } else { Tuning::Default };
-    let options = GpuOptions { adapter_name: cli.adapter.clone(), backends: None, tuning, tuning_table: cli.tuning_table.clone() };
-    let engine_options = EngineOptions { backend: BackendChoice::Auto, gpu: options.clone(), cpu: NativeOptions { threads: cli.threads } };
+    let tuning = if cli.tune {
+        Tuning::Measure
+    } else {
+        Tuning::Default
+    };
+    let options = GpuOptions {
+        adapter_name: cli.adapter.clone(),
+        backends: None,
+        tuning,
+        tuning_table: cli.tuning_table.clone(),
+    };
+    let engine_options = EngineOptions {
+        backend: BackendChoice::Auto,
+        gpu: options.clone(),
+        cpu: NativeOptions {
+            threads: cli.threads,
+        },
+    };
     // Commands that do not need a GPU context up front.
     let host_only = match &cli.command {
         Command::Train(a) => Some(train(a)),
@@ -406,7 +441,9 @@ fn main() -> ExitCode {
         Command::Soak(a) => Some(soak(a, &engine_options)),
         Command::Eval(a) => Some(eval(a, &engine_options)),
         Command::Tune(a) => Some(tune(a, &engine_options)),
-        Command::Conformance { files, backend } => return conformance(files, *backend, &engine_options),
+        Command::Conformance { files, backend } => {
+            return conformance(files, *backend, &engine_options)
+        }
         Command::Adapter => None,
     };
     if let Some(result) = host_only {
@@ -430,7 +467,13 @@ fn main() -> ExitCode {
             println!("{}", ctx.report);
             ExitCode::SUCCESS
         }
-        Command::Infer(_) | Command::Dataset(_) | Command::Render(_) | Command::Train(_) | Command::Soak(_) | Command::Eval(_) | Command::Tune(_) => unreachable!("handled above"),
+        Command::Infer(_)
+        | Command::Dataset(_)
+        | Command::Render(_)
+        | Command::Train(_)
+        | Command::Soak(_)
+        | Command::Eval(_)
+        | Command::Tune(_) => unreachable!("handled above"),
         Command::Conformance { .. } => unreachable!("handled above"),
     }
 }
@@ -448,35 +491,66 @@ fn conformance(files: &[PathBuf], backend: BackendArg, base: &EngineOptions) -> 
     for f in files {
         match vectors::run_file(&target, f) {
             Ok(report) => {
-        for c in &report.checks {
-            let ok = c.passed();
-            if ok { passed += 1 } else { failed += 1 }
-            println!(
-                "{} {} [{}] {}: rel L2 {:.3e}, max abs {:.3e} (tolerance {:e}){}",
-                if ok { "PASS" } else { "FAIL" },
-                f.display(), report.module, c.name, c.rel_l2, c.max_abs, c.tolerance,
-                if c.non_finite > 0 { format!(", {} non-finite", c.non_finite) } else { String::new() }
-            );
-        }
+                for c in &report.checks {
+                    let ok = c.passed();
+                    if ok {
+                        passed += 1
+                    } else {
+                        failed += 1
+                    }
+                    println!(
+                        "{} {} [{}] {}: rel L2 {:.3e}, max abs {:.3e} (tolerance {:e}){}",
+                        if ok { "PASS" } else { "FAIL" },
+                        f.display(),
+                        report.module,
+                        c.name,
+                        c.rel_l2,
+                        c.max_abs,
+                        c.tolerance,
+                        if c.non_finite > 0 {
+                            format!(", {} non-finite", c.non_finite)
+                        } else {
+                            String::new()
+                        }
+                    );
+                }
             }
             Err(e) => {
-        failed += 1;
-        println!("FAIL {}: {e}", f.display());
+                failed += 1;
+                println!("FAIL {}: {e}", f.display());
             }
         }
     }
     println!("{passed} passed, {failed} failed");
-    if failed == 0 { ExitCode::SUCCESS } else { ExitCode::FAILURE }
+    if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
 }
 
-fn conformance_target(backend: BackendArg, base: &EngineOptions) -> Result<vectors::Target, String> {
-    let native = || embodied_diffusion::native::thread_pool(&base.cpu).map(vectors::Target::Native).map_err(|e| e.to_string());
+fn conformance_target(
+    backend: BackendArg,
+    base: &EngineOptions,
+) -> Result<vectors::Target, String> {
+    let native = || {
+        embodied_diffusion::native::thread_pool(&base.cpu)
+            .map(vectors::Target::Native)
+            .map_err(|e| e.to_string())
+    };
     match backend {
-        BackendArg::Gpu => GpuContext::new(&base.gpu).map(vectors::Target::Gpu).map_err(|e| e.to_string()),
+        BackendArg::Gpu => GpuContext::new(&base.gpu)
+            .map(vectors::Target::Gpu)
+            .map_err(|e| e.to_string()),
         BackendArg::Cpu => native(),
         BackendArg::Reference => Ok(vectors::Target::Reference),
         BackendArg::Auto => match embodied_diffusion::gpu::context::hardware_adapter(&base.gpu) {
-            Ok(name) => GpuContext::new(&GpuOptions { adapter_name: Some(name), ..base.gpu.clone() }).map(vectors::Target::Gpu).map_err(|e| e.to_string()),
+            Ok(name) => GpuContext::new(&GpuOptions {
+                adapter_name: Some(name),
+                ..base.gpu.clone()
+            })
+            .map(vectors::Target::Gpu)
+            .map_err(|e| e.to_string()),
             Err(_) => native(),
         },
     }
@@ -486,30 +560,70 @@ fn eval(a: &EvalArgs, base: &EngineOptions) -> Result<(), String> {
     use embodied_diffusion_eval::{report, run_suite, Suite};
     let suite = Suite::load(&a.suite).map_err(|e| e.to_string())?;
     let mut engine = if suite.needs_engine() {
-        let path = a.weights.clone().unwrap_or_else(|| PathBuf::from("weights/default.safetensors"));
-        let e = Engine::load(&path, &a.backend.options(base)).map_err(|e| format!("{}: {e}", path.display()))?;
+        let path = a
+            .weights
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("weights/default.safetensors"));
+        let e = Engine::load(&path, &a.backend.options(base))
+            .map_err(|e| format!("{}: {e}", path.display()))?;
         announce(&e);
-        eprintln!("suite `{}`: {} episodes, weights {} on {}", suite.name, suite.episode_count(), path.display(), e.backend_name());
+        eprintln!(
+            "suite `{}`: {} episodes, weights {} on {}",
+            suite.name,
+            suite.episode_count(),
+            path.display(),
+            e.backend_name()
+        );
         Some((e, path))
     } else {
-        eprintln!("suite `{}`: {} episodes (no diffusion policy)", suite.name, suite.episode_count());
+        eprintln!(
+            "suite `{}`: {} episodes (no diffusion policy)",
+            suite.name,
+            suite.episode_count()
+        );
         None
     };
     let bar = indicatif::ProgressBar::new(suite.episode_count() as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg} [{elapsed_precise}, ETA {eta}]").expect("valid template"));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} episodes {msg} [{elapsed_precise}, ETA {eta}]",
+        )
+        .expect("valid template"),
+    );
     let started = std::time::Instant::now();
-    let results = run_suite(&suite, engine.as_mut().map(|(e, _)| e), &mut |done, _, r| {
-        bar.set_position(done as u64);
-        bar.set_message(format!("{} {} seed {} {}: {:?}", r.embodiment, r.scenario, r.seed, r.policy, r.outcome));
-    })
+    let results = run_suite(
+        &suite,
+        engine.as_mut().map(|(e, _)| e),
+        &mut |done, _, r| {
+            bar.set_position(done as u64);
+            bar.set_message(format!(
+                "{} {} seed {} {}: {:?}",
+                r.embodiment, r.scenario, r.seed, r.policy, r.outcome
+            ));
+        },
+    )
     .map_err(|e| e.to_string())?;
     bar.finish_and_clear();
     let header = match &engine {
-        Some((e, path)) => format!("Weights `{}` on {}; {} episodes in {:.0} s wall time.", path.display(), e.backend_name(), results.len(), started.elapsed().as_secs_f64()),
-        None => format!("{} episodes in {:.0} s wall time.", results.len(), started.elapsed().as_secs_f64()),
+        Some((e, path)) => format!(
+            "Weights `{}` on {}; {} episodes in {:.0} s wall time.",
+            path.display(),
+            e.backend_name(),
+            results.len(),
+            started.elapsed().as_secs_f64()
+        ),
+        None => format!(
+            "{} episodes in {:.0} s wall time.",
+            results.len(),
+            started.elapsed().as_secs_f64()
+        ),
     };
     report::write_all(&a.out, &suite, &results, &header).map_err(|e| e.to_string())?;
-    println!("{} episodes -> {}", results.len(), a.out.join("report.md").display());
+    println!(
+        "{} episodes -> {}",
+        results.len(),
+        a.out.join("report.md").display()
+    );
     Ok(())
 }
 
@@ -524,15 +638,48 @@ fn soak(a: &SoakArgs, base: &EngineOptions) -> Result<(), String> {
     announce(&engine);
     let frame = match &a.image {
         Some(p) => embodied_diffusion_cli::frame::load(p)?,
-        None => image::RgbImage::from_fn(224, 224, |x, y| image::Rgb([(x * 255 / 223) as u8, (y * 255 / 223) as u8, ((x + y) % 256) as u8])),
+        None => image::RgbImage::from_fn(224, 224, |x, y| {
+            image::Rgb([
+                (x * 255 / 223) as u8,
+                (y * 255 / 223) as u8,
+                ((x + y) % 256) as u8,
+            ])
+        }),
     };
     let (w, h) = frame.dimensions();
-    let f = Frame { width: w as usize, height: h as usize, rgb: frame.as_raw() };
-    let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: "ugv" };
-    let o = InferOptions { candidates: a.candidates, steps: a.steps, ..Default::default() };
-    eprintln!("soak on {}: {} inferences, K = {}, {} steps", engine.backend_name(), a.iterations, a.candidates, a.steps);
+    let f = Frame {
+        width: w as usize,
+        height: h as usize,
+        rgb: frame.as_raw(),
+    };
+    let state = RobotState {
+        pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0],
+        embodiment: "ugv",
+    };
+    let o = InferOptions {
+        candidates: a.candidates,
+        steps: a.steps,
+        ..Default::default()
+    };
+    eprintln!(
+        "soak on {}: {} inferences, K = {}, {} steps",
+        engine.backend_name(),
+        a.iterations,
+        a.candidates,
+        a.steps
+    );
     let bar = indicatif::ProgressBar::new(a.iterations as u64);
-    let r = embodied_diffusion_conformance::soak::soak(&mut engine, &f, &state, &o, a.iterations, a.warmup, 4, &mut |i| bar.set_position(i as u64)).map_err(|e| e.to_string())?;
+    let r = embodied_diffusion_conformance::soak::soak(
+        &mut engine,
+        &f,
+        &state,
+        &o,
+        a.iterations,
+        a.warmup,
+        4,
+        &mut |i| bar.set_position(i as u64),
+    )
+    .map_err(|e| e.to_string())?;
     bar.finish_and_clear();
     println!("{r}");
     if r.mismatches > 0 || r.resources_end != r.resources_after_warmup {
@@ -543,7 +690,14 @@ fn soak(a: &SoakArgs, base: &EngineOptions) -> Result<(), String> {
 
 fn tune(a: &TuneArgs, base: &EngineOptions) -> Result<(), String> {
     let gpu = base.gpu.clone();
-    let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Measure, ..gpu.clone() }, ..base.clone() };
+    let options = EngineOptions {
+        backend: BackendChoice::Gpu,
+        gpu: GpuOptions {
+            tuning: Tuning::Measure,
+            ..gpu.clone()
+        },
+        ..base.clone()
+    };
     let mut engine = match (&a.weights, &a.init) {
         (_, Some(_)) => Engine::random(a.preset.preset(), 0, &options),
         (Some(path), None) => Engine::load(path, &options),
@@ -553,24 +707,70 @@ fn tune(a: &TuneArgs, base: &EngineOptions) -> Result<(), String> {
     let net = engine.network().clone();
     let (h, w) = net.config.input_size;
     let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
-    let frame = Frame { width: w, height: h, rgb: &rgb };
-    let embodiment = net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into());
-    let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], embodiment: &embodiment };
-    let o = InferOptions { candidates: a.candidates, steps: a.steps, goal: Some([32.0, 20.0]), ..Default::default() };
+    let frame = Frame {
+        width: w,
+        height: h,
+        rgb: &rgb,
+    };
+    let embodiment = net
+        .config
+        .embodiments
+        .keys()
+        .next()
+        .cloned()
+        .unwrap_or_else(|| "ugv".into());
+    let state = RobotState {
+        pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0],
+        embodiment: &embodiment,
+    };
+    let o = InferOptions {
+        candidates: a.candidates,
+        steps: a.steps,
+        goal: Some([32.0, 20.0]),
+        ..Default::default()
+    };
     // The first inference builds the plan (and tunes); the second is the timed one.
     let timed = |engine: &mut Engine| -> Result<(f64, f64), String> {
-        let built = engine.infer(&frame, &state, &o).map_err(|e| e.to_string())?.timings.plan_tuning_ms;
-        Ok((built, engine.infer(&frame, &state, &o).map_err(|e| e.to_string())?.timings.inference_ms))
+        let built = engine
+            .infer(&frame, &state, &o)
+            .map_err(|e| e.to_string())?
+            .timings
+            .plan_tuning_ms;
+        Ok((
+            built,
+            engine
+                .infer(&frame, &state, &o)
+                .map_err(|e| e.to_string())?
+                .timings
+                .inference_ms,
+        ))
     };
-    eprintln!("measuring GEMM tilings on {} (one plan build)...", engine.backend_name());
+    eprintln!(
+        "measuring GEMM tilings on {} (one plan build)...",
+        engine.backend_name()
+    );
     let (tuning_ms, tuned_ms) = timed(&mut engine)?;
     let ctx = engine.gpu_context().ok_or("tuning needs a GPU adapter")?;
     let choices = ctx.tuning_report();
     for c in &choices {
-        println!("{:7} {:80} {} ({:.2}x the default)", c.kernel, c.problem, c.chosen, c.speedup_over_baseline());
+        println!(
+            "{:7} {:80} {} ({:.2}x the default)",
+            c.kernel,
+            c.problem,
+            c.chosen,
+            c.speedup_over_baseline()
+        );
     }
     ctx.save_tuning(&a.out).map_err(|e| e.to_string())?;
-    let untuned = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Default, tuning_table: None, ..gpu }, ..base.clone() };
+    let untuned = EngineOptions {
+        backend: BackendChoice::Gpu,
+        gpu: GpuOptions {
+            tuning: Tuning::Default,
+            tuning_table: None,
+            ..gpu
+        },
+        ..base.clone()
+    };
     let (_, default_ms) = timed(&mut Engine::new(net, &untuned).map_err(|e| e.to_string())?)?;
     println!(
         "{} problems tuned in {:.1} s; one inference: {tuned_ms:.1} ms tuned, {default_ms:.1} ms with the default tilings; table -> {} (use it with --tuning-table)",
@@ -584,11 +784,17 @@ fn tune(a: &TuneArgs, base: &EngineOptions) -> Result<(), String> {
 fn infer(a: &InferArgs, base: &EngineOptions) -> Result<(), String> {
     let options = a.backend.options(base);
     let (mut engine, weights_label) = match &a.weights {
-        Some(path) => (Engine::load(path, &options).map_err(|e| e.to_string())?, path.display().to_string()),
+        Some(path) => (
+            Engine::load(path, &options).map_err(|e| e.to_string())?,
+            path.display().to_string(),
+        ),
         None => {
             let preset = a.preset.preset();
             eprintln!("warning: RANDOM (untrained) {} weights: the outputs show the pipeline, not a trained model", preset.name());
-            (Engine::random(preset, 0, &options).map_err(|e| e.to_string())?, format!("random (untrained) {} preset, seed 0", preset.name()))
+            (
+                Engine::random(preset, 0, &options).map_err(|e| e.to_string())?,
+                format!("random (untrained) {} preset, seed 0", preset.name()),
+            )
         }
     };
     announce(&engine);
@@ -597,12 +803,18 @@ fn infer(a: &InferArgs, base: &EngineOptions) -> Result<(), String> {
     let o = InferOptions {
         candidates: a.candidates,
         steps: a.steps,
-        sampler: match a.sampler { Sampler::Ddim => SamplerKind::Ddim { eta: 0.0 }, Sampler::Ddpm => SamplerKind::Ddpm },
+        sampler: match a.sampler {
+            Sampler::Ddim => SamplerKind::Ddim { eta: 0.0 },
+            Sampler::Ddpm => SamplerKind::Ddpm,
+        },
         seed: a.seed,
         goal: a.goal,
         ..Default::default()
     };
-    let state = RobotState { pose: a.state, embodiment: &a.embodiment };
+    let state = RobotState {
+        pose: a.state,
+        embodiment: &a.embodiment,
+    };
     // Read the depth before the (slow) inference so that a bad file fails fast.
     let depth = match (&a.depth, a.intrinsics) {
         (Some(path), Some([fx, fy, cx, cy])) => {
@@ -610,12 +822,34 @@ fn infer(a: &InferArgs, base: &EngineOptions) -> Result<(), String> {
             if (d.width, d.height) != (w as usize, h as usize) {
                 return Err(format!("{}: depth is {}x{} but the frame is {w}x{h}; register the depth to the colour frame first", path.display(), d.width, d.height));
             }
-            Some((d, Intrinsics { fx, fy, cx, cy, width: w as usize, height: h as usize }))
+            Some((
+                d,
+                Intrinsics {
+                    fx,
+                    fy,
+                    cx,
+                    cy,
+                    width: w as usize,
+                    height: h as usize,
+                },
+            ))
         }
         _ => None,
     };
-    let p = engine.infer(&Frame { width: w as usize, height: h as usize, rgb: frame.as_raw() }, &state, &o).map_err(|e| e.to_string())?;
-    let waypoints = p.waypoints(&WaypointOptions::default()).map_err(|e| e.to_string())?;
+    let p = engine
+        .infer(
+            &Frame {
+                width: w as usize,
+                height: h as usize,
+                rgb: frame.as_raw(),
+            },
+            &state,
+            &o,
+        )
+        .map_err(|e| e.to_string())?;
+    let waypoints = p
+        .waypoints(&WaypointOptions::default())
+        .map_err(|e| e.to_string())?;
     let plan = match &depth {
         Some((d, k)) => {
             let mobility = match a.mobility {
@@ -623,16 +857,33 @@ fn infer(a: &InferArgs, base: &EngineOptions) -> Result<(), String> {
                 Some(MobilityArg::Aerial) => Mobility::Aerial,
                 None => Mobility::of_embodiment(&a.embodiment),
             };
-            let po = match mobility { Mobility::Ground => PlanOptions::ground(0.5), Mobility::Aerial => PlanOptions::aerial() };
+            let po = match mobility {
+                Mobility::Ground => PlanOptions::ground(0.5),
+                Mobility::Aerial => PlanOptions::aerial(),
+            };
             let camera_to_base = camera_to_base_from_state(&a.state).map_err(|e| e.to_string())?;
-            Some(p.plan(d, k, &camera_to_base, &po).map_err(|e| format!("{}: {e}", a.depth.as_ref().unwrap().display()))?)
+            Some(
+                p.plan(d, k, &camera_to_base, &po)
+                    .map_err(|e| format!("{}: {e}", a.depth.as_ref().unwrap().display()))?,
+            )
         }
         None => None,
     };
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
-    let save = |img: image::RgbImage, name: &str| img.save(a.out.join(name)).map_err(|e| format!("{name}: {e}"));
+    let save = |img: image::RgbImage, name: &str| {
+        img.save(a.out.join(name))
+            .map_err(|e| format!("{name}: {e}"))
+    };
     save(render::traversability(&p, 4), "traversability.png")?;
-    save(render::trajectories(&frame, &p, &waypoints, plan.as_ref().and_then(|pl| pl.selected)), "trajectories.png")?;
+    save(
+        render::trajectories(
+            &frame,
+            &p,
+            &waypoints,
+            plan.as_ref().and_then(|pl| pl.selected),
+        ),
+        "trajectories.png",
+    )?;
     let rows = |v: &[f32]| v.chunks(p.map_size).map(|r| r.to_vec()).collect::<Vec<_>>();
     let stats = engine.last_stats().map(|s| json!({
         "dispatches": s.dispatches_per_run, "submissions_total": s.submissions, "bytes_read_back": s.bytes_read_back_per_run,
@@ -660,11 +911,19 @@ fn infer(a: &InferArgs, base: &EngineOptions) -> Result<(), String> {
         "heatmaps": p.heatmaps.iter().map(|h| rows(h)).collect::<Vec<_>>(),
     });
     let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
-    std::fs::write(a.out.join("prediction.json"), text).map_err(|e| format!("prediction.json: {e}"))?;
+    std::fs::write(a.out.join("prediction.json"), text)
+        .map_err(|e| format!("prediction.json: {e}"))?;
     println!(
         "{}: goal ({}, {}){}, {} candidates x {} steps in {:.0} ms (+{:.0} ms plan build) -> {}",
-        p.backend, p.goal[0], p.goal[1], if p.goal_from_caller { " (given)" } else { "" }, o.candidates, o.steps,
-        p.timings.inference_ms, p.timings.plan_build_ms, a.out.display()
+        p.backend,
+        p.goal[0],
+        p.goal[1],
+        if p.goal_from_caller { " (given)" } else { "" },
+        o.candidates,
+        o.steps,
+        p.timings.inference_ms,
+        p.timings.plan_build_ms,
+        a.out.display()
     );
     if let Some(plan) = &plan {
         match plan.selected_candidate() {
@@ -677,7 +936,14 @@ fn infer(a: &InferArgs, base: &EngineOptions) -> Result<(), String> {
                     100.0 * s.safe_fraction, plan.obstacle_points
                 );
             }
-            None => println!("no candidate draws a usable path: {}", plan.candidates.iter().map(|c| status_text(&c.status)).collect::<Vec<_>>().join("; ")),
+            None => println!(
+                "no candidate draws a usable path: {}",
+                plan.candidates
+                    .iter()
+                    .map(|c| status_text(&c.status))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ),
         }
     }
     Ok(())
@@ -686,9 +952,13 @@ fn infer(a: &InferArgs, base: &EngineOptions) -> Result<(), String> {
 fn dataset(a: &DatasetArgs) -> Result<(), String> {
     use embodied_diffusion_scenes::teacher::TeacherTables;
     use embodied_diffusion_scenes::{DatasetOptions, SceneKind};
-    let embodiments = DatasetOptions::parse_embodiments(a.embodiment.as_deref().unwrap_or("both")).map_err(|e| e.to_string())?;
+    let embodiments = DatasetOptions::parse_embodiments(a.embodiment.as_deref().unwrap_or("both"))
+        .map_err(|e| e.to_string())?;
     let frames = match &a.from_list {
-        Some(list) => Some(embodied_diffusion_scenes::dataset::ExternalFrame::read_list(list).map_err(|e| e.to_string())?),
+        Some(list) => Some(
+            embodied_diffusion_scenes::dataset::ExternalFrame::read_list(list)
+                .map_err(|e| e.to_string())?,
+        ),
         None => None,
     };
     let count = frames.as_ref().map_or(a.count.unwrap_or(0), Vec::len);
@@ -697,20 +967,37 @@ fn dataset(a: &DatasetArgs) -> Result<(), String> {
     o.paths_per_frame = a.paths_per_frame;
     o.shard_size = a.shard_size;
     if !a.kinds.is_empty() {
-        o.kinds = a.kinds.iter().map(|k| SceneKind::parse(k).ok_or_else(|| format!("unknown scene kind `{k}`; known: {}", SceneKind::ALL.map(|k| k.name()).join(", ")))).collect::<Result<_, _>>()?;
+        o.kinds = a
+            .kinds
+            .iter()
+            .map(|k| {
+                SceneKind::parse(k).ok_or_else(|| {
+                    format!(
+                        "unknown scene kind `{k}`; known: {}",
+                        SceneKind::ALL.map(|k| k.name()).join(", ")
+                    )
+                })
+            })
+            .collect::<Result<_, _>>()?;
     }
     if let Some(path) = &a.tables {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        o.tables = TeacherTables::from_json(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        o.tables =
+            TeacherTables::from_json(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     }
     o.validate().map_err(|e| e.to_string())?;
     let bar = indicatif::ProgressBar::new(count as u64);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} samples, {per_sec}, ETA {eta}").expect("valid template"),
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} samples, {per_sec}, ETA {eta}",
+        )
+        .expect("valid template"),
     );
     let progress = |done: usize| bar.set_position(done as u64);
     let m = match &frames {
-        Some(f) => embodied_diffusion_scenes::dataset::write_external_dataset(&a.out, f, &o, &progress),
+        Some(f) => {
+            embodied_diffusion_scenes::dataset::write_external_dataset(&a.out, f, &o, &progress)
+        }
         None => embodied_diffusion_scenes::dataset::write_dataset(&a.out, &o, &progress),
     }
     .map_err(|e| e.to_string())?;
@@ -729,7 +1016,13 @@ fn render_scene(a: &RenderArgs) -> Result<(), String> {
     use embodied_diffusion_scenes::teacher::{teacher_map, TeacherTables};
     use embodied_diffusion_scenes::{generate, Embodiment, SceneKind};
     use rand::SeedableRng;
-    let kind = SceneKind::parse(&a.kind).ok_or_else(|| format!("unknown scene kind `{}`; known: {}", a.kind, SceneKind::ALL.map(|k| k.name()).join(", ")))?;
+    let kind = SceneKind::parse(&a.kind).ok_or_else(|| {
+        format!(
+            "unknown scene kind `{}`; known: {}",
+            a.kind,
+            SceneKind::ALL.map(|k| k.name()).join(", ")
+        )
+    })?;
     let e = Embodiment::named(&a.embodiment).map_err(|e| e.to_string())?;
     if !(8..=4096).contains(&a.size) {
         return Err(format!("size {} must be 8-4096", a.size));
@@ -740,15 +1033,39 @@ fn render_scene(a: &RenderArgs) -> Result<(), String> {
     let k = intrinsics_for(a.size, a.size, 70.0);
     let r = render(&scene, &state, &k);
     let tables = TeacherTables::builtin();
-    let t = teacher_map(&r, &scene, &e, state[2], tables.get(e.name).map_err(|e| e.to_string())?, 64);
+    let t = teacher_map(
+        &r,
+        &scene,
+        &e,
+        state[2],
+        tables.get(e.name).map_err(|e| e.to_string())?,
+        64,
+    );
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let n = a.size as u32;
     let err = |f: &str, e: image::ImageError| format!("{f}: {e}");
-    image::RgbImage::from_raw(n, n, r.rgb).expect("size matches").save(a.out.join("frame.png")).map_err(|e| err("frame.png", e))?;
+    image::RgbImage::from_raw(n, n, r.rgb)
+        .expect("size matches")
+        .save(a.out.join("frame.png"))
+        .map_err(|e| err("frame.png", e))?;
     let mm = embodied_diffusion_scenes::render::depth_millimetres(&r.depth);
-    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(n, n, mm).expect("size matches").save(a.out.join("depth.png")).map_err(|e| err("depth.png", e))?;
-    image::GrayImage::from_fn(64, 64, |x, y| image::Luma([(t[(y * 64 + x) as usize] * 255.0).round() as u8])).save(a.out.join("teacher.png")).map_err(|e| err("teacher.png", e))?;
-    std::fs::write(a.out.join("scene.json"), serde_json::to_string_pretty(&json!({ "scene": scene, "state": state, "embodiment": e.name })).expect("serialises")).map_err(|e| format!("scene.json: {e}"))?;
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(n, n, mm)
+        .expect("size matches")
+        .save(a.out.join("depth.png"))
+        .map_err(|e| err("depth.png", e))?;
+    image::GrayImage::from_fn(64, 64, |x, y| {
+        image::Luma([(t[(y * 64 + x) as usize] * 255.0).round() as u8])
+    })
+    .save(a.out.join("teacher.png"))
+    .map_err(|e| err("teacher.png", e))?;
+    std::fs::write(
+        a.out.join("scene.json"),
+        serde_json::to_string_pretty(
+            &json!({ "scene": scene, "state": state, "embodiment": e.name }),
+        )
+        .expect("serialises"),
+    )
+    .map_err(|e| format!("scene.json: {e}"))?;
     println!("state {}", state.map(|v| format!("{v:.4}")).join(","));
     println!("intrinsics {:.4},{:.4},{:.4},{:.4}", k.fx, k.fy, k.cx, k.cy);
     Ok(())
@@ -779,12 +1096,26 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         return Err("--mode frozen-backbone needs a trained backbone: pass --backbone DINOV2_FILE or --init FILE".into());
     }
     let mut config = NetworkConfig::preset(preset);
-    config.scheduler.prediction = match a.prediction { PredictionArg::Epsilon => Prediction::Epsilon, PredictionArg::Sample => Prediction::Sample };
+    config.scheduler.prediction = match a.prediction {
+        PredictionArg::Epsilon => Prediction::Epsilon,
+        PredictionArg::Sample => Prediction::Sample,
+    };
     let generate = |count: usize, seed: u64, dir: PathBuf| -> Result<PathBuf, String> {
-        let mut o = embodied_diffusion_scenes::DatasetOptions::new(embodied_diffusion_scenes::DatasetOptions::parse_embodiments("both").map_err(|e| e.to_string())?, count, seed);
+        let mut o = embodied_diffusion_scenes::DatasetOptions::new(
+            embodied_diffusion_scenes::DatasetOptions::parse_embodiments("both")
+                .map_err(|e| e.to_string())?,
+            count,
+            seed,
+        );
         o.size = config.input_size.0;
-        let m = embodied_diffusion_scenes::dataset::write_dataset(&dir, &o, &|_| {}).map_err(|e| e.to_string())?;
-        eprintln!("generated {} samples in {:.1} s -> {}", m.count, m.seconds, dir.display());
+        let m = embodied_diffusion_scenes::dataset::write_dataset(&dir, &o, &|_| {})
+            .map_err(|e| e.to_string())?;
+        eprintln!(
+            "generated {} samples in {:.1} s -> {}",
+            m.count,
+            m.seconds,
+            dir.display()
+        );
         Ok(dir)
     };
     let data_dir = match (&a.data, a.generate) {
@@ -802,12 +1133,20 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     std::env::set_var("RAYON_NUM_THREADS", "1");
     let t0 = std::time::Instant::now();
     let data = TrainData::load(&data_dir, config.input_size).map_err(|e| e.to_string())?;
-    eprintln!("loaded {} samples in {:.1} s", data.len(), t0.elapsed().as_secs_f64());
+    eprintln!(
+        "loaded {} samples in {:.1} s",
+        data.len(),
+        t0.elapsed().as_secs_f64()
+    );
     // State normalisation: from the training data, or the checkpoint's when resuming. With
     // --init, embodiments the weights already know keep their statistics (the network was
     // trained on those inputs); only new ones take the data's.
     let init_config = match &a.init {
-        Some(init) => Some(embodied_diffusion::model::network::Network::load(init).map_err(|e| format!("{}: {e}", init.display()))?.config),
+        Some(init) => Some(
+            embodied_diffusion::model::network::Network::load(init)
+                .map_err(|e| format!("{}: {e}", init.display()))?
+                .config,
+        ),
         None => None,
     };
     config.embodiments = data.state_stats();
@@ -815,9 +1154,12 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         config.embodiments.extend(c.embodiments.clone());
     }
     if a.resume {
-        let info = std::fs::read_to_string(a.out.join("checkpoint.json")).map_err(|e| format!("{}: {e}", a.out.join("checkpoint.json").display()))?;
-        let v: serde_json::Value = serde_json::from_str(&info).map_err(|e| format!("checkpoint.json: {e}"))?;
-        config = NetworkConfig::from_json(&v["config"]).map_err(|e| format!("checkpoint.json: {e}"))?;
+        let info = std::fs::read_to_string(a.out.join("checkpoint.json"))
+            .map_err(|e| format!("{}: {e}", a.out.join("checkpoint.json").display()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&info).map_err(|e| format!("checkpoint.json: {e}"))?;
+        config =
+            NetworkConfig::from_json(&v["config"]).map_err(|e| format!("checkpoint.json: {e}"))?;
     }
     if let (0, Some(c)) = (a.steps, init_config) {
         // Evaluating existing weights: their own config (prediction type, state statistics).
@@ -826,22 +1168,55 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let model = match &a.backbone {
         Some(path) if !a.resume => {
-            let backbone = embodied_diffusion::model::dinov2::Dinov2::load_checkpoint(path).map_err(|e| format!("--backbone {}: {e}", path.display()))?;
-            eprintln!("backbone: DINOv2 from {} (hidden {}, {} layers, trained grid {} -> {})", path.display(), backbone.config.hidden_size, backbone.config.num_hidden_layers, backbone.config.trained_grid(), config.input_size.0 / backbone.config.patch_size);
-            embodied_diffusion_train::Model::with_pretrained_backbone(config, &backbone, a.seed).map_err(|e| format!("--backbone {}: {e}", path.display()))?
+            let backbone = embodied_diffusion::model::dinov2::Dinov2::load_checkpoint(path)
+                .map_err(|e| format!("--backbone {}: {e}", path.display()))?;
+            eprintln!(
+                "backbone: DINOv2 from {} (hidden {}, {} layers, trained grid {} -> {})",
+                path.display(),
+                backbone.config.hidden_size,
+                backbone.config.num_hidden_layers,
+                backbone.config.trained_grid(),
+                config.input_size.0 / backbone.config.patch_size
+            );
+            embodied_diffusion_train::Model::with_pretrained_backbone(config, &backbone, a.seed)
+                .map_err(|e| format!("--backbone {}: {e}", path.display()))?
         }
         _ => embodied_diffusion_train::Model::new(config, a.seed).map_err(|e| e.to_string())?,
     };
     if let Some(init) = &a.init {
         let bytes = std::fs::read(init).map_err(|e| format!("{}: {e}", init.display()))?;
-        let n = model.load_tensors(&bytes, "").map_err(|e| format!("{}: {e}", init.display()))?;
+        let n = model
+            .load_tensors(&bytes, "")
+            .map_err(|e| format!("{}: {e}", init.display()))?;
         eprintln!("initialised {n} tensors from {}", init.display());
     }
-    let first = if a.resume { load_checkpoint(&model, &a.out).map_err(|e| e.to_string())? } else { 0 };
-    let mut o = TrainOptions { steps: a.steps, batch: a.batch, learning_rate: a.lr, seed: a.seed, mode, checkpoint_every: a.checkpoint_every.max(1), embodiment_weights: a.embodiment_weights.clone().unwrap_or_default(), ..Default::default() };
-    (o.losses.trav, o.losses.distil, o.losses.path) = (a.loss_weights[0] as f64, a.loss_weights[1] as f64, a.loss_weights[2] as f64);
+    let first = if a.resume {
+        load_checkpoint(&model, &a.out).map_err(|e| e.to_string())?
+    } else {
+        0
+    };
+    let mut o = TrainOptions {
+        steps: a.steps,
+        batch: a.batch,
+        learning_rate: a.lr,
+        seed: a.seed,
+        mode,
+        checkpoint_every: a.checkpoint_every.max(1),
+        embodiment_weights: a.embodiment_weights.clone().unwrap_or_default(),
+        ..Default::default()
+    };
+    (o.losses.trav, o.losses.distil, o.losses.path) = (
+        a.loss_weights[0] as f64,
+        a.loss_weights[1] as f64,
+        a.loss_weights[2] as f64,
+    );
     let bar = indicatif::ProgressBar::new(a.steps as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps {msg} [{elapsed_precise}, ETA {eta}]").expect("valid template"));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} steps {msg} [{elapsed_precise}, ETA {eta}]",
+        )
+        .expect("valid template"),
+    );
     bar.set_position(first as u64);
     let started = std::time::Instant::now();
     // --steps 0 with --init: no training, only the export and the held-out evaluation.
@@ -853,21 +1228,47 @@ fn train(a: &TrainArgs) -> Result<(), String> {
     } else {
         embodied_diffusion_train::trainer::train(&model, &data, &o, first, &a.out, &mut |r| {
             bar.set_position(r.step as u64 + 1);
-            bar.set_message(format!("loss {:.4} (noise {:.4}, trav {:.3}, distil {:.4}, path {:.3})", r.total, r.noise, r.trav, r.distil, r.path));
+            bar.set_message(format!(
+                "loss {:.4} (noise {:.4}, trav {:.3}, distil {:.4}, path {:.3})",
+                r.total, r.noise, r.trav, r.distil, r.path
+            ));
         })
         .map_err(|e| e.to_string())?
     };
     bar.finish();
     let seconds = started.elapsed().as_secs_f64();
     let weights = a.out.join("weights.safetensors");
-    std::fs::write(&weights, model.to_weights_bytes().map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", weights.display()))?;
+    std::fs::write(
+        &weights,
+        model.to_weights_bytes().map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| format!("{}: {e}", weights.display()))?;
     let all = embodied_diffusion_train::trainer::read_losses(&a.out.join("losses.csv"));
-    embodied_diffusion_train::plot::loss_curves(&all, 800, 400).save(a.out.join("losses.png")).map_err(|e| format!("losses.png: {e}"))?;
+    embodied_diffusion_train::plot::loss_curves(&all, 800, 400)
+        .save(a.out.join("losses.png"))
+        .map_err(|e| format!("losses.png: {e}"))?;
     let (metrics, paths) = match &eval_dir {
         Some(dir) => {
-            let held_out = TrainData::load(dir, model.config.input_size).map_err(|e| e.to_string())?;
-            let t = embodied_diffusion_train::evaluate::traversability_metrics(&model, &held_out, 16).map_err(|e| e.to_string())?;
-            let p = if a.eval_paths > 0 { Some(embodied_diffusion_train::evaluate::path_metrics(&model, &held_out, a.eval_paths, 4, 20, o.workers).map_err(|e| e.to_string())?) } else { None };
+            let held_out =
+                TrainData::load(dir, model.config.input_size).map_err(|e| e.to_string())?;
+            let t =
+                embodied_diffusion_train::evaluate::traversability_metrics(&model, &held_out, 16)
+                    .map_err(|e| e.to_string())?;
+            let p = if a.eval_paths > 0 {
+                Some(
+                    embodied_diffusion_train::evaluate::path_metrics(
+                        &model,
+                        &held_out,
+                        a.eval_paths,
+                        4,
+                        20,
+                        o.workers,
+                    )
+                    .map_err(|e| e.to_string())?,
+                )
+            } else {
+                None
+            };
             (Some(t), p)
         }
         None => (None, None),
@@ -877,11 +1278,24 @@ fn train(a: &TrainArgs) -> Result<(), String> {
         "train_samples": data.len(), "seconds": seconds, "samples_per_second": (history.len() * a.batch) as f64 / seconds,
         "final_losses": history.last(), "held_out": metrics, "held_out_paths": paths,
     });
-    std::fs::write(a.out.join("metrics.json"), serde_json::to_string_pretty(&doc).expect("serialises")).map_err(|e| format!("metrics.json: {e}"))?;
-    println!("{} steps in {:.0} s ({:.1} samples/s) -> {}", history.len(), seconds, (history.len() * a.batch) as f64 / seconds, weights.display());
+    std::fs::write(
+        a.out.join("metrics.json"),
+        serde_json::to_string_pretty(&doc).expect("serialises"),
+    )
+    .map_err(|e| format!("metrics.json: {e}"))?;
+    println!(
+        "{} steps in {:.0} s ({:.1} samples/s) -> {}",
+        history.len(),
+        seconds,
+        (history.len() * a.batch) as f64 / seconds,
+        weights.display()
+    );
     if let Some(m) = metrics {
         for (e, v) in m {
-            println!("held-out {e}: traversability L1 {:.4}, IoU(T > 0.5) {:.3} over {} samples", v.l1, v.iou, v.samples);
+            println!(
+                "held-out {e}: traversability L1 {:.4}, IoU(T > 0.5) {:.3} over {} samples",
+                v.l1, v.iou, v.samples
+            );
         }
     }
     if let Some(m) = paths {

@@ -5,11 +5,26 @@ use embodied_diffusion::Prediction;
 use image::{Rgb, RgbImage};
 
 /// Distinct colours for up to 8 candidates (then they repeat).
-const PALETTE: [[u8; 3]; 8] = [[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240], [240, 50, 230], [210, 245, 60]];
+const PALETTE: [[u8; 3]; 8] = [
+    [230, 25, 75],
+    [60, 180, 75],
+    [0, 130, 200],
+    [245, 130, 48],
+    [145, 30, 180],
+    [70, 240, 240],
+    [240, 50, 230],
+    [210, 245, 60],
+];
 
 /// A perceptual-ish colour map (dark blue -> teal -> yellow) for values in [0, 1].
 fn colormap(v: f32) -> [u8; 3] {
-    const STOPS: [[f32; 3]; 5] = [[68.0, 1.0, 84.0], [59.0, 82.0, 139.0], [33.0, 145.0, 140.0], [94.0, 201.0, 98.0], [253.0, 231.0, 37.0]];
+    const STOPS: [[f32; 3]; 5] = [
+        [68.0, 1.0, 84.0],
+        [59.0, 82.0, 139.0],
+        [33.0, 145.0, 140.0],
+        [94.0, 201.0, 98.0],
+        [253.0, 231.0, 37.0],
+    ];
     let t = v.clamp(0.0, 1.0) * 4.0;
     let i = (t.floor() as usize).min(3);
     let f = t - i as f32;
@@ -28,7 +43,11 @@ pub fn traversability(p: &Prediction, scale: u32) -> RgbImage {
 fn mark(img: &mut RgbImage, cx: f32, cy: f32, radius: i32, colour: [u8; 3], cross: bool) {
     for dy in -radius..=radius {
         for dx in -radius..=radius {
-            let on = if cross { dx == dy || dx == -dy } else { (dx * dx + dy * dy - radius * radius).abs() <= radius };
+            let on = if cross {
+                dx == dy || dx == -dy
+            } else {
+                (dx * dx + dy * dy - radius * radius).abs() <= radius
+            };
             let (x, y) = (cx as i32 + dx, cy as i32 + dy);
             if on && x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
                 img.put_pixel(x as u32, y as u32, Rgb(colour));
@@ -42,7 +61,13 @@ fn line(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), width: i32, colour: [u
     let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
     for i in 0..=n {
         let t = i as f32 / n as f32;
-        mark_disc(img, a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t, width / 2, colour);
+        mark_disc(
+            img,
+            a.0 + (b.0 - a.0) * t,
+            a.1 + (b.1 - a.1) * t,
+            width / 2,
+            colour,
+        );
     }
 }
 
@@ -50,7 +75,12 @@ fn mark_disc(img: &mut RgbImage, cx: f32, cy: f32, radius: i32, colour: [u8; 3])
     for dy in -radius..=radius {
         for dx in -radius..=radius {
             let (x, y) = (cx as i32 + dx, cy as i32 + dy);
-            if dx * dx + dy * dy <= radius * radius && x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
+            if dx * dx + dy * dy <= radius * radius
+                && x >= 0
+                && y >= 0
+                && (x as u32) < img.width()
+                && (y as u32) < img.height()
+            {
                 img.put_pixel(x as u32, y as u32, Rgb(colour));
             }
         }
@@ -60,7 +90,12 @@ fn mark_disc(img: &mut RgbImage, cx: f32, cy: f32, radius: i32, colour: [u8; 3])
 /// The frame with each candidate's heatmap blended in its own colour, its waypoints joined
 /// from the start, the selected candidate drawn thick with a white outline, start (green
 /// circle) and goal (red cross) marked.
-pub fn trajectories(frame: &RgbImage, p: &Prediction, waypoints: &[Waypoints], selected: Option<usize>) -> RgbImage {
+pub fn trajectories(
+    frame: &RgbImage,
+    p: &Prediction,
+    waypoints: &[Waypoints],
+    selected: Option<usize>,
+) -> RgbImage {
     let (w, h) = frame.dimensions();
     let m = p.map_size as f32;
     let mut img = frame.clone();
@@ -69,7 +104,8 @@ pub fn trajectories(frame: &RgbImage, p: &Prediction, waypoints: &[Waypoints], s
         let colour = PALETTE[k % PALETTE.len()];
         for y in 0..h {
             for x in 0..w {
-                let cell = ((y as f32 / h as f32 * m) as usize).min(p.map_size - 1) * p.map_size + ((x as f32 / w as f32 * m) as usize).min(p.map_size - 1);
+                let cell = ((y as f32 / h as f32 * m) as usize).min(p.map_size - 1) * p.map_size
+                    + ((x as f32 / w as f32 * m) as usize).min(p.map_size - 1);
                 let a = (heat[cell] / max).powi(2) * 0.8;
                 let px = img.get_pixel_mut(x, y);
                 for c in 0..3 {
@@ -92,7 +128,13 @@ pub fn trajectories(frame: &RgbImage, p: &Prediction, waypoints: &[Waypoints], s
             }
         }
         for pair in polyline.windows(2) {
-            line(&mut img, pair[0], pair[1], width, PALETTE[k % PALETTE.len()]);
+            line(
+                &mut img,
+                pair[0],
+                pair[1],
+                width,
+                PALETTE[k % PALETTE.len()],
+            );
         }
     }
     let (sx, sy) = to_px(p.start);

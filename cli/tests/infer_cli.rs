@@ -26,21 +26,54 @@ fn infer_writes_the_three_outputs() {
     let out = std::env::temp_dir().join(format!("ed-infer-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let status = bin()
-        .args(["infer", "--init", "random", "--preset", "tiny", "--backend", "gpu", "--candidates", "2", "--steps", "2", "--seed", "7"])
-        .args(["--state", "0,0,0.3,0,0,-0.1", "--embodiment", "ugv", "--goal", "30,10"])
-        .arg("--image").arg(root.join("examples/corridor.png"))
-        .arg("--depth").arg(floor_and_wall_depth(&out))
+        .args([
+            "infer",
+            "--init",
+            "random",
+            "--preset",
+            "tiny",
+            "--backend",
+            "gpu",
+            "--candidates",
+            "2",
+            "--steps",
+            "2",
+            "--seed",
+            "7",
+        ])
+        .args([
+            "--state",
+            "0,0,0.3,0,0,-0.1",
+            "--embodiment",
+            "ugv",
+            "--goal",
+            "30,10",
+        ])
+        .arg("--image")
+        .arg(root.join("examples/corridor.png"))
+        .arg("--depth")
+        .arg(floor_and_wall_depth(&out))
         .args(["--intrinsics", "200,200,111.5,111.5"])
-        .arg("--out").arg(&out)
+        .arg("--out")
+        .arg(&out)
         .output()
         .unwrap();
-    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
-    assert!(String::from_utf8_lossy(&status.stderr).contains("RANDOM"), "random weights must be labelled");
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&status.stderr).contains("RANDOM"),
+        "random weights must be labelled"
+    );
     for f in ["traversability.png", "trajectories.png"] {
         let img = image::open(out.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         assert!(img.width() >= 64 && img.height() >= 64);
     }
-    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap()).unwrap();
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap())
+            .unwrap();
     assert_eq!(doc["map_size"], 64);
     assert_eq!(doc["heatmaps"].as_array().unwrap().len(), 2);
     assert_eq!(doc["traversability"].as_array().unwrap().len(), 64);
@@ -50,7 +83,10 @@ fn infer_writes_the_three_outputs() {
     assert_eq!(doc["waypoints_map"].as_array().unwrap().len(), 2);
     let plan = &doc["path_plan"];
     assert_eq!(plan["candidates"].as_array().unwrap().len(), 2, "{plan}");
-    assert!(plan["obstacle_points"].as_u64().unwrap() > 0, "the wall is an obstacle: {plan}");
+    assert!(
+        plan["obstacle_points"].as_u64().unwrap() > 0,
+        "the wall is an obstacle: {plan}"
+    );
     for c in plan["candidates"].as_array().unwrap() {
         let status = c["status"].as_str().unwrap();
         assert!(status == "scored" || status.starts_with("no "), "{status}");
@@ -62,10 +98,34 @@ fn infer_writes_the_three_outputs() {
 
 #[test]
 fn infer_rejects_bad_arguments_with_a_message() {
-    let out = bin().args(["infer", "--init", "random", "--image", "x.png", "--state", "1,2,3", "--out", "/tmp/x"]).output().unwrap();
+    let out = bin()
+        .args([
+            "infer", "--init", "random", "--image", "x.png", "--state", "1,2,3", "--out", "/tmp/x",
+        ])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("6 comma-separated numbers"), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = bin().args(["infer", "--init", "random", "--image", "/nonexistent.png", "--state", "0,0,0,0,0,0", "--backend", "cpu", "--out", "/tmp/x"]).output().unwrap();
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("6 comma-separated numbers"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = bin()
+        .args([
+            "infer",
+            "--init",
+            "random",
+            "--image",
+            "/nonexistent.png",
+            "--state",
+            "0,0,0,0,0,0",
+            "--backend",
+            "cpu",
+            "--out",
+            "/tmp/x",
+        ])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent.png"));
 
@@ -74,21 +134,68 @@ fn infer_rejects_bad_arguments_with_a_message() {
     let frame = root.join("examples/corridor.png");
     let base = |extra: &[&str]| {
         let mut c = bin();
-        c.args(["infer", "--init", "random", "--backend", "cpu", "--state", "0,0,0.3,0,0,0", "--out", "/tmp/x"]).arg("--image").arg(&frame).args(extra);
+        c.args([
+            "infer",
+            "--init",
+            "random",
+            "--backend",
+            "cpu",
+            "--state",
+            "0,0,0.3,0,0,0",
+            "--out",
+            "/tmp/x",
+        ])
+        .arg("--image")
+        .arg(&frame)
+        .args(extra);
         c.output().unwrap()
     };
     let out = base(&["--depth", "d.png"]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--intrinsics"), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = base(&["--depth", frame.to_str().unwrap(), "--intrinsics", "200,200,111.5,111.5"]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("16-bit"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--intrinsics"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = base(&[
+        "--depth",
+        frame.to_str().unwrap(),
+        "--intrinsics",
+        "200,200,111.5,111.5",
+    ]);
+    assert!(
+        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("16-bit"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let dir = std::env::temp_dir().join(format!("ed-depth-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let small = dir.join("small.png");
-    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(32, 32, image::Luma([1000])).save(&small).unwrap();
-    let out = base(&["--depth", small.to_str().unwrap(), "--intrinsics", "200,200,111.5,111.5"]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("32x32 but the frame is 224x224"), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = base(&["--depth", small.to_str().unwrap(), "--intrinsics", "nan,200,111.5,111.5"]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("finite"), "{}", String::from_utf8_lossy(&out.stderr));
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(32, 32, image::Luma([1000]))
+        .save(&small)
+        .unwrap();
+    let out = base(&[
+        "--depth",
+        small.to_str().unwrap(),
+        "--intrinsics",
+        "200,200,111.5,111.5",
+    ]);
+    assert!(
+        !out.status.success()
+            && String::from_utf8_lossy(&out.stderr).contains("32x32 but the frame is 224x224"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = base(&[
+        "--depth",
+        small.to_str().unwrap(),
+        "--intrinsics",
+        "nan,200,111.5,111.5",
+    ]);
+    assert!(
+        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("finite"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// README's main job, verbatim apart from the output folder: the shipped weights draw every
@@ -112,29 +219,81 @@ fn main_job(backend: &str, candidates: usize, steps: usize) {
     let _ = std::fs::remove_dir_all(&out);
     let status = bin()
         .current_dir(&root)
-        .args(["infer", "--weights", "weights/default.safetensors", "--backend", backend])
-        .args(["--image", "examples/gate_ugv.png", "--depth", "examples/gate_ugv_depth.png"])
+        .args([
+            "infer",
+            "--weights",
+            "weights/default.safetensors",
+            "--backend",
+            backend,
+        ])
+        .args([
+            "--image",
+            "examples/gate_ugv.png",
+            "--depth",
+            "examples/gate_ugv_depth.png",
+        ])
         .args(["--intrinsics", "159.9526,159.9526,111.5,111.5"])
-        .args(["--state", "0.0395,-0.0780,0.2718,0.0067,0.0749,-0.0501", "--embodiment", "ugv"])
-        .args(["--goal", "19,29", "--candidates", &candidates.to_string(), "--steps", &steps.to_string()])
-        .arg("--out").arg(&out)
+        .args([
+            "--state",
+            "0.0395,-0.0780,0.2718,0.0067,0.0749,-0.0501",
+            "--embodiment",
+            "ugv",
+        ])
+        .args([
+            "--goal",
+            "19,29",
+            "--candidates",
+            &candidates.to_string(),
+            "--steps",
+            &steps.to_string(),
+        ])
+        .arg("--out")
+        .arg(&out)
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&status.stderr);
     assert!(status.status.success(), "{stderr}");
-    assert!(!stderr.contains("RANDOM"), "trained weights are not labelled random: {stderr}");
-    assert!(stderr.contains("backend: ") && stderr.contains(if backend == "cpu" { "native CPU backend" } else { "GPU" }), "the backend and why: {stderr}");
-    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap()).unwrap();
+    assert!(
+        !stderr.contains("RANDOM"),
+        "trained weights are not labelled random: {stderr}"
+    );
+    assert!(
+        stderr.contains("backend: ")
+            && stderr.contains(if backend == "cpu" {
+                "native CPU backend"
+            } else {
+                "GPU"
+            }),
+        "the backend and why: {stderr}"
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap())
+            .unwrap();
     let paths = doc["waypoints_map"].as_array().unwrap();
     assert_eq!(paths.len(), candidates);
     for (k, p) in paths.iter().enumerate() {
-        let p = p.as_array().unwrap_or_else(|| panic!("candidate {k} draws no path: {}", doc["waypoints_map"]));
+        let p = p
+            .as_array()
+            .unwrap_or_else(|| panic!("candidate {k} draws no path: {}", doc["waypoints_map"]));
         let first = (p[0][0].as_f64().unwrap(), p[0][1].as_f64().unwrap());
-        let last = (p[p.len() - 1][0].as_f64().unwrap(), p[p.len() - 1][1].as_f64().unwrap());
-        assert!(first.1 > 50.0, "candidate {k} starts at the robot (bottom of the map): {first:?}");
-        assert!(((last.0 - 19.0).powi(2) + (last.1 - 29.0).powi(2)).sqrt() < 4.0, "candidate {k} ends at {last:?}, not in the passage (19, 29)");
+        let last = (
+            p[p.len() - 1][0].as_f64().unwrap(),
+            p[p.len() - 1][1].as_f64().unwrap(),
+        );
+        assert!(
+            first.1 > 50.0,
+            "candidate {k} starts at the robot (bottom of the map): {first:?}"
+        );
+        assert!(
+            ((last.0 - 19.0).powi(2) + (last.1 - 29.0).powi(2)).sqrt() < 4.0,
+            "candidate {k} ends at {last:?}, not in the passage (19, 29)"
+        );
     }
-    assert!(doc["path_plan"]["selected"].as_u64().is_some(), "{}", doc["path_plan"]);
+    assert!(
+        doc["path_plan"]["selected"].as_u64().is_some(),
+        "{}",
+        doc["path_plan"]
+    );
     let _ = std::fs::remove_dir_all(&out);
 }
 
@@ -145,36 +304,88 @@ fn tune_writes_a_table_that_infer_uses_without_changing_the_output() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let table = dir.join("tuning.json");
-    let tuned = bin().args(["tune", "--init", "random", "--preset", "tiny", "--candidates", "1", "--steps", "1"]).arg("--out").arg(&table).output().unwrap();
+    let tuned = bin()
+        .args([
+            "tune",
+            "--init",
+            "random",
+            "--preset",
+            "tiny",
+            "--candidates",
+            "1",
+            "--steps",
+            "1",
+        ])
+        .arg("--out")
+        .arg(&table)
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&tuned.stdout);
-    assert!(tuned.status.success(), "{}", String::from_utf8_lossy(&tuned.stderr));
-    assert!(stdout.contains("problems tuned") && stdout.contains("conv2d") && stdout.contains("matmul"), "{stdout}");
-    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&table).unwrap()).unwrap();
+    assert!(
+        tuned.status.success(),
+        "{}",
+        String::from_utf8_lossy(&tuned.stderr)
+    );
+    assert!(
+        stdout.contains("problems tuned") && stdout.contains("conv2d") && stdout.contains("matmul"),
+        "{stdout}"
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&table).unwrap()).unwrap();
     assert!(doc["choices"].as_array().unwrap().len() > 10, "{doc}");
 
     // The same inference with and without the table: tilings do not change the bits.
     let infer = |extra: &[&std::ffi::OsStr], out: &std::path::Path| {
         let o = bin()
             .args(extra)
-            .args(["infer", "--init", "random", "--preset", "tiny", "--backend", "gpu", "--candidates", "1", "--steps", "1", "--seed", "3"])
+            .args([
+                "infer",
+                "--init",
+                "random",
+                "--preset",
+                "tiny",
+                "--backend",
+                "gpu",
+                "--candidates",
+                "1",
+                "--steps",
+                "1",
+                "--seed",
+                "3",
+            ])
             .args(["--state", "0,0,0.3,0,0,0", "--goal", "30,10"])
-            .arg("--image").arg(root.join("examples/corridor.png"))
-            .arg("--out").arg(out)
+            .arg("--image")
+            .arg(root.join("examples/corridor.png"))
+            .arg("--out")
+            .arg(out)
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap()).unwrap();
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap())
+                .unwrap();
         (doc["heatmaps"].clone(), doc["traversability"].clone())
     };
-    let with_table = infer(&["--tuning-table".as_ref(), table.as_os_str()], &dir.join("a"));
+    let with_table = infer(
+        &["--tuning-table".as_ref(), table.as_os_str()],
+        &dir.join("a"),
+    );
     let without = infer(&[], &dir.join("b"));
     assert_eq!(with_table, without);
 
     // Not a table: an error that names the file and says how to make one.
     let junk = dir.join("junk.json");
     std::fs::write(&junk, "[]").unwrap();
-    let o = bin().arg("--tuning-table").arg(&junk).arg("adapter").output().unwrap();
+    let o = bin()
+        .arg("--tuning-table")
+        .arg(&junk)
+        .arg("adapter")
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("junk.json") && err.contains("tune --out"), "{err}");
+    assert!(
+        !o.status.success() && err.contains("junk.json") && err.contains("tune --out"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,7 +1,9 @@
 //! Op cases shared by the GPU and the native conformance tests: each case builds its random
 //! inputs and records itself on any backend, so both tests run the very same op.
 
-use embodied_diffusion::ops::{Activation, AttentionDesc, Backend, Conv2dDesc, MatmulDesc, SeqView};
+use embodied_diffusion::ops::{
+    Activation, AttentionDesc, Backend, Conv2dDesc, MatmulDesc, SeqView,
+};
 use embodied_diffusion::Result;
 
 use crate::Input;
@@ -25,17 +27,57 @@ pub struct MatmulCase {
 }
 
 impl MatmulCase {
-    pub const BASE: MatmulCase = MatmulCase { batch: 1, a_batched: true, b_batched: false, row_bias: false, m: 64, n: 64, k: 16, trans_a: false, trans_b: false, bias: false, act: Activation::None, residual: false, scale: false };
+    pub const BASE: MatmulCase = MatmulCase {
+        batch: 1,
+        a_batched: true,
+        b_batched: false,
+        row_bias: false,
+        m: 64,
+        n: 64,
+        k: 16,
+        trans_a: false,
+        trans_b: false,
+        bias: false,
+        act: Activation::None,
+        residual: false,
+        scale: false,
+    };
 
     /// a, b, bias, scale, residual.
     pub fn inputs(&self, seed: u32) -> Vec<Input> {
-        let a2 = if self.trans_a { [self.k, self.m] } else { [self.m, self.k] };
-        let b2 = if self.trans_b { [self.n, self.k] } else { [self.k, self.n] };
+        let a2 = if self.trans_a {
+            [self.k, self.m]
+        } else {
+            [self.m, self.k]
+        };
+        let b2 = if self.trans_b {
+            [self.n, self.k]
+        } else {
+            [self.k, self.n]
+        };
         let lead = |batched: bool| if batched { vec![self.batch] } else { vec![] };
         vec![
-            Input::randn("a", &[lead(self.a_batched), a2.to_vec()].concat(), seed, 0, 1.0),
-            Input::randn("b", &[lead(self.b_batched), b2.to_vec()].concat(), seed, 1, 1.0),
-            Input::randn("bias", &[if self.row_bias { self.m } else { self.n }], seed, 2, 1.0),
+            Input::randn(
+                "a",
+                &[lead(self.a_batched), a2.to_vec()].concat(),
+                seed,
+                0,
+                1.0,
+            ),
+            Input::randn(
+                "b",
+                &[lead(self.b_batched), b2.to_vec()].concat(),
+                seed,
+                1,
+                1.0,
+            ),
+            Input::randn(
+                "bias",
+                &[if self.row_bias { self.m } else { self.n }],
+                seed,
+                2,
+                1.0,
+            ),
             Input::randn("scale", &[self.n], seed, 3, 1.0),
             Input::randn("residual", &[self.batch, self.m, self.n], seed, 4, 1.0),
         ]
@@ -71,14 +113,28 @@ pub struct AttentionCase {
 }
 
 impl AttentionCase {
-    pub const BASE: AttentionCase = AttentionCase { batch: 1, heads: 1, head_dim: 8, q_len: 1, kv_len: 1, fused_qkv: false, broadcast_kv: false };
+    pub const BASE: AttentionCase = AttentionCase {
+        batch: 1,
+        heads: 1,
+        head_dim: 8,
+        q_len: 1,
+        kv_len: 1,
+        fused_qkv: false,
+        broadcast_kv: false,
+    };
 
     /// The fused projection, or q, k, v; queries and keys of standard deviation `qk_scale`.
     pub fn inputs(&self, seed: u32, qk_scale: f32) -> Vec<Input> {
         let width = self.heads * self.head_dim;
         let kv_batch = if self.broadcast_kv { 1 } else { self.batch };
         if self.fused_qkv {
-            return vec![Input::randn("qkv", &[self.batch, self.q_len, 3 * width], seed, 0, qk_scale)];
+            return vec![Input::randn(
+                "qkv",
+                &[self.batch, self.q_len, 3 * width],
+                seed,
+                0,
+                qk_scale,
+            )];
         }
         vec![
             Input::randn("q", &[self.batch, self.q_len, width], seed, 0, qk_scale),
@@ -90,13 +146,40 @@ impl AttentionCase {
     pub fn run<B: Backend>(&self, be: &mut B, x: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
         let c = self;
         let width = c.heads * c.head_dim;
-        let d = AttentionDesc { batch: c.batch, heads: c.heads, head_dim: c.head_dim, scale: 1.0 / (c.head_dim as f32).sqrt() };
+        let d = AttentionDesc {
+            batch: c.batch,
+            heads: c.heads,
+            head_dim: c.head_dim,
+            scale: 1.0 / (c.head_dim as f32).sqrt(),
+        };
         if c.fused_qkv {
-            let view = |offset| SeqView { tensor: &x[0], len: c.q_len, offset, row_stride: 3 * width, batch_stride: c.q_len * 3 * width };
-            return Ok(vec![be.attention(view(0), view(width), view(2 * width), d)?]);
+            let view = |offset| SeqView {
+                tensor: &x[0],
+                len: c.q_len,
+                offset,
+                row_stride: 3 * width,
+                batch_stride: c.q_len * 3 * width,
+            };
+            return Ok(vec![be.attention(
+                view(0),
+                view(width),
+                view(2 * width),
+                d,
+            )?]);
         }
-        let kv = |t| SeqView { tensor: t, len: c.kv_len, offset: 0, row_stride: width, batch_stride: if c.broadcast_kv { 0 } else { c.kv_len * width } };
-        Ok(vec![be.attention(SeqView::contiguous(&x[0], c.q_len, width), kv(&x[1]), kv(&x[2]), d)?])
+        let kv = |t| SeqView {
+            tensor: t,
+            len: c.kv_len,
+            offset: 0,
+            row_stride: width,
+            batch_stride: if c.broadcast_kv { 0 } else { c.kv_len * width },
+        };
+        Ok(vec![be.attention(
+            SeqView::contiguous(&x[0], c.q_len, width),
+            kv(&x[1]),
+            kv(&x[2]),
+            d,
+        )?])
     }
 }
 
@@ -120,10 +203,27 @@ pub struct ConvCase {
 }
 
 impl ConvCase {
-    pub const BASE: ConvCase = ConvCase { batch: 1, cin: 3, cout: 16, h: 16, w: 16, k: 3, stride: 1, pad: 1, bias: true, channel_add: false, residual: false, out_scale: 1.0, broadcast: false };
+    pub const BASE: ConvCase = ConvCase {
+        batch: 1,
+        cin: 3,
+        cout: 16,
+        h: 16,
+        w: 16,
+        k: 3,
+        stride: 1,
+        pad: 1,
+        bias: true,
+        channel_add: false,
+        residual: false,
+        out_scale: 1.0,
+        broadcast: false,
+    };
 
     pub fn out_hw(&self) -> (usize, usize) {
-        ((self.h + 2 * self.pad - self.k) / self.stride + 1, (self.w + 2 * self.pad - self.k) / self.stride + 1)
+        (
+            (self.h + 2 * self.pad - self.k) / self.stride + 1,
+            (self.w + 2 * self.pad - self.k) / self.stride + 1,
+        )
     }
 
     /// x, w, bias, channel_add, residual.
@@ -133,8 +233,25 @@ impl ConvCase {
             Input::randn("x", &[self.batch, self.cin, self.h, self.w], seed, 0, 1.0),
             Input::randn("w", &[self.cout, self.cin, self.k, self.k], seed, 1, 0.3),
             Input::randn("bias", &[self.cout], seed, 2, 1.0),
-            Input::randn("channel_add", &[if self.broadcast { 3 } else { self.batch }, self.cout], seed, 3, 1.0),
-            Input::randn("residual", &[if self.broadcast { 1 } else { self.batch }, self.cout, oh, ow], seed, 4, 1.0),
+            Input::randn(
+                "channel_add",
+                &[if self.broadcast { 3 } else { self.batch }, self.cout],
+                seed,
+                3,
+                1.0,
+            ),
+            Input::randn(
+                "residual",
+                &[
+                    if self.broadcast { 1 } else { self.batch },
+                    self.cout,
+                    oh,
+                    ow,
+                ],
+                seed,
+                4,
+                1.0,
+            ),
         ]
     }
 

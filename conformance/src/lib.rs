@@ -27,15 +27,23 @@ pub fn gpu() -> Arc<GpuContext> {
 
 /// A fresh seed per run (or `ED_TEST_SEED` to replay a failure), mixed with the test name.
 pub fn seed_for(test: &str) -> u32 {
-    let base = std::env::var("ED_TEST_SEED").ok().and_then(|s| s.parse::<u32>().ok()).unwrap_or_else(|| {
-        SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.subsec_nanos() ^ d.as_secs() as u32).unwrap_or(1)
-    });
+    let base = std::env::var("ED_TEST_SEED")
+        .ok()
+        .and_then(|s| s.parse::<u32>().ok())
+        .unwrap_or_else(|| {
+            SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map(|d| d.subsec_nanos() ^ d.as_secs() as u32)
+                .unwrap_or(1)
+        });
     test.bytes().fold(base, |h, c| pcg_hash(h ^ c as u32))
 }
 
 /// Counter-based random numbers: normal(0, scale) values keyed by (seed, stream, index).
 pub fn randn(seed: u32, stream: u32, n: usize, scale: f32) -> Vec<f32> {
-    (0..n).map(|i| scale * embodied_diffusion::rng::normal(seed, stream, i as u32)).collect()
+    (0..n)
+        .map(|i| scale * embodied_diffusion::rng::normal(seed, stream, i as u32))
+        .collect()
 }
 
 /// Error statistics of `got` against `want`.
@@ -49,7 +57,8 @@ pub struct Comparison {
 
 pub fn compare(got: &[f32], want: &[f32]) -> Comparison {
     assert_eq!(got.len(), want.len(), "output lengths differ");
-    let (mut num, mut den, mut max_abs, mut worst, mut non_finite) = (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
+    let (mut num, mut den, mut max_abs, mut worst, mut non_finite) =
+        (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
     for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
         if !g.is_finite() || !w.is_finite() {
             non_finite += 1;
@@ -65,8 +74,19 @@ pub fn compare(got: &[f32], want: &[f32]) -> Comparison {
             worst = i;
         }
     }
-    let rel_l2 = if non_finite > 0 { f64::INFINITY } else if den > 0.0 { (num / den).sqrt() } else { num.sqrt() };
-    Comparison { rel_l2, max_abs, worst_index: worst, non_finite }
+    let rel_l2 = if non_finite > 0 {
+        f64::INFINITY
+    } else if den > 0.0 {
+        (num / den).sqrt()
+    } else {
+        num.sqrt()
+    };
+    Comparison {
+        rel_l2,
+        max_abs,
+        worst_index: worst,
+        non_finite,
+    }
 }
 
 /// Panics with the full report (and the seed) unless `got` matches `want` within `tol`.
@@ -77,7 +97,10 @@ pub fn assert_close(what: &str, seed: u32, got: &[f32], want: &[f32], tol: f64) 
         c.rel_l2, c.max_abs, c.worst_index, got[c.worst_index], want[c.worst_index], c.non_finite, got.len()
     );
     eprintln!("{line}");
-    assert!(c.non_finite == 0 && c.rel_l2 < tol, "{line} exceeds rel L2 {tol:e} (replay with ED_TEST_SEED for seed {seed})");
+    assert!(
+        c.non_finite == 0 && c.rel_l2 < tol,
+        "{line} exceeds rel L2 {tol:e} (replay with ED_TEST_SEED for seed {seed})"
+    );
     c
 }
 
@@ -91,7 +114,11 @@ pub struct Input {
 impl Input {
     pub fn randn(name: &'static str, shape: &[usize], seed: u32, stream: u32, scale: f32) -> Self {
         let n = shape.iter().product();
-        Input { name, shape: shape.to_vec(), data: randn(seed, stream, n, scale) }
+        Input {
+            name,
+            shape: shape.to_vec(),
+            data: randn(seed, stream, n, scale),
+        }
     }
 }
 
@@ -124,16 +151,24 @@ pub fn check_gpu_against_cpu_on(
     for o in &outs {
         g.output(*o).unwrap();
     }
-    let mut plan = g.build().unwrap_or_else(|e| panic!("{what}: plan build failed: {e}"));
+    let mut plan = g
+        .build()
+        .unwrap_or_else(|e| panic!("{what}: plan build failed: {e}"));
     for (id, i) in ids.iter().zip(inputs) {
         plan.write(*id, &i.data).unwrap();
     }
     plan.poison();
-    let got = plan.run().unwrap_or_else(|e| panic!("{what}: GPU run failed: {e}"));
+    let got = plan
+        .run()
+        .unwrap_or_else(|e| panic!("{what}: GPU run failed: {e}"));
 
     let mut cpu = CpuBackend;
-    let cpu_inputs: Vec<CpuTensor> = inputs.iter().map(|i| CpuTensor::new(i.data.clone(), &i.shape).unwrap()).collect();
-    let want = cpu_case(&mut cpu, &cpu_inputs).unwrap_or_else(|e| panic!("{what}: CPU reference failed: {e}"));
+    let cpu_inputs: Vec<CpuTensor> = inputs
+        .iter()
+        .map(|i| CpuTensor::new(i.data.clone(), &i.shape).unwrap())
+        .collect();
+    let want = cpu_case(&mut cpu, &cpu_inputs)
+        .unwrap_or_else(|e| panic!("{what}: CPU reference failed: {e}"));
     assert_eq!(got.len(), want.len());
     got.iter()
         .zip(&want)
@@ -148,14 +183,22 @@ pub fn native_pool(threads: usize) -> Arc<rayon::ThreadPool> {
 }
 
 /// The native backend's outputs of a case (activations poisoned with NaN first).
-pub fn run_native(pool: &Arc<rayon::ThreadPool>, what: &str, inputs: &[Input], case: impl Fn(&mut NativeGraph, &[NativeTensor]) -> Result<Vec<NativeTensor>>) -> Vec<Vec<f32>> {
+pub fn run_native(
+    pool: &Arc<rayon::ThreadPool>,
+    what: &str,
+    inputs: &[Input],
+    case: impl Fn(&mut NativeGraph, &[NativeTensor]) -> Result<Vec<NativeTensor>>,
+) -> Vec<Vec<f32>> {
     let mut g = NativeGraph::new(pool);
     let ids: Vec<NativeTensor> = inputs.iter().map(|i| g.input(i.name, &i.shape)).collect();
-    let outs = case(&mut g, &ids).unwrap_or_else(|e| panic!("{what}: native recording failed: {e}"));
+    let outs =
+        case(&mut g, &ids).unwrap_or_else(|e| panic!("{what}: native recording failed: {e}"));
     for o in &outs {
         g.output(o).unwrap();
     }
-    let mut plan = g.build().unwrap_or_else(|e| panic!("{what}: native plan build failed: {e}"));
+    let mut plan = g
+        .build()
+        .unwrap_or_else(|e| panic!("{what}: native plan build failed: {e}"));
     for (id, i) in ids.iter().zip(inputs) {
         plan.write(id, &i.data).unwrap();
     }
@@ -165,9 +208,17 @@ pub fn run_native(pool: &Arc<rayon::ThreadPool>, what: &str, inputs: &[Input], c
 }
 
 /// The CPU mirror's outputs of a case.
-pub fn run_cpu(what: &str, inputs: &[Input], case: impl Fn(&mut CpuBackend, &[CpuTensor]) -> Result<Vec<CpuTensor>>) -> Vec<Vec<f32>> {
-    let x: Vec<CpuTensor> = inputs.iter().map(|i| CpuTensor::new(i.data.clone(), &i.shape).unwrap()).collect();
-    let out = case(&mut CpuBackend, &x).unwrap_or_else(|e| panic!("{what}: CPU reference failed: {e}"));
+pub fn run_cpu(
+    what: &str,
+    inputs: &[Input],
+    case: impl Fn(&mut CpuBackend, &[CpuTensor]) -> Result<Vec<CpuTensor>>,
+) -> Vec<Vec<f32>> {
+    let x: Vec<CpuTensor> = inputs
+        .iter()
+        .map(|i| CpuTensor::new(i.data.clone(), &i.shape).unwrap())
+        .collect();
+    let out =
+        case(&mut CpuBackend, &x).unwrap_or_else(|e| panic!("{what}: CPU reference failed: {e}"));
     out.into_iter().map(|t| t.data.to_vec()).collect()
 }
 
@@ -183,7 +234,11 @@ pub fn check_native_against_cpu(
     let got = run_native(&native_pool(0), what, inputs, native_case);
     let want = run_cpu(what, inputs, cpu_case);
     assert_eq!(got.len(), want.len());
-    got.iter().zip(&want).enumerate().map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, w, tol)).collect()
+    got.iter()
+        .zip(&want)
+        .enumerate()
+        .map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, w, tol))
+        .collect()
 }
 
 pub mod cases;

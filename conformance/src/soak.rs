@@ -36,7 +36,11 @@ impl SoakReport {
 
 impl std::fmt::Display for SoakReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let mib = |b: Option<u64>| b.map_or("n/a".to_string(), |b| format!("{:.1} MiB", b as f64 / 1048576.0));
+        let mib = |b: Option<u64>| {
+            b.map_or("n/a".to_string(), |b| {
+                format!("{:.1} MiB", b as f64 / 1048576.0)
+            })
+        };
         write!(
             f,
             "{} inferences ({} warm-up): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms; host RSS {} -> {}; plans {} -> {}, pipelines {} -> {}, bind groups {} -> {}, plan memory {:.2} -> {:.2} MiB; {} mismatches",
@@ -69,7 +73,16 @@ pub fn resident_bytes() -> Option<u64> {
 
 /// Runs `iterations` inferences (seeds cycling through `seeds` values), the first `warmup`
 /// of them uncounted; `progress(i)` after each.
-pub fn soak(engine: &mut Engine, frame: &Frame<'_>, state: &RobotState<'_>, options: &InferOptions, iterations: usize, warmup: usize, seeds: u32, progress: &mut dyn FnMut(usize)) -> Result<SoakReport> {
+pub fn soak(
+    engine: &mut Engine,
+    frame: &Frame<'_>,
+    state: &RobotState<'_>,
+    options: &InferOptions,
+    iterations: usize,
+    warmup: usize,
+    seeds: u32,
+    progress: &mut dyn FnMut(usize),
+) -> Result<SoakReport> {
     let seeds = seeds.max(1);
     let mut first: Vec<Option<Vec<Vec<f32>>>> = vec![None; seeds as usize];
     let mut latencies = Vec::with_capacity(iterations);
@@ -81,7 +94,14 @@ pub fn soak(engine: &mut Engine, frame: &Frame<'_>, state: &RobotState<'_>, opti
         }
         let seed = options.seed.wrapping_add(i as u32 % seeds);
         let t0 = Instant::now();
-        let p = engine.infer(frame, state, &InferOptions { seed, ..options.clone() })?;
+        let p = engine.infer(
+            frame,
+            state,
+            &InferOptions {
+                seed,
+                ..options.clone()
+            },
+        )?;
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         if i >= warmup {
             latencies.push(ms);
@@ -98,7 +118,13 @@ pub fn soak(engine: &mut Engine, frame: &Frame<'_>, state: &RobotState<'_>, opti
         res_warm = engine.resources();
     }
     latencies.sort_by(|a, b| a.total_cmp(b));
-    let pct = |q: f64| if latencies.is_empty() { 0.0 } else { latencies[((latencies.len() - 1) as f64 * q).round() as usize] };
+    let pct = |q: f64| {
+        if latencies.is_empty() {
+            0.0
+        } else {
+            latencies[((latencies.len() - 1) as f64 * q).round() as usize]
+        }
+    };
     Ok(SoakReport {
         iterations,
         warmup,

@@ -7,11 +7,13 @@ use std::sync::Arc;
 
 use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
 use embodied_diffusion::gpu::{GpuContext, Graph, TensorId};
-use embodied_diffusion::native::{NativeGraph, NativeTensor};
 use embodied_diffusion::model::dinov2::{Dinov2, Dinov2Config};
 use embodied_diffusion::model::unet::{UNet, UNetConfig};
+use embodied_diffusion::native::{NativeGraph, NativeTensor};
 use embodied_diffusion::ops::{coefficient_table, Backend, Noise, STEP_COEFFICIENT_FLOATS};
-use embodied_diffusion::sampler::{cosine_alphas_cumprod, step_coefficients, SamplerKind, SchedulerConfig};
+use embodied_diffusion::sampler::{
+    cosine_alphas_cumprod, step_coefficients, SamplerKind, SchedulerConfig,
+};
 use embodied_diffusion::weights::{HostTensor, TensorStore};
 use embodied_diffusion::{Error, Result};
 
@@ -39,10 +41,20 @@ impl OutputCheck {
 
     fn new(name: &str, got: &[f32], want: &[f32], tolerance: f64) -> Result<Self> {
         if got.len() != want.len() {
-            return Err(Error::Shape { what: format!("output `{name}`"), expected: format!("{} values", want.len()), got: format!("{} values", got.len()) });
+            return Err(Error::Shape {
+                what: format!("output `{name}`"),
+                expected: format!("{} values", want.len()),
+                got: format!("{} values", got.len()),
+            });
         }
         let c = compare(got, want);
-        Ok(OutputCheck { name: name.to_string(), rel_l2: c.rel_l2, max_abs: c.max_abs, tolerance, non_finite: c.non_finite })
+        Ok(OutputCheck {
+            name: name.to_string(),
+            rel_l2: c.rel_l2,
+            max_abs: c.max_abs,
+            tolerance,
+            non_finite: c.non_finite,
+        })
     }
 }
 
@@ -55,20 +67,51 @@ pub struct FileReport {
 }
 
 fn metadata<'a>(store: &'a TensorStore, key: &str) -> Result<&'a str> {
-    store.metadata.get(key).map(|s| s.as_str()).ok_or_else(|| Error::Format { file: store.file().into(), detail: format!("no `{key}` metadata") })
+    store
+        .metadata
+        .get(key)
+        .map(|s| s.as_str())
+        .ok_or_else(|| Error::Format {
+            file: store.file().into(),
+            detail: format!("no `{key}` metadata"),
+        })
 }
 
 fn config(store: &TensorStore) -> Result<serde_json::Value> {
-    serde_json::from_str(metadata(store, "config")?).map_err(|e| Error::Format { file: store.file().into(), detail: format!("metadata `config` is not JSON: {e}") })
+    serde_json::from_str(metadata(store, "config")?).map_err(|e| Error::Format {
+        file: store.file().into(),
+        detail: format!("metadata `config` is not JSON: {e}"),
+    })
 }
 
 /// A vector file, parsed and checked on the host: the module built from its `weights.*`
 /// tensors, its inputs and the expected outputs. Everything a file can get wrong is found
 /// here, before any GPU work (the fuzz target `vectors` calls this).
 pub enum Vector {
-    Dinov2 { model: Dinov2, pixels: HostTensor, last_hidden_state: HostTensor, pooler_output: HostTensor },
-    UNet { model: UNet, sample: HostTensor, timestep: HostTensor, context: HostTensor, want: HostTensor },
-    Scheduler { kind: SamplerKind, config: SchedulerConfig, steps: usize, sample: HostTensor, model_outputs: HostTensor, noises: HostTensor, timesteps: Vec<f64>, alphas_cumprod: Vec<f64>, trajectory: HostTensor },
+    Dinov2 {
+        model: Dinov2,
+        pixels: HostTensor,
+        last_hidden_state: HostTensor,
+        pooler_output: HostTensor,
+    },
+    UNet {
+        model: UNet,
+        sample: HostTensor,
+        timestep: HostTensor,
+        context: HostTensor,
+        want: HostTensor,
+    },
+    Scheduler {
+        kind: SamplerKind,
+        config: SchedulerConfig,
+        steps: usize,
+        sample: HostTensor,
+        model_outputs: HostTensor,
+        noises: HostTensor,
+        timesteps: Vec<f64>,
+        alphas_cumprod: Vec<f64>,
+        trajectory: HostTensor,
+    },
 }
 
 impl Vector {
@@ -76,7 +119,10 @@ impl Vector {
         match self {
             Vector::Dinov2 { .. } => "dinov2",
             Vector::UNet { .. } => "unet2d_condition",
-            Vector::Scheduler { kind: SamplerKind::Ddpm, .. } => "ddpm_scheduler",
+            Vector::Scheduler {
+                kind: SamplerKind::Ddpm,
+                ..
+            } => "ddpm_scheduler",
             Vector::Scheduler { .. } => "ddim_scheduler",
         }
     }
@@ -111,12 +157,24 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Vector> {
             })
         }
         "ddpm_scheduler" | "ddim_scheduler" => {
-            let kind = if module == "ddpm_scheduler" { SamplerKind::Ddpm } else { SamplerKind::Ddim { eta: 0.0 } };
+            let kind = if module == "ddpm_scheduler" {
+                SamplerKind::Ddpm
+            } else {
+                SamplerKind::Ddim { eta: 0.0 }
+            };
             let cfg_json = config(&store)?;
-            let steps = cfg_json["num_inference_steps"].as_u64().ok_or_else(|| Error::Format { file: store.file().into(), detail: "config has no num_inference_steps".into() })? as usize;
+            let steps = cfg_json["num_inference_steps"]
+                .as_u64()
+                .ok_or_else(|| Error::Format {
+                    file: store.file().into(),
+                    detail: "config has no num_inference_steps".into(),
+                })? as usize;
             if let SamplerKind::Ddim { .. } = kind {
                 if cfg_json.get("eta").and_then(|e| e.as_f64()).unwrap_or(0.0) != 0.0 {
-                    return Err(Error::Unsupported { option: "vector eta".into(), value: cfg_json["eta"].to_string() });
+                    return Err(Error::Unsupported {
+                        option: "vector eta".into(),
+                        value: cfg_json["eta"].to_string(),
+                    });
                 }
             }
             let config = SchedulerConfig::from_json(&cfg_json, kind)?;
@@ -133,7 +191,10 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Vector> {
                 trajectory: store.take_any("outputs.trajectory")?,
             })
         }
-        other => Err(Error::Unsupported { option: "vector module".into(), value: other.into() }),
+        other => Err(Error::Unsupported {
+            option: "vector module".into(),
+            value: other.into(),
+        }),
     }
 }
 
@@ -238,53 +299,137 @@ impl Harness for ReferenceHarness {
 
 /// Runs one vector file on a target.
 pub fn run_file(target: &Target, path: &Path) -> Result<FileReport> {
-    let bytes = std::fs::read(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: e.to_string() })?;
+    let bytes = std::fs::read(path).map_err(|e| Error::Io {
+        path: path.display().to_string(),
+        detail: e.to_string(),
+    })?;
     let vector = parse(&bytes, &path.display().to_string())?;
     let module = vector.module().to_string();
     let checks = match target {
-        Target::Gpu(ctx) => run_vector(GpuHarness { g: Graph::new(ctx), writes: Vec::new() }, vector)?,
-        Target::Native(pool) => run_vector(NativeHarness { g: NativeGraph::new(pool), writes: Vec::new() }, vector)?,
+        Target::Gpu(ctx) => run_vector(
+            GpuHarness {
+                g: Graph::new(ctx),
+                writes: Vec::new(),
+            },
+            vector,
+        )?,
+        Target::Native(pool) => run_vector(
+            NativeHarness {
+                g: NativeGraph::new(pool),
+                writes: Vec::new(),
+            },
+            vector,
+        )?,
         Target::Reference => run_vector(ReferenceHarness(CpuBackend), vector)?,
     };
-    Ok(FileReport { file: path.display().to_string(), module, checks })
+    Ok(FileReport {
+        file: path.display().to_string(),
+        module,
+        checks,
+    })
 }
 
 fn run_vector<H: Harness>(h: H, vector: Vector) -> Result<Vec<OutputCheck>> {
     Ok(match vector {
-        Vector::Dinov2 { model, pixels, last_hidden_state, pooler_output } => run_dinov2(h, &model, &pixels, &last_hidden_state, &pooler_output)?,
-        Vector::UNet { model, sample, timestep, context, want } => run_unet(h, &model, &sample, &timestep, &context, &want)?,
-        Vector::Scheduler { config, steps, sample, model_outputs, noises, timesteps, alphas_cumprod, trajectory, .. } => {
-            run_scheduler(h, &config, steps, &sample, &model_outputs, &noises, &timesteps, &alphas_cumprod, &trajectory)?
-        }
+        Vector::Dinov2 {
+            model,
+            pixels,
+            last_hidden_state,
+            pooler_output,
+        } => run_dinov2(h, &model, &pixels, &last_hidden_state, &pooler_output)?,
+        Vector::UNet {
+            model,
+            sample,
+            timestep,
+            context,
+            want,
+        } => run_unet(h, &model, &sample, &timestep, &context, &want)?,
+        Vector::Scheduler {
+            config,
+            steps,
+            sample,
+            model_outputs,
+            noises,
+            timesteps,
+            alphas_cumprod,
+            trajectory,
+            ..
+        } => run_scheduler(
+            h,
+            &config,
+            steps,
+            &sample,
+            &model_outputs,
+            &noises,
+            &timesteps,
+            &alphas_cumprod,
+            &trajectory,
+        )?,
     })
 }
 
-fn run_dinov2<H: Harness>(mut h: H, model: &Dinov2, pixels: &HostTensor, lhs: &HostTensor, pooler: &HostTensor) -> Result<Vec<OutputCheck>> {
+fn run_dinov2<H: Harness>(
+    mut h: H,
+    model: &Dinov2,
+    pixels: &HostTensor,
+    lhs: &HostTensor,
+    pooler: &HostTensor,
+) -> Result<Vec<OutputCheck>> {
     let x = h.input("pixel_values", pixels)?;
     let out = model.forward(h.be(), &x)?;
     let got = h.finish(&[out.last_hidden_state])?.remove(0);
 
     let (b, t, d) = (lhs.shape[0], lhs.shape[1], lhs.shape[2]);
-    let got_pooler: Vec<f32> = (0..b).flat_map(|i| got[i * t * d..i * t * d + d].to_vec()).collect();
+    let got_pooler: Vec<f32> = (0..b)
+        .flat_map(|i| got[i * t * d..i * t * d + d].to_vec())
+        .collect();
     Ok(vec![
         OutputCheck::new("last_hidden_state", &got, &lhs.data, MODULE_TOLERANCE)?,
         OutputCheck::new("pooler_output", &got_pooler, &pooler.data, MODULE_TOLERANCE)?,
     ])
 }
 
-fn run_unet<H: Harness>(mut h: H, model: &UNet, sample: &HostTensor, timestep: &HostTensor, context: &HostTensor, want: &HostTensor) -> Result<Vec<OutputCheck>> {
+fn run_unet<H: Harness>(
+    mut h: H,
+    model: &UNet,
+    sample: &HostTensor,
+    timestep: &HostTensor,
+    context: &HostTensor,
+    want: &HostTensor,
+) -> Result<Vec<OutputCheck>> {
     let features = model.timestep_features(&timestep.data);
     let x = h.input("sample", sample)?;
-    let features = HostTensor { shape: vec![timestep.data.len(), features.len() / timestep.data.len().max(1)], data: features };
+    let features = HostTensor {
+        shape: vec![
+            timestep.data.len(),
+            features.len() / timestep.data.len().max(1),
+        ],
+        data: features,
+    };
     let t = h.input("timestep_features", &features)?;
     let c = h.input("encoder_hidden_states", context)?;
     let y = model.forward(h.be(), &x, &t, &c)?;
     let got = h.finish(&[y])?.remove(0);
-    Ok(vec![OutputCheck::new("sample", &got, &want.data, MODULE_TOLERANCE)?])
+    Ok(vec![OutputCheck::new(
+        "sample",
+        &got,
+        &want.data,
+        MODULE_TOLERANCE,
+    )?])
 }
 
 #[allow(clippy::too_many_arguments)]
-fn run_scheduler<H: Harness>(mut h: H, cfg: &SchedulerConfig, steps: usize, sample: &HostTensor, model_outputs: &HostTensor, noises: &HostTensor, want_timesteps: &[f64], want_alphas: &[f64], trajectory: &HostTensor) -> Result<Vec<OutputCheck>> {
+fn run_scheduler<H: Harness>(
+    mut h: H,
+    cfg: &SchedulerConfig,
+    steps: usize,
+    sample: &HostTensor,
+    model_outputs: &HostTensor,
+    noises: &HostTensor,
+    want_timesteps: &[f64],
+    want_alphas: &[f64],
+    trajectory: &HostTensor,
+) -> Result<Vec<OutputCheck>> {
     let (timesteps, coefficients) = step_coefficients(cfg, steps)?;
     let n = sample.data.len();
 
@@ -292,11 +437,25 @@ fn run_scheduler<H: Harness>(mut h: H, cfg: &SchedulerConfig, steps: usize, samp
     let m = h.input("model_outputs", model_outputs)?;
     let noise = h.input("noises", noises)?;
     let table = coefficient_table(&coefficients);
-    let table = h.be().constant("step coefficients", &table, &[steps, STEP_COEFFICIENT_FLOATS])?;
+    let table = h.be().constant(
+        "step coefficients",
+        &table,
+        &[steps, STEP_COEFFICIENT_FLOATS],
+    )?;
     let mut x = x0;
     let mut states = Vec::new();
     for i in 0..steps {
-        x = h.be().scheduler_step(&x, &m, i * n, Noise::Buffer { tensor: &noise, offset: i * n }, &table, i)?;
+        x = h.be().scheduler_step(
+            &x,
+            &m,
+            i * n,
+            Noise::Buffer {
+                tensor: &noise,
+                offset: i * n,
+            },
+            &table,
+            i,
+        )?;
         states.push(x.clone());
     }
     let states = h.finish(&states)?;
@@ -306,7 +465,10 @@ fn run_scheduler<H: Harness>(mut h: H, cfg: &SchedulerConfig, steps: usize, samp
     }
     let got_t: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
     let want_t: Vec<f32> = want_timesteps.iter().map(|&t| t as f32).collect();
-    let alphas: Vec<f32> = cosine_alphas_cumprod(cfg.num_train_timesteps).iter().map(|&a| a as f32).collect();
+    let alphas: Vec<f32> = cosine_alphas_cumprod(cfg.num_train_timesteps)
+        .iter()
+        .map(|&a| a as f32)
+        .collect();
     let want_a: Vec<f32> = want_alphas.iter().map(|&a| a as f32).collect();
     Ok(vec![
         OutputCheck::new("timesteps", &got_t, &want_t, f64::MIN_POSITIVE)?,

@@ -4,18 +4,33 @@
 
 use embodied_diffusion::model::network::Preset;
 use embodied_diffusion::sampler::SamplerKind;
-use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Error, Frame, InferOptions, RobotState};
+use embodied_diffusion::{
+    BackendChoice, Engine, EngineOptions, Error, Frame, InferOptions, RobotState,
+};
 use embodied_diffusion_conformance::{assert_close, seed_for};
 
 fn frame(seed: u32, w: usize, h: usize) -> Vec<u8> {
-    (0..w * h * 3).map(|i| (embodied_diffusion::cpu::common::pcg_hash(seed ^ i as u32) & 0xff) as u8).collect()
+    (0..w * h * 3)
+        .map(|i| (embodied_diffusion::cpu::common::pcg_hash(seed ^ i as u32) & 0xff) as u8)
+        .collect()
 }
 
 fn engine(backend: BackendChoice, seed: u32) -> Engine {
-    Engine::random(Preset::Tiny, seed, &EngineOptions { backend, ..Default::default() }).unwrap_or_else(|e| panic!("{e}"))
+    Engine::random(
+        Preset::Tiny,
+        seed,
+        &EngineOptions {
+            backend,
+            ..Default::default()
+        },
+    )
+    .unwrap_or_else(|e| panic!("{e}"))
 }
 
-const STATE: RobotState<'static> = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.02, 0.1], embodiment: "ugv" };
+const STATE: RobotState<'static> = RobotState {
+    pose: [0.0, 0.0, 0.3, 0.0, 0.02, 0.1],
+    embodiment: "ugv",
+};
 
 #[test]
 fn gpu_sampler_matches_cpu_reference_sampler() {
@@ -30,15 +45,40 @@ fn native_sampler_matches_cpu_reference_sampler() {
 fn sampler_matches_cpu_reference_sampler(backend: BackendChoice, name: &str) {
     let seed = seed_for(&format!("engine {name} vs reference"));
     let rgb = frame(seed, 96, 80);
-    let f = Frame { width: 96, height: 80, rgb: &rgb };
+    let f = Frame {
+        width: 96,
+        height: 80,
+        rgb: &rgb,
+    };
     let mut gpu = engine(backend, seed);
     let mut cpu = engine(BackendChoice::Reference, seed);
-    for (sampler, goal) in [(SamplerKind::Ddim { eta: 0.0 }, None), (SamplerKind::Ddpm, Some([20.0, 8.0]))] {
-        let o = InferOptions { candidates: 2, steps: 2, sampler, seed: seed ^ 77, goal, ..Default::default() };
+    for (sampler, goal) in [
+        (SamplerKind::Ddim { eta: 0.0 }, None),
+        (SamplerKind::Ddpm, Some([20.0, 8.0])),
+    ] {
+        let o = InferOptions {
+            candidates: 2,
+            steps: 2,
+            sampler,
+            seed: seed ^ 77,
+            goal,
+            ..Default::default()
+        };
         let g = gpu.infer(&f, &STATE, &o).unwrap();
         let c = cpu.infer(&f, &STATE, &o).unwrap();
-        assert!(g.backend.starts_with(name) && c.backend == "cpu reference", "{} / {}", g.backend, c.backend);
-        assert_close(&format!("{sampler:?} traversability"), seed, &g.traversability, &c.traversability, 1e-5);
+        assert!(
+            g.backend.starts_with(name) && c.backend == "cpu reference",
+            "{} / {}",
+            g.backend,
+            c.backend
+        );
+        assert_close(
+            &format!("{sampler:?} traversability"),
+            seed,
+            &g.traversability,
+            &c.traversability,
+            1e-5,
+        );
         assert_eq!(g.goal, c.goal, "goal cells differ");
         assert_eq!(g.goal_from_caller, goal.is_some());
         if let Some(goal) = goal {
@@ -50,7 +90,13 @@ fn sampler_matches_cpu_reference_sampler(backend: BackendChoice, name: &str) {
         // difference by 1e2-1e4 wherever x0 is not clipped, so the heatmaps agree to ~1e-4
         // (seen: up to 1.3e-4) while every network output agrees to ~1e-6.
         for k in 0..2 {
-            assert_close(&format!("{sampler:?} heatmap {k}"), seed, &g.heatmaps[k], &c.heatmaps[k], 1e-3);
+            assert_close(
+                &format!("{sampler:?} heatmap {k}"),
+                seed,
+                &g.heatmaps[k],
+                &c.heatmaps[k],
+                1e-3,
+            );
             assert!(g.heatmaps[k].iter().all(|v| (0.0..=1.0).contains(v)));
         }
     }
@@ -60,42 +106,102 @@ fn sampler_matches_cpu_reference_sampler(backend: BackendChoice, name: &str) {
 fn one_submission_and_one_readback_per_inference_and_plans_are_reused() {
     let mut e = engine(BackendChoice::Gpu, 3);
     let rgb = frame(1, 64, 48);
-    let f = Frame { width: 64, height: 48, rgb: &rgb };
-    let o = InferOptions { candidates: 2, steps: 2, ..Default::default() };
+    let f = Frame {
+        width: 64,
+        height: 48,
+        rgb: &rgb,
+    };
+    let o = InferOptions {
+        candidates: 2,
+        steps: 2,
+        ..Default::default()
+    };
     let a = e.infer(&f, &STATE, &o).unwrap();
     let first = e.last_stats().unwrap().clone();
     let b = e.infer(&f, &STATE, &o).unwrap();
     let second = e.last_stats().unwrap().clone();
     assert_eq!((first.submissions, first.readbacks), (1, 1));
-    assert_eq!((second.submissions, second.readbacks, second.runs), (2, 2, 2));
-    assert_eq!(e.plan_count(), 1, "the second inference must reuse the plan");
+    assert_eq!(
+        (second.submissions, second.readbacks, second.runs),
+        (2, 2, 2)
+    );
+    assert_eq!(
+        e.plan_count(),
+        1,
+        "the second inference must reuse the plan"
+    );
     assert!(second.dispatches_per_run > 50, "{second:?}");
     // Read back: T (64x64), goal (4), K heatmaps; nothing else.
     assert_eq!(second.bytes_read_back_per_run, (4096 + 4 + 2 * 4096) * 4);
     assert!(b.timings.plan_build_ms == 0.0 && a.timings.plan_build_ms > 0.0);
-    assert!(a.timings.plan_record_ms > 0.0 && a.timings.plan_record_ms < a.timings.plan_build_ms && b.timings.plan_record_ms == 0.0, "{:?}", a.timings);
+    assert!(
+        a.timings.plan_record_ms > 0.0
+            && a.timings.plan_record_ms < a.timings.plan_build_ms
+            && b.timings.plan_record_ms == 0.0,
+        "{:?}",
+        a.timings
+    );
     assert_eq!(a.heatmaps, b.heatmaps, "same seed, same output");
-    let c = e.infer(&f, &STATE, &InferOptions { seed: 99, ..o.clone() }).unwrap();
-    assert_ne!(a.heatmaps, c.heatmaps, "another seed must change the samples");
-    assert_eq!(e.plan_count(), 1, "the seed is a run input, not part of the plan");
+    let c = e
+        .infer(
+            &f,
+            &STATE,
+            &InferOptions {
+                seed: 99,
+                ..o.clone()
+            },
+        )
+        .unwrap();
+    assert_ne!(
+        a.heatmaps, c.heatmaps,
+        "another seed must change the samples"
+    );
+    assert_eq!(
+        e.plan_count(),
+        1,
+        "the seed is a run input, not part of the plan"
+    );
 }
 
 #[test]
 fn native_inference_is_identical_on_any_thread_count() {
     use embodied_diffusion::native::NativeOptions;
     let rgb = frame(6, 64, 48);
-    let f = Frame { width: 64, height: 48, rgb: &rgb };
-    let o = InferOptions { candidates: 3, steps: 3, seed: 5, sampler: SamplerKind::Ddim { eta: 1.0 }, ..Default::default() };
+    let f = Frame {
+        width: 64,
+        height: 48,
+        rgb: &rgb,
+    };
+    let o = InferOptions {
+        candidates: 3,
+        steps: 3,
+        seed: 5,
+        sampler: SamplerKind::Ddim { eta: 1.0 },
+        ..Default::default()
+    };
     let run = |threads: usize| {
-        let options = EngineOptions { backend: BackendChoice::Cpu, cpu: NativeOptions { threads }, ..Default::default() };
+        let options = EngineOptions {
+            backend: BackendChoice::Cpu,
+            cpu: NativeOptions { threads },
+            ..Default::default()
+        };
         let mut e = Engine::random(Preset::Tiny, 8, &options).unwrap();
-        assert!(e.backend_name().contains(&format!("{threads} threads")), "{}", e.backend_name());
+        assert!(
+            e.backend_name().contains(&format!("{threads} threads")),
+            "{}",
+            e.backend_name()
+        );
         e.infer(&f, &STATE, &o).unwrap()
     };
     let one = run(1);
     for threads in [2, 3] {
         let p = run(threads);
-        assert!(p.traversability == one.traversability && p.heatmaps == one.heatmaps && p.goal == one.goal, "{threads} threads change the output");
+        assert!(
+            p.traversability == one.traversability
+                && p.heatmaps == one.heatmaps
+                && p.goal == one.goal,
+            "{threads} threads change the output"
+        );
     }
 }
 
@@ -103,10 +209,29 @@ fn native_inference_is_identical_on_any_thread_count() {
 fn plan_memory(backend: BackendChoice, steps: usize) -> (u64, u64) {
     let mut e = engine(backend, 9);
     let rgb = frame(2, 32, 32);
-    e.infer(&Frame { width: 32, height: 32, rgb: &rgb }, &STATE, &InferOptions { candidates: 1, steps, ..Default::default() }).unwrap();
+    e.infer(
+        &Frame {
+            width: 32,
+            height: 32,
+            rgb: &rgb,
+        },
+        &STATE,
+        &InferOptions {
+            candidates: 1,
+            steps,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     match backend {
-        BackendChoice::Gpu => { let s = e.last_stats().unwrap(); (s.constant_bytes, s.memory_bytes()) }
-        _ => { let s = e.native_stats()[0]; (s.constant_bytes, s.memory_bytes()) }
+        BackendChoice::Gpu => {
+            let s = e.last_stats().unwrap();
+            (s.constant_bytes, s.memory_bytes())
+        }
+        _ => {
+            let s = e.native_stats()[0];
+            (s.constant_bytes, s.memory_bytes())
+        }
     }
 }
 
@@ -116,15 +241,38 @@ fn plans_hold_one_copy_of_the_weights_whatever_the_step_count() {
     // table, and nothing else: the UNet's weights are bound once per graph.
     use embodied_diffusion::pipeline::StepPlan;
     let net = embodied_diffusion::model::network::Network::random(Preset::Tiny, 9).unwrap();
-    let plan = StepPlan::new(&net, &InferOptions { candidates: 1, steps: 1, ..Default::default() }).unwrap();
-    let per_step = 4 * (8 + plan.time_tables.iter().map(|t| t.shape[1] as u64).sum::<u64>());
+    let plan = StepPlan::new(
+        &net,
+        &InferOptions {
+            candidates: 1,
+            steps: 1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let per_step = 4
+        * (8 + plan
+            .time_tables
+            .iter()
+            .map(|t| t.shape[1] as u64)
+            .sum::<u64>());
     for backend in [BackendChoice::Cpu, BackendChoice::Gpu] {
         let (c6, m6) = plan_memory(backend, 6);
         let (c20, m20) = plan_memory(backend, 20);
-        assert_eq!(c20 - c6, 14 * per_step, "{backend:?}: constants grow by {} bytes from 6 to 20 steps", c20 - c6);
+        assert_eq!(
+            c20 - c6,
+            14 * per_step,
+            "{backend:?}: constants grow by {} bytes from 6 to 20 steps",
+            c20 - c6
+        );
         // Activations reuse the same arena slots step after step (the first steps' edges
         // aside, hence 6 and not 1 as the baseline).
-        assert_eq!(m20 - m6, c20 - c6, "{backend:?}: plan memory grows by {} bytes from 6 to 20 steps", m20 - m6);
+        assert_eq!(
+            m20 - m6,
+            c20 - c6,
+            "{backend:?}: plan memory grows by {} bytes from 6 to 20 steps",
+            m20 - m6
+        );
     }
 }
 
@@ -134,13 +282,30 @@ fn auto_takes_a_hardware_gpu_or_else_the_native_cpu_backend() {
     use embodied_diffusion::gpu::GpuOptions;
     let e = engine(BackendChoice::Auto, 1);
     match hardware_adapter(&GpuOptions::default()) {
-        Ok(name) => assert!(e.backend_name() == format!("gpu: {name}") && e.selection.starts_with("auto: hardware GPU"), "{}", e.selection),
+        Ok(name) => assert!(
+            e.backend_name() == format!("gpu: {name}")
+                && e.selection.starts_with("auto: hardware GPU"),
+            "{}",
+            e.selection
+        ),
         Err(found) => {
-            assert!(e.backend_name().starts_with("cpu: native") && e.selection.contains("no hardware GPU") && e.selection.contains(&found), "{}", e.selection);
+            assert!(
+                e.backend_name().starts_with("cpu: native")
+                    && e.selection.contains("no hardware GPU")
+                    && e.selection.contains(&found),
+                "{}",
+                e.selection
+            );
             // The adapter the GPU tests use is then a software one.
             let ctx = embodied_diffusion_conformance::gpu();
-            let info = adapter_infos(&GpuOptions::default()).into_iter().find(|i| i.name == ctx.report.name);
-            assert!(info.is_some_and(|i| is_software_adapter(&i)), "{} is not classed as software", ctx.report.name);
+            let info = adapter_infos(&GpuOptions::default())
+                .into_iter()
+                .find(|i| i.name == ctx.report.name);
+            assert!(
+                info.is_some_and(|i| is_software_adapter(&i)),
+                "{} is not classed as software",
+                ctx.report.name
+            );
         }
     }
     let e = engine(BackendChoice::Reference, 1);
@@ -151,16 +316,86 @@ fn auto_takes_a_hardware_gpu_or_else_the_native_cpu_backend() {
 fn bad_inputs_are_clear_errors() {
     let mut e = engine(BackendChoice::Cpu, 5);
     let rgb = frame(1, 32, 32);
-    let f = Frame { width: 32, height: 32, rgb: &rgb };
-    let o = InferOptions { candidates: 1, steps: 1, ..Default::default() };
-    let msg = |r: Result<_, Error>| r.map(|_: embodied_diffusion::Prediction| ()).unwrap_err().to_string();
-    assert!(msg(e.infer(&f, &STATE, &InferOptions { candidates: 0, ..o.clone() })).contains("candidates"));
-    assert!(msg(e.infer(&f, &STATE, &InferOptions { steps: 0, ..o.clone() })).contains("inference steps"));
-    assert!(msg(e.infer(&f, &STATE, &InferOptions { goal: Some([70.0, 3.0]), ..o.clone() })).contains("outside"));
-    assert!(msg(e.infer(&Frame { width: 32, height: 31, rgb: &rgb }, &STATE, &o)).contains("RGB8 bytes"));
-    assert!(msg(e.infer(&Frame { width: 0, height: 0, rgb: &[] }, &STATE, &o)).contains("frame"));
-    assert!(msg(e.infer(&f, &RobotState { pose: [f32::INFINITY, 0.0, 0.0, 0.0, 0.0, 0.0], embodiment: "ugv" }, &o)).contains("component 0"));
-    assert!(msg(e.infer(&f, &RobotState { pose: [0.0; 6], embodiment: "boat" }, &o)).contains("boat"));
+    let f = Frame {
+        width: 32,
+        height: 32,
+        rgb: &rgb,
+    };
+    let o = InferOptions {
+        candidates: 1,
+        steps: 1,
+        ..Default::default()
+    };
+    let msg = |r: Result<_, Error>| {
+        r.map(|_: embodied_diffusion::Prediction| ())
+            .unwrap_err()
+            .to_string()
+    };
+    assert!(msg(e.infer(
+        &f,
+        &STATE,
+        &InferOptions {
+            candidates: 0,
+            ..o.clone()
+        }
+    ))
+    .contains("candidates"));
+    assert!(msg(e.infer(
+        &f,
+        &STATE,
+        &InferOptions {
+            steps: 0,
+            ..o.clone()
+        }
+    ))
+    .contains("inference steps"));
+    assert!(msg(e.infer(
+        &f,
+        &STATE,
+        &InferOptions {
+            goal: Some([70.0, 3.0]),
+            ..o.clone()
+        }
+    ))
+    .contains("outside"));
+    assert!(msg(e.infer(
+        &Frame {
+            width: 32,
+            height: 31,
+            rgb: &rgb
+        },
+        &STATE,
+        &o
+    ))
+    .contains("RGB8 bytes"));
+    assert!(msg(e.infer(
+        &Frame {
+            width: 0,
+            height: 0,
+            rgb: &[]
+        },
+        &STATE,
+        &o
+    ))
+    .contains("frame"));
+    assert!(msg(e.infer(
+        &f,
+        &RobotState {
+            pose: [f32::INFINITY, 0.0, 0.0, 0.0, 0.0, 0.0],
+            embodiment: "ugv"
+        },
+        &o
+    ))
+    .contains("component 0"));
+    assert!(msg(e.infer(
+        &f,
+        &RobotState {
+            pose: [0.0; 6],
+            embodiment: "boat"
+        },
+        &o
+    ))
+    .contains("boat"));
 }
 
 #[test]
@@ -174,7 +409,20 @@ fn engine_is_send_and_network_is_shareable() {
     let handle = std::thread::spawn(|| {
         let mut e = engine(BackendChoice::Cpu, 2);
         let rgb = frame(4, 16, 16);
-        e.infer(&Frame { width: 16, height: 16, rgb: &rgb }, &STATE, &InferOptions { candidates: 1, steps: 1, ..Default::default() }).map(|p| p.heatmaps.len())
+        e.infer(
+            &Frame {
+                width: 16,
+                height: 16,
+                rgb: &rgb,
+            },
+            &STATE,
+            &InferOptions {
+                candidates: 1,
+                steps: 1,
+                ..Default::default()
+            },
+        )
+        .map(|p| p.heatmaps.len())
     });
     assert_eq!(handle.join().unwrap().unwrap(), 1);
 }
@@ -185,16 +433,42 @@ fn every_gemm_tiling_gives_the_same_inference_bits() {
     // whole inference (backbone, student, 2 UNet steps) is bit-identical across them.
     use embodied_diffusion::gpu::{GemmTiling, GpuOptions, Tuning};
     let rgb = frame(5, 64, 48);
-    let f = Frame { width: 64, height: 48, rgb: &rgb };
-    let o = InferOptions { candidates: 2, steps: 2, seed: 11, ..Default::default() };
+    let f = Frame {
+        width: 64,
+        height: 48,
+        rgb: &rgb,
+    };
+    let o = InferOptions {
+        candidates: 2,
+        steps: 2,
+        seed: 11,
+        ..Default::default()
+    };
     let mut reference = engine(BackendChoice::Gpu, 4);
     let want = reference.infer(&f, &STATE, &o).unwrap();
-    assert_eq!(want.timings.plan_tuning_ms, 0.0, "the default tiling measures nothing");
-    for t in [GemmTiling::DEFAULT, GemmTiling::CANDIDATES[5], GemmTiling::CANDIDATES[7]] {
+    assert_eq!(
+        want.timings.plan_tuning_ms, 0.0,
+        "the default tiling measures nothing"
+    );
+    for t in [
+        GemmTiling::DEFAULT,
+        GemmTiling::CANDIDATES[5],
+        GemmTiling::CANDIDATES[7],
+    ] {
         assert!(GemmTiling::CANDIDATES.contains(&t));
-        let options = EngineOptions { backend: BackendChoice::Gpu, gpu: GpuOptions { tuning: Tuning::Fixed(t), ..Default::default() }, ..Default::default() };
+        let options = EngineOptions {
+            backend: BackendChoice::Gpu,
+            gpu: GpuOptions {
+                tuning: Tuning::Fixed(t),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
         let mut e = Engine::random(Preset::Tiny, 4, &options).unwrap();
         let got = e.infer(&f, &STATE, &o).unwrap();
-        assert!(got.traversability == want.traversability && got.heatmaps == want.heatmaps, "tiling {t} changes the output against the default tilings");
+        assert!(
+            got.traversability == want.traversability && got.heatmaps == want.heatmaps,
+            "tiling {t} changes the output against the default tilings"
+        );
     }
 }

@@ -6,7 +6,9 @@ use std::sync::Arc;
 
 use embodied_diffusion::gpu::{GemmTiling, GpuContext, GpuOptions, Graph, TensorId, Tuning};
 use embodied_diffusion_conformance::cases::{AttentionCase, ConvCase, MatmulCase};
-use embodied_diffusion_conformance::{check_gpu_against_cpu, check_gpu_against_cpu_on, seed_for, Input};
+use embodied_diffusion_conformance::{
+    check_gpu_against_cpu, check_gpu_against_cpu_on, seed_for, Input,
+};
 
 const TOL: f64 = 1e-5;
 
@@ -14,12 +16,25 @@ const TOL: f64 = 1e-5;
 fn tiling_contexts() -> Vec<(GemmTiling, Arc<GpuContext>)> {
     GemmTiling::CANDIDATES
         .iter()
-        .map(|&t| (t, GpuContext::new(&GpuOptions { tuning: Tuning::Fixed(t), ..Default::default() }).unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"))))
+        .map(|&t| {
+            (
+                t,
+                GpuContext::new(&GpuOptions {
+                    tuning: Tuning::Fixed(t),
+                    ..Default::default()
+                })
+                .unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}")),
+            )
+        })
         .collect()
 }
 
 /// The GPU outputs of a case on one context (outputs poisoned first).
-fn run_on(ctx: &Arc<GpuContext>, inputs: &[Input], case: impl Fn(&mut Graph, &[TensorId]) -> embodied_diffusion::Result<Vec<TensorId>>) -> Vec<Vec<f32>> {
+fn run_on(
+    ctx: &Arc<GpuContext>,
+    inputs: &[Input],
+    case: impl Fn(&mut Graph, &[TensorId]) -> embodied_diffusion::Result<Vec<TensorId>>,
+) -> Vec<Vec<f32>> {
     let mut g = Graph::new(ctx);
     let ids: Vec<TensorId> = inputs.iter().map(|i| g.input(i.name, &i.shape)).collect();
     for o in case(&mut g, &ids).unwrap() {
@@ -41,15 +56,34 @@ fn check_every_tiling(
     inputs: &[Input],
     contexts: &[(GemmTiling, Arc<GpuContext>)],
     gpu_case: impl Fn(&mut Graph, &[TensorId]) -> embodied_diffusion::Result<Vec<TensorId>> + Copy,
-    cpu_case: impl Fn(&mut embodied_diffusion::cpu::CpuBackend, &[embodied_diffusion::cpu::CpuTensor]) -> embodied_diffusion::Result<Vec<embodied_diffusion::cpu::CpuTensor>> + Copy,
+    cpu_case: impl Fn(
+            &mut embodied_diffusion::cpu::CpuBackend,
+            &[embodied_diffusion::cpu::CpuTensor],
+        ) -> embodied_diffusion::Result<Vec<embodied_diffusion::cpu::CpuTensor>>
+        + Copy,
 ) {
     let reference = run_on(&contexts[0].1, inputs, gpu_case);
     for (t, ctx) in contexts {
-        check_gpu_against_cpu_on(ctx, &format!("{what} tiling {t}"), seed, inputs, gpu_case, cpu_case, TOL);
+        check_gpu_against_cpu_on(
+            ctx,
+            &format!("{what} tiling {t}"),
+            seed,
+            inputs,
+            gpu_case,
+            cpu_case,
+            TOL,
+        );
         let got = run_on(ctx, inputs, gpu_case);
         for (k, (g, r)) in got.iter().zip(&reference).enumerate() {
-            let differ = g.iter().zip(r).position(|(a, b)| a.to_bits() != b.to_bits());
-            assert!(differ.is_none(), "{what} output {k}: tiling {t} differs from {} at index {differ:?} (seed {seed})", contexts[0].0);
+            let differ = g
+                .iter()
+                .zip(r)
+                .position(|(a, b)| a.to_bits() != b.to_bits());
+            assert!(
+                differ.is_none(),
+                "{what} output {k}: tiling {t} differs from {} at index {differ:?} (seed {seed})",
+                contexts[0].0
+            );
         }
     }
 }
@@ -60,45 +94,133 @@ fn matmul_matches_cpu_mirror() {
     let base = MatmulCase::BASE;
     let cases = [
         base,
-        MatmulCase { m: 67, n: 45, k: 33, ..base },
-        MatmulCase { batch: 3, b_batched: true, m: 5, n: 130, k: 70, trans_a: true, ..base },
-        MatmulCase { batch: 2, m: 257, n: 24, k: 64, trans_b: true, bias: true, act: Activation::Gelu, ..base },
-        MatmulCase { m: 100, n: 19, k: 7, trans_a: true, trans_b: true, bias: true, act: Activation::Silu, residual: true, ..base },
-        MatmulCase { batch: 2, m: 65, n: 384, k: 96, trans_b: true, bias: true, residual: true, scale: true, ..base },
-        MatmulCase { m: 1, n: 1, k: 1, act: Activation::Sigmoid, ..base },
+        MatmulCase {
+            m: 67,
+            n: 45,
+            k: 33,
+            ..base
+        },
+        MatmulCase {
+            batch: 3,
+            b_batched: true,
+            m: 5,
+            n: 130,
+            k: 70,
+            trans_a: true,
+            ..base
+        },
+        MatmulCase {
+            batch: 2,
+            m: 257,
+            n: 24,
+            k: 64,
+            trans_b: true,
+            bias: true,
+            act: Activation::Gelu,
+            ..base
+        },
+        MatmulCase {
+            m: 100,
+            n: 19,
+            k: 7,
+            trans_a: true,
+            trans_b: true,
+            bias: true,
+            act: Activation::Silu,
+            residual: true,
+            ..base
+        },
+        MatmulCase {
+            batch: 2,
+            m: 65,
+            n: 384,
+            k: 96,
+            trans_b: true,
+            bias: true,
+            residual: true,
+            scale: true,
+            ..base
+        },
+        MatmulCase {
+            m: 1,
+            n: 1,
+            k: 1,
+            act: Activation::Sigmoid,
+            ..base
+        },
         // Transformer2DModel's proj_out: a weight [C, K] against batched tokens^T, bias per row.
-        MatmulCase { batch: 2, a_batched: false, b_batched: true, m: 32, n: 64, k: 32, trans_b: true, bias: true, row_bias: true, residual: true, ..base },
+        MatmulCase {
+            batch: 2,
+            a_batched: false,
+            b_batched: true,
+            m: 32,
+            n: 64,
+            k: 32,
+            trans_b: true,
+            bias: true,
+            row_bias: true,
+            residual: true,
+            ..base
+        },
     ];
     let contexts = tiling_contexts();
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
         let c = *c;
-        check_every_tiling(&format!("matmul {c:?}"), s, &c.inputs(s), &contexts, move |g, x| c.run(g, x), move |cpu, x| c.run(cpu, x));
+        check_every_tiling(
+            &format!("matmul {c:?}"),
+            s,
+            &c.inputs(s),
+            &contexts,
+            move |g, x| c.run(g, x),
+            move |cpu, x| c.run(cpu, x),
+        );
     }
 }
 
 #[test]
 fn layer_norm_matches_cpu_mirror() {
     let seed = seed_for("layer_norm");
-    for (i, (rows, dim)) in [(1usize, 1usize), (65, 64), (3, 384), (7, 1000)].into_iter().enumerate() {
+    for (i, (rows, dim)) in [(1usize, 1usize), (65, 64), (3, 384), (7, 1000)]
+        .into_iter()
+        .enumerate()
+    {
         let s = seed.wrapping_add(i as u32);
         let mut x = Input::randn("x", &[rows, dim], s, 0, 2.0);
         x.data.iter_mut().for_each(|v| *v += 3.0); // a large mean tests the two-pass variance
-        let inputs = vec![x, Input::randn("w", &[dim], s, 1, 1.0), Input::randn("b", &[dim], s, 2, 1.0)];
-        fn case<B: Backend>(be: &mut B, x: &[B::Tensor]) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+        let inputs = vec![
+            x,
+            Input::randn("w", &[dim], s, 1, 1.0),
+            Input::randn("b", &[dim], s, 2, 1.0),
+        ];
+        fn case<B: Backend>(
+            be: &mut B,
+            x: &[B::Tensor],
+        ) -> embodied_diffusion::Result<Vec<B::Tensor>> {
             Ok(vec![be.layer_norm(&x[0], &x[1], &x[2], 1e-6)?])
         }
-        check_gpu_against_cpu(&format!("layer_norm {rows}x{dim}"), s, &inputs, case, case, TOL);
+        check_gpu_against_cpu(
+            &format!("layer_norm {rows}x{dim}"),
+            s,
+            &inputs,
+            case,
+            case,
+            TOL,
+        );
     }
 }
 
 #[test]
 fn group_norm_with_film_and_silu_matches_cpu_mirror() {
     let seed = seed_for("group_norm");
-    for (i, (b, c, h, w, groups, film, silu)) in
-        [(1usize, 16usize, 8usize, 8usize, 8usize, false, false), (2, 48, 5, 7, 8, true, true), (3, 32, 16, 16, 32, false, true), (2, 6, 3, 3, 3, true, false)]
-            .into_iter()
-            .enumerate()
+    for (i, (b, c, h, w, groups, film, silu)) in [
+        (1usize, 16usize, 8usize, 8usize, 8usize, false, false),
+        (2, 48, 5, 7, 8, true, true),
+        (3, 32, 16, 16, 32, false, true),
+        (2, 6, 3, 3, 3, true, false),
+    ]
+    .into_iter()
+    .enumerate()
     {
         let s = seed.wrapping_add(i as u32);
         let inputs = vec![
@@ -111,8 +233,28 @@ fn group_norm_with_film_and_silu_matches_cpu_mirror() {
             &format!("group_norm [{b},{c},{h},{w}] groups {groups} film {film} silu {silu}"),
             s,
             &inputs,
-            |g, x| Ok(vec![g.group_norm(&x[0], &x[1], &x[2], groups, 1e-5, film.then_some(&x[3]), silu)?]),
-            |cpu, x| Ok(vec![cpu.group_norm(&x[0], &x[1], &x[2], groups, 1e-5, film.then_some(&x[3]), silu)?]),
+            |g, x| {
+                Ok(vec![g.group_norm(
+                    &x[0],
+                    &x[1],
+                    &x[2],
+                    groups,
+                    1e-5,
+                    film.then_some(&x[3]),
+                    silu,
+                )?])
+            },
+            |cpu, x| {
+                Ok(vec![cpu.group_norm(
+                    &x[0],
+                    &x[1],
+                    &x[2],
+                    groups,
+                    1e-5,
+                    film.then_some(&x[3]),
+                    silu,
+                )?])
+            },
             TOL,
         );
     }
@@ -124,19 +266,72 @@ fn attention_matches_cpu_mirror() {
     let base = AttentionCase::BASE;
     let cases = [
         base,
-        AttentionCase { batch: 2, heads: 6, head_dim: 64, q_len: 65, kv_len: 65, fused_qkv: true, ..base },
-        AttentionCase { batch: 3, heads: 2, head_dim: 16, q_len: 130, kv_len: 77, broadcast_kv: true, ..base },
-        AttentionCase { batch: 1, heads: 8, head_dim: 4, q_len: 256, kv_len: 300, ..base },
-        AttentionCase { batch: 2, heads: 1, head_dim: 128, q_len: 33, kv_len: 20, ..base },
+        AttentionCase {
+            batch: 2,
+            heads: 6,
+            head_dim: 64,
+            q_len: 65,
+            kv_len: 65,
+            fused_qkv: true,
+            ..base
+        },
+        AttentionCase {
+            batch: 3,
+            heads: 2,
+            head_dim: 16,
+            q_len: 130,
+            kv_len: 77,
+            broadcast_kv: true,
+            ..base
+        },
+        AttentionCase {
+            batch: 1,
+            heads: 8,
+            head_dim: 4,
+            q_len: 256,
+            kv_len: 300,
+            ..base
+        },
+        AttentionCase {
+            batch: 2,
+            heads: 1,
+            head_dim: 128,
+            q_len: 33,
+            kv_len: 20,
+            ..base
+        },
         // The tiny UNet's level-0 self-attention: 64x64 tokens, 2 heads of 8 (lavapipe caps
         // runtime-bounded loop iterations; this length once tripped it).
-        AttentionCase { batch: 1, heads: 2, head_dim: 8, q_len: 4096, kv_len: 4096, fused_qkv: true, ..base },
+        AttentionCase {
+            batch: 1,
+            heads: 2,
+            head_dim: 8,
+            q_len: 4096,
+            kv_len: 4096,
+            fused_qkv: true,
+            ..base
+        },
         // ViT-S/14 at 518x518: 1370 tokens, 6 heads of 64.
-        AttentionCase { batch: 1, heads: 6, head_dim: 64, q_len: 1370, kv_len: 1370, fused_qkv: true, ..base },
+        AttentionCase {
+            batch: 1,
+            heads: 6,
+            head_dim: 64,
+            q_len: 1370,
+            kv_len: 1370,
+            fused_qkv: true,
+            ..base
+        },
     ];
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
-        check_gpu_against_cpu(&format!("attention {c:?}"), s, &c.inputs(s, 1.0), |g, x| c.run(g, x), |cpu, x| c.run(cpu, x), TOL);
+        check_gpu_against_cpu(
+            &format!("attention {c:?}"),
+            s,
+            &c.inputs(s, 1.0),
+            |g, x| c.run(g, x),
+            |cpu, x| c.run(cpu, x),
+            TOL,
+        );
     }
 }
 
@@ -144,8 +339,21 @@ fn attention_matches_cpu_mirror() {
 fn attention_is_stable_for_large_scores() {
     // Scores around 1e3 overflow a naive exp; the online softmax must stay finite.
     let seed = seed_for("attention_large");
-    let c = AttentionCase { heads: 2, head_dim: 32, q_len: 40, kv_len: 90, ..AttentionCase::BASE };
-    check_gpu_against_cpu("attention large scores", seed, &c.inputs(seed, 30.0), |g, x| c.run(g, x), |cpu, x| c.run(cpu, x), 1e-4);
+    let c = AttentionCase {
+        heads: 2,
+        head_dim: 32,
+        q_len: 40,
+        kv_len: 90,
+        ..AttentionCase::BASE
+    };
+    check_gpu_against_cpu(
+        "attention large scores",
+        seed,
+        &c.inputs(seed, 30.0),
+        |g, x| c.run(g, x),
+        |cpu, x| c.run(cpu, x),
+        1e-4,
+    );
 }
 
 #[test]
@@ -154,58 +362,217 @@ fn conv2d_matches_cpu_mirror() {
     let base = ConvCase::BASE;
     let cases = [
         base,
-        ConvCase { batch: 2, cin: 16, cout: 32, h: 9, w: 7, stride: 2, ..base },
-        ConvCase { batch: 2, cin: 48, cout: 16, h: 8, w: 8, k: 1, pad: 0, channel_add: true, residual: true, out_scale: 0.5, ..base },
+        ConvCase {
+            batch: 2,
+            cin: 16,
+            cout: 32,
+            h: 9,
+            w: 7,
+            stride: 2,
+            ..base
+        },
+        ConvCase {
+            batch: 2,
+            cin: 48,
+            cout: 16,
+            h: 8,
+            w: 8,
+            k: 1,
+            pad: 0,
+            channel_add: true,
+            residual: true,
+            out_scale: 0.5,
+            ..base
+        },
         // The DINOv2 patch embedding: 14x14 stride 14 on a 112x112 frame.
-        ConvCase { batch: 1, cin: 3, cout: 64, h: 112, w: 112, k: 14, stride: 14, pad: 0, ..base },
-        ConvCase { batch: 3, cin: 5, cout: 70, h: 11, w: 13, channel_add: true, residual: true, bias: false, ..base },
-        ConvCase { batch: 4, cin: 1, cout: 32, h: 64, w: 64, channel_add: true, residual: true, broadcast: true, ..base },
+        ConvCase {
+            batch: 1,
+            cin: 3,
+            cout: 64,
+            h: 112,
+            w: 112,
+            k: 14,
+            stride: 14,
+            pad: 0,
+            ..base
+        },
+        ConvCase {
+            batch: 3,
+            cin: 5,
+            cout: 70,
+            h: 11,
+            w: 13,
+            channel_add: true,
+            residual: true,
+            bias: false,
+            ..base
+        },
+        ConvCase {
+            batch: 4,
+            cin: 1,
+            cout: 32,
+            h: 64,
+            w: 64,
+            channel_add: true,
+            residual: true,
+            broadcast: true,
+            ..base
+        },
     ];
     let contexts = tiling_contexts();
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
         let c = *c;
-        check_every_tiling(&format!("conv2d {c:?}"), s, &c.inputs(s), &contexts, move |g, x| c.run(g, x), move |cpu, x| c.run(cpu, x));
+        check_every_tiling(
+            &format!("conv2d {c:?}"),
+            s,
+            &c.inputs(s),
+            &contexts,
+            move |g, x| c.run(g, x),
+            move |cpu, x| c.run(cpu, x),
+        );
     }
 }
 
 #[test]
 fn measured_tuning_times_every_candidate_once_per_problem() {
-    let ctx = GpuContext::new(&GpuOptions { tuning: Tuning::Measure, ..Default::default() }).unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"));
+    let ctx = GpuContext::new(&GpuOptions {
+        tuning: Tuning::Measure,
+        ..Default::default()
+    })
+    .unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"));
     let seed = seed_for("tuning");
-    let mc = MatmulCase { batch: 2, a_batched: true, b_batched: false, row_bias: false, m: 96, n: 80, k: 48, trans_a: false, trans_b: true, bias: true, act: Activation::Gelu, residual: false, scale: false };
-    let cc = ConvCase { batch: 2, cin: 8, cout: 24, h: 20, w: 20, k: 3, stride: 1, pad: 1, bias: true, channel_add: false, residual: false, out_scale: 1.0, broadcast: false };
+    let mc = MatmulCase {
+        batch: 2,
+        a_batched: true,
+        b_batched: false,
+        row_bias: false,
+        m: 96,
+        n: 80,
+        k: 48,
+        trans_a: false,
+        trans_b: true,
+        bias: true,
+        act: Activation::Gelu,
+        residual: false,
+        scale: false,
+    };
+    let cc = ConvCase {
+        batch: 2,
+        cin: 8,
+        cout: 24,
+        h: 20,
+        w: 20,
+        k: 3,
+        stride: 1,
+        pad: 1,
+        bias: true,
+        channel_add: false,
+        residual: false,
+        out_scale: 1.0,
+        broadcast: false,
+    };
     let mut inputs = mc.inputs(seed);
     let conv_x = inputs.len();
-    inputs.push(Input::randn("x", &[cc.batch, cc.cin, cc.h, cc.w], seed, 5, 1.0));
+    inputs.push(Input::randn(
+        "x",
+        &[cc.batch, cc.cin, cc.h, cc.w],
+        seed,
+        5,
+        1.0,
+    ));
     inputs.push(Input::randn("w", &[cc.cout, cc.cin, 3, 3], seed, 6, 0.3));
     inputs.push(Input::randn("conv_bias", &[cc.cout], seed, 7, 1.0));
     // The matmul twice (one problem), then the conv: two decisions.
-    fn both<B: embodied_diffusion::ops::Backend>(be: &mut B, x: &[B::Tensor], mc: MatmulCase, cc: ConvCase, conv_x: usize) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+    fn both<B: embodied_diffusion::ops::Backend>(
+        be: &mut B,
+        x: &[B::Tensor],
+        mc: MatmulCase,
+        cc: ConvCase,
+        conv_x: usize,
+    ) -> embodied_diffusion::Result<Vec<B::Tensor>> {
         let first = mc.run(be, x)?;
         let again = mc.run(be, x)?;
-        let conv_inputs = [x[conv_x].clone(), x[conv_x + 1].clone(), x[conv_x + 2].clone(), x[conv_x + 2].clone(), x[conv_x + 2].clone()];
+        let conv_inputs = [
+            x[conv_x].clone(),
+            x[conv_x + 1].clone(),
+            x[conv_x + 2].clone(),
+            x[conv_x + 2].clone(),
+            x[conv_x + 2].clone(),
+        ];
         let conv = cc.run(be, &conv_inputs)?;
         Ok([first, again, conv].concat())
     }
-    check_gpu_against_cpu_on(&ctx, "tuned matmul and conv2d", seed, &inputs, |g, x| both(g, x, mc, cc, conv_x), |cpu, x| both(cpu, x, mc, cc, conv_x), TOL);
+    check_gpu_against_cpu_on(
+        &ctx,
+        "tuned matmul and conv2d",
+        seed,
+        &inputs,
+        |g, x| both(g, x, mc, cc, conv_x),
+        |cpu, x| both(cpu, x, mc, cc, conv_x),
+        TOL,
+    );
     let report = ctx.tuning_report();
-    assert_eq!(report.len(), 2, "one decision per distinct problem: {report:#?}");
+    assert_eq!(
+        report.len(),
+        2,
+        "one decision per distinct problem: {report:#?}"
+    );
     // The plan reuses the pipelines compiled while measuring: no key of its own.
     assert_eq!(ctx.pipeline_count(), 2 * GemmTiling::CANDIDATES.len());
     for choice in &report {
-        assert_eq!(choice.candidates.len(), GemmTiling::CANDIDATES.len(), "lavapipe fits every candidate: {choice:#?}");
-        assert!(choice.candidates.iter().all(|(_, s)| s.is_finite() && *s > 0.0), "{choice:#?}");
-        let fastest = choice.candidates.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap().0;
+        assert_eq!(
+            choice.candidates.len(),
+            GemmTiling::CANDIDATES.len(),
+            "lavapipe fits every candidate: {choice:#?}"
+        );
+        assert!(
+            choice
+                .candidates
+                .iter()
+                .all(|(_, s)| s.is_finite() && *s > 0.0),
+            "{choice:#?}"
+        );
+        let fastest = choice
+            .candidates
+            .iter()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap()
+            .0;
         assert_eq!(choice.chosen, fastest, "{choice:#?}");
         assert!(choice.speedup_over_baseline() >= 1.0);
-        eprintln!("{} {}: {} ({:.2}x the default; measured in {:.0} ms)", choice.kernel, choice.problem, choice.chosen, choice.speedup_over_baseline(), choice.measure_seconds * 1e3);
+        eprintln!(
+            "{} {}: {} ({:.2}x the default; measured in {:.0} ms)",
+            choice.kernel,
+            choice.problem,
+            choice.chosen,
+            choice.speedup_over_baseline(),
+            choice.measure_seconds * 1e3
+        );
     }
-    assert!(report.iter().any(|c| c.kernel == "matmul" && c.problem.contains("M 96, N 80, K 48, batch 2, B transposed")), "{report:#?}");
-    assert!(report.iter().any(|c| c.kernel == "conv2d" && c.problem.contains("8 -> 24 channels, 3x3 kernel")), "{report:#?}");
+    assert!(
+        report.iter().any(|c| c.kernel == "matmul"
+            && c.problem
+                .contains("M 96, N 80, K 48, batch 2, B transposed")),
+        "{report:#?}"
+    );
+    assert!(
+        report
+            .iter()
+            .any(|c| c.kernel == "conv2d" && c.problem.contains("8 -> 24 channels, 3x3 kernel")),
+        "{report:#?}"
+    );
     // A second plan of the same problems measures nothing new.
     let spent = ctx.tuning_seconds();
-    check_gpu_against_cpu_on(&ctx, "tuned again", seed, &inputs, |g, x| both(g, x, mc, cc, conv_x), |cpu, x| both(cpu, x, mc, cc, conv_x), TOL);
+    check_gpu_against_cpu_on(
+        &ctx,
+        "tuned again",
+        seed,
+        &inputs,
+        |g, x| both(g, x, mc, cc, conv_x),
+        |cpu, x| both(cpu, x, mc, cc, conv_x),
+        TOL,
+    );
     assert_eq!(ctx.tuning_report().len(), 2);
     assert_eq!(ctx.tuning_seconds(), spent);
 
@@ -214,11 +581,28 @@ fn measured_tuning_times_every_candidate_once_per_problem() {
     std::fs::create_dir_all(&dir).unwrap();
     let table = dir.join("tuning.json");
     ctx.save_tuning(&table).unwrap();
-    let loaded = GpuContext::new(&GpuOptions { tuning: Tuning::Measure, tuning_table: Some(table.clone()), ..Default::default() }).unwrap();
-    check_gpu_against_cpu_on(&loaded, "tuned from a table", seed, &inputs, |g, x| both(g, x, mc, cc, conv_x), |cpu, x| both(cpu, x, mc, cc, conv_x), TOL);
+    let loaded = GpuContext::new(&GpuOptions {
+        tuning: Tuning::Measure,
+        tuning_table: Some(table.clone()),
+        ..Default::default()
+    })
+    .unwrap();
+    check_gpu_against_cpu_on(
+        &loaded,
+        "tuned from a table",
+        seed,
+        &inputs,
+        |g, x| both(g, x, mc, cc, conv_x),
+        |cpu, x| both(cpu, x, mc, cc, conv_x),
+        TOL,
+    );
     let (before, after) = (ctx.tuning_report(), loaded.tuning_report());
     assert_eq!(after.len(), 2);
-    assert_eq!(loaded.tuning_seconds(), 0.0, "a loaded table measures nothing");
+    assert_eq!(
+        loaded.tuning_seconds(),
+        0.0,
+        "a loaded table measures nothing"
+    );
     for (b, a) in before.iter().zip(&after) {
         assert_eq!((&b.problem, b.chosen), (&a.problem, a.chosen));
     }
@@ -227,38 +611,90 @@ fn measured_tuning_times_every_candidate_once_per_problem() {
     let text = std::fs::read_to_string(&table).unwrap();
     let other = dir.join("other.json");
     std::fs::write(&other, text.replacen(&ctx.report.name, "Some Other GPU", 1)).unwrap();
-    let err = GpuContext::new(&GpuOptions { tuning_table: Some(other), ..Default::default() }).err().expect("another adapter's table is refused").to_string();
-    assert!(err.contains("Some Other GPU") && err.contains("tune again"), "{err}");
+    let err = GpuContext::new(&GpuOptions {
+        tuning_table: Some(other),
+        ..Default::default()
+    })
+    .err()
+    .expect("another adapter's table is refused")
+    .to_string();
+    assert!(
+        err.contains("Some Other GPU") && err.contains("tune again"),
+        "{err}"
+    );
     let junk = dir.join("junk.json");
     std::fs::write(&junk, "{ not json").unwrap();
-    let err = GpuContext::new(&GpuOptions { tuning_table: Some(junk), ..Default::default() }).err().expect("junk is refused").to_string();
-    assert!(err.contains("not a tuning table") && err.contains("tune --out"), "{err}");
+    let err = GpuContext::new(&GpuOptions {
+        tuning_table: Some(junk),
+        ..Default::default()
+    })
+    .err()
+    .expect("junk is refused")
+    .to_string();
+    assert!(
+        err.contains("not a tuning table") && err.contains("tune --out"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_tiling_the_adapter_cannot_run_is_an_error() {
-    let too_big = GemmTiling { threads_x: 16, threads_y: 16, per_thread_m: 8, per_thread_n: 8, tile_k: 64 };
-    let ctx = GpuContext::new(&GpuOptions { tuning: Tuning::Fixed(too_big), ..Default::default() }).unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"));
+    let too_big = GemmTiling {
+        threads_x: 16,
+        threads_y: 16,
+        per_thread_m: 8,
+        per_thread_n: 8,
+        tile_k: 64,
+    };
+    let ctx = GpuContext::new(&GpuOptions {
+        tuning: Tuning::Fixed(too_big),
+        ..Default::default()
+    })
+    .unwrap_or_else(|e| panic!("GPU tests need an adapter: {e}"));
     let mut g = Graph::new(&ctx);
     let a = g.input("a", &[8, 8]);
-    let err = g.matmul(&a, &a, MatmulDesc::default()).unwrap_err().to_string();
-    assert!(err.contains("workgroup memory") && err.contains("CANDIDATES"), "{err}");
+    let err = g
+        .matmul(&a, &a, MatmulDesc::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("workgroup memory") && err.contains("CANDIDATES"),
+        "{err}"
+    );
 }
 
 #[test]
 fn resize_matches_cpu_mirror() {
     let seed = seed_for("resize");
     // (planes, in, out): x2 upsampling, DINOv2's 37 -> 16 and 5 -> 8 position grids, odd sizes.
-    for (i, (planes, ih, iw, oh, ow)) in [(4usize, 8usize, 8usize, 16usize, 16usize), (6, 37, 37, 16, 16), (64, 5, 5, 8, 8), (3, 7, 5, 11, 3)].into_iter().enumerate() {
+    for (i, (planes, ih, iw, oh, ow)) in [
+        (4usize, 8usize, 8usize, 16usize, 16usize),
+        (6, 37, 37, 16, 16),
+        (64, 5, 5, 8, 8),
+        (3, 7, 5, 11, 3),
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let s = seed.wrapping_add(i as u32);
         let inputs = vec![Input::randn("x", &[1, planes, ih, iw], s, 0, 1.0)];
         check_gpu_against_cpu(
             &format!("resize {planes}x{ih}x{iw} -> {oh}x{ow}"),
             s,
             &inputs,
-            |g, x| Ok(vec![g.resize_nearest(&x[0], oh, ow)?, g.resize_bicubic(&x[0], oh, ow)?]),
-            |cpu, x| Ok(vec![cpu.resize_nearest(&x[0], oh, ow)?, cpu.resize_bicubic(&x[0], oh, ow)?]),
+            |g, x| {
+                Ok(vec![
+                    g.resize_nearest(&x[0], oh, ow)?,
+                    g.resize_bicubic(&x[0], oh, ow)?,
+                ])
+            },
+            |cpu, x| {
+                Ok(vec![
+                    cpu.resize_nearest(&x[0], oh, ow)?,
+                    cpu.resize_bicubic(&x[0], oh, ow)?,
+                ])
+            },
             TOL,
         );
     }
@@ -274,14 +710,20 @@ fn bicubic_reproduces_pytorch_on_a_known_case() {
     // Downscaling 4 -> 2: source centres at 0.5 and 2.5, t = 0.5, weights (-0.09375, 0.59375, 0.59375, -0.09375).
     let row = |r: f32| {
         let w = [-0.09375f32, 0.59375, 0.59375, -0.09375];
-        let taps = |c: i32| (0..4).map(|i| w[i] * (r * 4.0 + ((c - 1 + i as i32).clamp(0, 3)) as f32)).sum::<f32>();
+        let taps = |c: i32| {
+            (0..4)
+                .map(|i| w[i] * (r * 4.0 + ((c - 1 + i as i32).clamp(0, 3)) as f32))
+                .sum::<f32>()
+        };
         [taps(0), taps(2)]
     };
     let w = [-0.09375f32, 0.59375, 0.59375, -0.09375];
     let mut want = [0.0f32; 4];
     for (oy, cy) in [0i32, 2].into_iter().enumerate() {
         for ox in 0..2 {
-            want[oy * 2 + ox] = (0..4).map(|i| w[i] * row(((cy - 1 + i as i32).clamp(0, 3)) as f32)[ox]).sum();
+            want[oy * 2 + ox] = (0..4)
+                .map(|i| w[i] * row(((cy - 1 + i as i32).clamp(0, 3)) as f32)[ox])
+                .sum();
         }
     }
     for (g, w) in y.data.iter().zip(want) {
@@ -292,7 +734,10 @@ fn bicubic_reproduces_pytorch_on_a_known_case() {
 #[test]
 fn elementwise_ops_match_cpu_mirror() {
     let seed = seed_for("elementwise");
-    for (i, shape) in [vec![1usize], vec![3, 70, 33], vec![2, 4096, 5]].into_iter().enumerate() {
+    for (i, shape) in [vec![1usize], vec![3, 70, 33], vec![2, 4096, 5]]
+        .into_iter()
+        .enumerate()
+    {
         let s = seed.wrapping_add(i as u32);
         let last = *shape.last().unwrap();
         let inputs = vec![
@@ -306,14 +751,22 @@ fn elementwise_ops_match_cpu_mirror() {
             &inputs,
             |g, x| {
                 Ok(vec![
-                    g.unary(&x[0], Activation::Gelu)?, g.unary(&x[0], Activation::Silu)?, g.unary(&x[0], Activation::Sigmoid)?,
-                    g.binary(&x[0], &x[1], BinaryOp::Add)?, g.binary(&x[0], &x[1], BinaryOp::Mul)?, g.binary(&x[0], &x[2], BinaryOp::Add)?,
+                    g.unary(&x[0], Activation::Gelu)?,
+                    g.unary(&x[0], Activation::Silu)?,
+                    g.unary(&x[0], Activation::Sigmoid)?,
+                    g.binary(&x[0], &x[1], BinaryOp::Add)?,
+                    g.binary(&x[0], &x[1], BinaryOp::Mul)?,
+                    g.binary(&x[0], &x[2], BinaryOp::Add)?,
                 ])
             },
             |cpu, x| {
                 Ok(vec![
-                    cpu.unary(&x[0], Activation::Gelu)?, cpu.unary(&x[0], Activation::Silu)?, cpu.unary(&x[0], Activation::Sigmoid)?,
-                    cpu.binary(&x[0], &x[1], BinaryOp::Add)?, cpu.binary(&x[0], &x[1], BinaryOp::Mul)?, cpu.binary(&x[0], &x[2], BinaryOp::Add)?,
+                    cpu.unary(&x[0], Activation::Gelu)?,
+                    cpu.unary(&x[0], Activation::Silu)?,
+                    cpu.unary(&x[0], Activation::Sigmoid)?,
+                    cpu.binary(&x[0], &x[1], BinaryOp::Add)?,
+                    cpu.binary(&x[0], &x[1], BinaryOp::Mul)?,
+                    cpu.binary(&x[0], &x[2], BinaryOp::Add)?,
                 ])
             },
             TOL,
@@ -324,7 +777,14 @@ fn elementwise_ops_match_cpu_mirror() {
 #[test]
 fn geglu_and_concat_match_cpu_mirror() {
     let seed = seed_for("geglu_concat");
-    for (i, (b, ca, cb, h, w)) in [(1usize, 1usize, 1usize, 1usize, 1usize), (2, 32, 16, 8, 8), (3, 5, 7, 9, 11)].into_iter().enumerate() {
+    for (i, (b, ca, cb, h, w)) in [
+        (1usize, 1usize, 1usize, 1usize, 1usize),
+        (2, 32, 16, 8, 8),
+        (3, 5, 7, 9, 11),
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let s = seed.wrapping_add(i as u32);
         let inputs = vec![
             Input::randn("a", &[b, ca, h, w], s, 0, 1.0),
@@ -345,7 +805,14 @@ fn geglu_and_concat_match_cpu_mirror() {
 #[test]
 fn vit_tokens_match_cpu_mirror() {
     let seed = seed_for("vit_tokens");
-    for (i, (b, d, gh, gw)) in [(1usize, 64usize, 8usize, 8usize), (2, 384, 16, 16), (3, 5, 3, 7)].into_iter().enumerate() {
+    for (i, (b, d, gh, gw)) in [
+        (1usize, 64usize, 8usize, 8usize),
+        (2, 384, 16, 16),
+        (3, 5, 3, 7),
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let s = seed.wrapping_add(i as u32);
         let inputs = vec![
             Input::randn("patches", &[b, d, gh, gw], s, 0, 1.0),
@@ -366,15 +833,28 @@ fn vit_tokens_match_cpu_mirror() {
 #[test]
 fn softmax_centroid_matches_cpu_mirror() {
     let seed = seed_for("softmax_centroid");
-    for (i, (n, h, w, t)) in [(1usize, 64usize, 64usize, 0.1f32), (4, 64, 64, 1.0), (3, 7, 13, 0.5)].into_iter().enumerate() {
+    for (i, (n, h, w, t)) in [
+        (1usize, 64usize, 64usize, 0.1f32),
+        (4, 64, 64, 1.0),
+        (3, 7, 13, 0.5),
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let s = seed.wrapping_add(i as u32);
         let inputs = vec![Input::randn("x", &[n, h, w], s, 0, 1.0)];
         check_gpu_against_cpu(
             &format!("softmax_centroid {n}x{h}x{w} t {t}"),
             s,
             &inputs,
-            |g, x| { let (p, c) = g.softmax_centroid(&x[0], t)?; Ok(vec![p, c]) },
-            |cpu, x| { let (p, c) = cpu.softmax_centroid(&x[0], t)?; Ok(vec![p, c]) },
+            |g, x| {
+                let (p, c) = g.softmax_centroid(&x[0], t)?;
+                Ok(vec![p, c])
+            },
+            |cpu, x| {
+                let (p, c) = cpu.softmax_centroid(&x[0], t)?;
+                Ok(vec![p, c])
+            },
             TOL,
         );
     }
@@ -386,8 +866,14 @@ fn softmax_centroid_finds_a_peak() {
     use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
     let mut map = vec![0.0f32; 64 * 64];
     map[40 * 64 + 10] = 5.0;
-    let (_, c) = CpuBackend.softmax_centroid(&CpuTensor::new(map, &[1, 64, 64]).unwrap(), 0.05).unwrap();
-    assert!((c.data[0] - 10.0).abs() < 1e-3 && (c.data[1] - 40.0).abs() < 1e-3, "centroid {:?}", c.data);
+    let (_, c) = CpuBackend
+        .softmax_centroid(&CpuTensor::new(map, &[1, 64, 64]).unwrap(), 0.05)
+        .unwrap();
+    assert!(
+        (c.data[0] - 10.0).abs() < 1e-3 && (c.data[1] - 40.0).abs() < 1e-3,
+        "centroid {:?}",
+        c.data
+    );
 }
 
 #[test]
@@ -399,9 +885,18 @@ fn preprocess_rgb8_matches_cpu_mirror() {
     use embodied_diffusion_conformance::{assert_close, gpu};
     let seed = seed_for("preprocess");
     let (mean, std) = ([0.485f32, 0.456, 0.406], [0.229f32, 0.224, 0.225]);
-    for (i, (h, w, oh, ow)) in [(480usize, 640usize, 224usize, 224usize), (31, 17, 56, 42), (1, 1, 14, 14)].into_iter().enumerate() {
+    for (i, (h, w, oh, ow)) in [
+        (480usize, 640usize, 224usize, 224usize),
+        (31, 17, 56, 42),
+        (1, 1, 14, 14),
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let s = seed.wrapping_add(i as u32);
-        let bytes: Vec<u8> = (0..h * w * 3).map(|j| (embodied_diffusion::cpu::common::pcg_hash(s ^ j as u32) & 0xff) as u8).collect();
+        let bytes: Vec<u8> = (0..h * w * 3)
+            .map(|j| (embodied_diffusion::cpu::common::pcg_hash(s ^ j as u32) & 0xff) as u8)
+            .collect();
         let words = pack_rgb8(&bytes);
         let ctx = gpu();
         let mut g = Graph::new(&ctx);
@@ -415,14 +910,22 @@ fn preprocess_rgb8_matches_cpu_mirror() {
         let p = preprocess_params(h, w, oh, ow, mean, std).unwrap();
         let mut want = vec![0.0f32; 3 * oh * ow];
         cpu_preprocess(&p, &bytes, &mut want);
-        assert_close(&format!("preprocess {w}x{h} -> {ow}x{oh}"), s, &got, &want, TOL);
+        assert_close(
+            &format!("preprocess {w}x{h} -> {ow}x{oh}"),
+            s,
+            &got,
+            &want,
+            TOL,
+        );
     }
 }
 
 #[test]
 fn scheduler_step_matches_cpu_mirror() {
     use embodied_diffusion::ops::{Noise, STEP_COEFFICIENT_FLOATS};
-    use embodied_diffusion::sampler::{step_coefficients, Prediction, SamplerKind, SchedulerConfig};
+    use embodied_diffusion::sampler::{
+        step_coefficients, Prediction, SamplerKind, SchedulerConfig,
+    };
     let seed = seed_for("scheduler_step");
     for (i, (kind, prediction)) in [
         (SamplerKind::Ddpm, Prediction::Epsilon),
@@ -433,7 +936,11 @@ fn scheduler_step_matches_cpu_mirror() {
     .enumerate()
     {
         let s = seed.wrapping_add(i as u32);
-        let cfg = SchedulerConfig { kind, prediction, ..Default::default() };
+        let cfg = SchedulerConfig {
+            kind,
+            prediction,
+            ..Default::default()
+        };
         let (_, coeffs) = step_coefficients(&cfg, 5).unwrap();
         let table = embodied_diffusion::ops::coefficient_table(&coeffs);
         let n = 4 * 64 * 64 + 3;
@@ -441,38 +948,97 @@ fn scheduler_step_matches_cpu_mirror() {
             Input::randn("x", &[n], s, 0, 1.0),
             Input::randn("model", &[2 * n], s, 1, 1.0),
             Input::randn("noise", &[n], s, 2, 1.0),
-            Input { name: "coefficients", shape: vec![5, STEP_COEFFICIENT_FLOATS], data: table },
-            Input { name: "seed", shape: vec![1], data: embodied_diffusion::ops::seed_tensor_data(s).to_vec() },
+            Input {
+                name: "coefficients",
+                shape: vec![5, STEP_COEFFICIENT_FLOATS],
+                data: table,
+            },
+            Input {
+                name: "seed",
+                shape: vec![1],
+                data: embodied_diffusion::ops::seed_tensor_data(s).to_vec(),
+            },
         ];
-        fn case<B: Backend>(be: &mut B, x: &[B::Tensor]) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+        fn case<B: Backend>(
+            be: &mut B,
+            x: &[B::Tensor],
+        ) -> embodied_diffusion::Result<Vec<B::Tensor>> {
             let n = be.shape(&x[0])[0];
             Ok(vec![
-                be.scheduler_step(&x[0], &x[1], n, Noise::Buffer { tensor: &x[2], offset: 0 }, &x[3], 1)?,
-                be.scheduler_step(&x[0], &x[1], 0, Noise::Seeded { seed: &x[4], stream: 3 }, &x[3], 2)?,
+                be.scheduler_step(
+                    &x[0],
+                    &x[1],
+                    n,
+                    Noise::Buffer {
+                        tensor: &x[2],
+                        offset: 0,
+                    },
+                    &x[3],
+                    1,
+                )?,
+                be.scheduler_step(
+                    &x[0],
+                    &x[1],
+                    0,
+                    Noise::Seeded {
+                        seed: &x[4],
+                        stream: 3,
+                    },
+                    &x[3],
+                    2,
+                )?,
                 be.scheduler_step(&x[0], &x[1], 0, Noise::None, &x[3], 4)?,
                 be.sample_noise(&[n], &x[4], 7)?,
             ])
         }
-        check_gpu_against_cpu(&format!("scheduler_step {kind:?} {prediction:?}"), s, &inputs, case, case, TOL);
+        check_gpu_against_cpu(
+            &format!("scheduler_step {kind:?} {prediction:?}"),
+            s,
+            &inputs,
+            case,
+            case,
+            TOL,
+        );
     }
 }
 
 #[test]
 fn film_transpose_and_patch_map_match_cpu_mirror() {
     let seed = seed_for("film_transpose");
-    for (i, (b, c, h, w)) in [(1usize, 1usize, 1usize, 1usize), (2, 128, 16, 16), (3, 5, 7, 9)].into_iter().enumerate() {
+    for (i, (b, c, h, w)) in [
+        (1usize, 1usize, 1usize, 1usize),
+        (2, 128, 16, 16),
+        (3, 5, 7, 9),
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let s = seed.wrapping_add(i as u32);
         let inputs = vec![
             Input::randn("x", &[b, c, h, w], s, 0, 1.0),
             Input::randn("film", &[b, 2 * c], s, 1, 0.5),
             Input::randn("tokens", &[b, 1 + h * w, c], s, 2, 1.0),
         ];
-        fn case<B: Backend>(be: &mut B, x: &[B::Tensor]) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+        fn case<B: Backend>(
+            be: &mut B,
+            x: &[B::Tensor],
+        ) -> embodied_diffusion::Result<Vec<B::Tensor>> {
             let s = be.shape(&x[0]);
             let flat = be.reshape(&x[0], &[s[0], s[1], s[2] * s[3]])?;
-            Ok(vec![be.film(&x[0], &x[1])?, be.transpose(&flat)?, be.vit_patch_map(&x[2], s[2], s[3])?])
+            Ok(vec![
+                be.film(&x[0], &x[1])?,
+                be.transpose(&flat)?,
+                be.vit_patch_map(&x[2], s[2], s[3])?,
+            ])
         }
-        check_gpu_against_cpu(&format!("film/transpose/patch_map [{b},{c},{h},{w}]"), s, &inputs, case, case, TOL);
+        check_gpu_against_cpu(
+            &format!("film/transpose/patch_map [{b},{c},{h},{w}]"),
+            s,
+            &inputs,
+            case,
+            case,
+            TOL,
+        );
     }
 }
 
@@ -480,29 +1046,92 @@ fn film_transpose_and_patch_map_match_cpu_mirror() {
 fn goal_selection_and_start_goal_map_match_cpu_mirror() {
     use embodied_diffusion::ops::GoalParams;
     let seed = seed_for("planning");
-    let p = GoalParams { width: 64, height: 64, smooth_radius: 2, _pad0: 0, start_x: 31.5, start_y: 63.0, exclude_radius: 12.0, distance_weight: 0.5, blob_sigma: 2.0, start_goal_gain: 1.0, traversability_gain: 1.0, _pad1: 0.0 };
-    for (i, request) in [[0.0f32, 0.0, 0.0, 0.0], [1.0, 10.0, 5.0, 0.0]].into_iter().enumerate() {
+    let p = GoalParams {
+        width: 64,
+        height: 64,
+        smooth_radius: 2,
+        _pad0: 0,
+        start_x: 31.5,
+        start_y: 63.0,
+        exclude_radius: 12.0,
+        distance_weight: 0.5,
+        blob_sigma: 2.0,
+        start_goal_gain: 1.0,
+        traversability_gain: 1.0,
+        _pad1: 0.0,
+    };
+    for (i, request) in [[0.0f32, 0.0, 0.0, 0.0], [1.0, 10.0, 5.0, 0.0]]
+        .into_iter()
+        .enumerate()
+    {
         let s = seed.wrapping_add(i as u32);
         let mut t = Input::randn("t", &[1, 1, 64, 64], s, 0, 1.0);
-        t.data.iter_mut().for_each(|v| *v = 1.0 / (1.0 + (-*v).exp()));
-        let inputs = vec![t, Input { name: "request", shape: vec![4], data: request.to_vec() }];
-        fn run<B: Backend>(be: &mut B, x: &[B::Tensor], p: &GoalParams) -> embodied_diffusion::Result<Vec<B::Tensor>> {
+        t.data
+            .iter_mut()
+            .for_each(|v| *v = 1.0 / (1.0 + (-*v).exp()));
+        let inputs = vec![
+            t,
+            Input {
+                name: "request",
+                shape: vec![4],
+                data: request.to_vec(),
+            },
+        ];
+        fn run<B: Backend>(
+            be: &mut B,
+            x: &[B::Tensor],
+            p: &GoalParams,
+        ) -> embodied_diffusion::Result<Vec<B::Tensor>> {
             let goal = be.select_goal(&x[0], &x[1], p)?;
             let cond = be.start_goal_map(&x[0], &goal, p)?;
             Ok(vec![goal, cond])
         }
-        let c = check_gpu_against_cpu(&format!("planning request {request:?}"), s, &inputs, |g, x| run(g, x, &p), |cpu, x| run(cpu, x, &p), TOL);
+        let c = check_gpu_against_cpu(
+            &format!("planning request {request:?}"),
+            s,
+            &inputs,
+            |g, x| run(g, x, &p),
+            |cpu, x| run(cpu, x, &p),
+            TOL,
+        );
         assert_eq!(c.len(), 2);
         // Conditioning gains (input ablations): GPU against CPU, and the CPU output is the
         // gains times the full conditioning.
-        let ablated = GoalParams { start_goal_gain: 0.5, traversability_gain: 0.0, ..p };
-        check_gpu_against_cpu(&format!("planning ablated request {request:?}"), s, &inputs, |g, x| run(g, x, &ablated), |cpu, x| run(cpu, x, &ablated), TOL);
+        let ablated = GoalParams {
+            start_goal_gain: 0.5,
+            traversability_gain: 0.0,
+            ..p
+        };
+        check_gpu_against_cpu(
+            &format!("planning ablated request {request:?}"),
+            s,
+            &inputs,
+            |g, x| run(g, x, &ablated),
+            |cpu, x| run(cpu, x, &ablated),
+            TOL,
+        );
         let mut cpu = embodied_diffusion::cpu::CpuBackend;
-        let x: Vec<_> = inputs.iter().map(|i| embodied_diffusion::cpu::CpuTensor::new(i.data.clone(), &i.shape).unwrap()).collect();
-        let (full, half) = (run(&mut cpu, &x, &p).unwrap(), run(&mut cpu, &x, &ablated).unwrap());
+        let x: Vec<_> = inputs
+            .iter()
+            .map(|i| embodied_diffusion::cpu::CpuTensor::new(i.data.clone(), &i.shape).unwrap())
+            .collect();
+        let (full, half) = (
+            run(&mut cpu, &x, &p).unwrap(),
+            run(&mut cpu, &x, &ablated).unwrap(),
+        );
         let n = 64 * 64;
-        assert!(half[1].data[..n].iter().zip(&full[1].data[..n]).all(|(h, f)| *h == 0.5 * f), "S_g gain 0.5");
-        assert!(half[1].data[n..].iter().all(|v| *v == 0.0) && full[1].data[n..].iter().any(|v| *v != 0.0), "T gain 0");
+        assert!(
+            half[1].data[..n]
+                .iter()
+                .zip(&full[1].data[..n])
+                .all(|(h, f)| *h == 0.5 * f),
+            "S_g gain 0.5"
+        );
+        assert!(
+            half[1].data[n..].iter().all(|v| *v == 0.0)
+                && full[1].data[n..].iter().any(|v| *v != 0.0),
+            "T gain 0"
+        );
     }
 }
 
@@ -511,13 +1140,38 @@ fn goal_selection_prefers_distant_traversable_cells() {
     use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
     use embodied_diffusion::ops::GoalParams;
     // Traversable only in a corridor x in 40..48 up to y >= 10; the goal must land in it, far from the start.
-    let map: Vec<f32> = (0..64 * 64).map(|i| { let (x, y) = (i % 64, i / 64); if (40..48).contains(&x) && y >= 10 { 1.0 } else { 0.0 } }).collect();
-    let p = GoalParams { width: 64, height: 64, smooth_radius: 2, _pad0: 0, start_x: 44.0, start_y: 63.0, exclude_radius: 12.0, distance_weight: 0.5, blob_sigma: 2.0, start_goal_gain: 1.0, traversability_gain: 1.0, _pad1: 0.0 };
+    let map: Vec<f32> = (0..64 * 64)
+        .map(|i| {
+            let (x, y) = (i % 64, i / 64);
+            if (40..48).contains(&x) && y >= 10 {
+                1.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let p = GoalParams {
+        width: 64,
+        height: 64,
+        smooth_radius: 2,
+        _pad0: 0,
+        start_x: 44.0,
+        start_y: 63.0,
+        exclude_radius: 12.0,
+        distance_weight: 0.5,
+        blob_sigma: 2.0,
+        start_goal_gain: 1.0,
+        traversability_gain: 1.0,
+        _pad1: 0.0,
+    };
     let t = CpuTensor::new(map, &[1, 1, 64, 64]).unwrap();
     let req = CpuTensor::new(vec![0.0; 4], &[4]).unwrap();
     let g = CpuBackend.select_goal(&t, &req, &p).unwrap();
     let (x, y) = (g.data[0], g.data[1]);
-    assert!((42.0..=45.0).contains(&x) && y <= 14.0, "goal at ({x}, {y})");
+    assert!(
+        (42.0..=45.0).contains(&x) && y <= 14.0,
+        "goal at ({x}, {y})"
+    );
     assert_eq!(g.data[3], 0.0);
 }
 
@@ -561,5 +1215,8 @@ fn device_limit_kernels_match_cpu_mirror() {
         },
         1e-12,
     );
-    assert!(fma_peak_params(10, 1, 8).is_err() && copy_peak_params(6).is_err(), "bad lengths are errors");
+    assert!(
+        fma_peak_params(10, 1, 8).is_err() && copy_peak_params(6).is_err(),
+        "bad lengths are errors"
+    );
 }

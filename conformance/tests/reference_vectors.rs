@@ -12,16 +12,36 @@ fn reference_dir() -> PathBuf {
 
 fn run(name: &str) {
     let path = reference_dir().join(name);
-    assert!(path.exists(), "missing reference vector {}: the shared/ folder must sit beside the checkout", path.display());
-    for target in [Target::Gpu(gpu()), Target::Native(native_pool(0)), Target::Reference] {
+    assert!(
+        path.exists(),
+        "missing reference vector {}: the shared/ folder must sit beside the checkout",
+        path.display()
+    );
+    for target in [
+        Target::Gpu(gpu()),
+        Target::Native(native_pool(0)),
+        Target::Reference,
+    ] {
         let on = target.describe();
-        let report = vectors::run_file(&target, &path).unwrap_or_else(|e| panic!("{name} on {on}: {e}"));
+        let report =
+            vectors::run_file(&target, &path).unwrap_or_else(|e| panic!("{name} on {on}: {e}"));
         for c in &report.checks {
-            eprintln!("{name} on {on}, {}: rel L2 {:.3e}, max abs {:.3e}", c.name, c.rel_l2, c.max_abs);
+            eprintln!(
+                "{name} on {on}, {}: rel L2 {:.3e}, max abs {:.3e}",
+                c.name, c.rel_l2, c.max_abs
+            );
         }
         assert!(!report.checks.is_empty());
         for c in &report.checks {
-            assert!(c.passed(), "{name} on {on}, {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}, {} non-finite", c.name, c.rel_l2, c.tolerance, c.max_abs, c.non_finite);
+            assert!(
+                c.passed(),
+                "{name} on {on}, {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}, {} non-finite",
+                c.name,
+                c.rel_l2,
+                c.tolerance,
+                c.max_abs,
+                c.non_finite
+            );
         }
     }
 }

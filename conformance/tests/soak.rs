@@ -9,19 +9,48 @@ use embodied_diffusion_conformance::soak::soak;
 
 #[test]
 fn many_inferences_keep_memory_and_resources_flat_and_results_deterministic() {
-    let mut e = Engine::random(Preset::Tiny, 11, &EngineOptions { backend: BackendChoice::Gpu, ..Default::default() }).unwrap_or_else(|e| panic!("the soak test needs a GPU adapter: {e}"));
+    let mut e = Engine::random(
+        Preset::Tiny,
+        11,
+        &EngineOptions {
+            backend: BackendChoice::Gpu,
+            ..Default::default()
+        },
+    )
+    .unwrap_or_else(|e| panic!("the soak test needs a GPU adapter: {e}"));
     let rgb: Vec<u8> = (0..32 * 32 * 3).map(|i| (i * 37 % 251) as u8).collect();
-    let frame = Frame { width: 32, height: 32, rgb: &rgb };
-    let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: "ugv" };
-    let o = InferOptions { candidates: 1, steps: 1, seed: 5, ..Default::default() };
+    let frame = Frame {
+        width: 32,
+        height: 32,
+        rgb: &rgb,
+    };
+    let state = RobotState {
+        pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0],
+        embodiment: "ugv",
+    };
+    let o = InferOptions {
+        candidates: 1,
+        steps: 1,
+        seed: 5,
+        ..Default::default()
+    };
     let r = soak(&mut e, &frame, &state, &o, 120, 20, 3, &mut |_| {}).unwrap();
     eprintln!("soak: {r}");
     assert_eq!(r.mismatches, 0, "same seed, same output: {r}");
-    assert_eq!(r.resources_end, r.resources_after_warmup, "GPU resources grew: {r}");
+    assert_eq!(
+        r.resources_end, r.resources_after_warmup,
+        "GPU resources grew: {r}"
+    );
     assert_eq!(r.resources_end.plans, 1);
-    assert!(r.resources_end.bind_groups > 0 && r.resources_end.pipelines > 0, "{r}");
+    assert!(
+        r.resources_end.bind_groups > 0 && r.resources_end.pipelines > 0,
+        "{r}"
+    );
     // Host memory: a leak of one readback (~16 KiB) per inference would add ~1.6 MiB here.
     let growth = r.rss_growth_bytes();
-    assert!(growth < 1 << 20, "host memory grew by {growth} bytes after warm-up: {r}");
+    assert!(
+        growth < 1 << 20,
+        "host memory grew by {growth} bytes after warm-up: {r}"
+    );
     assert!(r.p99_ms >= r.p50_ms && r.p50_ms > 0.0);
 }

@@ -16,7 +16,9 @@ use crate::error::{Error, Result};
 use crate::gpu::{GpuContext, GpuOptions, Graph, Plan, PlanStats, TensorId};
 use crate::kernels::preprocess_rgb8;
 use crate::model::network::{Network, Preset};
-use crate::native::{NativeGraph, NativeOptions, NativePlan, NativePlanStats, NativeTensor, OpTime};
+use crate::native::{
+    NativeGraph, NativeOptions, NativePlan, NativePlanStats, NativeTensor, OpTime,
+};
 use crate::ops::{pack_rgb8_into, preprocess_params, seed_tensor_data};
 use crate::pipeline::{goal_request, run_inference, InferOptions, StepPlan};
 
@@ -46,7 +48,10 @@ impl BackendChoice {
             "cpu" => Ok(BackendChoice::Cpu),
             "reference" => Ok(BackendChoice::Reference),
             "auto" => Ok(BackendChoice::Auto),
-            other => Err(Error::InvalidValue { what: "backend".into(), detail: format!("`{other}` (expected gpu, cpu, reference or auto)") }),
+            other => Err(Error::InvalidValue {
+                what: "backend".into(),
+                detail: format!("`{other}` (expected gpu, cpu, reference or auto)"),
+            }),
         }
     }
 }
@@ -181,7 +186,10 @@ impl Engine {
         };
         let (runner, selection) = match options.backend {
             BackendChoice::Cpu => native("native CPU backend, as asked".into())?,
-            BackendChoice::Reference => (Runner::Reference, "CPU reference (the kernels' mirrors), as asked".into()),
+            BackendChoice::Reference => (
+                Runner::Reference,
+                "CPU reference (the kernels' mirrors), as asked".into(),
+            ),
             BackendChoice::Gpu => {
                 let c = GpuContext::new(&options.gpu)?;
                 let why = format!("GPU {} ({}), as asked", c.report.name, c.report.device_type);
@@ -189,16 +197,38 @@ impl Engine {
             }
             BackendChoice::Auto => match crate::gpu::context::hardware_adapter(&options.gpu) {
                 Ok(name) => {
-                    let c = GpuContext::new(&GpuOptions { adapter_name: Some(name), ..options.gpu.clone() })?;
-                    let why = format!("auto: hardware GPU {} ({})", c.report.name, c.report.device_type);
+                    let c = GpuContext::new(&GpuOptions {
+                        adapter_name: Some(name),
+                        ..options.gpu.clone()
+                    })?;
+                    let why = format!(
+                        "auto: hardware GPU {} ({})",
+                        c.report.name, c.report.device_type
+                    );
                     (Runner::Gpu(c), why)
                 }
-                Err(found) => native(format!("auto: no hardware GPU ({found}), native CPU backend"))?,
+                Err(found) => native(format!(
+                    "auto: no hardware GPU ({found}), native CPU backend"
+                ))?,
             },
         };
-        let gpu = match &runner { Runner::Gpu(c) => Some(c.clone()), _ => None };
+        let gpu = match &runner {
+            Runner::Gpu(c) => Some(c.clone()),
+            _ => None,
+        };
         let warning = matches!(runner, Runner::Reference).then(|| "the CPU reference is slow (minutes per inference at the method's settings); use `cpu` for the native backend".to_string());
-        Ok(Engine { network, runner, gpu, plans: HashMap::new(), native_plans: HashMap::new(), cpu_steps: HashMap::new(), last_stats: None, last_native_stats: None, selection, warning })
+        Ok(Engine {
+            network,
+            runner,
+            gpu,
+            plans: HashMap::new(),
+            native_plans: HashMap::new(),
+            cpu_steps: HashMap::new(),
+            last_stats: None,
+            last_native_stats: None,
+            selection,
+            warning,
+        })
     }
 
     /// Loads a weights file (see `model::network` for the format).
@@ -260,9 +290,21 @@ impl Engine {
         Resources {
             plans: self.plan_count(),
             pipelines: self.gpu.as_ref().map_or(0, |c| c.pipeline_count()),
-            bind_groups: self.plans.values().map(|p| p.plan.stats().bind_groups).sum(),
-            plan_memory_bytes: self.plans.values().map(|p| p.plan.stats().memory_bytes()).sum::<u64>()
-                + self.native_plans.values().map(|p| p.plan.stats().memory_bytes()).sum::<u64>(),
+            bind_groups: self
+                .plans
+                .values()
+                .map(|p| p.plan.stats().bind_groups)
+                .sum(),
+            plan_memory_bytes: self
+                .plans
+                .values()
+                .map(|p| p.plan.stats().memory_bytes())
+                .sum::<u64>()
+                + self
+                    .native_plans
+                    .values()
+                    .map(|p| p.plan.stats().memory_bytes())
+                    .sum::<u64>(),
         }
     }
 
@@ -275,27 +317,58 @@ impl Engine {
         }
     }
 
-    pub fn infer(&mut self, frame: &Frame<'_>, state: &RobotState<'_>, options: &InferOptions) -> Result<Prediction> {
-        if frame.width == 0 || frame.height == 0 || frame.rgb.len() != frame.width * frame.height * 3 {
+    pub fn infer(
+        &mut self,
+        frame: &Frame<'_>,
+        state: &RobotState<'_>,
+        options: &InferOptions,
+    ) -> Result<Prediction> {
+        if frame.width == 0
+            || frame.height == 0
+            || frame.rgb.len() != frame.width * frame.height * 3
+        {
             return Err(Error::InvalidValue {
                 what: "frame".into(),
-                detail: format!("{}x{} needs {} RGB8 bytes, got {}", frame.width, frame.height, frame.width * frame.height * 3, frame.rgb.len()),
+                detail: format!(
+                    "{}x{} needs {} RGB8 bytes, got {}",
+                    frame.width,
+                    frame.height,
+                    frame.width * frame.height * 3,
+                    frame.rgb.len()
+                ),
             });
         }
-        let norm_state = self.network.normalize_state(state.embodiment, &state.pose)?;
+        let norm_state = self
+            .network
+            .normalize_state(state.embodiment, &state.pose)?;
         let request = goal_request(options.goal);
         let key = Self::plan_key(frame, options);
         let started = Instant::now();
         let (outputs, built) = match &self.runner {
-            Runner::Gpu(ctx) => { let ctx = ctx.clone(); self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)? }
-            Runner::Native(pool) => { let pool = pool.clone(); self.infer_native(&pool, key, frame, &norm_state, &request, options)? }
+            Runner::Gpu(ctx) => {
+                let ctx = ctx.clone();
+                self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)?
+            }
+            Runner::Native(pool) => {
+                let pool = pool.clone();
+                self.infer_native(&pool, key, frame, &norm_state, &request, options)?
+            }
             Runner::Reference => self.infer_cpu(key, frame, &norm_state, &request, options)?,
         };
         let inference_ms = started.elapsed().as_secs_f64() * 1e3 - built.plan_build_ms;
         let [t, goal, samples] = outputs;
         let map = self.network.config.student.map_size;
-        let plan_start = options.start.unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
-        let heatmaps = samples.chunks(map * map).map(|c| c.iter().map(|v| ((v + 1.0) / 2.0).clamp(0.0, 1.0)).collect()).collect();
+        let plan_start = options
+            .start
+            .unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
+        let heatmaps = samples
+            .chunks(map * map)
+            .map(|c| {
+                c.iter()
+                    .map(|v| ((v + 1.0) / 2.0).clamp(0.0, 1.0))
+                    .collect()
+            })
+            .collect();
         Ok(Prediction {
             map_size: map,
             traversability: t,
@@ -303,12 +376,22 @@ impl Engine {
             start: plan_start,
             goal: [goal[0], goal[1]],
             goal_from_caller: goal[3] > 0.5,
-            timings: Timings { inference_ms, ..built },
+            timings: Timings {
+                inference_ms,
+                ..built
+            },
             backend: self.backend_name(),
         })
     }
 
-    fn infer_cpu(&mut self, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], Timings)> {
+    fn infer_cpu(
+        &mut self,
+        key: PlanKey,
+        frame: &Frame<'_>,
+        state: &[f32; 6],
+        request: &[f32; 4],
+        o: &InferOptions,
+    ) -> Result<([Vec<f32>; 3], Timings)> {
         let mut build_ms = 0.0;
         if !self.cpu_steps.contains_key(&key) {
             let t0 = Instant::now();
@@ -327,8 +410,27 @@ impl Engine {
         let state = CpuTensor::new(state.to_vec(), &[1, 6])?;
         let request = CpuTensor::new(request.to_vec(), &[4])?;
         let seed = CpuTensor::new(seed_tensor_data(o.seed).to_vec(), &[1])?;
-        let out = run_inference(&mut cpu, net, plan, o.candidates, &pixels, &state, &request, &seed)?;
-        Ok(([out.traversability.data.to_vec(), out.goal.data.to_vec(), out.samples.data.to_vec()], Timings { plan_build_ms: build_ms, ..Default::default() }))
+        let out = run_inference(
+            &mut cpu,
+            net,
+            plan,
+            o.candidates,
+            &pixels,
+            &state,
+            &request,
+            &seed,
+        )?;
+        Ok((
+            [
+                out.traversability.data.to_vec(),
+                out.goal.data.to_vec(),
+                out.samples.data.to_vec(),
+            ],
+            Timings {
+                plan_build_ms: build_ms,
+                ..Default::default()
+            },
+        ))
     }
 
     fn plan_key(frame: &Frame<'_>, options: &InferOptions) -> PlanKey {
@@ -346,16 +448,38 @@ impl Engine {
 
     /// The native backend only: one inference as `infer` runs it, timed op by op (time per
     /// op family, for benchmark reports; slower than `infer` by the timing).
-    pub fn profile_native(&mut self, frame: &Frame<'_>, state: &RobotState<'_>, options: &InferOptions) -> Result<Vec<OpTime>> {
+    pub fn profile_native(
+        &mut self,
+        frame: &Frame<'_>,
+        state: &RobotState<'_>,
+        options: &InferOptions,
+    ) -> Result<Vec<OpTime>> {
         if !matches!(self.runner, Runner::Native(_)) {
-            return Err(Error::InvalidValue { what: "profile_native".into(), detail: format!("the engine runs on {}; profiling needs the native CPU backend", self.backend_name()) });
+            return Err(Error::InvalidValue {
+                what: "profile_native".into(),
+                detail: format!(
+                    "the engine runs on {}; profiling needs the native CPU backend",
+                    self.backend_name()
+                ),
+            });
         }
         self.infer(frame, state, options)?;
-        let plan = self.native_plans.get_mut(&Self::plan_key(frame, options)).expect("infer built the plan");
+        let plan = self
+            .native_plans
+            .get_mut(&Self::plan_key(frame, options))
+            .expect("infer built the plan");
         Ok(plan.plan.profile())
     }
 
-    fn infer_native(&mut self, pool: &Arc<rayon::ThreadPool>, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], Timings)> {
+    fn infer_native(
+        &mut self,
+        pool: &Arc<rayon::ThreadPool>,
+        key: PlanKey,
+        frame: &Frame<'_>,
+        state: &[f32; 6],
+        request: &[f32; 4],
+        o: &InferOptions,
+    ) -> Result<([Vec<f32>; 3], Timings)> {
         let mut built = Timings::default();
         if !self.native_plans.contains_key(&key) {
             let t0 = Instant::now();
@@ -374,10 +498,21 @@ impl Engine {
         cp.plan.run();
         self.last_native_stats = Some(cp.plan.stats());
         let cp = &self.native_plans[&key];
-        Ok(([cp.plan.output(0).to_vec(), cp.plan.output(1).to_vec(), cp.plan.output(2).to_vec()], built))
+        Ok((
+            [
+                cp.plan.output(0).to_vec(),
+                cp.plan.output(1).to_vec(),
+                cp.plan.output(2).to_vec(),
+            ],
+            built,
+        ))
     }
 
-    fn build_native_plan(&self, pool: &Arc<rayon::ThreadPool>, o: &InferOptions) -> Result<CpuPlan> {
+    fn build_native_plan(
+        &self,
+        pool: &Arc<rayon::ThreadPool>,
+        o: &InferOptions,
+    ) -> Result<CpuPlan> {
         let net = &self.network;
         let (h, w) = net.config.input_size;
         let steps = StepPlan::new(net, o)?;
@@ -387,16 +522,40 @@ impl Engine {
         let state = g.input("state", &[1, 6]);
         let request = g.input("goal request", &[4]);
         let seed = g.input("seed", &[1]);
-        let out = run_inference(&mut g, net, &steps, o.candidates, &pixels, &state, &request, &seed)?;
+        let out = run_inference(
+            &mut g,
+            net,
+            &steps,
+            o.candidates,
+            &pixels,
+            &state,
+            &request,
+            &seed,
+        )?;
         g.output(&out.traversability)?;
         g.output(&out.goal)?;
         g.output(&out.samples)?;
         let record_ms = recording.elapsed().as_secs_f64() * 1e3;
-        Ok(CpuPlan { plan: g.build()?, pixels, state, request, seed, record_ms })
+        Ok(CpuPlan {
+            plan: g.build()?,
+            pixels,
+            state,
+            request,
+            seed,
+            record_ms,
+        })
     }
 
     /// Outputs, and the plan-build part of the timings (zero when the plan was cached).
-    fn infer_gpu(&mut self, ctx: &Arc<GpuContext>, key: PlanKey, frame: &Frame<'_>, state: &[f32; 6], request: &[f32; 4], o: &InferOptions) -> Result<([Vec<f32>; 3], Timings)> {
+    fn infer_gpu(
+        &mut self,
+        ctx: &Arc<GpuContext>,
+        key: PlanKey,
+        frame: &Frame<'_>,
+        state: &[f32; 6],
+        request: &[f32; 4],
+        o: &InferOptions,
+    ) -> Result<([Vec<f32>; 3], Timings)> {
         let mut built = Timings::default();
         if !self.plans.contains_key(&key) {
             let t0 = Instant::now();
@@ -421,38 +580,93 @@ impl Engine {
         Ok(([t, goal, samples], built))
     }
 
-    fn build_plan(&self, ctx: &Arc<GpuContext>, frame: &Frame<'_>, o: &InferOptions) -> Result<GpuPlan> {
+    fn build_plan(
+        &self,
+        ctx: &Arc<GpuContext>,
+        frame: &Frame<'_>,
+        o: &InferOptions,
+    ) -> Result<GpuPlan> {
         let net = &self.network;
         let (h, w) = net.config.input_size;
         let steps = StepPlan::new(net, o)?;
         let recording = Instant::now();
         let mut g = Graph::new(ctx);
-        let frame_t = g.input_words("frame", crate::ops::rgb8_words(frame.width * frame.height * 3));
+        let frame_t = g.input_words(
+            "frame",
+            crate::ops::rgb8_words(frame.width * frame.height * 3),
+        );
         let state = g.input("state", &[1, 6]);
         let request = g.input("goal request", &[4]);
         let seed = g.input_words("seed", 1);
-        let pixels = preprocess_rgb8(&mut g, &frame_t, frame.height, frame.width, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
-        let out = run_inference(&mut g, net, &steps, o.candidates, &pixels, &state, &request, &seed)?;
+        let pixels = preprocess_rgb8(
+            &mut g,
+            &frame_t,
+            frame.height,
+            frame.width,
+            h,
+            w,
+            IMAGENET_MEAN,
+            IMAGENET_STD,
+        )?;
+        let out = run_inference(
+            &mut g,
+            net,
+            &steps,
+            o.candidates,
+            &pixels,
+            &state,
+            &request,
+            &seed,
+        )?;
         g.output(out.traversability)?;
         g.output(out.goal)?;
         g.output(out.samples)?;
         let record_ms = recording.elapsed().as_secs_f64() * 1e3;
         let plan = g.build()?;
-        Ok(GpuPlan { plan, frame_words: Vec::new(), frame: frame_t, state, request, seed, record_ms })
+        Ok(GpuPlan {
+            plan,
+            frame_words: Vec::new(),
+            frame: frame_t,
+            state,
+            request,
+            seed,
+            record_ms,
+        })
     }
 }
 
 impl Prediction {
     /// The waypoints each candidate heatmap draws (map cell coordinates).
-    pub fn waypoints(&self, o: &crate::geometry::WaypointOptions) -> Result<Vec<crate::geometry::Waypoints>> {
+    pub fn waypoints(
+        &self,
+        o: &crate::geometry::WaypointOptions,
+    ) -> Result<Vec<crate::geometry::Waypoints>> {
         let (start, goal) = (glam::Vec2::from(self.start), glam::Vec2::from(self.goal));
-        self.heatmaps.iter().map(|h| crate::geometry::heatmap_waypoints(h, self.map_size, start, goal, o)).collect()
+        self.heatmaps
+            .iter()
+            .map(|h| crate::geometry::heatmap_waypoints(h, self.map_size, start, goal, o))
+            .collect()
     }
 
     /// Lifts the candidates to 3D through a depth image of the same frame and selects one.
     /// `camera_to_base` maps the camera's optical frame into the robot's base frame (see
     /// [`crate::geometry::camera_to_base_from_state`] when there is no calibration).
-    pub fn plan(&self, depth: &crate::geometry::DepthImage, intrinsics: &crate::geometry::Intrinsics, camera_to_base: &glam::Affine3A, o: &crate::geometry::PlanOptions) -> Result<crate::geometry::Plan> {
-        crate::geometry::plan_paths(&self.heatmaps, self.map_size, self.start.into(), self.goal.into(), depth, intrinsics, camera_to_base, o)
+    pub fn plan(
+        &self,
+        depth: &crate::geometry::DepthImage,
+        intrinsics: &crate::geometry::Intrinsics,
+        camera_to_base: &glam::Affine3A,
+        o: &crate::geometry::PlanOptions,
+    ) -> Result<crate::geometry::Plan> {
+        crate::geometry::plan_paths(
+            &self.heatmaps,
+            self.map_size,
+            self.start.into(),
+            self.goal.into(),
+            depth,
+            intrinsics,
+            camera_to_base,
+            o,
+        )
     }
 }

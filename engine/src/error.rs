@@ -9,7 +9,10 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 #[derive(Debug, Clone, PartialEq)]
 pub enum Error {
     /// No GPU adapter matched the request.
-    NoAdapter { requested: String, available: Vec<String> },
+    NoAdapter {
+        requested: String,
+        available: Vec<String>,
+    },
     /// The adapter refused to create a device.
     DeviceRequest(String),
     /// The device was lost (driver reset, removal, destroy); rebuild the engine.
@@ -19,7 +22,11 @@ pub enum Error {
     /// wgpu reported a validation or internal error: a bug in the engine, please report it.
     Gpu(String),
     /// A tensor or argument has the wrong shape for an operation.
-    Shape { what: String, expected: String, got: String },
+    Shape {
+        what: String,
+        expected: String,
+        got: String,
+    },
     /// A weights or vector file could not be parsed.
     Format { file: String, detail: String },
     /// A tensor that a module needs is missing from the weights.
@@ -96,6 +103,10 @@ pub(crate) fn expect_shape(what: &str, got: &[usize], expected: &[usize]) -> Res
     if got == expected {
         Ok(())
     } else {
-        Err(Error::Shape { what: what.to_string(), expected: format!("{expected:?}"), got: format!("{got:?}") })
+        Err(Error::Shape {
+            what: what.to_string(),
+            expected: format!("{expected:?}"),
+            got: format!("{got:?}"),
+        })
     }
 }

@@ -41,7 +41,16 @@ pub struct MatmulDesc<'a, T> {
 
 impl<T> Default for MatmulDesc<'_, T> {
     fn default() -> Self {
-        MatmulDesc { trans_a: false, trans_b: false, alpha: 1.0, bias: None, row_bias: false, act: Activation::None, residual: None, scale: None }
+        MatmulDesc {
+            trans_a: false,
+            trans_b: false,
+            alpha: 1.0,
+            bias: None,
+            row_bias: false,
+            act: Activation::None,
+            residual: None,
+            scale: None,
+        }
     }
 }
 
@@ -63,7 +72,15 @@ pub struct Conv2dDesc<'a, T> {
 
 impl<T> Default for Conv2dDesc<'_, T> {
     fn default() -> Self {
-        Conv2dDesc { stride: 1, padding: 0, bias: None, channel_add: None, channel_add_row: None, residual: None, out_scale: 1.0 }
+        Conv2dDesc {
+            stride: 1,
+            padding: 0,
+            bias: None,
+            channel_add: None,
+            channel_add_row: None,
+            residual: None,
+            out_scale: 1.0,
+        }
     }
 }
 
@@ -82,7 +99,13 @@ pub struct SeqView<'a, T> {
 impl<'a, T> SeqView<'a, T> {
     /// A contiguous [batch, len, width] tensor.
     pub fn contiguous(tensor: &'a T, len: usize, width: usize) -> Self {
-        SeqView { tensor, len, offset: 0, row_stride: width, batch_stride: len * width }
+        SeqView {
+            tensor,
+            len,
+            offset: 0,
+            row_stride: width,
+            batch_stride: len * width,
+        }
     }
 }
 
@@ -115,44 +138,94 @@ pub fn attention_tile_keys(head_dim: usize) -> usize {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct MatmulParams {
-    pub m: u32, pub n: u32, pub k: u32, pub batch: u32,
-    pub lda: u32, pub ldb: u32, pub ldc: u32, pub ldr: u32,
-    pub a_batch_stride: u32, pub b_batch_stride: u32, pub c_batch_stride: u32, pub r_batch_stride: u32,
-    pub alpha: f32, pub _pad: [u32; 3],
+    pub m: u32,
+    pub n: u32,
+    pub k: u32,
+    pub batch: u32,
+    pub lda: u32,
+    pub ldb: u32,
+    pub ldc: u32,
+    pub ldr: u32,
+    pub a_batch_stride: u32,
+    pub b_batch_stride: u32,
+    pub c_batch_stride: u32,
+    pub r_batch_stride: u32,
+    pub alpha: f32,
+    pub _pad: [u32; 3],
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct NormParams {
-    pub batch: u32, pub channels: u32, pub hw: u32, pub groups: u32,
-    pub eps: f32, pub film_stride: u32, pub film_beta_offset: u32, pub _pad: u32,
+    pub batch: u32,
+    pub channels: u32,
+    pub hw: u32,
+    pub groups: u32,
+    pub eps: f32,
+    pub film_stride: u32,
+    pub film_beta_offset: u32,
+    pub _pad: u32,
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct AttentionParams {
-    pub batch: u32, pub heads: u32, pub q_len: u32, pub kv_len: u32,
-    pub head_dim: u32, pub scale: f32, pub keys_per_split: u32, pub splits: u32,
-    pub q_offset: u32, pub q_row_stride: u32, pub q_batch_stride: u32, pub _pad1: u32,
-    pub k_offset: u32, pub k_row_stride: u32, pub k_batch_stride: u32, pub _pad2: u32,
-    pub v_offset: u32, pub v_row_stride: u32, pub v_batch_stride: u32, pub _pad3: u32,
-    pub o_offset: u32, pub o_row_stride: u32, pub o_batch_stride: u32, pub _pad4: u32,
+    pub batch: u32,
+    pub heads: u32,
+    pub q_len: u32,
+    pub kv_len: u32,
+    pub head_dim: u32,
+    pub scale: f32,
+    pub keys_per_split: u32,
+    pub splits: u32,
+    pub q_offset: u32,
+    pub q_row_stride: u32,
+    pub q_batch_stride: u32,
+    pub _pad1: u32,
+    pub k_offset: u32,
+    pub k_row_stride: u32,
+    pub k_batch_stride: u32,
+    pub _pad2: u32,
+    pub v_offset: u32,
+    pub v_row_stride: u32,
+    pub v_batch_stride: u32,
+    pub _pad3: u32,
+    pub o_offset: u32,
+    pub o_row_stride: u32,
+    pub o_batch_stride: u32,
+    pub _pad4: u32,
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct Conv2dParams {
-    pub batch: u32, pub in_channels: u32, pub in_h: u32, pub in_w: u32,
-    pub out_channels: u32, pub out_h: u32, pub out_w: u32, pub kernel_h: u32,
-    pub kernel_w: u32, pub stride: u32, pub pad: u32, pub channel_add_stride: u32,
-    pub out_scale: f32, pub residual_batch_stride: u32, pub channel_add_offset: u32, pub _pad: u32,
+    pub batch: u32,
+    pub in_channels: u32,
+    pub in_h: u32,
+    pub in_w: u32,
+    pub out_channels: u32,
+    pub out_h: u32,
+    pub out_w: u32,
+    pub kernel_h: u32,
+    pub kernel_w: u32,
+    pub stride: u32,
+    pub pad: u32,
+    pub channel_add_stride: u32,
+    pub out_scale: f32,
+    pub residual_batch_stride: u32,
+    pub channel_add_offset: u32,
+    pub _pad: u32,
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct ResampleParams {
-    pub planes: u32, pub in_h: u32, pub in_w: u32, pub out_h: u32,
-    pub out_w: u32, pub _pad: [u32; 3],
+    pub planes: u32,
+    pub in_h: u32,
+    pub in_w: u32,
+    pub out_h: u32,
+    pub out_w: u32,
+    pub _pad: [u32; 3],
     pub mean: [f32; 4],
     pub inv_std: [f32; 4],
 }
@@ -160,27 +233,42 @@ pub struct ResampleParams {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct ElementwiseParams {
-    pub n: u32, pub b_len: u32, pub width: u32, pub hw: u32,
-    pub channels_a: u32, pub channels_b: u32, pub rows: u32, pub _pad: u32,
+    pub n: u32,
+    pub b_len: u32,
+    pub width: u32,
+    pub hw: u32,
+    pub channels_a: u32,
+    pub channels_b: u32,
+    pub rows: u32,
+    pub _pad: u32,
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct EmbedParams {
-    pub batch: u32, pub dim: u32, pub patches: u32, pub _pad: u32,
+    pub batch: u32,
+    pub dim: u32,
+    pub patches: u32,
+    pub _pad: u32,
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct ReduceParams {
-    pub maps: u32, pub height: u32, pub width: u32, pub inv_temperature: f32,
+    pub maps: u32,
+    pub height: u32,
+    pub width: u32,
+    pub inv_temperature: f32,
 }
 
 /// Parameters of the device-limit kernels (`shaders/peak.wgsl`); `n` and `x_len` count vec4s.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct PeakParams {
-    pub n: u32, pub iterations: u32, pub x_len: u32, pub _pad: u32,
+    pub n: u32,
+    pub iterations: u32,
+    pub x_len: u32,
+    pub _pad: u32,
 }
 
 /// FLOPs of one `fma_peak` dispatch: 8 vec4 FMA chains of 2 FLOPs per lane per round.
@@ -192,27 +280,51 @@ pub fn fma_peak_flops(p: &PeakParams) -> u64 {
 /// coefficients need at least 3 vec4s).
 pub fn fma_peak_params(threads: usize, iterations: u32, x_len: usize) -> Result<PeakParams> {
     if x_len % 4 != 0 || x_len < 12 {
-        return Err(Error::Shape { what: "fma_peak input".into(), expected: "a multiple of 4 floats, at least 12".into(), got: format!("{x_len} floats") });
+        return Err(Error::Shape {
+            what: "fma_peak input".into(),
+            expected: "a multiple of 4 floats, at least 12".into(),
+            got: format!("{x_len} floats"),
+        });
     }
     check_len("fma_peak threads", threads)?;
-    Ok(PeakParams { n: threads as u32, iterations, x_len: (x_len / 4) as u32, _pad: 0 })
+    Ok(PeakParams {
+        n: threads as u32,
+        iterations,
+        x_len: (x_len / 4) as u32,
+        _pad: 0,
+    })
 }
 
 /// `copy_peak` of `len` floats (a multiple of 4).
 pub fn copy_peak_params(len: usize) -> Result<PeakParams> {
     if len % 4 != 0 || len == 0 {
-        return Err(Error::Shape { what: "copy_peak input".into(), expected: "a positive multiple of 4 floats".into(), got: format!("{len} floats") });
+        return Err(Error::Shape {
+            what: "copy_peak input".into(),
+            expected: "a positive multiple of 4 floats".into(),
+            got: format!("{len} floats"),
+        });
     }
     check_len("copy_peak", len)?;
-    Ok(PeakParams { n: (len / 4) as u32, iterations: 0, x_len: (len / 4) as u32, _pad: 0 })
+    Ok(PeakParams {
+        n: (len / 4) as u32,
+        iterations: 0,
+        x_len: (len / 4) as u32,
+        _pad: 0,
+    })
 }
 
 /// One sampler step as affine coefficients (see `shaders/sampler.wgsl`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default, PartialEq)]
 pub struct StepCoefficients {
-    pub x0_from_x: f32, pub x0_from_model: f32, pub clip: f32, pub c_x0: f32,
-    pub c_x: f32, pub c_model: f32, pub sigma: f32, pub _pad: f32,
+    pub x0_from_x: f32,
+    pub x0_from_model: f32,
+    pub clip: f32,
+    pub c_x0: f32,
+    pub c_x: f32,
+    pub c_model: f32,
+    pub sigma: f32,
+    pub _pad: f32,
 }
 
 /// Floats per [`StepCoefficients`] row in a coefficient table tensor [steps, 8].
@@ -226,8 +338,13 @@ pub fn coefficient_table(steps: &[StepCoefficients]) -> Vec<f32> {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
 pub struct SamplerParams {
-    pub n: u32, pub step: u32, pub model_offset: u32, pub noise_offset: u32,
-    pub _unused: u32, pub noise_stream: u32, pub _pad: [u32; 2],
+    pub n: u32,
+    pub step: u32,
+    pub model_offset: u32,
+    pub noise_offset: u32,
+    pub _unused: u32,
+    pub noise_stream: u32,
+    pub _pad: [u32; 2],
 }
 
 /// Where a sampler step's noise comes from.
@@ -235,10 +352,16 @@ pub struct SamplerParams {
 pub enum Noise<'a, T> {
     None,
     /// Values at `offset..offset + n` of a tensor (conformance vectors).
-    Buffer { tensor: &'a T, offset: usize },
+    Buffer {
+        tensor: &'a T,
+        offset: usize,
+    },
     /// The counter-based normal `rng::normal(seed, stream, element)`, with the seed read from
     /// a one-word tensor (see [`seed_tensor_data`]) so that plans take a new seed per run.
-    Seeded { seed: &'a T, stream: u32 },
+    Seeded {
+        seed: &'a T,
+        stream: u32,
+    },
 }
 
 /// The f32 payload of a seed tensor on the CPU backend: the seed's bits (the GPU reads the
@@ -251,8 +374,12 @@ pub fn seed_tensor_data(seed: u32) -> [f32; 1] {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, PartialEq)]
 pub struct GoalParams {
-    pub width: u32, pub height: u32, pub smooth_radius: u32, pub _pad0: u32,
-    pub start_x: f32, pub start_y: f32,
+    pub width: u32,
+    pub height: u32,
+    pub smooth_radius: u32,
+    pub _pad0: u32,
+    pub start_x: f32,
+    pub start_y: f32,
     /// Cells closer to the start than this (in cells) are never picked as the goal.
     pub exclude_radius: f32,
     /// Weight of distance in the goal score: smoothed_T * (1 - w + w * distance / max_distance).
@@ -261,13 +388,19 @@ pub struct GoalParams {
     pub blob_sigma: f32,
     /// Gains of the UNet's two conditioning channels, S_g and T: 1 as trained; 0 removes
     /// the input (the input ablations of closed-loop evaluation).
-    pub start_goal_gain: f32, pub traversability_gain: f32, pub _pad1: f32,
+    pub start_goal_gain: f32,
+    pub traversability_gain: f32,
+    pub _pad1: f32,
 }
 
 // ---- shape rules ----
 
 fn shape_err(what: &str, expected: impl Into<String>, got: &[usize]) -> Error {
-    Error::Shape { what: what.to_string(), expected: expected.into(), got: format!("{got:?}") }
+    Error::Shape {
+        what: what.to_string(),
+        expected: expected.into(),
+        got: format!("{got:?}"),
+    }
 }
 
 fn to_u32(what: &str, v: usize) -> Result<u32> {
@@ -315,11 +448,19 @@ pub fn matmul_params(
     let batch_a: usize = lead_a.iter().product();
     let batch_b: usize = lead_b.iter().product();
     if batch_a != 1 && batch_b != 1 && batch_b != batch_a {
-        return Err(shape_err("matmul B batch", format!("1 or {batch_a} matrices"), b));
+        return Err(shape_err(
+            "matmul B batch",
+            format!("1 or {batch_a} matrices"),
+            b,
+        ));
     }
     // The output keeps the batched operand's leading dims (the longer ones when neither is).
     let b_leads = batch_b > batch_a || (batch_b == batch_a && lead_b.len() > lead_a.len());
-    let (batch, lead) = if b_leads { (batch_b, lead_b) } else { (batch_a, lead_a) };
+    let (batch, lead) = if b_leads {
+        (batch_b, lead_b)
+    } else {
+        (batch_a, lead_a)
+    };
     let (m, k) = if trans_a { (ac, ar) } else { (ar, ac) };
     let (kb, n) = if trans_b { (bc, br) } else { (br, bc) };
     if k != kb {
@@ -331,33 +472,64 @@ pub fn matmul_params(
     }
     let mut out = lead.to_vec();
     out.extend([m, n]);
-    if let Some(s) = bias { expect("matmul bias", s, &[if row_bias { m } else { n }])?; }
-    if let Some(s) = scale { expect("matmul scale", s, &[n])?; }
-    if let Some(s) = residual { expect("matmul residual", s, &out)?; }
+    if let Some(s) = bias {
+        expect("matmul bias", s, &[if row_bias { m } else { n }])?;
+    }
+    if let Some(s) = scale {
+        expect("matmul scale", s, &[n])?;
+    }
+    if let Some(s) = residual {
+        expect("matmul residual", s, &out)?;
+    }
     if scale.is_some() && residual.is_none() {
-        return Err(Error::InvalidValue { what: "matmul".into(), detail: "a scale needs a residual".into() });
+        return Err(Error::InvalidValue {
+            what: "matmul".into(),
+            detail: "a scale needs a residual".into(),
+        });
     }
     check_len("matmul output", batch * m * n)?;
     check_len("matmul A", a.iter().product())?;
     let p = MatmulParams {
-        m: to_u32("m", m)?, n: to_u32("n", n)?, k: to_u32("k", k)?, batch: to_u32("batch", batch)?,
-        lda: ac as u32, ldb: bc as u32, ldc: n as u32, ldr: n as u32,
+        m: to_u32("m", m)?,
+        n: to_u32("n", n)?,
+        k: to_u32("k", k)?,
+        batch: to_u32("batch", batch)?,
+        lda: ac as u32,
+        ldb: bc as u32,
+        ldc: n as u32,
+        ldr: n as u32,
         a_batch_stride: if batch_a == 1 { 0 } else { (ar * ac) as u32 },
         b_batch_stride: if batch_b == 1 { 0 } else { (br * bc) as u32 },
-        c_batch_stride: (m * n) as u32, r_batch_stride: (m * n) as u32,
-        alpha, _pad: [0; 3],
+        c_batch_stride: (m * n) as u32,
+        r_batch_stride: (m * n) as u32,
+        alpha,
+        _pad: [0; 3],
     };
     Ok((p, out))
 }
 
 /// LayerNorm over the last dim of `x`; weight and bias are [D].
-pub fn layer_norm_params(x: &[usize], weight: &[usize], bias: &[usize], eps: f32) -> Result<NormParams> {
-    let d = *x.last().ok_or_else(|| shape_err("layer_norm input", "at least 1 dim", x))?;
+pub fn layer_norm_params(
+    x: &[usize],
+    weight: &[usize],
+    bias: &[usize],
+    eps: f32,
+) -> Result<NormParams> {
+    let d = *x
+        .last()
+        .ok_or_else(|| shape_err("layer_norm input", "at least 1 dim", x))?;
     expect("layer_norm weight", weight, &[d])?;
     expect("layer_norm bias", bias, &[d])?;
     let rows: usize = x[..x.len() - 1].iter().product();
     check_len("layer_norm input", rows * d)?;
-    Ok(NormParams { batch: rows as u32, channels: d as u32, hw: 1, groups: 1, eps, ..Default::default() })
+    Ok(NormParams {
+        batch: rows as u32,
+        channels: d as u32,
+        hw: 1,
+        groups: 1,
+        eps,
+        ..Default::default()
+    })
 }
 
 /// GroupNorm over NCHW `x`; weight and bias are [C]; FiLM, when present, is [B, 2C]
@@ -383,11 +555,19 @@ pub fn group_norm_params(
     }
     expect("group_norm weight", weight, &[c])?;
     expect("group_norm bias", bias, &[c])?;
-    if let Some(f) = film { expect("group_norm FiLM (gamma, beta)", f, &[b, 2 * c])?; }
+    if let Some(f) = film {
+        expect("group_norm FiLM (gamma, beta)", f, &[b, 2 * c])?;
+    }
     check_len("group_norm input", b * c * hw)?;
     Ok(NormParams {
-        batch: b as u32, channels: c as u32, hw: hw as u32, groups: groups as u32, eps,
-        film_stride: (2 * c) as u32, film_beta_offset: c as u32, _pad: 0,
+        batch: b as u32,
+        channels: c as u32,
+        hw: hw as u32,
+        groups: groups as u32,
+        eps,
+        film_stride: (2 * c) as u32,
+        film_beta_offset: c as u32,
+        _pad: 0,
     })
 }
 
@@ -402,17 +582,34 @@ pub fn attention_params<T>(
     d: &AttentionDesc,
 ) -> Result<(AttentionParams, Vec<usize>)> {
     if d.head_dim == 0 || d.head_dim > MAX_HEAD_DIM {
-        return Err(Error::Unsupported { option: "attention head_dim".into(), value: format!("{} (1..={MAX_HEAD_DIM})", d.head_dim) });
+        return Err(Error::Unsupported {
+            option: "attention head_dim".into(),
+            value: format!("{} (1..={MAX_HEAD_DIM})", d.head_dim),
+        });
     }
     if d.heads == 0 || d.batch == 0 || q.len == 0 || k.len == 0 {
-        return Err(Error::InvalidValue { what: "attention".into(), detail: "batch, heads and lengths must be positive".into() });
+        return Err(Error::InvalidValue {
+            what: "attention".into(),
+            detail: "batch, heads and lengths must be positive".into(),
+        });
     }
     if k.len != v.len {
-        return Err(Error::Shape { what: "attention values".into(), expected: format!("{} rows", k.len), got: format!("{} rows", v.len) });
+        return Err(Error::Shape {
+            what: "attention values".into(),
+            expected: format!("{} rows", k.len),
+            got: format!("{} rows", v.len),
+        });
     }
     let width = d.heads * d.head_dim;
-    for (name, view, len) in [("query", q, q_shape_len), ("key", k, k_shape_len), ("value", v, v_shape_len)] {
-        let last = view.offset + (d.batch - 1) * view.batch_stride + (view.len - 1) * view.row_stride + width;
+    for (name, view, len) in [
+        ("query", q, q_shape_len),
+        ("key", k, k_shape_len),
+        ("value", v, v_shape_len),
+    ] {
+        let last = view.offset
+            + (d.batch - 1) * view.batch_stride
+            + (view.len - 1) * view.row_stride
+            + width;
         if last > len {
             return Err(Error::Shape {
                 what: format!("attention {name} view"),
@@ -429,14 +626,35 @@ pub fn attention_params<T>(
     let tile = attention_tile_keys(d.head_dim);
     let keys_per_split = ((ATTENTION_LOOP_BUDGET / (2 * d.head_dim + 4)) / tile * tile).max(tile);
     let splits = k.len.div_ceil(keys_per_split);
-    check_len("attention partials", d.batch * d.heads * splits * q.len * (d.head_dim + 2))?;
+    check_len(
+        "attention partials",
+        d.batch * d.heads * splits * q.len * (d.head_dim + 2),
+    )?;
     let p = AttentionParams {
-        batch: d.batch as u32, heads: d.heads as u32, q_len: q.len as u32, kv_len: k.len as u32,
-        head_dim: d.head_dim as u32, scale: d.scale, keys_per_split: keys_per_split as u32, splits: splits as u32,
-        q_offset: q.offset as u32, q_row_stride: q.row_stride as u32, q_batch_stride: q.batch_stride as u32, _pad1: 0,
-        k_offset: k.offset as u32, k_row_stride: k.row_stride as u32, k_batch_stride: k.batch_stride as u32, _pad2: 0,
-        v_offset: v.offset as u32, v_row_stride: v.row_stride as u32, v_batch_stride: v.batch_stride as u32, _pad3: 0,
-        o_offset: 0, o_row_stride: width as u32, o_batch_stride: (q.len * width) as u32, _pad4: 0,
+        batch: d.batch as u32,
+        heads: d.heads as u32,
+        q_len: q.len as u32,
+        kv_len: k.len as u32,
+        head_dim: d.head_dim as u32,
+        scale: d.scale,
+        keys_per_split: keys_per_split as u32,
+        splits: splits as u32,
+        q_offset: q.offset as u32,
+        q_row_stride: q.row_stride as u32,
+        q_batch_stride: q.batch_stride as u32,
+        _pad1: 0,
+        k_offset: k.offset as u32,
+        k_row_stride: k.row_stride as u32,
+        k_batch_stride: k.batch_stride as u32,
+        _pad2: 0,
+        v_offset: v.offset as u32,
+        v_row_stride: v.row_stride as u32,
+        v_batch_stride: v.batch_stride as u32,
+        _pad3: 0,
+        o_offset: 0,
+        o_row_stride: width as u32,
+        o_batch_stride: (q.len * width) as u32,
+        _pad4: 0,
     };
     Ok((p, out))
 }
@@ -454,29 +672,55 @@ pub fn conv2d_params(
     residual: Option<&[usize]>,
     out_scale: f32,
 ) -> Result<(Conv2dParams, Vec<usize>)> {
-    if x.len() != 4 { return Err(shape_err("conv2d input", "[B, C, H, W]", x)); }
-    if weight.len() != 4 { return Err(shape_err("conv2d weight", "[Cout, Cin, kH, kW]", weight)); }
+    if x.len() != 4 {
+        return Err(shape_err("conv2d input", "[B, C, H, W]", x));
+    }
+    if weight.len() != 4 {
+        return Err(shape_err("conv2d weight", "[Cout, Cin, kH, kW]", weight));
+    }
     let (b, ci, h, w) = (x[0], x[1], x[2], x[3]);
     let (co, wci, kh, kw) = (weight[0], weight[1], weight[2], weight[3]);
     if wci != ci {
-        return Err(shape_err("conv2d weight", format!("[Cout, {ci}, kH, kW] for a {ci}-channel input"), weight));
+        return Err(shape_err(
+            "conv2d weight",
+            format!("[Cout, {ci}, kH, kW] for a {ci}-channel input"),
+            weight,
+        ));
     }
-    if stride == 0 { return Err(Error::InvalidValue { what: "conv2d stride".into(), detail: "must be >= 1".into() }); }
+    if stride == 0 {
+        return Err(Error::InvalidValue {
+            what: "conv2d stride".into(),
+            detail: "must be >= 1".into(),
+        });
+    }
     if h + 2 * padding < kh || w + 2 * padding < kw {
-        return Err(shape_err("conv2d input", format!("at least {kh}x{kw} after padding {padding}"), x));
+        return Err(shape_err(
+            "conv2d input",
+            format!("at least {kh}x{kw} after padding {padding}"),
+            x,
+        ));
     }
     let oh = (h + 2 * padding - kh) / stride + 1;
     let ow = (w + 2 * padding - kw) / stride + 1;
     let out = vec![b, co, oh, ow];
-    if let Some(s) = bias { expect("conv2d bias", s, &[co])?; }
+    if let Some(s) = bias {
+        expect("conv2d bias", s, &[co])?;
+    }
     let (channel_add_stride, channel_add_offset) = match (channel_add, channel_add_row) {
         (Some(s), Some(r)) => {
             if s.len() != 2 || s[1] != co || r >= s[0] {
-                return Err(shape_err("conv2d channel_add table", format!("[rows > {r}, {co}]"), s));
+                return Err(shape_err(
+                    "conv2d channel_add table",
+                    format!("[rows > {r}, {co}]"),
+                    s,
+                ));
             }
             (0, r * co)
         }
-        (Some(s), None) => { expect("conv2d channel_add", s, &[b, co])?; (co, 0) }
+        (Some(s), None) => {
+            expect("conv2d channel_add", s, &[b, co])?;
+            (co, 0)
+        }
         _ => (co, 0),
     };
     let mut residual_batch_stride = co * oh * ow;
@@ -490,28 +734,56 @@ pub fn conv2d_params(
     check_len("conv2d output", out.iter().product())?;
     check_len("conv2d input", x.iter().product())?;
     let p = Conv2dParams {
-        batch: b as u32, in_channels: ci as u32, in_h: h as u32, in_w: w as u32,
-        out_channels: co as u32, out_h: oh as u32, out_w: ow as u32, kernel_h: kh as u32,
-        kernel_w: kw as u32, stride: stride as u32, pad: padding as u32, channel_add_stride: channel_add_stride as u32,
-        out_scale, residual_batch_stride: residual_batch_stride as u32, channel_add_offset: channel_add_offset as u32, _pad: 0,
+        batch: b as u32,
+        in_channels: ci as u32,
+        in_h: h as u32,
+        in_w: w as u32,
+        out_channels: co as u32,
+        out_h: oh as u32,
+        out_w: ow as u32,
+        kernel_h: kh as u32,
+        kernel_w: kw as u32,
+        stride: stride as u32,
+        pad: padding as u32,
+        channel_add_stride: channel_add_stride as u32,
+        out_scale,
+        residual_batch_stride: residual_batch_stride as u32,
+        channel_add_offset: channel_add_offset as u32,
+        _pad: 0,
     };
     Ok((p, out))
 }
 
 /// Resize of the last two dims of `x` (planes = product of the leading dims).
-pub fn resize_params(x: &[usize], out_h: usize, out_w: usize) -> Result<(ResampleParams, Vec<usize>)> {
-    if x.len() < 2 { return Err(shape_err("resize input", "[..., H, W]", x)); }
+pub fn resize_params(
+    x: &[usize],
+    out_h: usize,
+    out_w: usize,
+) -> Result<(ResampleParams, Vec<usize>)> {
+    if x.len() < 2 {
+        return Err(shape_err("resize input", "[..., H, W]", x));
+    }
     let n = x.len();
     let (h, w) = (x[n - 2], x[n - 1]);
     if h == 0 || w == 0 || out_h == 0 || out_w == 0 {
-        return Err(Error::InvalidValue { what: "resize".into(), detail: format!("empty size {h}x{w} -> {out_h}x{out_w}") });
+        return Err(Error::InvalidValue {
+            what: "resize".into(),
+            detail: format!("empty size {h}x{w} -> {out_h}x{out_w}"),
+        });
     }
     let planes: usize = x[..n - 2].iter().product();
     let mut out = x[..n - 2].to_vec();
     out.extend([out_h, out_w]);
     check_len("resize output", out.iter().product())?;
     Ok((
-        ResampleParams { planes: planes as u32, in_h: h as u32, in_w: w as u32, out_h: out_h as u32, out_w: out_w as u32, ..Default::default() },
+        ResampleParams {
+            planes: planes as u32,
+            in_h: h as u32,
+            in_w: w as u32,
+            out_h: out_h as u32,
+            out_w: out_w as u32,
+            ..Default::default()
+        },
         out,
     ))
 }
@@ -526,14 +798,25 @@ pub fn preprocess_params(
     std: [f32; 3],
 ) -> Result<ResampleParams> {
     if height == 0 || width == 0 || out_h == 0 || out_w == 0 {
-        return Err(Error::InvalidValue { what: "frame".into(), detail: format!("empty size {width}x{height} -> {out_w}x{out_h}") });
+        return Err(Error::InvalidValue {
+            what: "frame".into(),
+            detail: format!("empty size {width}x{height} -> {out_w}x{out_h}"),
+        });
     }
     if std.iter().any(|s| !(s.is_finite() && *s > 0.0)) || mean.iter().any(|m| !m.is_finite()) {
-        return Err(Error::InvalidValue { what: "normalisation".into(), detail: format!("mean {mean:?}, std {std:?}") });
+        return Err(Error::InvalidValue {
+            what: "normalisation".into(),
+            detail: format!("mean {mean:?}, std {std:?}"),
+        });
     }
     check_len("frame", height * width * 3)?;
     Ok(ResampleParams {
-        planes: 3, in_h: height as u32, in_w: width as u32, out_h: out_h as u32, out_w: out_w as u32, _pad: [0; 3],
+        planes: 3,
+        in_h: height as u32,
+        in_w: width as u32,
+        out_h: out_h as u32,
+        out_w: out_w as u32,
+        _pad: [0; 3],
         mean: [mean[0], mean[1], mean[2], 0.0],
         inv_std: [1.0 / std[0], 1.0 / std[1], 1.0 / std[2], 0.0],
     })
@@ -566,49 +849,101 @@ pub fn binary_params(a: &[usize], b: &[usize]) -> Result<ElementwiseParams> {
     let bl: usize = b.iter().product();
     // b broadcasts when its shape is a suffix of a's (e.g. a bias over the last dim).
     if bl == 0 || b.len() > a.len() || a[a.len() - b.len()..] != *b {
-        return Err(shape_err("elementwise rhs", format!("{a:?} or a suffix of it"), b));
+        return Err(shape_err(
+            "elementwise rhs",
+            format!("{a:?} or a suffix of it"),
+            b,
+        ));
     }
     check_len("elementwise", n)?;
-    Ok(ElementwiseParams { n: n as u32, b_len: bl as u32, ..Default::default() })
+    Ok(ElementwiseParams {
+        n: n as u32,
+        b_len: bl as u32,
+        ..Default::default()
+    })
 }
 
 pub fn unary_params(x: &[usize]) -> Result<ElementwiseParams> {
     let n: usize = x.iter().product();
     check_len("elementwise", n)?;
-    Ok(ElementwiseParams { n: n as u32, b_len: 1, ..Default::default() })
+    Ok(ElementwiseParams {
+        n: n as u32,
+        b_len: 1,
+        ..Default::default()
+    })
 }
 
 /// GEGLU of [..., 2F] into [..., F].
 pub fn geglu_params(x: &[usize]) -> Result<(ElementwiseParams, Vec<usize>)> {
-    let last = *x.last().ok_or_else(|| shape_err("geglu input", "[..., 2F]", x))?;
-    if last % 2 != 0 { return Err(shape_err("geglu input", "an even last dim [..., 2F]", x)); }
+    let last = *x
+        .last()
+        .ok_or_else(|| shape_err("geglu input", "[..., 2F]", x))?;
+    if last % 2 != 0 {
+        return Err(shape_err("geglu input", "an even last dim [..., 2F]", x));
+    }
     let mut out = x.to_vec();
     *out.last_mut().unwrap() = last / 2;
     let n: usize = out.iter().product();
     check_len("geglu", 2 * n)?;
-    Ok((ElementwiseParams { n: n as u32, b_len: 1, width: (last / 2) as u32, ..Default::default() }, out))
+    Ok((
+        ElementwiseParams {
+            n: n as u32,
+            b_len: 1,
+            width: (last / 2) as u32,
+            ..Default::default()
+        },
+        out,
+    ))
 }
 
 /// Channel concat of NCHW tensors that agree on every dim but C.
 pub fn concat_params(a: &[usize], b: &[usize]) -> Result<(ElementwiseParams, Vec<usize>)> {
     if a.len() < 2 || a.len() != b.len() || a[0] != b[0] || a[2..] != b[2..] {
-        return Err(Error::Shape { what: "concat_channels".into(), expected: format!("[{}, C, {:?}]", a.first().unwrap_or(&0), a.get(2..).unwrap_or(&[])), got: format!("{b:?}") });
+        return Err(Error::Shape {
+            what: "concat_channels".into(),
+            expected: format!(
+                "[{}, C, {:?}]",
+                a.first().unwrap_or(&0),
+                a.get(2..).unwrap_or(&[])
+            ),
+            got: format!("{b:?}"),
+        });
     }
     let hw: usize = a[2..].iter().product();
     let mut out = a.to_vec();
     out[1] = a[1] + b[1];
     let n: usize = out.iter().product();
     check_len("concat_channels", n)?;
-    Ok((ElementwiseParams { n: n as u32, b_len: 1, width: 0, hw: hw as u32, channels_a: a[1] as u32, channels_b: b[1] as u32, rows: 0, _pad: 0 }, out))
+    Ok((
+        ElementwiseParams {
+            n: n as u32,
+            b_len: 1,
+            width: 0,
+            hw: hw as u32,
+            channels_a: a[1] as u32,
+            channels_b: b[1] as u32,
+            rows: 0,
+            _pad: 0,
+        },
+        out,
+    ))
 }
 
 /// FiLM of NCHW `x` [B, C, ...] by `film` [B, 2C] (gamma, beta).
 pub fn film_params(x: &[usize], film: &[usize]) -> Result<ElementwiseParams> {
-    if x.len() < 2 { return Err(shape_err("film input", "[B, C, ...]", x)); }
+    if x.len() < 2 {
+        return Err(shape_err("film input", "[B, C, ...]", x));
+    }
     expect("film (gamma, beta)", film, &[x[0], 2 * x[1]])?;
     let n: usize = x.iter().product();
     check_len("film", n)?;
-    Ok(ElementwiseParams { n: n as u32, b_len: 1, hw: x[2..].iter().product::<usize>() as u32, channels_a: x[1] as u32, ..Default::default() })
+    Ok(ElementwiseParams {
+        n: n as u32,
+        b_len: 1,
+        hw: x[2..].iter().product::<usize>() as u32,
+        channels_a: x[1] as u32,
+        ..Default::default()
+    })
 }
 
 /// Transpose of the last two dims: [..., R, C] -> [..., C, R].
@@ -618,44 +953,97 @@ pub fn transpose_params(x: &[usize]) -> Result<(ElementwiseParams, Vec<usize>)> 
     out.extend([c, r]);
     let n: usize = x.iter().product();
     check_len("transpose", n)?;
-    Ok((ElementwiseParams { n: n as u32, b_len: 1, width: c as u32, rows: r as u32, ..Default::default() }, out))
+    Ok((
+        ElementwiseParams {
+            n: n as u32,
+            b_len: 1,
+            width: c as u32,
+            rows: r as u32,
+            ..Default::default()
+        },
+        out,
+    ))
 }
 
 /// Patch feature map [B, D, gh, gw] from ViT tokens [B, 1 + gh*gw, D] (CLS dropped).
-pub fn vit_patch_map_params(tokens: &[usize], gh: usize, gw: usize) -> Result<(EmbedParams, Vec<usize>)> {
+pub fn vit_patch_map_params(
+    tokens: &[usize],
+    gh: usize,
+    gw: usize,
+) -> Result<(EmbedParams, Vec<usize>)> {
     if tokens.len() != 3 || tokens[1] != 1 + gh * gw {
-        return Err(shape_err("vit_patch_map tokens", format!("[B, {}, D]", 1 + gh * gw), tokens));
+        return Err(shape_err(
+            "vit_patch_map tokens",
+            format!("[B, {}, D]", 1 + gh * gw),
+            tokens,
+        ));
     }
     let out = vec![tokens[0], tokens[2], gh, gw];
     check_len("vit_patch_map", tokens.iter().product())?;
-    Ok((EmbedParams { batch: tokens[0] as u32, dim: tokens[2] as u32, patches: (gh * gw) as u32, _pad: 0 }, out))
+    Ok((
+        EmbedParams {
+            batch: tokens[0] as u32,
+            dim: tokens[2] as u32,
+            patches: (gh * gw) as u32,
+            _pad: 0,
+        },
+        out,
+    ))
 }
 
 /// ViT tokens from NCHW patches [B, D, gh, gw], cls [D] (or [1, 1, D]) and pos [1 + gh*gw, D]
 /// (or [1, 1 + gh*gw, D]); output [B, 1 + gh*gw, D].
-pub fn vit_tokens_params(patches: &[usize], cls: &[usize], pos: &[usize]) -> Result<(EmbedParams, Vec<usize>)> {
-    if patches.len() != 4 { return Err(shape_err("vit_tokens patches", "[B, D, gh, gw]", patches)); }
+pub fn vit_tokens_params(
+    patches: &[usize],
+    cls: &[usize],
+    pos: &[usize],
+) -> Result<(EmbedParams, Vec<usize>)> {
+    if patches.len() != 4 {
+        return Err(shape_err("vit_tokens patches", "[B, D, gh, gw]", patches));
+    }
     let (b, d) = (patches[0], patches[1]);
     let np = patches[2] * patches[3];
     if cls.iter().product::<usize>() != d || cls.last() != Some(&d) {
         return Err(shape_err("vit_tokens cls token", format!("[{d}]"), cls));
     }
     if pos.iter().product::<usize>() != (np + 1) * d || pos.last() != Some(&d) {
-        return Err(shape_err("vit_tokens position embeddings", format!("[{}, {d}]", np + 1), pos));
+        return Err(shape_err(
+            "vit_tokens position embeddings",
+            format!("[{}, {d}]", np + 1),
+            pos,
+        ));
     }
     let out = vec![b, np + 1, d];
     check_len("vit_tokens", out.iter().product())?;
-    Ok((EmbedParams { batch: b as u32, dim: d as u32, patches: np as u32, _pad: 0 }, out))
+    Ok((
+        EmbedParams {
+            batch: b as u32,
+            dim: d as u32,
+            patches: np as u32,
+            _pad: 0,
+        },
+        out,
+    ))
 }
 
 /// Softmax with temperature and centroid over maps [N, H, W]; outputs [N, H, W] and [N, 2].
 pub fn softmax_centroid_params(x: &[usize], temperature: f32) -> Result<ReduceParams> {
-    if x.len() != 3 { return Err(shape_err("softmax_centroid input", "[N, H, W]", x)); }
+    if x.len() != 3 {
+        return Err(shape_err("softmax_centroid input", "[N, H, W]", x));
+    }
     if !(temperature.is_finite() && temperature > 0.0) {
-        return Err(Error::InvalidValue { what: "softmax temperature".into(), detail: format!("{temperature} (must be > 0)") });
+        return Err(Error::InvalidValue {
+            what: "softmax temperature".into(),
+            detail: format!("{temperature} (must be > 0)"),
+        });
     }
     check_len("softmax_centroid", x.iter().product())?;
-    Ok(ReduceParams { maps: x[0] as u32, height: x[1] as u32, width: x[2] as u32, inv_temperature: 1.0 / temperature })
+    Ok(ReduceParams {
+        maps: x[0] as u32,
+        height: x[1] as u32,
+        width: x[2] as u32,
+        inv_temperature: 1.0 / temperature,
+    })
 }
 
 /// One sampler step over `x` (n elements): model output at `model_offset` of `model`,
@@ -670,27 +1058,69 @@ pub fn sampler_params(
 ) -> Result<SamplerParams> {
     let n: usize = x.iter().product();
     if model_offset + n > model_len {
-        return Err(Error::Shape { what: "sampler model output".into(), expected: format!("at least {} elements", model_offset + n), got: format!("{model_len}") });
+        return Err(Error::Shape {
+            what: "sampler model output".into(),
+            expected: format!("at least {} elements", model_offset + n),
+            got: format!("{model_len}"),
+        });
     }
     if let Some((len, offset)) = noise_len {
         if offset + n > len {
-            return Err(Error::Shape { what: "sampler noise".into(), expected: format!("at least {} elements", offset + n), got: format!("{len}") });
+            return Err(Error::Shape {
+                what: "sampler noise".into(),
+                expected: format!("at least {} elements", offset + n),
+                got: format!("{len}"),
+            });
         }
     }
-    if coefficients.len() != 2 || coefficients[1] != STEP_COEFFICIENT_FLOATS || step >= coefficients[0] {
-        return Err(Error::Shape { what: "sampler coefficients".into(), expected: format!("[steps > {step}, {STEP_COEFFICIENT_FLOATS}]"), got: format!("{coefficients:?}") });
+    if coefficients.len() != 2
+        || coefficients[1] != STEP_COEFFICIENT_FLOATS
+        || step >= coefficients[0]
+    {
+        return Err(Error::Shape {
+            what: "sampler coefficients".into(),
+            expected: format!("[steps > {step}, {STEP_COEFFICIENT_FLOATS}]"),
+            got: format!("{coefficients:?}"),
+        });
     }
     check_len("sampler", model_len.max(n))?;
-    Ok(SamplerParams { n: n as u32, step: step as u32, model_offset: model_offset as u32, noise_offset: noise_len.map_or(0, |(_, o)| o as u32), ..Default::default() })
+    Ok(SamplerParams {
+        n: n as u32,
+        step: step as u32,
+        model_offset: model_offset as u32,
+        noise_offset: noise_len.map_or(0, |(_, o)| o as u32),
+        ..Default::default()
+    })
 }
 
 /// Shape checks shared by the planning kernels.
-pub fn planning_check(trav: &[usize], request: Option<&[usize]>, goal: Option<&[usize]>, p: &GoalParams) -> Result<()> {
-    expect("traversability map", trav, &[1, 1, p.height as usize, p.width as usize])?;
-    if let Some(r) = request { expect("goal request", r, &[4])?; }
-    if let Some(g) = goal { expect("goal", g, &[4])?; }
-    if p.width == 0 || p.height == 0 || !(p.blob_sigma > 0.0) || !p.start_x.is_finite() || !p.start_y.is_finite() {
-        return Err(Error::InvalidValue { what: "goal parameters".into(), detail: format!("{p:?}") });
+pub fn planning_check(
+    trav: &[usize],
+    request: Option<&[usize]>,
+    goal: Option<&[usize]>,
+    p: &GoalParams,
+) -> Result<()> {
+    expect(
+        "traversability map",
+        trav,
+        &[1, 1, p.height as usize, p.width as usize],
+    )?;
+    if let Some(r) = request {
+        expect("goal request", r, &[4])?;
+    }
+    if let Some(g) = goal {
+        expect("goal", g, &[4])?;
+    }
+    if p.width == 0
+        || p.height == 0
+        || !(p.blob_sigma > 0.0)
+        || !p.start_x.is_finite()
+        || !p.start_y.is_finite()
+    {
+        return Err(Error::InvalidValue {
+            what: "goal parameters".into(),
+            detail: format!("{p:?}"),
+        });
     }
     Ok(())
 }
@@ -706,8 +1136,19 @@ pub trait Backend {
     /// Same data, new shape (same element count): free on both backends.
     fn reshape(&mut self, t: &Self::Tensor, shape: &[usize]) -> Result<Self::Tensor>;
 
-    fn matmul(&mut self, a: &Self::Tensor, b: &Self::Tensor, d: MatmulDesc<'_, Self::Tensor>) -> Result<Self::Tensor>;
-    fn layer_norm(&mut self, x: &Self::Tensor, weight: &Self::Tensor, bias: &Self::Tensor, eps: f32) -> Result<Self::Tensor>;
+    fn matmul(
+        &mut self,
+        a: &Self::Tensor,
+        b: &Self::Tensor,
+        d: MatmulDesc<'_, Self::Tensor>,
+    ) -> Result<Self::Tensor>;
+    fn layer_norm(
+        &mut self,
+        x: &Self::Tensor,
+        weight: &Self::Tensor,
+        bias: &Self::Tensor,
+        eps: f32,
+    ) -> Result<Self::Tensor>;
     #[allow(clippy::too_many_arguments)]
     fn group_norm(
         &mut self,
@@ -726,26 +1167,70 @@ pub trait Backend {
         v: SeqView<'_, Self::Tensor>,
         d: AttentionDesc,
     ) -> Result<Self::Tensor>;
-    fn conv2d(&mut self, x: &Self::Tensor, weight: &Self::Tensor, d: Conv2dDesc<'_, Self::Tensor>) -> Result<Self::Tensor>;
-    fn resize_nearest(&mut self, x: &Self::Tensor, out_h: usize, out_w: usize) -> Result<Self::Tensor>;
-    fn resize_bicubic(&mut self, x: &Self::Tensor, out_h: usize, out_w: usize) -> Result<Self::Tensor>;
+    fn conv2d(
+        &mut self,
+        x: &Self::Tensor,
+        weight: &Self::Tensor,
+        d: Conv2dDesc<'_, Self::Tensor>,
+    ) -> Result<Self::Tensor>;
+    fn resize_nearest(
+        &mut self,
+        x: &Self::Tensor,
+        out_h: usize,
+        out_w: usize,
+    ) -> Result<Self::Tensor>;
+    fn resize_bicubic(
+        &mut self,
+        x: &Self::Tensor,
+        out_h: usize,
+        out_w: usize,
+    ) -> Result<Self::Tensor>;
     fn unary(&mut self, x: &Self::Tensor, act: Activation) -> Result<Self::Tensor>;
     fn binary(&mut self, a: &Self::Tensor, b: &Self::Tensor, op: BinaryOp) -> Result<Self::Tensor>;
     fn geglu(&mut self, x: &Self::Tensor) -> Result<Self::Tensor>;
     fn concat_channels(&mut self, a: &Self::Tensor, b: &Self::Tensor) -> Result<Self::Tensor>;
-    fn vit_tokens(&mut self, patches: &Self::Tensor, cls: &Self::Tensor, pos: &Self::Tensor) -> Result<Self::Tensor>;
-    fn vit_patch_map(&mut self, tokens: &Self::Tensor, gh: usize, gw: usize) -> Result<Self::Tensor>;
+    fn vit_tokens(
+        &mut self,
+        patches: &Self::Tensor,
+        cls: &Self::Tensor,
+        pos: &Self::Tensor,
+    ) -> Result<Self::Tensor>;
+    fn vit_patch_map(
+        &mut self,
+        tokens: &Self::Tensor,
+        gh: usize,
+        gw: usize,
+    ) -> Result<Self::Tensor>;
     /// `x * (1 + gamma) + beta` per (sample, channel), `film` = [B, 2C].
     fn film(&mut self, x: &Self::Tensor, film: &Self::Tensor) -> Result<Self::Tensor>;
     fn transpose(&mut self, x: &Self::Tensor) -> Result<Self::Tensor>;
-    fn softmax_centroid(&mut self, x: &Self::Tensor, temperature: f32) -> Result<(Self::Tensor, Self::Tensor)>;
+    fn softmax_centroid(
+        &mut self,
+        x: &Self::Tensor,
+        temperature: f32,
+    ) -> Result<(Self::Tensor, Self::Tensor)>;
     /// Standard normal noise of `shape` keyed by (seed, stream, element).
-    fn sample_noise(&mut self, shape: &[usize], seed: &Self::Tensor, stream: u32) -> Result<Self::Tensor>;
+    fn sample_noise(
+        &mut self,
+        shape: &[usize],
+        seed: &Self::Tensor,
+        stream: u32,
+    ) -> Result<Self::Tensor>;
     /// Goal selection on a traversability map [1, 1, H, W]: returns [4] = (x, y, score,
     /// source), source 1 when `request` [4] = (flag, x, y, _) with flag > 0.5 gives the goal.
-    fn select_goal(&mut self, traversability: &Self::Tensor, request: &Self::Tensor, p: &GoalParams) -> Result<Self::Tensor>;
+    fn select_goal(
+        &mut self,
+        traversability: &Self::Tensor,
+        request: &Self::Tensor,
+        p: &GoalParams,
+    ) -> Result<Self::Tensor>;
     /// Conditioning [1, 2, H, W]: Gaussian blobs at start and goal, then the map itself.
-    fn start_goal_map(&mut self, traversability: &Self::Tensor, goal: &Self::Tensor, p: &GoalParams) -> Result<Self::Tensor>;
+    fn start_goal_map(
+        &mut self,
+        traversability: &Self::Tensor,
+        goal: &Self::Tensor,
+        p: &GoalParams,
+    ) -> Result<Self::Tensor>;
     /// One sampler step (see `shaders/sampler.wgsl`).
     fn scheduler_step(
         &mut self,
@@ -780,12 +1265,29 @@ pub trait Backend {
         scale: Option<&Self::Tensor>,
     ) -> Result<Self::Tensor> {
         let shape = self.shape(x);
-        let k = *shape.last().ok_or_else(|| shape_err("linear input", "[..., K]", &shape))?;
+        let k = *shape
+            .last()
+            .ok_or_else(|| shape_err("linear input", "[..., K]", &shape))?;
         let rows: usize = shape[..shape.len() - 1].iter().product();
         let n = self.shape(weight)[0];
         let x2 = self.reshape(x, &[rows, k])?;
-        let r2 = match residual { Some(r) => Some(self.reshape(r, &[rows, n])?), None => None };
-        let y = self.matmul(&x2, weight, MatmulDesc { trans_b: true, bias, row_bias: false, act, residual: r2.as_ref(), scale, ..Default::default() })?;
+        let r2 = match residual {
+            Some(r) => Some(self.reshape(r, &[rows, n])?),
+            None => None,
+        };
+        let y = self.matmul(
+            &x2,
+            weight,
+            MatmulDesc {
+                trans_b: true,
+                bias,
+                row_bias: false,
+                act,
+                residual: r2.as_ref(),
+                scale,
+                ..Default::default()
+            },
+        )?;
         let mut out = shape.clone();
         *out.last_mut().unwrap() = n;
         self.reshape(&y, &out)

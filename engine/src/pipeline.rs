@@ -39,13 +39,25 @@ pub struct Conditioning {
 
 impl Default for Conditioning {
     fn default() -> Self {
-        Conditioning { start_goal: true, traversability: true }
+        Conditioning {
+            start_goal: true,
+            traversability: true,
+        }
     }
 }
 
 impl Default for InferOptions {
     fn default() -> Self {
-        InferOptions { candidates: 4, steps: 20, sampler: SamplerKind::Ddim { eta: 0.0 }, seed: 0, goal: None, start: None, blob_sigma: 2.0, conditioning: Conditioning::default() }
+        InferOptions {
+            candidates: 4,
+            steps: 20,
+            sampler: SamplerKind::Ddim { eta: 0.0 },
+            seed: 0,
+            goal: None,
+            start: None,
+            blob_sigma: 2.0,
+            conditioning: Conditioning::default(),
+        }
     }
 }
 
@@ -61,37 +73,69 @@ pub struct StepPlan {
 impl StepPlan {
     pub fn new(net: &Network, o: &InferOptions) -> Result<Self> {
         if o.candidates == 0 {
-            return Err(Error::InvalidValue { what: "candidates".into(), detail: "0 (need at least 1)".into() });
+            return Err(Error::InvalidValue {
+                what: "candidates".into(),
+                detail: "0 (need at least 1)".into(),
+            });
         }
         if let SamplerKind::Ddim { eta } = o.sampler {
             if !(eta.is_finite() && eta >= 0.0) {
-                return Err(Error::InvalidValue { what: "DDIM eta".into(), detail: format!("{eta}") });
+                return Err(Error::InvalidValue {
+                    what: "DDIM eta".into(),
+                    detail: format!("{eta}"),
+                });
             }
         }
-        let cfg = SchedulerConfig { kind: o.sampler, ..net.config.scheduler.clone() };
+        let cfg = SchedulerConfig {
+            kind: o.sampler,
+            ..net.config.scheduler.clone()
+        };
         let (timesteps, coeffs) = step_coefficients(&cfg, o.steps)?;
         let map = net.config.student.map_size;
-        let start = o.start.unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
+        let start = o
+            .start
+            .unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
         for (what, p) in [("start", Some(start)), ("goal", o.goal)] {
             if let Some([x, y]) = p {
-                if !(x.is_finite() && y.is_finite() && (0.0..map as f32).contains(&x) && (0.0..map as f32).contains(&y)) {
-                    return Err(Error::InvalidValue { what: what.into(), detail: format!("({x}, {y}) is outside the {map}x{map} map") });
+                if !(x.is_finite()
+                    && y.is_finite()
+                    && (0.0..map as f32).contains(&x)
+                    && (0.0..map as f32).contains(&y))
+                {
+                    return Err(Error::InvalidValue {
+                        what: what.into(),
+                        detail: format!("({x}, {y}) is outside the {map}x{map} map"),
+                    });
                 }
             }
         }
         if !(o.blob_sigma.is_finite() && o.blob_sigma > 0.0) {
-            return Err(Error::InvalidValue { what: "blob sigma".into(), detail: format!("{}", o.blob_sigma) });
+            return Err(Error::InvalidValue {
+                what: "blob sigma".into(),
+                detail: format!("{}", o.blob_sigma),
+            });
         }
         let stochastic = coeffs.iter().any(|c| c.sigma != 0.0);
         let data = coefficient_table(&coeffs);
-        let time_tables = net.unet.time_tables(&timesteps.iter().map(|&t| t as f32).collect::<Vec<_>>())?;
+        let time_tables = net
+            .unet
+            .time_tables(&timesteps.iter().map(|&t| t as f32).collect::<Vec<_>>())?;
         Ok(StepPlan {
-            coefficients: HostTensor { shape: vec![timesteps.len(), STEP_COEFFICIENT_FLOATS], data },
+            coefficients: HostTensor {
+                shape: vec![timesteps.len(), STEP_COEFFICIENT_FLOATS],
+                data,
+            },
             timesteps,
             time_tables,
             goal: GoalParams {
-                width: map as u32, height: map as u32, smooth_radius: 2, _pad0: 0,
-                start_x: start[0], start_y: start[1], exclude_radius: map as f32 / 4.0, distance_weight: 0.5,
+                width: map as u32,
+                height: map as u32,
+                smooth_radius: 2,
+                _pad0: 0,
+                start_x: start[0],
+                start_y: start[1],
+                exclude_radius: map as f32 / 4.0,
+                distance_weight: 0.5,
                 blob_sigma: o.blob_sigma,
                 start_goal_gain: o.conditioning.start_goal as u8 as f32,
                 traversability_gain: o.conditioning.traversability as u8 as f32,
@@ -136,15 +180,32 @@ pub fn run_inference<B: Backend>(
     let t = p.student.traversability;
     let goal = be.select_goal(&t, request, &plan.goal)?;
     let cond = be.start_goal_map(&t, &goal, &plan.goal)?;
-    let mut prepared = net.unet.prepare_denoising(be, &cond, &p.student.z_film, &plan.time_tables)?;
-    let coefficients = be.constant("step coefficients", &plan.coefficients.data, &plan.coefficients.shape)?;
+    let mut prepared =
+        net.unet
+            .prepare_denoising(be, &cond, &p.student.z_film, &plan.time_tables)?;
+    let coefficients = be.constant(
+        "step coefficients",
+        &plan.coefficients.data,
+        &plan.coefficients.shape,
+    )?;
     let map = net.config.student.map_size;
     // Noise key: (seed, stream = step (0 for x_T), element = candidate * map^2 + cell).
     let mut x = be.sample_noise(&[candidates, 1, map, map], seed, 0)?;
     for step in 0..plan.timesteps.len() {
         let eps = net.unet.denoise(be, &x, &mut prepared, step)?;
-        let noise = if plan.stochastic { Noise::Seeded { seed, stream: 1 + step as u32 } } else { Noise::None };
+        let noise = if plan.stochastic {
+            Noise::Seeded {
+                seed,
+                stream: 1 + step as u32,
+            }
+        } else {
+            Noise::None
+        };
         x = be.scheduler_step(&x, &eps, 0, noise, &coefficients, step)?;
     }
-    Ok(InferenceTensors { traversability: t, goal, samples: x })
+    Ok(InferenceTensors {
+        traversability: t,
+        goal,
+        samples: x,
+    })
 }

@@ -37,7 +37,9 @@ impl NormalStream {
     pub fn take(&mut self, n: usize, scale: f32, offset: f32) -> Vec<f32> {
         let s = self.stream;
         self.stream += 1;
-        (0..n).map(|i| offset + scale * normal(self.seed, s, i as u32)).collect()
+        (0..n)
+            .map(|i| offset + scale * normal(self.seed, s, i as u32))
+            .collect()
     }
 }
 
@@ -45,9 +47,14 @@ impl NormalStream {
 mod tests {
     #[test]
     fn normal_draws_have_unit_moments() {
-        let v: Vec<f64> = (0..100_000).map(|i| super::normal(7, 3, i) as f64).collect();
+        let v: Vec<f64> = (0..100_000)
+            .map(|i| super::normal(7, 3, i) as f64)
+            .collect();
         let mean = v.iter().sum::<f64>() / v.len() as f64;
         let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64;
-        assert!(mean.abs() < 0.02 && (var - 1.0).abs() < 0.02, "mean {mean}, var {var}");
+        assert!(
+            mean.abs() < 0.02 && (var - 1.0).abs() < 0.02,
+            "mean {mean}, var {var}"
+        );
     }
 }

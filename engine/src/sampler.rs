@@ -20,7 +20,9 @@ pub enum TimestepSpacing {
 pub enum SamplerKind {
     Ddpm,
     /// DDIM with stochasticity `eta` (0: deterministic).
-    Ddim { eta: f32 },
+    Ddim {
+        eta: f32,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -72,12 +74,22 @@ impl SchedulerConfig {
             "trailing" => TimestepSpacing::Trailing,
             "leading" => TimestepSpacing::Leading,
             "linspace" => TimestepSpacing::Linspace,
-            other => return Err(Error::Unsupported { option: "timestep_spacing".into(), value: other.into() }),
+            other => {
+                return Err(Error::Unsupported {
+                    option: "timestep_spacing".into(),
+                    value: other.into(),
+                })
+            }
         };
         let prediction = match v["prediction_type"].as_str().unwrap_or("epsilon") {
             "epsilon" => Prediction::Epsilon,
             "sample" => Prediction::Sample,
-            other => return Err(Error::Unsupported { option: "prediction_type".into(), value: other.into() }),
+            other => {
+                return Err(Error::Unsupported {
+                    option: "prediction_type".into(),
+                    value: other.into(),
+                })
+            }
         };
         let clip = j.bool_or("clip_sample", true)?;
         Ok(SchedulerConfig {
@@ -86,7 +98,11 @@ impl SchedulerConfig {
             spacing,
             steps_offset: j.usize_or("steps_offset", 0)?,
             prediction,
-            clip_sample_range: if clip { Some(j.f32_or("clip_sample_range", 1.0)?) } else { None },
+            clip_sample_range: if clip {
+                Some(j.f32_or("clip_sample_range", 1.0)?)
+            } else {
+                None
+            },
             set_alpha_to_one: j.bool_or("set_alpha_to_one", true)?,
         })
     }
@@ -96,12 +112,17 @@ impl SchedulerConfig {
 /// their cumulative product of (1 - beta) as torch computes it on the CPU (f32 values,
 /// double accumulator).
 pub fn cosine_alphas_cumprod(num_train_timesteps: usize) -> Vec<f64> {
-    let alpha_bar = |t: f64| ((t + 0.008) / 1.008 * std::f64::consts::PI / 2.0).cos().powi(2);
+    let alpha_bar = |t: f64| {
+        ((t + 0.008) / 1.008 * std::f64::consts::PI / 2.0)
+            .cos()
+            .powi(2)
+    };
     let t = num_train_timesteps as f64;
     let mut acc = 1.0f64;
     (0..num_train_timesteps)
         .map(|i| {
-            let beta = (1.0 - alpha_bar((i + 1) as f64 / t) / alpha_bar(i as f64 / t)).min(0.999) as f32;
+            let beta =
+                (1.0 - alpha_bar((i + 1) as f64 / t) / alpha_bar(i as f64 / t)).min(0.999) as f32;
             let alpha = 1.0f32 - beta;
             acc *= alpha as f64;
             acc as f32 as f64
@@ -113,31 +134,46 @@ pub fn cosine_alphas_cumprod(num_train_timesteps: usize) -> Vec<f64> {
 pub fn timesteps(c: &SchedulerConfig, steps: usize) -> Result<Vec<i64>> {
     let t = c.num_train_timesteps;
     if steps == 0 || steps > t {
-        return Err(Error::InvalidValue { what: "number of inference steps".into(), detail: format!("{steps} (must be 1..={t})") });
+        return Err(Error::InvalidValue {
+            what: "number of inference steps".into(),
+            detail: format!("{steps} (must be 1..={t})"),
+        });
     }
     let ts: Vec<i64> = match c.spacing {
         TimestepSpacing::Linspace => (0..steps)
             .rev()
             .map(|i| {
-                let v = if steps == 1 { 0.0 } else { i as f64 * (t - 1) as f64 / (steps - 1) as f64 };
+                let v = if steps == 1 {
+                    0.0
+                } else {
+                    i as f64 * (t - 1) as f64 / (steps - 1) as f64
+                };
                 v.round_ties_even() as i64
             })
             .collect(),
         TimestepSpacing::Leading => {
             let ratio = t / steps;
-            (0..steps).rev().map(|i| (i * ratio) as i64 + c.steps_offset as i64).collect()
+            (0..steps)
+                .rev()
+                .map(|i| (i * ratio) as i64 + c.steps_offset as i64)
+                .collect()
         }
         TimestepSpacing::Trailing => {
             let ratio = t as f64 / steps as f64;
             // np.round(np.arange(T, 0, -ratio)) - 1
-            (0..steps).map(|i| (t as f64 - i as f64 * ratio).round_ties_even() as i64 - 1).collect()
+            (0..steps)
+                .map(|i| (t as f64 - i as f64 * ratio).round_ties_even() as i64 - 1)
+                .collect()
         }
     };
     Ok(ts)
 }
 
 /// Per-step affine coefficients of the sampler kernel, one per inference step.
-pub fn step_coefficients(c: &SchedulerConfig, steps: usize) -> Result<(Vec<i64>, Vec<StepCoefficients>)> {
+pub fn step_coefficients(
+    c: &SchedulerConfig,
+    steps: usize,
+) -> Result<(Vec<i64>, Vec<StepCoefficients>)> {
     let ts = timesteps(c, steps)?;
     let ac = cosine_alphas_cumprod(c.num_train_timesteps);
     let clip = c.clip_sample_range.unwrap_or(0.0);
@@ -169,7 +205,13 @@ pub fn step_coefficients(c: &SchedulerConfig, steps: usize) -> Result<(Vec<i64>,
             }
             SamplerKind::Ddim { eta } => {
                 let prev = t - (c.num_train_timesteps / steps) as i64;
-                let a_prev = if prev >= 0 { ac[prev as usize] } else if c.set_alpha_to_one { 1.0 } else { ac[0] };
+                let a_prev = if prev >= 0 {
+                    ac[prev as usize]
+                } else if c.set_alpha_to_one {
+                    1.0
+                } else {
+                    ac[0]
+                };
                 let b_prev = 1.0 - a_prev;
                 let variance = (b_prev / b) * (1.0 - a / a_prev);
                 let std = eta as f64 * variance.sqrt();
@@ -202,11 +244,26 @@ mod tests {
 
     #[test]
     fn spacings_match_diffusers() {
-        let c = |spacing| SchedulerConfig { spacing, ..Default::default() };
-        assert_eq!(timesteps(&c(TimestepSpacing::Trailing), 4).unwrap(), vec![999, 749, 499, 249]);
-        assert_eq!(timesteps(&c(TimestepSpacing::Leading), 4).unwrap(), vec![750, 500, 250, 0]);
-        assert_eq!(timesteps(&c(TimestepSpacing::Linspace), 4).unwrap(), vec![999, 666, 333, 0]);
-        assert_eq!(timesteps(&c(TimestepSpacing::Trailing), 3).unwrap(), vec![999, 666, 332]);
+        let c = |spacing| SchedulerConfig {
+            spacing,
+            ..Default::default()
+        };
+        assert_eq!(
+            timesteps(&c(TimestepSpacing::Trailing), 4).unwrap(),
+            vec![999, 749, 499, 249]
+        );
+        assert_eq!(
+            timesteps(&c(TimestepSpacing::Leading), 4).unwrap(),
+            vec![750, 500, 250, 0]
+        );
+        assert_eq!(
+            timesteps(&c(TimestepSpacing::Linspace), 4).unwrap(),
+            vec![999, 666, 333, 0]
+        );
+        assert_eq!(
+            timesteps(&c(TimestepSpacing::Trailing), 3).unwrap(),
+            vec![999, 666, 332]
+        );
         assert!(timesteps(&c(TimestepSpacing::Trailing), 0).is_err());
     }
 

@@ -11,7 +11,10 @@ pub const FAMILIES: &[(&str, &str)] = &[
     ("attention", include_str!("../../shaders/attention.wgsl")),
     ("conv2d", include_str!("../../shaders/conv2d.wgsl")),
     ("resample", include_str!("../../shaders/resample.wgsl")),
-    ("elementwise", include_str!("../../shaders/elementwise.wgsl")),
+    (
+        "elementwise",
+        include_str!("../../shaders/elementwise.wgsl"),
+    ),
     ("embed", include_str!("../../shaders/embed.wgsl")),
     ("reduce", include_str!("../../shaders/reduce.wgsl")),
     ("sampler", include_str!("../../shaders/sampler.wgsl")),
@@ -21,16 +24,22 @@ pub const FAMILIES: &[(&str, &str)] = &[
 
 /// The full source of a family (common helpers + family file), or `None` if unknown.
 pub fn source(family: &str) -> Option<String> {
-    FAMILIES.iter().find(|(n, _)| *n == family).map(|(_, s)| format!("{COMMON}\n{s}"))
+    FAMILIES
+        .iter()
+        .find(|(n, _)| *n == family)
+        .map(|(_, s)| format!("{COMMON}\n{s}"))
 }
 
 /// Parses and validates one family with naga, as the GPU driver would before compiling it.
 pub fn validate(family: &str) -> Result<naga::Module, String> {
     let src = source(family).ok_or_else(|| format!("unknown shader family {family}"))?;
     let module = naga::front::wgsl::parse_str(&src).map_err(|e| e.emit_to_string(&src))?;
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
-        .validate(&module)
-        .map_err(|e| e.emit_to_string(&src))?;
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::empty(),
+    )
+    .validate(&module)
+    .map_err(|e| e.emit_to_string(&src))?;
     Ok(module)
 }
 

@@ -12,7 +12,14 @@ const H: usize = 96;
 const MAP: usize = 64;
 
 fn intrinsics() -> Intrinsics {
-    Intrinsics { fx: 100.0, fy: 100.0, cx: 63.5, cy: 47.5, width: W, height: H }
+    Intrinsics {
+        fx: 100.0,
+        fy: 100.0,
+        cx: 63.5,
+        cy: 47.5,
+        width: W,
+        height: H,
+    }
 }
 
 /// An axis-aligned box in the base frame.
@@ -23,14 +30,20 @@ struct Aabb {
 
 /// Ray cast: z-depth of each pixel against the floor (z = 0, when `floor`), a wall at
 /// x = `wall` and the boxes.
-fn render_depth(camera_to_base: &Affine3A, floor: bool, wall: Option<f32>, boxes: &[Aabb]) -> DepthImage {
+fn render_depth(
+    camera_to_base: &Affine3A,
+    floor: bool,
+    wall: Option<f32>,
+    boxes: &[Aabb],
+) -> DepthImage {
     let k = intrinsics();
     let origin: Vec3 = camera_to_base.translation.into();
     let mut metres = vec![0.0; W * H];
     for v in 0..H {
         for u in 0..W {
             // Direction with optical z = 1, so the ray parameter is the z-depth.
-            let d = camera_to_base.transform_vector3(k.back_project(Vec2::new(u as f32, v as f32), 1.0));
+            let d = camera_to_base
+                .transform_vector3(k.back_project(Vec2::new(u as f32, v as f32), 1.0));
             let mut t = f32::INFINITY;
             if floor && d.z < 0.0 {
                 t = t.min(-origin.z / d.z);
@@ -58,7 +71,9 @@ fn render_depth(camera_to_base: &Affine3A, floor: bool, wall: Option<f32>, boxes
 
 /// The map cell where a base-frame point appears.
 fn cell_of(p: Vec3, camera_to_base: &Affine3A) -> Vec2 {
-    let pixel = intrinsics().project(camera_to_base.inverse().transform_point3(p)).expect("point in front of the camera");
+    let pixel = intrinsics()
+        .project(camera_to_base.inverse().transform_point3(p))
+        .expect("point in front of the camera");
     (pixel + 0.5) * MAP as f32 / Vec2::new(W as f32, H as f32) - 0.5
 }
 
@@ -88,7 +103,10 @@ fn prediction(paths: &[Vec<Vec3>], goal: Vec3, camera_to_base: &Affine3A) -> Pre
     Prediction {
         map_size: MAP,
         traversability: vec![1.0; MAP * MAP],
-        heatmaps: paths.iter().map(|p| heatmap_of(p, camera_to_base)).collect(),
+        heatmaps: paths
+            .iter()
+            .map(|p| heatmap_of(p, camera_to_base))
+            .collect(),
         start: [31.5, 63.0],
         goal: cell_of(goal, camera_to_base).into(),
         goal_from_caller: true,
@@ -107,7 +125,10 @@ fn camera_pixels_and_rays_round_trip() {
     for (u, v, z) in [(0.0, 0.0, 1.0), (127.0, 95.0, 3.5), (40.2, 70.9, 0.4)] {
         let p = k.back_project(Vec2::new(u, v), z);
         let back = k.project(p).unwrap();
-        assert!((back - Vec2::new(u, v)).length() < 1e-4, "{back} vs ({u}, {v})");
+        assert!(
+            (back - Vec2::new(u, v)).length() < 1e-4,
+            "{back} vs ({u}, {v})"
+        );
         assert!((p.z - z).abs() < 1e-6);
     }
     // The map's corner cells map to the frame's corner pixel centres' neighbourhood, the
@@ -118,7 +139,9 @@ fn camera_pixels_and_rays_round_trip() {
     assert!((corner - Vec2::new(0.5, 0.25)).length() < 1e-4, "{corner}");
     // A level camera looks along base +x, its image's right along -y and down along -z.
     let level = camera_to_base_from_state(&[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]).unwrap();
-    assert!(level.transform_point3(Vec3::new(0.0, 0.0, 2.0)).abs_diff_eq(Vec3::new(2.0, 0.0, 1.0), 1e-6));
+    assert!(level
+        .transform_point3(Vec3::new(0.0, 0.0, 2.0))
+        .abs_diff_eq(Vec3::new(2.0, 0.0, 1.0), 1e-6));
     assert!(level.transform_vector3(Vec3::X).abs_diff_eq(-Vec3::Y, 1e-6));
     assert!(level.transform_vector3(Vec3::Y).abs_diff_eq(-Vec3::Z, 1e-6));
     // Positive pitch looks down.
@@ -136,7 +159,11 @@ fn robust_depth_ignores_holes_and_speckle() {
     let d = DepthImage::from_metres(5, 5, metres).unwrap();
     let range = DepthRange::default();
     assert_eq!(d.robust_depth(Vec2::new(2.0, 2.0), 2, &range), Some(2.0));
-    assert_eq!(d.robust_depth(Vec2::new(2.2, 1.8), 0, &range), None, "a hole with radius 0 has no depth");
+    assert_eq!(
+        d.robust_depth(Vec2::new(2.2, 1.8), 0, &range),
+        None,
+        "a hole with radius 0 has no depth"
+    );
     assert_eq!(d.robust_depth(Vec2::new(f32::NAN, 1.0), 2, &range), None);
     let mm = DepthImage::from_millimetres(2, 1, &[1500, 0]).unwrap();
     assert_eq!(mm.metres, vec![1.5, 0.0]);
@@ -148,39 +175,75 @@ fn flat_floor_lifts_onto_the_floor_and_has_no_obstacles() {
     let depth = render_depth(&cam, true, None, &[]);
     let k = intrinsics();
     let o = PlanOptions::ground(0.5);
-    for cell in [Vec2::new(31.5, 63.0), Vec2::new(10.0, 40.0), Vec2::new(50.0, 20.0)] {
+    for cell in [
+        Vec2::new(31.5, 63.0),
+        Vec2::new(10.0, 40.0),
+        Vec2::new(50.0, 20.0),
+    ] {
         let p = project_cell(cell, MAP, &depth, &k, &cam, &o.projection).unwrap();
         assert!(p.z.abs() < 1e-2, "floor cell {cell} lifted to {p}");
-        assert!(cell_of(p, &cam).distance(cell) < 0.05, "{cell} -> {p} -> {}", cell_of(p, &cam));
+        assert!(
+            cell_of(p, &cam).distance(cell) < 0.05,
+            "{cell} -> {p} -> {}",
+            cell_of(p, &cam)
+        );
     }
-    assert!(point_cloud(&depth, &k, &cam, &o.cloud).unwrap().is_empty(), "the floor is not an obstacle for a ground robot");
+    assert!(
+        point_cloud(&depth, &k, &cam, &o.cloud).unwrap().is_empty(),
+        "the floor is not an obstacle for a ground robot"
+    );
     // Without floor removal the floor is all there is.
     let all = point_cloud(&depth, &k, &cam, &CloudOptions::default()).unwrap();
     assert!(all.len() > 100 && all.iter().all(|p| p.z.abs() < 1e-3));
 
     let goal = floor(3.0, 0.0);
-    let p = prediction(&[vec![floor(0.5, 0.0), goal], vec![floor(0.5, 0.0), floor(1.5, 0.6)]], goal, &cam);
+    let p = prediction(
+        &[
+            vec![floor(0.5, 0.0), goal],
+            vec![floor(0.5, 0.0), floor(1.5, 0.6)],
+        ],
+        goal,
+        &cam,
+    );
     let plan = p.plan(&depth, &k, &cam, &o).unwrap();
     assert_eq!(plan.selected, Some(0), "{plan:#?}");
     let best = plan.selected_candidate().unwrap();
     let s = best.score.unwrap();
     assert!(s.progress > 0.75, "{s:?}");
-    assert!(s.min_clearance.is_infinite() && s.safe_fraction == 1.0 && s.repulsion == 0.0, "{s:?}");
+    assert!(
+        s.min_clearance.is_infinite() && s.safe_fraction == 1.0 && s.repulsion == 0.0,
+        "{s:?}"
+    );
     // Waypoints run from the start toward the goal, on the floor, in order.
     assert_eq!(best.waypoints_base.len(), o.waypoints.count);
     for w in best.waypoints_base.windows(2) {
-        assert!(w[1].x > w[0].x && w[0].y.abs() < 0.05 && w[0].z.abs() < 1e-2, "{:?}", best.waypoints_base);
+        assert!(
+            w[1].x > w[0].x && w[0].y.abs() < 0.05 && w[0].z.abs() < 1e-2,
+            "{:?}",
+            best.waypoints_base
+        );
     }
     // Bins are uniform on the map, so the last waypoint sits half a bin before the goal cell.
     let last = *best.waypoints_map.last().unwrap();
-    assert!(last.distance(Vec2::from(p.goal)) < 4.0, "{last} vs goal {:?}", p.goal);
-    assert!(plan.goal_depth_valid && plan.goal_base.distance(goal) < 0.05, "{}", plan.goal_base);
+    assert!(
+        last.distance(Vec2::from(p.goal)) < 4.0,
+        "{last} vs goal {:?}",
+        p.goal
+    );
+    assert!(
+        plan.goal_depth_valid && plan.goal_base.distance(goal) < 0.05,
+        "{}",
+        plan.goal_base
+    );
 }
 
 #[test]
 fn box_in_front_is_avoided() {
     let cam = ground_camera();
-    let boxes = [Aabb { min: Vec3::new(1.5, -0.4, 0.0), max: Vec3::new(1.8, 0.4, 0.2) }];
+    let boxes = [Aabb {
+        min: Vec3::new(1.5, -0.4, 0.0),
+        max: Vec3::new(1.8, 0.4, 0.2),
+    }];
     let depth = render_depth(&cam, true, None, &boxes);
     let k = intrinsics();
     // The goal is seen over the box; the way around stays in view (a path hidden behind the
@@ -194,9 +257,20 @@ fn box_in_front_is_avoided() {
     assert!(plan.obstacle_points > 10, "the box is seen: {plan:#?}");
     let through = plan.candidates[0].score.unwrap();
     let around = plan.candidates[1].score.unwrap();
-    assert_eq!(plan.selected, Some(1), "straight {through:?}, around {around:?}");
-    assert!(through.min_clearance < 0.1, "the straight path runs into the box: {through:?}");
-    assert!(around.min_clearance > 0.2 && around.safe_fraction > 0.95, "{around:?} {:?}", plan.candidates[1].waypoints_base);
+    assert_eq!(
+        plan.selected,
+        Some(1),
+        "straight {through:?}, around {around:?}"
+    );
+    assert!(
+        through.min_clearance < 0.1,
+        "the straight path runs into the box: {through:?}"
+    );
+    assert!(
+        around.min_clearance > 0.2 && around.safe_fraction > 0.95,
+        "{around:?} {:?}",
+        plan.candidates[1].waypoints_base
+    );
     assert!(through.safe_fraction < around.safe_fraction);
 }
 
@@ -204,14 +278,24 @@ fn box_in_front_is_avoided() {
 fn gap_between_two_boxes_is_taken() {
     let cam = ground_camera();
     let boxes = [
-        Aabb { min: Vec3::new(1.5, 0.35, 0.0), max: Vec3::new(1.9, 1.2, 0.6) },
-        Aabb { min: Vec3::new(1.5, -1.2, 0.0), max: Vec3::new(1.9, -0.35, 0.6) },
+        Aabb {
+            min: Vec3::new(1.5, 0.35, 0.0),
+            max: Vec3::new(1.9, 1.2, 0.6),
+        },
+        Aabb {
+            min: Vec3::new(1.5, -1.2, 0.0),
+            max: Vec3::new(1.9, -0.35, 0.6),
+        },
     ];
     let depth = render_depth(&cam, true, None, &boxes);
     let k = intrinsics();
     let goal = floor(3.5, 0.0);
     let start = floor(0.5, 0.0);
-    let paths = [vec![start, floor(1.7, 0.75), goal], vec![start, goal], vec![start, floor(1.7, -0.75), goal]];
+    let paths = [
+        vec![start, floor(1.7, 0.75), goal],
+        vec![start, goal],
+        vec![start, floor(1.7, -0.75), goal],
+    ];
     let p = prediction(&paths, goal, &cam);
     let plan = p.plan(&depth, &k, &cam, &PlanOptions::ground(0.5)).unwrap();
     let scores: Vec<CandidateScore> = plan.candidates.iter().map(|c| c.score.unwrap()).collect();
@@ -222,7 +306,10 @@ fn gap_between_two_boxes_is_taken() {
     assert!((0.3..0.45).contains(&gap.min_clearance), "{gap:?}");
     assert!(gap.safe_fraction == 1.0, "{gap:?}");
     for side in [scores[0], scores[2]] {
-        assert!(side.min_clearance < 0.1 && side.score < gap.score, "{side:?} vs {gap:?}");
+        assert!(
+            side.min_clearance < 0.1 && side.score < gap.score,
+            "{side:?} vs {gap:?}"
+        );
     }
 }
 
@@ -238,12 +325,23 @@ fn drone_waypoints_stop_short_of_a_wall() {
         heat[y * MAP + 31] = 1.0;
         heat[y * MAP + 32] = 1.0;
     }
-    let p = Prediction { heatmaps: vec![heat], goal: [31.5, 32.0], ..prediction(&[], floor(3.0, 0.0), &cam) };
+    let p = Prediction {
+        heatmaps: vec![heat],
+        goal: [31.5, 32.0],
+        ..prediction(&[], floor(3.0, 0.0), &cam)
+    };
     let plan = p.plan(&depth, &k, &cam, &o).unwrap();
     assert_eq!(plan.selected, Some(0), "{plan:#?}");
-    assert_eq!(plan.robot, Vec3::new(0.0, 0.0, 1.2), "a drone's path starts at the camera");
+    assert_eq!(
+        plan.robot,
+        Vec3::new(0.0, 0.0, 1.2),
+        "a drone's path starts at the camera"
+    );
     let end = *plan.candidates[0].waypoints_base.last().unwrap();
-    assert!(end.x < 3.0 - 0.25 && end.x > 3.0 - 0.4, "the last waypoint stops about 0.3 m before the wall: {end}");
+    assert!(
+        end.x < 3.0 - 0.25 && end.x > 3.0 - 0.4,
+        "the last waypoint stops about 0.3 m before the wall: {end}"
+    );
     // The floor counts as an obstacle for a drone: points near the image bottom are on it.
     assert!(plan.obstacle_points > 100);
 }
@@ -256,14 +354,41 @@ fn heatmaps_without_a_path_are_reported_not_scored() {
     let mut p = prediction(&[vec![floor(0.5, 0.0), goal]], goal, &cam);
     p.heatmaps.push(vec![0.0; MAP * MAP]);
     p.heatmaps.push(vec![0.6; MAP * MAP]);
-    let plan = p.plan(&depth, &intrinsics(), &cam, &PlanOptions::ground(0.5)).unwrap();
-    assert_eq!(plan.selected, Some(0), "{:?} goal {:?}", plan.candidates[0], p.goal);
-    assert!(matches!(plan.candidates[1].status, CandidateStatus::NoPath(NoPath::Empty { .. })), "{:?}", plan.candidates[1].status);
-    assert!(matches!(plan.candidates[2].status, CandidateStatus::NoPath(NoPath::Flat { .. })), "{:?}", plan.candidates[2].status);
+    let plan = p
+        .plan(&depth, &intrinsics(), &cam, &PlanOptions::ground(0.5))
+        .unwrap();
+    assert_eq!(
+        plan.selected,
+        Some(0),
+        "{:?} goal {:?}",
+        plan.candidates[0],
+        p.goal
+    );
+    assert!(
+        matches!(
+            plan.candidates[1].status,
+            CandidateStatus::NoPath(NoPath::Empty { .. })
+        ),
+        "{:?}",
+        plan.candidates[1].status
+    );
+    assert!(
+        matches!(
+            plan.candidates[2].status,
+            CandidateStatus::NoPath(NoPath::Flat { .. })
+        ),
+        "{:?}",
+        plan.candidates[2].status
+    );
     assert!(plan.candidates[1].score.is_none() && plan.candidates[2].score.is_none());
     // Only unusable heatmaps: nothing selected, still not an error.
     p.heatmaps.remove(0);
-    assert_eq!(p.plan(&depth, &intrinsics(), &cam, &PlanOptions::ground(0.5)).unwrap().selected, None);
+    assert_eq!(
+        p.plan(&depth, &intrinsics(), &cam, &PlanOptions::ground(0.5))
+            .unwrap()
+            .selected,
+        None
+    );
 }
 
 #[test]
@@ -277,29 +402,59 @@ fn bad_geometry_input_is_a_clear_error() {
 
     let small = DepthImage::from_metres(64, 48, vec![1.0; 64 * 48]).unwrap();
     let e = p.plan(&small, &k, &cam, &o).unwrap_err();
-    assert!(matches!(e, Error::Shape { .. }) && e.to_string().contains("128x96"), "{e}");
+    assert!(
+        matches!(e, Error::Shape { .. }) && e.to_string().contains("128x96"),
+        "{e}"
+    );
 
     let holes = DepthImage::from_metres(W, H, vec![0.0; W * H]).unwrap();
     let e = p.plan(&holes, &k, &cam, &o).unwrap_err();
-    assert!(matches!(e, Error::InvalidValue { .. }) && e.to_string().contains("units"), "{e}");
+    assert!(
+        matches!(e, Error::InvalidValue { .. }) && e.to_string().contains("units"),
+        "{e}"
+    );
     let nan = DepthImage::from_metres(W, H, vec![f32::NAN; W * H]).unwrap();
     assert!(p.plan(&nan, &k, &cam, &o).is_err());
 
-    for bad in [Intrinsics { fx: f32::NAN, ..k }, Intrinsics { cy: f32::INFINITY, ..k }, Intrinsics { fy: 0.0, ..k }] {
+    for bad in [
+        Intrinsics { fx: f32::NAN, ..k },
+        Intrinsics {
+            cy: f32::INFINITY,
+            ..k
+        },
+        Intrinsics { fy: 0.0, ..k },
+    ] {
         let e = p.plan(&depth, &bad, &cam, &o).unwrap_err();
         assert!(e.to_string().contains("intrinsics"), "{e}");
     }
     let skewed = Affine3A::from_scale(Vec3::splat(2.0));
-    assert!(p.plan(&depth, &k, &skewed, &o).unwrap_err().to_string().contains("extrinsics"));
+    assert!(p
+        .plan(&depth, &k, &skewed, &o)
+        .unwrap_err()
+        .to_string()
+        .contains("extrinsics"));
     assert!(camera_to_base_from_state(&[0.0, 0.0, f32::NAN, 0.0, 0.0, 0.0]).is_err());
     assert!(DepthImage::from_metres(W, H, vec![1.0; 3]).is_err());
 
     let mut short = p.clone();
     short.heatmaps[0].truncate(100);
-    assert!(matches!(short.plan(&depth, &k, &cam, &o).unwrap_err(), Error::Shape { .. }));
+    assert!(matches!(
+        short.plan(&depth, &k, &cam, &o).unwrap_err(),
+        Error::Shape { .. }
+    ));
     let mut poisoned = p.clone();
     poisoned.heatmaps[0][7] = f32::NAN;
-    assert!(poisoned.plan(&depth, &k, &cam, &o).unwrap_err().to_string().contains("not finite"));
-    let bad_score = PlanOptions { score: ScoreOptions { influence: f32::NAN, ..o.score }, ..o };
+    assert!(poisoned
+        .plan(&depth, &k, &cam, &o)
+        .unwrap_err()
+        .to_string()
+        .contains("not finite"));
+    let bad_score = PlanOptions {
+        score: ScoreOptions {
+            influence: f32::NAN,
+            ..o.score
+        },
+        ..o
+    };
     assert!(p.plan(&depth, &k, &cam, &bad_score).is_err());
 }

@@ -56,14 +56,25 @@ pub struct EpisodeResult {
 }
 
 /// Runs one episode. `engine` is needed by diffusion policies only.
-pub fn run_episode(s: &Scenario, policy: &PolicySpec, mut engine: Option<&mut Engine>, settings: &Settings) -> Result<EpisodeResult, Error> {
-    let k = intrinsics_for(settings.frame_size, settings.frame_size, settings.hfov_degrees);
+pub fn run_episode(
+    s: &Scenario,
+    policy: &PolicySpec,
+    mut engine: Option<&mut Engine>,
+    settings: &Settings,
+) -> Result<EpisodeResult, Error> {
+    let k = intrinsics_for(
+        settings.frame_size,
+        settings.frame_size,
+        settings.hfov_degrees,
+    );
     let mobility = s.embodiment.mobility;
     let limits = MotionLimits::for_mobility(mobility);
     let pitch = s.embodiment.pitch.0;
     let radius = s.embodiment.radius;
     let straight = s.start.position.truncate().distance(s.goal.truncate());
-    let limit = settings.time_limit_s.unwrap_or(settings.time_limit_factor * straight / limits.speed + 10.0);
+    let limit = settings
+        .time_limit_s
+        .unwrap_or(settings.time_limit_factor * straight / limits.speed + 10.0);
     let dt = settings.dt_s;
     // Time in whole integration steps, so that periods and the limit do not drift.
     let limit_steps = (limit / dt).round().max(1.0) as usize;
@@ -79,8 +90,14 @@ pub fn run_episode(s: &Scenario, policy: &PolicySpec, mut engine: Option<&mut En
     let mut outcome = Outcome::Timeout;
     'episode: while step < limit_steps {
         let pose = robot.camera_state(pitch);
-        let obs = Observation { pose, render: render(&s.scene, &pose, &k), intrinsics: k };
-        let seed = (s.seed as u32).wrapping_mul(7919).wrapping_add(replans as u32);
+        let obs = Observation {
+            pose,
+            render: render(&s.scene, &pose, &k),
+            intrinsics: k,
+        };
+        let seed = (s.seed as u32)
+            .wrapping_mul(7919)
+            .wrapping_add(replans as u32);
         let d = decide(policy, engine.as_deref_mut(), s, &robot, &obs, seed)?;
         replans += 1;
         if let Some(ms) = d.inference_ms {
@@ -90,12 +107,19 @@ pub fn run_episode(s: &Scenario, policy: &PolicySpec, mut engine: Option<&mut En
             no_path += 1;
         }
         if snapshots.len() < settings.snapshots {
-            snapshots.push(Snapshot { at: robot.position, candidates: d.candidates.clone(), chosen: d.path.clone() });
+            snapshots.push(Snapshot {
+                at: robot.position,
+                candidates: d.candidates.clone(),
+                chosen: d.path.clone(),
+            });
         }
         let path: Option<Vec<Vec2>> = d.path.map(|p| p.iter().map(|q| q.truncate()).collect());
         let period_end = (step + period_steps).min(limit_steps);
         while step < period_end {
-            match path.as_deref().and_then(|p| pursuit_point(p, robot.position.truncate(), limits.lookahead)) {
+            match path
+                .as_deref()
+                .and_then(|p| pursuit_point(p, robot.position.truncate(), limits.lookahead))
+            {
                 Some(target) => robot.step_toward(target, dt, mobility, &limits),
                 None => robot.turn_toward(goal_xy, dt, &limits),
             }
@@ -126,10 +150,15 @@ pub fn run_episode(s: &Scenario, policy: &PolicySpec, mut engine: Option<&mut En
         time_s: step as f32 * dt,
         path_length_m: path_length(&trace),
         min_clearance_m: min_clearance,
-        safe_fraction: if points == 0 { 1.0 } else { safe as f32 / points as f32 },
+        safe_fraction: if points == 0 {
+            1.0
+        } else {
+            safe as f32 / points as f32
+        },
         replans,
         no_path,
-        mean_inference_ms: (!inference.is_empty()).then(|| inference.iter().sum::<f64>() / inference.len() as f64),
+        mean_inference_ms: (!inference.is_empty())
+            .then(|| inference.iter().sum::<f64>() / inference.len() as f64),
         final_goal_distance_m: robot.position.truncate().distance(goal_xy),
         trace,
         snapshots,
@@ -143,7 +172,11 @@ mod tests {
     use embodied_diffusion_scenes::SceneKind;
 
     fn straight() -> PolicySpec {
-        PolicySpec { name: "straight line".into(), group: "baseline".into(), kind: PolicyKind::StraightLine }
+        PolicySpec {
+            name: "straight line".into(),
+            group: "baseline".into(),
+            kind: PolicyKind::StraightLine,
+        }
     }
 
     /// A corridor is clear along its middle: the straight line reaches the goal; through a
@@ -151,28 +184,56 @@ mod tests {
     /// embodiment's own opening.
     #[test]
     fn straight_line_reaches_an_open_goal_and_collides_with_a_barrier() {
-        let settings = Settings { frame_size: 32, ..Settings::default() };
+        let settings = Settings {
+            frame_size: 32,
+            ..Settings::default()
+        };
         let mut hits = 0;
         for seed in 0..5 {
             let s = Scenario::new("G", SceneKind::Gate, seed, "ugv").unwrap();
             let r = run_episode(&s, &straight(), None, &settings).unwrap();
-            let barrier = s.scene.solids.iter().find(|o| o.class == embodied_diffusion_scenes::Class::Gate).unwrap().shape.center.x;
+            let barrier = s
+                .scene
+                .solids
+                .iter()
+                .find(|o| o.class == embodied_diffusion_scenes::Class::Gate)
+                .unwrap()
+                .shape
+                .center
+                .x;
             if r.outcome == Outcome::Collision {
                 hits += 1;
                 let at = r.trace.last().unwrap();
-                assert!((at.x - barrier).abs() < 0.05 + s.embodiment.radius + 0.05, "seed {seed}: collided at {at}, barrier at x = {barrier}");
+                assert!(
+                    (at.x - barrier).abs() < 0.05 + s.embodiment.radius + 0.05,
+                    "seed {seed}: collided at {at}, barrier at x = {barrier}"
+                );
                 assert!(r.min_clearance_m < s.embodiment.radius);
             } else {
                 assert!(r.min_clearance_m >= s.embodiment.radius);
             }
         }
-        assert!(hits >= 3, "the straight line through a gate barrier collided in only {hits} of 5 scenes");
-        let empty = embodied_diffusion_scenes::Scene { solids: vec![], ..Scenario::new("R", SceneKind::Room, 1, "ugv").unwrap().scene };
-        let s = Scenario { scene: empty, ..Scenario::new("R", SceneKind::Room, 1, "ugv").unwrap() };
+        assert!(
+            hits >= 3,
+            "the straight line through a gate barrier collided in only {hits} of 5 scenes"
+        );
+        let empty = embodied_diffusion_scenes::Scene {
+            solids: vec![],
+            ..Scenario::new("R", SceneKind::Room, 1, "ugv").unwrap().scene
+        };
+        let s = Scenario {
+            scene: empty,
+            ..Scenario::new("R", SceneKind::Room, 1, "ugv").unwrap()
+        };
         let r = run_episode(&s, &straight(), None, &settings).unwrap();
         assert_eq!(r.outcome, Outcome::Success, "{r:?}");
         let direct = s.start.position.truncate().distance(s.goal.truncate());
-        assert!(r.path_length_m < direct + 0.5 && r.path_length_m > direct - settings.goal_radius_m - 0.05, "length {} vs straight {direct}", r.path_length_m);
+        assert!(
+            r.path_length_m < direct + 0.5
+                && r.path_length_m > direct - settings.goal_radius_m - 0.05,
+            "length {} vs straight {direct}",
+            r.path_length_m
+        );
         assert!(r.safe_fraction > 0.5 && r.time_s > 0.0);
     }
 }

@@ -10,7 +10,10 @@
 //! the field of view minus 5 degrees, and that point's cell is used: the planner heads
 //! toward the goal and the goal comes into view as the robot turns.
 
-use embodied_diffusion::geometry::{camera_to_base_from_state, camera_to_world, project_cell, DepthImage, Intrinsics, Mobility, PlanOptions};
+use embodied_diffusion::geometry::{
+    camera_to_base_from_state, camera_to_world, project_cell, DepthImage, Intrinsics, Mobility,
+    PlanOptions,
+};
 use embodied_diffusion::sampler::SamplerKind;
 use embodied_diffusion::{Conditioning, Engine, Frame, InferOptions, RobotState};
 use embodied_diffusion_scenes::teacher::{teacher_map, TeacherTables};
@@ -99,9 +102,15 @@ impl PolicySpec {
     }
 
     pub fn validate(&self) -> Result<(), Error> {
-        if let PolicyKind::Diffusion { candidates, steps, .. } = self.kind {
+        if let PolicyKind::Diffusion {
+            candidates, steps, ..
+        } = self.kind
+        {
             if candidates == 0 || steps == 0 {
-                return Err(Error(format!("policy `{}`: candidates {candidates} and steps {steps} must be at least 1", self.name)));
+                return Err(Error(format!(
+                    "policy `{}`: candidates {candidates} and steps {steps} must be at least 1",
+                    self.name
+                )));
             }
         }
         Ok(())
@@ -128,7 +137,10 @@ pub struct Decision {
 
 /// Base frame (floor under the camera, heading along its yaw) to world.
 pub fn base_to_world(pose: &[f32; 6]) -> Affine3A {
-    Affine3A::from_rotation_translation(glam::Quat::from_rotation_z(pose[5]), Vec3::new(pose[0], pose[1], 0.0))
+    Affine3A::from_rotation_translation(
+        glam::Quat::from_rotation_z(pose[5]),
+        Vec3::new(pose[0], pose[1], 0.0),
+    )
 }
 
 /// The goal's map cell (see the module documentation); always inside the map.
@@ -136,17 +148,27 @@ pub fn goal_cell(goal: Vec3, pose: &[f32; 6], k: &Intrinsics, map: usize) -> Vec
     let world_to_camera = camera_to_world(pose).inverse();
     let to_cell = |pixel: Vec2| {
         let m = map as f32;
-        Vec2::new(((pixel.x + 0.5) * m / k.width as f32 - 0.5).clamp(0.0, m - 1.0), ((pixel.y + 0.5) * m / k.height as f32 - 0.5).clamp(0.0, m - 1.0))
+        Vec2::new(
+            ((pixel.x + 0.5) * m / k.width as f32 - 0.5).clamp(0.0, m - 1.0),
+            ((pixel.y + 0.5) * m / k.height as f32 - 0.5).clamp(0.0, m - 1.0),
+        )
     };
-    let in_image = |p: Vec2| p.x >= 0.0 && p.y >= 0.0 && p.x <= k.width as f32 - 1.0 && p.y <= k.height as f32 - 1.0;
+    let in_image = |p: Vec2| {
+        p.x >= 0.0 && p.y >= 0.0 && p.x <= k.width as f32 - 1.0 && p.y <= k.height as f32 - 1.0
+    };
     let optical = world_to_camera.transform_point3(goal);
-    if let Some(pixel) = k.project(optical).filter(|&p| optical.z > 0.1 && in_image(p)) {
+    if let Some(pixel) = k
+        .project(optical)
+        .filter(|&p| optical.z > 0.1 && in_image(p))
+    {
         return to_cell(pixel);
     }
     let camera = Vec2::new(pose[0], pose[1]);
     let to_goal = goal.truncate() - camera;
     let half_fov = (k.width as f32 * 0.5 / k.fx).atan() - 5f32.to_radians();
-    let bearing = (to_goal.y.atan2(to_goal.x) - pose[5] + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+    let bearing = (to_goal.y.atan2(to_goal.x) - pose[5] + std::f32::consts::PI)
+        .rem_euclid(std::f32::consts::TAU)
+        - std::f32::consts::PI;
     let b = pose[5] + bearing.clamp(-half_fov, half_fov);
     let d = to_goal.length().min(2.5);
     let toward = Vec3::new(camera.x + d * b.cos(), camera.y + d * b.sin(), goal.z);
@@ -168,52 +190,139 @@ pub fn plan_options(s: &Scenario) -> PlanOptions {
 
 /// Runs a policy on an observation.
 #[allow(clippy::too_many_arguments)]
-pub fn decide(policy: &PolicySpec, engine: Option<&mut Engine>, s: &Scenario, robot: &RobotPose, obs: &Observation, seed: u32) -> Result<Decision, Error> {
+pub fn decide(
+    policy: &PolicySpec,
+    engine: Option<&mut Engine>,
+    s: &Scenario,
+    robot: &RobotPose,
+    obs: &Observation,
+    seed: u32,
+) -> Result<Decision, Error> {
     let to_world = base_to_world(&obs.pose);
-    let depth = DepthImage::from_metres(obs.render.width, obs.render.height, obs.render.depth.clone())?;
+    let depth = DepthImage::from_metres(
+        obs.render.width,
+        obs.render.height,
+        obs.render.depth.clone(),
+    )?;
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
     let options = plan_options(s);
     match &policy.kind {
-        PolicyKind::StraightLine => Ok(Decision { path: Some(vec![robot.position, Vec3::new(s.goal.x, s.goal.y, robot.position.z)]), ..Default::default() }),
-        PolicyKind::Diffusion { candidates, steps, sampler, selection, start_goal, traversability } => {
-            let engine = engine.ok_or_else(|| Error(format!("policy `{}` needs an engine (pass --weights)", policy.name)))?;
+        PolicyKind::StraightLine => Ok(Decision {
+            path: Some(vec![
+                robot.position,
+                Vec3::new(s.goal.x, s.goal.y, robot.position.z),
+            ]),
+            ..Default::default()
+        }),
+        PolicyKind::Diffusion {
+            candidates,
+            steps,
+            sampler,
+            selection,
+            start_goal,
+            traversability,
+        } => {
+            let engine = engine.ok_or_else(|| {
+                Error(format!(
+                    "policy `{}` needs an engine (pass --weights)",
+                    policy.name
+                ))
+            })?;
             let map = engine.network().config.student.map_size;
             let o = InferOptions {
                 candidates: *candidates,
                 steps: *steps,
-                sampler: match sampler { SamplerName::Ddim => SamplerKind::Ddim { eta: 0.0 }, SamplerName::Ddpm => SamplerKind::Ddpm },
+                sampler: match sampler {
+                    SamplerName::Ddim => SamplerKind::Ddim { eta: 0.0 },
+                    SamplerName::Ddpm => SamplerKind::Ddpm,
+                },
                 seed,
                 goal: Some(goal_cell(s.goal, &obs.pose, &obs.intrinsics, map).into()),
-                conditioning: Conditioning { start_goal: *start_goal, traversability: *traversability },
+                conditioning: Conditioning {
+                    start_goal: *start_goal,
+                    traversability: *traversability,
+                },
                 ..Default::default()
             };
-            let frame = Frame { width: obs.render.width, height: obs.render.height, rgb: &obs.render.rgb };
-            let p = engine.infer(&frame, &RobotState { pose: obs.pose, embodiment: s.embodiment.name }, &o)?;
+            let frame = Frame {
+                width: obs.render.width,
+                height: obs.render.height,
+                rgb: &obs.render.rgb,
+            };
+            let p = engine.infer(
+                &frame,
+                &RobotState {
+                    pose: obs.pose,
+                    embodiment: s.embodiment.name,
+                },
+                &o,
+            )?;
             let plan = p.plan(&depth, &obs.intrinsics, &camera_to_base, &options)?;
             let lift = |c: &embodied_diffusion::geometry::CandidatePlan| -> Option<Vec<Vec3>> {
-                (!c.waypoints_base.is_empty()).then(|| std::iter::once(plan.robot).chain(c.waypoints_base.iter().copied()).map(|b| to_world.transform_point3(b)).collect())
+                (!c.waypoints_base.is_empty()).then(|| {
+                    std::iter::once(plan.robot)
+                        .chain(c.waypoints_base.iter().copied())
+                        .map(|b| to_world.transform_point3(b))
+                        .collect()
+                })
             };
             let chosen = match selection {
                 Selection::Score => plan.selected_candidate(),
                 Selection::First => plan.candidates.first(),
             };
-            Ok(Decision { path: chosen.and_then(lift), candidates: plan.candidates.iter().filter_map(lift).collect(), inference_ms: Some(p.timings.inference_ms) })
+            Ok(Decision {
+                path: chosen.and_then(lift),
+                candidates: plan.candidates.iter().filter_map(lift).collect(),
+                inference_ms: Some(p.timings.inference_ms),
+            })
         }
         PolicyKind::TeacherPotentialField => {
             let map = 64;
             // The built-in tables, parsed once per process rather than per planning step.
             static TABLES: std::sync::OnceLock<TeacherTables> = std::sync::OnceLock::new();
-            let table = TABLES.get_or_init(TeacherTables::builtin).get(s.embodiment.name)?;
-            let teacher = teacher_map(&obs.render, &s.scene, &s.embodiment, obs.pose[2], table, map);
+            let table = TABLES
+                .get_or_init(TeacherTables::builtin)
+                .get(s.embodiment.name)?;
+            let teacher = teacher_map(
+                &obs.render,
+                &s.scene,
+                &s.embodiment,
+                obs.pose[2],
+                table,
+                map,
+            );
             let start = Vec2::new((map as f32 - 1.0) / 2.0, map as f32 - 1.0);
             let goal = goal_cell(s.goal, &obs.pose, &obs.intrinsics, map);
-            let cells = potential_field_path(&teacher, map, start, goal, &PotentialField::default());
+            let cells =
+                potential_field_path(&teacher, map, start, goal, &PotentialField::default());
             // Up to 8 points evenly along the descent, each lifted like a waypoint.
-            let picks: Vec<Vec2> = (1..=8).map(|i| cells[(i * (cells.len() - 1)) / 8]).collect();
-            let lifted: Vec<Vec3> = picks.iter().filter_map(|&c| project_cell(c, map, &depth, &obs.intrinsics, &camera_to_base, &options.projection)).collect();
-            let path: Vec<Vec3> = std::iter::once(s.embodiment.mobility.path_origin(&camera_to_base)).chain(lifted).map(|b| to_world.transform_point3(b)).collect();
+            let picks: Vec<Vec2> = (1..=8)
+                .map(|i| cells[(i * (cells.len() - 1)) / 8])
+                .collect();
+            let lifted: Vec<Vec3> = picks
+                .iter()
+                .filter_map(|&c| {
+                    project_cell(
+                        c,
+                        map,
+                        &depth,
+                        &obs.intrinsics,
+                        &camera_to_base,
+                        &options.projection,
+                    )
+                })
+                .collect();
+            let path: Vec<Vec3> =
+                std::iter::once(s.embodiment.mobility.path_origin(&camera_to_base))
+                    .chain(lifted)
+                    .map(|b| to_world.transform_point3(b))
+                    .collect();
             let path = (path.len() > 1).then_some(path);
-            Ok(Decision { candidates: path.iter().cloned().collect(), path, inference_ms: None })
+            Ok(Decision {
+                candidates: path.iter().cloned().collect(),
+                path,
+                inference_ms: None,
+            })
         }
     }
 }
@@ -232,7 +341,13 @@ pub struct PotentialField {
 
 impl Default for PotentialField {
     fn default() -> Self {
-        PotentialField { obstacle_below: 0.5, influence: 6.0, attraction: 1.0, repulsion: 40.0, max_steps: 256 }
+        PotentialField {
+            obstacle_below: 0.5,
+            influence: 6.0,
+            attraction: 1.0,
+            repulsion: 40.0,
+            max_steps: 256,
+        }
     }
 }
 
@@ -240,9 +355,18 @@ impl Default for PotentialField {
 /// obstacle cells within `influence` of 0.5 repulsion (1/d - 1/influence)^2, from `start`
 /// until the goal cell or a local minimum (the classic failure of potential fields, kept:
 /// this is the baseline). Returns the visited cells, `start` first.
-pub fn potential_field_path(teacher: &[f32], map: usize, start: Vec2, goal: Vec2, o: &PotentialField) -> Vec<Vec2> {
+pub fn potential_field_path(
+    teacher: &[f32],
+    map: usize,
+    start: Vec2,
+    goal: Vec2,
+    o: &PotentialField,
+) -> Vec<Vec2> {
     let r = o.influence.ceil() as i32;
-    let obstacles: Vec<(i32, i32)> = (0..map * map).filter(|&i| teacher[i] < o.obstacle_below).map(|i| ((i % map) as i32, (i / map) as i32)).collect();
+    let obstacles: Vec<(i32, i32)> = (0..map * map)
+        .filter(|&i| teacher[i] < o.obstacle_below)
+        .map(|i| ((i % map) as i32, (i / map) as i32))
+        .collect();
     let mut near = vec![Vec::new(); map * map];
     for &(x, y) in &obstacles {
         for dy in -r..=r {
@@ -260,7 +384,11 @@ pub fn potential_field_path(teacher: &[f32], map: usize, start: Vec2, goal: Vec2
             .iter()
             .map(|&d2| {
                 let d = d2.sqrt().max(0.5);
-                if d < o.influence { 0.5 * o.repulsion * (1.0 / d - 1.0 / o.influence).powi(2) } else { 0.0 }
+                if d < o.influence {
+                    0.5 * o.repulsion * (1.0 / d - 1.0 / o.influence).powi(2)
+                } else {
+                    0.0
+                }
             })
             .sum();
         o.attraction * c.distance(goal) + rep
@@ -307,8 +435,15 @@ mod tests {
         let far = goal_cell(Vec3::new(4.0, 0.0, 0.0), &pose, &k(), 64);
         let near = goal_cell(Vec3::new(1.5, 0.0, 0.0), &pose, &k(), 64);
         let row = |angle_below_axis: f32| 31.5 + angle_below_axis.tan() * k().fy * 64.0 / 112.0;
-        assert!((far.x - 31.5).abs() < 0.6 && (far.y - row(0.075 - 0.12)).abs() < 0.5, "{far} vs row {}", row(0.075 - 0.12));
-        assert!((near.y - row((0.3f32 / 1.5).atan() - 0.12)).abs() < 0.5, "{near}");
+        assert!(
+            (far.x - 31.5).abs() < 0.6 && (far.y - row(0.075 - 0.12)).abs() < 0.5,
+            "{far} vs row {}",
+            row(0.075 - 0.12)
+        );
+        assert!(
+            (near.y - row((0.3f32 / 1.5).atan() - 0.12)).abs() < 0.5,
+            "{near}"
+        );
         // To the left (+y) and behind: clamped to the left edge of the view.
         let l = goal_cell(Vec3::new(-2.0, 3.0, 0.0), &pose, &k(), 64);
         assert!(l.x < 8.0, "{l}");
@@ -324,7 +459,13 @@ mod tests {
         let m = 64;
         // Free map: a straight descent to the goal.
         let free = vec![1.0; m * m];
-        let p = potential_field_path(&free, m, Vec2::new(31.0, 63.0), Vec2::new(31.0, 10.0), &PotentialField::default());
+        let p = potential_field_path(
+            &free,
+            m,
+            Vec2::new(31.0, 63.0),
+            Vec2::new(31.0, 10.0),
+            &PotentialField::default(),
+        );
         assert_eq!(*p.last().unwrap(), Vec2::new(31.0, 10.0));
         assert_eq!(p.len(), 54);
         // A wall across the middle with a gap on the right: the straight line is blocked;
@@ -335,9 +476,20 @@ mod tests {
                 wall[y * m + x] = 0.0;
             }
         }
-        let p = potential_field_path(&wall, m, Vec2::new(31.0, 63.0), Vec2::new(31.0, 10.0), &PotentialField::default());
-        assert!(p.iter().all(|c| wall[c.y as usize * m + c.x as usize] > 0.5));
+        let p = potential_field_path(
+            &wall,
+            m,
+            Vec2::new(31.0, 63.0),
+            Vec2::new(31.0, 10.0),
+            &PotentialField::default(),
+        );
+        assert!(p
+            .iter()
+            .all(|c| wall[c.y as usize * m + c.x as usize] > 0.5));
         let end = *p.last().unwrap();
-        assert!(end.y > 32.0, "a wide wall traps the field below it (local minimum), ended at {end}");
+        assert!(
+            end.y > 32.0,
+            "a wide wall traps the field below it (local minimum), ended at {end}"
+        );
     }
 }

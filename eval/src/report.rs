@@ -36,17 +36,35 @@ pub struct Aggregate {
 pub fn aggregate(episodes: &[&EpisodeResult]) -> Aggregate {
     let n = episodes.len().max(1) as f64;
     let frac = |o: Outcome| episodes.iter().filter(|e| e.outcome == o).count() as f64 / n;
-    let ok: Vec<&&EpisodeResult> = episodes.iter().filter(|e| e.outcome == Outcome::Success).collect();
-    let mean_ok = |f: fn(&EpisodeResult) -> f64| (!ok.is_empty()).then(|| ok.iter().map(|e| f(e)).sum::<f64>() / ok.len() as f64);
-    let inf: Vec<f64> = episodes.iter().filter_map(|e| e.mean_inference_ms).collect();
+    let ok: Vec<&&EpisodeResult> = episodes
+        .iter()
+        .filter(|e| e.outcome == Outcome::Success)
+        .collect();
+    let mean_ok = |f: fn(&EpisodeResult) -> f64| {
+        (!ok.is_empty()).then(|| ok.iter().map(|e| f(e)).sum::<f64>() / ok.len() as f64)
+    };
+    let inf: Vec<f64> = episodes
+        .iter()
+        .filter_map(|e| e.mean_inference_ms)
+        .collect();
     Aggregate {
         episodes: episodes.len(),
         success: frac(Outcome::Success),
         collision: frac(Outcome::Collision),
         timeout: frac(Outcome::Timeout),
-        clearance_m: episodes.iter().map(|e| e.min_clearance_m as f64).sum::<f64>() / n,
-        safe_min: episodes.iter().map(|e| e.safe_fraction as f64).fold(f64::INFINITY, f64::min),
-        safe_max: episodes.iter().map(|e| e.safe_fraction as f64).fold(f64::NEG_INFINITY, f64::max),
+        clearance_m: episodes
+            .iter()
+            .map(|e| e.min_clearance_m as f64)
+            .sum::<f64>()
+            / n,
+        safe_min: episodes
+            .iter()
+            .map(|e| e.safe_fraction as f64)
+            .fold(f64::INFINITY, f64::min),
+        safe_max: episodes
+            .iter()
+            .map(|e| e.safe_fraction as f64)
+            .fold(f64::NEG_INFINITY, f64::max),
         path_length_m: mean_ok(|e| e.path_length_m as f64),
         time_to_goal_s: mean_ok(|e| e.time_s as f64),
         inference_ms: (!inf.is_empty()).then(|| inf.iter().sum::<f64>() / inf.len() as f64),
@@ -74,7 +92,11 @@ pub fn markdown(suite: &Suite, results: &[EpisodeResult], header: &str) -> Strin
         st.safe_margin_m
     );
     let policies: Vec<&str> = suite.policies.iter().map(|p| p.name.as_str()).collect();
-    let group_of: BTreeMap<&str, &str> = suite.policies.iter().map(|p| (p.name.as_str(), p.group.as_str())).collect();
+    let group_of: BTreeMap<&str, &str> = suite
+        .policies
+        .iter()
+        .map(|p| (p.name.as_str(), p.group.as_str()))
+        .collect();
     for e in &suite.embodiments {
         let _ = writeln!(md, "## {e}\n");
         // Summary: success per scenario and overall, one row per policy.
@@ -83,24 +105,55 @@ pub fn markdown(suite: &Suite, results: &[EpisodeResult], header: &str) -> Strin
             let _ = write!(md, " {} |", s.name);
         }
         let _ = writeln!(md, " all | clearance (m) | inference (ms) |");
-        let _ = writeln!(md, "|---|---|{}---|---|---|", "---|".repeat(suite.scenarios.len()));
+        let _ = writeln!(
+            md,
+            "|---|---|{}---|---|---|",
+            "---|".repeat(suite.scenarios.len())
+        );
         for p in &policies {
             let _ = write!(md, "| {p} | {} |", group_of[p]);
             for s in &suite.scenarios {
-                let cell: Vec<&EpisodeResult> = results.iter().filter(|r| &r.embodiment == e && r.scenario == s.name && r.policy == *p).collect();
-                let _ = write!(md, " {} |", if cell.is_empty() { "-".into() } else { format!("{:.0}%", 100.0 * aggregate(&cell).success) });
+                let cell: Vec<&EpisodeResult> = results
+                    .iter()
+                    .filter(|r| &r.embodiment == e && r.scenario == s.name && r.policy == *p)
+                    .collect();
+                let _ = write!(
+                    md,
+                    " {} |",
+                    if cell.is_empty() {
+                        "-".into()
+                    } else {
+                        format!("{:.0}%", 100.0 * aggregate(&cell).success)
+                    }
+                );
             }
-            let all: Vec<&EpisodeResult> = results.iter().filter(|r| &r.embodiment == e && r.policy == *p).collect();
+            let all: Vec<&EpisodeResult> = results
+                .iter()
+                .filter(|r| &r.embodiment == e && r.policy == *p)
+                .collect();
             let a = aggregate(&all);
-            let _ = writeln!(md, " {:.0}% | {:.2} | {} |", 100.0 * a.success, a.clearance_m, opt(a.inference_ms, 0));
+            let _ = writeln!(
+                md,
+                " {:.0}% | {:.2} | {} |",
+                100.0 * a.success,
+                a.clearance_m,
+                opt(a.inference_ms, 0)
+            );
         }
         let _ = writeln!(md);
         for s in &suite.scenarios {
-            let _ = writeln!(md, "### {e}, {} ({}, seeds {:?})\n", s.name, s.kind, s.seeds);
+            let _ = writeln!(
+                md,
+                "### {e}, {} ({}, seeds {:?})\n",
+                s.name, s.kind, s.seeds
+            );
             let _ = writeln!(md, "| policy | episodes | success | collision | timeout | clearance (m) | Safe_min | Safe_max | path length (m) | time to goal (s) | inference (ms) |");
             let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
             for p in &policies {
-                let cell: Vec<&EpisodeResult> = results.iter().filter(|r| &r.embodiment == e && r.scenario == s.name && r.policy == *p).collect();
+                let cell: Vec<&EpisodeResult> = results
+                    .iter()
+                    .filter(|r| &r.embodiment == e && r.scenario == s.name && r.policy == *p)
+                    .collect();
                 if cell.is_empty() {
                     continue;
                 }
@@ -125,8 +178,22 @@ pub fn csv(results: &[EpisodeResult]) -> String {
         let _ = writeln!(
             s,
             "{},{},{},{},{},{},{:?},{:.2},{:.3},{:.3},{:.3},{},{},{},{:.3}",
-            r.embodiment, r.scenario, r.kind, r.seed, r.policy.replace(',', ";"), r.group, r.outcome, r.time_s, r.path_length_m, r.min_clearance_m, r.safe_fraction, r.replans, r.no_path,
-            r.mean_inference_ms.map_or(String::new(), |v| format!("{v:.1}")), r.final_goal_distance_m
+            r.embodiment,
+            r.scenario,
+            r.kind,
+            r.seed,
+            r.policy.replace(',', ";"),
+            r.group,
+            r.outcome,
+            r.time_s,
+            r.path_length_m,
+            r.min_clearance_m,
+            r.safe_fraction,
+            r.replans,
+            r.no_path,
+            r.mean_inference_ms
+                .map_or(String::new(), |v| format!("{v:.1}")),
+            r.final_goal_distance_m
         );
     }
     s
@@ -134,7 +201,15 @@ pub fn csv(results: &[EpisodeResult]) -> String {
 
 /// A file-name-safe form of a policy name.
 pub fn slug(name: &str) -> String {
-    name.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_lowercase() } else { '-' }).collect()
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '-'
+            }
+        })
+        .collect()
 }
 
 /// World (x, y) to pixels: x grows to the right, y up; `scale` pixels per metre.
@@ -146,7 +221,10 @@ struct Canvas {
 
 impl Canvas {
     fn px(&self, p: Vec2) -> Vec2 {
-        Vec2::new((p.x - self.min.x) * self.scale, self.img.height() as f32 - 1.0 - (p.y - self.min.y) * self.scale)
+        Vec2::new(
+            (p.x - self.min.x) * self.scale,
+            self.img.height() as f32 - 1.0 - (p.y - self.min.y) * self.scale,
+        )
     }
 
     fn put(&mut self, x: i64, y: i64, c: [u8; 3]) {
@@ -157,10 +235,16 @@ impl Canvas {
 
     fn fill_obb(&mut self, o: &Obb, c: [u8; 3]) {
         let reach = o.half.x.hypot(o.half.y);
-        let (a, b) = (self.px(o.center.truncate() - Vec2::splat(reach)), self.px(o.center.truncate() + Vec2::splat(reach)));
+        let (a, b) = (
+            self.px(o.center.truncate() - Vec2::splat(reach)),
+            self.px(o.center.truncate() + Vec2::splat(reach)),
+        );
         for y in b.y.floor() as i64..=a.y.ceil() as i64 {
             for x in a.x.floor() as i64..=b.x.ceil() as i64 {
-                let w = Vec2::new(x as f32 / self.scale + self.min.x, (self.img.height() as f32 - 1.0 - y as f32) / self.scale + self.min.y);
+                let w = Vec2::new(
+                    x as f32 / self.scale + self.min.x,
+                    (self.img.height() as f32 - 1.0 - y as f32) / self.scale + self.min.y,
+                );
                 if o.footprint_covers(w, 0.0) {
                     self.put(x, y, c);
                 }
@@ -206,11 +290,23 @@ impl Canvas {
 pub fn plot(s: &Scenario, r: &EpisodeResult, goal_radius: f32) -> RgbImage {
     let room = &s.scene.room;
     let scale = 60.0;
-    let (w, h) = (((room.max.x - room.min.x) * scale).ceil() as u32 + 1, ((room.max.y - room.min.y) * scale).ceil() as u32 + 1);
-    let mut c = Canvas { img: RgbImage::from_pixel(w, h, Rgb([255, 255, 255])), min: room.min.truncate(), scale };
+    let (w, h) = (
+        ((room.max.x - room.min.x) * scale).ceil() as u32 + 1,
+        ((room.max.y - room.min.y) * scale).ceil() as u32 + 1,
+    );
+    let mut c = Canvas {
+        img: RgbImage::from_pixel(w, h, Rgb([255, 255, 255])),
+        min: room.min.truncate(),
+        scale,
+    };
     let band = s.body_band(&s.start);
     let (lo, hi) = (room.min.truncate(), room.max.truncate());
-    for (a, b) in [(lo, Vec2::new(hi.x, lo.y)), (Vec2::new(hi.x, lo.y), hi), (hi, Vec2::new(lo.x, hi.y)), (Vec2::new(lo.x, hi.y), lo)] {
+    for (a, b) in [
+        (lo, Vec2::new(hi.x, lo.y)),
+        (Vec2::new(hi.x, lo.y), hi),
+        (hi, Vec2::new(lo.x, hi.y)),
+        (Vec2::new(lo.x, hi.y), lo),
+    ] {
         c.line(a, b, [0, 0, 0], 1);
     }
     // Out-of-band solids first, so that a barrier's in-band panel stays dark where a panel
@@ -220,7 +316,14 @@ pub fn plot(s: &Scenario, r: &EpisodeResult, goal_radius: f32) -> RgbImage {
         solid.class != Class::Rug && lo < band.1 && hi > band.0
     };
     for solid in s.scene.solids.iter().filter(|o| !in_band(o)) {
-        c.fill_obb(&solid.shape, if solid.class == Class::Rug { [235, 215, 180] } else { [200, 200, 200] });
+        c.fill_obb(
+            &solid.shape,
+            if solid.class == Class::Rug {
+                [235, 215, 180]
+            } else {
+                [200, 200, 200]
+            },
+        );
     }
     for solid in s.scene.solids.iter().filter(|o| in_band(o)) {
         c.fill_obb(&solid.shape, [70, 70, 70]);
@@ -240,14 +343,29 @@ pub fn plot(s: &Scenario, r: &EpisodeResult, goal_radius: f32) -> RgbImage {
     c.circle(s.start.position.truncate(), 0.08, [0, 0, 0]);
     if r.outcome == Outcome::Collision {
         let end = r.trace.last().expect("a trajectory").truncate();
-        c.line(end - Vec2::splat(0.15), end + Vec2::splat(0.15), [0, 0, 0], 2);
-        c.line(end + Vec2::new(-0.15, 0.15), end + Vec2::new(0.15, -0.15), [0, 0, 0], 2);
+        c.line(
+            end - Vec2::splat(0.15),
+            end + Vec2::splat(0.15),
+            [0, 0, 0],
+            2,
+        );
+        c.line(
+            end + Vec2::new(-0.15, 0.15),
+            end + Vec2::new(0.15, -0.15),
+            [0, 0, 0],
+            2,
+        );
     }
     c.img
 }
 
 /// Writes report.md, episodes.csv and plots/*.png into `out`.
-pub fn write_all(out: &Path, suite: &Suite, results: &[EpisodeResult], header: &str) -> Result<(), Error> {
+pub fn write_all(
+    out: &Path,
+    suite: &Suite,
+    results: &[EpisodeResult],
+    header: &str,
+) -> Result<(), Error> {
     let io = |p: &Path, e: std::io::Error| Error(format!("{}: {e}", p.display()));
     std::fs::create_dir_all(out.join("plots")).map_err(|e| io(out, e))?;
     let md = out.join("report.md");
@@ -255,10 +373,19 @@ pub fn write_all(out: &Path, suite: &Suite, results: &[EpisodeResult], header: &
     let csv_path = out.join("episodes.csv");
     std::fs::write(&csv_path, csv(results)).map_err(|e| io(&csv_path, e))?;
     for r in results {
-        let kind = embodied_diffusion_scenes::SceneKind::parse(&r.kind).expect("episodes come from valid scene kinds");
+        let kind = embodied_diffusion_scenes::SceneKind::parse(&r.kind)
+            .expect("episodes come from valid scene kinds");
         let s = Scenario::new(&r.scenario, kind, r.seed, &r.embodiment)?;
-        let path = out.join("plots").join(format!("{}_{}_{}_{}.png", r.embodiment, slug(&r.scenario), r.seed, slug(&r.policy)));
-        plot(&s, r, suite.settings.goal_radius_m).save(&path).map_err(|e| Error(format!("{}: {e}", path.display())))?;
+        let path = out.join("plots").join(format!(
+            "{}_{}_{}_{}.png",
+            r.embodiment,
+            slug(&r.scenario),
+            r.seed,
+            slug(&r.policy)
+        ));
+        plot(&s, r, suite.settings.goal_radius_m)
+            .save(&path)
+            .map_err(|e| Error(format!("{}: {e}", path.display())))?;
     }
     Ok(())
 }

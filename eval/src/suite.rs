@@ -37,7 +37,17 @@ pub struct Settings {
 
 impl Default for Settings {
     fn default() -> Self {
-        Settings { frame_size: 112, hfov_degrees: 70.0, planning_period_s: 2.0, dt_s: 0.05, time_limit_s: None, time_limit_factor: 3.0, goal_radius_m: 0.5, safe_margin_m: 0.2, snapshots: 4 }
+        Settings {
+            frame_size: 112,
+            hfov_degrees: 70.0,
+            planning_period_s: 2.0,
+            dt_s: 0.05,
+            time_limit_s: None,
+            time_limit_factor: 3.0,
+            goal_radius_m: 0.5,
+            safe_margin_m: 0.2,
+            snapshots: 4,
+        }
     }
 }
 
@@ -67,19 +77,28 @@ pub struct Suite {
 
 impl Suite {
     pub fn from_json(text: &str, what: &str) -> Result<Suite, Error> {
-        let suite: Suite = serde_json::from_str(text).map_err(|e| Error(format!("{what}: not a valid suite: {e} (see eval/suites/smoke.json for the format)")))?;
-        suite.validate().map_err(|e| Error(format!("{what}: {}", e.0)))?;
+        let suite: Suite = serde_json::from_str(text).map_err(|e| {
+            Error(format!(
+                "{what}: not a valid suite: {e} (see eval/suites/smoke.json for the format)"
+            ))
+        })?;
+        suite
+            .validate()
+            .map_err(|e| Error(format!("{what}: {}", e.0)))?;
         Ok(suite)
     }
 
     pub fn load(path: &Path) -> Result<Suite, Error> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error(format!("{}: {e}", path.display())))?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| Error(format!("{}: {e}", path.display())))?;
         Suite::from_json(&text, &path.display().to_string())
     }
 
     pub fn validate(&self) -> Result<(), Error> {
         if self.embodiments.is_empty() || self.scenarios.is_empty() || self.policies.is_empty() {
-            return Err(Error("a suite needs at least one embodiment, one scenario and one policy".into()));
+            return Err(Error(
+                "a suite needs at least one embodiment, one scenario and one policy".into(),
+            ));
         }
         for e in &self.embodiments {
             Embodiment::named(e)?;
@@ -87,7 +106,12 @@ impl Suite {
         for s in &self.scenarios {
             if SceneKind::parse(&s.kind).is_none() {
                 let known: Vec<&str> = SceneKind::ALL.iter().map(|k| k.name()).collect();
-                return Err(Error(format!("scenario `{}`: unknown scene kind `{}`; known: {}", s.name, s.kind, known.join(", "))));
+                return Err(Error(format!(
+                    "scenario `{}`: unknown scene kind `{}`; known: {}",
+                    s.name,
+                    s.kind,
+                    known.join(", ")
+                )));
             }
             if s.seeds.is_empty() {
                 return Err(Error(format!("scenario `{}` lists no seeds", s.name)));
@@ -101,11 +125,22 @@ impl Suite {
             }
         }
         let st = &self.settings;
-        let positive = [("planning_period_s", st.planning_period_s), ("dt_s", st.dt_s), ("goal_radius_m", st.goal_radius_m), ("hfov_degrees", st.hfov_degrees), ("time_limit_factor", st.time_limit_factor)];
+        let positive = [
+            ("planning_period_s", st.planning_period_s),
+            ("dt_s", st.dt_s),
+            ("goal_radius_m", st.goal_radius_m),
+            ("hfov_degrees", st.hfov_degrees),
+            ("time_limit_factor", st.time_limit_factor),
+        ];
         if let Some((name, v)) = positive.iter().find(|(_, v)| !(v.is_finite() && *v > 0.0)) {
-            return Err(Error(format!("settings.{name} = {v} must be a positive number")));
+            return Err(Error(format!(
+                "settings.{name} = {v} must be a positive number"
+            )));
         }
-        if st.hfov_degrees >= 170.0 || st.frame_size < 8 || st.time_limit_s.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+        if st.hfov_degrees >= 170.0
+            || st.frame_size < 8
+            || st.time_limit_s.is_some_and(|t| !(t.is_finite() && t > 0.0))
+        {
             return Err(Error(format!("settings: hfov_degrees {} must be below 170, frame_size {} at least 8, time_limit_s {:?} positive", st.hfov_degrees, st.frame_size, st.time_limit_s)));
         }
         Ok(())
@@ -117,14 +152,23 @@ impl Suite {
 
     /// Episodes in the order they run: embodiment, scenario, seed, policy.
     pub fn episode_count(&self) -> usize {
-        self.embodiments.len() * self.scenarios.iter().map(|s| s.seeds.len()).sum::<usize>() * self.policies.len()
+        self.embodiments.len()
+            * self.scenarios.iter().map(|s| s.seeds.len()).sum::<usize>()
+            * self.policies.len()
     }
 }
 
 /// Runs every episode of a suite; `progress` hears about each as it finishes.
-pub fn run_suite(suite: &Suite, mut engine: Option<&mut Engine>, progress: &mut dyn FnMut(usize, usize, &EpisodeResult)) -> Result<Vec<EpisodeResult>, Error> {
+pub fn run_suite(
+    suite: &Suite,
+    mut engine: Option<&mut Engine>,
+    progress: &mut dyn FnMut(usize, usize, &EpisodeResult),
+) -> Result<Vec<EpisodeResult>, Error> {
     if suite.needs_engine() && engine.is_none() {
-        return Err(Error(format!("suite `{}` runs the diffusion planner: pass --weights FILE (or --random-weights)", suite.name)));
+        return Err(Error(format!(
+            "suite `{}` runs the diffusion planner: pass --weights FILE (or --random-weights)",
+            suite.name
+        )));
     }
     let total = suite.episode_count();
     let mut results = Vec::with_capacity(total);
@@ -134,7 +178,13 @@ pub fn run_suite(suite: &Suite, mut engine: Option<&mut Engine>, progress: &mut 
             for &seed in &spec.seeds {
                 let scenario = Scenario::new(&spec.name, kind, seed, e)?;
                 for p in &suite.policies {
-                    let r = run_episode(&scenario, p, engine.as_deref_mut(), &suite.settings).map_err(|err| Error(format!("{e} {} seed {seed}, policy `{}`: {}", spec.name, p.name, err.0)))?;
+                    let r = run_episode(&scenario, p, engine.as_deref_mut(), &suite.settings)
+                        .map_err(|err| {
+                            Error(format!(
+                                "{e} {} seed {seed}, policy `{}`: {}",
+                                spec.name, p.name, err.0
+                            ))
+                        })?;
                     progress(results.len() + 1, total, &r);
                     results.push(r);
                 }
@@ -155,8 +205,12 @@ mod tests {
             let s = Suite::load(&path).unwrap();
             assert!(s.episode_count() > 0);
         }
-        let full = Suite::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("suites/full.json")).unwrap();
-        assert!(full.scenarios.iter().all(|s| s.seeds.len() >= 5), "the full suite runs at least 5 seeds per scenario");
+        let full =
+            Suite::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("suites/full.json")).unwrap();
+        assert!(
+            full.scenarios.iter().all(|s| s.seeds.len() >= 5),
+            "the full suite runs at least 5 seeds per scenario"
+        );
         let err = |text: &str| Suite::from_json(text, "t").unwrap_err().0;
         let base = r#"{"name":"x","embodiments":["ugv"],"scenarios":[{"name":"G","kind":"gate","seeds":[0]}],"policies":[{"name":"s","type":"straight_line"}]}"#;
         Suite::from_json(base, "t").unwrap();
@@ -164,7 +218,14 @@ mod tests {
         assert!(err(&base.replace("\"ugv\"", "\"boat\"")).contains("unknown embodiment `boat`"));
         assert!(err(&base.replace("[0]", "[]")).contains("lists no seeds"));
         assert!(err(&base.replace("straight_line", "teleport")).contains("not a valid suite"));
-        assert!(err(&base.replace(r#""type":"straight_line""#, r#""type":"diffusion","candidates":0"#)).contains("must be at least 1"));
-        assert!(err(&base.replace(r#""name":"x","#, r#""name":"x","settings":{"dt_s":-1},"#)).contains("settings.dt_s"));
+        assert!(err(&base.replace(
+            r#""type":"straight_line""#,
+            r#""type":"diffusion","candidates":0"#
+        ))
+        .contains("must be at least 1"));
+        assert!(
+            err(&base.replace(r#""name":"x","#, r#""name":"x","settings":{"dt_s":-1},"#))
+                .contains("settings.dt_s")
+        );
     }
 }

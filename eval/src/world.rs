@@ -27,7 +27,12 @@ impl Scenario {
     /// The scene of (kind, seed); the robot starts near x = 0 facing +x (the generators keep
     /// that area clear), the goal lies 0.8 m before the far wall where the body fits, its
     /// lateral position drawn from the seed. Drones fly at 1.2 m.
-    pub fn new(name: &str, kind: SceneKind, seed: u64, embodiment: &str) -> Result<Scenario, Error> {
+    pub fn new(
+        name: &str,
+        kind: SceneKind,
+        seed: u64,
+        embodiment: &str,
+    ) -> Result<Scenario, Error> {
         let e = Embodiment::named(embodiment)?;
         let scene = generate(kind, seed);
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xE7A1_0000 ^ (e.index() as u64) << 40);
@@ -37,21 +42,41 @@ impl Scenario {
         };
         let band = e.body_band(height);
         let r = &scene.room;
-        let start_y = rng.random_range(-0.3..0.3f32).clamp(r.min.y + e.radius + 0.1, r.max.y - e.radius - 0.1);
-        let start = RobotPose { position: Vec3::new(0.0, start_y, height), yaw: 0.0 };
+        let start_y = rng
+            .random_range(-0.3..0.3f32)
+            .clamp(r.min.y + e.radius + 0.1, r.max.y - e.radius - 0.1);
+        let start = RobotPose {
+            position: Vec3::new(0.0, start_y, height),
+            yaw: 0.0,
+        };
         let goal_x = r.max.x - 0.8;
         let margin = e.radius + 0.25;
         let mut goal_y = None;
         for _ in 0..64 {
-            let y = rng.random_range((r.min.y + margin)..(r.max.y - margin).max(r.min.y + margin + 1e-3));
+            let y = rng
+                .random_range((r.min.y + margin)..(r.max.y - margin).max(r.min.y + margin + 1e-3));
             if scene.body_fits(Vec2::new(goal_x, y), e.radius + 0.1, band.0, band.1) {
                 goal_y = Some(y);
                 break;
             }
         }
         let goal_y = goal_y.ok_or_else(|| Error(format!("scenario {name} ({} seed {seed}): no free goal position near the far wall for {embodiment}; try another seed", kind.name())))?;
-        let goal = Vec3::new(goal_x, goal_y, match e.mobility { embodied_diffusion::geometry::Mobility::Ground => 0.0, _ => height });
-        Ok(Scenario { name: name.to_string(), seed, embodiment: e, scene, start, goal })
+        let goal = Vec3::new(
+            goal_x,
+            goal_y,
+            match e.mobility {
+                embodied_diffusion::geometry::Mobility::Ground => 0.0,
+                _ => height,
+            },
+        );
+        Ok(Scenario {
+            name: name.to_string(),
+            seed,
+            embodiment: e,
+            scene,
+            start,
+            goal,
+        })
     }
 
     /// The body's height band for a robot pose (its z is the camera height).
@@ -74,7 +99,10 @@ pub fn footprint_distance(o: &Obb, xy: Vec2) -> f32 {
 /// (`Scene::body_fits`).
 pub fn clearance(scene: &Scene, xy: Vec2, band: (f32, f32)) -> f32 {
     let r = &scene.room;
-    let mut d = (xy.x - r.min.x).min(r.max.x - xy.x).min(xy.y - r.min.y).min(r.max.y - xy.y);
+    let mut d = (xy.x - r.min.x)
+        .min(r.max.x - xy.x)
+        .min(xy.y - r.min.y)
+        .min(r.max.y - xy.y);
     for s in &scene.solids {
         let (lo, hi) = s.shape.z_range();
         if s.class != Class::Rug && lo < band.1 && hi > band.0 {
@@ -94,7 +122,11 @@ mod tests {
         assert!((footprint_distance(&b, Vec2::new(4.0, 0.0)) - 1.0).abs() < 1e-6);
         assert!((footprint_distance(&b, Vec2::new(2.0, 0.0)) + 0.5).abs() < 1e-6);
         assert!((footprint_distance(&b, Vec2::new(4.0, 1.5)) - 2f32.sqrt()).abs() < 1e-5);
-        let r = Obb::new(Vec3::new(0.0, 0.0, 0.5), Vec3::new(1.0, 0.1, 0.5), std::f32::consts::FRAC_PI_2);
+        let r = Obb::new(
+            Vec3::new(0.0, 0.0, 0.5),
+            Vec3::new(1.0, 0.1, 0.5),
+            std::f32::consts::FRAC_PI_2,
+        );
         // Rotated 90 degrees: long along y.
         assert!((footprint_distance(&r, Vec2::new(0.0, 1.5)) - 0.5).abs() < 1e-5);
         assert!((footprint_distance(&r, Vec2::new(0.6, 0.0)) - 0.5).abs() < 1e-5);
@@ -103,31 +135,76 @@ mod tests {
     #[test]
     fn clearance_counts_only_solids_in_the_body_band() {
         let s = Scenario::new("G", SceneKind::Gate, 3, "ugv").unwrap();
-        let gate_x = s.scene.solids.iter().find(|o| o.class == Class::Gate).unwrap().shape.center.x;
-        let window = s.scene.portals.iter().find(|p| p.class == embodied_diffusion_scenes::scene::PortalClass::GateOpening).unwrap().shape;
-        let passage = s.scene.portals.iter().find(|p| p.class == embodied_diffusion_scenes::scene::PortalClass::Passage).unwrap().shape;
+        let gate_x = s
+            .scene
+            .solids
+            .iter()
+            .find(|o| o.class == Class::Gate)
+            .unwrap()
+            .shape
+            .center
+            .x;
+        let window = s
+            .scene
+            .portals
+            .iter()
+            .find(|p| p.class == embodied_diffusion_scenes::scene::PortalClass::GateOpening)
+            .unwrap()
+            .shape;
+        let passage = s
+            .scene
+            .portals
+            .iter()
+            .find(|p| p.class == embodied_diffusion_scenes::scene::PortalClass::Passage)
+            .unwrap()
+            .shape;
         let at = |p: &Obb| Vec2::new(gate_x, p.center.y);
         let ground = (0.05, 0.4);
         let flight = (1.05, 1.35);
         // The low passage is free for the ground robot, the elevated window for the drone;
         // each one's band hits the barrier in the other opening.
-        assert!(clearance(&s.scene, at(&passage), ground) > 0.2, "ugv in the passage");
-        assert!(clearance(&s.scene, at(&window), ground) < 0.0, "ugv in the window (below it is a wall)");
-        assert!(clearance(&s.scene, at(&window), flight) > 0.2, "uav in the window");
-        assert!(clearance(&s.scene, at(&passage), flight) < 0.0, "uav in the passage (above it is a wall)");
+        assert!(
+            clearance(&s.scene, at(&passage), ground) > 0.2,
+            "ugv in the passage"
+        );
+        assert!(
+            clearance(&s.scene, at(&window), ground) < 0.0,
+            "ugv in the window (below it is a wall)"
+        );
+        assert!(
+            clearance(&s.scene, at(&window), flight) > 0.2,
+            "uav in the window"
+        );
+        assert!(
+            clearance(&s.scene, at(&passage), flight) < 0.0,
+            "uav in the passage (above it is a wall)"
+        );
     }
 
     #[test]
     fn scenarios_are_seeded_and_goals_free() {
-        for kind in [SceneKind::Gate, SceneKind::TwoGates, SceneKind::GateObstacle, SceneKind::Corridor, SceneKind::Room] {
+        for kind in [
+            SceneKind::Gate,
+            SceneKind::TwoGates,
+            SceneKind::GateObstacle,
+            SceneKind::Corridor,
+            SceneKind::Room,
+        ] {
             for e in ["ugv", "uav"] {
                 for seed in 0..5 {
                     let a = Scenario::new("x", kind, seed, e).unwrap();
                     let b = Scenario::new("x", kind, seed, e).unwrap();
                     assert_eq!((a.start, a.goal), (b.start, b.goal));
                     let band = a.body_band(&a.start);
-                    assert!(clearance(&a.scene, a.goal.truncate(), band) > a.embodiment.radius, "{kind:?} {e} {seed}: goal not free");
-                    assert!(clearance(&a.scene, a.start.position.truncate(), band) > a.embodiment.radius, "{kind:?} {e} {seed}: start not free");
+                    assert!(
+                        clearance(&a.scene, a.goal.truncate(), band) > a.embodiment.radius,
+                        "{kind:?} {e} {seed}: goal not free"
+                    );
+                    assert!(
+                        clearance(&a.scene, a.start.position.truncate(), band)
+                            > a.embodiment.radius,
+                        "{kind:?} {e} {seed}: start not free"
+                    );
                 }
             }
         }

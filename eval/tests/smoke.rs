@@ -16,28 +16,71 @@ fn smoke_suite_runs_end_to_end_on_the_default_weights() {
     let mut engine = Engine::load(&weights, &EngineOptions { backend: BackendChoice::Gpu, ..Default::default() })
         .unwrap_or_else(|e| panic!("the smoke suite needs a GPU adapter (lavapipe: apt-get install mesa-vulkan-drivers) and {}: {e}", weights.display()));
     let t0 = std::time::Instant::now();
-    let results = run_suite(&suite, Some(&mut engine), &mut |done, total, r| eprintln!("{done}/{total} {} {} {}: {:?} in {:.1} s", r.embodiment, r.scenario, r.policy, r.outcome, r.time_s)).unwrap();
-    eprintln!("smoke suite: {} episodes in {:.0} s", results.len(), t0.elapsed().as_secs_f64());
+    let results = run_suite(&suite, Some(&mut engine), &mut |done, total, r| {
+        eprintln!(
+            "{done}/{total} {} {} {}: {:?} in {:.1} s",
+            r.embodiment, r.scenario, r.policy, r.outcome, r.time_s
+        )
+    })
+    .unwrap();
+    eprintln!(
+        "smoke suite: {} episodes in {:.0} s",
+        results.len(),
+        t0.elapsed().as_secs_f64()
+    );
     assert_eq!(results.len(), suite.episode_count());
 
     let limit = suite.settings.time_limit_s.unwrap();
     for r in &results {
-        assert!(r.time_s <= limit + 1e-3 && r.time_s > 0.0, "{} {}: time {}", r.embodiment, r.policy, r.time_s);
-        assert!(r.min_clearance_m.is_finite() && (0.0..=1.0).contains(&r.safe_fraction) && r.path_length_m.is_finite());
-        assert!(r.replans >= 1 && r.replans <= (limit / suite.settings.planning_period_s).ceil() as usize);
-        assert_eq!(r.mean_inference_ms.is_some(), r.group != "baseline" || r.policy == "first candidate", "{}", r.policy);
+        assert!(
+            r.time_s <= limit + 1e-3 && r.time_s > 0.0,
+            "{} {}: time {}",
+            r.embodiment,
+            r.policy,
+            r.time_s
+        );
+        assert!(
+            r.min_clearance_m.is_finite()
+                && (0.0..=1.0).contains(&r.safe_fraction)
+                && r.path_length_m.is_finite()
+        );
+        assert!(
+            r.replans >= 1
+                && r.replans <= (limit / suite.settings.planning_period_s).ceil() as usize
+        );
+        assert_eq!(
+            r.mean_inference_ms.is_some(),
+            r.group != "baseline" || r.policy == "first candidate",
+            "{}",
+            r.policy
+        );
         if r.outcome == Outcome::Collision {
             assert!(r.min_clearance_m < 0.25);
         }
     }
     for e in ["ugv", "uav"] {
-        let get = |p: &str| results.iter().find(|r| r.embodiment == e && r.policy == p).unwrap();
-        let (method, first, ablated) = (get("diffusion"), get("first candidate"), get("no T input"));
+        let get = |p: &str| {
+            results
+                .iter()
+                .find(|r| r.embodiment == e && r.policy == p)
+                .unwrap()
+        };
+        let (method, first, ablated) =
+            (get("diffusion"), get("first candidate"), get("no T input"));
         // Same seed and options at the first planning step: the same candidates.
-        assert_eq!(method.snapshots[0].candidates, first.snapshots[0].candidates, "{e}: first candidate saw other candidates");
-        assert!(!method.snapshots[0].candidates.is_empty(), "{e}: the method lifted no candidate to 3D");
+        assert_eq!(
+            method.snapshots[0].candidates, first.snapshots[0].candidates,
+            "{e}: first candidate saw other candidates"
+        );
+        assert!(
+            !method.snapshots[0].candidates.is_empty(),
+            "{e}: the method lifted no candidate to 3D"
+        );
         // Zeroing the traversability input changes what the UNet draws.
-        assert_ne!(method.snapshots[0].candidates, ablated.snapshots[0].candidates, "{e}: the T ablation changed nothing");
+        assert_ne!(
+            method.snapshots[0].candidates, ablated.snapshots[0].candidates,
+            "{e}: the T ablation changed nothing"
+        );
     }
 
     let out = std::env::temp_dir().join(format!("ed-eval-smoke-{}", std::process::id()));
@@ -45,16 +88,32 @@ fn smoke_suite_runs_end_to_end_on_the_default_weights() {
     report::write_all(&out, &suite, &results, "smoke test").unwrap();
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     for p in &suite.policies {
-        assert!(md.contains(&format!("| {} |", p.name)), "report.md lacks policy {}", p.name);
+        assert!(
+            md.contains(&format!("| {} |", p.name)),
+            "report.md lacks policy {}",
+            p.name
+        );
     }
     assert!(md.contains("## ugv") && md.contains("## uav") && md.contains("Safe_min"));
     let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
     assert_eq!(csv.lines().count(), results.len() + 1);
     for r in &results {
-        let png = out.join("plots").join(format!("{}_{}_{}_{}.png", r.embodiment, report::slug(&r.scenario), r.seed, report::slug(&r.policy)));
-        let img = image::open(&png).unwrap_or_else(|e| panic!("{}: {e}", png.display())).to_rgb8();
+        let png = out.join("plots").join(format!(
+            "{}_{}_{}_{}.png",
+            r.embodiment,
+            report::slug(&r.scenario),
+            r.seed,
+            report::slug(&r.policy)
+        ));
+        let img = image::open(&png)
+            .unwrap_or_else(|e| panic!("{}: {e}", png.display()))
+            .to_rgb8();
         // The trajectory is drawn in red.
-        assert!(img.pixels().any(|p| p.0 == [220, 30, 30]), "{}: no trajectory drawn", png.display());
+        assert!(
+            img.pixels().any(|p| p.0 == [220, 30, 30]),
+            "{}: no trajectory drawn",
+            png.display()
+        );
     }
     let _ = std::fs::remove_dir_all(&out);
 }

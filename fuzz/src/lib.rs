@@ -63,7 +63,13 @@ pub enum Target {
 }
 
 impl Target {
-    pub const ALL: [Target; 5] = [Target::Weights, Target::Vectors, Target::Frame, Target::Depth, Target::Args];
+    pub const ALL: [Target; 5] = [
+        Target::Weights,
+        Target::Vectors,
+        Target::Frame,
+        Target::Depth,
+        Target::Args,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -82,8 +88,12 @@ impl Target {
     /// Runs the target on one input: `Ok(())` or the error message (never a panic).
     pub fn run(self, bytes: &[u8]) -> Result<(), String> {
         match self {
-            Target::Weights => Network::from_bytes(bytes, "fuzz input").map(|_| ()).map_err(|e| e.to_string()),
-            Target::Vectors => embodied_diffusion_conformance::vectors::parse(bytes, "fuzz input").map(|_| ()).map_err(|e| e.to_string()),
+            Target::Weights => Network::from_bytes(bytes, "fuzz input")
+                .map(|_| ())
+                .map_err(|e| e.to_string()),
+            Target::Vectors => embodied_diffusion_conformance::vectors::parse(bytes, "fuzz input")
+                .map(|_| ())
+                .map_err(|e| e.to_string()),
             Target::Frame => embodied_diffusion_cli::frame::decode("fuzz input", bytes).map(|_| ()),
             Target::Depth => {
                 let (ext, rest) = match bytes.split_first() {
@@ -96,11 +106,20 @@ impl Target {
             Target::Args => {
                 let s = String::from_utf8_lossy(bytes);
                 use embodied_diffusion_cli::args::*;
-                let results = [parse_state(&s).map(|_| ()), parse_pair(&s).map(|_| ()), parse_intrinsics(&s).map(|_| ()), parse_triple(&s).map(|_| ())];
+                let results = [
+                    parse_state(&s).map(|_| ()),
+                    parse_pair(&s).map(|_| ()),
+                    parse_intrinsics(&s).map(|_| ()),
+                    parse_triple(&s).map(|_| ()),
+                ];
                 if results.iter().any(|r| r.is_ok()) {
                     return Ok(());
                 }
-                Err(results.into_iter().filter_map(|r| r.err()).collect::<Vec<_>>().join(" | "))
+                Err(results
+                    .into_iter()
+                    .filter_map(|r| r.err())
+                    .collect::<Vec<_>>()
+                    .join(" | "))
             }
         }
     }
@@ -108,30 +127,64 @@ impl Target {
     /// Seed inputs built in code (valid files too large to keep in the corpus).
     pub fn builtin_seeds(self) -> Vec<Vec<u8>> {
         match self {
-            Target::Weights => vec![Network::random_file(Preset::Tiny, 1).expect("tiny random weights"), small_safetensors()],
+            Target::Weights => vec![
+                Network::random_file(Preset::Tiny, 1).expect("tiny random weights"),
+                small_safetensors(),
+            ],
             Target::Vectors => vec![small_safetensors()],
             Target::Frame | Target::Depth => {
                 let mut out = Vec::new();
-                let img = image::RgbImage::from_fn(5, 4, |x, y| image::Rgb([x as u8 * 40, y as u8 * 60, 7]));
+                let img = image::RgbImage::from_fn(5, 4, |x, y| {
+                    image::Rgb([x as u8 * 40, y as u8 * 60, 7])
+                });
                 let mut png = Vec::new();
-                img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).expect("encodes");
-                let depth = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(5, 4, |x, y| image::Luma([(x * 300 + y * 20) as u16]));
+                img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                    .expect("encodes");
+                let depth =
+                    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(5, 4, |x, y| {
+                        image::Luma([(x * 300 + y * 20) as u16])
+                    });
                 let mut dpng = Vec::new();
-                depth.write_to(&mut std::io::Cursor::new(&mut dpng), image::ImageFormat::Png).expect("encodes");
+                depth
+                    .write_to(
+                        &mut std::io::Cursor::new(&mut dpng),
+                        image::ImageFormat::Png,
+                    )
+                    .expect("encodes");
                 if self == Target::Depth {
                     out.push([vec![0u8], dpng].concat());
                     let data = f32_bytes(&[1.0, 2.0, 0.5, f32::NAN, 3.0, 0.0]);
-                    let t = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2, 3], &data).expect("view");
-                    out.push([vec![1u8], safetensors::serialize([("depth", t)], None).expect("serialises")].concat());
+                    let t = safetensors::tensor::TensorView::new(
+                        safetensors::Dtype::F32,
+                        vec![2, 3],
+                        &data,
+                    )
+                    .expect("view");
+                    out.push(
+                        [
+                            vec![1u8],
+                            safetensors::serialize([("depth", t)], None).expect("serialises"),
+                        ]
+                        .concat(),
+                    );
                 } else {
                     out.push(png);
                     let mut jpg = Vec::new();
-                    img.write_to(&mut std::io::Cursor::new(&mut jpg), image::ImageFormat::Jpeg).expect("encodes");
+                    img.write_to(
+                        &mut std::io::Cursor::new(&mut jpg),
+                        image::ImageFormat::Jpeg,
+                    )
+                    .expect("encodes");
                     out.push(jpg);
                 }
                 out
             }
-            Target::Args => vec![b"0.1,-0.2,0.3,0,0.05,1.5".to_vec(), b"159.9,159.9,111.5,111.5".to_vec(), b"20,8".to_vec(), b"0.1,1.0,0.05".to_vec()],
+            Target::Args => vec![
+                b"0.1,-0.2,0.3,0,0.05,1.5".to_vec(),
+                b"159.9,159.9,111.5,111.5".to_vec(),
+                b"20,8".to_vec(),
+                b"0.1,1.0,0.05".to_vec(),
+            ],
         }
     }
 }
@@ -143,13 +196,26 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 /// A two-tensor safetensors file with a config in its metadata.
 fn small_safetensors() -> Vec<u8> {
     let data = f32_bytes(&[1.0, 2.0, 3.0, 4.0]);
-    let a = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2, 2], &data).expect("view");
-    let b = safetensors::tensor::TensorView::new(safetensors::Dtype::F16, vec![3], &[0, 60, 0, 64, 0, 66]).expect("view");
+    let a = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2, 2], &data)
+        .expect("view");
+    let b = safetensors::tensor::TensorView::new(
+        safetensors::Dtype::F16,
+        vec![3],
+        &[0, 60, 0, 64, 0, 66],
+    )
+    .expect("view");
     let meta = std::collections::HashMap::from([
         ("module".to_string(), "dinov2".to_string()),
         ("config".to_string(), r#"{"hidden_size": 8, "num_hidden_layers": 1, "num_attention_heads": 2, "patch_size": 2, "image_size": 4}"#.to_string()),
     ]);
-    safetensors::serialize([("weights.embeddings.cls_token", a), ("inputs.pixel_values", b)], Some(meta)).expect("serialises")
+    safetensors::serialize(
+        [
+            ("weights.embeddings.cls_token", a),
+            ("inputs.pixel_values", b),
+        ],
+        Some(meta),
+    )
+    .expect("serialises")
 }
 
 /// A small deterministic generator (xorshift64*), so that a run replays from its seed.
@@ -173,7 +239,18 @@ impl Rng {
 }
 
 /// Integers that break size arithmetic, as text and as little-endian words.
-const INTERESTING: [u64; 10] = [0, 1, 0x7f, 0xff, 0x7fff_ffff, 0xffff_ffff, 0x1_0000_0000, i64::MAX as u64, u64::MAX, 1 << 40];
+const INTERESTING: [u64; 10] = [
+    0,
+    1,
+    0x7f,
+    0xff,
+    0x7fff_ffff,
+    0xffff_ffff,
+    0x1_0000_0000,
+    i64::MAX as u64,
+    u64::MAX,
+    1 << 40,
+];
 
 /// One mutation of `input`: bit flips, byte overwrites, deletes, duplications, interesting
 /// integers (as bytes or, inside text such as a JSON header, as digits), truncation, or a
@@ -182,7 +259,13 @@ pub fn mutate(rng: &mut Rng, input: &[u8], corpus: &[Vec<u8>]) -> Vec<u8> {
     let mut v = input.to_vec();
     // Half the positions fall in the first 4 KiB, where headers (safetensors JSON, PNG
     // chunks) live; the rest anywhere.
-    let pos = |rng: &mut Rng, n: usize| if rng.below(2) == 0 { rng.below(n.min(4096)) } else { rng.below(n) };
+    let pos = |rng: &mut Rng, n: usize| {
+        if rng.below(2) == 0 {
+            rng.below(n.min(4096))
+        } else {
+            rng.below(n)
+        }
+    };
     let rounds = 1 + rng.below(4);
     for _ in 0..rounds {
         let n = v.len();
@@ -215,14 +298,17 @@ pub fn mutate(rng: &mut Rng, input: &[u8], corpus: &[Vec<u8>]) -> Vec<u8> {
             }
             5 => {
                 // Replace a run of ASCII digits (a JSON number, a shape) with another number.
-                let starts: Vec<usize> = (0..n).filter(|&i| v[i].is_ascii_digit() && (i == 0 || !v[i - 1].is_ascii_digit())).collect();
+                let starts: Vec<usize> = (0..n)
+                    .filter(|&i| v[i].is_ascii_digit() && (i == 0 || !v[i - 1].is_ascii_digit()))
+                    .collect();
                 if !starts.is_empty() {
                     let s = starts[rng.below(starts.len())];
                     let e = (s..n).find(|&i| !v[i].is_ascii_digit()).unwrap_or(n);
                     let text = match rng.below(3) {
                         0 => INTERESTING[rng.below(INTERESTING.len())].to_string(),
                         1 => format!("-{}", rng.below(1000)),
-                        _ => ["1e39", "NaN", "0.5", "1e-45", "99999999999999999999"][rng.below(5)].to_string(),
+                        _ => ["1e39", "NaN", "0.5", "1e-45", "99999999999999999999"][rng.below(5)]
+                            .to_string(),
                     };
                     v.splice(s..e, text.into_bytes());
                 }
@@ -278,7 +364,13 @@ pub struct FuzzReport {
 
 /// Reads every file of `dir` (missing dir: nothing).
 pub fn read_dir_inputs(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut v: Vec<(PathBuf, Vec<u8>)> = std::fs::read_dir(dir).into_iter().flatten().flatten().filter(|e| e.path().is_file()).filter_map(|e| std::fs::read(e.path()).ok().map(|b| (e.path(), b))).collect();
+    let mut v: Vec<(PathBuf, Vec<u8>)> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.path().is_file())
+        .filter_map(|e| std::fs::read(e.path()).ok().map(|b| (e.path(), b)))
+        .collect();
     v.sort();
     v
 }
@@ -286,7 +378,14 @@ pub fn read_dir_inputs(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
 /// Runs `target` on its corpus (`corpus_dir` plus the built-in seeds), then on mutations
 /// until `budget` executions or `time` has passed. New behaviours are saved to
 /// `corpus_dir` when `save` is set. Panics are caught and reported, never propagated.
-pub fn fuzz(target: Target, corpus_dir: &Path, seed: u64, budget: usize, time: Duration, save: bool) -> FuzzReport {
+pub fn fuzz(
+    target: Target,
+    corpus_dir: &Path,
+    seed: u64,
+    budget: usize,
+    time: Duration,
+    save: bool,
+) -> FuzzReport {
     let mut corpus: Vec<Vec<u8>> = target.builtin_seeds();
     corpus.extend(read_dir_inputs(corpus_dir).into_iter().map(|(_, b)| b));
     let mut seen = BTreeSet::new();
@@ -301,7 +400,11 @@ pub fn fuzz(target: Target, corpus_dir: &Path, seed: u64, budget: usize, time: D
         match r {
             Ok(r) => Some(outcome_class(&r)),
             Err(p) => {
-                let msg = p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_else(|| "panic".into());
+                let msg = p
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "panic".into());
                 report.crashes.push((input.to_vec(), msg));
                 None
             }
@@ -323,7 +426,8 @@ pub fn fuzz(target: Target, corpus_dir: &Path, seed: u64, budget: usize, time: D
                 // The repository keeps a small corpus: short inputs, at most 64 per target.
                 if save && input.len() < 16 << 10 && read_dir_inputs(corpus_dir).len() < 64 {
                     let _ = std::fs::create_dir_all(corpus_dir);
-                    let _ = std::fs::write(corpus_dir.join(format!("{:016x}", hash(&input))), &input);
+                    let _ =
+                        std::fs::write(corpus_dir.join(format!("{:016x}", hash(&input))), &input);
                     report.new_corpus += 1;
                 }
                 corpus.push(input);
@@ -336,7 +440,9 @@ pub fn fuzz(target: Target, corpus_dir: &Path, seed: u64, budget: usize, time: D
 }
 
 pub fn hash(b: &[u8]) -> u64 {
-    b.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &x| (h ^ x as u64).wrapping_mul(0x100_0000_01b3))
+    b.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &x| {
+        (h ^ x as u64).wrapping_mul(0x100_0000_01b3)
+    })
 }
 
 /// The repository's fuzz folder (corpus, crashes).

@@ -28,8 +28,19 @@ struct Args {
 
 fn main() -> ExitCode {
     let a = Args::parse();
-    let targets: Vec<Target> = if a.targets.is_empty() { Target::ALL.to_vec() } else {
-        match a.targets.iter().map(|t| Target::parse(t).ok_or_else(|| format!("unknown target `{t}`; known: weights, vectors, frame, depth, args"))).collect::<Result<_, _>>() {
+    let targets: Vec<Target> = if a.targets.is_empty() {
+        Target::ALL.to_vec()
+    } else {
+        match a
+            .targets
+            .iter()
+            .map(|t| {
+                Target::parse(t).ok_or_else(|| {
+                    format!("unknown target `{t}`; known: weights, vectors, frame, depth, args")
+                })
+            })
+            .collect::<Result<_, _>>()
+        {
             Ok(t) => t,
             Err(e) => {
                 eprintln!("error: {e}");
@@ -40,7 +51,14 @@ fn main() -> ExitCode {
     let mut failed = false;
     for t in targets {
         let dir = fuzz_dir().join("corpus").join(t.name());
-        let r = fuzz(t, &dir, a.seed, usize::MAX, Duration::from_secs(a.seconds), !a.no_save);
+        let r = fuzz(
+            t,
+            &dir,
+            a.seed,
+            usize::MAX,
+            Duration::from_secs(a.seconds),
+            !a.no_save,
+        );
         println!(
             "{}: {} executions in {} s, {} behaviours, {} new corpus entries, slowest input {:.1} ms, {} crashes",
             t.name(), r.executions, a.seconds, r.classes, r.new_corpus, r.slowest.as_secs_f64() * 1e3, r.crashes.len()
@@ -54,5 +72,9 @@ fn main() -> ExitCode {
             failed = true;
         }
     }
-    if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS }
+    if failed {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    }
 }

@@ -11,13 +11,57 @@ static ALLOC: CappedAllocator = CappedAllocator;
 
 fn check(target: Target, budget: usize) {
     let dir = fuzz_dir().join("corpus").join(target.name());
-    let r = fuzz(target, &dir, 0xED + target as u64, budget, Duration::from_secs(240), false);
-    let crashes: Vec<String> = r.crashes.iter().map(|(input, msg)| format!("{msg} on {} bytes: {:?}", input.len(), &input[..input.len().min(64)])).collect();
-    assert!(crashes.is_empty(), "{}: {} inputs panicked:\n{}", target.name(), crashes.len(), crashes.join("\n"));
-    assert!(r.executions >= budget.min(1000), "{}: only {} executions", target.name(), r.executions);
-    assert!(r.classes >= 3, "{}: the mutations reached only {} behaviours; the fuzzer is not exploring", target.name(), r.classes);
-    assert!(r.slowest < Duration::from_secs(1), "{}: an input took {:?}", target.name(), r.slowest);
-    eprintln!("{}: {} executions, {} behaviours, slowest {:?}", target.name(), r.executions, r.classes, r.slowest);
+    let r = fuzz(
+        target,
+        &dir,
+        0xED + target as u64,
+        budget,
+        Duration::from_secs(240),
+        false,
+    );
+    let crashes: Vec<String> = r
+        .crashes
+        .iter()
+        .map(|(input, msg)| {
+            format!(
+                "{msg} on {} bytes: {:?}",
+                input.len(),
+                &input[..input.len().min(64)]
+            )
+        })
+        .collect();
+    assert!(
+        crashes.is_empty(),
+        "{}: {} inputs panicked:\n{}",
+        target.name(),
+        crashes.len(),
+        crashes.join("\n")
+    );
+    assert!(
+        r.executions >= budget.min(1000),
+        "{}: only {} executions",
+        target.name(),
+        r.executions
+    );
+    assert!(
+        r.classes >= 3,
+        "{}: the mutations reached only {} behaviours; the fuzzer is not exploring",
+        target.name(),
+        r.classes
+    );
+    assert!(
+        r.slowest < Duration::from_secs(1),
+        "{}: an input took {:?}",
+        target.name(),
+        r.slowest
+    );
+    eprintln!(
+        "{}: {} executions, {} behaviours, slowest {:?}",
+        target.name(),
+        r.executions,
+        r.classes,
+        r.slowest
+    );
 }
 
 #[test]

@@ -88,13 +88,19 @@ impl DatasetOptions {
             return bad("need at least one embodiment and one scene kind".into());
         }
         if self.size < 8 || self.size > 4096 || self.map_size < 8 || self.map_size > self.size {
-            return bad(format!("frame size {} must be 8-4096 and the map size {} between 8 and the frame size", self.size, self.map_size));
+            return bad(format!(
+                "frame size {} must be 8-4096 and the map size {} between 8 and the frame size",
+                self.size, self.map_size
+            ));
         }
         if self.paths_per_frame == 0 || self.shard_size == 0 {
             return bad("paths per frame and shard size must be at least 1".into());
         }
         if !(self.hfov_degrees > 1.0 && self.hfov_degrees < 170.0) {
-            return bad(format!("horizontal field of view {} degrees must be in (1, 170)", self.hfov_degrees));
+            return bad(format!(
+                "horizontal field of view {} degrees must be in (1, 170)",
+                self.hfov_degrees
+            ));
         }
         for e in &self.embodiments {
             self.tables.get(e.name)?;
@@ -142,7 +148,13 @@ pub fn generate_sample(index: usize, o: &DatasetOptions) -> Result<Sample, Error
         let state = e.sample_pose(&scene, &mut rng);
         let r = render(&scene, &state, &k);
         let teacher = teacher_map(&r, &scene, e, state[2], table, o.map_size);
-        let sup = supervise(&teacher, o.map_size, o.paths_per_frame, &mut rng, &o.supervision)?;
+        let sup = supervise(
+            &teacher,
+            o.map_size,
+            o.paths_per_frame,
+            &mut rng,
+            &o.supervision,
+        )?;
         rejected_paths += sup.rejected;
         if sup.paths.len() < o.paths_per_frame {
             continue;
@@ -197,18 +209,41 @@ fn view<'a>(dtype: Dtype, shape: Vec<usize>, bytes: &'a [u8]) -> Result<TensorVi
     TensorView::new(dtype, shape, bytes).map_err(|e| Error::Invalid(format!("tensor view: {e}")))
 }
 
-fn write_shard(dir: &Path, file: &str, samples: &[Sample], o: &DatasetOptions) -> Result<(), Error> {
+fn write_shard(
+    dir: &Path,
+    file: &str,
+    samples: &[Sample],
+    o: &DatasetOptions,
+) -> Result<(), Error> {
     let (n, s, m, hw) = (samples.len(), o.paths_per_frame, o.map_size, o.size);
     let cat_u8 = |f: &dyn Fn(&Sample) -> Vec<u8>| samples.iter().flat_map(f).collect::<Vec<u8>>();
     let f32s = |v: Vec<f32>| bytemuck::cast_slice::<f32, u8>(&v).to_vec();
     let rgb = cat_u8(&|x| x.rgb.clone());
-    let depth: Vec<u8> = samples.iter().flat_map(|x| x.depth_mm.iter().flat_map(|d| d.to_le_bytes())).collect();
+    let depth: Vec<u8> = samples
+        .iter()
+        .flat_map(|x| x.depth_mm.iter().flat_map(|d| d.to_le_bytes()))
+        .collect();
     let state = f32s(samples.iter().flat_map(|x| x.state).collect());
     let emb: Vec<u8> = samples.iter().map(|x| x.embodiment).collect();
-    let teacher = f32s(samples.iter().flat_map(|x| x.teacher.iter().copied()).collect());
+    let teacher = f32s(
+        samples
+            .iter()
+            .flat_map(|x| x.teacher.iter().copied())
+            .collect(),
+    );
     let traj = cat_u8(&|x| x.trajectories.concat());
-    let start = f32s(samples.iter().flat_map(|x| x.start.iter().flatten().copied()).collect());
-    let goal = f32s(samples.iter().flat_map(|x| x.goal.iter().flatten().copied()).collect());
+    let start = f32s(
+        samples
+            .iter()
+            .flat_map(|x| x.start.iter().flatten().copied())
+            .collect(),
+    );
+    let goal = f32s(
+        samples
+            .iter()
+            .flat_map(|x| x.goal.iter().flatten().copied())
+            .collect(),
+    );
     let tensors = vec![
         ("rgb", view(Dtype::U8, vec![n, hw, hw, 3], &rgb)?),
         ("depth_mm", view(Dtype::U16, vec![n, hw, hw], &depth)?),
@@ -219,31 +254,53 @@ fn write_shard(dir: &Path, file: &str, samples: &[Sample], o: &DatasetOptions) -
         ("start", view(Dtype::F32, vec![n, s, 2], &start)?),
         ("goal", view(Dtype::F32, vec![n, s, 2], &goal)?),
     ];
-    let bytes = safetensors::serialize(tensors, None).map_err(|e| Error::Invalid(format!("{file}: {e}")))?;
+    let bytes = safetensors::serialize(tensors, None)
+        .map_err(|e| Error::Invalid(format!("{file}: {e}")))?;
     let io = |p: PathBuf, e: std::io::Error| Error::Io(format!("{}: {e}", p.display()));
     let path = dir.join(file);
     std::fs::write(&path, bytes).map_err(|e| io(path.clone(), e))?;
     let scenes: String = samples
         .iter()
-        .map(|x| serde_json::json!({ "state": x.state, "embodiment": x.embodiment, "scene": x.scene }).to_string() + "\n")
+        .map(|x| {
+            serde_json::json!({ "state": x.state, "embodiment": x.embodiment, "scene": x.scene })
+                .to_string()
+                + "\n"
+        })
         .collect();
     let path = dir.join(file.replace(".safetensors", ".scenes.jsonl"));
     std::fs::write(&path, scenes).map_err(|e| io(path.clone(), e))
 }
 
 /// Generates and writes a dataset; `progress` is called with the number of samples done.
-pub fn write_dataset(dir: &Path, o: &DatasetOptions, progress: &(dyn Fn(usize) + Sync)) -> Result<Manifest, Error> {
+pub fn write_dataset(
+    dir: &Path,
+    o: &DatasetOptions,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Manifest, Error> {
     write_samples(dir, o, &|i| generate_sample(i, o), progress)
 }
 
 /// Writes a dataset of real frames with external teacher maps (`o.count` is ignored: one
 /// sample per frame); supervision is drawn from the teacher maps as for generated scenes.
-pub fn write_external_dataset(dir: &Path, frames: &[ExternalFrame], o: &DatasetOptions, progress: &(dyn Fn(usize) + Sync)) -> Result<Manifest, Error> {
-    let o = DatasetOptions { count: frames.len(), ..o.clone() };
+pub fn write_external_dataset(
+    dir: &Path,
+    frames: &[ExternalFrame],
+    o: &DatasetOptions,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Manifest, Error> {
+    let o = DatasetOptions {
+        count: frames.len(),
+        ..o.clone()
+    };
     write_samples(dir, &o, &|i| external_sample(i, &frames[i], &o), progress)
 }
 
-fn write_samples(dir: &Path, o: &DatasetOptions, make: &(dyn Fn(usize) -> Result<Sample, Error> + Sync), progress: &(dyn Fn(usize) + Sync)) -> Result<Manifest, Error> {
+fn write_samples(
+    dir: &Path,
+    o: &DatasetOptions,
+    make: &(dyn Fn(usize) -> Result<Sample, Error> + Sync),
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Manifest, Error> {
     o.validate()?;
     std::fs::create_dir_all(dir).map_err(|e| Error::Io(format!("{}: {e}", dir.display())))?;
     let started = std::time::Instant::now();
@@ -265,12 +322,23 @@ fn write_samples(dir: &Path, o: &DatasetOptions, make: &(dyn Fn(usize) -> Result
         for s in &samples {
             rejected_paths += s.rejected_paths;
             rejected_frames += s.rejected_frames;
-            *per_embodiment.entry(EMBODIMENTS[s.embodiment as usize].to_string()).or_insert(0) += 1;
+            *per_embodiment
+                .entry(EMBODIMENTS[s.embodiment as usize].to_string())
+                .or_insert(0) += 1;
         }
-        preview.extend(samples.iter().take(PREVIEW_ROWS.saturating_sub(preview.len())).cloned());
+        preview.extend(
+            samples
+                .iter()
+                .take(PREVIEW_ROWS.saturating_sub(preview.len()))
+                .cloned(),
+        );
         let file = format!("shard-{shard:05}.safetensors");
         write_shard(dir, &file, &samples, o)?;
-        shards.push(ShardInfo { file, first, count: samples.len() });
+        shards.push(ShardInfo {
+            file,
+            first,
+            count: samples.len(),
+        });
     }
     let k = o.intrinsics();
     let manifest = Manifest {
@@ -291,8 +359,11 @@ fn write_samples(dir: &Path, o: &DatasetOptions, make: &(dyn Fn(usize) -> Result
         seconds: started.elapsed().as_secs_f64(),
     };
     let text = serde_json::to_string_pretty(&manifest).expect("manifest serialises");
-    std::fs::write(dir.join("manifest.json"), text).map_err(|e| Error::Io(format!("{}: {e}", dir.join("manifest.json").display())))?;
-    crate::preview::preview_grid(&preview, o.size, o.map_size).save(dir.join("preview.png")).map_err(|e| Error::Io(format!("preview.png: {e}")))?;
+    std::fs::write(dir.join("manifest.json"), text)
+        .map_err(|e| Error::Io(format!("{}: {e}", dir.join("manifest.json").display())))?;
+    crate::preview::preview_grid(&preview, o.size, o.map_size)
+        .save(dir.join("preview.png"))
+        .map_err(|e| Error::Io(format!("preview.png: {e}")))?;
     Ok(manifest)
 }
 
@@ -317,20 +388,31 @@ impl ExternalFrame {
     /// A JSON Lines list: one object per line (`image`, `teacher`, `state`, `embodiment`,
     /// optional `depth`); relative paths are relative to the list's folder.
     pub fn read_list(path: &Path) -> Result<Vec<ExternalFrame>, Error> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::Io(format!("{}: {e}", path.display())))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| Error::Io(format!("{}: {e}", path.display())))?;
         let base = path.parent().unwrap_or(Path::new("."));
         text.lines()
             .enumerate()
             .filter(|(_, l)| !l.trim().is_empty())
             .map(|(i, l)| {
-                let mut f: ExternalFrame = serde_json::from_str(l).map_err(|e| Error::Invalid(format!("{} line {}: {e}", path.display(), i + 1)))?;
-                for p in [Some(&mut f.image), Some(&mut f.teacher), f.depth.as_mut()].into_iter().flatten() {
+                let mut f: ExternalFrame = serde_json::from_str(l).map_err(|e| {
+                    Error::Invalid(format!("{} line {}: {e}", path.display(), i + 1))
+                })?;
+                for p in [Some(&mut f.image), Some(&mut f.teacher), f.depth.as_mut()]
+                    .into_iter()
+                    .flatten()
+                {
                     if p.is_relative() {
                         *p = base.join(&*p);
                     }
                 }
                 if f.state.iter().any(|v| !v.is_finite()) {
-                    return Err(Error::Invalid(format!("{} line {}: state {:?} is not finite", path.display(), i + 1, f.state)));
+                    return Err(Error::Invalid(format!(
+                        "{} line {}: state {:?} is not finite",
+                        path.display(),
+                        i + 1,
+                        f.state
+                    )));
                 }
                 Ok(f)
             })
@@ -340,22 +422,46 @@ impl ExternalFrame {
 
 fn external_sample(index: usize, f: &ExternalFrame, o: &DatasetOptions) -> Result<Sample, Error> {
     let e = Embodiment::named(&f.embodiment)?;
-    let open = |p: &Path| image::open(p).map_err(|err| Error::Invalid(format!("{}: {err}", p.display())));
+    let open =
+        |p: &Path| image::open(p).map_err(|err| Error::Invalid(format!("{}: {err}", p.display())));
     let size = o.size as u32;
-    let rgb = image::imageops::resize(&open(&f.image)?.to_rgb8(), size, size, image::imageops::FilterType::Triangle).into_raw();
+    let rgb = image::imageops::resize(
+        &open(&f.image)?.to_rgb8(),
+        size,
+        size,
+        image::imageops::FilterType::Triangle,
+    )
+    .into_raw();
     let depth_mm = match &f.depth {
         Some(p) => match open(p)? {
-            image::DynamicImage::ImageLuma16(d) => image::imageops::resize(&d, size, size, image::imageops::FilterType::Nearest).into_raw(),
-            _ => return Err(Error::Invalid(format!("{}: depth must be a 16-bit grayscale PNG in millimetres", p.display()))),
+            image::DynamicImage::ImageLuma16(d) => {
+                image::imageops::resize(&d, size, size, image::imageops::FilterType::Nearest)
+                    .into_raw()
+            }
+            _ => {
+                return Err(Error::Invalid(format!(
+                    "{}: depth must be a 16-bit grayscale PNG in millimetres",
+                    p.display()
+                )))
+            }
         },
         None => vec![0; o.size * o.size],
     };
     let teacher = crate::teacher::load_teacher_png(&f.teacher, o.map_size)?;
     let mut rng = ChaCha8Rng::seed_from_u64(o.seed);
     rng.set_stream(index as u64);
-    let sup = supervise(&teacher, o.map_size, o.paths_per_frame, &mut rng, &o.supervision)?;
+    let sup = supervise(
+        &teacher,
+        o.map_size,
+        o.paths_per_frame,
+        &mut rng,
+        &o.supervision,
+    )?;
     if sup.paths.len() < o.paths_per_frame {
-        return Err(Error::Invalid(format!("{}: the teacher map has no distant traversable region to put a goal in", f.teacher.display())));
+        return Err(Error::Invalid(format!(
+            "{}: the teacher map has no distant traversable region to put a goal in",
+            f.teacher.display()
+        )));
     }
     Ok(Sample {
         embodiment: e.index(),
@@ -384,12 +490,26 @@ impl Dataset {
     pub fn open(dir: impl AsRef<Path>) -> Result<Dataset, Error> {
         let dir = dir.as_ref().to_path_buf();
         let path = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::Io(format!("{}: {e} (is this a dataset folder?)", path.display())))?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            Error::Io(format!(
+                "{}: {e} (is this a dataset folder?)",
+                path.display()
+            ))
+        })?;
+        let manifest: Manifest = serde_json::from_str(&text)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
         if manifest.format_version != FORMAT_VERSION {
-            return Err(Error::Invalid(format!("{}: format version {} (this build reads {FORMAT_VERSION})", path.display(), manifest.format_version)));
+            return Err(Error::Invalid(format!(
+                "{}: format version {} (this build reads {FORMAT_VERSION})",
+                path.display(),
+                manifest.format_version
+            )));
         }
-        Ok(Dataset { dir, manifest, loaded: None })
+        Ok(Dataset {
+            dir,
+            manifest,
+            loaded: None,
+        })
     }
 
     pub fn len(&self) -> usize {
@@ -403,40 +523,90 @@ impl Dataset {
     /// Sample `index` (its shard is read once and kept until another shard is needed).
     pub fn get(&mut self, index: usize) -> Result<Sample, Error> {
         let m = &self.manifest;
-        let shard = m.shards.iter().position(|s| index >= s.first && index < s.first + s.count).ok_or_else(|| Error::Invalid(format!("sample {index} is out of range (dataset has {})", m.count)))?;
+        let shard = m
+            .shards
+            .iter()
+            .position(|s| index >= s.first && index < s.first + s.count)
+            .ok_or_else(|| {
+                Error::Invalid(format!(
+                    "sample {index} is out of range (dataset has {})",
+                    m.count
+                ))
+            })?;
         if self.loaded.as_ref().is_none_or(|l| l.0 != shard) {
             let path = self.dir.join(&m.shards[shard].file);
-            let bytes = std::fs::read(&path).map_err(|e| Error::Io(format!("{}: {e}", path.display())))?;
-            let scenes_path = path.with_file_name(m.shards[shard].file.replace(".safetensors", ".scenes.jsonl"));
-            let scenes = std::fs::read_to_string(&scenes_path).map_err(|e| Error::Io(format!("{}: {e}", scenes_path.display())))?.lines().map(str::to_string).collect();
+            let bytes =
+                std::fs::read(&path).map_err(|e| Error::Io(format!("{}: {e}", path.display())))?;
+            let scenes_path = path.with_file_name(
+                m.shards[shard]
+                    .file
+                    .replace(".safetensors", ".scenes.jsonl"),
+            );
+            let scenes = std::fs::read_to_string(&scenes_path)
+                .map_err(|e| Error::Io(format!("{}: {e}", scenes_path.display())))?
+                .lines()
+                .map(str::to_string)
+                .collect();
             self.loaded = Some((shard, bytes, scenes));
         }
         let (_, bytes, scenes) = self.loaded.as_ref().expect("loaded above");
         let info = &m.shards[shard];
         let j = index - info.first;
-        let st = SafeTensors::deserialize(bytes).map_err(|e| Error::Invalid(format!("{}: {e}", info.file)))?;
-        let (hw, mm, s) = (m.width * m.height, m.map_size * m.map_size, m.paths_per_frame);
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", info.file)))?;
+        let (hw, mm, s) = (
+            m.width * m.height,
+            m.map_size * m.map_size,
+            m.paths_per_frame,
+        );
         let row = |name: &str, dtype: Dtype, per: usize, elem: usize| -> Result<Vec<u8>, Error> {
-            let t = st.tensor(name).map_err(|e| Error::Invalid(format!("{}: tensor `{name}`: {e}", info.file)))?;
+            let t = st
+                .tensor(name)
+                .map_err(|e| Error::Invalid(format!("{}: tensor `{name}`: {e}", info.file)))?;
             let n: usize = t.shape().iter().product();
             if t.dtype() != dtype || n != info.count * per {
-                return Err(Error::Invalid(format!("{}: tensor `{name}` is {:?} {:?}, expected {dtype:?} with {} values", info.file, t.dtype(), t.shape(), info.count * per)));
+                return Err(Error::Invalid(format!(
+                    "{}: tensor `{name}` is {:?} {:?}, expected {dtype:?} with {} values",
+                    info.file,
+                    t.dtype(),
+                    t.shape(),
+                    info.count * per
+                )));
             }
             Ok(t.data()[j * per * elem..(j + 1) * per * elem].to_vec())
         };
-        let f32s = |b: Vec<u8>| b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect::<Vec<f32>>();
+        let f32s = |b: Vec<u8>| {
+            b.chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect::<Vec<f32>>()
+        };
         let pairs = |v: Vec<f32>| v.chunks_exact(2).map(|c| [c[0], c[1]]).collect::<Vec<_>>();
-        let state: [f32; 6] = f32s(row("state", Dtype::F32, 6, 4)?).try_into().expect("6 values");
-        let line = scenes.get(j).ok_or_else(|| Error::Invalid(format!("{}: scenes file has no line {j}", info.file)))?;
-        let doc: serde_json::Value = serde_json::from_str(line).map_err(|e| Error::Invalid(format!("{}: scenes line {j}: {e}", info.file)))?;
-        let scene = if doc["scene"].is_null() { None } else { Some(Scene::from_json(&doc["scene"].to_string())?) };
+        let state: [f32; 6] = f32s(row("state", Dtype::F32, 6, 4)?)
+            .try_into()
+            .expect("6 values");
+        let line = scenes
+            .get(j)
+            .ok_or_else(|| Error::Invalid(format!("{}: scenes file has no line {j}", info.file)))?;
+        let doc: serde_json::Value = serde_json::from_str(line)
+            .map_err(|e| Error::Invalid(format!("{}: scenes line {j}: {e}", info.file)))?;
+        let scene = if doc["scene"].is_null() {
+            None
+        } else {
+            Some(Scene::from_json(&doc["scene"].to_string())?)
+        };
         Ok(Sample {
             embodiment: row("embodiment", Dtype::U8, 1, 1)?[0],
             state,
             rgb: row("rgb", Dtype::U8, hw * 3, 1)?,
-            depth_mm: row("depth_mm", Dtype::U16, hw, 2)?.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect(),
+            depth_mm: row("depth_mm", Dtype::U16, hw, 2)?
+                .chunks_exact(2)
+                .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                .collect(),
             teacher: f32s(row("teacher", Dtype::F32, mm, 4)?),
-            trajectories: row("trajectories", Dtype::U8, s * mm, 1)?.chunks(mm).map(<[u8]>::to_vec).collect(),
+            trajectories: row("trajectories", Dtype::U8, s * mm, 1)?
+                .chunks(mm)
+                .map(<[u8]>::to_vec)
+                .collect(),
             start: pairs(f32s(row("start", Dtype::F32, s * 2, 4)?)),
             goal: pairs(f32s(row("goal", Dtype::F32, s * 2, 4)?)),
             scene,

@@ -34,22 +34,51 @@ impl Embodiment {
     /// 1.0-1.5 m).
     pub fn named(name: &str) -> Result<Embodiment, Error> {
         match name {
-            "ugv" => Ok(Embodiment { name: "ugv", mobility: Mobility::Ground, radius: 0.25, body_height: 0.4, camera_height: (0.3, 0.3), height_jitter: 0.02, pitch: (0.12, 0.04), roll_sd: 0.02, yaw_sd: 0.15 }),
-            "uav" => Ok(Embodiment { name: "uav", mobility: Mobility::Aerial, radius: 0.25, body_height: 0.3, camera_height: (1.0, 1.5), height_jitter: 0.0, pitch: (0.05, 0.05), roll_sd: 0.04, yaw_sd: 0.15 }),
-            other => Err(Error::Invalid(format!("unknown embodiment `{other}`; known: {}", EMBODIMENTS.join(", ")))),
+            "ugv" => Ok(Embodiment {
+                name: "ugv",
+                mobility: Mobility::Ground,
+                radius: 0.25,
+                body_height: 0.4,
+                camera_height: (0.3, 0.3),
+                height_jitter: 0.02,
+                pitch: (0.12, 0.04),
+                roll_sd: 0.02,
+                yaw_sd: 0.15,
+            }),
+            "uav" => Ok(Embodiment {
+                name: "uav",
+                mobility: Mobility::Aerial,
+                radius: 0.25,
+                body_height: 0.3,
+                camera_height: (1.0, 1.5),
+                height_jitter: 0.0,
+                pitch: (0.05, 0.05),
+                roll_sd: 0.04,
+                yaw_sd: 0.15,
+            }),
+            other => Err(Error::Invalid(format!(
+                "unknown embodiment `{other}`; known: {}",
+                EMBODIMENTS.join(", ")
+            ))),
         }
     }
 
     /// Index in [`EMBODIMENTS`] (stored in datasets).
     pub fn index(&self) -> u8 {
-        EMBODIMENTS.iter().position(|n| *n == self.name).expect("built-in") as u8
+        EMBODIMENTS
+            .iter()
+            .position(|n| *n == self.name)
+            .expect("built-in") as u8
     }
 
     /// The body's height band [z0, z1] when the camera is at height `camera_z`.
     pub fn body_band(&self, camera_z: f32) -> (f32, f32) {
         match self.mobility {
             Mobility::Ground => (0.05, self.body_height),
-            Mobility::Aerial => (camera_z - 0.5 * self.body_height, camera_z + 0.5 * self.body_height),
+            Mobility::Aerial => (
+                camera_z - 0.5 * self.body_height,
+                camera_z + 0.5 * self.body_height,
+            ),
         }
     }
 
@@ -60,8 +89,19 @@ impl Embodiment {
         for _ in 0..32 {
             let x = rng.random_range(-0.4..0.4f32);
             let y = rng.random_range(-0.4..0.4f32) * (scene.room.max.y - 0.5).clamp(0.0, 1.0);
-            let z = if self.camera_height.0 < self.camera_height.1 { rng.random_range(self.camera_height.0..self.camera_height.1) } else { self.camera_height.0 } + n(self.height_jitter).sample(rng);
-            let pose = [x, y, z, n(self.roll_sd).sample(rng), self.pitch.0 + n(self.pitch.1).sample(rng), n(self.yaw_sd).sample(rng)];
+            let z = if self.camera_height.0 < self.camera_height.1 {
+                rng.random_range(self.camera_height.0..self.camera_height.1)
+            } else {
+                self.camera_height.0
+            } + n(self.height_jitter).sample(rng);
+            let pose = [
+                x,
+                y,
+                z,
+                n(self.roll_sd).sample(rng),
+                self.pitch.0 + n(self.pitch.1).sample(rng),
+                n(self.yaw_sd).sample(rng),
+            ];
             let (z0, z1) = self.body_band(z);
             if scene.body_fits(glam::Vec2::new(x, y), self.radius, z0, z1) {
                 return pose;

@@ -37,26 +37,53 @@ fn hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
 impl Builder {
     fn material(&mut self, patterns: &[Pattern]) -> usize {
         let r = &mut self.rng;
-        let albedo = hsv(r.random::<f32>(), r.random_range(0.05..0.8), r.random_range(0.25..0.95));
+        let albedo = hsv(
+            r.random::<f32>(),
+            r.random_range(0.05..0.8),
+            r.random_range(0.25..0.95),
+        );
         let pattern = patterns[r.random_range(0..patterns.len())];
-        let m = Material { albedo, pattern, scale: r.random_range(0.2..0.8), noise: r.random_range(0.02..0.2), seed: r.random() };
+        let m = Material {
+            albedo,
+            pattern,
+            scale: r.random_range(0.2..0.8),
+            noise: r.random_range(0.02..0.2),
+            seed: r.random(),
+        };
         self.materials.push(m);
         self.materials.len() - 1
     }
 
     fn solid(&mut self, class: Class, min: Vec3, max: Vec3, material: usize) {
-        self.solids.push(Solid { class, shape: Obb::from_bounds(min, max), material });
+        self.solids.push(Solid {
+            class,
+            shape: Obb::from_bounds(min, max),
+            material,
+        });
     }
 
     fn rotated(&mut self, class: Class, center: Vec3, half: Vec3, yaw: f32, material: usize) {
-        self.solids.push(Solid { class, shape: Obb::new(center, half, yaw), material });
+        self.solids.push(Solid {
+            class,
+            shape: Obb::new(center, half, yaw),
+            material,
+        });
     }
 
     /// Scatter `n` objects of a class with footprint half sizes in `half_xy` and heights in
     /// `height`, inside x in `xs` and y in `ys`, away from the start area; best effort (gives
     /// up on an object after a few tries where it would overlap another).
     #[allow(clippy::too_many_arguments)]
-    fn scatter(&mut self, class: Class, n: usize, half_xy: (f32, f32), height: (f32, f32), xs: (f32, f32), ys: (f32, f32), z0: f32) {
+    fn scatter(
+        &mut self,
+        class: Class,
+        n: usize,
+        half_xy: (f32, f32),
+        height: (f32, f32),
+        xs: (f32, f32),
+        ys: (f32, f32),
+        z0: f32,
+    ) {
         if xs.0 >= xs.1 || ys.0 >= ys.1 {
             return;
         }
@@ -64,14 +91,27 @@ impl Builder {
         for _ in 0..n {
             for _try in 0..8 {
                 let r = &mut self.rng;
-                let half = Vec3::new(r.random_range(half_xy.0..half_xy.1), r.random_range(half_xy.0..half_xy.1), 0.0);
+                let half = Vec3::new(
+                    r.random_range(half_xy.0..half_xy.1),
+                    r.random_range(half_xy.0..half_xy.1),
+                    0.0,
+                );
                 let h = r.random_range(height.0..height.1);
                 let half = Vec3::new(half.x, half.y, h * 0.5);
-                let center = Vec3::new(r.random_range(xs.0..xs.1), r.random_range(ys.0..ys.1), z0 + h * 0.5);
+                let center = Vec3::new(
+                    r.random_range(xs.0..xs.1),
+                    r.random_range(ys.0..ys.1),
+                    z0 + h * 0.5,
+                );
                 let yaw = r.random_range(-0.6..0.6f32);
                 let reach = half.x.hypot(half.y);
                 let clear_of_start = center.x - reach > START_CLEAR_X;
-                let overlaps = self.solids.iter().any(|s| (s.shape.center.truncate() - center.truncate()).length() < reach + s.shape.half.x.hypot(s.shape.half.y) && class != Class::Rug && s.class != Class::Rug);
+                let overlaps = self.solids.iter().any(|s| {
+                    (s.shape.center.truncate() - center.truncate()).length()
+                        < reach + s.shape.half.x.hypot(s.shape.half.y)
+                        && class != Class::Rug
+                        && s.class != Class::Rug
+                });
                 if clear_of_start && !overlaps {
                     let m = self.material(&patterns);
                     self.rotated(class, center, half, yaw, m);
@@ -88,7 +128,11 @@ impl Builder {
         for _ in 0..n {
             let r = &mut self.rng;
             let half = Vec3::new(r.random_range(0.4..1.2), r.random_range(0.3..0.9), 0.005);
-            let center = Vec3::new(r.random_range(xs.0..xs.1), r.random_range(ys.0..ys.1), 0.005);
+            let center = Vec3::new(
+                r.random_range(xs.0..xs.1),
+                r.random_range(ys.0..ys.1),
+                0.005,
+            );
             let yaw = r.random_range(-0.5..0.5f32);
             let m = self.material(&[Pattern::Plain, Pattern::Stripes, Pattern::Checker]);
             self.rotated(Class::Rug, center, half, yaw, m);
@@ -103,7 +147,10 @@ impl Builder {
         let window_w = r.random_range(0.8..1.3f32);
         // Openings from 0.6-0.8 m to 1.75-2.0 m: every flight height 1.0-1.5 m fits with a
         // 0.15 m half-height body band.
-        let (zb, zt) = (r.random_range(0.6..0.8f32), r.random_range(1.75..2.0f32).min(ceiling - 0.2));
+        let (zb, zt) = (
+            r.random_range(0.6..0.8f32),
+            r.random_range(1.75..2.0f32).min(ceiling - 0.2),
+        );
         let passage_w = r.random_range(0.7..1.0f32);
         let passage_h = r.random_range(0.5..0.7f32);
         let window_left = r.random_bool(0.5);
@@ -133,7 +180,10 @@ impl Builder {
             } else {
                 None
             };
-            let (lo, hi) = (Vec3::new(x - 0.05, y0, 0.0), Vec3::new(x + 0.05, y1, ceiling));
+            let (lo, hi) = (
+                Vec3::new(x - 0.05, y0, 0.0),
+                Vec3::new(x + 0.05, y1, ceiling),
+            );
             match opening {
                 None => self.solid(Class::Gate, lo, hi, m),
                 Some((a, b)) => {
@@ -144,46 +194,114 @@ impl Builder {
                 }
             }
         }
-        let portal = |class, y: (f32, f32), z: (f32, f32)| Portal { class, shape: Obb::from_bounds(Vec3::new(x - 0.06, y.0, z.0), Vec3::new(x + 0.06, y.1, z.1)) };
-        self.portals.push(portal(PortalClass::GateOpening, window, (zb, zt)));
-        self.portals.push(portal(PortalClass::Passage, passage, (0.0, passage_h)));
+        let portal = |class, y: (f32, f32), z: (f32, f32)| Portal {
+            class,
+            shape: Obb::from_bounds(Vec3::new(x - 0.06, y.0, z.0), Vec3::new(x + 0.06, y.1, z.1)),
+        };
+        self.portals
+            .push(portal(PortalClass::GateOpening, window, (zb, zt)));
+        self.portals
+            .push(portal(PortalClass::Passage, passage, (0.0, passage_h)));
     }
 }
 
 /// A scene of the given kind; same (kind, seed), same scene.
 pub fn generate(kind: SceneKind, seed: u64) -> Scene {
-    let mut b = Builder { rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_5CE9E), materials: Vec::new(), solids: Vec::new(), portals: Vec::new() };
+    let mut b = Builder {
+        rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_5CE9E),
+        materials: Vec::new(),
+        solids: Vec::new(),
+        portals: Vec::new(),
+    };
     let ceiling = b.rng.random_range(2.4..3.2f32);
     let (length, width) = match kind {
-        SceneKind::Room => (b.rng.random_range(6.0..10.0f32), b.rng.random_range(4.0..7.0f32)),
-        SceneKind::Corridor => (b.rng.random_range(8.0..14.0f32), b.rng.random_range(1.6..2.6f32)),
-        SceneKind::Gate | SceneKind::GateObstacle => (b.rng.random_range(6.0..9.0f32), b.rng.random_range(3.0..5.0f32)),
-        SceneKind::TwoGates => (b.rng.random_range(9.0..12.0f32), b.rng.random_range(3.0..5.0f32)),
-        SceneKind::NarrowGap | SceneKind::Overhang => (b.rng.random_range(6.0..9.0f32), b.rng.random_range(3.0..5.5f32)),
+        SceneKind::Room => (
+            b.rng.random_range(6.0..10.0f32),
+            b.rng.random_range(4.0..7.0f32),
+        ),
+        SceneKind::Corridor => (
+            b.rng.random_range(8.0..14.0f32),
+            b.rng.random_range(1.6..2.6f32),
+        ),
+        SceneKind::Gate | SceneKind::GateObstacle => (
+            b.rng.random_range(6.0..9.0f32),
+            b.rng.random_range(3.0..5.0f32),
+        ),
+        SceneKind::TwoGates => (
+            b.rng.random_range(9.0..12.0f32),
+            b.rng.random_range(3.0..5.0f32),
+        ),
+        SceneKind::NarrowGap | SceneKind::Overhang => (
+            b.rng.random_range(6.0..9.0f32),
+            b.rng.random_range(3.0..5.5f32),
+        ),
     };
-    let floor_material = b.material(&[Pattern::Plain, Pattern::Checker, Pattern::Planks, Pattern::Stripes]);
+    let floor_material = b.material(&[
+        Pattern::Plain,
+        Pattern::Checker,
+        Pattern::Planks,
+        Pattern::Stripes,
+    ]);
     let wall_material = b.material(&[Pattern::Plain, Pattern::Stripes, Pattern::Plain]);
     let ceiling_material = b.material(&[Pattern::Plain]);
     let hw = width * 0.5;
-    let room = Room { min: Vec3::new(-1.0, -hw, 0.0), max: Vec3::new(length, hw, ceiling), floor_material, wall_material, ceiling_material };
+    let room = Room {
+        min: Vec3::new(-1.0, -hw, 0.0),
+        max: Vec3::new(length, hw, ceiling),
+        floor_material,
+        wall_material,
+        ceiling_material,
+    };
     let far = length - 0.4;
     match kind {
         SceneKind::Room => {
-            let (nf, nb, nr) = (b.rng.random_range(2..5), b.rng.random_range(2..6), b.rng.random_range(0..3));
+            let (nf, nb, nr) = (
+                b.rng.random_range(2..5),
+                b.rng.random_range(2..6),
+                b.rng.random_range(0..3),
+            );
             b.rugs(nr, (1.5, far - 0.5), (-hw + 0.6, hw - 0.6));
-            b.scatter(Class::Furniture, nf, (0.2, 0.6), (1.0, 2.0), (2.0, far), (-hw + 0.4, hw - 0.4), 0.0);
-            b.scatter(Class::Box, nb, (0.1, 0.3), (0.15, 0.6), (1.5, far), (-hw + 0.3, hw - 0.3), 0.0);
+            b.scatter(
+                Class::Furniture,
+                nf,
+                (0.2, 0.6),
+                (1.0, 2.0),
+                (2.0, far),
+                (-hw + 0.4, hw - 0.4),
+                0.0,
+            );
+            b.scatter(
+                Class::Box,
+                nb,
+                (0.1, 0.3),
+                (0.15, 0.6),
+                (1.5, far),
+                (-hw + 0.3, hw - 0.3),
+                0.0,
+            );
         }
         SceneKind::Corridor => {
             let (nb, nr) = (b.rng.random_range(2..6), b.rng.random_range(0..2));
             b.rugs(nr, (1.5, far - 0.5), (-0.2, 0.2));
             let side = hw - 0.35;
             for _ in 0..nb {
-                let y = if b.rng.random_bool(0.5) { (side - 0.1, side) } else { (-side, -side + 0.1) };
+                let y = if b.rng.random_bool(0.5) {
+                    (side - 0.1, side)
+                } else {
+                    (-side, -side + 0.1)
+                };
                 b.scatter(Class::Box, 1, (0.1, 0.25), (0.2, 0.8), (1.5, far), y, 0.0);
             }
             if b.rng.random_bool(0.5) {
-                b.scatter(Class::Furniture, 1, (0.2, 0.3), (1.2, 2.0), (3.0, far), (hw - 0.35, hw - 0.3), 0.0);
+                b.scatter(
+                    Class::Furniture,
+                    1,
+                    (0.2, 0.3),
+                    (1.2, 2.0),
+                    (3.0, far),
+                    (hw - 0.35, hw - 0.3),
+                    0.0,
+                );
             }
         }
         SceneKind::Gate | SceneKind::GateObstacle | SceneKind::TwoGates => {
@@ -194,12 +312,28 @@ pub fn generate(kind: SceneKind, seed: u64) -> Scene {
                 b.gate_barrier(x2, width, ceiling);
             }
             if kind == SceneKind::GateObstacle {
-                b.scatter(Class::Box, 1, (0.15, 0.3), (0.3, 0.7), (1.6, x1 - 0.6), (-hw + 0.5, hw - 0.5), 0.0);
+                b.scatter(
+                    Class::Box,
+                    1,
+                    (0.15, 0.3),
+                    (0.3, 0.7),
+                    (1.6, x1 - 0.6),
+                    (-hw + 0.5, hw - 0.5),
+                    0.0,
+                );
             }
             let nr = b.rng.random_range(0..2);
             b.rugs(nr, (1.5, x1 - 0.7), (-hw + 0.6, hw - 0.6));
             let n = b.rng.random_range(0..3);
-            b.scatter(Class::Box, n, (0.1, 0.25), (0.2, 0.5), (x1 + 0.6, far), (-hw + 0.3, hw - 0.3), 0.0);
+            b.scatter(
+                Class::Box,
+                n,
+                (0.1, 0.25),
+                (0.2, 0.5),
+                (x1 + 0.6, far),
+                (-hw + 0.3, hw - 0.3),
+                0.0,
+            );
         }
         SceneKind::NarrowGap => {
             let x = b.rng.random_range(2.5..4.0f32);
@@ -208,10 +342,28 @@ pub fn generate(kind: SceneKind, seed: u64) -> Scene {
             let depth = b.rng.random_range(0.3..0.8f32);
             let h = b.rng.random_range(1.8..ceiling);
             let m = b.material(&[Pattern::Plain, Pattern::Stripes]);
-            b.solid(Class::Furniture, Vec3::new(x, yc + gap * 0.5, 0.0), Vec3::new(x + depth, hw, h), m);
-            b.solid(Class::Furniture, Vec3::new(x, -hw, 0.0), Vec3::new(x + depth, yc - gap * 0.5, h), m);
+            b.solid(
+                Class::Furniture,
+                Vec3::new(x, yc + gap * 0.5, 0.0),
+                Vec3::new(x + depth, hw, h),
+                m,
+            );
+            b.solid(
+                Class::Furniture,
+                Vec3::new(x, -hw, 0.0),
+                Vec3::new(x + depth, yc - gap * 0.5, h),
+                m,
+            );
             let n = b.rng.random_range(0..3);
-            b.scatter(Class::Box, n, (0.1, 0.25), (0.2, 0.5), (x + depth + 0.6, far), (-hw + 0.3, hw - 0.3), 0.0);
+            b.scatter(
+                Class::Box,
+                n,
+                (0.1, 0.25),
+                (0.2, 0.5),
+                (x + depth + 0.6, far),
+                (-hw + 0.3, hw - 0.3),
+                0.0,
+            );
             let nr = b.rng.random_range(0..2);
             b.rugs(nr, (1.5, x - 0.6), (-hw + 0.6, hw - 0.6));
         }
@@ -219,12 +371,28 @@ pub fn generate(kind: SceneKind, seed: u64) -> Scene {
             let x = b.rng.random_range(2.0..3.5f32);
             let bottom = b.rng.random_range(0.45..1.2f32);
             let thickness = b.rng.random_range(0.1..0.4f32);
-            let (d, w) = (b.rng.random_range(0.6..1.5f32), b.rng.random_range(1.2..width.min(3.0)));
+            let (d, w) = (
+                b.rng.random_range(0.6..1.5f32),
+                b.rng.random_range(1.2..width.min(3.0)),
+            );
             let yc = b.rng.random_range(-(hw - w * 0.5)..=(hw - w * 0.5));
             let m = b.material(&[Pattern::Plain, Pattern::Planks]);
-            b.solid(Class::Overhang, Vec3::new(x, yc - w * 0.5, bottom), Vec3::new(x + d, yc + w * 0.5, bottom + thickness), m);
+            b.solid(
+                Class::Overhang,
+                Vec3::new(x, yc - w * 0.5, bottom),
+                Vec3::new(x + d, yc + w * 0.5, bottom + thickness),
+                m,
+            );
             let n = b.rng.random_range(0..3);
-            b.scatter(Class::Box, n, (0.1, 0.25), (0.2, 0.5), (x + d + 0.5, far), (-hw + 0.3, hw - 0.3), 0.0);
+            b.scatter(
+                Class::Box,
+                n,
+                (0.1, 0.25),
+                (0.2, 0.5),
+                (x + d + 0.5, far),
+                (-hw + 0.3, hw - 0.3),
+                0.0,
+            );
             let nr = b.rng.random_range(0..2);
             b.rugs(nr, (1.5, far - 0.5), (-hw + 0.6, hw - 0.6));
         }
@@ -233,9 +401,21 @@ pub fn generate(kind: SceneKind, seed: u64) -> Scene {
     let azimuth = r.random_range(0.0..std::f32::consts::TAU);
     let elevation = r.random_range(0.5..1.3f32);
     let light = Light {
-        direction: Vec3::new(elevation.cos() * azimuth.cos(), elevation.cos() * azimuth.sin(), elevation.sin()),
+        direction: Vec3::new(
+            elevation.cos() * azimuth.cos(),
+            elevation.cos() * azimuth.sin(),
+            elevation.sin(),
+        ),
         ambient: r.random_range(0.3..0.6),
         diffuse: r.random_range(0.4..0.8),
     };
-    Scene { kind, seed, room, solids: b.solids, portals: b.portals, materials: b.materials, light }
+    Scene {
+        kind,
+        seed,
+        room,
+        solids: b.solids,
+        portals: b.portals,
+        materials: b.materials,
+        light,
+    }
 }

@@ -10,7 +10,12 @@ const TRACE_COLOURS: [[u8; 3]; 4] = [[255, 60, 60], [60, 160, 255], [255, 200, 0
 pub fn preview_grid(samples: &[Sample], size: usize, map: usize) -> RgbImage {
     let s = size as u32;
     let mut img = RgbImage::new(3 * s, s * samples.len().max(1) as u32);
-    let cell = |x: u32, y: u32| ((y as usize * map / size).min(map - 1), (x as usize * map / size).min(map - 1));
+    let cell = |x: u32, y: u32| {
+        (
+            (y as usize * map / size).min(map - 1),
+            (x as usize * map / size).min(map - 1),
+        )
+    };
     for (row, sample) in samples.iter().enumerate() {
         let y0 = row as u32 * s;
         for y in 0..s {
@@ -29,7 +34,9 @@ pub fn preview_grid(samples: &[Sample], size: usize, map: usize) -> RgbImage {
                 }
                 for (k, (st, g)) in sample.start.iter().zip(&sample.goal).enumerate() {
                     let _ = k;
-                    let near = |c: &[f32; 2]| (cx as f32 - c[0]).abs() <= 1.0 && (cy as f32 - c[1]).abs() <= 1.0;
+                    let near = |c: &[f32; 2]| {
+                        (cx as f32 - c[0]).abs() <= 1.0 && (cy as f32 - c[1]).abs() <= 1.0
+                    };
                     if near(st) {
                         over = [0, 255, 0];
                     }

@@ -12,13 +12,23 @@ use crate::scene::*;
 
 /// z-depth in metres to 16-bit millimetres (the RealSense convention: 0 = no return).
 pub fn depth_millimetres(metres: &[f32]) -> Vec<u16> {
-    metres.iter().map(|&z| (z * 1000.0).round().clamp(0.0, u16::MAX as f32) as u16).collect()
+    metres
+        .iter()
+        .map(|&z| (z * 1000.0).round().clamp(0.0, u16::MAX as f32) as u16)
+        .collect()
 }
 
 /// Square pinhole intrinsics with a horizontal field of view, principal point at the centre.
 pub fn intrinsics_for(width: usize, height: usize, hfov_degrees: f32) -> Intrinsics {
     let f = width as f32 * 0.5 / (hfov_degrees.to_radians() * 0.5).tan();
-    Intrinsics { fx: f, fy: f, cx: (width as f32 - 1.0) * 0.5, cy: (height as f32 - 1.0) * 0.5, width, height }
+    Intrinsics {
+        fx: f,
+        fy: f,
+        cx: (width as f32 - 1.0) * 0.5,
+        cy: (height as f32 - 1.0) * 0.5,
+        width,
+        height,
+    }
 }
 
 /// One rendered frame.
@@ -86,7 +96,11 @@ fn cast(scene: &Scene, o: Vec3, d: Vec3) -> (Option<Hit>, u8) {
         if d[a].abs() < 1e-12 {
             continue;
         }
-        let (bound, sign) = if d[a] > 0.0 { (r.max[a], 1.0) } else { (r.min[a], -1.0) };
+        let (bound, sign) = if d[a] > 0.0 {
+            (r.max[a], 1.0)
+        } else {
+            (r.min[a], -1.0)
+        };
         let t = (bound - o[a]) / d[a];
         if t > 0.0 && best.as_ref().is_none_or(|h| t < h.t) {
             let (class, material) = match (a, sign > 0.0) {
@@ -96,7 +110,13 @@ fn cast(scene: &Scene, o: Vec3, d: Vec3) -> (Option<Hit>, u8) {
             };
             let mut normal = Vec3::ZERO;
             normal[a] = -sign;
-            best = Some(Hit { t, normal, class, material, uv: face_uv(o + d * t, a) });
+            best = Some(Hit {
+                t,
+                normal,
+                class,
+                material,
+                uv: face_uv(o + d * t, a),
+            });
         }
     }
     for s in &scene.solids {
@@ -106,7 +126,13 @@ fn cast(scene: &Scene, o: Vec3, d: Vec3) -> (Option<Hit>, u8) {
             if best.as_ref().is_none_or(|h| t < h.t) {
                 let mut n = Vec3::ZERO;
                 n[axis] = sign;
-                best = Some(Hit { t, normal: s.shape.to_world_dir(n), class: s.class, material: s.material, uv: face_uv(lo + ld * t, axis) });
+                best = Some(Hit {
+                    t,
+                    normal: s.shape.to_world_dir(n),
+                    class: s.class,
+                    material: s.material,
+                    uv: face_uv(lo + ld * t, axis),
+                });
             }
         }
     }
@@ -132,7 +158,8 @@ fn hash(mut x: u32) -> u32 {
 }
 
 fn lattice(seed: u32, i: i32, j: i32) -> f32 {
-    hash(seed ^ hash((i as u32).wrapping_mul(0x9E37_79B1) ^ hash(j as u32))) as f32 / u32::MAX as f32
+    hash(seed ^ hash((i as u32).wrapping_mul(0x9E37_79B1) ^ hash(j as u32))) as f32
+        / u32::MAX as f32
 }
 
 /// Bilinear value noise in [0, 1].
@@ -152,10 +179,18 @@ fn texture(m: &Material, uv: Vec2) -> f32 {
     let pattern = match m.pattern {
         Pattern::Plain => 1.0,
         Pattern::Checker => {
-            if (q.x.floor() as i64 + q.y.floor() as i64) & 1 == 0 { 1.0 } else { 0.8 }
+            if (q.x.floor() as i64 + q.y.floor() as i64) & 1 == 0 {
+                1.0
+            } else {
+                0.8
+            }
         }
         Pattern::Stripes => {
-            if (q.x.floor() as i64) & 1 == 0 { 1.0 } else { 0.85 }
+            if (q.x.floor() as i64) & 1 == 0 {
+                1.0
+            } else {
+                0.85
+            }
         }
         Pattern::Planks => 0.85 + 0.15 * lattice(m.seed, q.x.floor() as i32, 0),
     };
@@ -176,16 +211,28 @@ pub fn render(scene: &Scene, pose: &[f32; 6], k: &Intrinsics) -> Render {
     let rows: Vec<_> = (0..k.height)
         .into_par_iter()
         .map(|v| {
-            let mut row = (Vec::with_capacity(k.width * 3), Vec::with_capacity(k.width), Vec::with_capacity(k.width), Vec::with_capacity(k.width), Vec::with_capacity(k.width));
+            let mut row = (
+                Vec::with_capacity(k.width * 3),
+                Vec::with_capacity(k.width),
+                Vec::with_capacity(k.width),
+                Vec::with_capacity(k.width),
+                Vec::with_capacity(k.width),
+            );
             for u in 0..k.width {
                 // Ray direction with optical z = 1, so that the hit distance is the z-depth.
-                let d = to_world.transform_vector3(k.back_project(Vec2::new(u as f32, v as f32), 1.0));
+                let d =
+                    to_world.transform_vector3(k.back_project(Vec2::new(u as f32, v as f32), 1.0));
                 let (hit, crossed) = cast(scene, origin, d);
                 match hit {
                     Some(h) => {
                         let m = &scene.materials[h.material];
-                        let n = if h.normal.dot(d) > 0.0 { -h.normal } else { h.normal };
-                        let shade = scene.light.ambient + scene.light.diffuse * n.dot(light).max(0.0);
+                        let n = if h.normal.dot(d) > 0.0 {
+                            -h.normal
+                        } else {
+                            h.normal
+                        };
+                        let shade =
+                            scene.light.ambient + scene.light.diffuse * n.dot(light).max(0.0);
                         // Mild falloff with distance, as indoor lights give.
                         let falloff = 1.0 / (1.0 + 0.03 * h.t);
                         let f = texture(m, h.uv) * shade * falloff;
@@ -206,7 +253,15 @@ pub fn render(scene: &Scene, pose: &[f32; 6], k: &Intrinsics) -> Render {
             row
         })
         .collect();
-    let mut out = Render { width: k.width, height: k.height, rgb: Vec::with_capacity(k.width * k.height * 3), depth: Vec::new(), class: Vec::new(), portals: Vec::new(), points: Vec::new() };
+    let mut out = Render {
+        width: k.width,
+        height: k.height,
+        rgb: Vec::with_capacity(k.width * k.height * 3),
+        depth: Vec::new(),
+        class: Vec::new(),
+        portals: Vec::new(),
+        points: Vec::new(),
+    };
     for (rgb, depth, class, portals, points) in rows {
         out.rgb.extend(rgb);
         out.depth.extend(depth);

@@ -28,7 +28,17 @@ pub enum Class {
 }
 
 impl Class {
-    pub const ALL: [Class; 9] = [Class::None, Class::Floor, Class::Rug, Class::Wall, Class::Ceiling, Class::Box, Class::Furniture, Class::Gate, Class::Overhang];
+    pub const ALL: [Class; 9] = [
+        Class::None,
+        Class::Floor,
+        Class::Rug,
+        Class::Wall,
+        Class::Ceiling,
+        Class::Box,
+        Class::Furniture,
+        Class::Gate,
+        Class::Overhang,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -113,7 +123,11 @@ impl Obb {
 
     /// From world-frame bounds (no rotation).
     pub fn from_bounds(min: Vec3, max: Vec3) -> Self {
-        Obb { center: (min + max) * 0.5, half: (max - min) * 0.5, yaw: 0.0 }
+        Obb {
+            center: (min + max) * 0.5,
+            half: (max - min) * 0.5,
+            yaw: 0.0,
+        }
     }
 
     /// A point in the box's frame.
@@ -196,7 +210,15 @@ pub enum SceneKind {
 }
 
 impl SceneKind {
-    pub const ALL: [SceneKind; 7] = [SceneKind::Room, SceneKind::Corridor, SceneKind::Gate, SceneKind::TwoGates, SceneKind::GateObstacle, SceneKind::NarrowGap, SceneKind::Overhang];
+    pub const ALL: [SceneKind; 7] = [
+        SceneKind::Room,
+        SceneKind::Corridor,
+        SceneKind::Gate,
+        SceneKind::TwoGates,
+        SceneKind::GateObstacle,
+        SceneKind::NarrowGap,
+        SceneKind::Overhang,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -232,11 +254,18 @@ impl Scene {
     }
 
     pub fn from_json(text: &str) -> Result<Scene, crate::Error> {
-        let scene: Scene = serde_json::from_str(text).map_err(|e| crate::Error::Invalid(format!("scene JSON: {e}")))?;
+        let scene: Scene = serde_json::from_str(text)
+            .map_err(|e| crate::Error::Invalid(format!("scene JSON: {e}")))?;
         let n = scene.materials.len();
         let r = &scene.room;
-        if [r.floor_material, r.wall_material, r.ceiling_material].iter().chain(scene.solids.iter().map(|s| &s.material)).any(|&m| m >= n) {
-            return Err(crate::Error::Invalid(format!("scene JSON: a material index is out of range ({n} materials)")));
+        if [r.floor_material, r.wall_material, r.ceiling_material]
+            .iter()
+            .chain(scene.solids.iter().map(|s| &s.material))
+            .any(|&m| m >= n)
+        {
+            return Err(crate::Error::Invalid(format!(
+                "scene JSON: a material index is out of range ({n} materials)"
+            )));
         }
         Ok(scene)
     }
@@ -245,7 +274,12 @@ impl Scene {
     /// [z0, z1], is free of the walls and of every solid.
     pub fn body_fits(&self, xy: Vec2, radius: f32, z0: f32, z1: f32) -> bool {
         let r = &self.room;
-        if xy.x - radius < r.min.x || xy.x + radius > r.max.x || xy.y - radius < r.min.y || xy.y + radius > r.max.y || z1 > r.max.z {
+        if xy.x - radius < r.min.x
+            || xy.x + radius > r.max.x
+            || xy.y - radius < r.min.y
+            || xy.y + radius > r.max.y
+            || z1 > r.max.z
+        {
             return false;
         }
         !self.solids.iter().any(|s| {

@@ -63,18 +63,25 @@ impl TeacherTables {
 
     /// Parses and checks a tables file: every class and portal named, values in [0, 1].
     pub fn from_json(text: &str) -> Result<Self, Error> {
-        let raw: BTreeMap<String, serde_json::Value> = serde_json::from_str(text).map_err(|e| Error::Invalid(format!("teacher tables: {e}")))?;
+        let raw: BTreeMap<String, serde_json::Value> = serde_json::from_str(text)
+            .map_err(|e| Error::Invalid(format!("teacher tables: {e}")))?;
         let mut tables = BTreeMap::new();
         for (name, v) in raw {
             if name.starts_with('_') {
                 continue;
             }
-            let t: TeacherTable = serde_json::from_value(v).map_err(|e| Error::Invalid(format!("teacher table `{name}`: {e}")))?;
+            let t: TeacherTable = serde_json::from_value(v)
+                .map_err(|e| Error::Invalid(format!("teacher table `{name}`: {e}")))?;
             for c in Class::ALL {
                 check(&name, "class", c.name(), t.classes.get(c.name()))?;
             }
             for p in PortalClass::ALL {
-                check(&name, "portal", p.name(), t.portals.get(p.name()).map(|r| &r.value))?;
+                check(
+                    &name,
+                    "portal",
+                    p.name(),
+                    t.portals.get(p.name()).map(|r| &r.value),
+                )?;
             }
             tables.insert(name, t);
         }
@@ -82,21 +89,36 @@ impl TeacherTables {
     }
 
     pub fn get(&self, embodiment: &str) -> Result<&TeacherTable, Error> {
-        self.tables.get(embodiment).ok_or_else(|| Error::Invalid(format!("no teacher table for embodiment `{embodiment}` (tables: {})", self.tables.keys().cloned().collect::<Vec<_>>().join(", "))))
+        self.tables.get(embodiment).ok_or_else(|| {
+            Error::Invalid(format!(
+                "no teacher table for embodiment `{embodiment}` (tables: {})",
+                self.tables.keys().cloned().collect::<Vec<_>>().join(", ")
+            ))
+        })
     }
 }
 
 fn check(table: &str, kind: &str, name: &str, v: Option<&f32>) -> Result<(), Error> {
     match v {
         Some(v) if (0.0..=1.0).contains(v) => Ok(()),
-        Some(v) => Err(Error::Invalid(format!("teacher table `{table}`: {kind} `{name}` is {v}, must be in [0, 1]"))),
-        None => Err(Error::Invalid(format!("teacher table `{table}`: {kind} `{name}` is missing"))),
+        Some(v) => Err(Error::Invalid(format!(
+            "teacher table `{table}`: {kind} `{name}` is {v}, must be in [0, 1]"
+        ))),
+        None => Err(Error::Invalid(format!(
+            "teacher table `{table}`: {kind} `{name}` is missing"
+        ))),
     }
 }
 
 /// Per-pixel teacher traversability of a render for an embodiment whose camera is at
 /// height `camera_z`.
-pub fn teacher_pixels(r: &Render, scene: &Scene, e: &Embodiment, camera_z: f32, table: &TeacherTable) -> Vec<f32> {
+pub fn teacher_pixels(
+    r: &Render,
+    scene: &Scene,
+    e: &Embodiment,
+    camera_z: f32,
+    table: &TeacherTable,
+) -> Vec<f32> {
     let (z0, z1) = e.body_band(camera_z);
     (0..r.width * r.height)
         .map(|i| {
@@ -127,7 +149,10 @@ pub fn area_resample(values: &[f32], width: usize, height: usize, size: usize) -
         (0..size)
             .map(|i| {
                 let (a, b) = (i as f32 * s, (i + 1) as f32 * s);
-                (a.floor() as usize..(b.ceil() as usize).min(n)).map(|p| (p, ((p + 1) as f32).min(b) - (p as f32).max(a))).filter(|(_, w)| *w > 0.0).collect()
+                (a.floor() as usize..(b.ceil() as usize).min(n))
+                    .map(|p| (p, ((p + 1) as f32).min(b) - (p as f32).max(a)))
+                    .filter(|(_, w)| *w > 0.0)
+                    .collect()
             })
             .collect()
     };
@@ -149,14 +174,28 @@ pub fn area_resample(values: &[f32], width: usize, height: usize, size: usize) -
 }
 
 /// The teacher map on the `size` x `size` grid.
-pub fn teacher_map(r: &Render, scene: &Scene, e: &Embodiment, camera_z: f32, table: &TeacherTable, size: usize) -> Vec<f32> {
-    area_resample(&teacher_pixels(r, scene, e, camera_z, table), r.width, r.height, size)
+pub fn teacher_map(
+    r: &Render,
+    scene: &Scene,
+    e: &Embodiment,
+    camera_z: f32,
+    table: &TeacherTable,
+    size: usize,
+) -> Vec<f32> {
+    area_resample(
+        &teacher_pixels(r, scene, e, camera_z, table),
+        r.width,
+        r.height,
+        size,
+    )
 }
 
 /// An external teacher map: a grayscale (or RGB, luminance taken) PNG, 0 = not traversable,
 /// 255 = traversable, any size, area-resampled to `size` x `size`.
 pub fn load_teacher_png(path: &Path, size: usize) -> Result<Vec<f32>, Error> {
-    let img = image::open(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?.to_luma32f();
+    let img = image::open(path)
+        .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?
+        .to_luma32f();
     let (w, h) = img.dimensions();
     if w == 0 || h == 0 {
         return Err(Error::Invalid(format!("{}: empty image", path.display())));

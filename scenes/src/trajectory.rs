@@ -67,19 +67,36 @@ pub struct Supervision {
 }
 
 /// Goal cells: distant and highly traversable, per [`SupervisionOptions`].
-pub fn goal_candidates(teacher: &[f32], size: usize, start: Vec2, o: &SupervisionOptions) -> Vec<Vec2> {
+pub fn goal_candidates(
+    teacher: &[f32],
+    size: usize,
+    start: Vec2,
+    o: &SupervisionOptions,
+) -> Vec<Vec2> {
     use embodied_diffusion::cpu::planning::{goal_score, smoothed};
     let p = goal_params(size, start, o.goal_min_distance);
     let scored: Vec<(Vec2, f32)> = (0..size * size)
-        .filter(|&i| smoothed(&p, teacher, (i % size) as i32, (i / size) as i32) >= o.goal_min_traversability)
-        .filter_map(|i| goal_score(&p, teacher, i).map(|s| (Vec2::new((i % size) as f32, (i / size) as f32), s)))
+        .filter(|&i| {
+            smoothed(&p, teacher, (i % size) as i32, (i / size) as i32) >= o.goal_min_traversability
+        })
+        .filter_map(|i| {
+            goal_score(&p, teacher, i).map(|s| (Vec2::new((i % size) as f32, (i / size) as f32), s))
+        })
         .collect();
     let best = scored.iter().map(|s| s.1).fold(0.0f32, f32::max);
-    scored.into_iter().filter(|s| s.1 >= o.goal_score_fraction * best).map(|s| s.0).collect()
+    scored
+        .into_iter()
+        .filter(|s| s.1 >= o.goal_score_fraction * best)
+        .map(|s| s.0)
+        .collect()
 }
 
 /// The engine's goal parameters (5x5 smoothing, distance weight 0.5) for a start cell.
-fn goal_params(size: usize, start: Vec2, exclude_radius: f32) -> embodied_diffusion::ops::GoalParams {
+fn goal_params(
+    size: usize,
+    start: Vec2,
+    exclude_radius: f32,
+) -> embodied_diffusion::ops::GoalParams {
     embodied_diffusion::ops::GoalParams {
         width: size as u32,
         height: size as u32,
@@ -129,7 +146,10 @@ pub fn natural_spline(points: &[Vec2], step: f32) -> Vec<Vec2> {
         for s in 0..steps {
             let u = s as f32 / steps as f32 * h[i];
             let (a, b) = (h[i] - u, u);
-            let p = m[i] * (a * a * a) / (6.0 * h[i]) + m[i + 1] * (b * b * b) / (6.0 * h[i]) + (points[i] / h[i] - m[i] * h[i] / 6.0) * a + (points[i + 1] / h[i] - m[i + 1] * h[i] / 6.0) * b;
+            let p = m[i] * (a * a * a) / (6.0 * h[i])
+                + m[i + 1] * (b * b * b) / (6.0 * h[i])
+                + (points[i] / h[i] - m[i] * h[i] / 6.0) * a
+                + (points[i + 1] / h[i] - m[i + 1] * h[i] / 6.0) * b;
             out.push(p);
         }
     }
@@ -151,19 +171,33 @@ pub fn rasterise(curve: &[Vec2], size: usize) -> Vec<u8> {
 
 /// `count` supervised paths on a `size` x `size` teacher map. A map with no distant
 /// traversable region gives no paths (the caller redraws the frame).
-pub fn supervise(teacher: &[f32], size: usize, count: usize, rng: &mut impl Rng, o: &SupervisionOptions) -> Result<Supervision, Error> {
+pub fn supervise(
+    teacher: &[f32],
+    size: usize,
+    count: usize,
+    rng: &mut impl Rng,
+    o: &SupervisionOptions,
+) -> Result<Supervision, Error> {
     if teacher.len() != size * size {
-        return Err(Error::Invalid(format!("teacher map has {} values, expected {size}x{size}", teacher.len())));
+        return Err(Error::Invalid(format!(
+            "teacher map has {} values, expected {size}x{size}",
+            teacher.len()
+        )));
     }
     if o.waypoints == 0 || o.attempts == 0 || !(o.sigma_fraction >= 0.0) {
-        return Err(Error::Invalid(format!("supervision options {o:?}: need waypoints >= 1, attempts >= 1, sigma >= 0")));
+        return Err(Error::Invalid(format!(
+            "supervision options {o:?}: need waypoints >= 1, attempts >= 1, sigma >= 0"
+        )));
     }
     let jitter = Normal::new(0.0f32, o.start_jitter.max(1e-6)).expect("sd > 0");
     let edge = size as f32 - 1.0;
     let mut paths = Vec::with_capacity(count);
     let mut rejected = 0;
     for _ in 0..count {
-        let start = Vec2::new((edge * 0.5 + jitter.sample(rng)).clamp(0.0, edge), edge - jitter.sample(rng).abs().min(2.0));
+        let start = Vec2::new(
+            (edge * 0.5 + jitter.sample(rng)).clamp(0.0, edge),
+            edge - jitter.sample(rng).abs().min(2.0),
+        );
         let goals = goal_candidates(teacher, size, start, o);
         if goals.is_empty() {
             return Ok(Supervision { paths, rejected });
@@ -171,7 +205,8 @@ pub fn supervise(teacher: &[f32], size: usize, count: usize, rng: &mut impl Rng,
         let goal = goals[rng.random_range(0..goals.len())];
         let axis = goal - start;
         let perp = axis.perp().normalize();
-        let offset = Normal::new(0.0f32, (o.sigma_fraction * axis.length()).max(1e-6)).expect("sd > 0");
+        let offset =
+            Normal::new(0.0f32, (o.sigma_fraction * axis.length()).max(1e-6)).expect("sd > 0");
         for attempt in 0..o.attempts {
             // The last attempt is the straight line (sigma 0): if even it leaves the
             // traversable region, the goal is not reachable on the map and no path is kept.
@@ -183,9 +218,23 @@ pub fn supervise(teacher: &[f32], size: usize, count: usize, rng: &mut impl Rng,
             }
             control.push(goal);
             let trace = rasterise(&natural_spline(&control, 0.25), size);
-            let (on, off) = trace.iter().zip(teacher).filter(|(c, _)| **c == 1).fold((0usize, 0usize), |(on, off), (_, &t)| if t < 0.5 { (on, off + 1) } else { (on + 1, off) });
+            let (on, off) = trace.iter().zip(teacher).filter(|(c, _)| **c == 1).fold(
+                (0usize, 0usize),
+                |(on, off), (_, &t)| {
+                    if t < 0.5 {
+                        (on, off + 1)
+                    } else {
+                        (on + 1, off)
+                    }
+                },
+            );
             if (off as f32) <= o.max_off_fraction * (on + off) as f32 {
-                paths.push(PathSample { start, goal, control, trace });
+                paths.push(PathSample {
+                    start,
+                    goal,
+                    control,
+                    trace,
+                });
                 break;
             }
             rejected += 1;

@@ -11,7 +11,13 @@ use glam::{Vec2, Vec3};
 use rand::SeedableRng;
 
 fn plain(seed: u32) -> Material {
-    Material { albedo: [0.5, 0.5, 0.5], pattern: Pattern::Plain, scale: 0.5, noise: 0.05, seed }
+    Material {
+        albedo: [0.5, 0.5, 0.5],
+        pattern: Pattern::Plain,
+        scale: 0.5,
+        noise: 0.05,
+        seed,
+    }
 }
 
 /// A big empty room (walls far away) with optional solids.
@@ -19,11 +25,21 @@ fn empty_room(solids: Vec<Solid>) -> Scene {
     Scene {
         kind: SceneKind::Room,
         seed: 0,
-        room: Room { min: Vec3::new(-50.0, -50.0, 0.0), max: Vec3::new(50.0, 50.0, 10.0), floor_material: 0, wall_material: 1, ceiling_material: 2 },
+        room: Room {
+            min: Vec3::new(-50.0, -50.0, 0.0),
+            max: Vec3::new(50.0, 50.0, 10.0),
+            floor_material: 0,
+            wall_material: 1,
+            ceiling_material: 2,
+        },
         solids,
         portals: vec![],
         materials: vec![plain(1), plain(2), plain(3), plain(4)],
-        light: Light { direction: Vec3::new(0.3, 0.2, 1.0), ambient: 0.4, diffuse: 0.6 },
+        light: Light {
+            direction: Vec3::new(0.3, 0.2, 1.0),
+            ambient: 0.4,
+            diffuse: 0.6,
+        },
     }
 }
 
@@ -33,13 +49,24 @@ fn scenes_and_renders_are_deterministic_and_replayable() {
     for kind in SceneKind::ALL {
         let a = generate(kind, 42);
         assert_eq!(a, generate(kind, 42), "{kind:?}");
-        assert_ne!(a, generate(kind, 43), "{kind:?}: another seed, another scene");
+        assert_ne!(
+            a,
+            generate(kind, 43),
+            "{kind:?}: another seed, another scene"
+        );
         let replayed = Scene::from_json(&a.to_json()).unwrap();
         assert_eq!(replayed, a);
         let pose = [0.0, 0.0, 0.3, 0.0, 0.1, 0.0];
         let r = render(&a, &pose, &k);
-        assert_eq!(r, render(&replayed, &pose, &k), "{kind:?}: replayed scene renders the same bytes");
-        assert!(r.depth.iter().all(|&d| d > 0.0 && d.is_finite()), "{kind:?}: closed rooms: every ray hits");
+        assert_eq!(
+            r,
+            render(&replayed, &pose, &k),
+            "{kind:?}: replayed scene renders the same bytes"
+        );
+        assert!(
+            r.depth.iter().all(|&d| d > 0.0 && d.is_finite()),
+            "{kind:?}: closed rooms: every ray hits"
+        );
     }
     assert!(Scene::from_json("{}").is_err());
 }
@@ -63,7 +90,10 @@ fn floor_depth_matches_the_plane_analytically() {
         }
         for u in [0usize, 31, 63] {
             let got = r.depth[v * 64 + u];
-            assert!((got - expected).abs() <= 1e-4 * expected, "row {v} col {u}: depth {got}, plane gives {expected}");
+            assert!(
+                (got - expected).abs() <= 1e-4 * expected,
+                "row {v} col {u}: depth {got}, plane gives {expected}"
+            );
             assert_eq!(Class::from_id(r.class[v * 64 + u]), Class::Floor);
             checked += 1;
         }
@@ -74,7 +104,11 @@ fn floor_depth_matches_the_plane_analytically() {
 #[test]
 fn a_box_edge_lands_where_the_camera_model_puts_it() {
     let m = 3;
-    let solid = Solid { class: Class::Box, shape: Obb::from_bounds(Vec3::new(2.0, -0.5, 0.0), Vec3::new(3.0, 0.5, 3.0)), material: m };
+    let solid = Solid {
+        class: Class::Box,
+        shape: Obb::from_bounds(Vec3::new(2.0, -0.5, 0.0), Vec3::new(3.0, 0.5, 3.0)),
+        material: m,
+    };
     let scene = empty_room(vec![solid]);
     let k = intrinsics_for(101, 101, 70.0);
     let r = render(&scene, &[0.0, 0.0, 1.0, 0.0, 0.0, 0.0], &k);
@@ -83,19 +117,37 @@ fn a_box_edge_lands_where_the_camera_model_puts_it() {
     let row = 50;
     let inside = (edge + 1.0).ceil() as usize;
     let outside = (edge - 1.0).floor() as usize;
-    assert!((r.depth[row * 101 + inside] - 2.0).abs() < 1e-5, "inside the edge: {}", r.depth[row * 101 + inside]);
+    assert!(
+        (r.depth[row * 101 + inside] - 2.0).abs() < 1e-5,
+        "inside the edge: {}",
+        r.depth[row * 101 + inside]
+    );
     assert_eq!(Class::from_id(r.class[row * 101 + inside]), Class::Box);
-    assert!(r.depth[row * 101 + outside] > 10.0, "outside the edge the far wall: {}", r.depth[row * 101 + outside]);
+    assert!(
+        r.depth[row * 101 + outside] > 10.0,
+        "outside the edge the far wall: {}",
+        r.depth[row * 101 + outside]
+    );
     assert_eq!(Class::from_id(r.class[row * 101 + outside]), Class::Wall);
     // The box spans exactly the columns between its two edges.
-    let box_cols = (0..101).filter(|&u| Class::from_id(r.class[row * 101 + u]) == Class::Box).count() as f32;
-    assert!((box_cols - k.fx * 0.5).abs() <= 1.0, "{box_cols} columns, expected {}", k.fx * 0.5);
+    let box_cols = (0..101)
+        .filter(|&u| Class::from_id(r.class[row * 101 + u]) == Class::Box)
+        .count() as f32;
+    assert!(
+        (box_cols - k.fx * 0.5).abs() <= 1.0,
+        "{box_cols} columns, expected {}",
+        k.fx * 0.5
+    );
 }
 
 /// A camera at flight height in front of the (first) gate barrier, looking at its window.
 fn gate_view(seed: u64) -> (Scene, [f32; 6], Portal) {
     let scene = generate(SceneKind::Gate, seed);
-    let window = *scene.portals.iter().find(|p| p.class == PortalClass::GateOpening).unwrap();
+    let window = *scene
+        .portals
+        .iter()
+        .find(|p| p.class == PortalClass::GateOpening)
+        .unwrap();
     let c = window.shape.center;
     let pose = [0.0, 0.0, 1.25, 0.0, 0.0, (c.y).atan2(c.x)];
     (scene, pose, window)
@@ -104,21 +156,47 @@ fn gate_view(seed: u64) -> (Scene, [f32; 6], Portal) {
 #[test]
 fn teacher_at_a_gate_ugv_cannot_uav_can() {
     let tables = TeacherTables::builtin();
-    let (ugv, uav) = (Embodiment::named("ugv").unwrap(), Embodiment::named("uav").unwrap());
+    let (ugv, uav) = (
+        Embodiment::named("ugv").unwrap(),
+        Embodiment::named("uav").unwrap(),
+    );
     let k = intrinsics_for(96, 96, 70.0);
     for seed in 0..5 {
         let (scene, pose, _) = gate_view(seed);
         let r = render(&scene, &pose, &k);
         let t_ugv = teacher_pixels(&r, &scene, &ugv, pose[2], tables.get("ugv").unwrap());
         let t_uav = teacher_pixels(&r, &scene, &uav, pose[2], tables.get("uav").unwrap());
-        let opening: Vec<usize> = (0..r.portals.len()).filter(|&i| r.portals[i] & PortalClass::GateOpening.bit() != 0).collect();
-        assert!(opening.len() > 50, "seed {seed}: the window is in view ({} pixels)", opening.len());
-        assert!(opening.iter().all(|&i| t_ugv[i] == 0.0), "seed {seed}: a quadruped cannot pass the gate opening");
-        assert!(opening.iter().all(|&i| t_uav[i] == 1.0), "seed {seed}: a drone flies through it");
+        let opening: Vec<usize> = (0..r.portals.len())
+            .filter(|&i| r.portals[i] & PortalClass::GateOpening.bit() != 0)
+            .collect();
+        assert!(
+            opening.len() > 50,
+            "seed {seed}: the window is in view ({} pixels)",
+            opening.len()
+        );
+        assert!(
+            opening.iter().all(|&i| t_ugv[i] == 0.0),
+            "seed {seed}: a quadruped cannot pass the gate opening"
+        );
+        assert!(
+            opening.iter().all(|&i| t_uav[i] == 1.0),
+            "seed {seed}: a drone flies through it"
+        );
         // The barrier's panels around the window at flight height are obstacles for both.
-        let panel_at_flight: Vec<usize> = (0..r.class.len()).filter(|&i| Class::from_id(r.class[i]) == Class::Gate && r.portals[i] == 0 && (r.points[i].z - pose[2]).abs() < 0.1).collect();
+        let panel_at_flight: Vec<usize> = (0..r.class.len())
+            .filter(|&i| {
+                Class::from_id(r.class[i]) == Class::Gate
+                    && r.portals[i] == 0
+                    && (r.points[i].z - pose[2]).abs() < 0.1
+            })
+            .collect();
         assert!(!panel_at_flight.is_empty());
-        assert!(panel_at_flight.iter().all(|&i| t_uav[i] == 0.0 && t_ugv[i] == 0.0), "seed {seed}");
+        assert!(
+            panel_at_flight
+                .iter()
+                .all(|&i| t_uav[i] == 0.0 && t_ugv[i] == 0.0),
+            "seed {seed}"
+        );
         // A drone does not fly through the low passage.
         for i in 0..r.portals.len() {
             if r.portals[i] & PortalClass::Passage.bit() != 0 {
@@ -133,7 +211,11 @@ fn teacher_floor_respects_the_body_and_the_tables_are_checked() {
     let tables = TeacherTables::builtin();
     let ugv = Embodiment::named("ugv").unwrap();
     // A box right ahead: floor within the body radius of it is not traversable.
-    let solid = Solid { class: Class::Box, shape: Obb::from_bounds(Vec3::new(2.0, -0.3, 0.0), Vec3::new(2.4, 0.3, 0.3)), material: 3 };
+    let solid = Solid {
+        class: Class::Box,
+        shape: Obb::from_bounds(Vec3::new(2.0, -0.3, 0.0), Vec3::new(2.4, 0.3, 0.3)),
+        material: 3,
+    };
     let scene = empty_room(vec![solid]);
     let k = intrinsics_for(96, 96, 70.0);
     let r = render(&scene, &[0.0, 0.0, 0.3, 0.0, 0.15, 0.0], &k);
@@ -148,12 +230,23 @@ fn teacher_floor_respects_the_body_and_the_tables_are_checked() {
         }
     }
     // Tables are data and are checked.
-    assert!(TeacherTables::from_json(r#"{"ugv": {"classes": {"floor": 1.0}, "portals": {}}}"#).unwrap_err().to_string().contains("missing"));
-    let bad = embodied_diffusion_scenes::teacher::BUILTIN_TABLES.replace("\"rug\": 0.8", "\"rug\": 1.8");
-    assert!(TeacherTables::from_json(&bad).unwrap_err().to_string().contains("[0, 1]"));
+    assert!(
+        TeacherTables::from_json(r#"{"ugv": {"classes": {"floor": 1.0}, "portals": {}}}"#)
+            .unwrap_err()
+            .to_string()
+            .contains("missing")
+    );
+    let bad =
+        embodied_diffusion_scenes::teacher::BUILTIN_TABLES.replace("\"rug\": 0.8", "\"rug\": 1.8");
+    assert!(TeacherTables::from_json(&bad)
+        .unwrap_err()
+        .to_string()
+        .contains("[0, 1]"));
     assert!(tables.get("tank").is_err());
     // Area resampling keeps means.
-    let img: Vec<f32> = (0..224 * 224).map(|i| ((i % 224) < 112) as u8 as f32).collect();
+    let img: Vec<f32> = (0..224 * 224)
+        .map(|i| ((i % 224) < 112) as u8 as f32)
+        .collect();
     let m = area_resample(&img, 224, 224, 64);
     assert!((m.iter().sum::<f32>() / m.len() as f32 - 0.5).abs() < 1e-5);
 }
@@ -162,49 +255,92 @@ fn teacher_floor_respects_the_body_and_the_tables_are_checked() {
 fn supervision_starts_at_the_bottom_ends_at_the_goal_and_stays_on_traversable_cells() {
     // Traversable: the lower half plus a corridor up the right side.
     let n = 64;
-    let teacher: Vec<f32> = (0..n * n).map(|i| { let (x, y) = (i % n, i / n); (y >= 36 || (x >= 44 && x < 56)) as u8 as f32 }).collect();
+    let teacher: Vec<f32> = (0..n * n)
+        .map(|i| {
+            let (x, y) = (i % n, i / n);
+            (y >= 36 || (x >= 44 && x < 56)) as u8 as f32
+        })
+        .collect();
     let o = SupervisionOptions::default();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let s = supervise(&teacher, n, 40, &mut rng, &o).unwrap();
     // Some goals up the corridor cannot be reached by a near-straight path without cutting
     // the corner: those draws are rejected and counted, every attempt.
     assert!(s.paths.len() >= 30, "{} paths", s.paths.len());
-    assert!(s.rejected >= (40 - s.paths.len()) * o.attempts, "{} rejections", s.rejected);
+    assert!(
+        s.rejected >= (40 - s.paths.len()) * o.attempts,
+        "{} rejections",
+        s.rejected
+    );
     for p in &s.paths {
-        assert!(p.start.y >= 61.0 && (p.start.x - 31.5).abs() < 8.0, "start {}", p.start);
+        assert!(
+            p.start.y >= 61.0 && (p.start.x - 31.5).abs() < 8.0,
+            "start {}",
+            p.start
+        );
         assert_eq!(*p.control.first().unwrap(), p.start);
         assert_eq!(*p.control.last().unwrap(), p.goal);
         assert_eq!(p.control.len(), o.waypoints + 2);
         assert!(p.goal.distance(p.start) >= o.goal_min_distance);
-        assert!(p.goal.y < 20.0, "the most distant traversable region is up the corridor: goal {}", p.goal);
+        assert!(
+            p.goal.y < 20.0,
+            "the most distant traversable region is up the corridor: goal {}",
+            p.goal
+        );
         let cell = |c: Vec2| c.y.round() as usize * n + c.x.round() as usize;
         assert_eq!(p.trace[cell(p.start)], 1);
         assert_eq!(p.trace[cell(p.goal)], 1);
         let on: Vec<usize> = (0..n * n).filter(|&i| p.trace[i] == 1).collect();
         let off = on.iter().filter(|&&i| teacher[i] < 0.5).count();
-        assert!(off as f32 <= o.max_off_fraction * on.len() as f32, "{off} of {} trace cells off the traversable region", on.len());
+        assert!(
+            off as f32 <= o.max_off_fraction * on.len() as f32,
+            "{off} of {} trace cells off the traversable region",
+            on.len()
+        );
         // A thin, connected trace: every cell has an 8-neighbour on the trace.
         for &i in &on {
             let (x, y) = ((i % n) as i64, (i / n) as i64);
-            let neighbours = (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (dx, dy))).filter(|&(dx, dy)| (dx, dy) != (0, 0)).filter(|&(dx, dy)| {
-                let (xx, yy) = (x + dx, y + dy);
-                xx >= 0 && yy >= 0 && xx < n as i64 && yy < n as i64 && p.trace[(yy as usize) * n + xx as usize] == 1
-            }).count();
-            assert!(neighbours >= 1 && neighbours <= 4, "cell ({x}, {y}) has {neighbours} neighbours");
+            let neighbours = (-1..=1)
+                .flat_map(|dy| (-1..=1).map(move |dx| (dx, dy)))
+                .filter(|&(dx, dy)| (dx, dy) != (0, 0))
+                .filter(|&(dx, dy)| {
+                    let (xx, yy) = (x + dx, y + dy);
+                    xx >= 0
+                        && yy >= 0
+                        && xx < n as i64
+                        && yy < n as i64
+                        && p.trace[(yy as usize) * n + xx as usize] == 1
+                })
+                .count();
+            assert!(
+                neighbours >= 1 && neighbours <= 4,
+                "cell ({x}, {y}) has {neighbours} neighbours"
+            );
         }
     }
     // No traversable region: no paths, not an error.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-    assert!(supervise(&vec![0.0; n * n], n, 3, &mut rng, &o).unwrap().paths.is_empty());
+    assert!(supervise(&vec![0.0; n * n], n, 3, &mut rng, &o)
+        .unwrap()
+        .paths
+        .is_empty());
     assert!(supervise(&teacher[1..], n, 3, &mut rng, &o).is_err());
 }
 
 #[test]
 fn the_spline_interpolates_and_is_smooth() {
-    let pts = [Vec2::new(0.0, 0.0), Vec2::new(5.0, 3.0), Vec2::new(10.0, -1.0), Vec2::new(15.0, 2.0)];
+    let pts = [
+        Vec2::new(0.0, 0.0),
+        Vec2::new(5.0, 3.0),
+        Vec2::new(10.0, -1.0),
+        Vec2::new(15.0, 2.0),
+    ];
     let curve = natural_spline(&pts, 0.1);
     for p in pts {
-        assert!(curve.iter().any(|c| c.distance(p) < 1e-4), "{p} on the curve");
+        assert!(
+            curve.iter().any(|c| c.distance(p) < 1e-4),
+            "{p} on the curve"
+        );
     }
     // Smooth: consecutive steps turn by small angles.
     for w in curve.windows(3) {
@@ -225,8 +361,16 @@ fn datasets_are_deterministic_and_read_back() {
     assert_eq!((m.count, m.shards.len()), (6, 2));
     assert_eq!(m.per_embodiment["ugv"], 3);
     write_dataset(&dir.join("b"), &o, &|_| {}).unwrap();
-    for f in ["shard-00000.safetensors", "shard-00001.safetensors", "shard-00000.scenes.jsonl"] {
-        assert_eq!(std::fs::read(dir.join("a").join(f)).unwrap(), std::fs::read(dir.join("b").join(f)).unwrap(), "{f}: same seed, same bytes");
+    for f in [
+        "shard-00000.safetensors",
+        "shard-00001.safetensors",
+        "shard-00000.scenes.jsonl",
+    ] {
+        assert_eq!(
+            std::fs::read(dir.join("a").join(f)).unwrap(),
+            std::fs::read(dir.join("b").join(f)).unwrap(),
+            "{f}: same seed, same bytes"
+        );
     }
     assert!(image::open(dir.join("a/preview.png")).is_ok());
     let mut ds = Dataset::open(dir.join("a")).unwrap();
@@ -234,22 +378,46 @@ fn datasets_are_deterministic_and_read_back() {
     for i in [0, 5, 3] {
         let mut generated = generate_sample(i, &o).unwrap();
         (generated.rejected_paths, generated.rejected_frames) = (0, 0);
-        assert_eq!(ds.get(i).unwrap(), generated, "sample {i} reads back as generated");
+        assert_eq!(
+            ds.get(i).unwrap(),
+            generated,
+            "sample {i} reads back as generated"
+        );
     }
     assert!(ds.get(6).is_err());
     o.seed = 12;
-    assert_ne!(generate_sample(0, &o).unwrap().rgb, generate_sample(0, &DatasetOptions { seed: 11, ..o.clone() }).unwrap().rgb);
-    assert!(Dataset::open(dir.join("missing")).unwrap_err().to_string().contains("dataset folder"));
+    assert_ne!(
+        generate_sample(0, &o).unwrap().rgb,
+        generate_sample(
+            0,
+            &DatasetOptions {
+                seed: 11,
+                ..o.clone()
+            }
+        )
+        .unwrap()
+        .rgb
+    );
+    assert!(Dataset::open(dir.join("missing"))
+        .unwrap_err()
+        .to_string()
+        .contains("dataset folder"));
 }
 
 #[test]
 fn bad_dataset_requests_are_clear_errors() {
     let e = Embodiment::named("tank").unwrap_err().to_string();
-    assert!(e.contains("tank") && e.contains("ugv") && e.contains("uav"), "{e}");
+    assert!(
+        e.contains("tank") && e.contains("ugv") && e.contains("uav"),
+        "{e}"
+    );
     assert!(DatasetOptions::parse_embodiments("wheelchair").is_err());
     let o = DatasetOptions::new(DatasetOptions::parse_embodiments("ugv").unwrap(), 0, 0);
     assert!(o.validate().unwrap_err().to_string().contains("count is 0"));
-    let o = DatasetOptions { size: 4, ..DatasetOptions::new(DatasetOptions::parse_embodiments("ugv").unwrap(), 1, 0) };
+    let o = DatasetOptions {
+        size: 4,
+        ..DatasetOptions::new(DatasetOptions::parse_embodiments("ugv").unwrap(), 1, 0)
+    };
     assert!(o.validate().is_err());
 }
 
@@ -259,19 +427,33 @@ fn real_frames_with_external_teacher_maps_make_a_dataset() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     // A 100x80 frame, its teacher map (lower 60% traversable) at another size, and a depth.
-    image::RgbImage::from_fn(100, 80, |x, y| image::Rgb([x as u8, y as u8, 90])).save(dir.join("f.png")).unwrap();
-    image::GrayImage::from_fn(50, 40, |_, y| image::Luma([if y >= 16 { 255 } else { 0 }])).save(dir.join("t.png")).unwrap();
-    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(100, 80, image::Luma([1234])).save(dir.join("d.png")).unwrap();
+    image::RgbImage::from_fn(100, 80, |x, y| image::Rgb([x as u8, y as u8, 90]))
+        .save(dir.join("f.png"))
+        .unwrap();
+    image::GrayImage::from_fn(50, 40, |_, y| image::Luma([if y >= 16 { 255 } else { 0 }]))
+        .save(dir.join("t.png"))
+        .unwrap();
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(100, 80, image::Luma([1234]))
+        .save(dir.join("d.png"))
+        .unwrap();
     std::fs::write(
         dir.join("list.jsonl"),
         "{\"image\": \"f.png\", \"teacher\": \"t.png\", \"state\": [0, 0, 0.3, 0, 0.1, 0], \"embodiment\": \"ugv\", \"depth\": \"d.png\"}\n\
          {\"image\": \"f.png\", \"teacher\": \"t.png\", \"state\": [0, 0, 1.2, 0, 0, 0], \"embodiment\": \"uav\"}\n",
     )
     .unwrap();
-    let frames = embodied_diffusion_scenes::dataset::ExternalFrame::read_list(&dir.join("list.jsonl")).unwrap();
+    let frames =
+        embodied_diffusion_scenes::dataset::ExternalFrame::read_list(&dir.join("list.jsonl"))
+            .unwrap();
     let mut o = DatasetOptions::new(DatasetOptions::parse_embodiments("both").unwrap(), 0, 3);
     o.size = 64;
-    let m = embodied_diffusion_scenes::dataset::write_external_dataset(&dir.join("ds"), &frames, &o, &|_| {}).unwrap();
+    let m = embodied_diffusion_scenes::dataset::write_external_dataset(
+        &dir.join("ds"),
+        &frames,
+        &o,
+        &|_| {},
+    )
+    .unwrap();
     assert_eq!(m.count, 2);
     let mut ds = Dataset::open(dir.join("ds")).unwrap();
     let s0 = ds.get(0).unwrap();
@@ -281,10 +463,19 @@ fn real_frames_with_external_teacher_maps_make_a_dataset() {
     // Teacher resampled to 64x64: rows 0-25 not traversable (40% of the height), the rest yes.
     assert_eq!(s0.teacher[10 * 64 + 5], 0.0);
     assert_eq!(s0.teacher[40 * 64 + 5], 1.0);
-    assert!(s0.goal[0][1] >= 25.0, "goal on the traversable part: {:?}", s0.goal);
+    assert!(
+        s0.goal[0][1] >= 25.0,
+        "goal on the traversable part: {:?}",
+        s0.goal
+    );
     let s1 = ds.get(1).unwrap();
     assert_eq!(s1.embodiment, 1);
     assert!(s1.depth_mm.iter().all(|&d| d == 0));
     std::fs::write(dir.join("bad.jsonl"), "{\"image\": \"f.png\"}\n").unwrap();
-    assert!(embodied_diffusion_scenes::dataset::ExternalFrame::read_list(&dir.join("bad.jsonl")).unwrap_err().to_string().contains("line 1"));
+    assert!(
+        embodied_diffusion_scenes::dataset::ExternalFrame::read_list(&dir.join("bad.jsonl"))
+            .unwrap_err()
+            .to_string()
+            .contains("line 1")
+    );
 }

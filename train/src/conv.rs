@@ -15,10 +15,23 @@ pub struct Conv {
     padding: usize,
 }
 
-pub fn conv(cin: usize, cout: usize, kernel: usize, stride: usize, padding: usize, vb: VarBuilder) -> Result<Conv> {
+pub fn conv(
+    cin: usize,
+    cout: usize,
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+    vb: VarBuilder,
+) -> Result<Conv> {
     let weight = vb.get_with_hints((cout, cin, kernel, kernel), "weight", Init::Const(0.0))?;
     let bias = vb.get_with_hints(cout, "bias", Init::Const(0.0))?;
-    Ok(Conv { weight, bias, kernel, stride, padding })
+    Ok(Conv {
+        weight,
+        bias,
+        kernel,
+        stride,
+        padding,
+    })
 }
 
 impl Module for Conv {
@@ -27,9 +40,15 @@ impl Module for Conv {
         let o = self.weight.dim(0)?;
         let k = self.kernel;
         if self.stride == 1 && 2 * self.padding + 1 == k {
-            let cols = if k == 1 { x.reshape((b, c, h * w))? } else { crate::fused::im2col(x, k, self.padding)? };
+            let cols = if k == 1 {
+                x.reshape((b, c, h * w))?
+            } else {
+                crate::fused::im2col(x, k, self.padding)?
+            };
             let wm = self.weight.reshape((o, c * k * k))?;
-            let y = wm.broadcast_matmul(&cols)?.broadcast_add(&self.bias.reshape((1, o, 1))?)?;
+            let y = wm
+                .broadcast_matmul(&cols)?
+                .broadcast_add(&self.bias.reshape((1, o, 1))?)?;
             return y.reshape((b, o, h, w));
         }
         let y = x.conv2d(&self.weight, self.padding, self.stride, 1, 1)?;

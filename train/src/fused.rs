@@ -10,7 +10,9 @@ use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
 fn contiguous<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let (start, end) = l.contiguous_offsets().ok_or_else(|| candle_core::Error::Msg(format!("{what}: input must be contiguous")))?;
+    let (start, end) = l
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg(format!("{what}: input must be contiguous")))?;
     Ok(&s.as_slice::<f32>()?[start..end])
 }
 
@@ -33,7 +35,13 @@ struct Col2im {
 /// (ky, kx) and output row y, `f(tap, column, pixel, len)` pairs `len` consecutive entries
 /// of column row `tap` starting at `column` (= y * w + x0) with the pixels starting at
 /// `pixel` (= sy * w + sx0). Im2col copies along the runs, col2im adds back along them.
-fn tap_runs(k: usize, pad: usize, h: usize, w: usize, mut f: impl FnMut(usize, usize, usize, usize)) {
+fn tap_runs(
+    k: usize,
+    pad: usize,
+    h: usize,
+    w: usize,
+    mut f: impl FnMut(usize, usize, usize, usize),
+) {
     let p = pad as isize;
     for ky in 0..k {
         for kx in 0..k {
@@ -62,19 +70,26 @@ impl CustomOp1 for Im2col {
         let x = contiguous(s, l, "im2col")?;
         let k = self.k;
         let mut out = vec![0.0f32; b * c * k * k * h * w];
-        out.par_chunks_mut(k * k * h * w).enumerate().for_each(|(bc, dst)| {
-            let src = &x[bc * h * w..(bc + 1) * h * w];
-            tap_runs(k, self.pad, h, w, |tap, col, pixel, len| {
-                let row = tap * h * w + col;
-                dst[row..row + len].copy_from_slice(&src[pixel..pixel + len]);
+        out.par_chunks_mut(k * k * h * w)
+            .enumerate()
+            .for_each(|(bc, dst)| {
+                let src = &x[bc * h * w..(bc + 1) * h * w];
+                tap_runs(k, self.pad, h, w, |tap, col, pixel, len| {
+                    let row = tap * h * w + col;
+                    dst[row..row + len].copy_from_slice(&src[pixel..pixel + len]);
+                });
             });
-        });
         Ok((CpuStorage::F32(out), Shape::from((b, c * k * k, h * w))))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
         let (_, _, h, w) = arg.dims4()?;
-        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Col2im { k: self.k, pad: self.pad, h, w })?))
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&Col2im {
+            k: self.k,
+            pad: self.pad,
+            h,
+            w,
+        })?))
     }
 }
 
@@ -120,7 +135,11 @@ struct GroupNormOp {
 fn moments(x: &[f32], eps: f32) -> (f32, f32) {
     let n = x.len() as f64;
     let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n;
-    let var = x.iter().map(|&v| (v as f64 - mean) * (v as f64 - mean)).sum::<f64>() / n;
+    let var = x
+        .iter()
+        .map(|&v| (v as f64 - mean) * (v as f64 - mean))
+        .sum::<f64>()
+        / n;
     (mean as f32, 1.0 / (var as f32 + eps).sqrt())
 }
 
@@ -143,32 +162,70 @@ impl CustomOp3 for GroupNormOp {
         "group_norm"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let (_, c, hw) = self.dims(l1)?;
-        let (x, gamma, beta) = (contiguous(s1, l1, "group_norm x")?, contiguous(s2, l2, "group_norm weight")?, contiguous(s3, l3, "group_norm bias")?);
+        let (x, gamma, beta) = (
+            contiguous(s1, l1, "group_norm x")?,
+            contiguous(s2, l2, "group_norm weight")?,
+            contiguous(s3, l3, "group_norm bias")?,
+        );
         let cg = c / self.groups;
         let mut out = vec![0.0f32; x.len()];
-        out.par_chunks_mut(cg * hw).zip(x.par_chunks(cg * hw)).enumerate().for_each(|(bg, (dst, src))| {
-            let g = bg % self.groups;
-            let (mean, inv) = moments(src, self.eps);
-            for j in 0..cg {
-                let ch = g * cg + j;
-                let (a, b) = (gamma[ch] * inv, beta[ch] - gamma[ch] * inv * mean);
-                for i in j * hw..(j + 1) * hw {
-                    let z = src[i] * a + b;
-                    dst[i] = if self.silu { z * sigmoid(z) } else { z };
+        out.par_chunks_mut(cg * hw)
+            .zip(x.par_chunks(cg * hw))
+            .enumerate()
+            .for_each(|(bg, (dst, src))| {
+                let g = bg % self.groups;
+                let (mean, inv) = moments(src, self.eps);
+                for j in 0..cg {
+                    let ch = g * cg + j;
+                    let (a, b) = (gamma[ch] * inv, beta[ch] - gamma[ch] * inv * mean);
+                    for i in j * hw..(j + 1) * hw {
+                        let z = src[i] * a + b;
+                        dst[i] = if self.silu { z * sigmoid(z) } else { z };
+                    }
                 }
-            }
-        });
+            });
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
-    fn bwd(&self, x: &Tensor, gamma: &Tensor, beta: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        gamma: &Tensor,
+        beta: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let c = gamma.dim(0)?;
         let n = x.elem_count();
         // One op returns [dx (N), dgamma (C), dbeta (C)] flattened.
-        let packed = x.apply_op3_no_bwd(&gamma.contiguous()?, &Tensor::cat(&[&grad.contiguous()?.flatten_all()?, &beta.contiguous()?], 0)?, &GroupNormGrad { groups: self.groups, eps: self.eps, silu: self.silu, shape: x.shape().clone() })?;
-        Ok((Some(packed.narrow(0, 0, n)?.reshape(x.shape())?), Some(packed.narrow(0, n, c)?), Some(packed.narrow(0, n + c, c)?)))
+        let packed = x.apply_op3_no_bwd(
+            &gamma.contiguous()?,
+            &Tensor::cat(
+                &[&grad.contiguous()?.flatten_all()?, &beta.contiguous()?],
+                0,
+            )?,
+            &GroupNormGrad {
+                groups: self.groups,
+                eps: self.eps,
+                silu: self.silu,
+                shape: x.shape().clone(),
+            },
+        )?;
+        Ok((
+            Some(packed.narrow(0, 0, n)?.reshape(x.shape())?),
+            Some(packed.narrow(0, n, c)?),
+            Some(packed.narrow(0, n + c, c)?),
+        ))
     }
 }
 
@@ -185,10 +242,22 @@ impl CustomOp3 for GroupNormGrad {
         "group_norm_grad"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let d = self.shape.dims();
         let (c, hw) = (d[1], d[2..].iter().product::<usize>());
-        let (x, gamma, gb) = (contiguous(s1, l1, "group_norm x")?, contiguous(s2, l2, "group_norm weight")?, contiguous(s3, l3, "group_norm grad")?);
+        let (x, gamma, gb) = (
+            contiguous(s1, l1, "group_norm x")?,
+            contiguous(s2, l2, "group_norm weight")?,
+            contiguous(s3, l3, "group_norm grad")?,
+        );
         let n = x.len();
         let (grad, beta) = (&gb[..n], &gb[n..]);
         let cg = c / self.groups;
@@ -227,7 +296,9 @@ impl CustomOp3 for GroupNormGrad {
                 }
                 let m = (cg * hw) as f64;
                 let (mean_d, mean_dx) = ((sum_d / m) as f32, (sum_dx / m) as f32);
-                let dx: Vec<f32> = (0..cg * hw).map(|i| inv * (dxhat[i] - mean_d - (xs[i] - mean) * inv * mean_dx)).collect();
+                let dx: Vec<f32> = (0..cg * hw)
+                    .map(|i| inv * (dxhat[i] - mean_d - (xs[i] - mean) * inv * mean_dx))
+                    .collect();
                 (dx, dgamma, dbeta)
             })
             .collect();
@@ -263,12 +334,25 @@ pub fn group_norm(groups: usize, channels: usize, eps: f64, vb: VarBuilder) -> R
     }
     let weight = vb.get_with_hints(channels, "weight", Init::Const(1.0))?;
     let bias = vb.get_with_hints(channels, "bias", Init::Const(0.0))?;
-    Ok(GroupNorm { weight, bias, groups, eps: eps as f32 })
+    Ok(GroupNorm {
+        weight,
+        bias,
+        groups,
+        eps: eps as f32,
+    })
 }
 
 impl GroupNorm {
     fn apply(&self, x: &Tensor, silu: bool) -> Result<Tensor> {
-        x.contiguous()?.apply_op3(&self.weight, &self.bias, GroupNormOp { groups: self.groups, eps: self.eps, silu })
+        x.contiguous()?.apply_op3(
+            &self.weight,
+            &self.bias,
+            GroupNormOp {
+                groups: self.groups,
+                eps: self.eps,
+                silu,
+            },
+        )
     }
 
     /// SiLU(GroupNorm(x)) in one op.
@@ -298,16 +382,47 @@ mod tests {
     }
 
     fn rel(a: &Tensor, b: &Tensor) -> f32 {
-        let d = (a - b).unwrap().sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap().sqrt();
-        d / b.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap().sqrt().max(1e-30)
+        let d = (a - b)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+            .sqrt();
+        d / b
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+            .sqrt()
+            .max(1e-30)
     }
 
     /// candle's composed im2col (the one `conv.rs` used before).
     fn im2col_reference(x: &Tensor, k: usize, p: usize) -> Tensor {
         let (b, c, h, w) = x.dims4().unwrap();
-        let padded = x.pad_with_zeros(2, p, p).unwrap().pad_with_zeros(3, p, p).unwrap();
-        let shifted: Vec<Tensor> = (0..k * k).map(|i| padded.narrow(2, i / k, h).unwrap().narrow(3, i % k, w).unwrap()).collect();
-        Tensor::stack(&shifted, 2).unwrap().reshape((b, c * k * k, h * w)).unwrap()
+        let padded = x
+            .pad_with_zeros(2, p, p)
+            .unwrap()
+            .pad_with_zeros(3, p, p)
+            .unwrap();
+        let shifted: Vec<Tensor> = (0..k * k)
+            .map(|i| {
+                padded
+                    .narrow(2, i / k, h)
+                    .unwrap()
+                    .narrow(3, i % k, w)
+                    .unwrap()
+            })
+            .collect();
+        Tensor::stack(&shifted, 2)
+            .unwrap()
+            .reshape((b, c * k * k, h * w))
+            .unwrap()
     }
 
     #[test]
@@ -317,8 +432,18 @@ mod tests {
             let probe = random(&[2, 3 * k * k, 35], 2);
             let (ours, reference) = (im2col(&x, k, p).unwrap(), im2col_reference(&x, k, p));
             assert_eq!(rel(&ours, &reference), 0.0, "k {k}");
-            let g1 = (ours * &probe).unwrap().sum_all().unwrap().backward().unwrap();
-            let g2 = (reference * &probe).unwrap().sum_all().unwrap().backward().unwrap();
+            let g1 = (ours * &probe)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let g2 = (reference * &probe)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
             let e = rel(g1.get(&x).unwrap(), g2.get(&x).unwrap());
             assert!(e < 1e-6, "k {k}: im2col gradient relative L2 {e:.2e}");
         }
@@ -330,8 +455,15 @@ mod tests {
             let x = Var::from_tensor(&random(&[3, 8, 4, 5], 3).affine(2.0, 0.5).unwrap()).unwrap();
             let w = Var::from_tensor(&random(&[8], 4).affine(0.5, 1.0).unwrap()).unwrap();
             let b = Var::from_tensor(&random(&[8], 5)).unwrap();
-            let ours = GroupNorm { weight: w.as_tensor().clone(), bias: b.as_tensor().clone(), groups: 4, eps: 1e-5 };
-            let reference = candle_nn::GroupNorm::new(w.as_tensor().clone(), b.as_tensor().clone(), 8, 4, 1e-5).unwrap();
+            let ours = GroupNorm {
+                weight: w.as_tensor().clone(),
+                bias: b.as_tensor().clone(),
+                groups: 4,
+                eps: 1e-5,
+            };
+            let reference =
+                candle_nn::GroupNorm::new(w.as_tensor().clone(), b.as_tensor().clone(), 8, 4, 1e-5)
+                    .unwrap();
             let (mut y1, mut y2) = (ours.forward(&x).unwrap(), reference.forward(&x).unwrap());
             if silu {
                 (y1, y2) = (ours.forward_silu(&x).unwrap(), y2.silu().unwrap());
@@ -339,8 +471,18 @@ mod tests {
             let e = rel(&y1, &y2);
             assert!(e < 1e-6, "silu {silu}: forward relative L2 {e:.2e}");
             let probe = random(&[3, 8, 4, 5], 6);
-            let g1 = (y1 * &probe).unwrap().sum_all().unwrap().backward().unwrap();
-            let g2 = (y2 * &probe).unwrap().sum_all().unwrap().backward().unwrap();
+            let g1 = (y1 * &probe)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let g2 = (y2 * &probe)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
             for (name, v) in [("x", &x), ("weight", &w), ("bias", &b)] {
                 let e = rel(g1.get(v).unwrap(), g2.get(v).unwrap());
                 assert!(e < 1e-5, "silu {silu}: d{name} relative L2 {e:.2e}");

@@ -31,7 +31,15 @@ pub struct LossWeights {
 
 impl Default for LossWeights {
     fn default() -> Self {
-        LossWeights { trav: 0.1, distil: 1.0, path: 0.05, trav_temperature: 0.1, smoothness: 0.1, waypoints: 8, waypoint_temperature: 0.05 }
+        LossWeights {
+            trav: 0.1,
+            distil: 1.0,
+            path: 0.05,
+            trav_temperature: 0.1,
+            smoothness: 0.1,
+            waypoints: 8,
+            waypoint_temperature: 0.05,
+        }
     }
 }
 
@@ -47,7 +55,13 @@ pub struct Losses {
 /// Bin membership [B, bins, M*M] of every cell along each sample's start -> goal axis, as
 /// the engine's waypoint definition bins them (slabs centred on s = 1/bins, ..., 1; cells
 /// outside them: none).
-pub fn bin_masks(starts: &[[f32; 2]], goals: &[[f32; 2]], map: usize, bins: usize, device: &Device) -> Result<Tensor> {
+pub fn bin_masks(
+    starts: &[[f32; 2]],
+    goals: &[[f32; 2]],
+    map: usize,
+    bins: usize,
+    device: &Device,
+) -> Result<Tensor> {
     let mut m = vec![0.0f32; starts.len() * bins * map * map];
     for (b, (s, g)) in starts.iter().zip(goals).enumerate() {
         let (ax, ay) = (g[0] - s[0], g[1] - s[1]);
@@ -67,16 +81,28 @@ pub fn bin_masks(starts: &[[f32; 2]], goals: &[[f32; 2]], map: usize, bins: usiz
 
 /// Cell centre coordinates [M*M, 2] in map widths.
 pub fn cell_coordinates(map: usize, device: &Device) -> Result<Tensor> {
-    let v: Vec<f32> = (0..map * map).flat_map(|i| [(i % map) as f32 / map as f32, (i / map) as f32 / map as f32]).collect();
+    let v: Vec<f32> = (0..map * map)
+        .flat_map(|i| [(i % map) as f32 / map as f32, (i / map) as f32 / map as f32])
+        .collect();
     Tensor::from_vec(v, (map * map, 2), device)
 }
 
 /// Differentiable waypoints [B, bins, 2] (map widths) of heat [B, M*M] in [0, 1].
-pub fn soft_waypoints(heat: &Tensor, masks: &Tensor, coords: &Tensor, temperature: f64) -> Result<Tensor> {
+pub fn soft_waypoints(
+    heat: &Tensor,
+    masks: &Tensor,
+    coords: &Tensor,
+    temperature: f64,
+) -> Result<Tensor> {
     let peak = heat.max_keepdim(1)?;
     let w = ((heat.broadcast_sub(&peak)? / temperature)?.exp()?).unsqueeze(1)?; // [B, 1, MM]
     let mw = masks.broadcast_mul(&w)?; // [B, bins, MM]
-    let num = mw.matmul(&coords.unsqueeze(0)?.broadcast_as((heat.dim(0)?, coords.dim(0)?, 2))?.contiguous()?)?;
+    let num = mw.matmul(
+        &coords
+            .unsqueeze(0)?
+            .broadcast_as((heat.dim(0)?, coords.dim(0)?, 2))?
+            .contiguous()?,
+    )?;
     let den = (mw.sum_keepdim(D::Minus1)? + 1e-12)?;
     num.broadcast_div(&den)
 }
@@ -111,10 +137,15 @@ pub fn losses(
     let (noise, x0) = match prediction {
         Prediction::Epsilon => {
             // x0_hat = (x_t - sqrt(1 - ab) eps_hat) / sqrt(ab), per sample.
-            let x0 = x_t.broadcast_sub(&model_output.broadcast_mul(sqrt_1mab)?)?.broadcast_div(sqrt_ab)?;
+            let x0 = x_t
+                .broadcast_sub(&model_output.broadcast_mul(sqrt_1mab)?)?
+                .broadcast_div(sqrt_ab)?;
             ((model_output - eps)?.sqr()?.mean_all()?, x0)
         }
-        Prediction::Sample => ((model_output - x0_true)?.sqr()?.mean_all()?, model_output.clone()),
+        Prediction::Sample => (
+            (model_output - x0_true)?.sqr()?.mean_all()?,
+            model_output.clone(),
+        ),
     };
     let x0 = x0.clamp(-1.0, 1.0)?;
     let flat = x0.reshape((b, ()))?;
@@ -125,7 +156,13 @@ pub fn losses(
     let wp = soft_waypoints(&heat, masks, coords, w.waypoint_temperature)?;
     let path = path_loss(&wp, w.smoothness)?;
     let total = (&noise + (&trav * w.trav)? + (&distil * w.distil)? + (&path * w.path)?)?;
-    Ok(Losses { noise: noise.to_scalar()?, trav: trav.to_scalar()?, distil: distil.to_scalar()?, path: path.to_scalar()?, total })
+    Ok(Losses {
+        noise: noise.to_scalar()?,
+        trav: trav.to_scalar()?,
+        distil: distil.to_scalar()?,
+        path: path.to_scalar()?,
+        total,
+    })
 }
 
 #[cfg(test)]
@@ -144,19 +181,36 @@ mod tests {
         let heat: Vec<f32> = (0..m * m)
             .map(|i| {
                 let (x, y) = ((i % m) as f32, (i / m) as f32);
-                let t = ((x - start[0]) * (goal[0] - start[0]) + (y - start[1]) * (goal[1] - start[1])) / ((goal[0] - start[0]).powi(2) + (goal[1] - start[1]).powi(2));
-                let off = ((x - start[0] - t * (goal[0] - start[0])).powi(2) + (y - start[1] - t * (goal[1] - start[1])).powi(2)).sqrt();
+                let t = ((x - start[0]) * (goal[0] - start[0])
+                    + (y - start[1]) * (goal[1] - start[1]))
+                    / ((goal[0] - start[0]).powi(2) + (goal[1] - start[1]).powi(2));
+                let off = ((x - start[0] - t * (goal[0] - start[0])).powi(2)
+                    + (y - start[1] - t * (goal[1] - start[1])).powi(2))
+                .sqrt();
                 (0.9 - 0.15 * off).max(0.0) + 0.05 * ((i * 7919 % 13) as f32 / 13.0)
             })
             .collect();
         let o = WaypointOptions::default();
-        let Waypoints::Path(engine) = heatmap_waypoints(&heat, m, start.into(), goal.into(), &o).unwrap() else { panic!("no path") };
+        let Waypoints::Path(engine) =
+            heatmap_waypoints(&heat, m, start.into(), goal.into(), &o).unwrap()
+        else {
+            panic!("no path")
+        };
         let masks = bin_masks(&[start], &[goal], m, o.count, &d).unwrap();
-        let soft = soft_waypoints(&Tensor::from_vec(heat, (1, m * m), &d).unwrap(), &masks, &cell_coordinates(m, &d).unwrap(), o.temperature as f64).unwrap();
+        let soft = soft_waypoints(
+            &Tensor::from_vec(heat, (1, m * m), &d).unwrap(),
+            &masks,
+            &cell_coordinates(m, &d).unwrap(),
+            o.temperature as f64,
+        )
+        .unwrap();
         let soft = soft.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         for (b, w) in engine.iter().enumerate() {
             let (x, y) = (soft[2 * b] * m as f32, soft[2 * b + 1] * m as f32);
-            assert!((x - w.x).abs() < 1e-3 && (y - w.y).abs() < 1e-3, "waypoint {b}: trainer ({x}, {y}) vs engine {w}");
+            assert!(
+                (x - w.x).abs() < 1e-3 && (y - w.y).abs() < 1e-3,
+                "waypoint {b}: trainer ({x}, {y}) vs engine {w}"
+            );
         }
     }
 
@@ -166,24 +220,78 @@ mod tests {
     fn epsilon_and_sample_prediction_agree_on_a_perfect_model() {
         let d = Device::Cpu;
         let (b, m) = (2, 8);
-        let x0: Vec<f32> = (0..b * m * m).map(|i| if i % 7 == 0 { 1.0 } else { -1.0 }).collect();
-        let eps: Vec<f32> = (0..b * m * m).map(|i| ((i * 37 % 11) as f32 - 5.0) / 3.0).collect();
+        let x0: Vec<f32> = (0..b * m * m)
+            .map(|i| if i % 7 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let eps: Vec<f32> = (0..b * m * m)
+            .map(|i| ((i * 37 % 11) as f32 - 5.0) / 3.0)
+            .collect();
         let (sab, s1mab) = ([0.8f32, 0.3], [0.6f32, (1.0f32 - 0.09).sqrt()]);
-        let x_t: Vec<f32> = (0..b * m * m).map(|i| sab[i / (m * m)] * x0[i] + s1mab[i / (m * m)] * eps[i]).collect();
+        let x_t: Vec<f32> = (0..b * m * m)
+            .map(|i| sab[i / (m * m)] * x0[i] + s1mab[i / (m * m)] * eps[i])
+            .collect();
         let t = |v: Vec<f32>, s: &[usize]| Tensor::from_vec(v, s, &d).unwrap();
-        let (x0, eps, x_t) = (t(x0, &[b, 1, m, m]), t(eps, &[b, 1, m, m]), t(x_t, &[b, 1, m, m]));
-        let (sab, s1mab) = (t(sab.to_vec(), &[b, 1, 1, 1]), t(s1mab.to_vec(), &[b, 1, 1, 1]));
-        let teacher = t((0..b * m * m).map(|i| (i % 3) as f32 / 2.0).collect(), &[b, 1, m, m]);
-        let masks = bin_masks(&[[1.0, 7.0], [0.0, 6.0]], &[[6.0, 1.0], [7.0, 0.0]], m, 4, &d).unwrap();
+        let (x0, eps, x_t) = (
+            t(x0, &[b, 1, m, m]),
+            t(eps, &[b, 1, m, m]),
+            t(x_t, &[b, 1, m, m]),
+        );
+        let (sab, s1mab) = (
+            t(sab.to_vec(), &[b, 1, 1, 1]),
+            t(s1mab.to_vec(), &[b, 1, 1, 1]),
+        );
+        let teacher = t(
+            (0..b * m * m).map(|i| (i % 3) as f32 / 2.0).collect(),
+            &[b, 1, m, m],
+        );
+        let masks = bin_masks(
+            &[[1.0, 7.0], [0.0, 6.0]],
+            &[[6.0, 1.0], [7.0, 0.0]],
+            m,
+            4,
+            &d,
+        )
+        .unwrap();
         let coords = cell_coordinates(m, &d).unwrap();
-        let w = LossWeights { waypoints: 4, ..Default::default() };
-        let run = |p: Prediction, out: &Tensor| losses(p, out, &eps, &x0, &x_t, &sab, &s1mab, &teacher, &teacher, &masks, &coords, &w).unwrap();
+        let w = LossWeights {
+            waypoints: 4,
+            ..Default::default()
+        };
+        let run = |p: Prediction, out: &Tensor| {
+            losses(
+                p, out, &eps, &x0, &x_t, &sab, &s1mab, &teacher, &teacher, &masks, &coords, &w,
+            )
+            .unwrap()
+        };
         let e = run(Prediction::Epsilon, &eps);
         let s = run(Prediction::Sample, &x0);
-        assert!(e.noise < 1e-12 && s.noise < 1e-12, "noise terms {} {}", e.noise, s.noise);
-        assert!((e.trav - s.trav).abs() < 1e-5 && (e.path - s.path).abs() < 1e-5, "trav {} vs {}, path {} vs {}", e.trav, s.trav, e.path, s.path);
+        assert!(
+            e.noise < 1e-12 && s.noise < 1e-12,
+            "noise terms {} {}",
+            e.noise,
+            s.noise
+        );
+        assert!(
+            (e.trav - s.trav).abs() < 1e-5 && (e.path - s.path).abs() < 1e-5,
+            "trav {} vs {}, path {} vs {}",
+            e.trav,
+            s.trav,
+            e.path,
+            s.path
+        );
         let wrong = run(Prediction::Sample, &eps);
-        let expected = (eps.clone() - &x0).unwrap().sqr().unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap();
-        assert!((wrong.noise - expected).abs() < 1e-6 && wrong.noise > 0.1, "x0 MSE {} vs {expected}", wrong.noise);
+        let expected = (eps.clone() - &x0)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .mean_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(
+            (wrong.noise - expected).abs() < 1e-6 && wrong.noise > 0.1,
+            "x0 MSE {} vs {expected}",
+            wrong.noise
+        );
     }
 }

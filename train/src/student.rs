@@ -49,8 +49,18 @@ pub fn film(x: &Tensor, gamma_beta: &Tensor, c: usize) -> Result<Tensor> {
 }
 
 impl Student {
-    pub fn new(config: &StudentConfig, d: usize, grid: (usize, usize), vb: VarBuilder) -> Result<Self> {
-        let (c, e, g, eps) = (config.channels, config.state_dim, config.norm_groups, config.norm_eps as f64);
+    pub fn new(
+        config: &StudentConfig,
+        d: usize,
+        grid: (usize, usize),
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let (c, e, g, eps) = (
+            config.channels,
+            config.state_dim,
+            config.norm_groups,
+            config.norm_eps as f64,
+        );
         let proj = crate::conv::conv(d, c, 1, 1, 0, vb.pp("adapter").pp("proj"))?;
         let mut blocks = Vec::new();
         for i in 0..config.adapter_blocks {
@@ -66,16 +76,33 @@ impl Student {
         let fc2 = linear(e, e, vb.pp("state").pp("fc2"))?;
         let film = linear(e, 2 * c, vb.pp("film"))?;
         let stages_n = config.stages_for(grid.0, grid.1);
-        assert_eq!(stages_n, config.decoder_channels.len(), "validated by the engine's NetworkConfig");
+        assert_eq!(
+            stages_n,
+            config.decoder_channels.len(),
+            "validated by the engine's NetworkConfig"
+        );
         let mut stages = Vec::new();
         let mut cin = c;
         for (j, &cj) in config.decoder_channels.iter().enumerate() {
             let p = vb.pp("decoder").pp("stages").pp(j);
-            stages.push(Stage { conv: crate::conv::conv(cin, cj, 3, 1, 1, p.pp("conv"))?, film: linear(e, 2 * cj, p.pp("film"))?, norm: group_norm(g, cj, eps, p.pp("norm"))? });
+            stages.push(Stage {
+                conv: crate::conv::conv(cin, cj, 3, 1, 1, p.pp("conv"))?,
+                film: linear(e, 2 * cj, p.pp("film"))?,
+                norm: group_norm(g, cj, eps, p.pp("norm"))?,
+            });
             cin = cj;
         }
         let out = crate::conv::conv(cin, 1, 1, 1, 0, vb.pp("decoder").pp("out"))?;
-        Ok(Student { config: config.clone(), proj, blocks, fc1, fc2, film, stages, out })
+        Ok(Student {
+            config: config.clone(),
+            proj,
+            blocks,
+            fc1,
+            fc2,
+            film,
+            stages,
+            out,
+        })
     }
 
     /// `features` [B, D, h, w], normalised `state` [B, 6].
@@ -86,10 +113,16 @@ impl Student {
             let h = b.conv1.forward(&b.norm1.forward_silu(&f)?)?;
             f = (b.conv2.forward(&b.norm2.forward_silu(&h)?)? + f)?;
         }
-        let e = self.fc2.forward(&self.fc1.forward(state)?.silu()?)?.silu()?;
+        let e = self
+            .fc2
+            .forward(&self.fc1.forward(state)?.silu()?)?
+            .silu()?;
         let modulated = film(&f, &self.film.forward(&e)?, c)?;
         let (bsz, _, gh, gw) = modulated.dims4()?;
-        let z_film = modulated.reshape((bsz, c, gh * gw))?.transpose(1, 2)?.contiguous()?;
+        let z_film = modulated
+            .reshape((bsz, c, gh * gw))?
+            .transpose(1, 2)?
+            .contiguous()?;
         let mut x = modulated;
         for st in &self.stages {
             let (h, w) = (x.dim(2)? * 2, x.dim(3)? * 2);
@@ -97,8 +130,16 @@ impl Student {
             let cj = x.dim(1)?;
             x = film(&st.norm.forward(&x)?, &st.film.forward(&e)?, cj)?.silu()?;
         }
-        assert_eq!(x.dim(2)?, self.config.map_size, "grids that need the bicubic resize are not trained here");
+        assert_eq!(
+            x.dim(2)?,
+            self.config.map_size,
+            "grids that need the bicubic resize are not trained here"
+        );
         let logits = self.out.forward(&x)?;
-        Ok(StudentOutput { traversability: candle_nn::ops::sigmoid(&logits)?, logits, z_film })
+        Ok(StudentOutput {
+            traversability: candle_nn::ops::sigmoid(&logits)?,
+            logits,
+            z_film,
+        })
     }
 }

@@ -8,11 +8,11 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use embodied_diffusion::engine::{IMAGENET_MEAN, IMAGENET_STD};
 use embodied_diffusion::model::network::{Embodiment as StateStats, NetworkConfig};
 use embodied_diffusion::model::unet::timestep_embedding;
 use embodied_diffusion::ops::preprocess_params;
 use embodied_diffusion::sampler::cosine_alphas_cumprod;
-use embodied_diffusion::engine::{IMAGENET_MEAN, IMAGENET_STD};
 use embodied_diffusion_scenes::embodiment::EMBODIMENTS;
 use embodied_diffusion_scenes::{Dataset, Sample};
 use rand::{Rng, SeedableRng};
@@ -69,7 +69,19 @@ fn default_workers() -> usize {
 
 impl Default for TrainOptions {
     fn default() -> Self {
-        TrainOptions { steps: 1000, batch: 16, learning_rate: 1e-3, weight_decay: 1e-4, seed: 0, mode: Mode::Full, losses: LossWeights::default(), blob_sigma: 2.0, checkpoint_every: 500, workers: default_workers(), embodiment_weights: BTreeMap::new() }
+        TrainOptions {
+            steps: 1000,
+            batch: 16,
+            learning_rate: 1e-3,
+            weight_decay: 1e-4,
+            seed: 0,
+            mode: Mode::Full,
+            losses: LossWeights::default(),
+            blob_sigma: 2.0,
+            checkpoint_every: 500,
+            workers: default_workers(),
+            embodiment_weights: BTreeMap::new(),
+        }
     }
 }
 
@@ -95,8 +107,27 @@ impl TrainData {
     pub fn load(dir: &Path, input_size: (usize, usize)) -> Result<Self, Error> {
         let mut ds = Dataset::open(dir).map_err(|e| Error(e.to_string()))?;
         let m = ds.manifest.clone();
-        let p = preprocess_params(m.height, m.width, input_size.0, input_size.1, IMAGENET_MEAN, IMAGENET_STD).map_err(|e| Error(e.to_string()))?;
-        let mut d = TrainData { pixels: vec![], states: vec![], embodiment: vec![], teacher: vec![], traces: vec![], starts: vec![], goals: vec![], scenes: vec![], frame_size: m.width, map_size: m.map_size };
+        let p = preprocess_params(
+            m.height,
+            m.width,
+            input_size.0,
+            input_size.1,
+            IMAGENET_MEAN,
+            IMAGENET_STD,
+        )
+        .map_err(|e| Error(e.to_string()))?;
+        let mut d = TrainData {
+            pixels: vec![],
+            states: vec![],
+            embodiment: vec![],
+            teacher: vec![],
+            traces: vec![],
+            starts: vec![],
+            goals: vec![],
+            scenes: vec![],
+            frame_size: m.width,
+            map_size: m.map_size,
+        };
         for i in 0..ds.len() {
             let s: Sample = ds.get(i).map_err(|e| Error(e.to_string()))?;
             let mut px = vec![0.0; 3 * input_size.0 * input_size.1];
@@ -129,7 +160,13 @@ impl TrainData {
     pub fn state_stats(&self) -> BTreeMap<String, StateStats> {
         let mut out = BTreeMap::new();
         for (k, name) in EMBODIMENTS.iter().enumerate() {
-            let rows: Vec<&[f32; 6]> = self.states.iter().zip(&self.embodiment).filter(|(_, &e)| e as usize == k).map(|(s, _)| s).collect();
+            let rows: Vec<&[f32; 6]> = self
+                .states
+                .iter()
+                .zip(&self.embodiment)
+                .filter(|(_, &e)| e as usize == k)
+                .map(|(s, _)| s)
+                .collect();
             if rows.is_empty() {
                 continue;
             }
@@ -142,7 +179,13 @@ impl TrainData {
                 mean[c] = m as f32;
                 std[c] = (v.sqrt() as f32).max(0.05);
             }
-            out.insert(name.to_string(), StateStats { state_mean: mean, state_std: std });
+            out.insert(
+                name.to_string(),
+                StateStats {
+                    state_mean: mean,
+                    state_std: std,
+                },
+            );
         }
         out
     }
@@ -177,55 +220,124 @@ pub struct Batch {
 /// The start-goal map S_g [map * map]: the engine's own `start_goal_map` (max of Gaussian
 /// blobs at start and goal).
 pub fn start_goal_map(start: [f32; 2], goal: [f32; 2], map: usize, sigma: f32) -> Vec<f32> {
-    let p = embodied_diffusion::ops::GoalParams { width: map as u32, height: map as u32, start_x: start[0], start_y: start[1], blob_sigma: sigma, start_goal_gain: 1.0, traversability_gain: 1.0, ..bytemuck::Zeroable::zeroed() };
+    let p = embodied_diffusion::ops::GoalParams {
+        width: map as u32,
+        height: map as u32,
+        start_x: start[0],
+        start_y: start[1],
+        blob_sigma: sigma,
+        start_goal_gain: 1.0,
+        traversability_gain: 1.0,
+        ..bytemuck::Zeroable::zeroed()
+    };
     let mut cond = vec![0.0; 2 * map * map];
     embodied_diffusion::cpu::planning::start_goal_map(&p, &vec![0.0; map * map], &goal, &mut cond);
     cond.truncate(map * map);
     cond
 }
 
-pub fn make_batch(data: &TrainData, config: &NetworkConfig, o: &TrainOptions, step: usize, alphas_cumprod: &[f64], device: &Device) -> Result<Batch, Error> {
+pub fn make_batch(
+    data: &TrainData,
+    config: &NetworkConfig,
+    o: &TrainOptions,
+    step: usize,
+    alphas_cumprod: &[f64],
+    device: &Device,
+) -> Result<Batch, Error> {
     let mut rng = ChaCha8Rng::seed_from_u64(o.seed);
     rng.set_stream(step as u64 + 1);
     let map = data.map_size;
     let (h, w) = config.input_size;
-    let (mut pixels, mut state, mut teacher, mut x0, mut eps, mut cond, mut tfeat, mut sab, mut s1mab) = (vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (
+        mut pixels,
+        mut state,
+        mut teacher,
+        mut x0,
+        mut eps,
+        mut cond,
+        mut tfeat,
+        mut sab,
+        mut s1mab,
+    ) = (
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+        vec![],
+    );
     let (mut starts, mut goals) = (vec![], vec![]);
     let c0 = config.unet.block_out_channels[0];
     // Per embodiment, its samples and its share of the draws (when weights are given).
     let pools: Vec<(Vec<usize>, f64)> = if o.embodiment_weights.is_empty() {
         Vec::new()
     } else {
-        EMBODIMENTS.iter().enumerate().map(|(k, name)| {
-            let idx: Vec<usize> = (0..data.len()).filter(|&i| data.embodiment[i] as usize == k).collect();
-            let w = if idx.is_empty() { 0.0 } else { o.embodiment_weights.get(*name).copied().unwrap_or(0.0).max(0.0) };
-            (idx, w)
-        }).collect()
+        EMBODIMENTS
+            .iter()
+            .enumerate()
+            .map(|(k, name)| {
+                let idx: Vec<usize> = (0..data.len())
+                    .filter(|&i| data.embodiment[i] as usize == k)
+                    .collect();
+                let w = if idx.is_empty() {
+                    0.0
+                } else {
+                    o.embodiment_weights
+                        .get(*name)
+                        .copied()
+                        .unwrap_or(0.0)
+                        .max(0.0)
+                };
+                (idx, w)
+            })
+            .collect()
     };
     let total_weight: f64 = pools.iter().map(|p| p.1).sum();
     if !pools.is_empty() && !(total_weight > 0.0) {
-        return Err(Error(format!("embodiment weights {:?} give no embodiment of the data a positive weight", o.embodiment_weights)));
+        return Err(Error(format!(
+            "embodiment weights {:?} give no embodiment of the data a positive weight",
+            o.embodiment_weights
+        )));
     }
     for _ in 0..o.batch {
         let i = if pools.is_empty() {
             rng.random_range(0..data.len())
         } else {
             let mut u = rng.random::<f64>() * total_weight;
-            let pool = pools.iter().find(|p| { u -= p.1; u < 0.0 && p.1 > 0.0 }).or_else(|| pools.iter().rev().find(|p| p.1 > 0.0)).expect("a positive weight");
+            let pool = pools
+                .iter()
+                .find(|p| {
+                    u -= p.1;
+                    u < 0.0 && p.1 > 0.0
+                })
+                .or_else(|| pools.iter().rev().find(|p| p.1 > 0.0))
+                .expect("a positive weight");
             pool.0[rng.random_range(0..pool.0.len())]
         };
         let e = EMBODIMENTS[data.embodiment[i] as usize];
         let stats = &config.embodiments[e];
         pixels.extend_from_slice(&data.pixels[i]);
-        state.extend((0..6).map(|c| (data.states[i][c] - stats.state_mean[c]) / stats.state_std[c]));
+        state
+            .extend((0..6).map(|c| (data.states[i][c] - stats.state_mean[c]) / stats.state_std[c]));
         teacher.extend_from_slice(&data.teacher[i]);
         let k = rng.random_range(0..data.traces[i].len());
         x0.extend(data.traces[i][k].iter().map(|&v| 2.0 * v as f32 - 1.0));
-        eps.extend((0..map * map).map(|_| { let v: f32 = StandardNormal.sample(&mut rng); v }));
+        eps.extend((0..map * map).map(|_| {
+            let v: f32 = StandardNormal.sample(&mut rng);
+            v
+        }));
         let sg = start_goal_map(data.starts[i][k], data.goals[i][k], map, o.blob_sigma);
         cond.extend(sg);
         let t = rng.random_range(0..alphas_cumprod.len());
-        tfeat.extend(timestep_embedding(&[t as f32], c0, config.unet.flip_sin_to_cos, config.unet.freq_shift));
+        tfeat.extend(timestep_embedding(
+            &[t as f32],
+            c0,
+            config.unet.flip_sin_to_cos,
+            config.unet.freq_shift,
+        ));
         sab.push(alphas_cumprod[t].sqrt() as f32);
         s1mab.push((1.0 - alphas_cumprod[t]).sqrt() as f32);
         starts.push(data.starts[i][k]);
@@ -279,28 +391,50 @@ impl Batch {
 /// Losses and the gradient of one batch, split over `pools` (one worker each): the loss
 /// components and gradients are the size-weighted means of the shares', i.e. those of the
 /// whole batch (every loss is a mean over samples).
-pub fn batch_gradients(model: &Model, batch: &Batch, w: &LossWeights, vars: &[Var], pools: &[rayon::ThreadPool]) -> Result<(StepReport, candle_core::backprop::GradStore), Error> {
+pub fn batch_gradients(
+    model: &Model,
+    batch: &Batch,
+    w: &LossWeights,
+    vars: &[Var],
+    pools: &[rayon::ThreadPool],
+) -> Result<(StepReport, candle_core::backprop::GradStore), Error> {
     let b = batch.len();
     let workers = pools.len().clamp(1, b.max(1));
-    let shares: Vec<(usize, usize)> = (0..workers).map(|i| (i * b / workers, (i + 1) * b / workers - i * b / workers)).collect();
-    let results: Vec<Result<(crate::losses::Losses, candle_core::backprop::GradStore), Error>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = shares
-            .iter()
-            .zip(pools)
-            .map(|(&(start, len), pool)| {
-                scope.spawn(move || {
-                    pool.install(|| {
-                        let part = batch.slice(start, len)?;
-                        let l = batch_losses(model, &part, w)?;
-                        let g = l.total.backward()?;
-                        Ok((l, g))
+    let shares: Vec<(usize, usize)> = (0..workers)
+        .map(|i| (i * b / workers, (i + 1) * b / workers - i * b / workers))
+        .collect();
+    let results: Vec<Result<(crate::losses::Losses, candle_core::backprop::GradStore), Error>> =
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = shares
+                .iter()
+                .zip(pools)
+                .map(|(&(start, len), pool)| {
+                    scope.spawn(move || {
+                        pool.install(|| {
+                            let part = batch.slice(start, len)?;
+                            let l = batch_losses(model, &part, w)?;
+                            let g = l.total.backward()?;
+                            Ok((l, g))
+                        })
                     })
                 })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(Error("a training worker panicked".into())))).collect()
-    });
-    let mut report = StepReport { step: 0, total: 0.0, noise: 0.0, trav: 0.0, distil: 0.0, path: 0.0 };
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(Error("a training worker panicked".into())))
+                })
+                .collect()
+        });
+    let mut report = StepReport {
+        step: 0,
+        total: 0.0,
+        noise: 0.0,
+        trav: 0.0,
+        distil: 0.0,
+        path: 0.0,
+    };
     let mut parts = Vec::new();
     for (r, &(_, len)) in results.into_iter().zip(&shares) {
         let (l, g) = r?;
@@ -319,7 +453,10 @@ pub fn batch_gradients(model: &Model, batch: &Batch, w: &LossWeights, vars: &[Va
         for (f, g) in &parts {
             if let Some(t) = g.get(v.as_tensor()) {
                 let t = (t * *f)?;
-                sum = Some(match sum { Some(s) => (s + t)?, None => t });
+                sum = Some(match sum {
+                    Some(s) => (s + t)?,
+                    None => t,
+                });
             }
         }
         sums.push(sum);
@@ -334,17 +471,37 @@ pub fn batch_gradients(model: &Model, batch: &Batch, w: &LossWeights, vars: &[Va
 }
 
 /// Forward pass and losses of one batch.
-pub fn batch_losses(model: &Model, batch: &Batch, w: &LossWeights) -> Result<crate::losses::Losses, Error> {
+pub fn batch_losses(
+    model: &Model,
+    batch: &Batch,
+    w: &LossWeights,
+) -> Result<crate::losses::Losses, Error> {
     let map = model.config.student.map_size;
     let p = model.perceive(&batch.pixels, &batch.state)?;
-    let x_t = (batch.x0.broadcast_mul(&batch.sqrt_ab)? + batch.eps.broadcast_mul(&batch.sqrt_1mab)?)?;
+    let x_t =
+        (batch.x0.broadcast_mul(&batch.sqrt_ab)? + batch.eps.broadcast_mul(&batch.sqrt_1mab)?)?;
     // The UNet sees the student's own map, as at inference (no gradient into the student
     // from the denoiser through T; Z_film still carries the UNet's gradient).
     let input = Tensor::cat(&[&x_t, &batch.cond, &p.student.traversability.detach()], 1)?;
-    let output = model.unet.forward(&input, &batch.timestep_features, &p.student.z_film)?;
+    let output = model
+        .unet
+        .forward(&input, &batch.timestep_features, &p.student.z_film)?;
     let masks = bin_masks(&batch.starts, &batch.goals, map, w.waypoints, &model.device)?;
     let coords = cell_coordinates(map, &model.device)?;
-    Ok(losses(model.config.scheduler.prediction, &output, &batch.eps, &batch.x0, &x_t, &batch.sqrt_ab, &batch.sqrt_1mab, &p.student.traversability, &batch.teacher, &masks, &coords, w)?)
+    Ok(losses(
+        model.config.scheduler.prediction,
+        &output,
+        &batch.eps,
+        &batch.x0,
+        &x_t,
+        &batch.sqrt_ab,
+        &batch.sqrt_1mab,
+        &p.student.traversability,
+        &batch.teacher,
+        &masks,
+        &coords,
+        w,
+    )?)
 }
 
 /// The variables a mode trains.
@@ -373,25 +530,55 @@ pub struct CheckpointInfo {
 /// Trains `model` from step `first_step`; calls `report` after every step and writes a
 /// checkpoint (`checkpoint.safetensors` + `checkpoint.json`) to `dir` every
 /// `checkpoint_every` steps and at the end. Loss rows go to `dir/losses.csv`.
-pub fn train(model: &Model, data: &TrainData, o: &TrainOptions, first_step: usize, dir: &Path, report: &mut dyn FnMut(&StepReport)) -> Result<Vec<StepReport>, Error> {
+pub fn train(
+    model: &Model,
+    data: &TrainData,
+    o: &TrainOptions,
+    first_step: usize,
+    dir: &Path,
+    report: &mut dyn FnMut(&StepReport),
+) -> Result<Vec<StepReport>, Error> {
     if o.batch == 0 || o.steps == 0 {
-        return Err(Error(format!("batch {} and steps {} must be at least 1", o.batch, o.steps)));
+        return Err(Error(format!(
+            "batch {} and steps {} must be at least 1",
+            o.batch, o.steps
+        )));
     }
     std::fs::create_dir_all(dir).map_err(|e| Error(format!("{}: {e}", dir.display())))?;
     let alphas = cosine_alphas_cumprod(model.config.scheduler.num_train_timesteps);
     let vars = trainable(model, o.mode);
-    model.backbone_frozen.store(o.mode != Mode::Full, std::sync::atomic::Ordering::Relaxed);
+    model
+        .backbone_frozen
+        .store(o.mode != Mode::Full, std::sync::atomic::Ordering::Relaxed);
     let pools: Vec<rayon::ThreadPool> = (0..o.workers.max(1))
-        .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build().map_err(|e| Error(format!("training worker pool: {e}"))))
+        .map(|_| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .map_err(|e| Error(format!("training worker pool: {e}")))
+        })
         .collect::<Result<_, _>>()?;
-    let mut opt = AdamW::new(vars.clone(), ParamsAdamW { lr: o.learning_rate, weight_decay: o.weight_decay, ..Default::default() })?;
+    let mut opt = AdamW::new(
+        vars.clone(),
+        ParamsAdamW {
+            lr: o.learning_rate,
+            weight_decay: o.weight_decay,
+            ..Default::default()
+        },
+    )?;
     let csv_path = dir.join("losses.csv");
-    let mut csv = if first_step == 0 { String::from("step,total,noise,trav,distil,path\n") } else { std::fs::read_to_string(&csv_path).unwrap_or_default() };
+    let mut csv = if first_step == 0 {
+        String::from("step,total,noise,trav,distil,path\n")
+    } else {
+        std::fs::read_to_string(&csv_path).unwrap_or_default()
+    };
     let mut history = Vec::new();
     for step in first_step..o.steps {
         // Cosine decay to 10% of the learning rate, after 2% warm-up.
         let warm = (o.steps / 50).max(1);
-        let lr = if step < warm { o.learning_rate * (step + 1) as f64 / warm as f64 } else {
+        let lr = if step < warm {
+            o.learning_rate * (step + 1) as f64 / warm as f64
+        } else {
             let f = (step - warm) as f64 / (o.steps - warm).max(1) as f64;
             o.learning_rate * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * f).cos()))
         };
@@ -400,15 +587,22 @@ pub fn train(model: &Model, data: &TrainData, o: &TrainOptions, first_step: usiz
         let (mut r, grads) = batch_gradients(model, &batch, &o.losses, &vars, &pools)?;
         r.step = step;
         if !r.total.is_finite() {
-            return Err(Error(format!("step {step}: the loss is {}; lower the learning rate", r.total)));
+            return Err(Error(format!(
+                "step {step}: the loss is {}; lower the learning rate",
+                r.total
+            )));
         }
         opt.step(&grads)?;
-        csv.push_str(&format!("{},{},{},{},{},{}\n", r.step, r.total, r.noise, r.trav, r.distil, r.path));
+        csv.push_str(&format!(
+            "{},{},{},{},{},{}\n",
+            r.step, r.total, r.noise, r.trav, r.distil, r.path
+        ));
         report(&r);
         history.push(r);
         if (step + 1) % o.checkpoint_every == 0 || step + 1 == o.steps {
             save_checkpoint(model, o, step + 1, dir)?;
-            std::fs::write(&csv_path, &csv).map_err(|e| Error(format!("{}: {e}", csv_path.display())))?;
+            std::fs::write(&csv_path, &csv)
+                .map_err(|e| Error(format!("{}: {e}", csv_path.display())))?;
         }
     }
     Ok(history)
@@ -421,27 +615,51 @@ pub fn read_losses(path: &Path) -> Vec<StepReport> {
         .skip(1)
         .filter_map(|l| {
             let v: Vec<f32> = l.split(',').filter_map(|x| x.parse().ok()).collect();
-            (v.len() == 6).then(|| StepReport { step: v[0] as usize, total: v[1], noise: v[2], trav: v[3], distil: v[4], path: v[5] })
+            (v.len() == 6).then(|| StepReport {
+                step: v[0] as usize,
+                total: v[1],
+                noise: v[2],
+                trav: v[3],
+                distil: v[4],
+                path: v[5],
+            })
         })
         .collect()
 }
 
-pub fn save_checkpoint(model: &Model, o: &TrainOptions, step: usize, dir: &Path) -> Result<(), Error> {
+pub fn save_checkpoint(
+    model: &Model,
+    o: &TrainOptions,
+    step: usize,
+    dir: &Path,
+) -> Result<(), Error> {
     let bytes = model.to_weights_bytes()?;
     let path = dir.join("checkpoint.safetensors");
     std::fs::write(&path, bytes).map_err(|e| Error(format!("{}: {e}", path.display())))?;
-    let info = CheckpointInfo { step, options: o.clone(), config: model.config.to_json() };
+    let info = CheckpointInfo {
+        step,
+        options: o.clone(),
+        config: model.config.to_json(),
+    };
     let path = dir.join("checkpoint.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&info).expect("serialises")).map_err(|e| Error(format!("{}: {e}", path.display())))
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&info).expect("serialises"),
+    )
+    .map_err(|e| Error(format!("{}: {e}", path.display())))
 }
 
 /// Restores a checkpoint into `model`; returns the step to continue from. The optimizer's
 /// moments restart (AdamW state is not saved): resumed runs match uninterrupted ones in
 /// their data but not bit for bit in their weights.
 pub fn load_checkpoint(model: &Model, dir: &Path) -> Result<usize, Error> {
-    let info: CheckpointInfo = serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint.json")).map_err(|e| Error(format!("{}: {e}", dir.join("checkpoint.json").display())))?)
-        .map_err(|e| Error(format!("checkpoint.json: {e}")))?;
-    let bytes = std::fs::read(dir.join("checkpoint.safetensors")).map_err(|e| Error(format!("checkpoint.safetensors: {e}")))?;
+    let info: CheckpointInfo = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("checkpoint.json"))
+            .map_err(|e| Error(format!("{}: {e}", dir.join("checkpoint.json").display())))?,
+    )
+    .map_err(|e| Error(format!("checkpoint.json: {e}")))?;
+    let bytes = std::fs::read(dir.join("checkpoint.safetensors"))
+        .map_err(|e| Error(format!("checkpoint.safetensors: {e}")))?;
     model.load_tensors(&bytes, "")?;
     Ok(info.step)
 }
@@ -475,13 +693,25 @@ mod tests {
         let data = synthetic(10, &config);
         let alphas = cosine_alphas_cumprod(1000);
         let share_of_uav = |weights: &[(&str, f64)]| -> f64 {
-            let o = TrainOptions { batch: 50, embodiment_weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(), ..Default::default() };
+            let o = TrainOptions {
+                batch: 50,
+                embodiment_weights: weights.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+                ..Default::default()
+            };
             let mut count = 0;
             for step in 0..20 {
                 let b = make_batch(&data, &config, &o, step, &alphas, &Device::Cpu).unwrap();
                 // The state's z, normalised with the drawn sample's embodiment statistics, tells which one it was.
-                let z: Vec<f32> = b.state.narrow(1, 2, 1).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-                let uav_z = (0.3 - config.embodiments["uav"].state_mean[2]) / config.embodiments["uav"].state_std[2];
+                let z: Vec<f32> = b
+                    .state
+                    .narrow(1, 2, 1)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+                let uav_z = (0.3 - config.embodiments["uav"].state_mean[2])
+                    / config.embodiments["uav"].state_std[2];
                 count += z.iter().filter(|v| (**v - uav_z).abs() < 1e-6).count();
             }
             count as f64 / 1000.0
@@ -491,8 +721,17 @@ mod tests {
         let s = share_of_uav(&[("uav", 3.0), ("ugv", 2.0)]);
         assert!((0.55..0.65).contains(&s), "uav share {s} for 3 : 2");
         let uniform = share_of_uav(&[]);
-        assert!((0.44..0.56).contains(&uniform), "uniform draws: uav share {uniform}");
-        let o = TrainOptions { embodiment_weights: [("drone".to_string(), 1.0)].into(), ..Default::default() };
-        assert!(make_batch(&data, &config, &o, 0, &alphas, &Device::Cpu).is_err(), "weights for no embodiment of the data are an error");
+        assert!(
+            (0.44..0.56).contains(&uniform),
+            "uniform draws: uav share {uniform}"
+        );
+        let o = TrainOptions {
+            embodiment_weights: [("drone".to_string(), 1.0)].into(),
+            ..Default::default()
+        };
+        assert!(
+            make_batch(&data, &config, &o, 0, &alphas, &Device::Cpu).is_err(),
+            "weights for no embodiment of the data are an error"
+        );
     }
 }

@@ -28,7 +28,18 @@ impl Resnet {
             time_emb_proj: linear(cfg.time_embed_dim, cout, vb.pp("time_emb_proj"))?,
             norm2: group_norm(g, cout, eps, vb.pp("norm2"))?,
             conv2: crate::conv::conv(cout, cout, 3, 1, 1, vb.pp("conv2"))?,
-            shortcut: if cin != cout { Some(crate::conv::conv(cin, cout, 1, 1, 0, vb.pp("conv_shortcut"))?) } else { None },
+            shortcut: if cin != cout {
+                Some(crate::conv::conv(
+                    cin,
+                    cout,
+                    1,
+                    1,
+                    0,
+                    vb.pp("conv_shortcut"),
+                )?)
+            } else {
+                None
+            },
             output_scale_factor: osf as f64,
         })
     }
@@ -36,7 +47,11 @@ impl Resnet {
     /// `temb` is SiLU(time embedding) [B, E].
     fn forward(&self, x: &Tensor, temb: &Tensor) -> Result<Tensor> {
         let h = self.conv1.forward(&self.norm1.forward_silu(x)?)?;
-        let t = self.time_emb_proj.forward(temb)?.unsqueeze(2)?.unsqueeze(3)?;
+        let t = self
+            .time_emb_proj
+            .forward(temb)?
+            .unsqueeze(2)?
+            .unsqueeze(3)?;
         let h = h.broadcast_add(&t)?;
         let h = self.conv2.forward(&self.norm2.forward_silu(&h)?)?;
         let shortcut = match &self.shortcut {
@@ -65,7 +80,10 @@ struct Transformer {
 
 impl Transformer {
     fn new(c: usize, heads: usize, cfg: &UNetConfig, vb: VarBuilder) -> Result<Self> {
-        assert!(!cfg.use_linear_projection, "the presets use 1x1 conv projections");
+        assert!(
+            !cfg.use_linear_projection,
+            "the presets use 1x1 conv projections"
+        );
         let dc = cfg.cross_attention_dim;
         let b = vb.pp("transformer_blocks").pp(0);
         let (a1, a2) = (b.pp("attn1"), b.pp("attn2"));
@@ -75,10 +93,18 @@ impl Transformer {
             norm: group_norm(cfg.norm_num_groups, c, 1e-6, vb.pp("norm"))?,
             proj_in: crate::conv::conv(c, c, 1, 1, 0, vb.pp("proj_in"))?,
             norm1: layer_norm(c, 1e-5, b.pp("norm1"))?,
-            attn1: [linear_no_bias(c, c, a1.pp("to_q"))?, linear_no_bias(c, c, a1.pp("to_k"))?, linear_no_bias(c, c, a1.pp("to_v"))?],
+            attn1: [
+                linear_no_bias(c, c, a1.pp("to_q"))?,
+                linear_no_bias(c, c, a1.pp("to_k"))?,
+                linear_no_bias(c, c, a1.pp("to_v"))?,
+            ],
             attn1_out: linear(c, c, a1.pp("to_out").pp(0))?,
             norm2: layer_norm(c, 1e-5, b.pp("norm2"))?,
-            attn2: [linear_no_bias(c, c, a2.pp("to_q"))?, linear_no_bias(dc, c, a2.pp("to_k"))?, linear_no_bias(dc, c, a2.pp("to_v"))?],
+            attn2: [
+                linear_no_bias(c, c, a2.pp("to_q"))?,
+                linear_no_bias(dc, c, a2.pp("to_k"))?,
+                linear_no_bias(dc, c, a2.pp("to_v"))?,
+            ],
             attn2_out: linear(c, c, a2.pp("to_out").pp(0))?,
             norm3: layer_norm(c, 1e-5, b.pp("norm3"))?,
             ff_proj: linear(c, 2 * inner, b.pp("ff").pp("net").pp(0).pp("proj"))?,
@@ -92,10 +118,20 @@ impl Transformer {
         let t = self.proj_in.forward(&self.norm.forward(x)?)?;
         let mut tok = t.reshape((b, c, h * w))?.transpose(1, 2)?.contiguous()?;
         let n = self.norm1.forward(&tok)?;
-        let a = attention(&self.attn1[0].forward(&n)?, &self.attn1[1].forward(&n)?, &self.attn1[2].forward(&n)?, self.heads)?;
+        let a = attention(
+            &self.attn1[0].forward(&n)?,
+            &self.attn1[1].forward(&n)?,
+            &self.attn1[2].forward(&n)?,
+            self.heads,
+        )?;
         tok = (self.attn1_out.forward(&a)? + tok)?;
         let n = self.norm2.forward(&tok)?;
-        let a = attention(&self.attn2[0].forward(&n)?, &self.attn2[1].forward(context)?, &self.attn2[2].forward(context)?, self.heads)?;
+        let a = attention(
+            &self.attn2[0].forward(&n)?,
+            &self.attn2[1].forward(context)?,
+            &self.attn2[2].forward(context)?,
+            self.heads,
+        )?;
         tok = (self.attn2_out.forward(&a)? + tok)?;
         let n = self.norm3.forward(&tok)?;
         let f = self.ff_proj.forward(&n)?;
@@ -130,24 +166,61 @@ impl UNet {
         let ch = &cfg.block_out_channels;
         let n = ch.len();
         let osf = cfg.resnet_out_scale_factor;
-        let conv_in = crate::conv::conv(cfg.in_channels, ch[0], cfg.conv_in_kernel, 1, cfg.conv_in_kernel / 2, vb.pp("conv_in"))?;
-        let time_1 = linear(ch[0], cfg.time_embed_dim, vb.pp("time_embedding").pp("linear_1"))?;
-        let time_2 = linear(cfg.time_embed_dim, cfg.time_embed_dim, vb.pp("time_embedding").pp("linear_2"))?;
+        let conv_in = crate::conv::conv(
+            cfg.in_channels,
+            ch[0],
+            cfg.conv_in_kernel,
+            1,
+            cfg.conv_in_kernel / 2,
+            vb.pp("conv_in"),
+        )?;
+        let time_1 = linear(
+            ch[0],
+            cfg.time_embed_dim,
+            vb.pp("time_embedding").pp("linear_1"),
+        )?;
+        let time_2 = linear(
+            cfg.time_embed_dim,
+            cfg.time_embed_dim,
+            vb.pp("time_embedding").pp("linear_2"),
+        )?;
         let mut down = Vec::new();
         let mut out_c = ch[0];
         for (i, t) in cfg.down_block_types.iter().enumerate() {
             let in_c = out_c;
             out_c = ch[i];
             let p = vb.pp("down_blocks").pp(i);
-            let mut block = Block { resnets: vec![], attentions: vec![], resample: None };
+            let mut block = Block {
+                resnets: vec![],
+                attentions: vec![],
+                resample: None,
+            };
             for j in 0..cfg.layers_per_block[i] {
-                block.resnets.push(Resnet::new(if j == 0 { in_c } else { out_c }, out_c, cfg, osf, p.pp("resnets").pp(j))?);
+                block.resnets.push(Resnet::new(
+                    if j == 0 { in_c } else { out_c },
+                    out_c,
+                    cfg,
+                    osf,
+                    p.pp("resnets").pp(j),
+                )?);
                 if *t == DownBlockType::CrossAttnDown {
-                    block.attentions.push(Transformer::new(out_c, cfg.attention_heads[i], cfg, p.pp("attentions").pp(j))?);
+                    block.attentions.push(Transformer::new(
+                        out_c,
+                        cfg.attention_heads[i],
+                        cfg,
+                        p.pp("attentions").pp(j),
+                    )?);
                 }
             }
             if i + 1 < n {
-                block.resample = Some(crate::conv::conv(out_c, out_c, 3, 2, cfg.downsample_padding, p.pp("downsamplers").pp(0).pp("conv"))?);
+                block.resample = Some(crate::conv::conv(
+                    out_c,
+                    out_c,
+                    3,
+                    2,
+                    cfg.downsample_padding,
+                    p.pp("downsamplers").pp(0).pp("conv"),
+                )?);
             }
             down.push(block);
         }
@@ -157,7 +230,12 @@ impl UNet {
             let msf = cfg.mid_block_scale_factor;
             Some((
                 Resnet::new(last, last, cfg, msf, m.pp("resnets").pp(0))?,
-                Transformer::new(last, cfg.attention_heads[n - 1], cfg, m.pp("attentions").pp(0))?,
+                Transformer::new(
+                    last,
+                    cfg.attention_heads[n - 1],
+                    cfg,
+                    m.pp("attentions").pp(0),
+                )?,
                 Resnet::new(last, last, cfg, msf, m.pp("resnets").pp(1))?,
             ))
         } else {
@@ -173,29 +251,81 @@ impl UNet {
             let layers = cfg.layers_per_block[n - 1 - i] + 1;
             let heads = cfg.attention_heads[n - 1 - i];
             let p = vb.pp("up_blocks").pp(i);
-            let mut block = Block { resnets: vec![], attentions: vec![], resample: None };
+            let mut block = Block {
+                resnets: vec![],
+                attentions: vec![],
+                resample: None,
+            };
             for j in 0..layers {
                 let skip = if j == layers - 1 { in_c } else { out_c };
                 let res_in = if j == 0 { prev_c } else { out_c };
-                block.resnets.push(Resnet::new(res_in + skip, out_c, cfg, osf, p.pp("resnets").pp(j))?);
+                block.resnets.push(Resnet::new(
+                    res_in + skip,
+                    out_c,
+                    cfg,
+                    osf,
+                    p.pp("resnets").pp(j),
+                )?);
                 if *t == UpBlockType::CrossAttnUp {
-                    block.attentions.push(Transformer::new(out_c, heads, cfg, p.pp("attentions").pp(j))?);
+                    block.attentions.push(Transformer::new(
+                        out_c,
+                        heads,
+                        cfg,
+                        p.pp("attentions").pp(j),
+                    )?);
                 }
             }
             if i + 1 < n {
-                block.resample = Some(crate::conv::conv(out_c, out_c, 3, 1, 1, p.pp("upsamplers").pp(0).pp("conv"))?);
+                block.resample = Some(crate::conv::conv(
+                    out_c,
+                    out_c,
+                    3,
+                    1,
+                    1,
+                    p.pp("upsamplers").pp(0).pp("conv"),
+                )?);
             }
             up.push(block);
         }
-        let norm_out = group_norm(cfg.norm_num_groups, ch[0], cfg.norm_eps as f64, vb.pp("conv_norm_out"))?;
-        let conv_out = crate::conv::conv(ch[0], cfg.out_channels, cfg.conv_out_kernel, 1, cfg.conv_out_kernel / 2, vb.pp("conv_out"))?;
-        Ok(UNet { config: cfg.clone(), conv_in, time_1, time_2, down, mid, up, norm_out, conv_out })
+        let norm_out = group_norm(
+            cfg.norm_num_groups,
+            ch[0],
+            cfg.norm_eps as f64,
+            vb.pp("conv_norm_out"),
+        )?;
+        let conv_out = crate::conv::conv(
+            ch[0],
+            cfg.out_channels,
+            cfg.conv_out_kernel,
+            1,
+            cfg.conv_out_kernel / 2,
+            vb.pp("conv_out"),
+        )?;
+        Ok(UNet {
+            config: cfg.clone(),
+            conv_in,
+            time_1,
+            time_2,
+            down,
+            mid,
+            up,
+            norm_out,
+            conv_out,
+        })
     }
 
     /// `sample` [B, in, H, W], `timestep_features` [B, C0] (the engine's sinusoidal
     /// embedding of the timesteps), `context` [B, L, Dc] -> [B, out, H, W].
-    pub fn forward(&self, sample: &Tensor, timestep_features: &Tensor, context: &Tensor) -> Result<Tensor> {
-        let temb = self.time_2.forward(&self.time_1.forward(timestep_features)?.silu()?)?.silu()?;
+    pub fn forward(
+        &self,
+        sample: &Tensor,
+        timestep_features: &Tensor,
+        context: &Tensor,
+    ) -> Result<Tensor> {
+        let temb = self
+            .time_2
+            .forward(&self.time_1.forward(timestep_features)?.silu()?)?
+            .silu()?;
         let mut h = self.conv_in.forward(sample)?;
         let mut skips = vec![h.clone()];
         for b in &self.down {

@@ -45,9 +45,32 @@ impl Vit {
         let g = config.image_size / config.patch_size;
         let eps = config.layer_norm_eps as f64;
         let emb = vb.pp("embeddings");
-        let cls = emb.get_with_hints((1, 1, d), "cls_token", candle_nn::Init::Randn { mean: 0.0, stdev: 0.02 })?;
-        let pos = emb.get_with_hints((1, 1 + g * g, d), "position_embeddings", candle_nn::Init::Randn { mean: 0.0, stdev: 0.02 })?;
-        let patch = conv2d(config.num_channels, d, config.patch_size, Conv2dConfig { stride: config.patch_size, ..Default::default() }, emb.pp("patch_embeddings").pp("projection"))?;
+        let cls = emb.get_with_hints(
+            (1, 1, d),
+            "cls_token",
+            candle_nn::Init::Randn {
+                mean: 0.0,
+                stdev: 0.02,
+            },
+        )?;
+        let pos = emb.get_with_hints(
+            (1, 1 + g * g, d),
+            "position_embeddings",
+            candle_nn::Init::Randn {
+                mean: 0.0,
+                stdev: 0.02,
+            },
+        )?;
+        let patch = conv2d(
+            config.num_channels,
+            d,
+            config.patch_size,
+            Conv2dConfig {
+                stride: config.patch_size,
+                ..Default::default()
+            },
+            emb.pp("patch_embeddings").pp("projection"),
+        )?;
         let mut layers = Vec::new();
         for i in 0..config.num_hidden_layers {
             let l = vb.pp("encoder").pp("layer").pp(i);
@@ -59,27 +82,51 @@ impl Vit {
                 k: linear(d, d, a.pp("k_proj"))?,
                 v: linear(d, d, a.pp("v_proj"))?,
                 o: linear(d, d, a.pp("o_proj"))?,
-                ls1: l.pp("layer_scale1").get_with_hints(d, "lambda1", candle_nn::Init::Const(1.0))?,
+                ls1: l.pp("layer_scale1").get_with_hints(
+                    d,
+                    "lambda1",
+                    candle_nn::Init::Const(1.0),
+                )?,
                 norm2: layer_norm(d, eps, l.pp("norm2"))?,
                 fc1: linear(d, mlp, l.pp("mlp").pp("fc1"))?,
                 fc2: linear(mlp, d, l.pp("mlp").pp("fc2"))?,
-                ls2: l.pp("layer_scale2").get_with_hints(d, "lambda1", candle_nn::Init::Const(1.0))?,
+                ls2: l.pp("layer_scale2").get_with_hints(
+                    d,
+                    "lambda1",
+                    candle_nn::Init::Const(1.0),
+                )?,
             });
         }
         let norm = layer_norm(d, eps, vb.pp("layernorm"))?;
-        Ok(Vit { config: config.clone(), cls, pos, patch, layers, norm })
+        Ok(Vit {
+            config: config.clone(),
+            cls,
+            pos,
+            patch,
+            layers,
+            norm,
+        })
     }
 
     /// last_hidden_state [B, 1 + gh*gw, D] of normalised pixels [B, 3, H, W].
     pub fn forward(&self, pixels: &Tensor) -> Result<Tensor> {
         let b = pixels.dim(0)?;
-        let patches = self.patch.forward(pixels)?.flatten_from(2)?.transpose(1, 2)?;
+        let patches = self
+            .patch
+            .forward(pixels)?
+            .flatten_from(2)?
+            .transpose(1, 2)?;
         let cls = self.cls.broadcast_as((b, 1, self.config.hidden_size))?;
         let mut x = Tensor::cat(&[&cls, &patches], 1)?.broadcast_add(&self.pos)?;
         let heads = self.config.num_attention_heads;
         for l in &self.layers {
             let h = l.norm1.forward(&x)?;
-            let a = attention(&l.q.forward(&h)?, &l.k.forward(&h)?, &l.v.forward(&h)?, heads)?;
+            let a = attention(
+                &l.q.forward(&h)?,
+                &l.k.forward(&h)?,
+                &l.v.forward(&h)?,
+                heads,
+            )?;
             x = (x + l.o.forward(&a)?.broadcast_mul(&l.ls1)?)?;
             let h = l.norm2.forward(&x)?;
             let m = l.fc2.forward(&l.fc1.forward(&h)?.gelu_erf()?)?;
@@ -91,6 +138,9 @@ impl Vit {
     /// Patch tokens as a map [B, D, gh, gw] (CLS dropped), what the student consumes.
     pub fn patch_map(tokens: &Tensor, gh: usize, gw: usize) -> Result<Tensor> {
         let (b, t, d) = tokens.dims3()?;
-        tokens.narrow(1, 1, t - 1)?.transpose(1, 2)?.reshape((b, d, gh, gw))
+        tokens
+            .narrow(1, 1, t - 1)?
+            .transpose(1, 2)?
+            .reshape((b, d, gh, gw))
     }
 }

@@ -25,16 +25,33 @@ fn values(t: &Tensor) -> Vec<f32> {
 
 fn assert_close(name: &str, got: &[f32], want: &[f32]) {
     let c = compare(got, want);
-    println!("{name}: rel L2 {:.2e}, max abs {:.2e} at {}", c.rel_l2, c.max_abs, c.worst_index);
-    assert!(c.non_finite == 0 && c.rel_l2 < 1e-4, "{name}: rel L2 {:.3e} (max abs {:.3e} at {})", c.rel_l2, c.max_abs, c.worst_index);
+    println!(
+        "{name}: rel L2 {:.2e}, max abs {:.2e} at {}",
+        c.rel_l2, c.max_abs, c.worst_index
+    );
+    assert!(
+        c.non_finite == 0 && c.rel_l2 < 1e-4,
+        "{name}: rel L2 {:.3e} (max abs {:.3e} at {})",
+        c.rel_l2,
+        c.max_abs,
+        c.worst_index
+    );
 }
 
 #[test]
 fn a_pretrained_dinov2_loads_by_hf_names_reproduces_transformers_and_stays_frozen() {
     let path = vector();
-    assert!(path.exists(), "{} is missing: the shared conformance vectors must sit beside the checkout", path.display());
+    assert!(
+        path.exists(),
+        "{} is missing: the shared conformance vectors must sit beside the checkout",
+        path.display()
+    );
     let backbone = Dinov2::load_checkpoint(&path).unwrap();
-    assert_eq!(backbone.config.trained_grid(), 5, "the vector's DINOv2 is trained at 70x70 (5x5 patches)");
+    assert_eq!(
+        backbone.config.trained_grid(),
+        5,
+        "the vector's DINOv2 is trained at 70x70 (5x5 patches)"
+    );
 
     // What transformers computed on these pixels (112x112: its bicubic interpolation to 8x8).
     let mut store = TensorStore::load(&path).unwrap();
@@ -45,9 +62,16 @@ fn a_pretrained_dinov2_loads_by_hf_names_reproduces_transformers_and_stays_froze
     let config = NetworkConfig::preset(Preset::Tiny);
     assert_eq!(config.input_size, (112, 112));
     let model = Model::with_pretrained_backbone(config, &backbone, 3).unwrap();
-    assert_eq!(model.config.backbone.image_size, 112, "re-gridded to the input");
+    assert_eq!(
+        model.config.backbone.image_size, 112,
+        "re-gridded to the input"
+    );
     let px = Tensor::from_vec(pixels.data.clone(), pixels.shape.as_slice(), &model.device).unwrap();
-    assert_close("trainer backbone vs transformers", &values(&model.vit.forward(&px).unwrap()), &want.data);
+    assert_close(
+        "trainer backbone vs transformers",
+        &values(&model.vit.forward(&px).unwrap()),
+        &want.data,
+    );
 
     // Train the rest for a few steps with the backbone frozen.
     let dir = std::env::temp_dir().join(format!("ed-train-pretrained-{}", std::process::id()));
@@ -56,10 +80,25 @@ fn a_pretrained_dinov2_loads_by_hf_names_reproduces_transformers_and_stays_froze
     o.size = 112;
     write_dataset(&dir.join("data"), &o, &|_| {}).unwrap();
     let data = TrainData::load(&dir.join("data"), model.config.input_size).unwrap();
-    let before: Vec<(String, Vec<f32>)> = model.named_tensors().into_iter().map(|(n, t)| (n, values(&t))).collect();
-    let opts = TrainOptions { steps: 2, batch: 2, learning_rate: 1e-3, mode: Mode::FrozenBackbone, checkpoint_every: 100, ..Default::default() };
+    let before: Vec<(String, Vec<f32>)> = model
+        .named_tensors()
+        .into_iter()
+        .map(|(n, t)| (n, values(&t)))
+        .collect();
+    let opts = TrainOptions {
+        steps: 2,
+        batch: 2,
+        learning_rate: 1e-3,
+        mode: Mode::FrozenBackbone,
+        checkpoint_every: 100,
+        ..Default::default()
+    };
     train(&model, &data, &opts, 0, &dir.join("run"), &mut |_| {}).unwrap();
-    let after: Vec<(String, Vec<f32>)> = model.named_tensors().into_iter().map(|(n, t)| (n, values(&t))).collect();
+    let after: Vec<(String, Vec<f32>)> = model
+        .named_tensors()
+        .into_iter()
+        .map(|(n, t)| (n, values(&t)))
+        .collect();
     let mut changed = 0;
     for ((name, b), (_, a)) in before.iter().zip(&after) {
         if name.starts_with("backbone.") {
@@ -75,6 +114,10 @@ fn a_pretrained_dinov2_loads_by_hf_names_reproduces_transformers_and_stays_froze
     let mut cpu = embodied_diffusion::cpu::CpuBackend;
     let x = embodied_diffusion::cpu::CpuTensor::new(pixels.data.clone(), &pixels.shape).unwrap();
     let out = net.backbone.forward(&mut cpu, &x).unwrap();
-    assert_close("engine (exported) backbone vs transformers", &out.last_hidden_state.data, &want.data);
+    assert_close(
+        "engine (exported) backbone vs transformers",
+        &out.last_hidden_state.data,
+        &want.data,
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

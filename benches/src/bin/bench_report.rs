@@ -17,7 +17,9 @@ use embodied_diffusion_benches::{gpu, measure_limits, DeviceLimits};
 use serde_json::json;
 
 #[derive(Parser)]
-#[command(about = "Engine figures for BENCHMARKS.md on the first (or ED_ADAPTER) GPU adapter, or on the native CPU backend")]
+#[command(
+    about = "Engine figures for BENCHMARKS.md on the first (or ED_ADAPTER) GPU adapter, or on the native CPU backend"
+)]
 struct Args {
     /// `gpu`: the first (or ED_ADAPTER) wgpu adapter; `cpu`: the native CPU backend (limits:
     /// the GEMM crate's square-product rate; a per-op-family table against it).
@@ -76,16 +78,39 @@ struct Args {
 }
 
 fn networks(a: &Args) -> Result<Vec<(String, Network)>, String> {
-    let mut out: Vec<(String, Network)> = a.weights.iter().map(|p| Network::load(p).map(|n| (p.display().to_string(), n)).map_err(|e| format!("{}: {e}", p.display()))).collect::<Result<_, _>>()?;
-    let default = if a.weights.is_empty() { vec!["tiny".to_string(), "paper".to_string()] } else { Vec::new() };
+    let mut out: Vec<(String, Network)> = a
+        .weights
+        .iter()
+        .map(|p| {
+            Network::load(p)
+                .map(|n| (p.display().to_string(), n))
+                .map_err(|e| format!("{}: {e}", p.display()))
+        })
+        .collect::<Result<_, _>>()?;
+    let default = if a.weights.is_empty() {
+        vec!["tiny".to_string(), "paper".to_string()]
+    } else {
+        Vec::new()
+    };
     for p in a.presets.as_ref().unwrap_or(&default) {
-        let preset = match p.as_str() { "tiny" => Preset::Tiny, "paper" => Preset::Paper, other => return Err(format!("unknown preset `{other}` (tiny, paper)")) };
+        let preset = match p.as_str() {
+            "tiny" => Preset::Tiny,
+            "paper" => Preset::Paper,
+            other => return Err(format!("unknown preset `{other}` (tiny, paper)")),
+        };
         if let Some(dir) = &a.save_weights {
             std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
             let path = dir.join(format!("{p}-random.safetensors"));
-            std::fs::write(&path, Network::random_file(preset, 7).map_err(|e| e.to_string())?).map_err(|e| format!("{}: {e}", path.display()))?;
+            std::fs::write(
+                &path,
+                Network::random_file(preset, 7).map_err(|e| e.to_string())?,
+            )
+            .map_err(|e| format!("{}: {e}", path.display()))?;
         }
-        out.push((format!("{p} (random weights)"), Network::random(preset, 7).map_err(|e| e.to_string())?));
+        out.push((
+            format!("{p} (random weights)"),
+            Network::random(preset, 7).map_err(|e| e.to_string())?,
+        ));
     }
     Ok(out)
 }
@@ -94,7 +119,15 @@ fn networks(a: &Args) -> Result<Vec<(String, Network)>, String> {
 fn bench_inputs(net: &Network) -> (Vec<u8>, String) {
     let (h, w) = net.config.input_size;
     let rgb = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
-    (rgb, net.config.embodiments.keys().next().cloned().unwrap_or_else(|| "ugv".into()))
+    (
+        rgb,
+        net.config
+            .embodiments
+            .keys()
+            .next()
+            .cloned()
+            .unwrap_or_else(|| "ugv".into()),
+    )
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -110,32 +143,61 @@ fn write_peer_vectors(net: &Network, path: &PathBuf) -> Result<(), String> {
     let e = |e: embodied_diffusion::Error| e.to_string();
     let (h, w) = net.config.input_size;
     let map = net.config.student.map_size;
-    let randn = |stream: u32, n: usize, s: f32| (0..n).map(|i| s * embodied_diffusion::rng::normal(99, stream, i as u32)).collect::<Vec<f32>>();
+    let randn = |stream: u32, n: usize, s: f32| {
+        (0..n)
+            .map(|i| s * embodied_diffusion::rng::normal(99, stream, i as u32))
+            .collect::<Vec<f32>>()
+    };
     let pixels = randn(0, 2 * 3 * h * w, 1.0);
     let state = randn(1, 12, 1.0);
     let xs = randn(2, 2 * 2 * map * map, 0.7);
     let timesteps = [17.0f32, 803.0];
     let c0 = net.config.unet.block_out_channels[0];
-    let tfeat = timestep_embedding(&timesteps, c0, net.config.unet.flip_sin_to_cos, net.config.unet.freq_shift);
+    let tfeat = timestep_embedding(
+        &timesteps,
+        c0,
+        net.config.unet.flip_sin_to_cos,
+        net.config.unet.freq_shift,
+    );
     let mut cpu = CpuBackend;
     let t = |d: &[f32], s: &[usize]| CpuTensor::new(d.to_vec(), s).map_err(e);
-    let p = net.perceive(&mut cpu, &t(&pixels, &[2, 3, h, w])?, &t(&state, &[2, 6])?).map_err(e)?;
-    let input = cpu.concat_channels(&t(&xs, &[2, 2, map, map])?, &p.student.traversability).map_err(e)?;
-    let out = net.unet.forward(&mut cpu, &input, &t(&tfeat, &[2, c0])?, &p.student.z_film).map_err(e)?;
+    let p = net
+        .perceive(&mut cpu, &t(&pixels, &[2, 3, h, w])?, &t(&state, &[2, 6])?)
+        .map_err(e)?;
+    let input = cpu
+        .concat_channels(&t(&xs, &[2, 2, map, map])?, &p.student.traversability)
+        .map_err(e)?;
+    let out = net
+        .unet
+        .forward(&mut cpu, &input, &t(&tfeat, &[2, c0])?, &p.student.z_film)
+        .map_err(e)?;
     let mut store = TensorStore::empty("peer vectors");
     for (name, shape, data) in [
         ("pixels", vec![2, 3, h, w], pixels),
         ("state", vec![2, 6], state),
         ("x_t_and_s_g", vec![2, 2, map, map], xs),
         ("timestep", vec![2], timesteps.to_vec()),
-        ("last_hidden_state", p.tokens.shape.clone(), p.tokens.data.to_vec()),
-        ("traversability", p.student.traversability.shape.clone(), p.student.traversability.data.to_vec()),
-        ("z_film", p.student.z_film.shape.clone(), p.student.z_film.data.to_vec()),
+        (
+            "last_hidden_state",
+            p.tokens.shape.clone(),
+            p.tokens.data.to_vec(),
+        ),
+        (
+            "traversability",
+            p.student.traversability.shape.clone(),
+            p.student.traversability.data.to_vec(),
+        ),
+        (
+            "z_film",
+            p.student.z_film.shape.clone(),
+            p.student.z_film.data.to_vec(),
+        ),
         ("unet_output", out.shape.clone(), out.data.to_vec()),
     ] {
         store.insert(name, HostTensor { shape, data });
     }
-    std::fs::write(path, store.to_safetensors("", None).map_err(e)?).map_err(|err| format!("{}: {err}", path.display()))
+    std::fs::write(path, store.to_safetensors("", None).map_err(e)?)
+        .map_err(|err| format!("{}: {err}", path.display()))
 }
 
 /// The cost model's table: per network and K, FLOPs (whole, and per part), bytes, and the
@@ -146,7 +208,12 @@ fn cost_table(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for (name, net) in nets {
         for &k in &a.candidates {
-            let o = InferOptions { candidates: k, steps: a.steps, goal: Some([20.0, 30.0]), ..Default::default() };
+            let o = InferOptions {
+                candidates: k,
+                steps: a.steps,
+                goal: Some([20.0, 30.0]),
+                ..Default::default()
+            };
             let c = inference_cost(net, &o).map_err(|e| e.to_string())?;
             let g = |r: &embodied_diffusion::cost::CostReport| r.flops as f64 / 1e9;
             println!(
@@ -156,7 +223,10 @@ fn cost_table(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
             );
         }
     }
-    println!("(peaks: {} TFLOP/s fp32, {} TB/s)", a.peak_tflops, a.peak_tbps);
+    println!(
+        "(peaks: {} TFLOP/s fp32, {} TB/s)",
+        a.peak_tflops, a.peak_tbps
+    );
     Ok(())
 }
 
@@ -169,23 +239,43 @@ fn parse_tuning(s: &str) -> Result<Tuning, String> {
             .and_then(|n| n.parse::<usize>().ok())
             .and_then(|n| GemmTiling::CANDIDATES.get(n).copied())
             .map(Tuning::Fixed)
-            .ok_or_else(|| format!("`{s}`: expected default, measure or c0..c{}", GemmTiling::CANDIDATES.len() - 1)),
+            .ok_or_else(|| {
+                format!(
+                    "`{s}`: expected default, measure or c0..c{}",
+                    GemmTiling::CANDIDATES.len() - 1
+                )
+            }),
     }
 }
 
 fn engine_tuning(engine: &Engine) -> Vec<TuningChoice> {
-    engine.gpu_context().map(|c| c.tuning_report()).unwrap_or_default()
+    engine
+        .gpu_context()
+        .map(|c| c.tuning_report())
+        .unwrap_or_default()
 }
 
 /// Per tuned problem: the choice, its throughput, and the default tiling's.
 fn print_tuning(network: &str, choices: &[TuningChoice]) {
     let gflops = |s: f64, flops: u64| flops as f64 / s / 1e9;
-    println!("\ntuned GEMM tilings, {network} ({} problems, {:.1} s measuring):", choices.len(), choices.iter().map(|c| c.measure_seconds).sum::<f64>());
+    println!(
+        "\ntuned GEMM tilings, {network} ({} problems, {:.1} s measuring):",
+        choices.len(),
+        choices.iter().map(|c| c.measure_seconds).sum::<f64>()
+    );
     println!("| kernel | problem | chosen | GFLOP/s | unmeasured default GFLOP/s | x default |");
     println!("| --- | --- | --- | --- | --- | --- |");
     for c in choices {
         let fmt = |s: Option<f64>| s.map_or("n/a".into(), |s| format!("{:.2}", gflops(s, c.flops)));
-        println!("| {} | {} | {} | {} | {} | {:.2} |", c.kernel, c.problem, c.chosen, fmt(c.seconds_of(c.chosen)), fmt(c.seconds_of(c.baseline)), c.speedup_over_baseline());
+        println!(
+            "| {} | {} | {} | {} | {} | {:.2} |",
+            c.kernel,
+            c.problem,
+            c.chosen,
+            fmt(c.seconds_of(c.chosen)),
+            fmt(c.seconds_of(c.baseline)),
+            c.speedup_over_baseline()
+        );
     }
 }
 
@@ -197,7 +287,11 @@ fn run_cpu(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
     let cpu = NativeOptions { threads: a.threads };
     let pool = embodied_diffusion::native::thread_pool(&cpu).map_err(e)?;
     let threads = pool.current_num_threads();
-    let peak = if a.skip_limits { None } else { Some(embodied_diffusion_benches::cpu_gemm_peak(&pool, 1024, 5).map_err(e)?) };
+    let peak = if a.skip_limits {
+        None
+    } else {
+        Some(embodied_diffusion_benches::cpu_gemm_peak(&pool, 1024, 5).map_err(e)?)
+    };
     if let Some((single, all)) = peak {
         println!("GEMM peak (1024^3, matrixmultiply): {single:.1} GFLOP/s on 1 thread (one call), {all:.1} GFLOP/s on {threads} threads (the native tiled matmul)");
     }
@@ -206,24 +300,68 @@ fn run_cpu(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
     println!("| network | backend | K | steps | GFLOP | build ms | ops | plan MB | inference ms | GFLOP/s | of GEMM peak |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for (name, net) in nets {
-        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Cpu, cpu: cpu.clone(), ..Default::default() }).map_err(e)?;
+        let mut engine = Engine::new(
+            net.clone(),
+            &EngineOptions {
+                backend: BackendChoice::Cpu,
+                cpu: cpu.clone(),
+                ..Default::default()
+            },
+        )
+        .map_err(e)?;
         let (rgb, embodiment) = bench_inputs(net);
         let (h, w) = net.config.input_size;
-        let frame = Frame { width: w, height: h, rgb: &rgb };
-        let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: &embodiment };
+        let frame = Frame {
+            width: w,
+            height: h,
+            rgb: &rgb,
+        };
+        let state = RobotState {
+            pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0],
+            embodiment: &embodiment,
+        };
         for &k in &a.candidates {
-            let o = InferOptions { candidates: k, steps: a.steps, goal: Some([20.0, 30.0]), ..Default::default() };
+            let o = InferOptions {
+                candidates: k,
+                steps: a.steps,
+                goal: Some([20.0, 30.0]),
+                ..Default::default()
+            };
             let cost = inference_cost(net, &o).map_err(e)?;
-            let build_ms = engine.infer(&frame, &state, &o).map_err(e)?.timings.plan_build_ms;
-            let times: Vec<f64> = (0..a.reps.max(1)).map(|i| engine.infer(&frame, &state, &InferOptions { seed: i as u32 + 1, ..o.clone() }).map(|p| p.timings.inference_ms)).collect::<Result<_, _>>().map_err(e)?;
+            let build_ms = engine
+                .infer(&frame, &state, &o)
+                .map_err(e)?
+                .timings
+                .plan_build_ms;
+            let times: Vec<f64> = (0..a.reps.max(1))
+                .map(|i| {
+                    engine
+                        .infer(
+                            &frame,
+                            &state,
+                            &InferOptions {
+                                seed: i as u32 + 1,
+                                ..o.clone()
+                            },
+                        )
+                        .map(|p| p.timings.inference_ms)
+                })
+                .collect::<Result<_, _>>()
+                .map_err(e)?;
             let ms = median(times);
             let plan = engine.last_native_stats().copied().unwrap_or_default();
             let gflop = cost.whole.flops as f64 / 1e9;
             let achieved = gflop / (ms / 1e3);
-            let of_peak = peak.map_or("n/a".into(), |(_, all)| format!("{:.1}%", 100.0 * achieved / all));
+            let of_peak = peak.map_or("n/a".into(), |(_, all)| {
+                format!("{:.1}%", 100.0 * achieved / all)
+            });
             println!("| {name} | cpu, {threads} threads | {k} | {} | {gflop:.2} | {build_ms:.0} | {} | {:.1} | {ms:.1} | {achieved:.1} | {of_peak} |", a.steps, plan.ops_per_run, plan.memory_bytes() as f64 / 1e6);
             let profile = engine.profile_native(&frame, &state, &o).map_err(e)?;
-            op_tables.push((format!("{name}, K = {k}"), profile.clone(), cost.whole.by_op.clone()));
+            op_tables.push((
+                format!("{name}, K = {k}"),
+                profile.clone(),
+                cost.whole.by_op.clone(),
+            ));
             rows.push(json!({
                 "network": name, "backend": "cpu", "threads": threads, "candidates": k, "steps": a.steps, "flops": cost.whole.flops, "build_ms": build_ms,
                 "ops": plan.ops_per_run, "plan_memory_bytes": plan.memory_bytes(), "inference_ms": ms, "achieved_gflops": achieved,
@@ -233,22 +371,46 @@ fn run_cpu(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
     }
     for (what, profile, by_op) in &op_tables {
         let total: f64 = profile.iter().map(|t| t.seconds).sum();
-        println!("\nper op family, {what} (one profiled inference, {:.1} ms):", total * 1e3);
+        println!(
+            "\nper op family, {what} (one profiled inference, {:.1} ms):",
+            total * 1e3
+        );
         println!("| op | ops | ms | share | GFLOP | GFLOP/s | of GEMM peak | GB/s |");
         println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
         for t in profile {
             let flops = by_op.get(t.op).map_or(0, |v| v.1) as f64;
             let bytes = by_op.get(t.op).map_or(0, |v| v.2) as f64;
             let (gflop, rate) = (flops / 1e9, flops / t.seconds / 1e9);
-            let of_peak = match peak { Some((_, all)) if flops > 0.0 => format!("{:.1}%", 100.0 * rate / all), _ => "-".into() };
-            let rate = if flops > 0.0 { format!("{rate:.1}") } else { "-".into() };
-            let bandwidth = if bytes > 0.0 { format!("{:.1}", bytes / t.seconds / 1e9) } else { "-".into() };
-            println!("| {} | {} | {:.2} | {:.1}% | {gflop:.3} | {rate} | {of_peak} | {bandwidth} |", t.op, t.count, t.seconds * 1e3, 100.0 * t.seconds / total);
+            let of_peak = match peak {
+                Some((_, all)) if flops > 0.0 => format!("{:.1}%", 100.0 * rate / all),
+                _ => "-".into(),
+            };
+            let rate = if flops > 0.0 {
+                format!("{rate:.1}")
+            } else {
+                "-".into()
+            };
+            let bandwidth = if bytes > 0.0 {
+                format!("{:.1}", bytes / t.seconds / 1e9)
+            } else {
+                "-".into()
+            };
+            println!(
+                "| {} | {} | {:.2} | {:.1}% | {gflop:.3} | {rate} | {of_peak} | {bandwidth} |",
+                t.op,
+                t.count,
+                t.seconds * 1e3,
+                100.0 * t.seconds / total
+            );
         }
     }
     if let Some(path) = &a.json {
         let doc = json!({ "backend": "cpu", "threads": threads, "gemm_peak": peak.map(|(s, m)| json!({"single_thread_gflops": s, "all_threads_gflops": m})), "rows": rows });
-        std::fs::write(path, serde_json::to_string_pretty(&doc).expect("serialises")).map_err(|err| format!("{}: {err}", path.display()))?;
+        std::fs::write(
+            path,
+            serde_json::to_string_pretty(&doc).expect("serialises"),
+        )
+        .map_err(|err| format!("{}: {err}", path.display()))?;
     }
     Ok(())
 }
@@ -266,9 +428,22 @@ fn main() -> Result<(), String> {
         return run_cpu(&a, &nets);
     }
     let ctx = gpu();
-    let limits = if a.skip_limits { None } else { Some(measure_limits(&ctx).map_err(|e| e.to_string())?) };
-    if let Some(DeviceLimits { fma_flops, copy_bytes_per_second, .. }) = limits {
-        println!("device limits: FMA {:.1} GFLOP/s, copy {:.1} GB/s", fma_flops / 1e9, copy_bytes_per_second / 1e9);
+    let limits = if a.skip_limits {
+        None
+    } else {
+        Some(measure_limits(&ctx).map_err(|e| e.to_string())?)
+    };
+    if let Some(DeviceLimits {
+        fma_flops,
+        copy_bytes_per_second,
+        ..
+    }) = limits
+    {
+        println!(
+            "device limits: FMA {:.1} GFLOP/s, copy {:.1} GB/s",
+            fma_flops / 1e9,
+            copy_bytes_per_second / 1e9
+        );
     }
     let nets = networks(&a)?;
     if let (Some(path), Some((_, net))) = (&a.peer_vectors, nets.first()) {
@@ -281,7 +456,10 @@ fn main() -> Result<(), String> {
     let mut table_written = false;
     println!("| network | tiling | K | steps | GFLOP | MB moved | floor ms | record ms | tuning ms | build ms | dispatches | readback KB | plan MB | inference ms | GFLOP/s | of FMA peak | x floor |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
-    let runs: Vec<(&String, &Network, Tuning)> = nets.iter().flat_map(|(n, net)| modes.iter().map(move |&m| (n, net, m))).collect();
+    let runs: Vec<(&String, &Network, Tuning)> = nets
+        .iter()
+        .flat_map(|(n, net)| modes.iter().map(move |&m| (n, net, m)))
+        .collect();
     for (name, net, mode) in runs {
         let tiling = match mode {
             Tuning::Measure => "tuned".to_string(),
@@ -290,14 +468,29 @@ fn main() -> Result<(), String> {
         };
         // One engine per network and tiling mode: the first K's plan build compiles the
         // pipelines (and tunes), later ones reuse them, as an embedding application would.
-        let options = GpuOptions { tuning: mode, ..embodied_diffusion_benches::gpu_options() };
-        let mut engine = Engine::new(net.clone(), &EngineOptions { backend: BackendChoice::Gpu, gpu: options, ..Default::default() }).map_err(|e| e.to_string())?;
+        let options = GpuOptions {
+            tuning: mode,
+            ..embodied_diffusion_benches::gpu_options()
+        };
+        let mut engine = Engine::new(
+            net.clone(),
+            &EngineOptions {
+                backend: BackendChoice::Gpu,
+                gpu: options,
+                ..Default::default()
+            },
+        )
+        .map_err(|e| e.to_string())?;
         // The table accumulates: an earlier network's choices are loaded (problems they
         // share are not measured twice), then saved with this network's.
         let accumulate = match (&a.save_tuning, mode) {
             (Some(path), Tuning::Measure) => {
                 if table_written {
-                    engine.gpu_context().expect("GPU engine").load_tuning(path).map_err(|e| e.to_string())?;
+                    engine
+                        .gpu_context()
+                        .expect("GPU engine")
+                        .load_tuning(path)
+                        .map_err(|e| e.to_string())?;
                 }
                 Some(path.clone())
             }
@@ -305,15 +498,52 @@ fn main() -> Result<(), String> {
         };
         let (rgb, embodiment) = bench_inputs(net);
         let (h, w) = net.config.input_size;
-        let frame = Frame { width: w, height: h, rgb: &rgb };
-        let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0], embodiment: &embodiment };
+        let frame = Frame {
+            width: w,
+            height: h,
+            rgb: &rgb,
+        };
+        let state = RobotState {
+            pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0],
+            embodiment: &embodiment,
+        };
         for &k in &a.candidates {
-            let o = InferOptions { candidates: k, steps: a.steps, goal: Some([20.0, 30.0]), ..Default::default() };
+            let o = InferOptions {
+                candidates: k,
+                steps: a.steps,
+                goal: Some([20.0, 30.0]),
+                ..Default::default()
+            };
             let cost = inference_cost(net, &o).map_err(|e| e.to_string())?;
-            let floor_ms = limits.map(|l| 1e3 * cost.whole.floor_seconds(l.fma_flops, l.copy_bytes_per_second));
-            let first = engine.infer(&frame, &state, &o).map_err(|e| e.to_string())?.timings;
-            let (record_ms, tuning_ms, build_ms) = (first.plan_record_ms, first.plan_tuning_ms, first.plan_build_ms);
-            let times: Vec<f64> = (0..a.reps.max(1)).map(|i| engine.infer(&frame, &state, &InferOptions { seed: i as u32 + 1, ..o.clone() }).map(|p| p.timings.inference_ms)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+            let floor_ms = limits.map(|l| {
+                1e3 * cost
+                    .whole
+                    .floor_seconds(l.fma_flops, l.copy_bytes_per_second)
+            });
+            let first = engine
+                .infer(&frame, &state, &o)
+                .map_err(|e| e.to_string())?
+                .timings;
+            let (record_ms, tuning_ms, build_ms) = (
+                first.plan_record_ms,
+                first.plan_tuning_ms,
+                first.plan_build_ms,
+            );
+            let times: Vec<f64> = (0..a.reps.max(1))
+                .map(|i| {
+                    engine
+                        .infer(
+                            &frame,
+                            &state,
+                            &InferOptions {
+                                seed: i as u32 + 1,
+                                ..o.clone()
+                            },
+                        )
+                        .map(|p| p.timings.inference_ms)
+                })
+                .collect::<Result<_, _>>()
+                .map_err(|e| e.to_string())?;
             let ms = median(times);
             let stats = engine.last_stats().cloned().unwrap_or_default();
             let gflops = cost.whole.flops as f64 / 1e9;
@@ -337,7 +567,11 @@ fn main() -> Result<(), String> {
             tuning_rows.push((name.clone(), engine_tuning(&engine)));
         }
         if let Some(path) = accumulate {
-            engine.gpu_context().expect("GPU engine").save_tuning(&path).map_err(|e| e.to_string())?;
+            engine
+                .gpu_context()
+                .expect("GPU engine")
+                .save_tuning(&path)
+                .map_err(|e| e.to_string())?;
             table_written = true;
         }
     }
@@ -354,8 +588,11 @@ fn main() -> Result<(), String> {
                 "candidates": c.candidates.iter().map(|(t, s)| json!({"tiling": t.to_string(), "seconds": s})).collect::<Vec<_>>(),
             })).collect::<Vec<_>>()})).collect::<Vec<_>>(),
         });
-        std::fs::write(path, serde_json::to_string_pretty(&doc).expect("serialises")).map_err(|e| format!("{}: {e}", path.display()))?;
+        std::fs::write(
+            path,
+            serde_json::to_string_pretty(&doc).expect("serialises"),
+        )
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     }
     Ok(())
 }
-

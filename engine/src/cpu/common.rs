@@ -6,10 +6,20 @@ use crate::ops::Activation;
 pub fn erf_nr(x: f32) -> f32 {
     let z = x.abs();
     let t = 1.0 / (1.0 + 0.5 * z);
-    let poly = -1.265_512_2 + t * (1.000_023_7 + t * (0.374_091_96 + t * (0.096_784_18 + t * (-0.186_288_06
-        + t * (0.278_868_07 + t * (-1.135_203_98 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let poly = -1.265_512_2
+        + t * (1.000_023_7
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
     let erfc = t * (-z * z + poly).exp();
-    if x >= 0.0 { 1.0 - erfc } else { erfc - 1.0 }
+    if x >= 0.0 {
+        1.0 - erfc
+    } else {
+        erfc - 1.0
+    }
 }
 
 pub fn gelu_erf(x: f32) -> f32 {
@@ -57,7 +67,13 @@ mod tests {
     #[test]
     fn erf_matches_known_values() {
         // Reference values of erf to 1e-9 (Abramowitz & Stegun table 7.1).
-        for (x, want) in [(0.0f32, 0.0f64), (0.5, 0.520_499_878), (1.0, 0.842_700_793), (2.0, 0.995_322_265), (-1.5, -0.966_105_146)] {
+        for (x, want) in [
+            (0.0f32, 0.0f64),
+            (0.5, 0.520_499_878),
+            (1.0, 0.842_700_793),
+            (2.0, 0.995_322_265),
+            (-1.5, -0.966_105_146),
+        ] {
             let got = super::erf_nr(x) as f64;
             assert!((got - want).abs() < 3e-7, "erf({x}) = {got}, want {want}");
         }
@@ -68,6 +84,9 @@ mod tests {
         let a = super::pcg_hash(0);
         let b = super::pcg_hash(1);
         assert_ne!(a, b);
-        assert!((a ^ b).count_ones() > 8, "neighbouring keys give near-equal hashes");
+        assert!(
+            (a ^ b).count_ones() > 8,
+            "neighbouring keys give near-equal hashes"
+        );
     }
 }

@@ -25,15 +25,23 @@ pub fn conv2d(
                     let (ky, kx) = (r / kw, r % kw);
                     let iy = (oy * stride + ky) as isize - pad;
                     let ix = (ox * stride + kx) as isize - pad;
-                    if iy < 0 || ix < 0 || iy >= ih as isize || ix >= iw as isize { continue; }
+                    if iy < 0 || ix < 0 || iy >= ih as isize || ix >= iw as isize {
+                        continue;
+                    }
                     let xv = x[((b * ci_n + ci) * ih + iy as usize) * iw + ix as usize];
                     acc = weight[co * k_total + kk].mul_add(xv, acc);
                 }
                 let mut v = acc;
-                if let Some(bias) = bias { v += bias[co]; }
-                if let Some(add) = channel_add { v += add[u(p.channel_add_offset) + b * u(p.channel_add_stride) + co]; }
+                if let Some(bias) = bias {
+                    v += bias[co];
+                }
+                if let Some(add) = channel_add {
+                    v += add[u(p.channel_add_offset) + b * u(p.channel_add_stride) + co];
+                }
                 let out_index = (b * u(p.out_channels) + co) * pixels + px;
-                if let Some(r) = residual { v += r[b * u(p.residual_batch_stride) + co * pixels + px]; }
+                if let Some(r) = residual {
+                    v += r[b * u(p.residual_batch_stride) + co * pixels + px];
+                }
                 y[out_index] = v * p.out_scale;
             }
         }

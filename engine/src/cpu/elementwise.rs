@@ -12,7 +12,10 @@ pub fn unary(p: &ElementwiseParams, act: Activation, a: &[f32], y: &mut [f32]) {
 pub fn binary(p: &ElementwiseParams, op: BinaryOp, a: &[f32], b: &[f32], y: &mut [f32]) {
     for i in 0..p.n as usize {
         let rhs = b[i % p.b_len as usize];
-        y[i] = match op { BinaryOp::Mul => a[i] * rhs, BinaryOp::Add => a[i] + rhs };
+        y[i] = match op {
+            BinaryOp::Mul => a[i] * rhs,
+            BinaryOp::Add => a[i] + rhs,
+        };
     }
 }
 
@@ -34,7 +37,11 @@ pub fn concat_channels(p: &ElementwiseParams, a: &[f32], b: &[f32], y: &mut [f32
         let s = i / (channels * hw);
         let c = (i / hw) % channels;
         let px = i % hw;
-        y[i] = if c < ca { a[(s * ca + c) * hw + px] } else { b[(s * cb + (c - ca)) * hw + px] };
+        y[i] = if c < ca {
+            a[(s * ca + c) * hw + px]
+        } else {
+            b[(s * cb + (c - ca)) * hw + px]
+        };
     }
 }
 

@@ -8,7 +8,11 @@ pub fn vit_tokens(p: &EmbedParams, patches: &[f32], cls: &[f32], pos: &[f32], to
         let b = i / (per_sample * dim);
         let t = (i / dim) % per_sample;
         let d = i % dim;
-        let v = if t == 0 { cls[d] } else { patches[(b * dim + d) * np + (t - 1)] };
+        let v = if t == 0 {
+            cls[d]
+        } else {
+            patches[(b * dim + d) * np + (t - 1)]
+        };
         tokens[i] = v + pos[t * dim + d];
     }
 }

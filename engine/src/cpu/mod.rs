@@ -9,16 +9,19 @@ pub mod elementwise;
 pub mod embed;
 pub mod matmul;
 pub mod norm;
-pub mod reduce;
 pub mod peak;
 pub mod planning;
+pub mod reduce;
 pub mod resample;
 pub mod sampler;
 
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SamplerParams, SeqView, StepCoefficients};
+use crate::ops::{
+    self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise,
+    SamplerParams, SeqView, StepCoefficients,
+};
 
 /// A host tensor: shared data and a shape.
 #[derive(Debug, Clone, PartialEq)]
@@ -29,8 +32,15 @@ pub struct CpuTensor {
 
 impl CpuTensor {
     pub fn new(data: Vec<f32>, shape: &[usize]) -> Result<Self> {
-        crate::error::expect_shape("tensor data length", &[data.len()], &[shape.iter().product()])?;
-        Ok(CpuTensor { data: Arc::new(data), shape: shape.to_vec() })
+        crate::error::expect_shape(
+            "tensor data length",
+            &[data.len()],
+            &[shape.iter().product()],
+        )?;
+        Ok(CpuTensor {
+            data: Arc::new(data),
+            shape: shape.to_vec(),
+        })
     }
 
     fn filled(shape: &[usize]) -> Vec<f32> {
@@ -60,45 +70,142 @@ impl Backend for CpuBackend {
     fn reshape(&mut self, t: &CpuTensor, shape: &[usize]) -> Result<CpuTensor> {
         let (had, want): (usize, usize) = (t.shape.iter().product(), shape.iter().product());
         if had != want {
-            return Err(Error::Shape { what: "reshape".into(), expected: format!("{had} elements"), got: format!("{shape:?}") });
+            return Err(Error::Shape {
+                what: "reshape".into(),
+                expected: format!("{had} elements"),
+                got: format!("{shape:?}"),
+            });
         }
-        Ok(CpuTensor { data: t.data.clone(), shape: shape.to_vec() })
+        Ok(CpuTensor {
+            data: t.data.clone(),
+            shape: shape.to_vec(),
+        })
     }
 
-    fn matmul(&mut self, a: &CpuTensor, b: &CpuTensor, d: MatmulDesc<'_, CpuTensor>) -> Result<CpuTensor> {
-        fn s(t: Option<&CpuTensor>) -> Option<&[usize]> { t.map(|t| t.shape.as_slice()) }
-        let (p, out_shape) = ops::matmul_params(&a.shape, &b.shape, d.trans_a, d.trans_b, d.alpha, s(d.bias), d.row_bias, s(d.residual), s(d.scale))?;
+    fn matmul(
+        &mut self,
+        a: &CpuTensor,
+        b: &CpuTensor,
+        d: MatmulDesc<'_, CpuTensor>,
+    ) -> Result<CpuTensor> {
+        fn s(t: Option<&CpuTensor>) -> Option<&[usize]> {
+            t.map(|t| t.shape.as_slice())
+        }
+        let (p, out_shape) = ops::matmul_params(
+            &a.shape,
+            &b.shape,
+            d.trans_a,
+            d.trans_b,
+            d.alpha,
+            s(d.bias),
+            d.row_bias,
+            s(d.residual),
+            s(d.scale),
+        )?;
         let mut y = CpuTensor::filled(&out_shape);
-        matmul::matmul(&p, d.trans_a, d.trans_b, d.row_bias, d.act, &a.data, &b.data, data(d.bias), data(d.scale), data(d.residual), &mut y);
+        matmul::matmul(
+            &p,
+            d.trans_a,
+            d.trans_b,
+            d.row_bias,
+            d.act,
+            &a.data,
+            &b.data,
+            data(d.bias),
+            data(d.scale),
+            data(d.residual),
+            &mut y,
+        );
         CpuTensor::new(y, &out_shape)
     }
 
-    fn layer_norm(&mut self, x: &CpuTensor, w: &CpuTensor, b: &CpuTensor, eps: f32) -> Result<CpuTensor> {
+    fn layer_norm(
+        &mut self,
+        x: &CpuTensor,
+        w: &CpuTensor,
+        b: &CpuTensor,
+        eps: f32,
+    ) -> Result<CpuTensor> {
         let p = ops::layer_norm_params(&x.shape, &w.shape, &b.shape, eps)?;
         let mut y = CpuTensor::filled(&x.shape);
         norm::layer_norm(&p, &x.data, &w.data, &b.data, &mut y);
         CpuTensor::new(y, &x.shape)
     }
 
-    fn group_norm(&mut self, x: &CpuTensor, w: &CpuTensor, b: &CpuTensor, groups: usize, eps: f32, film: Option<&CpuTensor>, silu: bool) -> Result<CpuTensor> {
-        let p = ops::group_norm_params(&x.shape, &w.shape, &b.shape, groups, eps, film.map(|f| f.shape.as_slice()))?;
+    fn group_norm(
+        &mut self,
+        x: &CpuTensor,
+        w: &CpuTensor,
+        b: &CpuTensor,
+        groups: usize,
+        eps: f32,
+        film: Option<&CpuTensor>,
+        silu: bool,
+    ) -> Result<CpuTensor> {
+        let p = ops::group_norm_params(
+            &x.shape,
+            &w.shape,
+            &b.shape,
+            groups,
+            eps,
+            film.map(|f| f.shape.as_slice()),
+        )?;
         let mut y = CpuTensor::filled(&x.shape);
         norm::group_norm(&p, &x.data, &w.data, &b.data, data(film), silu, &mut y);
         CpuTensor::new(y, &x.shape)
     }
 
-    fn attention(&mut self, q: SeqView<'_, CpuTensor>, k: SeqView<'_, CpuTensor>, v: SeqView<'_, CpuTensor>, d: AttentionDesc) -> Result<CpuTensor> {
-        let (p, out_shape) = ops::attention_params(&q, q.tensor.data.len(), &k, k.tensor.data.len(), &v, v.tensor.data.len(), &d)?;
+    fn attention(
+        &mut self,
+        q: SeqView<'_, CpuTensor>,
+        k: SeqView<'_, CpuTensor>,
+        v: SeqView<'_, CpuTensor>,
+        d: AttentionDesc,
+    ) -> Result<CpuTensor> {
+        let (p, out_shape) = ops::attention_params(
+            &q,
+            q.tensor.data.len(),
+            &k,
+            k.tensor.data.len(),
+            &v,
+            v.tensor.data.len(),
+            &d,
+        )?;
         let mut y = CpuTensor::filled(&out_shape);
         attention::attention(&p, &q.tensor.data, &k.tensor.data, &v.tensor.data, &mut y);
         CpuTensor::new(y, &out_shape)
     }
 
-    fn conv2d(&mut self, x: &CpuTensor, w: &CpuTensor, d: Conv2dDesc<'_, CpuTensor>) -> Result<CpuTensor> {
-        fn s(t: Option<&CpuTensor>) -> Option<&[usize]> { t.map(|t| t.shape.as_slice()) }
-        let (p, out_shape) = ops::conv2d_params(&x.shape, &w.shape, d.stride, d.padding, s(d.bias), s(d.channel_add), d.channel_add_row, s(d.residual), d.out_scale)?;
+    fn conv2d(
+        &mut self,
+        x: &CpuTensor,
+        w: &CpuTensor,
+        d: Conv2dDesc<'_, CpuTensor>,
+    ) -> Result<CpuTensor> {
+        fn s(t: Option<&CpuTensor>) -> Option<&[usize]> {
+            t.map(|t| t.shape.as_slice())
+        }
+        let (p, out_shape) = ops::conv2d_params(
+            &x.shape,
+            &w.shape,
+            d.stride,
+            d.padding,
+            s(d.bias),
+            s(d.channel_add),
+            d.channel_add_row,
+            s(d.residual),
+            d.out_scale,
+        )?;
         let mut y = CpuTensor::filled(&out_shape);
-        conv2d::conv2d(&p, &x.data, &w.data, data(d.bias), data(d.channel_add), data(d.residual), &mut y);
+        conv2d::conv2d(
+            &p,
+            &x.data,
+            &w.data,
+            data(d.bias),
+            data(d.channel_add),
+            data(d.residual),
+            &mut y,
+        );
         CpuTensor::new(y, &out_shape)
     }
 
@@ -144,7 +251,12 @@ impl Backend for CpuBackend {
         CpuTensor::new(y, &out_shape)
     }
 
-    fn vit_tokens(&mut self, patches: &CpuTensor, cls: &CpuTensor, pos: &CpuTensor) -> Result<CpuTensor> {
+    fn vit_tokens(
+        &mut self,
+        patches: &CpuTensor,
+        cls: &CpuTensor,
+        pos: &CpuTensor,
+    ) -> Result<CpuTensor> {
         let (p, out_shape) = ops::vit_tokens_params(&patches.shape, &cls.shape, &pos.shape)?;
         let mut y = CpuTensor::filled(&out_shape);
         embed::vit_tokens(&p, &patches.data, &cls.data, &pos.data, &mut y);
@@ -172,17 +284,42 @@ impl Backend for CpuBackend {
         CpuTensor::new(y, &out_shape)
     }
 
-    fn softmax_centroid(&mut self, x: &CpuTensor, temperature: f32) -> Result<(CpuTensor, CpuTensor)> {
+    fn softmax_centroid(
+        &mut self,
+        x: &CpuTensor,
+        temperature: f32,
+    ) -> Result<(CpuTensor, CpuTensor)> {
         let p = ops::softmax_centroid_params(&x.shape, temperature)?;
         let mut probs = CpuTensor::filled(&x.shape);
         let mut centroid = vec![0.0; 2 * p.maps as usize];
         reduce::softmax_centroid(&p, &x.data, &mut probs, &mut centroid);
-        Ok((CpuTensor::new(probs, &x.shape)?, CpuTensor::new(centroid, &[p.maps as usize, 2])?))
+        Ok((
+            CpuTensor::new(probs, &x.shape)?,
+            CpuTensor::new(centroid, &[p.maps as usize, 2])?,
+        ))
     }
 
-    fn scheduler_step(&mut self, x: &CpuTensor, model: &CpuTensor, model_offset: usize, noise: Noise<'_, CpuTensor>, coefficients: &CpuTensor, step: usize) -> Result<CpuTensor> {
-        let noise_len = match noise { Noise::Buffer { tensor, offset } => Some((tensor.data.len(), offset)), _ => None };
-        let mut p = ops::sampler_params(&x.shape, model.data.len(), model_offset, noise_len, &coefficients.shape, step)?;
+    fn scheduler_step(
+        &mut self,
+        x: &CpuTensor,
+        model: &CpuTensor,
+        model_offset: usize,
+        noise: Noise<'_, CpuTensor>,
+        coefficients: &CpuTensor,
+        step: usize,
+    ) -> Result<CpuTensor> {
+        let noise_len = match noise {
+            Noise::Buffer { tensor, offset } => Some((tensor.data.len(), offset)),
+            _ => None,
+        };
+        let mut p = ops::sampler_params(
+            &x.shape,
+            model.data.len(),
+            model_offset,
+            noise_len,
+            &coefficients.shape,
+            step,
+        )?;
         let source = match noise {
             Noise::None => sampler::NoiseSource::None,
             Noise::Buffer { tensor, .. } => sampler::NoiseSource::Buffer(&tensor.data),
@@ -197,23 +334,42 @@ impl Backend for CpuBackend {
         CpuTensor::new(y, &x.shape)
     }
 
-    fn sample_noise(&mut self, shape: &[usize], seed: &CpuTensor, stream: u32) -> Result<CpuTensor> {
+    fn sample_noise(
+        &mut self,
+        shape: &[usize],
+        seed: &CpuTensor,
+        stream: u32,
+    ) -> Result<CpuTensor> {
         let n: usize = shape.iter().product();
         ops::check_len("noise", n)?;
-        let p = SamplerParams { n: n as u32, noise_stream: stream, ..Default::default() };
+        let p = SamplerParams {
+            n: n as u32,
+            noise_stream: stream,
+            ..Default::default()
+        };
         let mut y = vec![0.0; n];
         sampler::sample_noise(&p, seed_of(seed)?, &mut y);
         CpuTensor::new(y, shape)
     }
 
-    fn select_goal(&mut self, t: &CpuTensor, request: &CpuTensor, p: &GoalParams) -> Result<CpuTensor> {
+    fn select_goal(
+        &mut self,
+        t: &CpuTensor,
+        request: &CpuTensor,
+        p: &GoalParams,
+    ) -> Result<CpuTensor> {
         ops::planning_check(&t.shape, Some(&request.shape), None, p)?;
         let mut goal = vec![0.0; 4];
         planning::select_goal(p, &t.data, &request.data, &mut goal);
         CpuTensor::new(goal, &[4])
     }
 
-    fn start_goal_map(&mut self, t: &CpuTensor, goal: &CpuTensor, p: &GoalParams) -> Result<CpuTensor> {
+    fn start_goal_map(
+        &mut self,
+        t: &CpuTensor,
+        goal: &CpuTensor,
+        p: &GoalParams,
+    ) -> Result<CpuTensor> {
         ops::planning_check(&t.shape, None, Some(&goal.shape), p)?;
         let shape = [1, 2, p.height as usize, p.width as usize];
         let mut cond = CpuTensor::filled(&shape);
@@ -225,7 +381,11 @@ impl Backend for CpuBackend {
 /// The seed held by a one-element seed tensor (see `ops::seed_tensor_data`).
 fn seed_of(t: &CpuTensor) -> Result<u32> {
     if t.data.len() != 1 {
-        return Err(Error::Shape { what: "noise seed".into(), expected: "[1]".into(), got: format!("{:?}", t.shape) });
+        return Err(Error::Shape {
+            what: "noise seed".into(),
+            expected: "[1]".into(),
+            got: format!("{:?}", t.shape),
+        });
     }
     Ok(t.data[0].to_bits())
 }

@@ -8,13 +8,20 @@ fn mean_var(values: impl Fn(usize) -> f32, count: usize) -> (f32, f32) {
     let mut lanes = vec![0.0f32; wg];
     for (lane, s) in lanes.iter_mut().enumerate() {
         let mut i = lane;
-        while i < count { *s += values(i); i += wg; }
+        while i < count {
+            *s += values(i);
+            i += wg;
+        }
     }
     let mean = workgroup_tree_sum(&mut lanes) / count as f32;
     for (lane, s) in lanes.iter_mut().enumerate() {
         *s = 0.0;
         let mut i = lane;
-        while i < count { let d = values(i) - mean; *s += d * d; i += wg; }
+        while i < count {
+            let d = values(i) - mean;
+            *s += d * d;
+            i += wg;
+        }
     }
     (mean, workgroup_tree_sum(&mut lanes) / count as f32)
 }
@@ -33,7 +40,15 @@ pub fn layer_norm(p: &NormParams, x: &[f32], weight: &[f32], bias: &[f32], y: &m
 }
 
 /// CPU mirror of `shaders/norm.wgsl::group_norm`.
-pub fn group_norm(p: &NormParams, x: &[f32], weight: &[f32], bias: &[f32], film: Option<&[f32]>, fuse_silu: bool, y: &mut [f32]) {
+pub fn group_norm(
+    p: &NormParams,
+    x: &[f32],
+    weight: &[f32],
+    bias: &[f32],
+    film: Option<&[f32]>,
+    fuse_silu: bool,
+    y: &mut [f32],
+) {
     let (channels, hw, groups) = (p.channels as usize, p.hw as usize, p.groups as usize);
     let cpg = channels / groups;
     let count = cpg * hw;
@@ -49,7 +64,9 @@ pub fn group_norm(p: &NormParams, x: &[f32], weight: &[f32], bias: &[f32], film:
                     let f = b * p.film_stride as usize + c;
                     v = v * (1.0 + film[f]) + film[f + p.film_beta_offset as usize];
                 }
-                if fuse_silu { v = silu(v); }
+                if fuse_silu {
+                    v = silu(v);
+                }
                 y[base + i] = v;
             }
         }

@@ -11,7 +11,16 @@ pub fn fma_peak(p: &PeakParams, x: &[f32], y: &mut [f32]) {
     for i in 0..p.n as usize {
         let s = vec4(x, 2 + i % (p.x_len as usize - 2));
         for l in 0..4 {
-            let mut v = [s[l], s[l] + 1.0, s[l] + 2.0, s[l] + 3.0, s[l] - 1.0, s[l] - 2.0, s[l] - 3.0, s[l] * 0.5];
+            let mut v = [
+                s[l],
+                s[l] + 1.0,
+                s[l] + 2.0,
+                s[l] + 3.0,
+                s[l] - 1.0,
+                s[l] - 2.0,
+                s[l] - 3.0,
+                s[l] * 0.5,
+            ];
             for _ in 0..p.iterations {
                 for c in &mut v {
                     *c = c.mul_add(a[l], b[l]);

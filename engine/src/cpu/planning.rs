@@ -28,7 +28,10 @@ pub fn goal_score(p: &GoalParams, trav: &[f32], i: usize) -> Option<f32> {
     if d < p.exclude_radius {
         return None;
     }
-    Some(smoothed(p, trav, (i % w) as i32, (i / w) as i32) * (1.0 - p.distance_weight + p.distance_weight * d / d_max))
+    Some(
+        smoothed(p, trav, (i % w) as i32, (i / w) as i32)
+            * (1.0 - p.distance_weight + p.distance_weight * d / d_max),
+    )
 }
 
 /// CPU mirror of `shaders/planning.wgsl::select_goal` (per-lane best, then tree reduce).
@@ -39,8 +42,13 @@ pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f3
         .map(|lane| {
             let (mut score, mut index) = (-1.0f32, 0u32);
             for i in (lane..n).step_by(wg) {
-                let Some(s) = goal_score(p, trav, i) else { continue };
-                if s > score { score = s; index = i as u32; }
+                let Some(s) = goal_score(p, trav, i) else {
+                    continue;
+                };
+                if s > score {
+                    score = s;
+                    index = i as u32;
+                }
             }
             (score, index)
         })
@@ -58,7 +66,12 @@ pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f3
     if request[0] > 0.5 {
         goal.copy_from_slice(&[request[1], request[2], 0.0, 1.0]);
     } else {
-        goal.copy_from_slice(&[(best[0].1 % p.width) as f32, (best[0].1 / p.width) as f32, best[0].0, 0.0]);
+        goal.copy_from_slice(&[
+            (best[0].1 % p.width) as f32,
+            (best[0].1 / p.width) as f32,
+            best[0].0,
+            0.0,
+        ]);
     }
 }
 

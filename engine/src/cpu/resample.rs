@@ -8,8 +8,10 @@ pub fn resize_nearest(p: &ResampleParams, x: &[f32], y: &mut [f32]) {
         let plane = i / per_plane;
         let oy = (i % per_plane) / u(p.out_w);
         let ox = i % u(p.out_w);
-        let sy = ((oy as f32 * (p.in_h as f32 / p.out_h as f32)).floor() as usize).min(u(p.in_h) - 1);
-        let sx = ((ox as f32 * (p.in_w as f32 / p.out_w as f32)).floor() as usize).min(u(p.in_w) - 1);
+        let sy =
+            ((oy as f32 * (p.in_h as f32 / p.out_h as f32)).floor() as usize).min(u(p.in_h) - 1);
+        let sx =
+            ((ox as f32 * (p.in_w as f32 / p.out_w as f32)).floor() as usize).min(u(p.in_w) - 1);
         y[i] = x[(plane * u(p.in_h) + sy) * u(p.in_w) + sx];
     }
 }
@@ -25,7 +27,12 @@ fn cubic_outer(t: f32) -> f32 {
 }
 
 fn cubic_weights(t: f32) -> [f32; 4] {
-    [cubic_outer(t + 1.0), cubic_inner(t), cubic_inner(1.0 - t), cubic_outer(2.0 - t)]
+    [
+        cubic_outer(t + 1.0),
+        cubic_inner(t),
+        cubic_inner(1.0 - t),
+        cubic_outer(2.0 - t),
+    ]
 }
 
 /// CPU mirror of `shaders/resample.wgsl::resize_bicubic` (PyTorch bicubic, A = -0.75).
@@ -50,7 +57,10 @@ pub fn resize_bicubic(p: &ResampleParams, x: &[f32], y: &mut [f32]) {
         let mut rows = [0.0f32; 4];
         for (r, row) in rows.iter_mut().enumerate() {
             let yy = iy - 1 + r as i32;
-            *row = tap(yy, ix - 1) * wx[0] + tap(yy, ix) * wx[1] + tap(yy, ix + 1) * wx[2] + tap(yy, ix + 2) * wx[3];
+            *row = tap(yy, ix - 1) * wx[0]
+                + tap(yy, ix) * wx[1]
+                + tap(yy, ix + 1) * wx[2]
+                + tap(yy, ix + 2) * wx[3];
         }
         y[i] = rows[0] * wy[0] + rows[1] * wy[1] + rows[2] * wy[2] + rows[3] * wy[3];
     }

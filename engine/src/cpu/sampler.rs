@@ -9,13 +9,22 @@ pub enum NoiseSource<'a> {
 }
 
 /// CPU mirror of `shaders/sampler.wgsl::scheduler_step`.
-pub fn scheduler_step(p: &SamplerParams, x: &[f32], model_out: &[f32], noise: NoiseSource<'_>, coefficients: &[StepCoefficients], y: &mut [f32]) {
+pub fn scheduler_step(
+    p: &SamplerParams,
+    x: &[f32],
+    model_out: &[f32],
+    noise: NoiseSource<'_>,
+    coefficients: &[StepCoefficients],
+    y: &mut [f32],
+) {
     let c = coefficients[p.step as usize];
     for i in 0..p.n as usize {
         let xv = x[i];
         let m = model_out[p.model_offset as usize + i];
         let mut x0 = c.x0_from_x * xv + c.x0_from_model * m;
-        if c.clip > 0.0 { x0 = x0.clamp(-c.clip, c.clip); }
+        if c.clip > 0.0 {
+            x0 = x0.clamp(-c.clip, c.clip);
+        }
         let mut prev = c.c_x0 * x0 + c.c_x * xv + c.c_model * m;
         match noise {
             NoiseSource::None => {}

@@ -25,7 +25,12 @@ pub struct Intrinsics {
 impl Intrinsics {
     /// Checks that the focal lengths are positive, the centre finite and the size non-zero.
     pub fn validate(&self) -> Result<()> {
-        let ok = self.fx.is_finite() && self.fy.is_finite() && self.fx > 0.0 && self.fy > 0.0 && self.cx.is_finite() && self.cy.is_finite();
+        let ok = self.fx.is_finite()
+            && self.fy.is_finite()
+            && self.fx > 0.0
+            && self.fy > 0.0
+            && self.cx.is_finite()
+            && self.cy.is_finite();
         if !ok {
             return Err(Error::InvalidValue {
                 what: "intrinsics".into(),
@@ -33,14 +38,21 @@ impl Intrinsics {
             });
         }
         if self.width == 0 || self.height == 0 {
-            return Err(Error::InvalidValue { what: "intrinsics".into(), detail: format!("image size {}x{} is empty", self.width, self.height) });
+            return Err(Error::InvalidValue {
+                what: "intrinsics".into(),
+                detail: format!("image size {}x{} is empty", self.width, self.height),
+            });
         }
         Ok(())
     }
 
     /// The optical-frame point at depth `z` (metres along the optical axis) under pixel (u, v).
     pub fn back_project(&self, pixel: Vec2, z: f32) -> Vec3 {
-        Vec3::new((pixel.x - self.cx) / self.fx * z, (pixel.y - self.cy) / self.fy * z, z)
+        Vec3::new(
+            (pixel.x - self.cx) / self.fx * z,
+            (pixel.y - self.cy) / self.fy * z,
+            z,
+        )
     }
 
     /// The pixel of an optical-frame point, `None` behind the camera.
@@ -52,13 +64,20 @@ impl Intrinsics {
 /// The frame pixel at the centre of a map cell.
 pub fn map_to_pixel(cell: Vec2, map_size: usize, width: usize, height: usize) -> Vec2 {
     let m = map_size as f32;
-    Vec2::new((cell.x + 0.5) * width as f32 / m - 0.5, (cell.y + 0.5) * height as f32 / m - 0.5)
+    Vec2::new(
+        (cell.x + 0.5) * width as f32 / m - 0.5,
+        (cell.y + 0.5) * height as f32 / m - 0.5,
+    )
 }
 
 /// The rotation that takes optical-frame vectors (x right, y down, z forward) to a body
 /// frame (x forward, y left, z up) with the same origin.
 pub fn optical_to_body() -> Mat3 {
-    Mat3::from_cols(Vec3::new(0.0, -1.0, 0.0), Vec3::new(0.0, 0.0, -1.0), Vec3::new(1.0, 0.0, 0.0))
+    Mat3::from_cols(
+        Vec3::new(0.0, -1.0, 0.0),
+        Vec3::new(0.0, 0.0, -1.0),
+        Vec3::new(1.0, 0.0, 0.0),
+    )
 }
 
 /// Camera-to-world of the method's state [x, y, z, roll, pitch, yaw]: the camera's position
@@ -66,7 +85,10 @@ pub fn optical_to_body() -> Mat3 {
 /// looks down), composed with the optical-to-body axes.
 pub fn camera_to_world(pose: &[f32; 6]) -> Affine3A {
     let body = Quat::from_euler(EulerRot::ZYX, pose[5], pose[4], pose[3]);
-    Affine3A::from_mat3_translation(Mat3::from_quat(body) * optical_to_body(), Vec3::new(pose[0], pose[1], pose[2]))
+    Affine3A::from_mat3_translation(
+        Mat3::from_quat(body) * optical_to_body(),
+        Vec3::new(pose[0], pose[1], pose[2]),
+    )
 }
 
 /// Camera-to-base transform from the method's state vector [x, y, z, roll, pitch, yaw] when
@@ -75,7 +97,10 @@ pub fn camera_to_world(pose: &[f32; 6]) -> Affine3A {
 /// height), roll and pitch (positive pitch looks down) matter.
 pub fn camera_to_base_from_state(pose: &[f32; 6]) -> Result<Affine3A> {
     if pose.iter().any(|v| !v.is_finite()) {
-        return Err(Error::InvalidValue { what: "camera pose".into(), detail: format!("{pose:?} has a NaN or infinite entry") });
+        return Err(Error::InvalidValue {
+            what: "camera pose".into(),
+            detail: format!("{pose:?} has a NaN or infinite entry"),
+        });
     }
     Ok(camera_to_world(&[0.0, 0.0, pose[2], pose[3], pose[4], 0.0]))
 }
@@ -87,7 +112,9 @@ pub fn validate_extrinsics(t: &Affine3A) -> Result<()> {
     if !finite || !(m * m.transpose()).abs_diff_eq(Mat3::IDENTITY, 1e-3) || m.determinant() < 0.0 {
         return Err(Error::InvalidValue {
             what: "camera-to-base extrinsics".into(),
-            detail: format!("{t:?} is not a finite rigid transform (rotation must be orthonormal, det +1)"),
+            detail: format!(
+                "{t:?} is not a finite rigid transform (rotation must be orthonormal, det +1)"
+            ),
         });
     }
     Ok(())
@@ -102,7 +129,10 @@ pub struct DepthRange {
 
 impl Default for DepthRange {
     fn default() -> Self {
-        DepthRange { min: 0.1, max: 20.0 }
+        DepthRange {
+            min: 0.1,
+            max: 20.0,
+        }
     }
 }
 
@@ -112,8 +142,12 @@ impl DepthRange {
     }
 
     pub fn validate(&self) -> Result<()> {
-        if !(self.min.is_finite() && self.max.is_finite() && self.min > 0.0 && self.max > self.min) {
-            return Err(Error::InvalidValue { what: "depth range".into(), detail: format!("[{}, {}] m: need 0 < min < max", self.min, self.max) });
+        if !(self.min.is_finite() && self.max.is_finite() && self.min > 0.0 && self.max > self.min)
+        {
+            return Err(Error::InvalidValue {
+                what: "depth range".into(),
+                detail: format!("[{}, {}] m: need 0 < min < max", self.min, self.max),
+            });
         }
         Ok(())
     }
@@ -131,14 +165,26 @@ pub struct DepthImage {
 impl DepthImage {
     pub fn from_metres(width: usize, height: usize, metres: Vec<f32>) -> Result<Self> {
         if width == 0 || height == 0 || metres.len() != width * height {
-            return Err(Error::Shape { what: "depth image".into(), expected: format!("{width}x{height} = {} values", width * height), got: format!("{} values", metres.len()) });
+            return Err(Error::Shape {
+                what: "depth image".into(),
+                expected: format!("{width}x{height} = {} values", width * height),
+                got: format!("{} values", metres.len()),
+            });
         }
-        Ok(DepthImage { width, height, metres })
+        Ok(DepthImage {
+            width,
+            height,
+            metres,
+        })
     }
 
     /// 16-bit depth in millimetres (the RealSense convention; 0 means no return).
     pub fn from_millimetres(width: usize, height: usize, millimetres: &[u16]) -> Result<Self> {
-        Self::from_metres(width, height, millimetres.iter().map(|&d| d as f32 / 1000.0).collect())
+        Self::from_metres(
+            width,
+            height,
+            millimetres.iter().map(|&d| d as f32 / 1000.0).collect(),
+        )
     }
 
     pub fn valid_count(&self, range: &DepthRange) -> usize {
@@ -168,18 +214,29 @@ impl DepthImage {
         }
         window.sort_by(f32::total_cmp);
         let n = window.len();
-        Some(if n % 2 == 1 { window[n / 2] } else { 0.5 * (window[n / 2 - 1] + window[n / 2]) })
+        Some(if n % 2 == 1 {
+            window[n / 2]
+        } else {
+            0.5 * (window[n / 2 - 1] + window[n / 2])
+        })
     }
 }
 
 /// Checks that a depth image matches the intrinsics and holds at least one measurement.
-pub fn validate_depth(depth: &DepthImage, intrinsics: &Intrinsics, range: &DepthRange) -> Result<()> {
+pub fn validate_depth(
+    depth: &DepthImage,
+    intrinsics: &Intrinsics,
+    range: &DepthRange,
+) -> Result<()> {
     intrinsics.validate()?;
     range.validate()?;
     if depth.width != intrinsics.width || depth.height != intrinsics.height {
         return Err(Error::Shape {
             what: "depth image".into(),
-            expected: format!("{}x{} (the intrinsics' image size)", intrinsics.width, intrinsics.height),
+            expected: format!(
+                "{}x{} (the intrinsics' image size)",
+                intrinsics.width, intrinsics.height
+            ),
             got: format!("{}x{}", depth.width, depth.height),
         });
     }

@@ -8,8 +8,13 @@ pub mod plan;
 pub mod scoring;
 pub mod waypoints;
 
-pub use camera::{camera_to_base_from_state, camera_to_world, map_to_pixel, DepthImage, DepthRange, Intrinsics};
+pub use camera::{
+    camera_to_base_from_state, camera_to_world, map_to_pixel, DepthImage, DepthRange, Intrinsics,
+};
 pub use cloud::{point_cloud, CloudOptions};
-pub use plan::{plan_paths, project_cell, CandidatePlan, CandidateStatus, Mobility, Plan, PlanOptions, ProjectionOptions};
+pub use plan::{
+    plan_paths, project_cell, CandidatePlan, CandidateStatus, Mobility, Plan, PlanOptions,
+    ProjectionOptions,
+};
 pub use scoring::{score_path, CandidateScore, ScoreOptions};
 pub use waypoints::{heatmap_waypoints, NoPath, WaypointOptions, Waypoints};

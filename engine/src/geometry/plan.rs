@@ -3,7 +3,9 @@
 
 use glam::{Affine3A, Vec2, Vec3};
 
-use super::camera::{map_to_pixel, validate_depth, validate_extrinsics, DepthImage, DepthRange, Intrinsics};
+use super::camera::{
+    map_to_pixel, validate_depth, validate_extrinsics, DepthImage, DepthRange, Intrinsics,
+};
 use super::cloud::{point_cloud, CloudOptions};
 use super::scoring::{score_path, CandidateScore, ScoreOptions};
 use super::waypoints::{heatmap_waypoints, NoPath, WaypointOptions, Waypoints};
@@ -23,14 +25,22 @@ pub enum Mobility {
 impl Mobility {
     /// The mobility of the built-in embodiments: `uav` flies, the others walk.
     pub fn of_embodiment(name: &str) -> Mobility {
-        if name.eq_ignore_ascii_case("uav") || name.eq_ignore_ascii_case("drone") { Mobility::Aerial } else { Mobility::Ground }
+        if name.eq_ignore_ascii_case("uav") || name.eq_ignore_ascii_case("drone") {
+            Mobility::Aerial
+        } else {
+            Mobility::Ground
+        }
     }
 
     /// Where every path starts, in the base frame: on the floor below the camera for ground
     /// robots, at the camera for drones.
     pub fn path_origin(self, camera_to_base: &Affine3A) -> Vec3 {
         match self {
-            Mobility::Ground => Vec3::new(camera_to_base.translation.x, camera_to_base.translation.y, 0.0),
+            Mobility::Ground => Vec3::new(
+                camera_to_base.translation.x,
+                camera_to_base.translation.y,
+                0.0,
+            ),
             Mobility::Aerial => camera_to_base.translation.into(),
         }
     }
@@ -49,7 +59,11 @@ pub struct ProjectionOptions {
 
 impl Default for ProjectionOptions {
     fn default() -> Self {
-        ProjectionOptions { window_radius: 2, range: DepthRange::default(), standoff: 0.0 }
+        ProjectionOptions {
+            window_radius: 2,
+            range: DepthRange::default(),
+            standoff: 0.0,
+        }
     }
 }
 
@@ -70,7 +84,11 @@ impl PlanOptions {
             mobility: Mobility::Ground,
             waypoints: WaypointOptions::default(),
             projection: ProjectionOptions::default(),
-            cloud: CloudOptions { min_height: Some(0.05), max_height: Some(body_height), ..Default::default() },
+            cloud: CloudOptions {
+                min_height: Some(0.05),
+                max_height: Some(body_height),
+                ..Default::default()
+            },
             score: ScoreOptions::default(),
         }
     }
@@ -80,7 +98,10 @@ impl PlanOptions {
         PlanOptions {
             mobility: Mobility::Aerial,
             waypoints: WaypointOptions::default(),
-            projection: ProjectionOptions { standoff: 0.3, ..Default::default() },
+            projection: ProjectionOptions {
+                standoff: 0.3,
+                ..Default::default()
+            },
             cloud: CloudOptions::default(),
             score: ScoreOptions::default(),
         }
@@ -102,7 +123,9 @@ pub enum CandidateStatus {
     /// The heatmap draws no path.
     NoPath(NoPath),
     /// No valid depth around this waypoint's pixel, even in the widest window.
-    NoDepth { waypoint: usize },
+    NoDepth {
+        waypoint: usize,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -137,9 +160,17 @@ impl Plan {
 }
 
 /// Lifts a map cell into the base frame through the depth image; `None` without valid depth.
-pub fn project_cell(cell: Vec2, map_size: usize, depth: &DepthImage, intrinsics: &Intrinsics, camera_to_base: &Affine3A, o: &ProjectionOptions) -> Option<Vec3> {
+pub fn project_cell(
+    cell: Vec2,
+    map_size: usize,
+    depth: &DepthImage,
+    intrinsics: &Intrinsics,
+    camera_to_base: &Affine3A,
+    o: &ProjectionOptions,
+) -> Option<Vec3> {
     let pixel = map_to_pixel(cell, map_size, intrinsics.width, intrinsics.height);
-    let z = (0..4).find_map(|k| depth.robust_depth(pixel, o.window_radius.max(1) << k, &o.range))?;
+    let z =
+        (0..4).find_map(|k| depth.robust_depth(pixel, o.window_radius.max(1) << k, &o.range))?;
     Some(camera_to_base.transform_point3(pull_back(intrinsics.back_project(pixel, z), o.standoff)))
 }
 
@@ -164,11 +195,21 @@ pub fn plan_paths(
     validate_extrinsics(camera_to_base)?;
     o.score.validate()?;
     if !(o.projection.standoff.is_finite() && o.projection.standoff >= 0.0) {
-        return Err(Error::InvalidValue { what: "projection standoff".into(), detail: format!("{} must be finite and non-negative", o.projection.standoff) });
+        return Err(Error::InvalidValue {
+            what: "projection standoff".into(),
+            detail: format!("{} must be finite and non-negative", o.projection.standoff),
+        });
     }
     let obstacles = point_cloud(depth, intrinsics, camera_to_base, &o.cloud)?;
     let robot = o.mobility.path_origin(camera_to_base);
-    let (goal_base, goal_depth_valid) = match project_cell(goal, map_size, depth, intrinsics, camera_to_base, &o.projection) {
+    let (goal_base, goal_depth_valid) = match project_cell(
+        goal,
+        map_size,
+        depth,
+        intrinsics,
+        camera_to_base,
+        &o.projection,
+    ) {
         Some(p) => (p, true),
         None => {
             let pixel = map_to_pixel(goal, map_size, intrinsics.width, intrinsics.height);
@@ -181,19 +222,48 @@ pub fn plan_paths(
         let waypoints_map = match heatmap_waypoints(heat, map_size, start, goal, &o.waypoints)? {
             Waypoints::Path(p) => p,
             Waypoints::NoPath(why) => {
-                candidates.push(CandidatePlan { status: CandidateStatus::NoPath(why), waypoints_map: vec![], waypoints_base: vec![], score: None });
+                candidates.push(CandidatePlan {
+                    status: CandidateStatus::NoPath(why),
+                    waypoints_map: vec![],
+                    waypoints_base: vec![],
+                    score: None,
+                });
                 continue;
             }
         };
-        let projected: Vec<Option<Vec3>> = waypoints_map.iter().map(|&c| project_cell(c, map_size, depth, intrinsics, camera_to_base, &o.projection)).collect();
+        let projected: Vec<Option<Vec3>> = waypoints_map
+            .iter()
+            .map(|&c| {
+                project_cell(
+                    c,
+                    map_size,
+                    depth,
+                    intrinsics,
+                    camera_to_base,
+                    &o.projection,
+                )
+            })
+            .collect();
         if let Some(missing) = projected.iter().position(Option::is_none) {
-            candidates.push(CandidatePlan { status: CandidateStatus::NoDepth { waypoint: missing }, waypoints_map, waypoints_base: vec![], score: None });
+            candidates.push(CandidatePlan {
+                status: CandidateStatus::NoDepth { waypoint: missing },
+                waypoints_map,
+                waypoints_base: vec![],
+                score: None,
+            });
             continue;
         }
         let waypoints_base: Vec<Vec3> = projected.into_iter().flatten().collect();
-        let path: Vec<Vec3> = std::iter::once(robot).chain(waypoints_base.iter().copied()).collect();
+        let path: Vec<Vec3> = std::iter::once(robot)
+            .chain(waypoints_base.iter().copied())
+            .collect();
         let score = score_path(&path, goal_base, &obstacles, &o.score)?;
-        candidates.push(CandidatePlan { status: CandidateStatus::Scored, waypoints_map, waypoints_base, score: Some(score) });
+        candidates.push(CandidatePlan {
+            status: CandidateStatus::Scored,
+            waypoints_map,
+            waypoints_base,
+            score: Some(score),
+        });
     }
     let selected = candidates
         .iter()
@@ -204,5 +274,12 @@ pub fn plan_paths(
             _ => Some((i, s)),
         })
         .map(|(i, _)| i);
-    Ok(Plan { candidates, selected, robot, goal_base, goal_depth_valid, obstacle_points: obstacles.len() })
+    Ok(Plan {
+        candidates,
+        selected,
+        robot,
+        goal_base,
+        goal_depth_valid,
+        obstacle_points: obstacles.len(),
+    })
 }

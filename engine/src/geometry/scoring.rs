@@ -20,14 +20,29 @@ pub struct ScoreOptions {
 
 impl Default for ScoreOptions {
     fn default() -> Self {
-        ScoreOptions { influence: 1.0, goal_weight: 1.0, repulsion_weight: 0.1, safe_clearance: 0.2, sample_spacing: 0.05 }
+        ScoreOptions {
+            influence: 1.0,
+            goal_weight: 1.0,
+            repulsion_weight: 0.1,
+            safe_clearance: 0.2,
+            sample_spacing: 0.05,
+        }
     }
 }
 
 impl ScoreOptions {
     pub fn validate(&self) -> Result<()> {
-        let all = [self.influence, self.goal_weight, self.repulsion_weight, self.safe_clearance, self.sample_spacing];
-        if all.iter().any(|v| !v.is_finite() || *v < 0.0) || self.influence == 0.0 || self.sample_spacing == 0.0 {
+        let all = [
+            self.influence,
+            self.goal_weight,
+            self.repulsion_weight,
+            self.safe_clearance,
+            self.sample_spacing,
+        ];
+        if all.iter().any(|v| !v.is_finite() || *v < 0.0)
+            || self.influence == 0.0
+            || self.sample_spacing == 0.0
+        {
             return Err(Error::InvalidValue { what: "score options".into(), detail: format!("{self:?}: all must be finite and non-negative, influence and sample_spacing positive") });
         }
         Ok(())
@@ -68,16 +83,31 @@ pub fn sample_polyline(path: &[Vec3], spacing: f32) -> Vec<Vec3> {
 
 /// Distance from `p` to the nearest obstacle point (infinite when there are none).
 pub fn clearance(p: Vec3, obstacles: &[Vec3]) -> f32 {
-    obstacles.iter().map(|o| o.distance_squared(p)).fold(f32::INFINITY, f32::min).sqrt()
+    obstacles
+        .iter()
+        .map(|o| o.distance_squared(p))
+        .fold(f32::INFINITY, f32::min)
+        .sqrt()
 }
 
 /// Scores a path (base frame, starting at the robot) against the goal and the obstacles.
 /// Brute-force nearest neighbour: a few thousand obstacle points times a few hundred path
 /// points per frame is well under a millisecond per candidate.
-pub fn score_path(path: &[Vec3], goal: Vec3, obstacles: &[Vec3], o: &ScoreOptions) -> Result<CandidateScore> {
+pub fn score_path(
+    path: &[Vec3],
+    goal: Vec3,
+    obstacles: &[Vec3],
+    o: &ScoreOptions,
+) -> Result<CandidateScore> {
     o.validate()?;
     if path.len() < 2 || path.iter().any(|p| !p.is_finite()) || !goal.is_finite() {
-        return Err(Error::InvalidValue { what: "path".into(), detail: format!("need at least 2 finite points and a finite goal, got {} points", path.len()) });
+        return Err(Error::InvalidValue {
+            what: "path".into(),
+            detail: format!(
+                "need at least 2 finite points and a finite goal, got {} points",
+                path.len()
+            ),
+        });
     }
     let samples = sample_polyline(path, o.sample_spacing);
     let (mut min_c, mut sum_c, mut safe, mut repulsion) = (f32::INFINITY, 0.0f64, 0usize, 0.0f64);

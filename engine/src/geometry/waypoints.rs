@@ -30,21 +30,37 @@ pub struct WaypointOptions {
 
 impl Default for WaypointOptions {
     fn default() -> Self {
-        WaypointOptions { count: 8, temperature: 0.05, min_peak: 0.2, min_contrast: 0.1 }
+        WaypointOptions {
+            count: 8,
+            temperature: 0.05,
+            min_peak: 0.2,
+            min_contrast: 0.1,
+        }
     }
 }
 
 impl WaypointOptions {
     pub fn validate(&self) -> Result<()> {
-        let bad = |detail: String| Err(Error::InvalidValue { what: "waypoint options".into(), detail });
+        let bad = |detail: String| {
+            Err(Error::InvalidValue {
+                what: "waypoint options".into(),
+                detail,
+            })
+        };
         if self.count == 0 {
             return bad("count is 0 (need at least 1 waypoint)".into());
         }
         if !(self.temperature.is_finite() && self.temperature > 0.0) {
-            return bad(format!("temperature {} must be finite and positive", self.temperature));
+            return bad(format!(
+                "temperature {} must be finite and positive",
+                self.temperature
+            ));
         }
         if !(self.min_peak.is_finite() && self.min_contrast.is_finite()) {
-            return bad(format!("min_peak {} and min_contrast {} must be finite", self.min_peak, self.min_contrast));
+            return bad(format!(
+                "min_peak {} and min_contrast {} must be finite",
+                self.min_peak, self.min_contrast
+            ));
         }
         Ok(())
     }
@@ -93,16 +109,32 @@ impl Waypoints {
 /// Waypoints (map cell coordinates) of one `map_size` x `map_size` heatmap. Bad input (wrong
 /// length, non-finite heat, start or goal) is an error; a heatmap that draws no path is
 /// `Ok(Waypoints::NoPath(..))`.
-pub fn heatmap_waypoints(heat: &[f32], map_size: usize, start: Vec2, goal: Vec2, o: &WaypointOptions) -> Result<Waypoints> {
+pub fn heatmap_waypoints(
+    heat: &[f32],
+    map_size: usize,
+    start: Vec2,
+    goal: Vec2,
+    o: &WaypointOptions,
+) -> Result<Waypoints> {
     o.validate()?;
     if map_size == 0 || heat.len() != map_size * map_size {
-        return Err(Error::Shape { what: "heatmap".into(), expected: format!("{map_size}x{map_size} = {} values", map_size * map_size), got: format!("{} values", heat.len()) });
+        return Err(Error::Shape {
+            what: "heatmap".into(),
+            expected: format!("{map_size}x{map_size} = {} values", map_size * map_size),
+            got: format!("{} values", heat.len()),
+        });
     }
     if let Some(i) = heat.iter().position(|v| !v.is_finite()) {
-        return Err(Error::InvalidValue { what: "heatmap".into(), detail: format!("value {} at cell {i} is not finite", heat[i]) });
+        return Err(Error::InvalidValue {
+            what: "heatmap".into(),
+            detail: format!("value {} at cell {i} is not finite", heat[i]),
+        });
     }
     if !(start.is_finite() && goal.is_finite()) {
-        return Err(Error::InvalidValue { what: "start/goal".into(), detail: format!("start {start}, goal {goal} must be finite") });
+        return Err(Error::InvalidValue {
+            what: "start/goal".into(),
+            detail: format!("start {start}, goal {goal} must be finite"),
+        });
     }
     let peak = heat.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
     let mean = heat.iter().map(|&v| v as f64).sum::<f64>() as f32 / heat.len() as f32;
@@ -110,7 +142,9 @@ pub fn heatmap_waypoints(heat: &[f32], map_size: usize, start: Vec2, goal: Vec2,
         return Ok(Waypoints::NoPath(NoPath::Empty { peak }));
     }
     if peak - mean < o.min_contrast {
-        return Ok(Waypoints::NoPath(NoPath::Flat { contrast: peak - mean }));
+        return Ok(Waypoints::NoPath(NoPath::Flat {
+            contrast: peak - mean,
+        }));
     }
     let axis = goal - start;
     let length2 = axis.length_squared();
@@ -141,7 +175,10 @@ pub fn heatmap_waypoints(heat: &[f32], map_size: usize, start: Vec2, goal: Vec2,
         if bin_peak[b] < o.min_peak || mass[b] <= 0.0 {
             return Ok(Waypoints::NoPath(NoPath::Gap { bin: b }));
         }
-        points.push(Vec2::new((moment[b][0] / mass[b]) as f32, (moment[b][1] / mass[b]) as f32));
+        points.push(Vec2::new(
+            (moment[b][0] / mass[b]) as f32,
+            (moment[b][1] / mass[b]) as f32,
+        ));
     }
     Ok(Waypoints::Path(points))
 }
@@ -167,7 +204,9 @@ mod tests {
         let (start, goal) = (Vec2::new(31.5, 63.0), Vec2::new(50.0, 10.0));
         let heat = line(31.5, 63.0, 50.0, 10.0);
         let o = WaypointOptions::default();
-        let Waypoints::Path(p) = heatmap_waypoints(&heat, M, start, goal, &o).unwrap() else { panic!("no path") };
+        let Waypoints::Path(p) = heatmap_waypoints(&heat, M, start, goal, &o).unwrap() else {
+            panic!("no path")
+        };
         assert_eq!(p.len(), o.count);
         let axis = (goal - start).normalize();
         for (i, w) in p.iter().enumerate() {
@@ -176,7 +215,10 @@ mod tests {
             assert!(off < 0.8, "waypoint {i} {w} is {off} cells off the trace");
             let s = (*w - start).dot(goal - start) / (goal - start).length_squared();
             let n = o.count as f32;
-            assert!(s >= (i as f32 + 0.5) / n - 0.02 && s <= (i as f32 + 1.5) / n + 0.02, "waypoint {i} at s = {s}");
+            assert!(
+                s >= (i as f32 + 0.5) / n - 0.02 && s <= (i as f32 + 1.5) / n + 0.02,
+                "waypoint {i} at s = {s}"
+            );
         }
         // The trace ends at the goal, so does the path: the last bin is centred on it and
         // holds the trace's last 1/16 (centroid 1/32 of the axis, 1.75 cells, short).
@@ -192,7 +234,11 @@ mod tests {
         for (h, c) in heat.iter_mut().zip(line(40.0, 63.0, 40.0, 5.0)) {
             *h = h.max(0.6 * c);
         }
-        let Waypoints::Path(p) = heatmap_waypoints(&heat, M, start, goal, &WaypointOptions::default()).unwrap() else { panic!() };
+        let Waypoints::Path(p) =
+            heatmap_waypoints(&heat, M, start, goal, &WaypointOptions::default()).unwrap()
+        else {
+            panic!()
+        };
         assert!(p.iter().all(|w| (w.x - 20.0).abs() < 0.1), "{p:?}");
     }
 
@@ -204,14 +250,38 @@ mod tests {
         for y in 20..40 {
             broken[y * M + 32] = 0.0;
         }
-        assert!(matches!(heatmap_waypoints(&broken, M, start, goal, &o).unwrap(), Waypoints::NoPath(NoPath::Gap { bin: 3 | 4 })));
-        assert!(matches!(heatmap_waypoints(&vec![0.05; M * M], M, start, goal, &o).unwrap(), Waypoints::NoPath(NoPath::Empty { .. })));
-        assert!(matches!(heatmap_waypoints(&vec![0.9; M * M], M, start, goal, &o).unwrap(), Waypoints::NoPath(NoPath::Flat { .. })));
+        assert!(matches!(
+            heatmap_waypoints(&broken, M, start, goal, &o).unwrap(),
+            Waypoints::NoPath(NoPath::Gap { bin: 3 | 4 })
+        ));
+        assert!(matches!(
+            heatmap_waypoints(&vec![0.05; M * M], M, start, goal, &o).unwrap(),
+            Waypoints::NoPath(NoPath::Empty { .. })
+        ));
+        assert!(matches!(
+            heatmap_waypoints(&vec![0.9; M * M], M, start, goal, &o).unwrap(),
+            Waypoints::NoPath(NoPath::Flat { .. })
+        ));
         let heat = line(31.5, 63.0, 31.5, 0.0);
-        assert_eq!(heatmap_waypoints(&heat, M, start, start, &o).unwrap(), Waypoints::NoPath(NoPath::Degenerate));
+        assert_eq!(
+            heatmap_waypoints(&heat, M, start, start, &o).unwrap(),
+            Waypoints::NoPath(NoPath::Degenerate)
+        );
         assert!(heatmap_waypoints(&heat, M, start, Vec2::new(f32::NAN, 0.0), &o).is_err());
-        assert!(heatmap_waypoints(&heat, M, start, goal, &WaypointOptions { count: 0, ..o }).is_err());
-        assert!(heatmap_waypoints(&heat, M, start, goal, &WaypointOptions { temperature: 0.0, ..o }).is_err());
+        assert!(
+            heatmap_waypoints(&heat, M, start, goal, &WaypointOptions { count: 0, ..o }).is_err()
+        );
+        assert!(heatmap_waypoints(
+            &heat,
+            M,
+            start,
+            goal,
+            &WaypointOptions {
+                temperature: 0.0,
+                ..o
+            }
+        )
+        .is_err());
         assert!(heatmap_waypoints(&heat[1..], M, start, goal, &o).is_err());
     }
 }

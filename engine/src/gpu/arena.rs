@@ -29,14 +29,22 @@ impl ArenaLayout {
 /// smallest wins; else the largest free slot grows; else a new slot opens.
 pub fn plan_arena(lifetimes: &[Lifetime]) -> ArenaLayout {
     let mut order: Vec<usize> = (0..lifetimes.len()).collect();
-    order.sort_by_key(|&i| (lifetimes[i].first_use, std::cmp::Reverse(lifetimes[i].bytes)));
+    order.sort_by_key(|&i| {
+        (
+            lifetimes[i].first_use,
+            std::cmp::Reverse(lifetimes[i].bytes),
+        )
+    });
     let mut slot_of = vec![usize::MAX; lifetimes.len()];
     let mut slot_bytes: Vec<u64> = Vec::new();
     let mut busy_until: Vec<usize> = Vec::new();
     for i in order {
         let t = lifetimes[i];
         let free = (0..slot_bytes.len()).filter(|&s| busy_until[s] < t.first_use);
-        let fitting = free.clone().filter(|&s| slot_bytes[s] >= t.bytes).min_by_key(|&s| slot_bytes[s]);
+        let fitting = free
+            .clone()
+            .filter(|&s| slot_bytes[s] >= t.bytes)
+            .min_by_key(|&s| slot_bytes[s]);
         let slot = match fitting.or_else(|| free.max_by_key(|&s| slot_bytes[s])) {
             Some(s) => s,
             None => {
@@ -49,7 +57,10 @@ pub fn plan_arena(lifetimes: &[Lifetime]) -> ArenaLayout {
         busy_until[slot] = t.last_use;
         slot_of[i] = slot;
     }
-    ArenaLayout { slot_of, slot_bytes }
+    ArenaLayout {
+        slot_of,
+        slot_bytes,
+    }
 }
 
 #[cfg(test)]
@@ -57,7 +68,11 @@ mod tests {
     use super::*;
 
     fn lt(first_use: usize, last_use: usize, bytes: u64) -> Lifetime {
-        Lifetime { first_use, last_use, bytes }
+        Lifetime {
+            first_use,
+            last_use,
+            bytes,
+        }
     }
 
     #[test]
@@ -74,14 +89,23 @@ mod tests {
         for i in 0..ls.len() {
             assert!(layout.slot_bytes[layout.slot_of[i]] >= ls[i].bytes);
             for j in i + 1..ls.len() {
-                let overlap = ls[i].first_use <= ls[j].last_use && ls[j].first_use <= ls[i].last_use;
+                let overlap =
+                    ls[i].first_use <= ls[j].last_use && ls[j].first_use <= ls[i].last_use;
                 if overlap {
-                    assert_ne!(layout.slot_of[i], layout.slot_of[j], "{:?} and {:?} share a slot", ls[i], ls[j]);
+                    assert_ne!(
+                        layout.slot_of[i], layout.slot_of[j],
+                        "{:?} and {:?} share a slot",
+                        ls[i], ls[j]
+                    );
                 }
             }
         }
         let naive: u64 = ls.iter().map(|l| l.bytes).sum();
-        assert!(layout.total_bytes() * 4 < naive, "reuse saved too little: {} of {naive}", layout.total_bytes());
+        assert!(
+            layout.total_bytes() * 4 < naive,
+            "reuse saved too little: {} of {naive}",
+            layout.total_bytes()
+        );
     }
 
     #[test]

@@ -3,8 +3,8 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
-use crate::error::{Error, Result};
 use super::tuning::{Tuning, TuningTable};
+use crate::error::{Error, Result};
 use crate::shaders;
 
 /// How to choose the GPU adapter.
@@ -81,7 +81,10 @@ pub fn adapter_infos(options: &GpuOptions) -> Vec<wgpu::AdapterInfo> {
     }
     let backends = desc.backends;
     let instance = wgpu::Instance::new(desc);
-    pollster::block_on(instance.enumerate_adapters(backends)).iter().map(|a| a.get_info()).collect()
+    pollster::block_on(instance.enumerate_adapters(backends))
+        .iter()
+        .map(|a| a.get_info())
+        .collect()
 }
 
 /// The name of the first hardware adapter on the options' backends (the options' adapter
@@ -90,11 +93,25 @@ pub fn adapter_infos(options: &GpuOptions) -> Vec<wgpu::AdapterInfo> {
 pub fn hardware_adapter(options: &GpuOptions) -> std::result::Result<String, String> {
     let infos = adapter_infos(options);
     let wanted = options.adapter_name.as_ref().map(|n| n.to_lowercase());
-    let hardware = infos.iter().filter(|i| wanted.as_ref().is_none_or(|n| i.name.to_lowercase().contains(n))).find(|i| !is_software_adapter(i));
+    let hardware = infos
+        .iter()
+        .filter(|i| {
+            wanted
+                .as_ref()
+                .is_none_or(|n| i.name.to_lowercase().contains(n))
+        })
+        .find(|i| !is_software_adapter(i));
     match hardware {
         Some(i) => Ok(i.name.clone()),
         None if infos.is_empty() => Err("no adapters at all".into()),
-        None => Err(format!("found only {}", infos.iter().map(|i| format!("{} ({:?}, {:?})", i.name, i.backend, i.device_type)).collect::<Vec<_>>().join(", "))),
+        None => Err(format!(
+            "found only {}",
+            infos
+                .iter()
+                .map(|i| format!("{} ({:?}, {:?})", i.name, i.backend, i.device_type))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )),
     }
 }
 
@@ -130,12 +147,18 @@ impl GpuContext {
             None => format!("a high-performance adapter on backends {backends:?}"),
         };
         let all = instance.enumerate_adapters(backends).await;
-        let available: Vec<String> =
-            all.iter().map(|a| { let i = a.get_info(); format!("{} ({:?})", i.name, i.backend) }).collect();
+        let available: Vec<String> = all
+            .iter()
+            .map(|a| {
+                let i = a.get_info();
+                format!("{} ({:?})", i.name, i.backend)
+            })
+            .collect();
         let adapter = match &options.adapter_name {
             Some(needle) => {
                 let needle = needle.to_lowercase();
-                all.into_iter().find(|a| a.get_info().name.to_lowercase().contains(&needle))
+                all.into_iter()
+                    .find(|a| a.get_info().name.to_lowercase().contains(&needle))
             }
             None => instance
                 .request_adapter(&wgpu::RequestAdapterOptions {
@@ -147,7 +170,10 @@ impl GpuContext {
                 .await
                 .ok(),
         };
-        let adapter = adapter.ok_or(Error::NoAdapter { requested, available })?;
+        let adapter = adapter.ok_or(Error::NoAdapter {
+            requested,
+            available,
+        })?;
         let info = adapter.get_info();
         let limits = adapter.limits();
         // The engine asks for the adapter's own limits: large bindings for big activations.
@@ -195,7 +221,11 @@ impl GpuContext {
                 .filter(|(f, _)| offered.contains(*f))
                 .map(|(_, name)| *name)
                 .collect();
-                let optional = if optional.is_empty() { "none".to_string() } else { optional.join(", ") };
+                let optional = if optional.is_empty() {
+                    "none".to_string()
+                } else {
+                    optional.join(", ")
+                };
                 format!("WebGPU core in use; adapter also offers: {optional}")
             },
             max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size as u64,
@@ -244,12 +274,20 @@ impl GpuContext {
 
     /// Number of distinct compiled pipelines (a soak test watches it stay flat).
     pub fn pipeline_count(&self) -> usize {
-        self.pipelines.lock().unwrap_or_else(|p| p.into_inner()).len()
+        self.pipelines
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .len()
     }
 
     /// The compute pipeline for a shader family entry point with the given override constants.
     pub(crate) fn pipeline(&self, key: &PipelineKey) -> Result<wgpu::ComputePipeline> {
-        if let Some(p) = self.pipelines.lock().unwrap_or_else(|p| p.into_inner()).get(key) {
+        if let Some(p) = self
+            .pipelines
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(key)
+        {
             return Ok(p.clone());
         }
         let module = {
@@ -257,40 +295,59 @@ impl GpuContext {
             match modules.get(key.family) {
                 Some(m) => m.clone(),
                 None => {
-                    let source = shaders::source(key.family)
-                        .ok_or_else(|| Error::Gpu(format!("unknown shader family {}", key.family)))?;
-                    let m = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                        label: Some(key.family),
-                        source: wgpu::ShaderSource::Wgsl(source.into()),
-                    });
+                    let source = shaders::source(key.family).ok_or_else(|| {
+                        Error::Gpu(format!("unknown shader family {}", key.family))
+                    })?;
+                    let m = self
+                        .device
+                        .create_shader_module(wgpu::ShaderModuleDescriptor {
+                            label: Some(key.family),
+                            source: wgpu::ShaderSource::Wgsl(source.into()),
+                        });
                     modules.insert(key.family, m.clone());
                     m
                 }
             }
         };
-        let constants: Vec<(&str, f64)> =
-            key.constants.iter().map(|(n, bits)| (*n, f64::from_bits(*bits))).collect();
+        let constants: Vec<(&str, f64)> = key
+            .constants
+            .iter()
+            .map(|(n, bits)| (*n, f64::from_bits(*bits)))
+            .collect();
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(key.entry),
-            layout: None,
-            module: &module,
-            entry_point: Some(key.entry),
-            compilation_options: wgpu::PipelineCompilationOptions {
-                constants: &constants,
-                zero_initialize_workgroup_memory: false,
-            },
-            cache: None,
-        });
+        let pipeline = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(key.entry),
+                layout: None,
+                module: &module,
+                entry_point: Some(key.entry),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &constants,
+                    zero_initialize_workgroup_memory: false,
+                },
+                cache: None,
+            });
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::Gpu(format!("pipeline {}::{}: {e}", key.family, key.entry)));
+            return Err(Error::Gpu(format!(
+                "pipeline {}::{}: {e}",
+                key.family, key.entry
+            )));
         }
-        self.pipelines.lock().unwrap_or_else(|p| p.into_inner()).insert(key.clone(), pipeline.clone());
+        self.pipelines
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(key.clone(), pipeline.clone());
         Ok(pipeline)
     }
 
     /// Creates a buffer, turning an allocation failure into `Error::OutOfMemory`.
-    pub(crate) fn create_buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
+    pub(crate) fn create_buffer(
+        &self,
+        label: &str,
+        size: u64,
+        usage: wgpu::BufferUsages,
+    ) -> Result<wgpu::Buffer> {
         if size > self.report.max_buffer_size {
             return Err(Error::OutOfMemory(format!(
                 "buffer `{label}` needs {size} bytes, the adapter allows at most {}",
@@ -305,7 +362,9 @@ impl GpuContext {
             mapped_at_creation: false,
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(Error::OutOfMemory(format!("buffer `{label}` of {size} bytes: {e}")));
+            return Err(Error::OutOfMemory(format!(
+                "buffer `{label}` of {size} bytes: {e}"
+            )));
         }
         Ok(buffer)
     }

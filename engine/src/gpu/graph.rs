@@ -82,14 +82,26 @@ pub(crate) fn flat_groups(threads: usize, wg: u32) -> [u32; 3] {
 
 impl Graph {
     pub fn new(ctx: &Arc<GpuContext>) -> Self {
-        Graph { ctx: ctx.clone(), tensors: Vec::new(), storages: Vec::new(), ops: Vec::new(), outputs: Vec::new() }
+        Graph {
+            ctx: ctx.clone(),
+            tensors: Vec::new(),
+            storages: Vec::new(),
+            ops: Vec::new(),
+            outputs: Vec::new(),
+        }
     }
 
     pub fn context(&self) -> &Arc<GpuContext> {
         &self.ctx
     }
 
-    fn new_tensor(&mut self, label: &str, shape: &[usize], dtype: DType, kind: StorageKind) -> TensorId {
+    fn new_tensor(
+        &mut self,
+        label: &str,
+        shape: &[usize],
+        dtype: DType,
+        kind: StorageKind,
+    ) -> TensorId {
         let bytes = (shape.iter().product::<usize>() as u64) * 4;
         self.storages.push(Storage {
             label: label.to_string(),
@@ -99,7 +111,11 @@ impl Graph {
             last_use: self.ops.len(),
             is_output: false,
         });
-        self.tensors.push(TensorInfo { shape: shape.to_vec(), dtype, storage: self.storages.len() - 1 });
+        self.tensors.push(TensorInfo {
+            shape: shape.to_vec(),
+            dtype,
+            storage: self.storages.len() - 1,
+        });
         TensorId(self.tensors.len() - 1)
     }
 
@@ -119,15 +135,26 @@ impl Graph {
     }
 
     /// Uploads a constant tensor now; it lives as long as the plan.
-    pub fn upload_constant(&mut self, label: &str, data: &[f32], shape: &[usize]) -> Result<TensorId> {
+    pub fn upload_constant(
+        &mut self,
+        label: &str,
+        data: &[f32],
+        shape: &[usize],
+    ) -> Result<TensorId> {
         crate::error::expect_shape(
             &format!("constant `{label}` data length"),
             &[data.len()],
             &[shape.iter().product()],
         )?;
-        let buffer = self.ctx.create_buffer(label, (data.len() * 4) as u64, wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST)?;
+        let buffer = self.ctx.create_buffer(
+            label,
+            (data.len() * 4) as u64,
+            wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+        )?;
         if !data.is_empty() {
-            self.ctx.queue.write_buffer(&buffer, 0, bytemuck::cast_slice(data));
+            self.ctx
+                .queue
+                .write_buffer(&buffer, 0, bytemuck::cast_slice(data));
         }
         Ok(self.new_tensor(label, shape, DType::F32, StorageKind::Constant(buffer)))
     }
@@ -164,9 +191,17 @@ impl Graph {
         let info = self.tensors[t.0].clone();
         let (had, want): (usize, usize) = (info.shape.iter().product(), shape.iter().product());
         if had != want {
-            return Err(Error::Shape { what: "reshape".into(), expected: format!("{had} elements"), got: format!("{shape:?} ({want} elements)") });
+            return Err(Error::Shape {
+                what: "reshape".into(),
+                expected: format!("{had} elements"),
+                got: format!("{shape:?} ({want} elements)"),
+            });
         }
-        self.tensors.push(TensorInfo { shape: shape.to_vec(), dtype: info.dtype, storage: info.storage });
+        self.tensors.push(TensorInfo {
+            shape: shape.to_vec(),
+            dtype: info.dtype,
+            storage: info.storage,
+        });
         Ok(TensorId(self.tensors.len() - 1))
     }
 
@@ -194,11 +229,18 @@ impl Graph {
         let n_ops = self.ops.len();
         // Activations in the arena; inputs and outputs get buffers of their own.
         let arena_members: Vec<usize> = (0..self.storages.len())
-            .filter(|&s| matches!(self.storages[s].kind, StorageKind::Activation) && !self.storages[s].is_output)
+            .filter(|&s| {
+                matches!(self.storages[s].kind, StorageKind::Activation)
+                    && !self.storages[s].is_output
+            })
             .collect();
         let lifetimes: Vec<Lifetime> = arena_members
             .iter()
-            .map(|&s| Lifetime { first_use: self.storages[s].first_use, last_use: self.storages[s].last_use, bytes: self.storages[s].bytes })
+            .map(|&s| Lifetime {
+                first_use: self.storages[s].first_use,
+                last_use: self.storages[s].last_use,
+                bytes: self.storages[s].bytes,
+            })
             .collect();
         let layout = plan_arena(&lifetimes);
         let storage_usage = wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST;
@@ -210,7 +252,10 @@ impl Graph {
         for (i, &s) in arena_members.iter().enumerate() {
             buffers[s] = Some(slots[layout.slot_of[i]].clone());
         }
-        let mut stats = PlanStats { arena_bytes: layout.total_bytes(), ..Default::default() };
+        let mut stats = PlanStats {
+            arena_bytes: layout.total_bytes(),
+            ..Default::default()
+        };
         let mut inputs = Vec::new();
         for (s, st) in self.storages.iter().enumerate() {
             match &st.kind {
@@ -224,7 +269,11 @@ impl Graph {
                     inputs.push(s);
                 }
                 StorageKind::Activation if st.is_output => {
-                    buffers[s] = Some(ctx.create_buffer(&st.label, st.bytes, storage_usage | wgpu::BufferUsages::COPY_SRC)?);
+                    buffers[s] = Some(ctx.create_buffer(
+                        &st.label,
+                        st.bytes,
+                        storage_usage | wgpu::BufferUsages::COPY_SRC,
+                    )?);
                     stats.io_bytes += st.bytes;
                 }
                 StorageKind::Activation => {}
@@ -234,10 +283,18 @@ impl Graph {
         let mut staging_bytes = 0u64;
         for &t in &self.outputs {
             let s = self.tensors[t.0].storage;
-            outputs.push(PlanOutput { storage: s, staging_offset: staging_bytes, bytes: self.storages[s].bytes });
+            outputs.push(PlanOutput {
+                storage: s,
+                staging_offset: staging_bytes,
+                bytes: self.storages[s].bytes,
+            });
             staging_bytes += self.storages[s].bytes.next_multiple_of(8);
         }
-        let staging = ctx.create_buffer("readback", staging_bytes, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST)?;
+        let staging = ctx.create_buffer(
+            "readback",
+            staging_bytes,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        )?;
 
         // All uniform params in one buffer, each op's block at an aligned offset.
         let align = ctx.device.limits().min_uniform_buffer_offset_alignment as usize;
@@ -248,7 +305,11 @@ impl Graph {
             params.extend_from_slice(&op.params);
             params.resize(params.len().next_multiple_of(align), 0);
         }
-        let uniforms = ctx.create_buffer("op params", params.len() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
+        let uniforms = ctx.create_buffer(
+            "op params",
+            params.len() as u64,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        )?;
         if !params.is_empty() {
             ctx.queue.write_buffer(&uniforms, 0, &params);
         }
@@ -268,17 +329,26 @@ impl Graph {
             }];
             for (binding, b) in &op.binds {
                 let buffer = match b {
-                    Bind::Tensor(t) => buffers[self.tensors[t.0].storage].as_ref().expect("every storage has a buffer"),
+                    Bind::Tensor(t) => buffers[self.tensors[t.0].storage]
+                        .as_ref()
+                        .expect("every storage has a buffer"),
                     Bind::Unused => &unused,
                 };
-                entries.push(wgpu::BindGroupEntry { binding: *binding, resource: buffer.as_entire_binding() });
+                entries.push(wgpu::BindGroupEntry {
+                    binding: *binding,
+                    resource: buffer.as_entire_binding(),
+                });
             }
             let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some(op.key.entry),
                 layout: &pipeline.get_bind_group_layout(0),
                 entries: &entries,
             });
-            dispatches.push(Dispatch { pipeline, bind_group, workgroups: op.workgroups });
+            dispatches.push(Dispatch {
+                pipeline,
+                bind_group,
+                workgroups: op.workgroups,
+            });
         }
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(Error::Gpu(format!("building the plan: {e}")));
@@ -363,17 +433,27 @@ impl Plan {
     }
 
     fn input_index(&self, t: TensorId, dtype: DType, len: usize) -> Result<usize> {
-        let info = self.tensors.get(t.0).ok_or_else(|| Error::InvalidValue { what: "plan input".into(), detail: format!("{t:?} is not a tensor of this plan") })?;
-        let s = info.storage;
-        let i = self.inputs.iter().position(|&x| x == s).ok_or_else(|| Error::InvalidValue {
-            what: format!("plan input `{}`", self.labels[s]),
-            detail: "this tensor is not an input".into(),
+        let info = self.tensors.get(t.0).ok_or_else(|| Error::InvalidValue {
+            what: "plan input".into(),
+            detail: format!("{t:?} is not a tensor of this plan"),
         })?;
+        let s = info.storage;
+        let i = self
+            .inputs
+            .iter()
+            .position(|&x| x == s)
+            .ok_or_else(|| Error::InvalidValue {
+                what: format!("plan input `{}`", self.labels[s]),
+                detail: "this tensor is not an input".into(),
+            })?;
         let expected: usize = info.shape.iter().product();
         if info.dtype != dtype || len != expected {
             return Err(Error::Shape {
                 what: format!("input `{}`", self.labels[s]),
-                expected: format!("{expected} {:?} values (shape {:?})", info.dtype, info.shape),
+                expected: format!(
+                    "{expected} {:?} values (shape {:?})",
+                    info.dtype, info.shape
+                ),
                 got: format!("{len} {dtype:?} values"),
             });
         }
@@ -396,7 +476,9 @@ impl Plan {
 
     fn write_bytes(&mut self, i: usize, bytes: &[u8]) {
         if !bytes.is_empty() {
-            let buffer = self.buffers[self.inputs[i]].as_ref().expect("inputs have buffers");
+            let buffer = self.buffers[self.inputs[i]]
+                .as_ref()
+                .expect("inputs have buffers");
             self.ctx.queue.write_buffer(buffer, 0, bytes);
         }
         self.input_written[i] = true;
@@ -405,10 +487,16 @@ impl Plan {
     /// Fills every activation and output with NaN, so that a kernel that skips an element
     /// cannot pass a test on stale data.
     pub fn poison(&self) {
-        let outputs = self.outputs.iter().map(|o| self.buffers[o.storage].as_ref().expect("outputs have buffers"));
+        let outputs = self.outputs.iter().map(|o| {
+            self.buffers[o.storage]
+                .as_ref()
+                .expect("outputs have buffers")
+        });
         for b in self.slots.iter().chain(outputs) {
             let nan = vec![f32::NAN; (b.size() / 4) as usize];
-            self.ctx.queue.write_buffer(b, 0, bytemuck::cast_slice(&nan));
+            self.ctx
+                .queue
+                .write_buffer(b, 0, bytemuck::cast_slice(&nan));
         }
     }
 
@@ -422,9 +510,17 @@ impl Plan {
             });
         }
         self.ctx.check()?;
-        let mut encoder = self.ctx.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("plan") });
+        let mut encoder = self
+            .ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("plan"),
+            });
         {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("plan"), timestamp_writes: None });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("plan"),
+                timestamp_writes: None,
+            });
             for d in &self.dispatches {
                 pass.set_pipeline(&d.pipeline);
                 pass.set_bind_group(0, &d.bind_group, &[]);
@@ -432,7 +528,9 @@ impl Plan {
             }
         }
         for o in &self.outputs {
-            let src = self.buffers[o.storage].as_ref().expect("outputs have buffers");
+            let src = self.buffers[o.storage]
+                .as_ref()
+                .expect("outputs have buffers");
             encoder.copy_buffer_to_buffer(src, 0, &self.staging, o.staging_offset, o.bytes);
         }
         self.ctx.queue.submit([encoder.finish()]);
@@ -455,7 +553,9 @@ impl Plan {
             Err(_) => return Err(Error::DeviceLost("the readback never completed".into())),
         }
         self.stats.readbacks += 1;
-        let data = slice.get_mapped_range().map_err(|e| Error::Gpu(format!("reading the readback buffer: {e}")))?;
+        let data = slice
+            .get_mapped_range()
+            .map_err(|e| Error::Gpu(format!("reading the readback buffer: {e}")))?;
         let results = self
             .outputs
             .iter()

@@ -45,8 +45,20 @@ pub struct GemmTiling {
 /// The register block's limits (`GemmBlock` in common.wgsl): up to 8 rows, 4 or 8 columns.
 const MAX_PER_THREAD: u32 = 8;
 
-const fn tiling(threads_x: u32, threads_y: u32, per_thread_m: u32, per_thread_n: u32, tile_k: u32) -> GemmTiling {
-    GemmTiling { threads_x, threads_y, per_thread_m, per_thread_n, tile_k }
+const fn tiling(
+    threads_x: u32,
+    threads_y: u32,
+    per_thread_m: u32,
+    per_thread_n: u32,
+    tile_k: u32,
+) -> GemmTiling {
+    GemmTiling {
+        threads_x,
+        threads_y,
+        per_thread_m,
+        per_thread_n,
+        tile_k,
+    }
 }
 
 impl GemmTiling {
@@ -110,7 +122,13 @@ impl GemmTiling {
     }
 
     /// Whether the shaders accept it and the adapter can run it.
-    pub fn fits(&self, max_workgroup_bytes: u32, max_invocations: u32, max_size_x: u32, max_size_y: u32) -> bool {
+    pub fn fits(
+        &self,
+        max_workgroup_bytes: u32,
+        max_invocations: u32,
+        max_size_x: u32,
+        max_size_y: u32,
+    ) -> bool {
         let sane = self.threads() > 0
             && self.tile_k > 0
             && (1..=MAX_PER_THREAD).contains(&self.per_thread_m)
@@ -138,7 +156,13 @@ impl std::fmt::Display for GemmTiling {
         write!(
             f,
             "{}x{}x{} ({}x{} threads of {}x{})",
-            self.tile_m(), self.tile_n(), self.tile_k, self.threads_x, self.threads_y, self.per_thread_m, self.per_thread_n
+            self.tile_m(),
+            self.tile_n(),
+            self.tile_k,
+            self.threads_x,
+            self.threads_y,
+            self.per_thread_m,
+            self.per_thread_n
         )
     }
 }
@@ -165,7 +189,10 @@ pub struct TuningChoice {
 impl TuningChoice {
     /// Measured seconds per dispatch of one candidate, if it was measured.
     pub fn seconds_of(&self, t: GemmTiling) -> Option<f64> {
-        self.candidates.iter().find(|(c, _)| *c == t).map(|(_, s)| *s)
+        self.candidates
+            .iter()
+            .find(|(c, _)| *c == t)
+            .map(|(_, s)| *s)
     }
 
     /// Measured time of the baseline tiling over the chosen one (1 when not measured).
@@ -208,15 +235,25 @@ struct SavedTable {
 
 /// Family, entry, the pipeline's other override constants and the problem's description.
 fn table_key(key: &PipelineKey, description: &str) -> String {
-    let constants: Vec<String> = key.constants.iter().map(|(n, bits)| format!("{n}={}", f64::from_bits(*bits))).collect();
-    format!("{}::{} [{}] {description}", key.family, key.entry, constants.join(" "))
+    let constants: Vec<String> = key
+        .constants
+        .iter()
+        .map(|(n, bits)| format!("{n}={}", f64::from_bits(*bits)))
+        .collect();
+    format!(
+        "{}::{} [{}] {description}",
+        key.family,
+        key.entry,
+        constants.join(" ")
+    )
 }
 
 /// The key with the tiling's override constants added, sorted as `kernels::dispatch` sorts
 /// them, so that the pipelines measured here are the ones plans then use.
 pub(crate) fn tiled_key(key: &PipelineKey, t: GemmTiling) -> PipelineKey {
     let mut k = key.clone();
-    k.constants.extend(t.constants().iter().map(|(n, v)| (*n, v.to_bits())));
+    k.constants
+        .extend(t.constants().iter().map(|(n, v)| (*n, v.to_bits())));
     k.constants.sort();
     k
 }
@@ -230,7 +267,12 @@ impl GpuContext {
 
     fn fits(&self, t: GemmTiling) -> bool {
         let l = self.device.limits();
-        t.fits(l.max_compute_workgroup_storage_size, l.max_compute_invocations_per_workgroup, l.max_compute_workgroup_size_x, l.max_compute_workgroup_size_y)
+        t.fits(
+            l.max_compute_workgroup_storage_size,
+            l.max_compute_invocations_per_workgroup,
+            l.max_compute_workgroup_size_x,
+            l.max_compute_workgroup_size_y,
+        )
     }
 
     /// The tiling for one problem: pinned, from the table, the adapter's default, or (when
@@ -263,7 +305,11 @@ impl GpuContext {
         }
         let started = Instant::now();
         let candidates = self.measure_candidates(problem)?;
-        let chosen = candidates.iter().min_by(|a, b| a.1.total_cmp(&b.1)).map(|(t, _)| *t).unwrap_or(baseline);
+        let chosen = candidates
+            .iter()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(t, _)| *t)
+            .unwrap_or(baseline);
         let choice = TuningChoice {
             kernel: problem.key.family.to_string(),
             problem: description,
@@ -286,17 +332,34 @@ impl GpuContext {
 
     /// Total time spent measuring tilings on this context, seconds.
     pub fn tuning_seconds(&self) -> f64 {
-        self.tuning_table().values().map(|c| c.measure_seconds).sum()
+        self.tuning_table()
+            .values()
+            .map(|c| c.measure_seconds)
+            .sum()
     }
 
     /// Writes the table (JSON) so that a later run on the same adapter and driver can load
     /// it instead of measuring again.
     pub fn save_tuning(&self, path: &std::path::Path) -> Result<()> {
-        let mut choices: Vec<(String, TuningChoice)> = self.tuning_table().iter().map(|(k, c)| (k.clone(), c.clone())).collect();
+        let mut choices: Vec<(String, TuningChoice)> = self
+            .tuning_table()
+            .iter()
+            .map(|(k, c)| (k.clone(), c.clone()))
+            .collect();
         choices.sort_by(|a, b| a.0.cmp(&b.0));
-        let saved = SavedTable { adapter: self.report.name.clone(), driver: self.report.driver.clone(), choices };
-        let text = serde_json::to_string_pretty(&saved).map_err(|e| Error::InvalidValue { what: "tuning table".into(), detail: e.to_string() })?;
-        std::fs::write(path, text).map_err(|e| Error::Io { path: path.display().to_string(), detail: format!("writing the tuning table: {e}") })
+        let saved = SavedTable {
+            adapter: self.report.name.clone(),
+            driver: self.report.driver.clone(),
+            choices,
+        };
+        let text = serde_json::to_string_pretty(&saved).map_err(|e| Error::InvalidValue {
+            what: "tuning table".into(),
+            detail: e.to_string(),
+        })?;
+        std::fs::write(path, text).map_err(|e| Error::Io {
+            path: path.display().to_string(),
+            detail: format!("writing the tuning table: {e}"),
+        })
     }
 
     /// Loads a table saved by [`GpuContext::save_tuning`] on this adapter and driver; its
@@ -305,10 +368,15 @@ impl GpuContext {
     /// driver, are errors.
     pub fn load_tuning(&self, path: &std::path::Path) -> Result<usize> {
         let what = format!("tuning table {}", path.display());
-        let text = std::fs::read_to_string(path).map_err(|e| Error::Io { path: path.display().to_string(), detail: format!("reading the tuning table: {e}") })?;
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
+            path: path.display().to_string(),
+            detail: format!("reading the tuning table: {e}"),
+        })?;
         let saved: SavedTable = serde_json::from_str(&text).map_err(|e| Error::InvalidValue {
             what: what.clone(),
-            detail: format!("not a tuning table ({e}); write one with `embodied-diffusion tune --out FILE`"),
+            detail: format!(
+                "not a tuning table ({e}); write one with `embodied-diffusion tune --out FILE`"
+            ),
         })?;
         if saved.adapter != self.report.name || saved.driver != self.report.driver {
             return Err(Error::InvalidValue {
@@ -320,7 +388,13 @@ impl GpuContext {
             });
         }
         if let Some((key, c)) = saved.choices.iter().find(|(_, c)| !self.fits(c.chosen)) {
-            return Err(Error::InvalidValue { what, detail: format!("choice {} for `{key}` does not fit this adapter's limits", c.chosen) });
+            return Err(Error::InvalidValue {
+                what,
+                detail: format!(
+                    "choice {} for `{key}` does not fit this adapter's limits",
+                    c.chosen
+                ),
+            });
         }
         let n = saved.choices.len();
         let mut table = self.tuning_table();
@@ -340,9 +414,16 @@ impl GpuContext {
         let storage = wgpu::BufferUsages::STORAGE;
         let mut scratch = Vec::new();
         for (binding, bytes) in problem.buffers {
-            scratch.push((*binding, self.create_buffer("tuning scratch", bytes.unwrap_or(16), storage)?));
+            scratch.push((
+                *binding,
+                self.create_buffer("tuning scratch", bytes.unwrap_or(16), storage)?,
+            ));
         }
-        let uniforms = self.create_buffer("tuning params", problem.params.len() as u64, wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST)?;
+        let uniforms = self.create_buffer(
+            "tuning params",
+            problem.params.len() as u64,
+            wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        )?;
         self.queue.write_buffer(&uniforms, 0, problem.params);
         let mut measured = Vec::new();
         for t in GemmTiling::CANDIDATES {
@@ -358,7 +439,10 @@ impl GpuContext {
                     size: NonZeroU64::new(problem.params.len() as u64),
                 }),
             }];
-            entries.extend(scratch.iter().map(|(binding, b)| wgpu::BindGroupEntry { binding: *binding, resource: b.as_entire_binding() }));
+            entries.extend(scratch.iter().map(|(binding, b)| wgpu::BindGroupEntry {
+                binding: *binding,
+                resource: b.as_entire_binding(),
+            }));
             let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
             let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("tuning"),
@@ -370,9 +454,16 @@ impl GpuContext {
             }
             let groups = (problem.workgroups)(t);
             let run = |reps: u32| -> Result<f64> {
-                let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("tuning") });
+                let mut encoder =
+                    self.device
+                        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                            label: Some("tuning"),
+                        });
                 {
-                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("tuning"), timestamp_writes: None });
+                    let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some("tuning"),
+                        timestamp_writes: None,
+                    });
                     pass.set_pipeline(&pipeline);
                     pass.set_bind_group(0, &bind_group, &[]);
                     for _ in 0..reps {
@@ -407,34 +498,68 @@ mod tests {
         let l = wgpu::Limits::default();
         for t in GemmTiling::CANDIDATES {
             assert!(
-                t.fits(l.max_compute_workgroup_storage_size, l.max_compute_invocations_per_workgroup, l.max_compute_workgroup_size_x, l.max_compute_workgroup_size_y),
+                t.fits(
+                    l.max_compute_workgroup_storage_size,
+                    l.max_compute_invocations_per_workgroup,
+                    l.max_compute_workgroup_size_x,
+                    l.max_compute_workgroup_size_y
+                ),
                 "{t} needs {} bytes of workgroup memory and {} threads",
                 t.workgroup_bytes(),
                 t.threads()
             );
         }
-        assert!(!tiling(16, 16, 16, 4, 8).fits(1 << 20, 1024, 1024, 1024), "a block past 8 rows must be refused");
-        assert!(!tiling(16, 16, 4, 2, 8).fits(1 << 20, 1024, 1024, 1024), "blocks are 4 or 8 columns wide");
-        assert!(!tiling(16, 16, 8, 8, 64).fits(16384, 1024, 1024, 1024), "a tile past the workgroup memory limit must be refused");
+        assert!(
+            !tiling(16, 16, 16, 4, 8).fits(1 << 20, 1024, 1024, 1024),
+            "a block past 8 rows must be refused"
+        );
+        assert!(
+            !tiling(16, 16, 4, 2, 8).fits(1 << 20, 1024, 1024, 1024),
+            "blocks are 4 or 8 columns wide"
+        );
+        assert!(
+            !tiling(16, 16, 8, 8, 64).fits(16384, 1024, 1024, 1024),
+            "a tile past the workgroup memory limit must be refused"
+        );
     }
 
     #[test]
     fn unmeasured_defaults_are_candidates_and_follow_the_problem_size_on_cpus() {
         use wgpu::DeviceType::{Cpu, DiscreteGpu, IntegratedGpu};
-        for (device, rows, cols) in [(Cpu, 1, 4096), (Cpu, 257, 1152), (Cpu, 16, 4096), (Cpu, 64, 256), (DiscreteGpu, 1, 64), (IntegratedGpu, 384, 4096)] {
+        for (device, rows, cols) in [
+            (Cpu, 1, 4096),
+            (Cpu, 257, 1152),
+            (Cpu, 16, 4096),
+            (Cpu, 64, 256),
+            (DiscreteGpu, 1, 64),
+            (IntegratedGpu, 384, 4096),
+        ] {
             let t = GemmTiling::default_for(device, rows, cols);
-            assert!(GemmTiling::CANDIDATES.contains(&t), "{t} for {rows} x {cols} on {device:?} is not measured beside the others");
+            assert!(
+                GemmTiling::CANDIDATES.contains(&t),
+                "{t} for {rows} x {cols} on {device:?} is not measured beside the others"
+            );
         }
         assert_eq!(GemmTiling::default_for(Cpu, 1, 4096).tile_m(), 1);
         assert_eq!(GemmTiling::default_for(Cpu, 257, 1152).per_thread_m, 8);
         assert_eq!(GemmTiling::default_for(Cpu, 257, 384).per_thread_m, 8);
-        assert_eq!(GemmTiling::default_for(Cpu, 16, 4096), GemmTiling::CPU_DEFAULT);
-        assert_eq!(GemmTiling::default_for(DiscreteGpu, 1, 64), GemmTiling::DEFAULT);
+        assert_eq!(
+            GemmTiling::default_for(Cpu, 16, 4096),
+            GemmTiling::CPU_DEFAULT
+        );
+        assert_eq!(
+            GemmTiling::default_for(DiscreteGpu, 1, 64),
+            GemmTiling::DEFAULT
+        );
     }
 
     #[test]
     fn tiled_keys_differ_per_tiling_and_stay_sorted() {
-        let key = PipelineKey { family: "matmul", entry: "matmul", constants: vec![("ACT", 0f64.to_bits())] };
+        let key = PipelineKey {
+            family: "matmul",
+            entry: "matmul",
+            constants: vec![("ACT", 0f64.to_bits())],
+        };
         let a = tiled_key(&key, GemmTiling::CANDIDATES[0]);
         let b = tiled_key(&key, GemmTiling::CANDIDATES[1]);
         assert_ne!(a, b);

@@ -2,7 +2,10 @@ use super::{dispatch, flag};
 use crate::error::Result;
 use crate::gpu::graph::{flat_groups, Bind};
 use crate::gpu::{Graph, TensorId};
-use crate::ops::{binary_params, concat_params, film_params, geglu_params, transpose_params, unary_params, Activation, BinaryOp};
+use crate::ops::{
+    binary_params, concat_params, film_params, geglu_params, transpose_params, unary_params,
+    Activation, BinaryOp,
+};
 
 const WG: u32 = 256;
 
@@ -11,7 +14,11 @@ pub fn unary(g: &mut Graph, x: &TensorId, act: Activation) -> Result<TensorId> {
     let p = unary_params(g.shape_of(*x))?;
     let out = g.activation("unary", &g.shape_of(*x).to_vec());
     dispatch(
-        g, "elementwise", "unary", &[("WG", WG as f64), ("ACT", act as u32 as f64)], &p,
+        g,
+        "elementwise",
+        "unary",
+        &[("WG", WG as f64), ("ACT", act as u32 as f64)],
+        &p,
         &[(1, Bind::Tensor(*x)), (3, Bind::Tensor(out))],
         flat_groups(p.n as usize, WG),
     );
@@ -23,8 +30,16 @@ pub fn binary(g: &mut Graph, a: &TensorId, b: &TensorId, op: BinaryOp) -> Result
     let p = binary_params(g.shape_of(*a), g.shape_of(*b))?;
     let out = g.activation("binary", &g.shape_of(*a).to_vec());
     dispatch(
-        g, "elementwise", "binary", &[("WG", WG as f64), ("BINARY_MUL", flag(op == BinaryOp::Mul))], &p,
-        &[(1, Bind::Tensor(*a)), (2, Bind::Tensor(*b)), (3, Bind::Tensor(out))],
+        g,
+        "elementwise",
+        "binary",
+        &[("WG", WG as f64), ("BINARY_MUL", flag(op == BinaryOp::Mul))],
+        &p,
+        &[
+            (1, Bind::Tensor(*a)),
+            (2, Bind::Tensor(*b)),
+            (3, Bind::Tensor(out)),
+        ],
         flat_groups(p.n as usize, WG),
     );
     Ok(out)
@@ -35,7 +50,11 @@ pub fn geglu(g: &mut Graph, x: &TensorId) -> Result<TensorId> {
     let (p, out_shape) = geglu_params(g.shape_of(*x))?;
     let out = g.activation("geglu", &out_shape);
     dispatch(
-        g, "elementwise", "geglu", &[("WG", WG as f64)], &p,
+        g,
+        "elementwise",
+        "geglu",
+        &[("WG", WG as f64)],
+        &p,
         &[(1, Bind::Tensor(*x)), (3, Bind::Tensor(out))],
         flat_groups(p.n as usize, WG),
     );
@@ -47,8 +66,16 @@ pub fn concat_channels(g: &mut Graph, a: &TensorId, b: &TensorId) -> Result<Tens
     let (p, out_shape) = concat_params(g.shape_of(*a), g.shape_of(*b))?;
     let out = g.activation("concat_channels", &out_shape);
     dispatch(
-        g, "elementwise", "concat_channels", &[("WG", WG as f64)], &p,
-        &[(1, Bind::Tensor(*a)), (2, Bind::Tensor(*b)), (3, Bind::Tensor(out))],
+        g,
+        "elementwise",
+        "concat_channels",
+        &[("WG", WG as f64)],
+        &p,
+        &[
+            (1, Bind::Tensor(*a)),
+            (2, Bind::Tensor(*b)),
+            (3, Bind::Tensor(out)),
+        ],
         flat_groups(p.n as usize, WG),
     );
     Ok(out)
@@ -59,8 +86,16 @@ pub fn film(g: &mut Graph, x: &TensorId, film: &TensorId) -> Result<TensorId> {
     let p = film_params(g.shape_of(*x), g.shape_of(*film))?;
     let out = g.activation("film", &g.shape_of(*x).to_vec());
     dispatch(
-        g, "elementwise", "film", &[("WG", WG as f64)], &p,
-        &[(1, Bind::Tensor(*x)), (2, Bind::Tensor(*film)), (3, Bind::Tensor(out))],
+        g,
+        "elementwise",
+        "film",
+        &[("WG", WG as f64)],
+        &p,
+        &[
+            (1, Bind::Tensor(*x)),
+            (2, Bind::Tensor(*film)),
+            (3, Bind::Tensor(out)),
+        ],
         flat_groups(p.n as usize, WG),
     );
     Ok(out)
@@ -71,7 +106,11 @@ pub fn transpose(g: &mut Graph, x: &TensorId) -> Result<TensorId> {
     let (p, out_shape) = transpose_params(g.shape_of(*x))?;
     let out = g.activation("transpose", &out_shape);
     dispatch(
-        g, "elementwise", "transpose", &[("WG", WG as f64)], &p,
+        g,
+        "elementwise",
+        "transpose",
+        &[("WG", WG as f64)],
+        &p,
         &[(1, Bind::Tensor(*x)), (3, Bind::Tensor(out))],
         flat_groups(p.n as usize, WG),
     );

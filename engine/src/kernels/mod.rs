@@ -20,9 +20,9 @@ pub use elementwise::{binary, concat_channels, film, geglu, transpose, unary};
 pub use embed::{vit_patch_map, vit_tokens};
 pub use matmul::matmul;
 pub use norm::{group_norm, layer_norm};
+pub use planning::{select_goal, start_goal_map};
 pub use reduce::softmax_centroid;
 pub use resample::{preprocess_rgb8, resize_bicubic, resize_nearest};
-pub use planning::{select_goal, start_goal_map};
 pub use sampler::{sample_noise, scheduler_step};
 
 use crate::error::Result;
@@ -30,13 +30,25 @@ use crate::gpu::context::PipelineKey;
 use crate::gpu::graph::{Bind, OpRecord};
 use crate::gpu::tuning::{GemmProblem, GemmTiling};
 use crate::gpu::{Graph, TensorId};
-use crate::ops::{Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SeqView};
+use crate::ops::{
+    Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise,
+    SeqView,
+};
 
 /// The pipeline key of `family::entry` with these override constants (kept sorted).
-fn pipeline_key(family: &'static str, entry: &'static str, constants: &[(&'static str, f64)]) -> PipelineKey {
-    let mut constants: Vec<(&'static str, u64)> = constants.iter().map(|(n, v)| (*n, v.to_bits())).collect();
+fn pipeline_key(
+    family: &'static str,
+    entry: &'static str,
+    constants: &[(&'static str, f64)],
+) -> PipelineKey {
+    let mut constants: Vec<(&'static str, u64)> =
+        constants.iter().map(|(n, v)| (*n, v.to_bits())).collect();
     constants.sort();
-    PipelineKey { family, entry, constants }
+    PipelineKey {
+        family,
+        entry,
+        constants,
+    }
 }
 
 /// Records one dispatch of `family::entry` with override constants and uniform params.
@@ -76,11 +88,36 @@ pub(crate) fn dispatch_gemm<P: bytemuck::Pod>(
     let key = pipeline_key(family, entry, constants);
     let buffers: Vec<(u32, Option<u64>)> = binds
         .iter()
-        .map(|(binding, b)| (*binding, match b { Bind::Tensor(t) => Some(g.storage_bytes_of(*t)), Bind::Unused => None }))
+        .map(|(binding, b)| {
+            (
+                *binding,
+                match b {
+                    Bind::Tensor(t) => Some(g.storage_bytes_of(*t)),
+                    Bind::Unused => None,
+                },
+            )
+        })
         .collect();
-    let problem = GemmProblem { key: &key, params: bytemuck::bytes_of(params), buffers: &buffers, workgroups: &workgroups, rows, cols, flops, describe: &describe };
+    let problem = GemmProblem {
+        key: &key,
+        params: bytemuck::bytes_of(params),
+        buffers: &buffers,
+        workgroups: &workgroups,
+        rows,
+        cols,
+        flops,
+        describe: &describe,
+    };
     let tiling = g.context().gemm_tiling(&problem)?;
-    dispatch(g, family, entry, &[constants, &tiling.constants()].concat(), params, binds, workgroups(tiling));
+    dispatch(
+        g,
+        family,
+        entry,
+        &[constants, &tiling.constants()].concat(),
+        params,
+        binds,
+        workgroups(tiling),
+    );
     Ok(())
 }
 
@@ -89,7 +126,11 @@ pub(crate) fn bind(t: Option<&TensorId>) -> Bind {
 }
 
 pub(crate) fn flag(b: bool) -> f64 {
-    if b { 1.0 } else { 0.0 }
+    if b {
+        1.0
+    } else {
+        0.0
+    }
 }
 
 impl Backend for Graph {
@@ -104,19 +145,50 @@ impl Backend for Graph {
     fn reshape(&mut self, t: &TensorId, shape: &[usize]) -> Result<TensorId> {
         self.view(*t, shape)
     }
-    fn matmul(&mut self, a: &TensorId, b: &TensorId, d: MatmulDesc<'_, TensorId>) -> Result<TensorId> {
+    fn matmul(
+        &mut self,
+        a: &TensorId,
+        b: &TensorId,
+        d: MatmulDesc<'_, TensorId>,
+    ) -> Result<TensorId> {
         matmul(self, a, b, d)
     }
-    fn layer_norm(&mut self, x: &TensorId, w: &TensorId, b: &TensorId, eps: f32) -> Result<TensorId> {
+    fn layer_norm(
+        &mut self,
+        x: &TensorId,
+        w: &TensorId,
+        b: &TensorId,
+        eps: f32,
+    ) -> Result<TensorId> {
         layer_norm(self, x, w, b, eps)
     }
-    fn group_norm(&mut self, x: &TensorId, w: &TensorId, b: &TensorId, groups: usize, eps: f32, film: Option<&TensorId>, silu: bool) -> Result<TensorId> {
+    fn group_norm(
+        &mut self,
+        x: &TensorId,
+        w: &TensorId,
+        b: &TensorId,
+        groups: usize,
+        eps: f32,
+        film: Option<&TensorId>,
+        silu: bool,
+    ) -> Result<TensorId> {
         group_norm(self, x, w, b, groups, eps, film, silu)
     }
-    fn attention(&mut self, q: SeqView<'_, TensorId>, k: SeqView<'_, TensorId>, v: SeqView<'_, TensorId>, d: AttentionDesc) -> Result<TensorId> {
+    fn attention(
+        &mut self,
+        q: SeqView<'_, TensorId>,
+        k: SeqView<'_, TensorId>,
+        v: SeqView<'_, TensorId>,
+        d: AttentionDesc,
+    ) -> Result<TensorId> {
         attention(self, q, k, v, d)
     }
-    fn conv2d(&mut self, x: &TensorId, w: &TensorId, d: Conv2dDesc<'_, TensorId>) -> Result<TensorId> {
+    fn conv2d(
+        &mut self,
+        x: &TensorId,
+        w: &TensorId,
+        d: Conv2dDesc<'_, TensorId>,
+    ) -> Result<TensorId> {
         conv2d(self, x, w, d)
     }
     fn resize_nearest(&mut self, x: &TensorId, out_h: usize, out_w: usize) -> Result<TensorId> {
@@ -137,7 +209,12 @@ impl Backend for Graph {
     fn concat_channels(&mut self, a: &TensorId, b: &TensorId) -> Result<TensorId> {
         concat_channels(self, a, b)
     }
-    fn vit_tokens(&mut self, patches: &TensorId, cls: &TensorId, pos: &TensorId) -> Result<TensorId> {
+    fn vit_tokens(
+        &mut self,
+        patches: &TensorId,
+        cls: &TensorId,
+        pos: &TensorId,
+    ) -> Result<TensorId> {
         vit_tokens(self, patches, cls, pos)
     }
     fn vit_patch_map(&mut self, tokens: &TensorId, gh: usize, gw: usize) -> Result<TensorId> {
@@ -155,13 +232,31 @@ impl Backend for Graph {
     fn sample_noise(&mut self, shape: &[usize], seed: &TensorId, stream: u32) -> Result<TensorId> {
         sample_noise(self, shape, seed, stream)
     }
-    fn select_goal(&mut self, t: &TensorId, request: &TensorId, p: &GoalParams) -> Result<TensorId> {
+    fn select_goal(
+        &mut self,
+        t: &TensorId,
+        request: &TensorId,
+        p: &GoalParams,
+    ) -> Result<TensorId> {
         select_goal(self, t, request, p)
     }
-    fn start_goal_map(&mut self, t: &TensorId, goal: &TensorId, p: &GoalParams) -> Result<TensorId> {
+    fn start_goal_map(
+        &mut self,
+        t: &TensorId,
+        goal: &TensorId,
+        p: &GoalParams,
+    ) -> Result<TensorId> {
         start_goal_map(self, t, goal, p)
     }
-    fn scheduler_step(&mut self, x: &TensorId, model: &TensorId, model_offset: usize, noise: Noise<'_, TensorId>, coefficients: &TensorId, step: usize) -> Result<TensorId> {
+    fn scheduler_step(
+        &mut self,
+        x: &TensorId,
+        model: &TensorId,
+        model_offset: usize,
+        noise: Noise<'_, TensorId>,
+        coefficients: &TensorId,
+        step: usize,
+    ) -> Result<TensorId> {
         scheduler_step(self, x, model, model_offset, noise, coefficients, step)
     }
 }

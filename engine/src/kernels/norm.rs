@@ -7,13 +7,28 @@ use crate::ops::{group_norm_params, layer_norm_params};
 pub(crate) const WG: u32 = 256;
 
 /// `shaders/norm.wgsl::layer_norm`: one workgroup per row.
-pub fn layer_norm(g: &mut Graph, x: &TensorId, w: &TensorId, b: &TensorId, eps: f32) -> Result<TensorId> {
+pub fn layer_norm(
+    g: &mut Graph,
+    x: &TensorId,
+    w: &TensorId,
+    b: &TensorId,
+    eps: f32,
+) -> Result<TensorId> {
     let p = layer_norm_params(g.shape_of(*x), g.shape_of(*w), g.shape_of(*b), eps)?;
     let out = g.activation("layer_norm", &g.shape_of(*x).to_vec());
     let rows = p.batch.max(1);
     dispatch(
-        g, "norm", "layer_norm", &[("WG", WG as f64)], &p,
-        &[(1, Bind::Tensor(*x)), (2, Bind::Tensor(*w)), (3, Bind::Tensor(*b)), (5, Bind::Tensor(out))],
+        g,
+        "norm",
+        "layer_norm",
+        &[("WG", WG as f64)],
+        &p,
+        &[
+            (1, Bind::Tensor(*x)),
+            (2, Bind::Tensor(*w)),
+            (3, Bind::Tensor(*b)),
+            (5, Bind::Tensor(out)),
+        ],
         [rows.min(65535), rows.div_ceil(65535), 1],
     );
     Ok(out)
@@ -32,13 +47,32 @@ pub fn group_norm(
     silu: bool,
 ) -> Result<TensorId> {
     let film_shape = film.map(|f| g.shape_of(*f).to_vec());
-    let p = group_norm_params(g.shape_of(*x), g.shape_of(*w), g.shape_of(*b), groups, eps, film_shape.as_deref())?;
+    let p = group_norm_params(
+        g.shape_of(*x),
+        g.shape_of(*w),
+        g.shape_of(*b),
+        groups,
+        eps,
+        film_shape.as_deref(),
+    )?;
     let out = g.activation("group_norm", &g.shape_of(*x).to_vec());
     dispatch(
-        g, "norm", "group_norm",
-        &[("WG", WG as f64), ("HAS_FILM", flag(film.is_some())), ("FUSE_SILU", flag(silu))],
+        g,
+        "norm",
+        "group_norm",
+        &[
+            ("WG", WG as f64),
+            ("HAS_FILM", flag(film.is_some())),
+            ("FUSE_SILU", flag(silu)),
+        ],
         &p,
-        &[(1, Bind::Tensor(*x)), (2, Bind::Tensor(*w)), (3, Bind::Tensor(*b)), (4, bind(film)), (5, Bind::Tensor(out))],
+        &[
+            (1, Bind::Tensor(*x)),
+            (2, Bind::Tensor(*w)),
+            (3, Bind::Tensor(*b)),
+            (4, bind(film)),
+            (5, Bind::Tensor(out)),
+        ],
         [p.groups, p.batch, 1],
     );
     Ok(out)

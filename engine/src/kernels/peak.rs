@@ -14,7 +14,15 @@ const WG: u32 = 256;
 pub fn fma_peak(g: &mut Graph, x: &TensorId, threads: usize, iterations: u32) -> Result<TensorId> {
     let p = fma_peak_params(threads, iterations, g.shape_of(*x).iter().product())?;
     let out = g.activation("fma_peak", &[threads * 4]);
-    dispatch(g, "peak", "fma_peak", &[("WG", WG as f64)], &p, &[(1, Bind::Tensor(*x)), (3, Bind::Tensor(out))], flat_groups(threads, WG));
+    dispatch(
+        g,
+        "peak",
+        "fma_peak",
+        &[("WG", WG as f64)],
+        &p,
+        &[(1, Bind::Tensor(*x)), (3, Bind::Tensor(out))],
+        flat_groups(threads, WG),
+    );
     Ok(out)
 }
 
@@ -23,6 +31,14 @@ pub fn copy_peak(g: &mut Graph, x: &TensorId) -> Result<TensorId> {
     let shape = g.shape_of(*x).to_vec();
     let p = copy_peak_params(shape.iter().product())?;
     let out = g.activation("copy_peak", &shape);
-    dispatch(g, "peak", "copy_peak", &[("WG", WG as f64)], &p, &[(1, Bind::Tensor(*x)), (3, Bind::Tensor(out))], flat_groups(p.n as usize, WG));
+    dispatch(
+        g,
+        "peak",
+        "copy_peak",
+        &[("WG", WG as f64)],
+        &p,
+        &[(1, Bind::Tensor(*x)), (3, Bind::Tensor(out))],
+        flat_groups(p.n as usize, WG),
+    );
     Ok(out)
 }

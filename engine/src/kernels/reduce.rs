@@ -7,13 +7,25 @@ use crate::ops::softmax_centroid_params;
 pub(crate) const WG: u32 = 256;
 
 /// `shaders/reduce.wgsl::softmax_centroid`: per-map softmax and weighted centroid (x, y).
-pub fn softmax_centroid(g: &mut Graph, x: &TensorId, temperature: f32) -> Result<(TensorId, TensorId)> {
+pub fn softmax_centroid(
+    g: &mut Graph,
+    x: &TensorId,
+    temperature: f32,
+) -> Result<(TensorId, TensorId)> {
     let p = softmax_centroid_params(g.shape_of(*x), temperature)?;
     let probs = g.activation("softmax", &g.shape_of(*x).to_vec());
     let centroid = g.activation("centroid", &[p.maps as usize, 2]);
     dispatch(
-        g, "reduce", "softmax_centroid", &[("WG", WG as f64)], &p,
-        &[(1, Bind::Tensor(*x)), (2, Bind::Tensor(probs)), (3, Bind::Tensor(centroid))],
+        g,
+        "reduce",
+        "softmax_centroid",
+        &[("WG", WG as f64)],
+        &p,
+        &[
+            (1, Bind::Tensor(*x)),
+            (2, Bind::Tensor(probs)),
+            (3, Bind::Tensor(centroid)),
+        ],
         [p.maps, 1, 1],
     );
     Ok((probs, centroid))

@@ -6,11 +6,21 @@ use crate::ops::{preprocess_params, resize_params, rgb8_words};
 
 const WG: u32 = 256;
 
-fn resize(g: &mut Graph, entry: &'static str, x: &TensorId, out_h: usize, out_w: usize) -> Result<TensorId> {
+fn resize(
+    g: &mut Graph,
+    entry: &'static str,
+    x: &TensorId,
+    out_h: usize,
+    out_w: usize,
+) -> Result<TensorId> {
     let (p, out_shape) = resize_params(g.shape_of(*x), out_h, out_w)?;
     let out = g.activation(entry, &out_shape);
     dispatch(
-        g, "resample", entry, &[("WG", WG as f64)], &p,
+        g,
+        "resample",
+        entry,
+        &[("WG", WG as f64)],
+        &p,
         &[(1, Bind::Tensor(*x)), (2, Bind::Tensor(out))],
         flat_groups(out_shape.iter().product(), WG),
     );
@@ -51,7 +61,11 @@ pub fn preprocess_rgb8(
     }
     let out = g.activation("preprocess_rgb8", &[1, 3, out_h, out_w]);
     dispatch(
-        g, "resample", "preprocess_rgb8", &[("WG", WG as f64)], &p,
+        g,
+        "resample",
+        "preprocess_rgb8",
+        &[("WG", WG as f64)],
+        &p,
         &[(3, Bind::Tensor(*frame)), (2, Bind::Tensor(out))],
         flat_groups(3 * out_h * out_w, WG),
     );

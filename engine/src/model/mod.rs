@@ -22,7 +22,10 @@ pub(crate) fn concat_rows(parts: &[&HostTensor]) -> HostTensor {
     let rows: usize = parts.iter().map(|p| p.shape[0]).sum();
     let mut shape = parts[0].shape.clone();
     shape[0] = rows;
-    let data = parts.iter().flat_map(|p| p.data.iter().copied()).collect::<Vec<_>>();
+    let data = parts
+        .iter()
+        .flat_map(|p| p.data.iter().copied())
+        .collect::<Vec<_>>();
     debug_assert_eq!(data.len(), rows * cols);
     HostTensor { shape, data }
 }

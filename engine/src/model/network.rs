@@ -39,14 +39,20 @@ pub enum Preset {
 
 impl Preset {
     pub fn name(self) -> &'static str {
-        match self { Preset::Tiny => "tiny", Preset::Paper => "paper" }
+        match self {
+            Preset::Tiny => "tiny",
+            Preset::Paper => "paper",
+        }
     }
 
     pub fn parse(s: &str) -> Result<Self> {
         match s {
             "tiny" => Ok(Preset::Tiny),
             "paper" => Ok(Preset::Paper),
-            other => Err(Error::InvalidValue { what: "preset".into(), detail: format!("`{other}` (expected tiny or paper)") }),
+            other => Err(Error::InvalidValue {
+                what: "preset".into(),
+                detail: format!("`{other}` (expected tiny or paper)"),
+            }),
         }
     }
 }
@@ -73,8 +79,20 @@ pub struct NetworkConfig {
 fn default_embodiments() -> BTreeMap<String, Embodiment> {
     let pi = std::f32::consts::PI;
     BTreeMap::from([
-        ("ugv".to_string(), Embodiment { state_mean: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], state_std: [2.0, 2.0, 0.05, 0.05, 0.05, pi] }),
-        ("uav".to_string(), Embodiment { state_mean: [0.0, 0.0, 1.25, 0.0, 0.0, 0.0], state_std: [2.0, 2.0, 0.25, 0.1, 0.1, pi] }),
+        (
+            "ugv".to_string(),
+            Embodiment {
+                state_mean: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0],
+                state_std: [2.0, 2.0, 0.05, 0.05, 0.05, pi],
+            },
+        ),
+        (
+            "uav".to_string(),
+            Embodiment {
+                state_mean: [0.0, 0.0, 1.25, 0.0, 0.0, 0.0],
+                state_std: [2.0, 2.0, 0.25, 0.1, 0.1, pi],
+            },
+        ),
     ])
 }
 
@@ -82,17 +100,48 @@ impl NetworkConfig {
     pub fn preset(p: Preset) -> Self {
         let (backbone, student, input_size, unet) = match p {
             Preset::Tiny => (
-                Dinov2Config { hidden_size: 64, num_hidden_layers: 2, num_attention_heads: 2, mlp_ratio: 4, patch_size: 14, image_size: 112, num_channels: 3, layer_norm_eps: 1e-6, qkv_bias: true },
+                Dinov2Config {
+                    hidden_size: 64,
+                    num_hidden_layers: 2,
+                    num_attention_heads: 2,
+                    mlp_ratio: 4,
+                    patch_size: 14,
+                    image_size: 112,
+                    num_channels: 3,
+                    layer_norm_eps: 1e-6,
+                    qkv_bias: true,
+                },
                 StudentConfig::tiny(),
                 (112, 112),
                 UNetConfig {
-                    in_channels: 3, out_channels: 1, block_out_channels: vec![16, 16, 32],
-                    down_block_types: vec![DownBlockType::Down, DownBlockType::Down, DownBlockType::CrossAttnDown],
-                    up_block_types: vec![UpBlockType::CrossAttnUp, UpBlockType::Up, UpBlockType::Up],
-                    mid_block: true, layers_per_block: vec![1, 1, 1], attention_heads: vec![2, 2, 4], cross_attention_dim: 64,
-                    norm_num_groups: 8, norm_eps: 1e-5, flip_sin_to_cos: true, freq_shift: 0.0, use_linear_projection: false,
-                    downsample_padding: 1, mid_block_scale_factor: 1.0, resnet_out_scale_factor: 1.0, time_embed_dim: 64,
-                    conv_in_kernel: 3, conv_out_kernel: 3,
+                    in_channels: 3,
+                    out_channels: 1,
+                    block_out_channels: vec![16, 16, 32],
+                    down_block_types: vec![
+                        DownBlockType::Down,
+                        DownBlockType::Down,
+                        DownBlockType::CrossAttnDown,
+                    ],
+                    up_block_types: vec![
+                        UpBlockType::CrossAttnUp,
+                        UpBlockType::Up,
+                        UpBlockType::Up,
+                    ],
+                    mid_block: true,
+                    layers_per_block: vec![1, 1, 1],
+                    attention_heads: vec![2, 2, 4],
+                    cross_attention_dim: 64,
+                    norm_num_groups: 8,
+                    norm_eps: 1e-5,
+                    flip_sin_to_cos: true,
+                    freq_shift: 0.0,
+                    use_linear_projection: false,
+                    downsample_padding: 1,
+                    mid_block_scale_factor: 1.0,
+                    resnet_out_scale_factor: 1.0,
+                    time_embed_dim: 64,
+                    conv_in_kernel: 3,
+                    conv_out_kernel: 3,
                 },
             ),
             Preset::Paper => (
@@ -100,35 +149,79 @@ impl NetworkConfig {
                 StudentConfig::paper(),
                 (224, 224),
                 UNetConfig {
-                    in_channels: 3, out_channels: 1, block_out_channels: vec![32, 64, 128],
-                    down_block_types: vec![DownBlockType::Down, DownBlockType::CrossAttnDown, DownBlockType::CrossAttnDown],
-                    up_block_types: vec![UpBlockType::CrossAttnUp, UpBlockType::CrossAttnUp, UpBlockType::Up],
-                    mid_block: true, layers_per_block: vec![1, 1, 1], attention_heads: vec![8, 8, 8], cross_attention_dim: 128,
-                    norm_num_groups: 8, norm_eps: 1e-5, flip_sin_to_cos: true, freq_shift: 0.0, use_linear_projection: false,
-                    downsample_padding: 1, mid_block_scale_factor: 1.0, resnet_out_scale_factor: 1.0, time_embed_dim: 128,
-                    conv_in_kernel: 3, conv_out_kernel: 3,
+                    in_channels: 3,
+                    out_channels: 1,
+                    block_out_channels: vec![32, 64, 128],
+                    down_block_types: vec![
+                        DownBlockType::Down,
+                        DownBlockType::CrossAttnDown,
+                        DownBlockType::CrossAttnDown,
+                    ],
+                    up_block_types: vec![
+                        UpBlockType::CrossAttnUp,
+                        UpBlockType::CrossAttnUp,
+                        UpBlockType::Up,
+                    ],
+                    mid_block: true,
+                    layers_per_block: vec![1, 1, 1],
+                    attention_heads: vec![8, 8, 8],
+                    cross_attention_dim: 128,
+                    norm_num_groups: 8,
+                    norm_eps: 1e-5,
+                    flip_sin_to_cos: true,
+                    freq_shift: 0.0,
+                    use_linear_projection: false,
+                    downsample_padding: 1,
+                    mid_block_scale_factor: 1.0,
+                    resnet_out_scale_factor: 1.0,
+                    time_embed_dim: 128,
+                    conv_in_kernel: 3,
+                    conv_out_kernel: 3,
                 },
             ),
         };
-        NetworkConfig { preset: Some(p.name().into()), input_size, backbone, student, unet, scheduler: SchedulerConfig::default(), embodiments: default_embodiments() }
+        NetworkConfig {
+            preset: Some(p.name().into()),
+            input_size,
+            backbone,
+            student,
+            unet,
+            scheduler: SchedulerConfig::default(),
+            embodiments: default_embodiments(),
+        }
     }
 
     pub fn from_json(v: &Value) -> Result<Self> {
-        let bad = |detail: String| Error::Format { file: format!("`{METADATA_KEY}` metadata"), detail };
-        let size: Vec<usize> = serde_json::from_value(v["input_size"].clone()).map_err(|_| bad("input_size must be [height, width]".into()))?;
+        let bad = |detail: String| Error::Format {
+            file: format!("`{METADATA_KEY}` metadata"),
+            detail,
+        };
+        let size: Vec<usize> = serde_json::from_value(v["input_size"].clone())
+            .map_err(|_| bad("input_size must be [height, width]".into()))?;
         if size.len() != 2 {
             return Err(bad("input_size must be [height, width]".into()));
         }
         let mut embodiments = BTreeMap::new();
-        let list = v["embodiments"].as_object().ok_or_else(|| bad("embodiments must be an object".into()))?;
+        let list = v["embodiments"]
+            .as_object()
+            .ok_or_else(|| bad("embodiments must be an object".into()))?;
         for (name, e) in list {
             let vec6 = |key: &str| -> Result<[f32; STATE_DIM]> {
-                let v: Vec<f32> = serde_json::from_value(e[key].clone()).map_err(|_| bad(format!("embodiments.{name}.{key} must be 6 numbers")))?;
-                v.try_into().map_err(|_| bad(format!("embodiments.{name}.{key} must be 6 numbers")))
+                let v: Vec<f32> = serde_json::from_value(e[key].clone())
+                    .map_err(|_| bad(format!("embodiments.{name}.{key} must be 6 numbers")))?;
+                v.try_into()
+                    .map_err(|_| bad(format!("embodiments.{name}.{key} must be 6 numbers")))
             };
-            let emb = Embodiment { state_mean: vec6("state_mean")?, state_std: vec6("state_std")? };
-            if emb.state_std.iter().any(|s| !(s.is_finite() && *s > 0.0)) || emb.state_mean.iter().any(|m| !m.is_finite()) {
-                return Err(bad(format!("embodiments.{name}: state_std must be positive and finite")));
+            let emb = Embodiment {
+                state_mean: vec6("state_mean")?,
+                state_std: vec6("state_std")?,
+            };
+            if emb.state_std.iter().any(|s| !(s.is_finite() && *s > 0.0))
+                || emb.state_mean.iter().any(|m| !m.is_finite())
+            {
+                return Err(bad(format!(
+                    "embodiments.{name}: state_std must be positive and finite"
+                )));
             }
             embodiments.insert(name.clone(), emb);
         }
@@ -138,7 +231,11 @@ impl NetworkConfig {
             backbone: Dinov2Config::from_json(&v["backbone"])?,
             student: StudentConfig::from_json(&v["student"])?,
             unet: UNetConfig::from_json(&v["unet"])?,
-            scheduler: if v["scheduler"].is_null() { SchedulerConfig::default() } else { SchedulerConfig::from_json(&v["scheduler"], SamplerKind::Ddim { eta: 0.0 })? },
+            scheduler: if v["scheduler"].is_null() {
+                SchedulerConfig::default()
+            } else {
+                SchedulerConfig::from_json(&v["scheduler"], SamplerKind::Ddim { eta: 0.0 })?
+            },
             embodiments,
         })
     }
@@ -165,21 +262,39 @@ impl NetworkConfig {
 
     /// The backbone's patch grid at the configured input size.
     pub fn grid(&self) -> (usize, usize) {
-        (self.input_size.0 / self.backbone.patch_size, self.input_size.1 / self.backbone.patch_size)
+        (
+            self.input_size.0 / self.backbone.patch_size,
+            self.input_size.1 / self.backbone.patch_size,
+        )
     }
 
     /// Whether the parts fit together (patch grid, student and UNet widths, channels).
     pub fn validate(&self) -> Result<()> {
         let (gh, gw) = self.grid();
         if gh == 0 || gw == 0 {
-            return Err(Error::Unsupported { option: "input_size".into(), value: format!("{:?} is smaller than one patch", self.input_size) });
+            return Err(Error::Unsupported {
+                option: "input_size".into(),
+                value: format!("{:?} is smaller than one patch", self.input_size),
+            });
         }
         self.student.validate(self.backbone.hidden_size, gh, gw)?;
         if self.unet.cross_attention_dim != self.student.channels {
-            return Err(Error::Unsupported { option: "unet.cross_attention_dim".into(), value: format!("{} (must equal student.channels = {})", self.unet.cross_attention_dim, self.student.channels) });
+            return Err(Error::Unsupported {
+                option: "unet.cross_attention_dim".into(),
+                value: format!(
+                    "{} (must equal student.channels = {})",
+                    self.unet.cross_attention_dim, self.student.channels
+                ),
+            });
         }
         if self.unet.in_channels != 3 || self.unet.out_channels != 1 {
-            return Err(Error::Unsupported { option: "unet.in_channels / out_channels".into(), value: format!("{} / {} (the navigation UNet takes [x_t, S_g, T] and predicts 1 channel)", self.unet.in_channels, self.unet.out_channels) });
+            return Err(Error::Unsupported {
+                option: "unet.in_channels / out_channels".into(),
+                value: format!(
+                    "{} / {} (the navigation UNet takes [x_t, S_g, T] and predicts 1 channel)",
+                    self.unet.in_channels, self.unet.out_channels
+                ),
+            });
         }
         Ok(())
     }
@@ -211,11 +326,20 @@ impl Network {
     }
 
     fn from_store(mut store: TensorStore) -> Result<Self> {
-        let text = store.metadata.get(METADATA_KEY).cloned().ok_or_else(|| Error::Format {
+        let text = store
+            .metadata
+            .get(METADATA_KEY)
+            .cloned()
+            .ok_or_else(|| Error::Format {
+                file: store.file().into(),
+                detail: format!(
+                    "no `{METADATA_KEY}` metadata: not an embodied-diffusion weights file"
+                ),
+            })?;
+        let v: Value = serde_json::from_str(&text).map_err(|e| Error::Format {
             file: store.file().into(),
-            detail: format!("no `{METADATA_KEY}` metadata: not an embodied-diffusion weights file"),
+            detail: format!("metadata `{METADATA_KEY}` is not JSON: {e}"),
         })?;
-        let v: Value = serde_json::from_str(&text).map_err(|e| Error::Format { file: store.file().into(), detail: format!("metadata `{METADATA_KEY}` is not JSON: {e}") })?;
         let config = NetworkConfig::from_json(&v)?;
         Self::build(config, &mut store)
     }
@@ -226,7 +350,12 @@ impl Network {
         let mut b = TensorStore::random("random backbone", seed);
         Dinov2::from_store(config.backbone.clone(), &mut b)?;
         let mut s = TensorStore::random("random student", seed ^ 1);
-        Student::from_store(config.student.clone(), config.backbone.hidden_size, config.grid(), &mut s)?;
+        Student::from_store(
+            config.student.clone(),
+            config.backbone.hidden_size,
+            config.grid(),
+            &mut s,
+        )?;
         let mut u = TensorStore::random("random unet", seed ^ 2);
         UNet::from_store(config.unet.clone(), &mut u)?;
         let mut all = TensorStore::empty("random weights");
@@ -240,7 +369,10 @@ impl Network {
     /// template for exporters: every tensor name and shape the config needs).
     pub fn random_file(preset: Preset, seed: u32) -> Result<Vec<u8>> {
         let config = NetworkConfig::preset(preset);
-        let metadata = std::collections::HashMap::from([(METADATA_KEY.to_string(), config.to_json().to_string())]);
+        let metadata = std::collections::HashMap::from([(
+            METADATA_KEY.to_string(),
+            config.to_json().to_string(),
+        )]);
         Self::random_store(&config, seed)?.to_safetensors("", Some(metadata))
     }
 
@@ -259,30 +391,72 @@ impl Network {
         let mut u = store.split_prefix("unet.");
         store.finish()?;
         let backbone = Dinov2::from_store(config.backbone.clone(), &mut b)?;
-        let student = Student::from_store(config.student.clone(), config.backbone.hidden_size, config.grid(), &mut s)?;
+        let student = Student::from_store(
+            config.student.clone(),
+            config.backbone.hidden_size,
+            config.grid(),
+            &mut s,
+        )?;
         s.finish()?;
         let unet = UNet::from_store(config.unet.clone(), &mut u)?;
-        Ok(Network { config, backbone, student, unet })
+        Ok(Network {
+            config,
+            backbone,
+            student,
+            unet,
+        })
     }
 
     /// `(state - mean) / std` for a named embodiment; NaN or infinite poses are refused.
-    pub fn normalize_state(&self, embodiment: &str, state: &[f32; STATE_DIM]) -> Result<[f32; STATE_DIM]> {
-        let e = self.config.embodiments.get(embodiment).ok_or_else(|| Error::InvalidValue {
-            what: "embodiment".into(),
-            detail: format!("`{embodiment}` is not in the weights (known: {})", self.config.embodiments.keys().cloned().collect::<Vec<_>>().join(", ")),
-        })?;
+    pub fn normalize_state(
+        &self,
+        embodiment: &str,
+        state: &[f32; STATE_DIM],
+    ) -> Result<[f32; STATE_DIM]> {
+        let e = self
+            .config
+            .embodiments
+            .get(embodiment)
+            .ok_or_else(|| Error::InvalidValue {
+                what: "embodiment".into(),
+                detail: format!(
+                    "`{embodiment}` is not in the weights (known: {})",
+                    self.config
+                        .embodiments
+                        .keys()
+                        .cloned()
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            })?;
         if let Some(i) = state.iter().position(|v| !v.is_finite()) {
-            return Err(Error::InvalidValue { what: "state".into(), detail: format!("component {i} of [x, y, z, roll, pitch, yaw] is {}", state[i]) });
+            return Err(Error::InvalidValue {
+                what: "state".into(),
+                detail: format!(
+                    "component {i} of [x, y, z, roll, pitch, yaw] is {}",
+                    state[i]
+                ),
+            });
         }
-        Ok(std::array::from_fn(|i| (state[i] - e.state_mean[i]) / e.state_std[i]))
+        Ok(std::array::from_fn(|i| {
+            (state[i] - e.state_mean[i]) / e.state_std[i]
+        }))
     }
 
     /// Backbone and student on normalised pixels [B, 3, H, W] and normalised states [B, 6].
-    pub fn perceive<B: Backend>(&self, be: &mut B, pixels: &B::Tensor, state: &B::Tensor) -> Result<Perception<B::Tensor>> {
+    pub fn perceive<B: Backend>(
+        &self,
+        be: &mut B,
+        pixels: &B::Tensor,
+        state: &B::Tensor,
+    ) -> Result<Perception<B::Tensor>> {
         let out = self.backbone.forward(be, pixels)?;
         let (gh, gw) = out.grid;
         let features = be.vit_patch_map(&out.last_hidden_state, gh, gw)?;
         let student = self.student.forward(be, &features, state)?;
-        Ok(Perception { tokens: out.last_hidden_state, student })
+        Ok(Perception {
+            tokens: out.last_hidden_state,
+            student,
+        })
     }
 }

@@ -24,17 +24,36 @@ pub struct StudentConfig {
 
 impl StudentConfig {
     pub fn tiny() -> Self {
-        StudentConfig { channels: 64, state_dim: 64, adapter_blocks: 2, decoder_channels: vec![32, 16, 16], norm_groups: 8, norm_eps: 1e-5, map_size: 64 }
+        StudentConfig {
+            channels: 64,
+            state_dim: 64,
+            adapter_blocks: 2,
+            decoder_channels: vec![32, 16, 16],
+            norm_groups: 8,
+            norm_eps: 1e-5,
+            map_size: 64,
+        }
     }
 
     pub fn paper() -> Self {
-        StudentConfig { channels: 128, state_dim: 128, adapter_blocks: 2, decoder_channels: vec![64, 32], norm_groups: 8, norm_eps: 1e-5, map_size: 64 }
+        StudentConfig {
+            channels: 128,
+            state_dim: 128,
+            adapter_blocks: 2,
+            decoder_channels: vec![64, 32],
+            norm_groups: 8,
+            norm_eps: 1e-5,
+            map_size: 64,
+        }
     }
 
     pub fn from_json(v: &Value) -> Result<Self> {
         let j = Json::new("student config", v)?;
         let decoder_channels: Vec<usize> = serde_json::from_value(v["decoder_channels"].clone())
-            .map_err(|_| Error::Format { file: "student config".into(), detail: "decoder_channels must be a list of integers".into() })?;
+            .map_err(|_| Error::Format {
+                file: "student config".into(),
+                detail: "decoder_channels must be a list of integers".into(),
+            })?;
         Ok(StudentConfig {
             channels: j.usize("channels")?,
             state_dim: j.usize("state_dim")?,
@@ -66,14 +85,28 @@ impl StudentConfig {
 
     /// Checks the config against a backbone of width `d` and grid (gh, gw).
     pub fn validate(&self, d: usize, gh: usize, gw: usize) -> Result<()> {
-        let bad = |option: &str, value: String| Err(Error::Unsupported { option: format!("student.{option}"), value });
+        let bad = |option: &str, value: String| {
+            Err(Error::Unsupported {
+                option: format!("student.{option}"),
+                value,
+            })
+        };
         let s = self.stages_for(gh, gw);
         if self.decoder_channels.len() != s {
-            return bad("decoder_channels", format!("{:?}: a {gh}x{gw} grid needs {s} stages to reach {}", self.decoder_channels, self.map_size));
+            return bad(
+                "decoder_channels",
+                format!(
+                    "{:?}: a {gh}x{gw} grid needs {s} stages to reach {}",
+                    self.decoder_channels, self.map_size
+                ),
+            );
         }
         for &c in std::iter::once(&self.channels).chain(&self.decoder_channels) {
             if c == 0 || self.norm_groups == 0 || c % self.norm_groups != 0 {
-                return bad("norm_groups", format!("{} groups for {c} channels", self.norm_groups));
+                return bad(
+                    "norm_groups",
+                    format!("{} groups for {c} channels", self.norm_groups),
+                );
             }
         }
         if d == 0 || self.state_dim == 0 || self.map_size == 0 {
@@ -90,7 +123,10 @@ struct Affine {
 }
 
 fn take(s: &mut TensorStore, name: &str, w: &[usize]) -> Result<Affine> {
-    Ok(Affine { weight: s.take(&format!("{name}.weight"), w)?, bias: s.take(&format!("{name}.bias"), &[w[0]])? })
+    Ok(Affine {
+        weight: s.take(&format!("{name}.weight"), w)?,
+        bias: s.take(&format!("{name}.bias"), &[w[0]])?,
+    })
 }
 
 #[derive(Debug, Clone)]
@@ -131,7 +167,12 @@ pub struct StudentOutput<T> {
 }
 
 impl Student {
-    pub fn from_store(config: StudentConfig, d: usize, grid: (usize, usize), s: &mut TensorStore) -> Result<Self> {
+    pub fn from_store(
+        config: StudentConfig,
+        d: usize,
+        grid: (usize, usize),
+        s: &mut TensorStore,
+    ) -> Result<Self> {
         config.validate(d, grid.0, grid.1)?;
         let c = config.channels;
         let e = config.state_dim;
@@ -161,36 +202,90 @@ impl Student {
             cin = cj;
         }
         let out = take(s, "decoder.out", &[1, cin, 1, 1])?;
-        Ok(Student { config, grid, proj, blocks, fc1, fc2, film, stages, out })
+        Ok(Student {
+            config,
+            grid,
+            proj,
+            blocks,
+            fc1,
+            fc2,
+            film,
+            stages,
+            out,
+        })
     }
 
     /// `features` [B, D, h, w], `state` [B, 6] (normalised).
-    pub fn forward<B: Backend>(&self, be: &mut B, features: &B::Tensor, state: &B::Tensor) -> Result<StudentOutput<B::Tensor>> {
+    pub fn forward<B: Backend>(
+        &self,
+        be: &mut B,
+        features: &B::Tensor,
+        state: &B::Tensor,
+    ) -> Result<StudentOutput<B::Tensor>> {
         let cfg = &self.config;
         let (groups, eps) = (cfg.norm_groups, cfg.norm_eps);
         let fs = be.shape(features);
         if fs.len() != 4 || (fs[2], fs[3]) != self.grid {
-            return Err(Error::Shape { what: "student features".into(), expected: format!("[B, D, {}, {}]", self.grid.0, self.grid.1), got: format!("{fs:?}") });
+            return Err(Error::Shape {
+                what: "student features".into(),
+                expected: format!("[B, D, {}, {}]", self.grid.0, self.grid.1),
+                got: format!("{fs:?}"),
+            });
         }
         let ss = be.shape(state);
         if ss != [fs[0], STATE_DIM] {
-            return Err(Error::Shape { what: "student state".into(), expected: format!("[{}, {STATE_DIM}]", fs[0]), got: format!("{ss:?}") });
+            return Err(Error::Shape {
+                what: "student state".into(),
+                expected: format!("[{}, {STATE_DIM}]", fs[0]),
+                got: format!("{ss:?}"),
+            });
         }
         let up = |be: &mut B, name: &str, a: &Affine| -> Result<(B::Tensor, B::Tensor)> {
-            Ok((be.constant(&format!("student.{name}.weight"), &a.weight.data, &a.weight.shape)?, be.constant(&format!("student.{name}.bias"), &a.bias.data, &a.bias.shape)?))
+            Ok((
+                be.constant(
+                    &format!("student.{name}.weight"),
+                    &a.weight.data,
+                    &a.weight.shape,
+                )?,
+                be.constant(&format!("student.{name}.bias"), &a.bias.data, &a.bias.shape)?,
+            ))
         };
         let (pw, pb) = up(be, "adapter.proj", &self.proj)?;
-        let mut f = be.conv2d(features, &pw, Conv2dDesc { bias: Some(&pb), ..Default::default() })?;
+        let mut f = be.conv2d(
+            features,
+            &pw,
+            Conv2dDesc {
+                bias: Some(&pb),
+                ..Default::default()
+            },
+        )?;
         for (i, b) in self.blocks.iter().enumerate() {
             let p = format!("adapter.blocks.{i}");
             let (n1w, n1b) = up(be, &format!("{p}.norm1"), &b.norm1)?;
             let h = be.group_norm(&f, &n1w, &n1b, groups, eps, None, true)?;
             let (c1w, c1b) = up(be, &format!("{p}.conv1"), &b.conv1)?;
-            let h = be.conv2d(&h, &c1w, Conv2dDesc { padding: 1, bias: Some(&c1b), ..Default::default() })?;
+            let h = be.conv2d(
+                &h,
+                &c1w,
+                Conv2dDesc {
+                    padding: 1,
+                    bias: Some(&c1b),
+                    ..Default::default()
+                },
+            )?;
             let (n2w, n2b) = up(be, &format!("{p}.norm2"), &b.norm2)?;
             let h = be.group_norm(&h, &n2w, &n2b, groups, eps, None, true)?;
             let (c2w, c2b) = up(be, &format!("{p}.conv2"), &b.conv2)?;
-            f = be.conv2d(&h, &c2w, Conv2dDesc { padding: 1, bias: Some(&c2b), residual: Some(&f), ..Default::default() })?;
+            f = be.conv2d(
+                &h,
+                &c2w,
+                Conv2dDesc {
+                    padding: 1,
+                    bias: Some(&c2b),
+                    residual: Some(&f),
+                    ..Default::default()
+                },
+            )?;
         }
         let (w1, b1) = up(be, "state.fc1", &self.fc1)?;
         let e = be.linear(state, &w1, Some(&b1), Activation::Silu)?;
@@ -210,7 +305,15 @@ impl Student {
             size = (size.0 * 2, size.1 * 2);
             x = be.resize_nearest(&x, size.0, size.1)?;
             let (cw, cb) = up(be, &format!("{p}.conv"), &st.conv)?;
-            x = be.conv2d(&x, &cw, Conv2dDesc { padding: 1, bias: Some(&cb), ..Default::default() })?;
+            x = be.conv2d(
+                &x,
+                &cw,
+                Conv2dDesc {
+                    padding: 1,
+                    bias: Some(&cb),
+                    ..Default::default()
+                },
+            )?;
             let (hw, hb) = up(be, &format!("{p}.film"), &st.film)?;
             let stage_film = be.linear(&e, &hw, Some(&hb), Activation::None)?;
             let (nw, nb) = up(be, &format!("{p}.norm"), &st.norm)?;
@@ -220,8 +323,18 @@ impl Student {
             x = be.resize_bicubic(&x, cfg.map_size, cfg.map_size)?;
         }
         let (ow, ob) = up(be, "decoder.out", &self.out)?;
-        let logits = be.conv2d(&x, &ow, Conv2dDesc { bias: Some(&ob), ..Default::default() })?;
+        let logits = be.conv2d(
+            &x,
+            &ow,
+            Conv2dDesc {
+                bias: Some(&ob),
+                ..Default::default()
+            },
+        )?;
         let traversability = be.unary(&logits, Activation::Sigmoid)?;
-        Ok(StudentOutput { traversability, z_film })
+        Ok(StudentOutput {
+            traversability,
+            z_film,
+        })
     }
 }

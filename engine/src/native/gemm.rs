@@ -28,11 +28,22 @@ pub struct MatMut {
 /// # Safety
 /// As [`sgemm`].
 #[allow(clippy::too_many_arguments)]
-pub unsafe fn sgemm_beta(m: usize, n: usize, k: usize, alpha: f32, a: MatRef, b: MatRef, beta: f32, c: MatMut) {
+pub unsafe fn sgemm_beta(
+    m: usize,
+    n: usize,
+    k: usize,
+    alpha: f32,
+    a: MatRef,
+    b: MatRef,
+    beta: f32,
+    c: MatMut,
+) {
     if m == 0 || n == 0 || k == 0 {
         return;
     }
-    matrixmultiply::sgemm(m, k, n, alpha, a.ptr, a.rs, a.cs, b.ptr, b.rs, b.cs, beta, c.ptr, c.rs, c.cs);
+    matrixmultiply::sgemm(
+        m, k, n, alpha, a.ptr, a.rs, a.cs, b.ptr, b.rs, b.cs, beta, c.ptr, c.rs, c.cs,
+    );
 }
 
 /// `c = alpha * a @ b` for an m x k `a` and a k x n `b` (c is overwritten).
@@ -52,7 +63,9 @@ pub unsafe fn sgemm(m: usize, n: usize, k: usize, alpha: f32, a: MatRef, b: MatR
         }
         return;
     }
-    matrixmultiply::sgemm(m, k, n, alpha, a.ptr, a.rs, a.cs, b.ptr, b.rs, b.cs, 0.0, c.ptr, c.rs, c.cs);
+    matrixmultiply::sgemm(
+        m, k, n, alpha, a.ptr, a.rs, a.cs, b.ptr, b.rs, b.cs, 0.0, c.ptr, c.rs, c.cs,
+    );
 }
 
 /// [`sgemm`] through the `gemm` crate, which measured twice as fast as `matrixmultiply` on
@@ -61,12 +74,40 @@ pub unsafe fn sgemm(m: usize, n: usize, k: usize, alpha: f32, a: MatRef, b: MatR
 ///
 /// # Safety
 /// As [`sgemm`].
-pub unsafe fn sgemm_small(m: usize, n: usize, k: usize, alpha: f32, a: MatRef, b: MatRef, c: MatMut) {
+pub unsafe fn sgemm_small(
+    m: usize,
+    n: usize,
+    k: usize,
+    alpha: f32,
+    a: MatRef,
+    b: MatRef,
+    c: MatMut,
+) {
     if m == 0 || n == 0 {
         return;
     }
     // gemm computes dst = alpha * dst + beta * lhs @ rhs; with read_dst false dst is only written.
-    gemm::gemm(m, n, k, c.ptr, c.cs, c.rs, false, a.ptr, a.cs, a.rs, b.ptr, b.cs, b.rs, 0.0, alpha, false, false, false, gemm::Parallelism::None);
+    gemm::gemm(
+        m,
+        n,
+        k,
+        c.ptr,
+        c.cs,
+        c.rs,
+        false,
+        a.ptr,
+        a.cs,
+        a.rs,
+        b.ptr,
+        b.cs,
+        b.rs,
+        0.0,
+        alpha,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
+    );
 }
 
 /// A raw pointer that tiles running on several threads write through, each to its own

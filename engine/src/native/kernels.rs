@@ -29,10 +29,16 @@ pub struct ScratchSize {
 }
 
 impl ScratchSize {
-    pub const NONE: ScratchSize = ScratchSize { per_thread: 0, shared: 0 };
+    pub const NONE: ScratchSize = ScratchSize {
+        per_thread: 0,
+        shared: 0,
+    };
 
     pub fn max(self, o: ScratchSize) -> ScratchSize {
-        ScratchSize { per_thread: self.per_thread.max(o.per_thread), shared: self.shared.max(o.shared) }
+        ScratchSize {
+            per_thread: self.per_thread.max(o.per_thread),
+            shared: self.shared.max(o.shared),
+        }
     }
 }
 
@@ -45,7 +51,12 @@ pub struct Scratch {
 
 impl Scratch {
     pub fn new(threads: usize, size: ScratchSize) -> Self {
-        Scratch { blocks: (0..threads.max(1)).map(|_| Mutex::new(vec![0.0; size.per_thread])).collect(), shared: Mutex::new(vec![0.0; size.shared]) }
+        Scratch {
+            blocks: (0..threads.max(1))
+                .map(|_| Mutex::new(vec![0.0; size.per_thread]))
+                .collect(),
+            shared: Mutex::new(vec![0.0; size.shared]),
+        }
     }
 
     pub fn bytes(&self) -> u64 {
@@ -75,15 +86,25 @@ pub fn conv2d_scratch(p: &Conv2dParams) -> ScratchSize {
         ConvMethod::Pointwise => ScratchSize::NONE,
         ConvMethod::ShiftedTaps => {
             let (hp, wp) = (u(p.in_h) + 2 * u(p.pad), u(p.in_w) + 2 * u(p.pad));
-            ScratchSize { per_thread: u(p.out_channels) * shifted_tile_rows(p).min(u(p.out_h)) * wp, shared: u(p.batch) * u(p.in_channels) * hp * wp }
+            ScratchSize {
+                per_thread: u(p.out_channels) * shifted_tile_rows(p).min(u(p.out_h)) * wp,
+                shared: u(p.batch) * u(p.in_channels) * hp * wp,
+            }
         }
-        ConvMethod::Im2col => ScratchSize { per_thread: u(p.in_channels * p.kernel_h * p.kernel_w) * CONV_TILE_PIXELS.min(u(p.out_h * p.out_w)), shared: 0 },
+        ConvMethod::Im2col => ScratchSize {
+            per_thread: u(p.in_channels * p.kernel_h * p.kernel_w)
+                * CONV_TILE_PIXELS.min(u(p.out_h * p.out_w)),
+            shared: 0,
+        },
     }
 }
 
 /// Scratch floats one attention tile needs.
 pub fn attention_scratch(p: &AttentionParams) -> ScratchSize {
-    ScratchSize { per_thread: ATTENTION_TILE_QUERIES.min(p.q_len as usize) * p.kv_len as usize, shared: 0 }
+    ScratchSize {
+        per_thread: ATTENTION_TILE_QUERIES.min(p.q_len as usize) * p.kv_len as usize,
+        shared: 0,
+    }
 }
 
 /// How a convolution becomes GEMMs.
@@ -141,16 +162,45 @@ pub fn matmul(
     let (b_rs, b_cs) = if trans_b { (1, ldb) } else { (ldb, 1) };
     (0..tiles).into_par_iter().for_each(|t| {
         let batch = t / (row_tiles * col_tiles);
-        let (r0, c0) = ((t / col_tiles) % row_tiles * MATMUL_TILE_ROWS, t % col_tiles * MATMUL_TILE_COLS);
+        let (r0, c0) = (
+            (t / col_tiles) % row_tiles * MATMUL_TILE_ROWS,
+            t % col_tiles * MATMUL_TILE_COLS,
+        );
         let (rows, cols) = (MATMUL_TILE_ROWS.min(m - r0), MATMUL_TILE_COLS.min(n - c0));
         let c_base = batch * u(p.c_batch_stride) + r0 * ldc + c0;
         // SAFETY: `ops::matmul_params` checked that every view lies inside its operand, and
         // this tile alone writes rows r0.. x columns c0.. of the output.
         unsafe {
-            let a_ptr = a.as_ptr().add(batch * u(p.a_batch_stride)).offset(r0 as isize * a_rs);
-            let b_ptr = b.as_ptr().add(batch * u(p.b_batch_stride)).offset(c0 as isize * b_cs);
+            let a_ptr = a
+                .as_ptr()
+                .add(batch * u(p.a_batch_stride))
+                .offset(r0 as isize * a_rs);
+            let b_ptr = b
+                .as_ptr()
+                .add(batch * u(p.b_batch_stride))
+                .offset(c0 as isize * b_cs);
             let c_ptr = out.ptr().add(c_base);
-            sgemm(rows, cols, k, p.alpha, MatRef { ptr: a_ptr, rs: a_rs, cs: a_cs }, MatRef { ptr: b_ptr, rs: b_rs, cs: b_cs }, MatMut { ptr: c_ptr, rs: ldc as isize, cs: 1 });
+            sgemm(
+                rows,
+                cols,
+                k,
+                p.alpha,
+                MatRef {
+                    ptr: a_ptr,
+                    rs: a_rs,
+                    cs: a_cs,
+                },
+                MatRef {
+                    ptr: b_ptr,
+                    rs: b_rs,
+                    cs: b_cs,
+                },
+                MatMut {
+                    ptr: c_ptr,
+                    rs: ldc as isize,
+                    cs: 1,
+                },
+            );
             if bias.is_none() && act == Activation::None && residual.is_none() {
                 return;
             }
@@ -159,14 +209,21 @@ pub fn matmul(
                 // One pass per epilogue stage over the row while it is in L1: each vectorises.
                 match (bias, row_bias) {
                     (Some(bias), true) => row.iter_mut().for_each(|v| *v += bias[r0 + r]),
-                    (Some(bias), false) => row.iter_mut().zip(&bias[c0..c0 + cols]).for_each(|(v, b)| *v += b),
+                    (Some(bias), false) => row
+                        .iter_mut()
+                        .zip(&bias[c0..c0 + cols])
+                        .for_each(|(v, b)| *v += b),
                     (None, _) => {}
                 }
                 activate_slice(row, act);
                 if let Some(res) = residual {
-                    let r_row = &res[batch * u(p.r_batch_stride) + (r0 + r) * u(p.ldr) + c0..][..cols];
+                    let r_row =
+                        &res[batch * u(p.r_batch_stride) + (r0 + r) * u(p.ldr) + c0..][..cols];
                     match scale {
-                        Some(scale) => row.iter_mut().zip(r_row.iter().zip(&scale[c0..c0 + cols])).for_each(|(v, (r, s))| *v = r + s * *v),
+                        Some(scale) => row
+                            .iter_mut()
+                            .zip(r_row.iter().zip(&scale[c0..c0 + cols]))
+                            .for_each(|(v, (r, s))| *v = r + s * *v),
                         None => row.iter_mut().zip(r_row).for_each(|(v, r)| *v += r),
                     }
                 }
@@ -187,7 +244,14 @@ pub struct ConvOperands<'a> {
 
 /// The epilogue on output pixels at..at + values.len() of (sample b, channel co), in place:
 /// `(acc + bias + channel_add + residual) * out_scale`, the mirror's order.
-fn conv_epilogue(p: &Conv2dParams, o: &ConvOperands<'_>, b: usize, co: usize, at: usize, values: &mut [f32]) {
+fn conv_epilogue(
+    p: &Conv2dParams,
+    o: &ConvOperands<'_>,
+    b: usize,
+    co: usize,
+    at: usize,
+    values: &mut [f32],
+) {
     let u = |v: u32| v as usize;
     let mut add = o.bias.map_or(0.0, |bias| bias[co]);
     if let Some(ca) = o.channel_add {
@@ -195,10 +259,16 @@ fn conv_epilogue(p: &Conv2dParams, o: &ConvOperands<'_>, b: usize, co: usize, at
     }
     match o.residual {
         Some(r) => {
-            let r = &r[b * u(p.residual_batch_stride) + co * u(p.out_h * p.out_w) + at..][..values.len()];
-            values.iter_mut().zip(r).for_each(|(v, rv)| *v = (*v + add + rv) * p.out_scale);
+            let r = &r[b * u(p.residual_batch_stride) + co * u(p.out_h * p.out_w) + at..]
+                [..values.len()];
+            values
+                .iter_mut()
+                .zip(r)
+                .for_each(|(v, rv)| *v = (*v + add + rv) * p.out_scale);
         }
-        None => values.iter_mut().for_each(|v| *v = (*v + add) * p.out_scale),
+        None => values
+            .iter_mut()
+            .for_each(|v| *v = (*v + add) * p.out_scale),
     }
 }
 
@@ -228,19 +298,60 @@ pub fn conv2d(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &S
             // were checked by `ops::conv2d_params`.
             unsafe {
                 let y_ptr = out.ptr().add(b * co_n * pixels + px0);
-                sgemm(co_n, len, k_total, 1.0, MatRef { ptr: weight.as_ptr(), rs: k_total as isize, cs: 1 }, cols, MatMut { ptr: y_ptr, rs: pixels as isize, cs: 1 });
+                sgemm(
+                    co_n,
+                    len,
+                    k_total,
+                    1.0,
+                    MatRef {
+                        ptr: weight.as_ptr(),
+                        rs: k_total as isize,
+                        cs: 1,
+                    },
+                    cols,
+                    MatMut {
+                        ptr: y_ptr,
+                        rs: pixels as isize,
+                        cs: 1,
+                    },
+                );
                 for co in 0..co_n {
-                    conv_epilogue(p, o, b, co, px0, std::slice::from_raw_parts_mut(y_ptr.add(co * pixels), len));
+                    conv_epilogue(
+                        p,
+                        o,
+                        b,
+                        co,
+                        px0,
+                        std::slice::from_raw_parts_mut(y_ptr.add(co * pixels), len),
+                    );
                 }
             }
         };
         if pointwise {
-            run(MatRef { ptr: x_sample[px0..].as_ptr(), rs: pixels as isize, cs: 1 });
+            run(MatRef {
+                ptr: x_sample[px0..].as_ptr(),
+                rs: pixels as isize,
+                cs: 1,
+            });
             return;
         }
         scratch.with(k_total * len, |cols| {
-            im2col(x_sample, (ih, iw), (kh, kw), stride, pad, ow, px0, len, cols);
-            run(MatRef { ptr: cols.as_ptr(), rs: len as isize, cs: 1 });
+            im2col(
+                x_sample,
+                (ih, iw),
+                (kh, kw),
+                stride,
+                pad,
+                ow,
+                px0,
+                len,
+                cols,
+            );
+            run(MatRef {
+                ptr: cols.as_ptr(),
+                rs: len as isize,
+                cs: 1,
+            });
         });
     });
 }
@@ -252,7 +363,13 @@ pub fn conv2d(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &S
 fn conv2d_shifted_taps(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &Scratch) {
     let (x, weight) = (o.x, o.weight);
     let u = |v: u32| v as usize;
-    let (batch, ci_n, ih, iw, co_n) = (u(p.batch), u(p.in_channels), u(p.in_h), u(p.in_w), u(p.out_channels));
+    let (batch, ci_n, ih, iw, co_n) = (
+        u(p.batch),
+        u(p.in_channels),
+        u(p.in_h),
+        u(p.in_w),
+        u(p.out_channels),
+    );
     let (kh, kw, pad) = (u(p.kernel_h), u(p.kernel_w), u(p.pad));
     let (oh, ow) = (u(p.out_h), u(p.out_w));
     let (hp, wp) = (ih + 2 * pad, iw + 2 * pad);
@@ -261,15 +378,21 @@ fn conv2d_shifted_taps(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], sc
     let row_tiles = oh.div_ceil(tile_rows);
     let out = SharedOut::new(y);
     scratch.with_shared(batch * ci_n * hp * wp, |padded| {
-        padded.par_chunks_mut(hp * wp).zip(x.par_chunks(ih * iw)).for_each(|(dst, src)| {
-            dst[..pad * wp].fill(0.0);
-            dst[(pad + ih) * wp..].fill(0.0);
-            for (row, s) in dst[pad * wp..(pad + ih) * wp].chunks_exact_mut(wp).zip(src.chunks_exact(iw)) {
-                row[..pad].fill(0.0);
-                row[pad..pad + iw].copy_from_slice(s);
-                row[pad + iw..].fill(0.0);
-            }
-        });
+        padded
+            .par_chunks_mut(hp * wp)
+            .zip(x.par_chunks(ih * iw))
+            .for_each(|(dst, src)| {
+                dst[..pad * wp].fill(0.0);
+                dst[(pad + ih) * wp..].fill(0.0);
+                for (row, s) in dst[pad * wp..(pad + ih) * wp]
+                    .chunks_exact_mut(wp)
+                    .zip(src.chunks_exact(iw))
+                {
+                    row[..pad].fill(0.0);
+                    row[pad..pad + iw].copy_from_slice(s);
+                    row[pad + iw..].fill(0.0);
+                }
+            });
         let padded: &[f32] = padded;
         (0..batch * row_tiles).into_par_iter().for_each(|t| {
             let (b, r0) = (t / row_tiles, t % row_tiles * tile_rows);
@@ -282,14 +405,40 @@ fn conv2d_shifted_taps(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], sc
                 unsafe {
                     for tap in 0..taps {
                         let (ky, kx) = (tap / kw, tap % kw);
-                        let w = MatRef { ptr: weight.as_ptr().add(tap), rs: (ci_n * taps) as isize, cs: taps as isize };
-                        let xs = MatRef { ptr: padded.as_ptr().add(b * ci_n * hp * wp + (r0 + ky) * wp + kx), rs: (hp * wp) as isize, cs: 1 };
-                        sgemm_beta(co_n, n, ci_n, 1.0, w, xs, if tap == 0 { 0.0 } else { 1.0 }, MatMut { ptr: acc.as_mut_ptr(), rs: n as isize, cs: 1 });
+                        let w = MatRef {
+                            ptr: weight.as_ptr().add(tap),
+                            rs: (ci_n * taps) as isize,
+                            cs: taps as isize,
+                        };
+                        let xs = MatRef {
+                            ptr: padded
+                                .as_ptr()
+                                .add(b * ci_n * hp * wp + (r0 + ky) * wp + kx),
+                            rs: (hp * wp) as isize,
+                            cs: 1,
+                        };
+                        sgemm_beta(
+                            co_n,
+                            n,
+                            ci_n,
+                            1.0,
+                            w,
+                            xs,
+                            if tap == 0 { 0.0 } else { 1.0 },
+                            MatMut {
+                                ptr: acc.as_mut_ptr(),
+                                rs: n as isize,
+                                cs: 1,
+                            },
+                        );
                     }
                     for co in 0..co_n {
                         for r in 0..rows {
                             let at = (r0 + r) * ow;
-                            let dst = std::slice::from_raw_parts_mut(out.ptr().add((b * co_n + co) * pixels + at), ow);
+                            let dst = std::slice::from_raw_parts_mut(
+                                out.ptr().add((b * co_n + co) * pixels + at),
+                                ow,
+                            );
                             dst.copy_from_slice(&acc[co * n + r * wp..][..ow]);
                             conv_epilogue(p, o, b, co, at, dst);
                         }
@@ -303,7 +452,17 @@ fn conv2d_shifted_taps(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], sc
 /// Columns [ci * kh * kw, len] of output pixels px0.. of one sample, in the mirror's k order
 /// (ci, ky, kx); taps outside the input are zero.
 #[allow(clippy::too_many_arguments)]
-fn im2col(x: &[f32], (ih, iw): (usize, usize), (kh, kw): (usize, usize), stride: usize, pad: isize, ow: usize, px0: usize, len: usize, cols: &mut [f32]) {
+fn im2col(
+    x: &[f32],
+    (ih, iw): (usize, usize),
+    (kh, kw): (usize, usize),
+    stride: usize,
+    pad: isize,
+    ow: usize,
+    px0: usize,
+    len: usize,
+    cols: &mut [f32],
+) {
     for (kk, col) in cols.chunks_exact_mut(len).enumerate() {
         let (ci, r) = (kk / (kh * kw), kk % (kh * kw));
         let (ky, kx) = ((r / kw) as isize, (r % kw) as isize);
@@ -342,73 +501,181 @@ fn im2col(x: &[f32], (ih, iw): (usize, usize), (kh, kw): (usize, usize), stride:
 
 /// Native `attention`: per (sample, head, block of queries) the scores S = scale * Q K^T as
 /// one GEMM into scratch, a row softmax, then O = P V as a second GEMM.
-pub fn attention(p: &AttentionParams, q: &[f32], k: &[f32], v: &[f32], o: &mut [f32], scratch: &Scratch) {
+pub fn attention(
+    p: &AttentionParams,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    o: &mut [f32],
+    scratch: &Scratch,
+) {
     let u = |x: u32| x as usize;
     let (dh, q_len, kv_len, heads) = (u(p.head_dim), u(p.q_len), u(p.kv_len), u(p.heads));
     let q_tiles = q_len.div_ceil(ATTENTION_TILE_QUERIES);
     let out = SharedOut::new(o);
-    (0..u(p.batch) * heads * q_tiles).into_par_iter().for_each(|t| {
-        let (b, head, q0) = (t / (heads * q_tiles), t / q_tiles % heads, t % q_tiles * ATTENTION_TILE_QUERIES);
-        let rows = ATTENTION_TILE_QUERIES.min(q_len - q0);
-        scratch.with(rows * kv_len, |scores| {
-            let mut inv_sum = [0.0f32; ATTENTION_TILE_QUERIES];
-            // SAFETY: `ops::attention_params` checked each view against its tensor; this tile
-            // alone writes rows q0.. x head `head` of the output.
-            unsafe {
-                let q_ptr = q.as_ptr().add(u(p.q_offset) + b * u(p.q_batch_stride) + q0 * u(p.q_row_stride) + head * dh);
-                let k_ptr = k.as_ptr().add(u(p.k_offset) + b * u(p.k_batch_stride) + head * dh);
-                let v_ptr = v.as_ptr().add(u(p.v_offset) + b * u(p.v_batch_stride) + head * dh);
-                let o_ptr = out.ptr().add(u(p.o_offset) + b * u(p.o_batch_stride) + q0 * u(p.o_row_stride) + head * dh);
-                sgemm(rows, kv_len, dh, p.scale, MatRef { ptr: q_ptr, rs: p.q_row_stride as isize, cs: 1 }, MatRef { ptr: k_ptr, rs: 1, cs: p.k_row_stride as isize }, MatMut { ptr: scores.as_mut_ptr(), rs: kv_len as isize, cs: 1 });
-                for (row, inv) in scores.chunks_exact_mut(kv_len).zip(inv_sum.iter_mut()) {
-                    *inv = 1.0 / softmax_numerators(row);
+    (0..u(p.batch) * heads * q_tiles)
+        .into_par_iter()
+        .for_each(|t| {
+            let (b, head, q0) = (
+                t / (heads * q_tiles),
+                t / q_tiles % heads,
+                t % q_tiles * ATTENTION_TILE_QUERIES,
+            );
+            let rows = ATTENTION_TILE_QUERIES.min(q_len - q0);
+            scratch.with(rows * kv_len, |scores| {
+                let mut inv_sum = [0.0f32; ATTENTION_TILE_QUERIES];
+                // SAFETY: `ops::attention_params` checked each view against its tensor; this tile
+                // alone writes rows q0.. x head `head` of the output.
+                unsafe {
+                    let q_ptr = q.as_ptr().add(
+                        u(p.q_offset)
+                            + b * u(p.q_batch_stride)
+                            + q0 * u(p.q_row_stride)
+                            + head * dh,
+                    );
+                    let k_ptr = k
+                        .as_ptr()
+                        .add(u(p.k_offset) + b * u(p.k_batch_stride) + head * dh);
+                    let v_ptr = v
+                        .as_ptr()
+                        .add(u(p.v_offset) + b * u(p.v_batch_stride) + head * dh);
+                    let o_ptr = out.ptr().add(
+                        u(p.o_offset)
+                            + b * u(p.o_batch_stride)
+                            + q0 * u(p.o_row_stride)
+                            + head * dh,
+                    );
+                    sgemm(
+                        rows,
+                        kv_len,
+                        dh,
+                        p.scale,
+                        MatRef {
+                            ptr: q_ptr,
+                            rs: p.q_row_stride as isize,
+                            cs: 1,
+                        },
+                        MatRef {
+                            ptr: k_ptr,
+                            rs: 1,
+                            cs: p.k_row_stride as isize,
+                        },
+                        MatMut {
+                            ptr: scores.as_mut_ptr(),
+                            rs: kv_len as isize,
+                            cs: 1,
+                        },
+                    );
+                    for (row, inv) in scores.chunks_exact_mut(kv_len).zip(inv_sum.iter_mut()) {
+                        *inv = 1.0 / softmax_numerators(row);
+                    }
+                    if dh <= SMALL_HEAD_DIM {
+                        // O^T = V^T P^T: the head dimension as the GEMM's rows, which `gemm`
+                        // runs twice as fast as any crate runs a product with dh columns.
+                        sgemm_small(
+                            dh,
+                            rows,
+                            kv_len,
+                            1.0,
+                            MatRef {
+                                ptr: v_ptr,
+                                rs: 1,
+                                cs: p.v_row_stride as isize,
+                            },
+                            MatRef {
+                                ptr: scores.as_ptr(),
+                                rs: 1,
+                                cs: kv_len as isize,
+                            },
+                            MatMut {
+                                ptr: o_ptr,
+                                rs: 1,
+                                cs: p.o_row_stride as isize,
+                            },
+                        );
+                    } else {
+                        sgemm(
+                            rows,
+                            dh,
+                            kv_len,
+                            1.0,
+                            MatRef {
+                                ptr: scores.as_ptr(),
+                                rs: kv_len as isize,
+                                cs: 1,
+                            },
+                            MatRef {
+                                ptr: v_ptr,
+                                rs: p.v_row_stride as isize,
+                                cs: 1,
+                            },
+                            MatMut {
+                                ptr: o_ptr,
+                                rs: p.o_row_stride as isize,
+                                cs: 1,
+                            },
+                        );
+                    }
+                    for (r, inv) in inv_sum.iter().enumerate().take(rows) {
+                        let row =
+                            std::slice::from_raw_parts_mut(o_ptr.add(r * u(p.o_row_stride)), dh);
+                        for x in row {
+                            *x *= inv;
+                        }
+                    }
                 }
-                if dh <= SMALL_HEAD_DIM {
-                    // O^T = V^T P^T: the head dimension as the GEMM's rows, which `gemm`
-                    // runs twice as fast as any crate runs a product with dh columns.
-                    sgemm_small(dh, rows, kv_len, 1.0, MatRef { ptr: v_ptr, rs: 1, cs: p.v_row_stride as isize }, MatRef { ptr: scores.as_ptr(), rs: 1, cs: kv_len as isize }, MatMut { ptr: o_ptr, rs: 1, cs: p.o_row_stride as isize });
-                } else {
-                    sgemm(rows, dh, kv_len, 1.0, MatRef { ptr: scores.as_ptr(), rs: kv_len as isize, cs: 1 }, MatRef { ptr: v_ptr, rs: p.v_row_stride as isize, cs: 1 }, MatMut { ptr: o_ptr, rs: p.o_row_stride as isize, cs: 1 });
-                }
-                for (r, inv) in inv_sum.iter().enumerate().take(rows) {
-                    let row = std::slice::from_raw_parts_mut(o_ptr.add(r * u(p.o_row_stride)), dh);
-                    for x in row { *x *= inv; }
-                }
-            }
+            });
         });
-    });
 }
 
 /// Native `layer_norm`, rows in parallel.
 pub fn layer_norm(p: &NormParams, x: &[f32], weight: &[f32], bias: &[f32], y: &mut [f32]) {
     let d = p.channels as usize;
-    y.par_chunks_mut(d).zip(x.par_chunks(d)).with_min_len(16).for_each(|(yr, xr)| {
-        let (mean, var) = mean_var(xr);
-        let inv = 1.0 / (var + p.eps).sqrt();
-        for i in 0..d {
-            yr[i] = (xr[i] - mean) * inv * weight[i] + bias[i];
-        }
-    });
+    y.par_chunks_mut(d)
+        .zip(x.par_chunks(d))
+        .with_min_len(16)
+        .for_each(|(yr, xr)| {
+            let (mean, var) = mean_var(xr);
+            let inv = 1.0 / (var + p.eps).sqrt();
+            for i in 0..d {
+                yr[i] = (xr[i] - mean) * inv * weight[i] + bias[i];
+            }
+        });
 }
 
 /// Native `group_norm` with its FiLM and SiLU fused, one (sample, group) per task.
-pub fn group_norm(p: &NormParams, x: &[f32], weight: &[f32], bias: &[f32], film: Option<&[f32]>, fuse_silu: bool, y: &mut [f32]) {
+pub fn group_norm(
+    p: &NormParams,
+    x: &[f32],
+    weight: &[f32],
+    bias: &[f32],
+    film: Option<&[f32]>,
+    fuse_silu: bool,
+    y: &mut [f32],
+) {
     let (channels, hw, groups) = (p.channels as usize, p.hw as usize, p.groups as usize);
     let cpg = channels / groups;
     let count = cpg * hw;
-    y.par_chunks_mut(count).zip(x.par_chunks(count)).enumerate().for_each(|(t, (yg, xg))| {
-        let (b, g) = (t / groups, t % groups);
-        let (mean, var) = mean_var(xg);
-        let inv = 1.0 / (var + p.eps).sqrt();
-        for ((yc, xc), c) in yg.chunks_exact_mut(hw).zip(xg.chunks_exact(hw)).zip(g * cpg..) {
-            // (x - mean) * inv * w + b, then FiLM: one multiply-add per element.
-            let (mut mul, mut add) = (inv * weight[c], bias[c] - mean * inv * weight[c]);
-            if let Some(film) = film {
-                let f = b * p.film_stride as usize + c;
-                let (gamma, beta) = (film[f], film[f + p.film_beta_offset as usize]);
-                (mul, add) = (mul * (1.0 + gamma), add * (1.0 + gamma) + beta);
+    y.par_chunks_mut(count)
+        .zip(x.par_chunks(count))
+        .enumerate()
+        .for_each(|(t, (yg, xg))| {
+            let (b, g) = (t / groups, t % groups);
+            let (mean, var) = mean_var(xg);
+            let inv = 1.0 / (var + p.eps).sqrt();
+            for ((yc, xc), c) in yg
+                .chunks_exact_mut(hw)
+                .zip(xg.chunks_exact(hw))
+                .zip(g * cpg..)
+            {
+                // (x - mean) * inv * w + b, then FiLM: one multiply-add per element.
+                let (mut mul, mut add) = (inv * weight[c], bias[c] - mean * inv * weight[c]);
+                if let Some(film) = film {
+                    let f = b * p.film_stride as usize + c;
+                    let (gamma, beta) = (film[f], film[f + p.film_beta_offset as usize]);
+                    (mul, add) = (mul * (1.0 + gamma), add * (1.0 + gamma) + beta);
+                }
+                scale_shift(yc, xc, mul, add, fuse_silu);
             }
-            scale_shift(yc, xc, mul, add, fuse_silu);
-        }
-    });
+        });
 }

@@ -67,11 +67,21 @@ pub fn exp(x: f32) -> f32 {
 pub fn erf(x: f32) -> f32 {
     let z = x.abs();
     let t = 1.0 / (1.0 + 0.5 * z);
-    let poly = -1.265_512_2 + t * (1.000_023_7 + t * (0.374_091_96 + t * (0.096_784_18 + t * (-0.186_288_06
-        + t * (0.278_868_07 + t * (-1.135_204 + t * (1.488_515_9 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let poly = -1.265_512_2
+        + t * (1.000_023_7
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_204
+                                + t * (1.488_515_9 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
     let erfc = t * exp(-z * z + poly);
     let e = 1.0 - erfc;
-    if x >= 0.0 { e } else { -e }
+    if x >= 0.0 {
+        e
+    } else {
+        -e
+    }
 }
 
 #[inline(always)]
@@ -144,7 +154,9 @@ pub fn lane_sum(values: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     let chunks = values.chunks_exact(8);
     let rest: f32 = chunks.remainder().iter().map(|&x| f(x)).sum();
     for c in chunks {
-        for (l, &x) in lanes.iter_mut().zip(c) { *l += f(x); }
+        for (l, &x) in lanes.iter_mut().zip(c) {
+            *l += f(x);
+        }
     }
     lanes.iter().sum::<f32>() + rest
 }
@@ -185,8 +197,15 @@ mod tests {
         use crate::cpu::common::{gelu_erf, sigmoid as ref_sigmoid, silu as ref_silu};
         for i in 0..=20_000 {
             let x = -12.0 + 24.0 * i as f32 / 20_000.0;
-            for (got, want) in [(gelu(x), gelu_erf(x)), (silu(x), ref_silu(x)), (sigmoid(x), ref_sigmoid(x))] {
-                assert!((got - want).abs() <= 2e-7 * want.abs().max(1.0), "x {x}: {got} vs {want}");
+            for (got, want) in [
+                (gelu(x), gelu_erf(x)),
+                (silu(x), ref_silu(x)),
+                (sigmoid(x), ref_sigmoid(x)),
+            ] {
+                assert!(
+                    (got - want).abs() <= 2e-7 * want.abs().max(1.0),
+                    "x {x}: {got} vs {want}"
+                );
             }
         }
     }

@@ -18,7 +18,10 @@ use std::sync::Arc;
 use crate::cpu::{embed, planning, reduce, resample, sampler};
 use crate::error::{Error, Result};
 use crate::gpu::arena::{plan_arena, Lifetime};
-use crate::ops::{self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise, SamplerParams, SeqView, StepCoefficients};
+use crate::ops::{
+    self, Activation, AttentionDesc, Backend, BinaryOp, Conv2dDesc, GoalParams, MatmulDesc, Noise,
+    SamplerParams, SeqView, StepCoefficients,
+};
 use kernels::{Scratch, ScratchSize};
 
 /// Options of the native backend.
@@ -35,7 +38,10 @@ pub fn thread_pool(o: &NativeOptions) -> Result<Arc<rayon::ThreadPool>> {
         .thread_name(|i| format!("embodied-diffusion-cpu-{i}"))
         .build()
         .map(Arc::new)
-        .map_err(|e| Error::InvalidValue { what: "CPU thread pool".into(), detail: format!("{e}; lower the thread count") })
+        .map_err(|e| Error::InvalidValue {
+            what: "CPU thread pool".into(),
+            detail: format!("{e}; lower the thread count"),
+        })
 }
 
 /// A tensor of a native graph: a storage and the shape it is viewed with.
@@ -95,13 +101,28 @@ pub struct NativeGraph {
 
 impl NativeGraph {
     pub fn new(pool: &Arc<rayon::ThreadPool>) -> Self {
-        NativeGraph { pool: pool.clone(), storages: Vec::new(), ops: Vec::new(), outputs: Vec::new(), scratch: ScratchSize::NONE }
+        NativeGraph {
+            pool: pool.clone(),
+            storages: Vec::new(),
+            ops: Vec::new(),
+            outputs: Vec::new(),
+            scratch: ScratchSize::NONE,
+        }
     }
 
     fn new_storage(&mut self, label: &str, shape: &[usize], kind: StorageKind) -> NativeTensor {
         let at = self.ops.len();
-        self.storages.push(Storage { label: label.to_string(), len: shape.iter().product(), kind, first_use: at, last_use: at });
-        NativeTensor { storage: self.storages.len() - 1, shape: shape.to_vec() }
+        self.storages.push(Storage {
+            label: label.to_string(),
+            len: shape.iter().product(),
+            kind,
+            first_use: at,
+            last_use: at,
+        });
+        NativeTensor {
+            storage: self.storages.len() - 1,
+            shape: shape.to_vec(),
+        }
     }
 
     /// A tensor the host writes before each run ([`NativePlan::write`]).
@@ -113,7 +134,10 @@ impl NativeGraph {
     pub fn output(&mut self, t: &NativeTensor) -> Result<()> {
         let s = &self.storages[t.storage];
         if !matches!(s.kind, StorageKind::Activation) {
-            return Err(Error::InvalidValue { what: format!("graph output `{}`", s.label), detail: "only tensors written by ops can be outputs".into() });
+            return Err(Error::InvalidValue {
+                what: format!("graph output `{}`", s.label),
+                detail: "only tensors written by ops can be outputs".into(),
+            });
         }
         self.outputs.push(t.storage);
         Ok(())
@@ -135,7 +159,10 @@ impl NativeGraph {
             let s = &mut self.storages[t.storage];
             s.last_use = s.last_use.max(at);
         }
-        let outs: Vec<NativeTensor> = out_shapes.iter().map(|s| self.new_storage(label, s, StorageKind::Activation)).collect();
+        let outs: Vec<NativeTensor> = out_shapes
+            .iter()
+            .map(|s| self.new_storage(label, s, StorageKind::Activation))
+            .collect();
         self.scratch = self.scratch.max(scratch);
         self.ops.push(OpRecord {
             name: label,
@@ -154,7 +181,10 @@ impl NativeGraph {
         scratch: ScratchSize,
         kernel: impl Fn(&[&[f32]], &mut [f32], &Scratch) + Send + Sync + 'static,
     ) -> NativeTensor {
-        self.record(label, inputs, &[out_shape], scratch, move |ins, outs, s| kernel(ins, outs[0], s)).remove(0)
+        self.record(label, inputs, &[out_shape], scratch, move |ins, outs, s| {
+            kernel(ins, outs[0], s)
+        })
+        .remove(0)
     }
 
     /// Plans memory and returns the executable plan.
@@ -164,9 +194,17 @@ impl NativeGraph {
         let mut lifetimes = Vec::new();
         for (i, s) in self.storages.iter().enumerate() {
             if matches!(s.kind, StorageKind::Activation) {
-                let last_use = if self.outputs.contains(&i) { end } else { s.last_use };
+                let last_use = if self.outputs.contains(&i) {
+                    end
+                } else {
+                    s.last_use
+                };
                 activations.push(i);
-                lifetimes.push(Lifetime { first_use: s.first_use, last_use, bytes: s.len as u64 * 4 });
+                lifetimes.push(Lifetime {
+                    first_use: s.first_use,
+                    last_use,
+                    bytes: s.len as u64 * 4,
+                });
             }
         }
         let layout = plan_arena(&lifetimes);
@@ -189,11 +227,27 @@ impl NativeGraph {
                 }
             }
         }
-        let slots = layout.slot_bytes.iter().map(|&b| vec![0.0f32; b as usize / 4]).collect();
+        let slots = layout
+            .slot_bytes
+            .iter()
+            .map(|&b| vec![0.0f32; b as usize / 4])
+            .collect();
         let lens = self.storages.iter().map(|s| s.len).collect();
         let labels = self.storages.iter().map(|s| s.label.clone()).collect();
         let scratch = Scratch::new(self.pool.current_num_threads(), self.scratch);
-        Ok(NativePlan { pool: self.pool, ops: self.ops, location, lens, labels, slots, inputs, constants, outputs: self.outputs, scratch, runs: 0 })
+        Ok(NativePlan {
+            pool: self.pool,
+            ops: self.ops,
+            location,
+            lens,
+            labels,
+            slots,
+            inputs,
+            constants,
+            outputs: self.outputs,
+            scratch,
+            runs: 0,
+        })
     }
 }
 
@@ -251,8 +305,13 @@ impl NativePlan {
         match self.location.get(t.storage) {
             Some(Location::Input(i)) => Ok(*i),
             _ => Err(Error::InvalidValue {
-                what: format!("plan tensor `{}`", self.labels.get(t.storage).map_or("?", |l| l.as_str())),
-                detail: "is not an input of this plan; write only tensors made by `NativeGraph::input`".into(),
+                what: format!(
+                    "plan tensor `{}`",
+                    self.labels.get(t.storage).map_or("?", |l| l.as_str())
+                ),
+                detail:
+                    "is not an input of this plan; write only tensors made by `NativeGraph::input`"
+                        .into(),
             }),
         }
     }
@@ -265,7 +324,11 @@ impl NativePlan {
 
     pub fn write(&mut self, t: &NativeTensor, data: &[f32]) -> Result<()> {
         let i = self.input_index(t)?;
-        crate::error::expect_shape(&format!("input `{}` data length", self.labels[t.storage]), &[data.len()], &[self.inputs[i].len()])?;
+        crate::error::expect_shape(
+            &format!("input `{}` data length", self.labels[t.storage]),
+            &[data.len()],
+            &[self.inputs[i].len()],
+        )?;
         self.inputs[i].copy_from_slice(data);
         Ok(())
     }
@@ -312,7 +375,11 @@ impl NativePlan {
                         t.count += 1;
                         t.seconds += seconds;
                     }
-                    None => times.push(OpTime { op, count: 1, seconds }),
+                    None => times.push(OpTime {
+                        op,
+                        count: 1,
+                        seconds,
+                    }),
                 }
             }
         });
@@ -324,7 +391,9 @@ impl NativePlan {
         let op = &self.ops[index];
         let mut taken: [Vec<f32>; MAX_OUTPUTS] = Default::default();
         for (k, &s) in op.outputs.iter().enumerate() {
-            let Location::Slot(slot) = self.location[s] else { unreachable!("op outputs are activations") };
+            let Location::Slot(slot) = self.location[s] else {
+                unreachable!("op outputs are activations")
+            };
             taken[k] = std::mem::take(&mut self.slots[slot]);
         }
         {
@@ -333,12 +402,22 @@ impl NativePlan {
                 ins[k] = self.data(s);
             }
             let [first, second] = &mut taken;
-            let lens = [op.outputs.first().map_or(0, |&s| self.lens[s]), op.outputs.get(1).map_or(0, |&s| self.lens[s])];
-            let mut outs: [&mut [f32]; MAX_OUTPUTS] = [&mut first[..lens[0]], &mut second[..lens[1]]];
-            (op.kernel)(&ins[..op.inputs.len()], &mut outs[..op.outputs.len()], &self.scratch);
+            let lens = [
+                op.outputs.first().map_or(0, |&s| self.lens[s]),
+                op.outputs.get(1).map_or(0, |&s| self.lens[s]),
+            ];
+            let mut outs: [&mut [f32]; MAX_OUTPUTS] =
+                [&mut first[..lens[0]], &mut second[..lens[1]]];
+            (op.kernel)(
+                &ins[..op.inputs.len()],
+                &mut outs[..op.outputs.len()],
+                &self.scratch,
+            );
         }
         for (k, &s) in self.ops[index].outputs.iter().enumerate() {
-            let Location::Slot(slot) = self.location[s] else { unreachable!() };
+            let Location::Slot(slot) = self.location[s] else {
+                unreachable!()
+            };
             self.slots[slot] = std::mem::take(&mut taken[k]);
         }
     }
@@ -354,7 +433,9 @@ impl NativePlan {
 
     /// Every output of the last run, copied (tests and tools; `output` borrows instead).
     pub fn outputs(&self) -> Vec<Vec<f32>> {
-        (0..self.outputs.len()).map(|i| self.output(i).to_vec()).collect()
+        (0..self.outputs.len())
+            .map(|i| self.output(i).to_vec())
+            .collect()
     }
 
     pub fn stats(&self) -> NativePlanStats {
@@ -395,147 +476,399 @@ impl Backend for NativeGraph {
     }
 
     fn constant(&mut self, label: &str, data: &[f32], shape: &[usize]) -> Result<NativeTensor> {
-        crate::error::expect_shape(&format!("constant `{label}` data length"), &[data.len()], &[shape.iter().product()])?;
+        crate::error::expect_shape(
+            &format!("constant `{label}` data length"),
+            &[data.len()],
+            &[shape.iter().product()],
+        )?;
         Ok(self.new_storage(label, shape, StorageKind::Constant(Arc::new(data.to_vec()))))
     }
 
     fn reshape(&mut self, t: &NativeTensor, shape: &[usize]) -> Result<NativeTensor> {
         let (had, want): (usize, usize) = (t.shape.iter().product(), shape.iter().product());
         if had != want {
-            return Err(Error::Shape { what: "reshape".into(), expected: format!("{had} elements"), got: format!("{shape:?}") });
+            return Err(Error::Shape {
+                what: "reshape".into(),
+                expected: format!("{had} elements"),
+                got: format!("{shape:?}"),
+            });
         }
-        Ok(NativeTensor { storage: t.storage, shape: shape.to_vec() })
+        Ok(NativeTensor {
+            storage: t.storage,
+            shape: shape.to_vec(),
+        })
     }
 
-    fn matmul(&mut self, a: &NativeTensor, b: &NativeTensor, d: MatmulDesc<'_, NativeTensor>) -> Result<NativeTensor> {
-        let (p, out) = ops::matmul_params(&a.shape, &b.shape, d.trans_a, d.trans_b, d.alpha, opt_shape(d.bias), d.row_bias, opt_shape(d.residual), opt_shape(d.scale))?;
+    fn matmul(
+        &mut self,
+        a: &NativeTensor,
+        b: &NativeTensor,
+        d: MatmulDesc<'_, NativeTensor>,
+    ) -> Result<NativeTensor> {
+        let (p, out) = ops::matmul_params(
+            &a.shape,
+            &b.shape,
+            d.trans_a,
+            d.trans_b,
+            d.alpha,
+            opt_shape(d.bias),
+            d.row_bias,
+            opt_shape(d.residual),
+            opt_shape(d.scale),
+        )?;
         let mut inputs = vec![a, b];
         let bias = push_opt(&mut inputs, d.bias);
         let scale = push_opt(&mut inputs, d.scale);
         let residual = push_opt(&mut inputs, d.residual);
         let (ta, tb, rb, act) = (d.trans_a, d.trans_b, d.row_bias, d.act);
-        Ok(self.record1("matmul", &inputs, &out, ScratchSize::NONE, move |i, y, _| {
-            kernels::matmul(&p, ta, tb, rb, act, i[0], i[1], bias.map(|k| i[k]), scale.map(|k| i[k]), residual.map(|k| i[k]), y)
-        }))
+        Ok(self.record1(
+            "matmul",
+            &inputs,
+            &out,
+            ScratchSize::NONE,
+            move |i, y, _| {
+                kernels::matmul(
+                    &p,
+                    ta,
+                    tb,
+                    rb,
+                    act,
+                    i[0],
+                    i[1],
+                    bias.map(|k| i[k]),
+                    scale.map(|k| i[k]),
+                    residual.map(|k| i[k]),
+                    y,
+                )
+            },
+        ))
     }
 
-    fn layer_norm(&mut self, x: &NativeTensor, w: &NativeTensor, b: &NativeTensor, eps: f32) -> Result<NativeTensor> {
+    fn layer_norm(
+        &mut self,
+        x: &NativeTensor,
+        w: &NativeTensor,
+        b: &NativeTensor,
+        eps: f32,
+    ) -> Result<NativeTensor> {
         let p = ops::layer_norm_params(&x.shape, &w.shape, &b.shape, eps)?;
-        Ok(self.record1("layer_norm", &[x, w, b], &x.shape.clone(), ScratchSize::NONE, move |i, y, _| kernels::layer_norm(&p, i[0], i[1], i[2], y)))
+        Ok(self.record1(
+            "layer_norm",
+            &[x, w, b],
+            &x.shape.clone(),
+            ScratchSize::NONE,
+            move |i, y, _| kernels::layer_norm(&p, i[0], i[1], i[2], y),
+        ))
     }
 
-    fn group_norm(&mut self, x: &NativeTensor, w: &NativeTensor, b: &NativeTensor, groups: usize, eps: f32, film: Option<&NativeTensor>, silu: bool) -> Result<NativeTensor> {
+    fn group_norm(
+        &mut self,
+        x: &NativeTensor,
+        w: &NativeTensor,
+        b: &NativeTensor,
+        groups: usize,
+        eps: f32,
+        film: Option<&NativeTensor>,
+        silu: bool,
+    ) -> Result<NativeTensor> {
         let p = ops::group_norm_params(&x.shape, &w.shape, &b.shape, groups, eps, opt_shape(film))?;
         let mut inputs = vec![x, w, b];
         let film = push_opt(&mut inputs, film);
-        Ok(self.record1("group_norm", &inputs, &x.shape.clone(), ScratchSize::NONE, move |i, y, _| kernels::group_norm(&p, i[0], i[1], i[2], film.map(|k| i[k]), silu, y)))
+        Ok(self.record1(
+            "group_norm",
+            &inputs,
+            &x.shape.clone(),
+            ScratchSize::NONE,
+            move |i, y, _| kernels::group_norm(&p, i[0], i[1], i[2], film.map(|k| i[k]), silu, y),
+        ))
     }
 
-    fn attention(&mut self, q: SeqView<'_, NativeTensor>, k: SeqView<'_, NativeTensor>, v: SeqView<'_, NativeTensor>, d: AttentionDesc) -> Result<NativeTensor> {
+    fn attention(
+        &mut self,
+        q: SeqView<'_, NativeTensor>,
+        k: SeqView<'_, NativeTensor>,
+        v: SeqView<'_, NativeTensor>,
+        d: AttentionDesc,
+    ) -> Result<NativeTensor> {
         let len = |t: &NativeTensor| t.shape.iter().product::<usize>();
-        let (p, out) = ops::attention_params(&q, len(q.tensor), &k, len(k.tensor), &v, len(v.tensor), &d)?;
+        let (p, out) =
+            ops::attention_params(&q, len(q.tensor), &k, len(k.tensor), &v, len(v.tensor), &d)?;
         let scratch = kernels::attention_scratch(&p);
-        Ok(self.record1("attention", &[q.tensor, k.tensor, v.tensor], &out, scratch, move |i, y, s| kernels::attention(&p, i[0], i[1], i[2], y, s)))
+        Ok(self.record1(
+            "attention",
+            &[q.tensor, k.tensor, v.tensor],
+            &out,
+            scratch,
+            move |i, y, s| kernels::attention(&p, i[0], i[1], i[2], y, s),
+        ))
     }
 
-    fn conv2d(&mut self, x: &NativeTensor, w: &NativeTensor, d: Conv2dDesc<'_, NativeTensor>) -> Result<NativeTensor> {
-        let (p, out) = ops::conv2d_params(&x.shape, &w.shape, d.stride, d.padding, opt_shape(d.bias), opt_shape(d.channel_add), d.channel_add_row, opt_shape(d.residual), d.out_scale)?;
+    fn conv2d(
+        &mut self,
+        x: &NativeTensor,
+        w: &NativeTensor,
+        d: Conv2dDesc<'_, NativeTensor>,
+    ) -> Result<NativeTensor> {
+        let (p, out) = ops::conv2d_params(
+            &x.shape,
+            &w.shape,
+            d.stride,
+            d.padding,
+            opt_shape(d.bias),
+            opt_shape(d.channel_add),
+            d.channel_add_row,
+            opt_shape(d.residual),
+            d.out_scale,
+        )?;
         let mut inputs = vec![x, w];
         let bias = push_opt(&mut inputs, d.bias);
         let add = push_opt(&mut inputs, d.channel_add);
         let residual = push_opt(&mut inputs, d.residual);
         let scratch = kernels::conv2d_scratch(&p);
-        Ok(self.record1("conv2d", &inputs, &out, scratch, move |i, y, s| {
-            let operands = kernels::ConvOperands { x: i[0], weight: i[1], bias: bias.map(|k| i[k]), channel_add: add.map(|k| i[k]), residual: residual.map(|k| i[k]) };
-            kernels::conv2d(&p, &operands, y, s)
-        }))
+        Ok(
+            self.record1("conv2d", &inputs, &out, scratch, move |i, y, s| {
+                let operands = kernels::ConvOperands {
+                    x: i[0],
+                    weight: i[1],
+                    bias: bias.map(|k| i[k]),
+                    channel_add: add.map(|k| i[k]),
+                    residual: residual.map(|k| i[k]),
+                };
+                kernels::conv2d(&p, &operands, y, s)
+            }),
+        )
     }
 
-    fn resize_nearest(&mut self, x: &NativeTensor, out_h: usize, out_w: usize) -> Result<NativeTensor> {
+    fn resize_nearest(
+        &mut self,
+        x: &NativeTensor,
+        out_h: usize,
+        out_w: usize,
+    ) -> Result<NativeTensor> {
         let (p, out) = ops::resize_params(&x.shape, out_h, out_w)?;
-        Ok(self.record1("resize_nearest", &[x], &out, ScratchSize::NONE, move |i, y, _| elementwise::resize_nearest(&p, i[0], y)))
+        Ok(self.record1(
+            "resize_nearest",
+            &[x],
+            &out,
+            ScratchSize::NONE,
+            move |i, y, _| elementwise::resize_nearest(&p, i[0], y),
+        ))
     }
 
-    fn resize_bicubic(&mut self, x: &NativeTensor, out_h: usize, out_w: usize) -> Result<NativeTensor> {
+    fn resize_bicubic(
+        &mut self,
+        x: &NativeTensor,
+        out_h: usize,
+        out_w: usize,
+    ) -> Result<NativeTensor> {
         let (p, out) = ops::resize_params(&x.shape, out_h, out_w)?;
-        Ok(self.record1("resize_bicubic", &[x], &out, ScratchSize::NONE, move |i, y, _| resample::resize_bicubic(&p, i[0], y)))
+        Ok(self.record1(
+            "resize_bicubic",
+            &[x],
+            &out,
+            ScratchSize::NONE,
+            move |i, y, _| resample::resize_bicubic(&p, i[0], y),
+        ))
     }
 
     fn unary(&mut self, x: &NativeTensor, act: Activation) -> Result<NativeTensor> {
         let p = ops::unary_params(&x.shape)?;
-        Ok(self.record1("unary", &[x], &x.shape.clone(), ScratchSize::NONE, move |i, y, _| elementwise::unary(&p, act, i[0], y)))
+        Ok(self.record1(
+            "unary",
+            &[x],
+            &x.shape.clone(),
+            ScratchSize::NONE,
+            move |i, y, _| elementwise::unary(&p, act, i[0], y),
+        ))
     }
 
     fn binary(&mut self, a: &NativeTensor, b: &NativeTensor, op: BinaryOp) -> Result<NativeTensor> {
         let p = ops::binary_params(&a.shape, &b.shape)?;
-        Ok(self.record1("binary", &[a, b], &a.shape.clone(), ScratchSize::NONE, move |i, y, _| elementwise::binary(&p, op, i[0], i[1], y)))
+        Ok(self.record1(
+            "binary",
+            &[a, b],
+            &a.shape.clone(),
+            ScratchSize::NONE,
+            move |i, y, _| elementwise::binary(&p, op, i[0], i[1], y),
+        ))
     }
 
     fn geglu(&mut self, x: &NativeTensor) -> Result<NativeTensor> {
         let (p, out) = ops::geglu_params(&x.shape)?;
-        Ok(self.record1("geglu", &[x], &out, ScratchSize::NONE, move |i, y, _| elementwise::geglu(&p, i[0], y)))
+        Ok(
+            self.record1("geglu", &[x], &out, ScratchSize::NONE, move |i, y, _| {
+                elementwise::geglu(&p, i[0], y)
+            }),
+        )
     }
 
     fn concat_channels(&mut self, a: &NativeTensor, b: &NativeTensor) -> Result<NativeTensor> {
         let (p, out) = ops::concat_params(&a.shape, &b.shape)?;
-        Ok(self.record1("concat_channels", &[a, b], &out, ScratchSize::NONE, move |i, y, _| elementwise::concat_channels(&p, i[0], i[1], y)))
+        Ok(self.record1(
+            "concat_channels",
+            &[a, b],
+            &out,
+            ScratchSize::NONE,
+            move |i, y, _| elementwise::concat_channels(&p, i[0], i[1], y),
+        ))
     }
 
-    fn vit_tokens(&mut self, patches: &NativeTensor, cls: &NativeTensor, pos: &NativeTensor) -> Result<NativeTensor> {
+    fn vit_tokens(
+        &mut self,
+        patches: &NativeTensor,
+        cls: &NativeTensor,
+        pos: &NativeTensor,
+    ) -> Result<NativeTensor> {
         let (p, out) = ops::vit_tokens_params(&patches.shape, &cls.shape, &pos.shape)?;
-        Ok(self.record1("vit_tokens", &[patches, cls, pos], &out, ScratchSize::NONE, move |i, y, _| embed::vit_tokens(&p, i[0], i[1], i[2], y)))
+        Ok(self.record1(
+            "vit_tokens",
+            &[patches, cls, pos],
+            &out,
+            ScratchSize::NONE,
+            move |i, y, _| embed::vit_tokens(&p, i[0], i[1], i[2], y),
+        ))
     }
 
-    fn vit_patch_map(&mut self, tokens: &NativeTensor, gh: usize, gw: usize) -> Result<NativeTensor> {
+    fn vit_patch_map(
+        &mut self,
+        tokens: &NativeTensor,
+        gh: usize,
+        gw: usize,
+    ) -> Result<NativeTensor> {
         let (p, out) = ops::vit_patch_map_params(&tokens.shape, gh, gw)?;
-        Ok(self.record1("vit_patch_map", &[tokens], &out, ScratchSize::NONE, move |i, y, _| embed::vit_patch_map(&p, i[0], y)))
+        Ok(self.record1(
+            "vit_patch_map",
+            &[tokens],
+            &out,
+            ScratchSize::NONE,
+            move |i, y, _| embed::vit_patch_map(&p, i[0], y),
+        ))
     }
 
     fn film(&mut self, x: &NativeTensor, f: &NativeTensor) -> Result<NativeTensor> {
         let p = ops::film_params(&x.shape, &f.shape)?;
-        Ok(self.record1("film", &[x, f], &x.shape.clone(), ScratchSize::NONE, move |i, y, _| elementwise::film(&p, i[0], i[1], y)))
+        Ok(self.record1(
+            "film",
+            &[x, f],
+            &x.shape.clone(),
+            ScratchSize::NONE,
+            move |i, y, _| elementwise::film(&p, i[0], i[1], y),
+        ))
     }
 
     fn transpose(&mut self, x: &NativeTensor) -> Result<NativeTensor> {
         let (p, out) = ops::transpose_params(&x.shape)?;
-        Ok(self.record1("transpose", &[x], &out, ScratchSize::NONE, move |i, y, _| crate::cpu::elementwise::transpose(&p, i[0], y)))
+        Ok(self.record1(
+            "transpose",
+            &[x],
+            &out,
+            ScratchSize::NONE,
+            move |i, y, _| crate::cpu::elementwise::transpose(&p, i[0], y),
+        ))
     }
 
-    fn softmax_centroid(&mut self, x: &NativeTensor, temperature: f32) -> Result<(NativeTensor, NativeTensor)> {
+    fn softmax_centroid(
+        &mut self,
+        x: &NativeTensor,
+        temperature: f32,
+    ) -> Result<(NativeTensor, NativeTensor)> {
         let p = ops::softmax_centroid_params(&x.shape, temperature)?;
         let centroid_shape = [p.maps as usize, 2];
-        let mut outs = self.record("softmax_centroid", &[x], &[&x.shape.clone(), &centroid_shape], ScratchSize::NONE, move |i, o, _| {
-            let [probs, centroid] = o else { unreachable!("two outputs") };
-            reduce::softmax_centroid(&p, i[0], probs, centroid)
-        });
+        let mut outs = self.record(
+            "softmax_centroid",
+            &[x],
+            &[&x.shape.clone(), &centroid_shape],
+            ScratchSize::NONE,
+            move |i, o, _| {
+                let [probs, centroid] = o else {
+                    unreachable!("two outputs")
+                };
+                reduce::softmax_centroid(&p, i[0], probs, centroid)
+            },
+        );
         let centroid = outs.pop().expect("two outputs");
         Ok((outs.pop().expect("two outputs"), centroid))
     }
 
-    fn sample_noise(&mut self, shape: &[usize], seed: &NativeTensor, stream: u32) -> Result<NativeTensor> {
+    fn sample_noise(
+        &mut self,
+        shape: &[usize],
+        seed: &NativeTensor,
+        stream: u32,
+    ) -> Result<NativeTensor> {
         let n: usize = shape.iter().product();
         ops::check_len("noise", n)?;
         check_seed(seed)?;
-        let p = SamplerParams { n: n as u32, noise_stream: stream, ..Default::default() };
-        Ok(self.record1("sample_noise", &[seed], shape, ScratchSize::NONE, move |i, y, _| sampler::sample_noise(&p, i[0][0].to_bits(), y)))
+        let p = SamplerParams {
+            n: n as u32,
+            noise_stream: stream,
+            ..Default::default()
+        };
+        Ok(self.record1(
+            "sample_noise",
+            &[seed],
+            shape,
+            ScratchSize::NONE,
+            move |i, y, _| sampler::sample_noise(&p, i[0][0].to_bits(), y),
+        ))
     }
 
-    fn select_goal(&mut self, t: &NativeTensor, request: &NativeTensor, p: &GoalParams) -> Result<NativeTensor> {
+    fn select_goal(
+        &mut self,
+        t: &NativeTensor,
+        request: &NativeTensor,
+        p: &GoalParams,
+    ) -> Result<NativeTensor> {
         ops::planning_check(&t.shape, Some(&request.shape), None, p)?;
         let p = *p;
-        Ok(self.record1("select_goal", &[t, request], &[4], ScratchSize::NONE, move |i, y, _| planning::select_goal(&p, i[0], i[1], y)))
+        Ok(self.record1(
+            "select_goal",
+            &[t, request],
+            &[4],
+            ScratchSize::NONE,
+            move |i, y, _| planning::select_goal(&p, i[0], i[1], y),
+        ))
     }
 
-    fn start_goal_map(&mut self, t: &NativeTensor, goal: &NativeTensor, p: &GoalParams) -> Result<NativeTensor> {
+    fn start_goal_map(
+        &mut self,
+        t: &NativeTensor,
+        goal: &NativeTensor,
+        p: &GoalParams,
+    ) -> Result<NativeTensor> {
         ops::planning_check(&t.shape, None, Some(&goal.shape), p)?;
         let p = *p;
         let shape = [1, 2, p.height as usize, p.width as usize];
-        Ok(self.record1("start_goal_map", &[t, goal], &shape, ScratchSize::NONE, move |i, y, _| planning::start_goal_map(&p, i[0], i[1], y)))
+        Ok(self.record1(
+            "start_goal_map",
+            &[t, goal],
+            &shape,
+            ScratchSize::NONE,
+            move |i, y, _| planning::start_goal_map(&p, i[0], i[1], y),
+        ))
     }
 
-    fn scheduler_step(&mut self, x: &NativeTensor, model: &NativeTensor, model_offset: usize, noise: Noise<'_, NativeTensor>, coefficients: &NativeTensor, step: usize) -> Result<NativeTensor> {
-        let noise_len = match noise { Noise::Buffer { tensor, offset } => Some((tensor.shape.iter().product(), offset)), _ => None };
-        let mut p = ops::sampler_params(&x.shape, model.shape.iter().product(), model_offset, noise_len, &coefficients.shape, step)?;
+    fn scheduler_step(
+        &mut self,
+        x: &NativeTensor,
+        model: &NativeTensor,
+        model_offset: usize,
+        noise: Noise<'_, NativeTensor>,
+        coefficients: &NativeTensor,
+        step: usize,
+    ) -> Result<NativeTensor> {
+        let noise_len = match noise {
+            Noise::Buffer { tensor, offset } => Some((tensor.shape.iter().product(), offset)),
+            _ => None,
+        };
+        let mut p = ops::sampler_params(
+            &x.shape,
+            model.shape.iter().product(),
+            model_offset,
+            noise_len,
+            &coefficients.shape,
+            step,
+        )?;
         let mut inputs = vec![x, model, coefficients];
         let (source, at) = match noise {
             Noise::None => (0, None),
@@ -546,14 +879,20 @@ impl Backend for NativeGraph {
                 (2, push_opt(&mut inputs, Some(seed)))
             }
         };
-        Ok(self.record1("scheduler_step", &inputs, &x.shape.clone(), ScratchSize::NONE, move |i, y, _| {
-            let source = match (source, at) {
-                (1, Some(k)) => sampler::NoiseSource::Buffer(i[k]),
-                (2, Some(k)) => sampler::NoiseSource::Seeded(i[k][0].to_bits()),
-                _ => sampler::NoiseSource::None,
-            };
-            let table: &[StepCoefficients] = bytemuck::cast_slice(i[2]);
-            sampler::scheduler_step(&p, i[0], i[1], source, table, y)
-        }))
+        Ok(self.record1(
+            "scheduler_step",
+            &inputs,
+            &x.shape.clone(),
+            ScratchSize::NONE,
+            move |i, y, _| {
+                let source = match (source, at) {
+                    (1, Some(k)) => sampler::NoiseSource::Buffer(i[k]),
+                    (2, Some(k)) => sampler::NoiseSource::Seeded(i[k][0].to_bits()),
+                    _ => sampler::NoiseSource::None,
+                };
+                let table: &[StepCoefficients] = bytemuck::cast_slice(i[2]);
+                sampler::scheduler_step(&p, i[0], i[1], source, table, y)
+            },
+        ))
     }
 }
