@@ -19,7 +19,9 @@ use embodied_diffusion::gpu::{GpuContext, GpuOptions, Tuning};
 use embodied_diffusion::model::network::Preset;
 use embodied_diffusion::native::NativeOptions;
 use embodied_diffusion::sampler::SamplerKind;
-use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
+use embodied_diffusion::{
+    BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState, Runtime,
+};
 use embodied_diffusion_conformance::vectors;
 use serde_json::json;
 
@@ -479,14 +481,14 @@ fn main() -> ExitCode {
 }
 
 fn conformance(files: &[PathBuf], backend: BackendArg, base: &EngineOptions) -> ExitCode {
-    let target = match conformance_target(backend, base) {
+    let (target, selection) = match Runtime::open(&backend.options(base)) {
         Ok(t) => t,
         Err(e) => {
             eprintln!("error: {e}");
             return ExitCode::FAILURE;
         }
     };
-    eprintln!("backend: {}", target.describe());
+    eprintln!("backend: {selection}");
     let (mut passed, mut failed) = (0usize, 0usize);
     for f in files {
         match vectors::run_file(&target, f) {
@@ -526,33 +528,6 @@ fn conformance(files: &[PathBuf], backend: BackendArg, base: &EngineOptions) -> 
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
-    }
-}
-
-fn conformance_target(
-    backend: BackendArg,
-    base: &EngineOptions,
-) -> Result<vectors::Target, String> {
-    let native = || {
-        embodied_diffusion::native::thread_pool(&base.cpu)
-            .map(vectors::Target::Native)
-            .map_err(|e| e.to_string())
-    };
-    match backend {
-        BackendArg::Gpu => GpuContext::new(&base.gpu)
-            .map(vectors::Target::Gpu)
-            .map_err(|e| e.to_string()),
-        BackendArg::Cpu => native(),
-        BackendArg::Reference => Ok(vectors::Target::Reference),
-        BackendArg::Auto => match embodied_diffusion::gpu::context::hardware_adapter(&base.gpu) {
-            Ok(name) => GpuContext::new(&GpuOptions {
-                adapter_name: Some(name),
-                ..base.gpu.clone()
-            })
-            .map(vectors::Target::Gpu)
-            .map_err(|e| e.to_string()),
-            Err(_) => native(),
-        },
     }
 }
 

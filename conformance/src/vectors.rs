@@ -3,10 +3,9 @@
 //! output.
 
 use std::path::Path;
-use std::sync::Arc;
 
 use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
-use embodied_diffusion::gpu::{GpuContext, Graph, TensorId};
+use embodied_diffusion::gpu::{Graph, TensorId};
 use embodied_diffusion::model::dinov2::{Dinov2, Dinov2Config};
 use embodied_diffusion::model::unet::{UNet, UNetConfig};
 use embodied_diffusion::native::{NativeGraph, NativeTensor};
@@ -15,7 +14,7 @@ use embodied_diffusion::sampler::{
     cosine_alphas_cumprod, step_coefficients, SamplerKind, SchedulerConfig,
 };
 use embodied_diffusion::weights::{HostTensor, TensorStore};
-use embodied_diffusion::{Error, Result};
+use embodied_diffusion::{Error, Result, Runtime};
 
 use crate::compare;
 
@@ -198,24 +197,6 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Vector> {
     }
 }
 
-/// Which backend runs the vectors.
-#[derive(Clone)]
-pub enum Target {
-    Gpu(Arc<GpuContext>),
-    Native(Arc<rayon::ThreadPool>),
-    Reference,
-}
-
-impl Target {
-    pub fn describe(&self) -> String {
-        match self {
-            Target::Gpu(c) => format!("gpu: {}", c.report),
-            Target::Native(p) => format!("cpu: native, {} threads", p.current_num_threads()),
-            Target::Reference => "cpu reference".into(),
-        }
-    }
-}
-
 /// One backend's way to take inputs, run a recorded computation and read its outputs.
 trait Harness {
     type B: Backend;
@@ -298,7 +279,7 @@ impl Harness for ReferenceHarness {
 }
 
 /// Runs one vector file on a target.
-pub fn run_file(target: &Target, path: &Path) -> Result<FileReport> {
+pub fn run_file(target: &Runtime, path: &Path) -> Result<FileReport> {
     let bytes = std::fs::read(path).map_err(|e| Error::Io {
         path: path.display().to_string(),
         detail: e.to_string(),
@@ -306,21 +287,21 @@ pub fn run_file(target: &Target, path: &Path) -> Result<FileReport> {
     let vector = parse(&bytes, &path.display().to_string())?;
     let module = vector.module().to_string();
     let checks = match target {
-        Target::Gpu(ctx) => run_vector(
+        Runtime::Gpu(ctx) => run_vector(
             GpuHarness {
                 g: Graph::new(ctx),
                 writes: Vec::new(),
             },
             vector,
         )?,
-        Target::Native(pool) => run_vector(
+        Runtime::Native(pool) => run_vector(
             NativeHarness {
                 g: NativeGraph::new(pool),
                 writes: Vec::new(),
             },
             vector,
         )?,
-        Target::Reference => run_vector(ReferenceHarness(CpuBackend), vector)?,
+        Runtime::Reference => run_vector(ReferenceHarness(CpuBackend), vector)?,
     };
     Ok(FileReport {
         file: path.display().to_string(),

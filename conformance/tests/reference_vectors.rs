@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use embodied_diffusion_conformance::vectors::Target;
+use embodied_diffusion::Runtime;
 use embodied_diffusion_conformance::{gpu, native_pool, vectors};
 
 fn reference_dir() -> PathBuf {
@@ -18,11 +18,11 @@ fn run(name: &str) {
         path.display()
     );
     for target in [
-        Target::Gpu(gpu()),
-        Target::Native(native_pool(0)),
-        Target::Reference,
+        Runtime::Gpu(gpu()),
+        Runtime::Native(native_pool(0)),
+        Runtime::Reference,
     ] {
-        let on = target.describe();
+        let on = target.name();
         let report =
             vectors::run_file(&target, &path).unwrap_or_else(|e| panic!("{name} on {on}: {e}"));
         for c in &report.checks {

@@ -19,7 +19,7 @@ use crate::model::network::{Network, Preset};
 use crate::native::{
     NativeGraph, NativeOptions, NativePlan, NativePlanStats, NativeTensor, OpTime,
 };
-use crate::ops::{pack_rgb8_into, preprocess_params, seed_tensor_data};
+use crate::ops::{pack_rgb8_into, preprocess_params, seed_tensor_data, ResampleParams};
 use crate::pipeline::{goal_request, run_inference, InferOptions, StepPlan};
 
 /// ImageNet normalisation, as DINOv2 was trained with.
@@ -141,14 +141,63 @@ struct CpuPlan {
     state: NativeTensor,
     request: NativeTensor,
     seed: NativeTensor,
+    /// The frame -> pixels resampling of this plan's frame size.
+    preprocess: ResampleParams,
     record_ms: f64,
 }
 
-/// Where an engine runs.
-enum Runner {
+/// Where inference runs: what [`BackendChoice`] resolves to on this machine.
+#[derive(Clone)]
+pub enum Runtime {
     Gpu(Arc<GpuContext>),
     Native(Arc<rayon::ThreadPool>),
     Reference,
+}
+
+impl Runtime {
+    /// Resolves the options' backend (`Auto`: a hardware GPU, else the native CPU backend)
+    /// and says what was chosen and why.
+    pub fn open(options: &EngineOptions) -> Result<(Self, String)> {
+        let native = |why: String| -> Result<(Runtime, String)> {
+            let pool = crate::native::thread_pool(&options.cpu)?;
+            let why = format!("{why}; {} threads", pool.current_num_threads());
+            Ok((Runtime::Native(pool), why))
+        };
+        let gpu = |gpu: &GpuOptions, why: &str| -> Result<(Runtime, String)> {
+            let c = GpuContext::new(gpu)?;
+            let why = format!("{why} {} ({})", c.report.name, c.report.device_type);
+            Ok((Runtime::Gpu(c), why))
+        };
+        match options.backend {
+            BackendChoice::Cpu => native("native CPU backend, as asked".into()),
+            BackendChoice::Reference => Ok((
+                Runtime::Reference,
+                "CPU reference (the kernels' mirrors), as asked".into(),
+            )),
+            BackendChoice::Gpu => gpu(&options.gpu, "GPU, as asked:"),
+            BackendChoice::Auto => match crate::gpu::context::hardware_adapter(&options.gpu) {
+                Ok(name) => gpu(
+                    &GpuOptions {
+                        adapter_name: Some(name),
+                        ..options.gpu.clone()
+                    },
+                    "auto: hardware GPU",
+                ),
+                Err(found) => native(format!(
+                    "auto: no hardware GPU ({found}), native CPU backend"
+                )),
+            },
+        }
+    }
+
+    /// "gpu: <adapter>", "cpu: native, N threads" or "cpu reference".
+    pub fn name(&self) -> String {
+        match self {
+            Runtime::Gpu(c) => format!("gpu: {}", c.report.name),
+            Runtime::Native(pool) => format!("cpu: native, {} threads", pool.current_num_threads()),
+            Runtime::Reference => "cpu reference".into(),
+        }
+    }
 }
 
 /// GPU resources an engine holds (see `Engine::resources`).
@@ -163,14 +212,14 @@ pub struct Resources {
 /// The inference engine. Reusable across frames.
 pub struct Engine {
     network: Network,
-    runner: Runner,
-    gpu: Option<Arc<GpuContext>>,
+    runtime: Runtime,
     plans: HashMap<PlanKey, GpuPlan>,
     native_plans: HashMap<PlanKey, CpuPlan>,
     /// The CPU reference's host-side plans (coefficients, time tables), built once per key.
     cpu_steps: HashMap<PlanKey, StepPlan>,
     last_stats: Option<PlanStats>,
-    last_native_stats: Option<NativePlanStats>,
+    /// The plan the last native-backend inference ran.
+    last_native: Option<PlanKey>,
     /// Which backend runs and why (e.g. what `Auto` found).
     pub selection: String,
     /// Set when the chosen backend is a slow one the caller may not have meant.
@@ -179,53 +228,16 @@ pub struct Engine {
 
 impl Engine {
     pub fn new(network: Network, options: &EngineOptions) -> Result<Self> {
-        let native = |why: String| -> Result<(Runner, String)> {
-            let pool = crate::native::thread_pool(&options.cpu)?;
-            let why = format!("{why}; {} threads", pool.current_num_threads());
-            Ok((Runner::Native(pool), why))
-        };
-        let (runner, selection) = match options.backend {
-            BackendChoice::Cpu => native("native CPU backend, as asked".into())?,
-            BackendChoice::Reference => (
-                Runner::Reference,
-                "CPU reference (the kernels' mirrors), as asked".into(),
-            ),
-            BackendChoice::Gpu => {
-                let c = GpuContext::new(&options.gpu)?;
-                let why = format!("GPU {} ({}), as asked", c.report.name, c.report.device_type);
-                (Runner::Gpu(c), why)
-            }
-            BackendChoice::Auto => match crate::gpu::context::hardware_adapter(&options.gpu) {
-                Ok(name) => {
-                    let c = GpuContext::new(&GpuOptions {
-                        adapter_name: Some(name),
-                        ..options.gpu.clone()
-                    })?;
-                    let why = format!(
-                        "auto: hardware GPU {} ({})",
-                        c.report.name, c.report.device_type
-                    );
-                    (Runner::Gpu(c), why)
-                }
-                Err(found) => native(format!(
-                    "auto: no hardware GPU ({found}), native CPU backend"
-                ))?,
-            },
-        };
-        let gpu = match &runner {
-            Runner::Gpu(c) => Some(c.clone()),
-            _ => None,
-        };
-        let warning = matches!(runner, Runner::Reference).then(|| "the CPU reference is slow (minutes per inference at the method's settings); use `cpu` for the native backend".to_string());
+        let (runtime, selection) = Runtime::open(options)?;
+        let warning = matches!(runtime, Runtime::Reference).then(|| "the CPU reference is slow (minutes per inference at the method's settings); use `cpu` for the native backend".to_string());
         Ok(Engine {
             network,
-            runner,
-            gpu,
+            runtime,
             plans: HashMap::new(),
             native_plans: HashMap::new(),
             cpu_steps: HashMap::new(),
             last_stats: None,
-            last_native_stats: None,
+            last_native: None,
             selection,
             warning,
         })
@@ -251,11 +263,7 @@ impl Engine {
 
     /// "gpu: <adapter>", "cpu: native, N threads" or "cpu reference".
     pub fn backend_name(&self) -> String {
-        match &self.runner {
-            Runner::Gpu(c) => format!("gpu: {}", c.report.name),
-            Runner::Native(pool) => format!("cpu: native, {} threads", pool.current_num_threads()),
-            Runner::Reference => "cpu reference".into(),
-        }
+        self.runtime.name()
     }
 
     /// Counters of the native plans (one per frame size and options), in no particular order.
@@ -264,13 +272,18 @@ impl Engine {
     }
 
     /// Counters of the plan used by the last native-backend inference.
-    pub fn last_native_stats(&self) -> Option<&NativePlanStats> {
-        self.last_native_stats.as_ref()
+    pub fn last_native_stats(&self) -> Option<NativePlanStats> {
+        self.last_native
+            .as_ref()
+            .map(|k| self.native_plans[k].plan.stats())
     }
 
-    /// The GPU context (adapter report, tuning report); `None` on the CPU backend.
+    /// The GPU context (adapter report, tuning report); `None` on the CPU backends.
     pub fn gpu_context(&self) -> Option<&Arc<GpuContext>> {
-        self.gpu.as_ref()
+        match &self.runtime {
+            Runtime::Gpu(c) => Some(c),
+            _ => None,
+        }
     }
 
     /// Counters of the plan used by the last GPU inference.
@@ -289,7 +302,7 @@ impl Engine {
     pub fn resources(&self) -> Resources {
         Resources {
             plans: self.plan_count(),
-            pipelines: self.gpu.as_ref().map_or(0, |c| c.pipeline_count()),
+            pipelines: self.gpu_context().map_or(0, |c| c.pipeline_count()),
             bind_groups: self
                 .plans
                 .values()
@@ -312,7 +325,7 @@ impl Engine {
     /// returns `Error::DeviceLost`, and a new engine (which opens its own device) serves
     /// again. For fault-injection tests; does nothing on the CPU backend.
     pub fn force_device_loss(&self) {
-        if let Some(c) = &self.gpu {
+        if let Some(c) = self.gpu_context() {
             c.force_device_loss();
         }
     }
@@ -344,16 +357,16 @@ impl Engine {
         let request = goal_request(options.goal);
         let key = Self::plan_key(frame, options);
         let started = Instant::now();
-        let (outputs, built) = match &self.runner {
-            Runner::Gpu(ctx) => {
+        let (outputs, built) = match &self.runtime {
+            Runtime::Gpu(ctx) => {
                 let ctx = ctx.clone();
                 self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)?
             }
-            Runner::Native(pool) => {
+            Runtime::Native(pool) => {
                 let pool = pool.clone();
                 self.infer_native(&pool, key, frame, &norm_state, &request, options)?
             }
-            Runner::Reference => self.infer_cpu(key, frame, &norm_state, &request, options)?,
+            Runtime::Reference => self.infer_cpu(key, frame, &norm_state, &request, options)?,
         };
         let inference_ms = started.elapsed().as_secs_f64() * 1e3 - built.plan_build_ms;
         let [t, goal, samples] = outputs;
@@ -454,7 +467,7 @@ impl Engine {
         state: &RobotState<'_>,
         options: &InferOptions,
     ) -> Result<Vec<OpTime>> {
-        if !matches!(self.runner, Runner::Native(_)) {
+        if !matches!(self.runtime, Runtime::Native(_)) {
             return Err(Error::InvalidValue {
                 what: "profile_native".into(),
                 detail: format!(
@@ -483,38 +496,36 @@ impl Engine {
         let mut built = Timings::default();
         if !self.native_plans.contains_key(&key) {
             let t0 = Instant::now();
-            let plan = self.build_native_plan(pool, o)?;
+            let plan = self.build_native_plan(pool, frame, o)?;
             built.plan_build_ms = t0.elapsed().as_secs_f64() * 1e3;
             built.plan_record_ms = plan.record_ms;
             self.native_plans.insert(key.clone(), plan);
         }
-        let (h, w) = self.network.config.input_size;
-        let p = preprocess_params(frame.height, frame.width, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
         let cp = self.native_plans.get_mut(&key).expect("plan just built");
-        cpu_preprocess(&p, frame.rgb, cp.plan.input_mut(&cp.pixels)?);
+        cpu_preprocess(&cp.preprocess, frame.rgb, cp.plan.input_mut(&cp.pixels)?);
         cp.plan.write(&cp.state, state)?;
         cp.plan.write(&cp.request, request)?;
         cp.plan.write(&cp.seed, &seed_tensor_data(o.seed))?;
         cp.plan.run();
-        self.last_native_stats = Some(cp.plan.stats());
-        let cp = &self.native_plans[&key];
-        Ok((
-            [
-                cp.plan.output(0).to_vec(),
-                cp.plan.output(1).to_vec(),
-                cp.plan.output(2).to_vec(),
-            ],
-            built,
-        ))
+        let outputs = [
+            cp.plan.output(0).to_vec(),
+            cp.plan.output(1).to_vec(),
+            cp.plan.output(2).to_vec(),
+        ];
+        self.last_native = Some(key);
+        Ok((outputs, built))
     }
 
     fn build_native_plan(
         &self,
         pool: &Arc<rayon::ThreadPool>,
+        frame: &Frame<'_>,
         o: &InferOptions,
     ) -> Result<CpuPlan> {
         let net = &self.network;
         let (h, w) = net.config.input_size;
+        let preprocess =
+            preprocess_params(frame.height, frame.width, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
         let steps = StepPlan::new(net, o)?;
         let recording = Instant::now();
         let mut g = NativeGraph::new(pool);
@@ -542,6 +553,7 @@ impl Engine {
             state,
             request,
             seed,
+            preprocess,
             record_ms,
         })
     }

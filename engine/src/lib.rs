@@ -25,7 +25,9 @@ pub mod sampler;
 pub mod shaders;
 pub mod weights;
 
-pub use engine::{BackendChoice, Engine, EngineOptions, Frame, Prediction, Resources, RobotState};
+pub use engine::{
+    BackendChoice, Engine, EngineOptions, Frame, Prediction, Resources, RobotState, Runtime,
+};
 pub use error::{Error, Result};
 pub use geometry::{DepthImage, Intrinsics, Plan, PlanOptions};
 pub use pipeline::{Conditioning, InferOptions};

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 
 use clap::Parser;
 use embodied_diffusion::cost::inference_cost;
+use embodied_diffusion::engine::Timings;
 use embodied_diffusion::gpu::{GemmTiling, GpuOptions, Tuning, TuningChoice};
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::pipeline::InferOptions;
@@ -128,6 +129,34 @@ fn bench_inputs(net: &Network) -> (Vec<u8>, String) {
             .cloned()
             .unwrap_or_else(|| "ugv".into()),
     )
+}
+
+/// The first inference's timings (it builds the plan), then the median inference time of
+/// `reps` more, each with its own seed.
+fn time_inference(
+    engine: &mut Engine,
+    frame: &Frame<'_>,
+    state: &RobotState<'_>,
+    o: &InferOptions,
+    reps: usize,
+) -> Result<(Timings, f64), String> {
+    let first = engine
+        .infer(frame, state, o)
+        .map_err(|e| e.to_string())?
+        .timings;
+    let times = (0..reps.max(1))
+        .map(|i| {
+            let o = InferOptions {
+                seed: i as u32 + 1,
+                ..o.clone()
+            };
+            engine
+                .infer(frame, state, &o)
+                .map(|p| p.timings.inference_ms)
+        })
+        .collect::<Result<Vec<f64>, _>>()
+        .map_err(|e| e.to_string())?;
+    Ok((first, median(times)))
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -328,28 +357,9 @@ fn run_cpu(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
                 ..Default::default()
             };
             let cost = inference_cost(net, &o).map_err(e)?;
-            let build_ms = engine
-                .infer(&frame, &state, &o)
-                .map_err(e)?
-                .timings
-                .plan_build_ms;
-            let times: Vec<f64> = (0..a.reps.max(1))
-                .map(|i| {
-                    engine
-                        .infer(
-                            &frame,
-                            &state,
-                            &InferOptions {
-                                seed: i as u32 + 1,
-                                ..o.clone()
-                            },
-                        )
-                        .map(|p| p.timings.inference_ms)
-                })
-                .collect::<Result<_, _>>()
-                .map_err(e)?;
-            let ms = median(times);
-            let plan = engine.last_native_stats().copied().unwrap_or_default();
+            let (first, ms) = time_inference(&mut engine, &frame, &state, &o, a.reps)?;
+            let build_ms = first.plan_build_ms;
+            let plan = engine.last_native_stats().unwrap_or_default();
             let gflop = cost.whole.flops as f64 / 1e9;
             let achieved = gflop / (ms / 1e3);
             let of_peak = peak.map_or("n/a".into(), |(_, all)| {
@@ -520,31 +530,12 @@ fn main() -> Result<(), String> {
                     .whole
                     .floor_seconds(l.fma_flops, l.copy_bytes_per_second)
             });
-            let first = engine
-                .infer(&frame, &state, &o)
-                .map_err(|e| e.to_string())?
-                .timings;
+            let (first, ms) = time_inference(&mut engine, &frame, &state, &o, a.reps)?;
             let (record_ms, tuning_ms, build_ms) = (
                 first.plan_record_ms,
                 first.plan_tuning_ms,
                 first.plan_build_ms,
             );
-            let times: Vec<f64> = (0..a.reps.max(1))
-                .map(|i| {
-                    engine
-                        .infer(
-                            &frame,
-                            &state,
-                            &InferOptions {
-                                seed: i as u32 + 1,
-                                ..o.clone()
-                            },
-                        )
-                        .map(|p| p.timings.inference_ms)
-                })
-                .collect::<Result<_, _>>()
-                .map_err(|e| e.to_string())?;
-            let ms = median(times);
             let stats = engine.last_stats().cloned().unwrap_or_default();
             let gflops = cost.whole.flops as f64 / 1e9;
             let achieved = gflops / (ms / 1e3);

@@ -51,12 +51,6 @@ pub struct NativeTensor {
     shape: Vec<usize>,
 }
 
-impl NativeTensor {
-    pub fn shape(&self) -> &[usize] {
-        &self.shape
-    }
-}
-
 #[derive(Debug)]
 enum StorageKind {
     /// Written by ops; shares an arena slot with activations of disjoint lifetime.
@@ -425,10 +419,6 @@ impl NativePlan {
     /// Output `i` (marking order) of the last run.
     pub fn output(&self, i: usize) -> &[f32] {
         self.data(self.outputs[i])
-    }
-
-    pub fn output_count(&self) -> usize {
-        self.outputs.len()
     }
 
     /// Every output of the last run, copied (tests and tools; `output` borrows instead).
