@@ -8,8 +8,8 @@ use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
 use crate::policy::{decide, Observation, PolicySpec};
-use crate::robot::{path_length, pursuit_point, MotionLimits};
-use crate::suite::Settings;
+use crate::robot::{path_length, pursuit_point, tight_pursuit_point, MotionLimits};
+use crate::suite::{Settings, Tracking};
 use crate::world::{clearance, Scenario};
 use crate::Error;
 
@@ -116,10 +116,18 @@ pub fn run_episode(
         let path: Option<Vec<Vec2>> = d.path.map(|p| p.iter().map(|q| q.truncate()).collect());
         let period_end = (step + period_steps).min(limit_steps);
         while step < period_end {
-            match path
-                .as_deref()
-                .and_then(|p| pursuit_point(p, robot.position.truncate(), limits.lookahead))
-            {
+            let at = robot.position.truncate();
+            let target = path.as_deref().and_then(|p| match settings.tracking {
+                Tracking::Pursuit => pursuit_point(p, at, limits.lookahead),
+                Tracking::CornerKeeping => tight_pursuit_point(
+                    p,
+                    at,
+                    limits.lookahead,
+                    limits.min_lookahead,
+                    limits.corner_tolerance,
+                ),
+            });
+            match target {
                 Some(target) => robot.step_toward(target, dt, mobility, &limits),
                 None => robot.turn_toward(goal_xy, dt, &limits),
             }

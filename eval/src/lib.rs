@@ -7,12 +7,14 @@
 //! - [`suite`]: scenario suites as JSON data (scenes, seeds, policies, settings);
 //! - [`world`]: one scenario's scene, start and goal, and obstacle clearance;
 //! - [`robot`]: the unicycle (ugv) and holonomic (uav) models and path tracking;
+//! - [`oracle`]: A* on the true geometry, the check that a suite is passable;
 //! - [`policy`]: the diffusion planner and the baselines (potential field on the teacher
 //!   map, straight line), and how the world goal enters the image-space goal;
 //! - [`episode`]: the loop and its per-episode metrics;
 //! - [`report`]: tables (report.md), per-episode CSV and top-down PNG plots.
 
 pub mod episode;
+pub mod oracle;
 pub mod policy;
 pub mod report;
 pub mod robot;

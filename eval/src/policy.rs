@@ -21,6 +21,7 @@ use embodied_diffusion_scenes::Render;
 use glam::{Affine3A, Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
+use crate::oracle::{oracle_path, OracleOptions};
 use crate::robot::RobotPose;
 use crate::world::Scenario;
 use crate::Error;
@@ -79,6 +80,16 @@ pub enum PolicyKind {
     TeacherPotentialField,
     /// The straight segment to the goal, obstacles ignored.
     StraightLine,
+    /// A* on the scene's true geometry ([`crate::oracle`]): the fairness check of a suite.
+    Oracle {
+        /// Distance kept beyond the body radius (metres).
+        #[serde(default = "oracle_margin")]
+        margin: f32,
+    },
+}
+
+fn oracle_margin() -> f32 {
+    OracleOptions::default().margin
 }
 
 /// A named policy of a suite; `group` sorts it into the report's tables ("method",
@@ -109,6 +120,14 @@ impl PolicySpec {
             if candidates == 0 || steps == 0 {
                 return Err(Error(format!(
                     "policy `{}`: candidates {candidates} and steps {steps} must be at least 1",
+                    self.name
+                )));
+            }
+        }
+        if let PolicyKind::Oracle { margin } = self.kind {
+            if !(margin.is_finite() && margin >= 0.0) {
+                return Err(Error(format!(
+                    "policy `{}`: oracle margin {margin} must be a finite distance >= 0 (metres)",
                     self.name
                 )));
             }
@@ -214,6 +233,18 @@ pub fn decide(
             ]),
             ..Default::default()
         }),
+        PolicyKind::Oracle { margin } => {
+            let o = OracleOptions {
+                margin: *margin,
+                ..Default::default()
+            };
+            let path = oracle_path(s, robot.position.truncate(), robot.position.z, &o);
+            Ok(Decision {
+                candidates: path.iter().cloned().collect(),
+                path,
+                inference_ms: None,
+            })
+        }
         PolicyKind::Diffusion {
             candidates,
             steps,

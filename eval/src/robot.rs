@@ -22,6 +22,10 @@ pub struct MotionLimits {
     pub turn_rate: f32,
     /// Pursuit point distance ahead along the path (metres).
     pub lookahead: f32,
+    /// Shortest look-ahead of the corner-keeping tracker (metres).
+    pub min_lookahead: f32,
+    /// How far the corner-keeping tracker's chord may pass from a path vertex (metres).
+    pub corner_tolerance: f32,
 }
 
 impl MotionLimits {
@@ -31,11 +35,15 @@ impl MotionLimits {
                 speed: 0.5,
                 turn_rate: 1.5,
                 lookahead: 0.5,
+                min_lookahead: 0.15,
+                corner_tolerance: 0.03,
             },
             Mobility::Aerial => MotionLimits {
                 speed: 0.8,
                 turn_rate: 2.0,
                 lookahead: 0.6,
+                min_lookahead: 0.15,
+                corner_tolerance: 0.03,
             },
         }
     }
@@ -105,37 +113,86 @@ impl RobotPose {
 /// The point `lookahead` metres past the path point nearest to `at`, along the polyline
 /// (x, y); the last point when the path ends sooner. `None` for an empty path.
 pub fn pursuit_point(path: &[Vec2], at: Vec2, lookahead: f32) -> Option<Vec2> {
-    let (&first, rest) = path.split_first()?;
-    if rest.is_empty() {
-        return Some(first);
+    let (nearest, _) = nearest_on_path(path, at)?;
+    Some(point_at(path, nearest + lookahead))
+}
+
+/// Like [`pursuit_point`], but the look-ahead shrinks (down to `min_lookahead`) until the
+/// straight chord from `at` to the pursuit point passes within `tolerance` of every path
+/// vertex it cuts off. A body that heads straight for its pursuit point then stays near
+/// the path at corners instead of cutting them by up to the look-ahead; on straight legs it
+/// pursues the full distance.
+pub fn tight_pursuit_point(
+    path: &[Vec2],
+    at: Vec2,
+    lookahead: f32,
+    min_lookahead: f32,
+    tolerance: f32,
+) -> Option<Vec2> {
+    let (nearest, vertex_s) = nearest_on_path(path, at)?;
+    let steps = 16;
+    for k in 0..=steps {
+        let l = lookahead - (lookahead - min_lookahead).max(0.0) * k as f32 / steps as f32;
+        let target = point_at(path, nearest + l);
+        let cut_off = vertex_s
+            .iter()
+            .zip(path)
+            .filter(|(&s, _)| s > nearest && s < nearest + l);
+        if cut_off
+            .map(|(_, &v)| distance_to_segment(v, at, target))
+            .all(|d| d <= tolerance)
+        {
+            return Some(target);
+        }
     }
-    // Nearest point on the polyline: segment index and arc length to it.
-    let (mut best, mut best_s, mut s) = (f32::INFINITY, 0.0f32, 0.0f32);
+    Some(point_at(path, nearest + min_lookahead))
+}
+
+fn distance_to_segment(p: Vec2, a: Vec2, b: Vec2) -> f32 {
+    let ab = b - a;
+    let t = if ab.length_squared() > 1e-12 {
+        ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    p.distance(a + ab * t)
+}
+
+/// The arc length of the path point nearest to `at`, and the arc length of every vertex;
+/// `None` for an empty path.
+fn nearest_on_path(path: &[Vec2], at: Vec2) -> Option<(f32, Vec<f32>)> {
+    let first = *path.first()?;
+    let mut vertex_s = vec![0.0f32];
+    let (mut best, mut best_s, mut s) = (at.distance(first), 0.0f32, 0.0f32);
     for w in path.windows(2) {
         let (a, b) = (w[0], w[1]);
-        let ab = b - a;
-        let len = ab.length();
+        let len = a.distance(b);
         let t = if len > 1e-6 {
-            ((at - a).dot(ab) / (len * len)).clamp(0.0, 1.0)
+            ((at - a).dot(b - a) / (len * len)).clamp(0.0, 1.0)
         } else {
             0.0
         };
-        let d = at.distance(a + ab * t);
+        let d = at.distance(a + (b - a) * t);
         if d < best {
             (best, best_s) = (d, s + t * len);
         }
         s += len;
+        vertex_s.push(s);
     }
-    let target = best_s + lookahead;
+    Some((best_s, vertex_s))
+}
+
+/// The point at arc length `target` along the polyline, its last point past the end.
+fn point_at(path: &[Vec2], target: f32) -> Vec2 {
     let mut s = 0.0f32;
     for w in path.windows(2) {
         let len = w[0].distance(w[1]);
         if s + len >= target && len > 1e-6 {
-            return Some(w[0] + (w[1] - w[0]) * ((target - s) / len));
+            return w[0] + (w[1] - w[0]) * ((target - s) / len).max(0.0);
         }
         s += len;
     }
-    path.last().copied()
+    *path.last().expect("non-empty")
 }
 
 /// Length of a polyline.
@@ -211,5 +268,35 @@ mod tests {
             Some(Vec2::new(1.0, 1.0))
         );
         assert_eq!(pursuit_point(&[], Vec2::ZERO, 1.0), None);
+    }
+
+    #[test]
+    fn corner_keeping_pursuit_shrinks_its_lookahead_at_corners_only() {
+        let path = [
+            Vec2::new(0.0, 0.0),
+            Vec2::new(1.0, 0.0),
+            Vec2::new(1.0, 1.0),
+        ];
+        // On the straight leg, far from the corner: the full look-ahead.
+        let at = Vec2::new(0.1, 0.0);
+        assert_eq!(
+            tight_pursuit_point(&path, at, 0.5, 0.15, 0.03),
+            pursuit_point(&path, at, 0.5)
+        );
+        // Just before the corner: plain pursuit aims past it (its chord passes 0.17 m from
+        // the corner); the corner-keeping point keeps the chord within the tolerance.
+        let at = Vec2::new(0.8, 0.0);
+        let loose = pursuit_point(&path, at, 0.5).unwrap();
+        assert!(distance_to_segment(Vec2::new(1.0, 0.0), at, loose) > 0.15);
+        let tight = tight_pursuit_point(&path, at, 0.5, 0.15, 0.03).unwrap();
+        assert!(
+            distance_to_segment(Vec2::new(1.0, 0.0), at, tight) <= 0.03,
+            "{tight}"
+        );
+        assert!(
+            tight.distance(at) >= 0.15 - 1e-5,
+            "at least the shortest look-ahead"
+        );
+        assert_eq!(tight_pursuit_point(&[], at, 0.5, 0.15, 0.03), None);
     }
 }

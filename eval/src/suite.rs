@@ -33,6 +33,20 @@ pub struct Settings {
     pub safe_margin_m: f32,
     /// Planning steps per episode kept for the plots.
     pub snapshots: usize,
+    /// How the robot follows its path.
+    pub tracking: Tracking,
+}
+
+/// Path tracking of the loop's controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Tracking {
+    /// Pure pursuit at the full look-ahead: cuts corners by up to the look-ahead.
+    Pursuit,
+    /// Pursuit whose look-ahead shrinks at corners so that the chord stays within the
+    /// corner tolerance of the path ([`crate::robot::tight_pursuit_point`]).
+    #[default]
+    CornerKeeping,
 }
 
 impl Default for Settings {
@@ -47,6 +61,7 @@ impl Default for Settings {
             goal_radius_m: 0.5,
             safe_margin_m: 0.2,
             snapshots: 4,
+            tracking: Tracking::default(),
         }
     }
 }

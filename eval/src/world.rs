@@ -7,7 +7,12 @@ use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::oracle::{reachable, OracleOptions};
 use crate::robot::RobotPose;
+
+/// Clearance beyond the body radius that a route from start to goal must keep on the true
+/// geometry for a scenario to be accepted (metres).
+pub const REACHABLE_MARGIN: f32 = 0.05;
 use crate::Error;
 
 /// A scene with a start and a goal for one embodiment.
@@ -25,8 +30,9 @@ pub struct Scenario {
 
 impl Scenario {
     /// The scene of (kind, seed); the robot starts near x = 0 facing +x (the generators keep
-    /// that area clear), the goal lies 0.8 m before the far wall where the body fits, its
-    /// lateral position drawn from the seed. Drones fly at 1.2 m.
+    /// that area clear), the goal lies 0.8 m before the far wall where the body fits and
+    /// can get to (a route that keeps [`REACHABLE_MARGIN`] exists), its lateral position
+    /// drawn from the seed. Drones fly at 1.2 m.
     pub fn new(
         name: &str,
         kind: SceneKind,
@@ -55,12 +61,24 @@ impl Scenario {
         for _ in 0..64 {
             let y = rng
                 .random_range((r.min.y + margin)..(r.max.y - margin).max(r.min.y + margin + 1e-3));
-            if scene.body_fits(Vec2::new(goal_x, y), e.radius + 0.1, band.0, band.1) {
+            let at = Vec2::new(goal_x, y);
+            // Free, and reachable from the start by the body with a margin (on the true
+            // geometry: the oracle's grid), so that no episode is impossible.
+            if scene.body_fits(at, e.radius + 0.1, band.0, band.1)
+                && reachable(
+                    &scene,
+                    band,
+                    start.position.truncate(),
+                    at,
+                    e.radius + REACHABLE_MARGIN,
+                    OracleOptions::default().cell,
+                )
+            {
                 goal_y = Some(y);
                 break;
             }
         }
-        let goal_y = goal_y.ok_or_else(|| Error(format!("scenario {name} ({} seed {seed}): no free goal position near the far wall for {embodiment}; try another seed", kind.name())))?;
+        let goal_y = goal_y.ok_or_else(|| Error(format!("scenario {name} ({} seed {seed}): no goal position near the far wall that {embodiment} can reach with a {REACHABLE_MARGIN} m margin; try another seed", kind.name())))?;
         let goal = Vec3::new(
             goal_x,
             goal_y,

@@ -11,8 +11,17 @@ use crate::scene::*;
 /// The area around the robot's start that generators keep clear (x, |y| in metres).
 pub const START_CLEAR_X: f32 = 1.2;
 
+/// Bodies (radius with a margin, height band) that scattered objects never cut off: an
+/// object that would close the last route from the start (x = 0) to within
+/// [`PASSABLE_TO_FAR_WALL`] of the far wall for one of them is not placed. The ground band is the built-in
+/// ground robots', the flight band spans every drone flight height (1.0-1.5 m) with its body.
+pub const PASSABLE_BODIES: [(f32, f32, f32); 2] = [(0.3, 0.05, 0.4), (0.3, 0.85, 1.65)];
+pub const PASSABLE_TO_FAR_WALL: f32 = 0.8;
+
 struct Builder {
     rng: ChaCha8Rng,
+    /// Set before anything is scattered (routes are checked against its walls).
+    room: Option<Room>,
     materials: Vec<Material>,
     solids: Vec<Solid>,
     portals: Vec<Portal>,
@@ -89,6 +98,7 @@ impl Builder {
         }
         let patterns = [Pattern::Plain, Pattern::Stripes, Pattern::Checker];
         for _ in 0..n {
+            let open = self.open_routes();
             for _try in 0..8 {
                 let r = &mut self.rng;
                 let half = Vec3::new(
@@ -115,10 +125,39 @@ impl Builder {
                 if clear_of_start && !overlaps {
                     let m = self.material(&patterns);
                     self.rotated(class, center, half, yaw, m);
-                    break;
+                    if class == Class::Rug || self.open_routes() == open {
+                        break;
+                    }
+                    // It closed the way for some body: take it back (its material stays
+                    // drawn, so that the random stream does not depend on the geometry test).
+                    self.solids.pop();
                 }
             }
         }
+    }
+
+    /// Which [`PASSABLE_BODIES`] get from the start to the far wall. A scattered object may
+    /// not close a route; the fixed structure (a narrow gap) may have closed one already.
+    fn open_routes(&self) -> [bool; PASSABLE_BODIES.len()] {
+        let room = self
+            .room
+            .expect("the room is built before anything is scattered in it");
+        let scene = Scene {
+            kind: SceneKind::Room,
+            seed: 0,
+            room,
+            solids: self.solids.clone(),
+            portals: vec![],
+            materials: vec![],
+            light: Light {
+                direction: Vec3::Z,
+                ambient: 0.0,
+                diffuse: 0.0,
+            },
+        };
+        let to_x = room.max.x - PASSABLE_TO_FAR_WALL;
+        PASSABLE_BODIES
+            .map(|(radius, z0, z1)| scene.passable(glam::Vec2::ZERO, to_x, radius, z0, z1, 0.05))
     }
 
     fn rugs(&mut self, n: usize, xs: (f32, f32), ys: (f32, f32)) {
@@ -209,6 +248,7 @@ impl Builder {
 pub fn generate(kind: SceneKind, seed: u64) -> Scene {
     let mut b = Builder {
         rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_5CE9E),
+        room: None,
         materials: Vec::new(),
         solids: Vec::new(),
         portals: Vec::new(),
@@ -252,6 +292,7 @@ pub fn generate(kind: SceneKind, seed: u64) -> Scene {
         wall_material,
         ceiling_material,
     };
+    b.room = Some(room);
     let far = length - 0.4;
     match kind {
         SceneKind::Room => {

@@ -270,6 +270,56 @@ impl Scene {
         Ok(scene)
     }
 
+    /// Whether a body of `radius` spanning heights [z0, z1] can move over the floor from
+    /// `from` to some point with x >= `to_x`: a 4-connected flood fill over `cell`-sized
+    /// squares where [`Scene::body_fits`].
+    pub fn passable(
+        &self,
+        from: Vec2,
+        to_x: f32,
+        radius: f32,
+        z0: f32,
+        z1: f32,
+        cell: f32,
+    ) -> bool {
+        let r = &self.room;
+        let nx = ((r.max.x - r.min.x) / cell).floor().max(1.0) as usize;
+        let ny = ((r.max.y - r.min.y) / cell).floor().max(1.0) as usize;
+        let centre = |i: usize, j: usize| {
+            Vec2::new(
+                r.min.x + (i as f32 + 0.5) * cell,
+                r.min.y + (j as f32 + 0.5) * cell,
+            )
+        };
+        let start = (
+            (((from.x - r.min.x) / cell).max(0.0) as usize).min(nx - 1),
+            (((from.y - r.min.y) / cell).max(0.0) as usize).min(ny - 1),
+        );
+        let mut seen = vec![false; nx * ny];
+        let mut stack = vec![start];
+        seen[start.1 * nx + start.0] = true;
+        while let Some((i, j)) = stack.pop() {
+            if centre(i, j).x >= to_x {
+                return true;
+            }
+            let neighbours = [
+                (i.wrapping_sub(1), j),
+                (i + 1, j),
+                (i, j.wrapping_sub(1)),
+                (i, j + 1),
+            ];
+            for (a, b) in neighbours {
+                if a < nx && b < ny && !seen[b * nx + a] {
+                    seen[b * nx + a] = true;
+                    if self.body_fits(centre(a, b), radius, z0, z1) {
+                        stack.push((a, b));
+                    }
+                }
+            }
+        }
+        false
+    }
+
     /// Whether a vertical cylinder of `radius` over the floor point `xy`, spanning heights
     /// [z0, z1], is free of the walls and of every solid.
     pub fn body_fits(&self, xy: Vec2, radius: f32, z0: f32, z1: f32) -> bool {

@@ -479,3 +479,50 @@ fn real_frames_with_external_teacher_maps_make_a_dataset() {
             .contains("line 1")
     );
 }
+
+#[test]
+fn passable_finds_a_gap_the_body_fits_and_generated_scenes_keep_a_route() {
+    let mut room = empty_room(vec![]);
+    room.room.min = Vec3::new(-1.0, -2.0, 0.0);
+    room.room.max = Vec3::new(6.0, 2.0, 2.5);
+    // A wall across x = 3 with a gap of 0.8 m between y = 0.2 and y = 1.0.
+    let wall = |y0: f32, y1: f32| Solid {
+        class: Class::Wall,
+        shape: Obb::from_bounds(Vec3::new(2.95, y0, 0.0), Vec3::new(3.05, y1, 2.5)),
+        material: 0,
+    };
+    let mut s = room.clone();
+    s.solids = vec![wall(-2.0, 0.2), wall(1.0, 2.0)];
+    let passes = |s: &Scene, radius: f32| s.passable(Vec2::ZERO, 5.2, radius, 0.05, 0.4, 0.05);
+    assert!(passes(&s, 0.3), "a 0.6 m body through a 0.8 m gap");
+    assert!(!passes(&s, 0.45), "a 0.9 m body through a 0.8 m gap");
+    // Above the band the gap does not matter: a lintel over it at 1 m blocks only drones.
+    s.solids.push(Solid {
+        class: Class::Wall,
+        shape: Obb::from_bounds(Vec3::new(2.95, 0.2, 1.0), Vec3::new(3.05, 1.0, 2.5)),
+        material: 0,
+    });
+    assert!(passes(&s, 0.3));
+    assert!(!s.passable(Vec2::ZERO, 5.2, 0.3, 1.05, 1.35, 0.05));
+    // Every generated scene of the evaluation's families keeps a route for every body of
+    // the generator's rule (narrow gaps and overhangs may be built closed for some bodies;
+    // their scattered boxes still close no route).
+    for kind in [
+        SceneKind::Gate,
+        SceneKind::TwoGates,
+        SceneKind::GateObstacle,
+        SceneKind::Corridor,
+        SceneKind::Room,
+    ] {
+        for seed in 0..20 {
+            let g = generate(kind, seed);
+            let to_x = g.room.max.x - embodied_diffusion_scenes::generate::PASSABLE_TO_FAR_WALL;
+            for (r, z0, z1) in embodied_diffusion_scenes::generate::PASSABLE_BODIES {
+                assert!(
+                    g.passable(Vec2::ZERO, to_x, r, z0, z1, 0.05),
+                    "{kind:?} seed {seed}: no route for radius {r} in [{z0}, {z1}]"
+                );
+            }
+        }
+    }
+}
