@@ -1,7 +1,9 @@
 // Planning on the traversability map, one workgroup (single map):
 // - select_goal: the most traversable distant region: score = box-smoothed T (radius
-//   smooth_radius) * (1 - w + w * d / d_max), cells within exclude_radius of the start
-//   excluded; argmax (lowest index on ties). A caller's goal (request flag > 0.5) wins.
+//   smooth_radius) * (1 - w + w * ahead / start_y), ahead = start_y - y the rows ahead of
+//   the start (up the image is forward, toward the horizon), cells fewer than
+//   exclude_radius rows ahead excluded; argmax (lowest index on ties). A caller's goal
+//   (request flag > 0.5) wins.
 //   Writes goal = (x, y, score, source).
 // - start_goal_map: cond[0] = max of Gaussian blobs at start and goal, cond[1] = T, each
 //   times its gain (1 as trained, 0 ablates the input).
@@ -44,15 +46,14 @@ fn smoothed(x: i32, y: i32) -> f32 {
 @compute @workgroup_size(WG)
 fn select_goal(@builtin(local_invocation_index) lid: u32) {
     let n = p.width * p.height;
-    let d_max = sqrt(f32(p.width * p.width + p.height * p.height));
+    let ahead_max = max(p.start_y, 1.0);
     var score = -1.0;
     var index = 0u;
     for (var i = lid; i < n; i += WG) {
-        let x = f32(i % p.width);
         let y = f32(i / p.width);
-        let d = sqrt((x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y));
-        if (d < p.exclude_radius) { continue; }
-        let s = smoothed(i32(i % p.width), i32(i / p.width)) * (1.0 - p.distance_weight + p.distance_weight * d / d_max);
+        let ahead = p.start_y - y;
+        if (ahead < p.exclude_radius) { continue; }
+        let s = smoothed(i32(i % p.width), i32(i / p.width)) * (1.0 - p.distance_weight + p.distance_weight * ahead / ahead_max);
         if (s > score) { score = s; index = i; }
     }
     best_score[lid] = score;

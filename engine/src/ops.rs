@@ -380,9 +380,10 @@ pub struct GoalParams {
     pub _pad0: u32,
     pub start_x: f32,
     pub start_y: f32,
-    /// Cells closer to the start than this (in cells) are never picked as the goal.
+    /// Cells fewer than this many rows ahead of the start are never picked as the goal.
     pub exclude_radius: f32,
-    /// Weight of distance in the goal score: smoothed_T * (1 - w + w * distance / max_distance).
+    /// Weight of forward distance in the goal score: smoothed_T * (1 - w + w * ahead /
+    /// start_y), ahead = start_y - y (see `cpu::planning::goal_score`).
     pub distance_weight: f32,
     /// Sigma (cells) of the Gaussian blobs of the start-goal map.
     pub blob_sigma: f32,

@@ -339,8 +339,8 @@ fn drone_waypoints_stop_short_of_a_wall() {
     );
     let end = *plan.candidates[0].waypoints_base.last().unwrap();
     assert!(
-        end.x < 3.0 - 0.25 && end.x > 3.0 - 0.4,
-        "the last waypoint stops about 0.3 m before the wall: {end}"
+        end.x < 3.0 - 0.35 && end.x > 3.0 - 0.5,
+        "the last waypoint stops about 0.4 m before the wall: {end}"
     );
     // The floor counts as an obstacle for a drone: points near the image bottom are on it.
     assert!(plan.obstacle_points > 100);
@@ -457,4 +457,97 @@ fn bad_geometry_input_is_a_clear_error() {
         ..o
     };
     assert!(p.plan(&depth, &k, &cam, &bad_score).is_err());
+}
+
+/// The CI check of body-aware selection: a path that grazes a box edge (its centre line
+/// passes 0.1-0.2 m from the box, closer than the 0.25 m body radius) scores higher on goal
+/// progress than a detour around it, and a point-body score picks it; with the body's
+/// radius the detour is taken, and the grazing path is flagged unsafe. Over randomised
+/// boxes and candidates, the selected path never brings the body within the safety margin
+/// of an obstacle point while some candidate keeps it.
+#[test]
+fn selection_never_picks_a_grazing_path_while_a_safe_one_exists() {
+    let cam = ground_camera();
+    let box_ = Aabb {
+        min: Vec3::new(1.5, -0.4, 0.0),
+        max: Vec3::new(1.8, 0.3, 0.2),
+    };
+    let depth = render_depth(&cam, true, None, &[box_]);
+    let k = intrinsics();
+    let goal = floor(3.5, 0.6);
+    let start = floor(0.5, 0.0);
+    let graze = vec![start, floor(1.65, 0.53), goal];
+    // The detour stops short of the goal: less progress, a lower score for a point body.
+    let detour = vec![start, floor(1.5, 1.0), floor(2.5, 1.0)];
+    let p = prediction(&[graze, detour], goal, &cam);
+    let body = PlanOptions::ground(0.5).with_body_radius(0.25);
+    let plan = p.plan(&depth, &k, &cam, &body).unwrap();
+    let (g, d) = (
+        plan.candidates[0].score.unwrap(),
+        plan.candidates[1].score.unwrap(),
+    );
+    assert!(
+        g.min_clearance < 0.25 && d.min_clearance > 0.35,
+        "graze {g:?}, detour {d:?}"
+    );
+    assert!(!g.safe && d.safe, "graze {g:?}, detour {d:?}");
+    assert_eq!(plan.selected, Some(1), "graze {g:?}, detour {d:?}");
+    let mut point_body = PlanOptions::ground(0.5).with_body_radius(0.0);
+    point_body.score.safety_margin = 0.0;
+    let point = p.plan(&depth, &k, &cam, &point_body).unwrap();
+    assert_eq!(
+        point.selected,
+        Some(0),
+        "a point body takes the grazing path (the check above can fail): {:#?}",
+        point.candidates.iter().map(|c| c.score).collect::<Vec<_>>()
+    );
+
+    // Randomised: boxes and three candidates through random floor points.
+    let mut state = 0x2545_f491_u32;
+    let mut rand = || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        state as f32 / u32::MAX as f32
+    };
+    let keep = body.score.body_radius + body.score.safety_margin;
+    let (mut with_safe, mut none_safe) = (0, 0);
+    for _ in 0..40 {
+        let (bx, by) = (1.2 + 1.2 * rand(), -0.6 + 1.2 * rand());
+        let boxes = [Aabb {
+            min: Vec3::new(bx, by, 0.0),
+            max: Vec3::new(bx + 0.2 + 0.3 * rand(), by + 0.2 + 0.4 * rand(), 0.4),
+        }];
+        let depth = render_depth(&cam, true, None, &boxes);
+        let goal = floor(3.4, -0.5 + rand());
+        let paths: Vec<Vec<Vec3>> = (0..3)
+            .map(|_| vec![start, floor(1.0 + 1.5 * rand(), -1.0 + 2.0 * rand()), goal])
+            .collect();
+        let plan = prediction(&paths, goal, &cam)
+            .plan(&depth, &k, &cam, &body)
+            .unwrap();
+        let scores: Vec<CandidateScore> = plan.candidates.iter().filter_map(|c| c.score).collect();
+        let any_safe = scores.iter().any(|s| s.min_clearance >= keep);
+        match plan.selected_candidate() {
+            Some(c) => {
+                let s = c.score.unwrap();
+                assert!(
+                    s.safe && s.min_clearance >= keep,
+                    "selected {s:?} among {scores:#?}"
+                );
+                with_safe += 1;
+            }
+            None => {
+                assert!(
+                    !any_safe,
+                    "a safe candidate exists but none was selected: {scores:#?}"
+                );
+                none_safe += 1;
+            }
+        }
+    }
+    assert!(
+        with_safe >= 10 && none_safe >= 1,
+        "{with_safe} with a safe candidate, {none_safe} without"
+    );
 }

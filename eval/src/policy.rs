@@ -205,6 +205,7 @@ pub fn plan_options(s: &Scenario) -> PlanOptions {
         Mobility::Ground => PlanOptions::ground(s.embodiment.body_height),
         Mobility::Aerial => PlanOptions::aerial(),
     }
+    .with_body_radius(s.embodiment.radius)
 }
 
 /// Runs a policy on an observation.

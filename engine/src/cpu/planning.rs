@@ -17,20 +17,23 @@ pub fn smoothed(p: &GoalParams, trav: &[f32], x: i32, y: i32) -> f32 {
     s / n
 }
 
-/// The goal score of cell `i`: smoothed T * (1 - w + w * d / d_max); `None` within
-/// `exclude_radius` of the start. The formula of `select_goal`, shared with the trainer's
-/// synthetic supervision so that training goals follow the same definition.
+/// The goal score of cell `i`: smoothed T * (1 - w + w * ahead / start_y), where ahead =
+/// start_y - y counts the rows between the cell and the start (up the image is forward);
+/// `None` fewer than `exclude_radius` rows ahead. A forward distance, not a Euclidean one:
+/// the far floor ahead wins over the bottom corners beside the start. The formula of
+/// `select_goal`, shared with the trainer's synthetic supervision so that training goals
+/// follow the same definition.
 pub fn goal_score(p: &GoalParams, trav: &[f32], i: usize) -> Option<f32> {
     let w = p.width as usize;
-    let d_max = ((p.width * p.width + p.height * p.height) as f32).sqrt();
-    let (x, y) = ((i % w) as f32, (i / w) as f32);
-    let d = ((x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y)).sqrt();
-    if d < p.exclude_radius {
+    let ahead_max = p.start_y.max(1.0);
+    let y = (i / w) as f32;
+    let ahead = p.start_y - y;
+    if ahead < p.exclude_radius {
         return None;
     }
     Some(
         smoothed(p, trav, (i % w) as i32, (i / w) as i32)
-            * (1.0 - p.distance_weight + p.distance_weight * d / d_max),
+            * (1.0 - p.distance_weight + p.distance_weight * ahead / ahead_max),
     )
 }
 
@@ -85,5 +88,53 @@ pub fn start_goal_map(p: &GoalParams, trav: &[f32], goal: &[f32], cond: &mut [f3
         let dg = (x - goal[0]) * (x - goal[0]) + (y - goal[1]) * (y - goal[1]);
         cond[i] = p.start_goal_gain * (k * ds).exp().max((k * dg).exp());
         cond[n + i] = p.traversability_gain * trav[i];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A corridor as a forward camera sees it: the floor widens toward the bottom, the near
+    /// floor is a little more certain (T = 1) than the far floor (T = 0.9). The goal must be
+    /// the far floor ahead, not a bottom corner beside the start (what a Euclidean distance
+    /// score picks: the corner is as far from the start as the far floor).
+    #[test]
+    fn the_goal_is_the_far_floor_ahead_not_a_corner_beside_the_start() {
+        let (w, h) = (64usize, 64usize);
+        let mut t = vec![0.0f32; w * h];
+        for y in 20..h {
+            let half = 4.0 + (y - 20) as f32 * 0.7;
+            for x in 0..w {
+                if (x as f32 - 31.5).abs() <= half {
+                    t[y * w + x] = if y >= 44 { 1.0 } else { 0.9 };
+                }
+            }
+        }
+        let p = GoalParams {
+            width: w as u32,
+            height: h as u32,
+            smooth_radius: 2,
+            _pad0: 0,
+            start_x: 31.5,
+            start_y: 63.0,
+            exclude_radius: 16.0,
+            distance_weight: 0.5,
+            blob_sigma: 2.0,
+            start_goal_gain: 1.0,
+            traversability_gain: 1.0,
+            _pad1: 0.0,
+        };
+        let mut goal = [0.0f32; 4];
+        select_goal(&p, &t, &[0.0; 4], &mut goal);
+        assert!(
+            goal[1] <= 30.0 && (goal[0] - 31.5).abs() < 8.0,
+            "goal ({}, {}) is not the far floor ahead",
+            goal[0],
+            goal[1]
+        );
+        // A caller's goal wins.
+        select_goal(&p, &t, &[1.0, 5.0, 60.0, 0.0], &mut goal);
+        assert_eq!(goal, [5.0, 60.0, 0.0, 1.0]);
     }
 }

@@ -70,6 +70,10 @@ impl Default for ProjectionOptions {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlanOptions {
     pub mobility: Mobility,
+    /// Drones: every waypoint keeps the camera's height (x and y come from the depth image).
+    /// A drone in altitude hold flies its path level; lifted as they are, the waypoints of
+    /// a path drawn over the floor ahead would dive to the floor. Ignored for ground robots.
+    pub hold_altitude: bool,
     pub waypoints: WaypointOptions,
     pub projection: ProjectionOptions,
     pub cloud: CloudOptions,
@@ -78,10 +82,13 @@ pub struct PlanOptions {
 
 impl PlanOptions {
     /// Defaults for a ground robot whose body is `body_height` metres tall: floor points
-    /// (below 5 cm) and points above the body are not obstacles.
+    /// (below 5 cm) and points above the body are not obstacles, clearances are measured in
+    /// the floor plane. The body radius is [`ScoreOptions`]' default; see
+    /// [`PlanOptions::with_body_radius`].
     pub fn ground(body_height: f32) -> Self {
         PlanOptions {
             mobility: Mobility::Ground,
+            hold_altitude: false,
             waypoints: WaypointOptions::default(),
             projection: ProjectionOptions::default(),
             cloud: CloudOptions {
@@ -89,17 +96,30 @@ impl PlanOptions {
                 max_height: Some(body_height),
                 ..Default::default()
             },
-            score: ScoreOptions::default(),
+            score: ScoreOptions {
+                planar: true,
+                ..Default::default()
+            },
         }
     }
 
-    /// Defaults for a drone: every point is an obstacle; waypoints stop 0.3 m short of surfaces.
+    /// The same options for a body of `radius` metres.
+    pub fn with_body_radius(mut self, radius: f32) -> Self {
+        self.score.body_radius = radius;
+        self
+    }
+
+    /// Defaults for a drone in altitude hold: every point is an obstacle; waypoints keep the
+    /// camera's height and stop 0.4 m short of
+    /// surfaces (the default body radius and safety margin, and 5 cm to spare: a waypoint
+    /// nearer than radius + margin would make its path unsafe).
     pub fn aerial() -> Self {
         PlanOptions {
             mobility: Mobility::Aerial,
+            hold_altitude: true,
             waypoints: WaypointOptions::default(),
             projection: ProjectionOptions {
-                standoff: 0.3,
+                standoff: 0.4,
                 ..Default::default()
             },
             cloud: CloudOptions::default(),
@@ -142,8 +162,13 @@ pub struct CandidatePlan {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
     pub candidates: Vec<CandidatePlan>,
-    /// Index of the best-scoring candidate; `None` when no candidate could be scored.
+    /// Index of the best-scoring safe candidate (its body keeps the safety margin); `None`
+    /// when no candidate is safe. Then the robot should not follow any of them: stop or turn
+    /// in place, and plan again.
     pub selected: Option<usize>,
+    /// The best-scoring candidate whatever its safety (for display, or for a robot that
+    /// accepts the risk); `None` when no candidate could be scored.
+    pub best_scored: Option<usize>,
     /// Where every path starts: the robot in the base frame (on the floor for ground robots).
     pub robot: Vec3,
     pub goal_base: Vec3,
@@ -217,6 +242,12 @@ pub fn plan_paths(
             (camera_to_base.transform_point3(ray), false)
         }
     };
+    let level = o.hold_altitude && o.mobility == Mobility::Aerial;
+    let goal_base = if level {
+        goal_base.with_z(robot.z)
+    } else {
+        goal_base
+    };
     let mut candidates = Vec::with_capacity(heatmaps.len());
     for heat in heatmaps {
         let waypoints_map = match heatmap_waypoints(heat, map_size, start, goal, &o.waypoints)? {
@@ -253,7 +284,11 @@ pub fn plan_paths(
             });
             continue;
         }
-        let waypoints_base: Vec<Vec3> = projected.into_iter().flatten().collect();
+        let waypoints_base: Vec<Vec3> = projected
+            .into_iter()
+            .flatten()
+            .map(|p| if level { p.with_z(robot.z) } else { p })
+            .collect();
         let path: Vec<Vec3> = std::iter::once(robot)
             .chain(waypoints_base.iter().copied())
             .collect();
@@ -265,18 +300,22 @@ pub fn plan_paths(
             score: Some(score),
         });
     }
-    let selected = candidates
-        .iter()
-        .enumerate()
-        .filter_map(|(i, c)| c.score.map(|s| (i, s.score)))
-        .fold(None, |best: Option<(usize, f32)>, (i, s)| match best {
-            Some((_, b)) if b >= s => best,
-            _ => Some((i, s)),
-        })
-        .map(|(i, _)| i);
+    let best = |safe_only: bool| {
+        candidates
+            .iter()
+            .enumerate()
+            .filter_map(|(i, c)| c.score.map(|s| (i, s)))
+            .filter(|(_, s)| s.safe || !safe_only)
+            .fold(None, |best: Option<(usize, f32)>, (i, s)| match best {
+                Some((_, b)) if b >= s.score => best,
+                _ => Some((i, s.score)),
+            })
+            .map(|(i, _)| i)
+    };
     Ok(Plan {
+        selected: best(true),
+        best_scored: best(false),
         candidates,
-        selected,
         robot,
         goal_base,
         goal_depth_valid,

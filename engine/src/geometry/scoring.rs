@@ -1,5 +1,7 @@
 //! Candidate scoring: goal progress plus an artificial potential field (Khatib's repulsive
-//! potential on the nearest obstacle point), evaluated only along each candidate path.
+//! potential on the nearest obstacle point), evaluated only along each candidate path, for
+//! a body of a given radius: the repulsion acts on the distance from the body's surface,
+//! and a path that brings the body within the safety margin of an obstacle is unsafe.
 
 use glam::Vec3;
 
@@ -16,6 +18,16 @@ pub struct ScoreOptions {
     pub safe_clearance: f32,
     /// Spacing of the points evaluated along each path (metres).
     pub sample_spacing: f32,
+    /// Radius of the robot's body (metres): clearances are measured from the path's centre
+    /// line, the body's surface is this much closer.
+    pub body_radius: f32,
+    /// A path is safe when its body surface keeps this distance from every obstacle point
+    /// (or at least no less than at the path's start, where the robot already is).
+    pub safety_margin: f32,
+    /// Measure distances in the floor plane (x, y), for a body that is a vertical cylinder
+    /// over its path (ground robots, whose path lies on the floor while its obstacle points
+    /// stand up to the body's height); false: in 3D (drones).
+    pub planar: bool,
 }
 
 impl Default for ScoreOptions {
@@ -26,6 +38,9 @@ impl Default for ScoreOptions {
             repulsion_weight: 0.1,
             safe_clearance: 0.2,
             sample_spacing: 0.05,
+            body_radius: 0.25,
+            safety_margin: 0.1,
+            planar: false,
         }
     }
 }
@@ -38,6 +53,8 @@ impl ScoreOptions {
             self.repulsion_weight,
             self.safe_clearance,
             self.sample_spacing,
+            self.body_radius,
+            self.safety_margin,
         ];
         if all.iter().any(|v| !v.is_finite() || *v < 0.0)
             || self.influence == 0.0
@@ -54,11 +71,15 @@ impl ScoreOptions {
 pub struct CandidateScore {
     /// goal_weight * progress - repulsion_weight-scaled mean repulsive potential; higher is better.
     pub score: f32,
+    /// The body keeps the safety margin along the whole path (see [`ScoreOptions`]).
+    pub safe: bool,
     /// (|goal - first| - |goal - last|) / |goal - first|: 1 ends at the goal, 0 no closer.
     pub progress: f32,
-    /// Mean repulsive potential 0.5 (1/d - 1/influence)^2 along the path (before the gain).
+    /// Mean repulsive potential 0.5 (1/d - 1/influence)^2 along the path (before the gain),
+    /// d the distance from the body's surface.
     pub repulsion: f32,
-    /// Smallest and mean distance from the path to an obstacle point; infinite without obstacles.
+    /// Smallest and mean distance from the path's centre line to an obstacle point (the
+    /// body's surface is `body_radius` closer); infinite without obstacles.
     pub min_clearance: f32,
     pub mean_clearance: f32,
     /// Fraction of path points with clearance above `safe_clearance`.
@@ -90,6 +111,15 @@ pub fn clearance(p: Vec3, obstacles: &[Vec3]) -> f32 {
         .sqrt()
 }
 
+/// Distance in the floor plane from `p` to the nearest obstacle point.
+pub fn planar_clearance(p: Vec3, obstacles: &[Vec3]) -> f32 {
+    obstacles
+        .iter()
+        .map(|o| o.truncate().distance_squared(p.truncate()))
+        .fold(f32::INFINITY, f32::min)
+        .sqrt()
+}
+
 /// Scores a path (base frame, starting at the robot) against the goal and the obstacles.
 /// Brute-force nearest neighbour: a few thousand obstacle points times a few hundred path
 /// points per frame is well under a millisecond per candidate.
@@ -110,19 +140,29 @@ pub fn score_path(
         });
     }
     let samples = sample_polyline(path, o.sample_spacing);
+    let distance = |p| {
+        if o.planar {
+            planar_clearance(p, obstacles)
+        } else {
+            clearance(p, obstacles)
+        }
+    };
     let (mut min_c, mut sum_c, mut safe, mut repulsion) = (f32::INFINITY, 0.0f64, 0usize, 0.0f64);
     for &p in &samples {
-        let d = clearance(p, obstacles);
+        let d = distance(p);
         min_c = min_c.min(d);
         sum_c += d as f64;
         if d > o.safe_clearance {
             safe += 1;
         }
-        if d < o.influence {
-            let d = d.max(1e-2);
-            repulsion += 0.5 * ((1.0 / d - 1.0 / o.influence) as f64).powi(2);
+        let surface = d - o.body_radius;
+        if surface < o.influence {
+            let surface = surface.max(1e-2);
+            repulsion += 0.5 * ((1.0 / surface - 1.0 / o.influence) as f64).powi(2);
         }
     }
+    // Safe: never closer than radius + margin, or than the robot already stands.
+    let keep = (o.body_radius + o.safety_margin).min(distance(path[0]));
     let n = samples.len();
     let repulsion = (repulsion / n as f64) as f32;
     let first = path[0];
@@ -131,6 +171,7 @@ pub fn score_path(
     let progress = (start_distance - goal.distance(last)) / start_distance;
     Ok(CandidateScore {
         score: o.goal_weight * progress - o.repulsion_weight * repulsion,
+        safe: min_c >= keep,
         progress,
         repulsion,
         min_clearance: min_c,

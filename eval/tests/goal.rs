@@ -1,0 +1,110 @@
+//! Without a caller's goal the engine picks the most traversable *distant* region: on
+//! corridor, room and gate frames rendered at the suites' starts, the goal lies well ahead
+//! of the start (at least 20 of the map's 63 rows up), on traversable floor, not in a
+//! bottom corner beside the robot. Checked on the teacher's true traversability with the
+//! CPU mirror of `select_goal`, and on the shipped model's own map through the engine.
+
+use embodied_diffusion::cpu::planning::{select_goal, smoothed};
+use embodied_diffusion::ops::GoalParams;
+use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
+use embodied_diffusion_eval::world::Scenario;
+use embodied_diffusion_scenes::render::{intrinsics_for, render};
+use embodied_diffusion_scenes::teacher::{teacher_map, TeacherTables};
+use embodied_diffusion_scenes::SceneKind;
+
+const MAP: usize = 64;
+/// At least this many rows between the goal and the start (bottom row).
+const AHEAD: f32 = 20.0;
+
+fn params() -> GoalParams {
+    // The engine's own parameters (pipeline.rs): 5x5 smoothing, a quarter map excluded.
+    GoalParams {
+        width: MAP as u32,
+        height: MAP as u32,
+        smooth_radius: 2,
+        start_x: 31.5,
+        start_y: 63.0,
+        exclude_radius: MAP as f32 / 4.0,
+        distance_weight: 0.5,
+        blob_sigma: 2.0,
+        start_goal_gain: 1.0,
+        traversability_gain: 1.0,
+        _pad0: 0,
+        _pad1: 0.0,
+    }
+}
+
+#[test]
+fn the_chosen_goal_lies_well_ahead_of_the_start() {
+    let tables = TeacherTables::builtin();
+    let k = intrinsics_for(112, 112, 70.0);
+    let mut engine = Engine::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/default.safetensors"),
+        &EngineOptions {
+            backend: BackendChoice::Cpu,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut failures = Vec::new();
+    for kind in [
+        SceneKind::Corridor,
+        SceneKind::Room,
+        SceneKind::Gate,
+        SceneKind::TwoGates,
+        SceneKind::GateObstacle,
+    ] {
+        for seed in 0..10 {
+            let s = Scenario::new("x", kind, seed, "ugv").unwrap();
+            let pose = s.start.camera_state(s.embodiment.pitch.0);
+            let r = render(&s.scene, &pose, &k);
+            let t = teacher_map(
+                &r,
+                &s.scene,
+                &s.embodiment,
+                pose[2],
+                tables.get("ugv").unwrap(),
+                MAP,
+            );
+            let p = params();
+            let mut goal = [0.0f32; 4];
+            select_goal(&p, &t, &[0.0; 4], &mut goal);
+            let floor = smoothed(&p, &t, goal[0] as i32, goal[1] as i32);
+            if 63.0 - goal[1] < AHEAD || floor < 0.5 {
+                failures.push(format!(
+                    "{kind:?} seed {seed}, teacher map: goal ({}, {}), smoothed T {floor:.2}",
+                    goal[0], goal[1]
+                ));
+            }
+            let prediction = engine
+                .infer(
+                    &Frame {
+                        width: r.width,
+                        height: r.height,
+                        rgb: &r.rgb,
+                    },
+                    &RobotState {
+                        pose,
+                        embodiment: "ugv",
+                    },
+                    &InferOptions {
+                        candidates: 1,
+                        steps: 1,
+                        ..Default::default()
+                    },
+                )
+                .unwrap();
+            assert!(!prediction.goal_from_caller);
+            if 63.0 - prediction.goal[1] < AHEAD {
+                failures.push(format!(
+                    "{kind:?} seed {seed}, shipped model's map: goal {:?}",
+                    prediction.goal
+                ));
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "goals too close to the start: {failures:#?}"
+    );
+}
