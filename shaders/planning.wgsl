@@ -3,7 +3,12 @@
 //   smooth_radius) * (1 - w + w * ahead / start_y), ahead = start_y - y the rows ahead of
 //   the start (up the image is forward, toward the horizon), cells fewer than
 //   exclude_radius rows ahead excluded; argmax (lowest index on ties). A caller's goal
-//   (request flag > 0.5) wins.
+//   (request flag 1) wins. A caller's hint (request flag 2) is kept where its smoothed T
+//   is at least 0.5; else score = smoothed T * (ahead / start_y)^2 * a Gaussian (sigma
+//   hint_sigma) of the column offset from the hint: the deepest traversable region in the
+//   hint's direction (a goal behind a wall becomes the floor seen through its opening, not
+//   the floor in front of the wall below the hint).
+//   Writes goal = (x, y, score, source: 0 chosen, 1 the caller's cell, 2 moved from the hint).
 //   Writes goal = (x, y, score, source).
 // - start_goal_map: cond[0] = max of Gaussian blobs at start and goal, cond[1] = T, each
 //   times its gain (1 as trained, 0 ablates the input).
@@ -11,7 +16,7 @@
 struct GoalParams {
     width: u32, height: u32, smooth_radius: u32, _pad0: u32,
     start_x: f32, start_y: f32, exclude_radius: f32, distance_weight: f32,
-    blob_sigma: f32, start_goal_gain: f32, traversability_gain: f32, _pad1: f32,
+    blob_sigma: f32, start_goal_gain: f32, traversability_gain: f32, hint_sigma: f32,
 }
 
 override WG: u32 = 256u;
@@ -47,13 +52,22 @@ fn smoothed(x: i32, y: i32) -> f32 {
 fn select_goal(@builtin(local_invocation_index) lid: u32) {
     let n = p.width * p.height;
     let ahead_max = max(p.start_y, 1.0);
+    let hinted = request[0] > 1.5;
+    let k_hint = -0.5 / (p.hint_sigma * p.hint_sigma);
     var score = -1.0;
     var index = 0u;
     for (var i = lid; i < n; i += WG) {
+        let x = f32(i % p.width);
         let y = f32(i / p.width);
         let ahead = p.start_y - y;
         if (ahead < p.exclude_radius) { continue; }
-        let s = smoothed(i32(i % p.width), i32(i / p.width)) * (1.0 - p.distance_weight + p.distance_weight * ahead / ahead_max);
+        let t = smoothed(i32(i % p.width), i32(i / p.width));
+        let a = ahead / ahead_max;
+        var s = t * (1.0 - p.distance_weight + p.distance_weight * a);
+        if (hinted) {
+            let dx = x - request[1];
+            s = t * a * a * exp(k_hint * dx * dx);
+        }
         if (s > score) { score = s; index = i; }
     }
     best_score[lid] = score;
@@ -71,11 +85,17 @@ fn select_goal(@builtin(local_invocation_index) lid: u32) {
         workgroupBarrier();
     }
     if (lid == 0u) {
-        if (request[0] > 0.5) {
+        let keep_hint = hinted && smoothed(i32(round(request[1])), i32(round(request[2]))) >= 0.5;
+        if ((request[0] > 0.5 && !hinted) || keep_hint) {
             goal[0] = request[1];
             goal[1] = request[2];
             goal[2] = 0.0;
             goal[3] = 1.0;
+        } else if (hinted) {
+            goal[0] = f32(best_index[0] % p.width);
+            goal[1] = f32(best_index[0] / p.width);
+            goal[2] = best_score[0];
+            goal[3] = 2.0;
         } else {
             goal[0] = f32(best_index[0] % p.width);
             goal[1] = f32(best_index[0] / p.width);

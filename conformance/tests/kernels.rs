@@ -1058,11 +1058,17 @@ fn goal_selection_and_start_goal_map_match_cpu_mirror() {
         blob_sigma: 2.0,
         start_goal_gain: 1.0,
         traversability_gain: 1.0,
-        _pad1: 0.0,
+        hint_sigma: 16.0,
     };
-    for (i, request) in [[0.0f32, 0.0, 0.0, 0.0], [1.0, 10.0, 5.0, 0.0]]
-        .into_iter()
-        .enumerate()
+    // Choose; the caller's goal; a hint (kept or moved, as the random map decides).
+    for (i, request) in [
+        [0.0f32, 0.0, 0.0, 0.0],
+        [1.0, 10.0, 5.0, 0.0],
+        [2.0, 10.0, 5.0, 0.0],
+        [2.0, 40.0, 20.0, 0.0],
+    ]
+    .into_iter()
+    .enumerate()
     {
         let s = seed.wrapping_add(i as u32);
         let mut t = Input::randn("t", &[1, 1, 64, 64], s, 0, 1.0);
@@ -1162,7 +1168,7 @@ fn goal_selection_prefers_distant_traversable_cells() {
         blob_sigma: 2.0,
         start_goal_gain: 1.0,
         traversability_gain: 1.0,
-        _pad1: 0.0,
+        hint_sigma: 16.0,
     };
     let t = CpuTensor::new(map, &[1, 1, 64, 64]).unwrap();
     let req = CpuTensor::new(vec![0.0; 4], &[4]).unwrap();

@@ -504,7 +504,7 @@ fn native_mirror_run_ops_are_wired_as_the_mirror() {
         blob_sigma: 2.0,
         start_goal_gain: 1.0,
         traversability_gain: 0.5,
-        _pad1: 0.0,
+        hint_sigma: 16.0,
     };
     let (want, got) = check!(
         "native sampler and planning".to_string(),

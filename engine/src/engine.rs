@@ -104,7 +104,8 @@ pub struct Prediction {
     /// Start and goal cells (x, y).
     pub start: [f32; 2],
     pub goal: [f32; 2],
-    /// Whether the goal was given by the caller (else chosen from the map).
+    /// Whether the goal is the caller's cell (its goal, or its hint where traversable),
+    /// else chosen from the map.
     pub goal_from_caller: bool,
     pub timings: Timings,
     pub backend: String,
@@ -354,7 +355,7 @@ impl Engine {
         let norm_state = self
             .network
             .normalize_state(state.embodiment, &state.pose)?;
-        let request = goal_request(options.goal);
+        let request = goal_request(options.goal, options.goal_hint);
         let key = Self::plan_key(frame, options);
         let started = Instant::now();
         let (outputs, built) = match &self.runtime {
@@ -388,7 +389,7 @@ impl Engine {
             heatmaps,
             start: plan_start,
             goal: [goal[0], goal[1]],
-            goal_from_caller: goal[3] > 0.5,
+            goal_from_caller: (0.5..1.5).contains(&goal[3]),
             timings: Timings {
                 inference_ms,
                 ..built

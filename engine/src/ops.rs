@@ -391,7 +391,8 @@ pub struct GoalParams {
     /// the input (the input ablations of closed-loop evaluation).
     pub start_goal_gain: f32,
     pub traversability_gain: f32,
-    pub _pad1: f32,
+    /// Sigma (cells) of the Gaussian weight around a caller's goal hint.
+    pub hint_sigma: f32,
 }
 
 // ---- shape rules ----

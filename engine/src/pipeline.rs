@@ -19,6 +19,12 @@ pub struct InferOptions {
     pub seed: u32,
     /// Goal cell (x, y) on the map; `None`: chosen on the GPU from the traversability map.
     pub goal: Option<[f32; 2]>,
+    /// Where the caller wants to go (a cell, for example a world goal projected into the
+    /// frame), used when `goal` is `None`: the goal is this cell where the map finds it
+    /// traversable (smoothed T >= 0.5), else the deepest traversable region in its
+    /// direction (`shaders/planning.wgsl`). A goal behind a wall becomes the floor seen
+    /// through the opening that leads toward it.
+    pub goal_hint: Option<[f32; 2]>,
     /// Start cell (x, y); `None`: bottom centre.
     pub start: Option<[f32; 2]>,
     /// Sigma of the start and goal blobs, in cells.
@@ -54,6 +60,7 @@ impl Default for InferOptions {
             sampler: SamplerKind::Ddim { eta: 0.0 },
             seed: 0,
             goal: None,
+            goal_hint: None,
             start: None,
             blob_sigma: 2.0,
             conditioning: Conditioning::default(),
@@ -95,7 +102,11 @@ impl StepPlan {
         let start = o
             .start
             .unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
-        for (what, p) in [("start", Some(start)), ("goal", o.goal)] {
+        for (what, p) in [
+            ("start", Some(start)),
+            ("goal", o.goal),
+            ("goal hint", o.goal_hint),
+        ] {
             if let Some([x, y]) = p {
                 if !(x.is_finite()
                     && y.is_finite()
@@ -128,29 +139,42 @@ impl StepPlan {
             timesteps,
             time_tables,
             goal: GoalParams {
-                width: map as u32,
-                height: map as u32,
-                smooth_radius: 2,
-                _pad0: 0,
-                start_x: start[0],
-                start_y: start[1],
-                exclude_radius: map as f32 / 4.0,
-                distance_weight: 0.5,
                 blob_sigma: o.blob_sigma,
                 start_goal_gain: o.conditioning.start_goal as u8 as f32,
                 traversability_gain: o.conditioning.traversability as u8 as f32,
-                _pad1: 0.0,
+                ..goal_params(map, start)
             },
             stochastic,
         })
     }
 }
 
-/// The goal request tensor data: (flag, x, y, 0).
-pub fn goal_request(goal: Option<[f32; 2]>) -> [f32; 4] {
-    match goal {
-        Some([x, y]) => [1.0, x, y, 0.0],
-        None => [0.0; 4],
+/// The goal selection's parameters for a map and a start cell: 5x5 smoothing, a quarter map
+/// excluded ahead of the start, forward distance weight 0.5, a hint Gaussian of a third of
+/// the map; blobs of sigma 2 and both conditioning inputs on.
+pub fn goal_params(map: usize, start: [f32; 2]) -> GoalParams {
+    GoalParams {
+        width: map as u32,
+        height: map as u32,
+        smooth_radius: 2,
+        _pad0: 0,
+        start_x: start[0],
+        start_y: start[1],
+        exclude_radius: map as f32 / 4.0,
+        distance_weight: 0.5,
+        blob_sigma: 2.0,
+        start_goal_gain: 1.0,
+        traversability_gain: 1.0,
+        hint_sigma: map as f32 / 3.0,
+    }
+}
+
+/// The goal request tensor data: (flag, x, y, 0); flag 1 a goal, 2 a hint, 0 neither.
+pub fn goal_request(goal: Option<[f32; 2]>, hint: Option<[f32; 2]>) -> [f32; 4] {
+    match (goal, hint) {
+        (Some([x, y]), _) => [1.0, x, y, 0.0],
+        (None, Some([x, y])) => [2.0, x, y, 0.0],
+        (None, None) => [0.0; 4],
     }
 }
 

@@ -37,6 +37,20 @@ pub enum Selection {
     First,
 }
 
+/// How the world goal's map cell ([`goal_cell`]) reaches the planner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GoalUse {
+    /// As a hint: the cell itself where the map finds it traversable, else the most
+    /// traversable distant region near it (the engine's `InferOptions::goal_hint`; for the
+    /// teacher baseline the same rule on the teacher map). A goal behind a barrier becomes
+    /// the opening toward it.
+    #[default]
+    Hint,
+    /// The cell as the goal, even on a wall.
+    Exact,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SamplerName {
@@ -74,10 +88,15 @@ pub enum PolicyKind {
         /// Feed T to the UNet (false: zeros).
         #[serde(default = "yes")]
         traversability: bool,
+        #[serde(default)]
+        goal: GoalUse,
     },
     /// Gradient descent on an attractive (goal) plus repulsive (teacher-untraversable cells)
     /// potential over the teacher map, lifted through depth like the diffusion paths.
-    TeacherPotentialField,
+    TeacherPotentialField {
+        #[serde(default)]
+        goal: GoalUse,
+    },
     /// The straight segment to the goal, obstacles ignored.
     StraightLine,
     /// A* on the scene's true geometry ([`crate::oracle`]): the fairness check of a suite.
@@ -253,6 +272,7 @@ pub fn decide(
             selection,
             start_goal,
             traversability,
+            goal,
         } => {
             let engine = engine.ok_or_else(|| {
                 Error(format!(
@@ -261,6 +281,7 @@ pub fn decide(
                 ))
             })?;
             let map = engine.network().config.student.map_size;
+            let cell = goal_cell(s.goal, &obs.pose, &obs.intrinsics, map).into();
             let o = InferOptions {
                 candidates: *candidates,
                 steps: *steps,
@@ -269,7 +290,8 @@ pub fn decide(
                     SamplerName::Ddpm => SamplerKind::Ddpm,
                 },
                 seed,
-                goal: Some(goal_cell(s.goal, &obs.pose, &obs.intrinsics, map).into()),
+                goal: (*goal == GoalUse::Exact).then_some(cell),
+                goal_hint: (*goal == GoalUse::Hint).then_some(cell),
                 conditioning: Conditioning {
                     start_goal: *start_goal,
                     traversability: *traversability,
@@ -308,7 +330,7 @@ pub fn decide(
                 inference_ms: Some(p.timings.inference_ms),
             })
         }
-        PolicyKind::TeacherPotentialField => {
+        PolicyKind::TeacherPotentialField { goal: goal_use } => {
             let map = 64;
             // The built-in tables, parsed once per process rather than per planning step.
             static TABLES: std::sync::OnceLock<TeacherTables> = std::sync::OnceLock::new();
@@ -324,7 +346,11 @@ pub fn decide(
                 map,
             );
             let start = Vec2::new((map as f32 - 1.0) / 2.0, map as f32 - 1.0);
-            let goal = goal_cell(s.goal, &obs.pose, &obs.intrinsics, map);
+            let cell = goal_cell(s.goal, &obs.pose, &obs.intrinsics, map);
+            let goal = match goal_use {
+                GoalUse::Exact => cell,
+                GoalUse::Hint => hinted_goal(&teacher, map, start, cell),
+            };
             let cells =
                 potential_field_path(&teacher, map, start, goal, &PotentialField::default());
             // Up to 8 points evenly along the descent, each lifted like a waypoint.
@@ -357,6 +383,15 @@ pub fn decide(
             })
         }
     }
+}
+
+/// The engine's goal rule for a hint ([`GoalUse::Hint`]) applied to a map on the host,
+/// through the CPU mirror of its kernel with the engine's parameters.
+pub fn hinted_goal(t: &[f32], map: usize, start: Vec2, hint: Vec2) -> Vec2 {
+    let p = embodied_diffusion::pipeline::goal_params(map, start.into());
+    let mut goal = [0.0f32; 4];
+    embodied_diffusion::cpu::planning::select_goal(&p, t, &[2.0, hint.x, hint.y, 0.0], &mut goal);
+    Vec2::new(goal[0], goal[1])
 }
 
 /// Gains of the map-space potential field.

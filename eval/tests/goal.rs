@@ -17,21 +17,8 @@ const MAP: usize = 64;
 const AHEAD: f32 = 20.0;
 
 fn params() -> GoalParams {
-    // The engine's own parameters (pipeline.rs): 5x5 smoothing, a quarter map excluded.
-    GoalParams {
-        width: MAP as u32,
-        height: MAP as u32,
-        smooth_radius: 2,
-        start_x: 31.5,
-        start_y: 63.0,
-        exclude_radius: MAP as f32 / 4.0,
-        distance_weight: 0.5,
-        blob_sigma: 2.0,
-        start_goal_gain: 1.0,
-        traversability_gain: 1.0,
-        _pad0: 0,
-        _pad1: 0.0,
-    }
+    // The engine's own parameters.
+    embodied_diffusion::pipeline::goal_params(MAP, [31.5, 63.0])
 }
 
 #[test]

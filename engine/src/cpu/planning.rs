@@ -41,13 +41,22 @@ pub fn goal_score(p: &GoalParams, trav: &[f32], i: usize) -> Option<f32> {
 pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f32]) {
     let wg = crate::kernels::planning::WG as usize;
     let n = (p.width * p.height) as usize;
+    let hinted = request[0] > 1.5;
+    let k_hint = -0.5 / (p.hint_sigma * p.hint_sigma);
     let mut best: Vec<(f32, u32)> = (0..wg)
         .map(|lane| {
             let (mut score, mut index) = (-1.0f32, 0u32);
             for i in (lane..n).step_by(wg) {
-                let Some(s) = goal_score(p, trav, i) else {
+                let Some(mut s) = goal_score(p, trav, i) else {
                     continue;
                 };
+                if hinted {
+                    let w = p.width as usize;
+                    let t = smoothed(p, trav, (i % w) as i32, (i / w) as i32);
+                    let a = (p.start_y - (i / w) as f32) / p.start_y.max(1.0);
+                    let dx = (i % w) as f32 - request[1];
+                    s = t * a * a * (k_hint * dx * dx).exp();
+                }
                 if s > score {
                     score = s;
                     index = i as u32;
@@ -66,8 +75,22 @@ pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f3
         }
         s /= 2;
     }
-    if request[0] > 0.5 {
+    let keep_hint = hinted
+        && smoothed(
+            p,
+            trav,
+            request[1].round() as i32,
+            request[2].round() as i32,
+        ) >= 0.5;
+    if (request[0] > 0.5 && !hinted) || keep_hint {
         goal.copy_from_slice(&[request[1], request[2], 0.0, 1.0]);
+    } else if hinted {
+        goal.copy_from_slice(&[
+            (best[0].1 % p.width) as f32,
+            (best[0].1 / p.width) as f32,
+            best[0].0,
+            2.0,
+        ]);
     } else {
         goal.copy_from_slice(&[
             (best[0].1 % p.width) as f32,
@@ -123,7 +146,7 @@ mod tests {
             blob_sigma: 2.0,
             start_goal_gain: 1.0,
             traversability_gain: 1.0,
-            _pad1: 0.0,
+            hint_sigma: 16.0,
         };
         let mut goal = [0.0f32; 4];
         select_goal(&p, &t, &[0.0; 4], &mut goal);
@@ -136,5 +159,37 @@ mod tests {
         // A caller's goal wins.
         select_goal(&p, &t, &[1.0, 5.0, 60.0, 0.0], &mut goal);
         assert_eq!(goal, [5.0, 60.0, 0.0, 1.0]);
+    }
+
+    /// A barrier as the camera sees it: floor up to row 37, then a wall up to the ceiling
+    /// (T = 0) except through an opening on the right (columns 48-58), where the floor
+    /// beyond shows up to row 12. A hint on the wall moves through the opening; a hint on
+    /// open floor is kept as it is.
+    #[test]
+    fn a_hint_on_a_barrier_moves_to_the_opening_and_one_on_floor_is_kept() {
+        let (w, h) = (64usize, 64usize);
+        let t: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                let wall = y <= 37 && !((48..=58).contains(&x) && y >= 12);
+                if wall {
+                    0.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let p = crate::pipeline::goal_params(w, [31.5, 63.0]);
+        let mut goal = [0.0f32; 4];
+        select_goal(&p, &t, &[2.0, 31.0, 32.0, 0.0], &mut goal);
+        assert!(
+            (46.0..=60.0).contains(&goal[0]) && goal[1] < 36.0 && goal[3] == 2.0,
+            "goal {goal:?}: not through the opening"
+        );
+        select_goal(&p, &t, &[2.0, 20.0, 45.0, 0.0], &mut goal);
+        assert_eq!(goal, [20.0, 45.0, 0.0, 1.0], "a traversable hint is kept");
+        // Without the hint the goal is the far floor, wherever it is most open.
+        select_goal(&p, &t, &[0.0; 4], &mut goal);
+        assert_eq!(goal[3], 0.0);
     }
 }
