@@ -480,7 +480,9 @@ fn selection_never_picks_a_grazing_path_while_a_safe_one_exists() {
     // The detour stops short of the goal: less progress, a lower score for a point body.
     let detour = vec![start, floor(1.5, 1.0), floor(2.5, 1.0)];
     let p = prediction(&[graze, detour], goal, &cam);
-    let body = PlanOptions::ground(0.5).with_body_radius(0.25);
+    let mut body = PlanOptions::ground(0.5).with_body_radius(0.25);
+    // Judge whole paths here (the receding-horizon prefix is tested below).
+    body.score.safety_horizon = f32::INFINITY;
     let plan = p.plan(&depth, &k, &cam, &body).unwrap();
     let (g, d) = (
         plan.candidates[0].score.unwrap(),
@@ -550,4 +552,47 @@ fn selection_never_picks_a_grazing_path_while_a_safe_one_exists() {
         with_safe >= 10 && none_safe >= 1,
         "{with_safe} with a safe candidate, {none_safe} without"
     );
+}
+
+/// A receding-horizon planner needs only the part of a path it drives before it plans again:
+/// a straight path that passes 0.2 m from an obstacle point 2 m ahead is unsafe as a whole,
+/// safe over a 1.5 m horizon, and its safe prefix ends where the body comes within the margin.
+#[test]
+fn the_safe_prefix_ends_where_the_body_comes_within_the_margin() {
+    let path = [Vec3::ZERO, Vec3::new(4.0, 0.0, 0.0)];
+    let obstacles = [Vec3::new(2.0, 0.2, 0.1)];
+    let o = ScoreOptions {
+        planar: true,
+        ..Default::default()
+    };
+    let s = score_path(&path, Vec3::new(4.0, 0.0, 0.0), &obstacles, &o).unwrap();
+    // keep = 0.25 + 0.1: the centre line comes within 0.35 m at x = 2 - sqrt(0.35^2 - 0.2^2).
+    let edge = 2.0 - (0.35f32 * 0.35 - 0.2 * 0.2).sqrt();
+    assert!(
+        (s.safe_length - edge).abs() <= o.sample_spacing + 1e-4,
+        "{s:?} vs {edge}"
+    );
+    assert!(s.safe, "safe over the 1.5 m horizon: {s:?}");
+    let whole = ScoreOptions {
+        safety_horizon: f32::INFINITY,
+        ..o
+    };
+    assert!(
+        !score_path(&path, Vec3::new(4.0, 0.0, 0.0), &obstacles, &whole)
+            .unwrap()
+            .safe
+    );
+    let short = ScoreOptions {
+        safety_horizon: 2.0,
+        ..o
+    };
+    assert!(
+        !score_path(&path, Vec3::new(4.0, 0.0, 0.0), &obstacles, &short)
+            .unwrap()
+            .safe
+    );
+    // A path shorter than the horizon only needs to be safe where it goes.
+    let stub = [Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0)];
+    let s = score_path(&stub, Vec3::new(4.0, 0.0, 0.0), &obstacles, &o).unwrap();
+    assert!(s.safe && (s.safe_length - 1.0).abs() < 1e-4, "{s:?}");
 }

@@ -22,7 +22,7 @@ use glam::{Affine3A, Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
 use crate::oracle::{oracle_path, OracleOptions};
-use crate::robot::RobotPose;
+use crate::robot::{truncate_polyline, RobotPose};
 use crate::world::Scenario;
 use crate::Error;
 
@@ -320,12 +320,17 @@ pub fn decide(
                         .collect()
                 })
             };
-            let chosen = match selection {
-                Selection::Score => plan.selected_candidate(),
-                Selection::First => plan.candidates.first(),
+            // Scored selection follows only the safe prefix of its path (receding horizon);
+            // the unscored baseline follows its first candidate whole.
+            let path = match selection {
+                Selection::Score => plan.selected_candidate().and_then(|c| {
+                    let safe = c.score.map_or(f32::INFINITY, |s| s.safe_length);
+                    lift(c).map(|p| truncate_polyline(&p, safe))
+                }),
+                Selection::First => plan.candidates.first().and_then(lift),
             };
             Ok(Decision {
-                path: chosen.and_then(lift),
+                path: path.filter(|p| p.len() > 1),
                 candidates: plan.candidates.iter().filter_map(lift).collect(),
                 inference_ms: Some(p.timings.inference_ms),
             })

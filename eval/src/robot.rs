@@ -195,6 +195,24 @@ fn point_at(path: &[Vec2], target: f32) -> Vec2 {
     *path.last().expect("non-empty")
 }
 
+/// The first `length` metres of a polyline (all of it when shorter).
+pub fn truncate_polyline(points: &[Vec3], length: f32) -> Vec<Vec3> {
+    let mut out: Vec<Vec3> = points.first().copied().into_iter().collect();
+    let mut s = 0.0f32;
+    for w in points.windows(2) {
+        let l = w[0].distance(w[1]);
+        if s + l >= length {
+            if l > 1e-6 && length > s {
+                out.push(w[0].lerp(w[1], (length - s) / l));
+            }
+            return out;
+        }
+        s += l;
+        out.push(w[1]);
+    }
+    out
+}
+
 /// Length of a polyline.
 pub fn path_length(points: &[Vec3]) -> f32 {
     points.windows(2).map(|w| w[0].distance(w[1])).sum()
@@ -298,5 +316,19 @@ mod tests {
             "at least the shortest look-ahead"
         );
         assert_eq!(tight_pursuit_point(&[], at, 0.5, 0.15, 0.03), None);
+    }
+
+    #[test]
+    fn truncation_keeps_the_first_metres_of_a_path() {
+        let p = [
+            Vec3::ZERO,
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(1.0, 2.0, 0.0),
+        ];
+        let t = truncate_polyline(&p, 1.5);
+        assert_eq!(t, vec![p[0], p[1], Vec3::new(1.0, 0.5, 0.0)]);
+        assert_eq!(truncate_polyline(&p, 10.0), p.to_vec());
+        assert_eq!(truncate_polyline(&p, 0.0), vec![p[0]]);
+        assert!((path_length(&truncate_polyline(&p, 2.2)) - 2.2).abs() < 1e-5);
     }
 }

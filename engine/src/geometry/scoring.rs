@@ -22,8 +22,13 @@ pub struct ScoreOptions {
     /// line, the body's surface is this much closer.
     pub body_radius: f32,
     /// A path is safe when its body surface keeps this distance from every obstacle point
-    /// (or at least no less than at the path's start, where the robot already is).
+    /// (or at least no less than at the path's start, where the robot already is) over its
+    /// first `safety_horizon` metres.
     pub safety_margin: f32,
+    /// How much of a path must be safe (metres along it): what the robot drives before it
+    /// plans again, with room to stop. A receding-horizon planner follows only the safe
+    /// prefix of its path ([`CandidateScore::safe_length`]); infinite: the whole path.
+    pub safety_horizon: f32,
     /// Measure distances in the floor plane (x, y), for a body that is a vertical cylinder
     /// over its path (ground robots, whose path lies on the floor while its obstacle points
     /// stand up to the body's height); false: in 3D (drones).
@@ -40,6 +45,7 @@ impl Default for ScoreOptions {
             sample_spacing: 0.05,
             body_radius: 0.25,
             safety_margin: 0.1,
+            safety_horizon: 1.5,
             planar: false,
         }
     }
@@ -57,6 +63,7 @@ impl ScoreOptions {
             self.safety_margin,
         ];
         if all.iter().any(|v| !v.is_finite() || *v < 0.0)
+            || !(self.safety_horizon > 0.0)
             || self.influence == 0.0
             || self.sample_spacing == 0.0
         {
@@ -71,8 +78,12 @@ impl ScoreOptions {
 pub struct CandidateScore {
     /// goal_weight * progress - repulsion_weight-scaled mean repulsive potential; higher is better.
     pub score: f32,
-    /// The body keeps the safety margin along the whole path (see [`ScoreOptions`]).
+    /// The body keeps the safety margin over the safety horizon, or along the whole path
+    /// where it is shorter (see [`ScoreOptions`]).
     pub safe: bool,
+    /// Length of the path's prefix that keeps the safety margin (metres; the whole length
+    /// when it all does).
+    pub safe_length: f32,
     /// (|goal - first| - |goal - last|) / |goal - first|: 1 ends at the goal, 0 no closer.
     pub progress: f32,
     /// Mean repulsive potential 0.5 (1/d - 1/influence)^2 along the path (before the gain),
@@ -147,9 +158,21 @@ pub fn score_path(
             clearance(p, obstacles)
         }
     };
+    // Safe: never closer than radius + margin, or than the robot already stands.
+    let keep = (o.body_radius + o.safety_margin).min(distance(path[0]));
     let (mut min_c, mut sum_c, mut safe, mut repulsion) = (f32::INFINITY, 0.0f64, 0usize, 0.0f64);
-    for &p in &samples {
+    let (mut along, mut safe_length, mut unsafe_seen) = (0.0f32, 0.0f32, false);
+    for (i, &p) in samples.iter().enumerate() {
+        if i > 0 {
+            along += p.distance(samples[i - 1]);
+        }
         let d = distance(p);
+        if d < keep {
+            unsafe_seen = true;
+        }
+        if !unsafe_seen {
+            safe_length = along;
+        }
         min_c = min_c.min(d);
         sum_c += d as f64;
         if d > o.safe_clearance {
@@ -161,8 +184,6 @@ pub fn score_path(
             repulsion += 0.5 * ((1.0 / surface - 1.0 / o.influence) as f64).powi(2);
         }
     }
-    // Safe: never closer than radius + margin, or than the robot already stands.
-    let keep = (o.body_radius + o.safety_margin).min(distance(path[0]));
     let n = samples.len();
     let repulsion = (repulsion / n as f64) as f32;
     let first = path[0];
@@ -171,7 +192,8 @@ pub fn score_path(
     let progress = (start_distance - goal.distance(last)) / start_distance;
     Ok(CandidateScore {
         score: o.goal_weight * progress - o.repulsion_weight * repulsion,
-        safe: min_c >= keep,
+        safe: safe_length >= o.safety_horizon.min(along) - 1e-4,
+        safe_length,
         progress,
         repulsion,
         min_clearance: min_c,
