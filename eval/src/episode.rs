@@ -1,6 +1,7 @@
 //! One closed-loop episode: render -> decide -> track for one planning period -> repeat,
 //! until the goal region is reached, the body collides (clearance below its radius) or the
-//! time limit passes.
+//! time limit passes. Without a usable path the robot turns in place to look around (a
+//! sweep around the goal's bearing) and plans again.
 
 use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
@@ -55,6 +56,9 @@ pub struct EpisodeResult {
     pub snapshots: Vec<Snapshot>,
 }
 
+/// Beyond one planning period's drive, the part of a path that must also be safe (metres).
+pub const STOPPING_ROOM_M: f32 = 0.25;
+
 /// Runs one episode. `engine` is needed by diffusion policies only.
 pub fn run_episode(
     s: &Scenario,
@@ -84,6 +88,8 @@ pub fn run_episode(
     let mut trace = vec![robot.position];
     let (mut min_clearance, mut safe, mut points) = (f32::INFINITY, 0usize, 0usize);
     let (mut replans, mut no_path) = (0usize, 0usize);
+    // Consecutive replans without a usable path: the scan's step.
+    let mut stuck = 0usize;
     let mut inference = Vec::new();
     let mut snapshots = Vec::new();
     let goal_xy = s.goal.truncate();
@@ -98,14 +104,32 @@ pub fn run_episode(
         let seed = (s.seed as u32)
             .wrapping_mul(7919)
             .wrapping_add(replans as u32);
-        let d = decide(policy, engine.as_deref_mut(), s, &robot, &obs, seed)?;
+        let horizon = limits.speed * settings.planning_period_s + STOPPING_ROOM_M;
+        let d = decide(
+            policy,
+            engine.as_deref_mut(),
+            s,
+            &robot,
+            &obs,
+            seed,
+            horizon,
+        )?;
         replans += 1;
         if let Some(ms) = d.inference_ms {
             inference.push(ms);
         }
-        if d.path.is_none() {
+        // No usable path: turn in place and look again, sweeping wider each time around
+        // the goal's bearing (+45, -45, +90, -90, +135, -135 degrees, then from the start).
+        let scan_heading = if d.path.is_none() {
             no_path += 1;
-        }
+            stuck += 1;
+            let sweep = [45f32, -45.0, 90.0, -90.0, 135.0, -135.0][(stuck - 1) % 6];
+            let to_goal = goal_xy - robot.position.truncate();
+            Some(to_goal.y.atan2(to_goal.x) + sweep.to_radians())
+        } else {
+            stuck = 0;
+            None
+        };
         if snapshots.len() < settings.snapshots {
             snapshots.push(Snapshot {
                 at: robot.position,
@@ -129,7 +153,11 @@ pub fn run_episode(
             });
             match target {
                 Some(target) => robot.step_toward(target, dt, mobility, &limits),
-                None => robot.turn_toward(goal_xy, dt, &limits),
+                None => {
+                    let h = scan_heading.expect("no path means a scan heading");
+                    let look = robot.position.truncate() + Vec2::new(h.cos(), h.sin());
+                    robot.turn_toward(look, dt, &limits)
+                }
             }
             step += 1;
             trace.push(robot.position);

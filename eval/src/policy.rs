@@ -227,7 +227,9 @@ pub fn plan_options(s: &Scenario) -> PlanOptions {
     .with_body_radius(s.embodiment.radius)
 }
 
-/// Runs a policy on an observation.
+/// Runs a policy on an observation. `safety_horizon`: how far along its path the robot
+/// drives before it plans again, plus room to stop (metres): the part of a candidate that
+/// must be safe.
 #[allow(clippy::too_many_arguments)]
 pub fn decide(
     policy: &PolicySpec,
@@ -236,6 +238,7 @@ pub fn decide(
     robot: &RobotPose,
     obs: &Observation,
     seed: u32,
+    safety_horizon: f32,
 ) -> Result<Decision, Error> {
     let to_world = base_to_world(&obs.pose);
     let depth = DepthImage::from_metres(
@@ -244,7 +247,8 @@ pub fn decide(
         obs.render.depth.clone(),
     )?;
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
-    let options = plan_options(s);
+    let mut options = plan_options(s);
+    options.score.safety_horizon = safety_horizon;
     match &policy.kind {
         PolicyKind::StraightLine => Ok(Decision {
             path: Some(vec![

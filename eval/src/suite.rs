@@ -242,5 +242,46 @@ mod tests {
             err(&base.replace(r#""name":"x","#, r#""name":"x","settings":{"dt_s":-1},"#))
                 .contains("settings.dt_s")
         );
+        // Goal use and tracking are options with defaults; the oracle's margin is checked.
+        let exact = Suite::from_json(
+            &base.replace(
+                r#""type":"straight_line""#,
+                r#""type":"diffusion","goal":"exact""#,
+            ),
+            "t",
+        )
+        .unwrap();
+        assert!(matches!(
+            exact.policies[0].kind,
+            crate::policy::PolicyKind::Diffusion {
+                goal: crate::policy::GoalUse::Exact,
+                ..
+            }
+        ));
+        let pf = Suite::from_json(
+            &base.replace("straight_line", "teacher_potential_field"),
+            "t",
+        )
+        .unwrap();
+        assert!(matches!(
+            pf.policies[0].kind,
+            crate::policy::PolicyKind::TeacherPotentialField {
+                goal: crate::policy::GoalUse::Hint
+            }
+        ));
+        assert!(err(&base.replace(
+            r#""type":"straight_line""#,
+            r#""type":"oracle","margin":-1"#
+        ))
+        .contains("oracle margin"));
+        let pursuit = Suite::from_json(
+            &base.replace(
+                r#""name":"x","#,
+                r#""name":"x","settings":{"tracking":"pursuit"},"#,
+            ),
+            "t",
+        )
+        .unwrap();
+        assert_eq!(pursuit.settings.tracking, Tracking::Pursuit);
     }
 }
