@@ -4,7 +4,7 @@
 
 use embodied_diffusion::geometry::{camera_to_base_from_state, DepthImage};
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
-use embodied_diffusion_eval::policy::{goal_cell, plan_options};
+use embodied_diffusion_eval::policy::{goal_view, plan_options, visible};
 use embodied_diffusion_eval::world::Scenario;
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
 use embodied_diffusion_scenes::SceneKind;
@@ -30,7 +30,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ..Default::default()
         },
     )?;
-    let cell = goal_cell(s.goal, &pose, &k, 64);
+    let (cell, target) = goal_view(s.goal, &pose, &k, 64);
+    let depth = DepthImage::from_metres(r.width, r.height, r.depth.clone())?;
+    // As the method's policy does: a visible goal is the goal, an occluded one a hint.
+    let hint = !visible(target, &pose, &k, &depth);
     let p = engine.infer(
         &Frame {
             width: r.width,
@@ -42,12 +45,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             embodiment: s.embodiment.name,
         },
         &InferOptions {
-            goal_hint: Some(cell.into()),
+            goal: (!hint).then_some(cell.into()),
+            goal_hint: hint.then_some(cell.into()),
             ..Default::default()
         },
     )?;
     println!(
-        "start {:?} goal {:?}; hint cell {cell} -> goal cell {:?} (caller's: {})",
+        "start {:?} goal {:?}; cell {cell} (occluded, so a hint: {hint}) -> goal cell {:?} (caller's: {})",
         s.start, s.goal, p.goal, p.goal_from_caller
     );
     if let Ok(dir) = std::env::var("PLAN_STEP_OUT") {
@@ -72,7 +76,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .unwrap()
             .save(format!("{dir}/teacher.png"))?;
     }
-    let depth = DepthImage::from_metres(r.width, r.height, r.depth.clone())?;
     let plan = p.plan(
         &depth,
         &k,

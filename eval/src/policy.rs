@@ -41,10 +41,11 @@ pub enum Selection {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum GoalUse {
-    /// As a hint: the cell itself where the map finds it traversable, else the most
-    /// traversable distant region near it (the engine's `InferOptions::goal_hint`; for the
-    /// teacher baseline the same rule on the teacher map). A goal behind a barrier becomes
-    /// the opening toward it.
+    /// The cell as the goal where the camera sees the goal point (the depth at its pixel is
+    /// not nearer, [`visible`]); where it is occluded, as a hint: the cell itself where the
+    /// map finds it traversable, else the deepest traversable region in its direction (the
+    /// engine's `InferOptions::goal_hint`; for the teacher baseline the same rule on the
+    /// teacher map). A goal behind a barrier becomes the opening toward it.
     #[default]
     Hint,
     /// The cell as the goal, even on a wall.
@@ -183,6 +184,12 @@ pub fn base_to_world(pose: &[f32; 6]) -> Affine3A {
 
 /// The goal's map cell (see the module documentation); always inside the map.
 pub fn goal_cell(goal: Vec3, pose: &[f32; 6], k: &Intrinsics, map: usize) -> Vec2 {
+    goal_view(goal, pose, k, map).0
+}
+
+/// The goal's map cell and the world point it shows: the goal itself when in view, else
+/// the stand-in 2.5 m toward it.
+pub fn goal_view(goal: Vec3, pose: &[f32; 6], k: &Intrinsics, map: usize) -> (Vec2, Vec3) {
     let world_to_camera = camera_to_world(pose).inverse();
     let to_cell = |pixel: Vec2| {
         let m = map as f32;
@@ -199,7 +206,7 @@ pub fn goal_cell(goal: Vec3, pose: &[f32; 6], k: &Intrinsics, map: usize) -> Vec
         .project(optical)
         .filter(|&p| optical.z > 0.1 && in_image(p))
     {
-        return to_cell(pixel);
+        return (to_cell(pixel), goal);
     }
     let camera = Vec2::new(pose[0], pose[1]);
     let to_goal = goal.truncate() - camera;
@@ -212,9 +219,24 @@ pub fn goal_cell(goal: Vec3, pose: &[f32; 6], k: &Intrinsics, map: usize) -> Vec
     let toward = Vec3::new(camera.x + d * b.cos(), camera.y + d * b.sin(), goal.z);
     let optical = world_to_camera.transform_point3(toward);
     match k.project(optical).filter(|_| optical.z > 0.1) {
-        Some(pixel) => to_cell(pixel),
+        Some(pixel) => (to_cell(pixel), toward),
         // Straight down or behind (cannot happen with a level camera): the map's centre.
-        None => Vec2::splat((map as f32 - 1.0) * 0.5),
+        None => (Vec2::splat((map as f32 - 1.0) * 0.5), toward),
+    }
+}
+
+/// Whether the camera sees `point` (world) rather than a surface in front of it: the depth
+/// at its pixel is no nearer than the point (within 0.2 m), or there is no depth there.
+/// An occluded goal needs a way around; a visible one is where to go.
+pub fn visible(point: Vec3, pose: &[f32; 6], k: &Intrinsics, depth: &DepthImage) -> bool {
+    let optical = camera_to_world(pose).inverse().transform_point3(point);
+    let Some(pixel) = k.project(optical).filter(|_| optical.z > 0.1) else {
+        return false;
+    };
+    let range = embodied_diffusion::geometry::DepthRange::default();
+    match depth.robust_depth(pixel, 2, &range) {
+        Some(z) => z >= optical.z - 0.2,
+        None => true,
     }
 }
 
@@ -285,7 +307,11 @@ pub fn decide(
                 ))
             })?;
             let map = engine.network().config.student.map_size;
-            let cell = goal_cell(s.goal, &obs.pose, &obs.intrinsics, map).into();
+            let (cell, target) = goal_view(s.goal, &obs.pose, &obs.intrinsics, map);
+            // A goal in plain view is the goal; an occluded one only a hint.
+            let hint =
+                *goal == GoalUse::Hint && !visible(target, &obs.pose, &obs.intrinsics, &depth);
+            let cell: [f32; 2] = cell.into();
             let o = InferOptions {
                 candidates: *candidates,
                 steps: *steps,
@@ -294,8 +320,8 @@ pub fn decide(
                     SamplerName::Ddpm => SamplerKind::Ddpm,
                 },
                 seed,
-                goal: (*goal == GoalUse::Exact).then_some(cell),
-                goal_hint: (*goal == GoalUse::Hint).then_some(cell),
+                goal: (!hint).then_some(cell),
+                goal_hint: hint.then_some(cell),
                 conditioning: Conditioning {
                     start_goal: *start_goal,
                     traversability: *traversability,
@@ -355,10 +381,12 @@ pub fn decide(
                 map,
             );
             let start = Vec2::new((map as f32 - 1.0) / 2.0, map as f32 - 1.0);
-            let cell = goal_cell(s.goal, &obs.pose, &obs.intrinsics, map);
+            let (cell, target) = goal_view(s.goal, &obs.pose, &obs.intrinsics, map);
             let goal = match goal_use {
-                GoalUse::Exact => cell,
-                GoalUse::Hint => hinted_goal(&teacher, map, start, cell),
+                GoalUse::Hint if !visible(target, &obs.pose, &obs.intrinsics, &depth) => {
+                    hinted_goal(&teacher, map, start, cell)
+                }
+                _ => cell,
             };
             let cells =
                 potential_field_path(&teacher, map, start, goal, &PotentialField::default());
@@ -528,6 +556,27 @@ mod tests {
         // A goal to the right of a robot turned left projects right of centre.
         let turned = [0.0, 0.0, 0.3, 0.0, 0.12, 0.5];
         assert!(goal_cell(Vec3::new(4.0, 0.0, 0.0), &turned, &k(), 64).x > 40.0);
+    }
+
+    /// Behind a gate barrier the goal is occluded (the camera sees the barrier nearer than
+    /// the goal); in an empty room it is in plain view.
+    #[test]
+    fn an_occluded_goal_is_not_visible_and_an_open_one_is() {
+        use embodied_diffusion_scenes::render::render;
+        let s = Scenario::new("G", embodied_diffusion_scenes::SceneKind::Gate, 0, "ugv").unwrap();
+        let pose = s.start.camera_state(s.embodiment.pitch.0);
+        let k = k();
+        let seen = |scene: &embodied_diffusion_scenes::Scene| {
+            let r = render(scene, &pose, &k);
+            let depth = DepthImage::from_metres(r.width, r.height, r.depth).unwrap();
+            visible(goal_view(s.goal, &pose, &k, 64).1, &pose, &k, &depth)
+        };
+        assert!(!seen(&s.scene), "the goal behind the barrier");
+        let empty = embodied_diffusion_scenes::Scene {
+            solids: vec![],
+            ..s.scene.clone()
+        };
+        assert!(seen(&empty), "the goal in an empty room");
     }
 
     #[test]

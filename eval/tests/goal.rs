@@ -26,7 +26,7 @@ fn the_chosen_goal_lies_well_ahead_of_the_start() {
     let tables = TeacherTables::builtin();
     let k = intrinsics_for(112, 112, 70.0);
     let mut engine = Engine::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/default.safetensors"),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/default.safetensors"),
         &EngineOptions {
             backend: BackendChoice::Cpu,
             ..Default::default()

@@ -63,7 +63,8 @@ impl ScoreOptions {
             self.safety_margin,
         ];
         if all.iter().any(|v| !v.is_finite() || *v < 0.0)
-            || !(self.safety_horizon > 0.0)
+            || self.safety_horizon.is_nan()
+            || self.safety_horizon <= 0.0
             || self.influence == 0.0
             || self.sample_spacing == 0.0
         {
