@@ -5,6 +5,7 @@
 use embodied_diffusion::geometry::Mobility;
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
+use std::f32::consts::FRAC_1_SQRT_2;
 
 /// Where the robot is: its camera position (x, y, camera height) and heading.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -75,14 +76,18 @@ impl RobotPose {
         match mobility {
             Mobility::Ground => {
                 // Unicycle: turn toward the target at most turn_rate; drive forward only, slower
-                // the larger the heading error, and stop at the target.
+                // the larger the heading error, not at all beyond 45 degrees (turn first: a
+                // body that drives while it turns sweeps toward what it faces), and stop at
+                // the target.
                 let error = if distance > 1e-4 {
                     wrap_angle(to.y.atan2(to.x) - self.yaw)
                 } else {
                     0.0
                 };
                 let w = (2.5 * error).clamp(-l.turn_rate, l.turn_rate);
-                let v = (l.speed * error.cos().max(0.0)).min(distance / dt);
+                let aligned =
+                    ((error.cos() - FRAC_1_SQRT_2) / (1.0 - FRAC_1_SQRT_2)).clamp(0.0, 1.0);
+                let v = (l.speed * aligned).min(distance / dt);
                 self.yaw = wrap_angle(self.yaw + w * dt);
                 self.position.x += v * self.yaw.cos() * dt;
                 self.position.y += v * self.yaw.sin() * dt;
