@@ -397,6 +397,7 @@ fn plan_json(plan: &Plan) -> serde_json::Value {
     json!({
         "frame": "base: x forward, y left, z up, metres; origin on the floor below the camera",
         "selected": plan.selected,
+        "best_scored": plan.best_scored,
         "robot": v3(plan.robot),
         "goal": v3(plan.goal_base),
         "goal_depth_valid": plan.goal_depth_valid,
@@ -410,6 +411,8 @@ fn plan_json(plan: &Plan) -> serde_json::Value {
             "min_clearance": c.score.map(|s| finite(s.min_clearance)),
             "mean_clearance": c.score.map(|s| finite(s.mean_clearance)),
             "safe_fraction": c.score.map(|s| s.safe_fraction),
+            "safe": c.score.map(|s| s.safe),
+            "safe_length": c.score.map(|s| finite(s.safe_length)),
         })).collect::<Vec<_>>(),
     })
 }

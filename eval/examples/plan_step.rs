@@ -32,8 +32,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     )?;
     let (cell, target) = goal_view(s.goal, &pose, &k, 64);
     let depth = DepthImage::from_metres(r.width, r.height, r.depth.clone())?;
-    // As the method's policy does: a visible goal is the goal, an occluded one a hint.
-    let hint = !visible(target, &pose, &k, &depth);
+    // PLAN_STEP_GOAL=exact_where_visible: a visible goal is the goal, an occluded one a
+    // hint; else (the method's default) always a hint.
+    let hint = std::env::var("PLAN_STEP_GOAL").as_deref() != Ok("exact_where_visible")
+        || !visible(target, &pose, &k, &depth);
     let p = engine.infer(
         &Frame {
             width: r.width,
@@ -51,7 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
     )?;
     println!(
-        "start {:?} goal {:?}; cell {cell} (occluded, so a hint: {hint}) -> goal cell {:?} (caller's: {})",
+        "start {:?} goal {:?}; cell {cell} (as a hint: {hint}) -> goal cell {:?} (caller's: {})",
         s.start, s.goal, p.goal, p.goal_from_caller
     );
     if let Ok(dir) = std::env::var("PLAN_STEP_OUT") {

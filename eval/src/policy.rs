@@ -41,15 +41,30 @@ pub enum Selection {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum GoalUse {
-    /// The cell as the goal where the camera sees the goal point (the depth at its pixel is
-    /// not nearer, [`visible`]); where it is occluded, as a hint: the cell itself where the
-    /// map finds it traversable, else the deepest traversable region in its direction (the
-    /// engine's `InferOptions::goal_hint`; for the teacher baseline the same rule on the
-    /// teacher map). A goal behind a barrier becomes the opening toward it.
+    /// As a hint: the cell itself where the map finds it traversable, else the deepest
+    /// traversable region in its direction (the engine's `InferOptions::goal_hint`; for the
+    /// teacher baseline the same rule on the teacher map). A goal behind a barrier becomes
+    /// the opening toward it.
     #[default]
     Hint,
     /// The cell as the goal, even on a wall.
     Exact,
+    /// The cell as the goal where the camera sees the goal point (the depth at its pixel is
+    /// not nearer, [`visible`]), a hint where it is occluded. A drone's goal in plain view
+    /// at flight height shows the wall behind it: an untraversable cell that the model
+    /// draws no path to (measured in eval/RESULTS.md).
+    ExactWhereVisible,
+}
+
+impl GoalUse {
+    /// Whether the goal cell of the world point `target` goes to the planner as a hint.
+    fn as_hint(self, target: Vec3, obs: &Observation, depth: &DepthImage) -> bool {
+        match self {
+            GoalUse::Hint => true,
+            GoalUse::Exact => false,
+            GoalUse::ExactWhereVisible => !visible(target, &obs.pose, &obs.intrinsics, depth),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -309,8 +324,7 @@ pub fn decide(
             let map = engine.network().config.student.map_size;
             let (cell, target) = goal_view(s.goal, &obs.pose, &obs.intrinsics, map);
             // A goal in plain view is the goal; an occluded one only a hint.
-            let hint =
-                *goal == GoalUse::Hint && !visible(target, &obs.pose, &obs.intrinsics, &depth);
+            let hint = goal.as_hint(target, obs, &depth);
             let cell: [f32; 2] = cell.into();
             let o = InferOptions {
                 candidates: *candidates,
@@ -382,11 +396,10 @@ pub fn decide(
             );
             let start = Vec2::new((map as f32 - 1.0) / 2.0, map as f32 - 1.0);
             let (cell, target) = goal_view(s.goal, &obs.pose, &obs.intrinsics, map);
-            let goal = match goal_use {
-                GoalUse::Hint if !visible(target, &obs.pose, &obs.intrinsics, &depth) => {
-                    hinted_goal(&teacher, map, start, cell)
-                }
-                _ => cell,
+            let goal = if goal_use.as_hint(target, obs, &depth) {
+                hinted_goal(&teacher, map, start, cell)
+            } else {
+                cell
             };
             let cells =
                 potential_field_path(&teacher, map, start, goal, &PotentialField::default());
