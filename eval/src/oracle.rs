@@ -150,18 +150,21 @@ impl Grid {
     }
 }
 
-/// True when a body of clearance `keep` (radius plus margin) can move from `from` to `to`
-/// (world x, y) in `scene` on a grid of `cell`, within the height band `band`.
-pub fn reachable(
-    scene: &Scene,
-    band: (f32, f32),
-    from: Vec2,
-    to: Vec2,
-    keep: f32,
-    cell: f32,
-) -> bool {
-    let grid = Grid::new(scene, band, cell);
-    grid.astar(grid.index(from), grid.index(to), keep).is_some()
+/// Which floor points a body in a height band can reach in a scene: the oracle's grid,
+/// built once and asked for many goals.
+pub struct Reachability(Grid);
+
+impl Reachability {
+    pub fn new(scene: &Scene, band: (f32, f32), cell: f32) -> Self {
+        Reachability(Grid::new(scene, band, cell))
+    }
+
+    /// True when a body of clearance `keep` (radius plus margin) can move from `from` to
+    /// `to` (world x, y).
+    pub fn reachable(&self, from: Vec2, to: Vec2, keep: f32) -> bool {
+        let g = &self.0;
+        g.astar(g.index(from), g.index(to), keep).is_some()
+    }
 }
 
 /// True when every point of the segment (every half cell) keeps `keep` of body clearance.

@@ -7,7 +7,7 @@ use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::oracle::{reachable, OracleOptions};
+use crate::oracle::{OracleOptions, Reachability};
 use crate::robot::RobotPose;
 
 /// Clearance beyond the body radius that a route from start to goal must keep on the true
@@ -57,6 +57,7 @@ impl Scenario {
         };
         let goal_x = r.max.x - 0.8;
         let margin = e.radius + 0.25;
+        let routes = Reachability::new(&scene, band, OracleOptions::default().cell);
         let mut goal_y = None;
         for _ in 0..64 {
             let y = rng
@@ -65,14 +66,7 @@ impl Scenario {
             // Free, and reachable from the start by the body with a margin (on the true
             // geometry: the oracle's grid), so that no episode is impossible.
             if scene.body_fits(at, e.radius + 0.1, band.0, band.1)
-                && reachable(
-                    &scene,
-                    band,
-                    start.position.truncate(),
-                    at,
-                    e.radius + REACHABLE_MARGIN,
-                    OracleOptions::default().cell,
-                )
+                && routes.reachable(start.position.truncate(), at, e.radius + REACHABLE_MARGIN)
             {
                 goal_y = Some(y);
                 break;

@@ -37,26 +37,38 @@ pub fn goal_score(p: &GoalParams, trav: &[f32], i: usize) -> Option<f32> {
     )
 }
 
+/// The goal score of cell `i` toward a hint in column `hint_x`: smoothed T * (ahead /
+/// start_y)^2 * exp(-dx^2 / (2 hint_sigma^2)), dx the column offset; `None` where
+/// [`goal_score`] excludes the cell.
+pub fn hint_score(p: &GoalParams, trav: &[f32], i: usize, hint_x: f32) -> Option<f32> {
+    let w = p.width as usize;
+    let ahead = p.start_y - (i / w) as f32;
+    if ahead < p.exclude_radius {
+        return None;
+    }
+    let a = ahead / p.start_y.max(1.0);
+    let dx = (i % w) as f32 - hint_x;
+    let k_hint = -0.5 / (p.hint_sigma * p.hint_sigma);
+    Some(smoothed(p, trav, (i % w) as i32, (i / w) as i32) * a * a * (k_hint * dx * dx).exp())
+}
+
 /// CPU mirror of `shaders/planning.wgsl::select_goal` (per-lane best, then tree reduce).
 pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f32]) {
     let wg = crate::kernels::planning::WG as usize;
     let n = (p.width * p.height) as usize;
     let hinted = request[0] > 1.5;
-    let k_hint = -0.5 / (p.hint_sigma * p.hint_sigma);
     let mut best: Vec<(f32, u32)> = (0..wg)
         .map(|lane| {
             let (mut score, mut index) = (-1.0f32, 0u32);
             for i in (lane..n).step_by(wg) {
-                let Some(mut s) = goal_score(p, trav, i) else {
+                let candidate = if hinted {
+                    hint_score(p, trav, i, request[1])
+                } else {
+                    goal_score(p, trav, i)
+                };
+                let Some(s) = candidate else {
                     continue;
                 };
-                if hinted {
-                    let w = p.width as usize;
-                    let t = smoothed(p, trav, (i % w) as i32, (i / w) as i32);
-                    let a = (p.start_y - (i / w) as f32) / p.start_y.max(1.0);
-                    let dx = (i % w) as f32 - request[1];
-                    s = t * a * a * (k_hint * dx * dx).exp();
-                }
                 if s > score {
                     score = s;
                     index = i as u32;
