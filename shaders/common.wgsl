@@ -31,10 +31,10 @@ const ACT_SIGMOID: u32 = 3u;
 
 fn activate(x: f32, act: u32) -> f32 {
     switch act {
-        case 1u: { return gelu_erf(x); }
-        case 2u: { return silu(x); }
-        case 3u: { return sigmoid(x); }
-        default: { return x; }
+        case ACT_GELU: { return gelu_erf(x); }
+        case ACT_SILU: { return silu(x); }
+        case ACT_SIGMOID: { return sigmoid(x); }
+        case ACT_NONE, default: { return x; }
     }
 }
 

@@ -16,7 +16,7 @@ struct StepCoefficients {
 
 struct SamplerParams {
     n: u32, step: u32, model_offset: u32, noise_offset: u32,
-    _unused: u32, noise_stream: u32, _pad0: u32, _pad1: u32,
+    noise_stream: u32, _pad0: u32, _pad1: u32, _pad2: u32,
 }
 
 override WG: u32 = 256u;

@@ -4,7 +4,7 @@
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::native::{thread_pool, NativeGraph, NativeOptions};
 use embodied_diffusion::ops::seed_tensor_data;
-use embodied_diffusion::pipeline::{run_inference, InferOptions, StepPlan};
+use embodied_diffusion::pipeline::{run_inference, InferOptions, InferenceInputs, StepPlan};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -34,10 +34,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &net,
         &plan_steps,
         k,
-        &pixels,
-        &state,
-        &request,
-        &seed,
+        InferenceInputs {
+            pixels: &pixels,
+            state: &state,
+            request: &request,
+            seed: &seed,
+        },
     )?;
     g.output(&out.samples)?;
     let mut plan = g.build()?;

@@ -652,9 +652,11 @@ fn soak(a: &SoakArgs, base: &EngineOptions) -> Result<(), String> {
         &f,
         &state,
         &o,
-        a.iterations,
-        a.warmup,
-        4,
+        embodied_diffusion_conformance::soak::SoakOptions {
+            iterations: a.iterations,
+            warmup: a.warmup,
+            seeds: 4,
+        },
         &mut |i| bar.set_position(i as u64),
     )
     .map_err(|e| e.to_string())?;

@@ -108,8 +108,8 @@ pub fn trajectories(
                     + ((x as f32 / w as f32 * m) as usize).min(p.map_size - 1);
                 let a = (heat[cell] / max).powi(2) * 0.8;
                 let px = img.get_pixel_mut(x, y);
-                for c in 0..3 {
-                    px.0[c] = (px.0[c] as f32 * (1.0 - a) + colour[c] as f32 * a) as u8;
+                for (v, &c) in px.0.iter_mut().zip(&colour) {
+                    *v = (*v as f32 * (1.0 - a) + c as f32 * a) as u8;
                 }
             }
         }

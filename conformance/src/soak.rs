@@ -25,12 +25,10 @@ pub struct SoakReport {
 }
 
 impl SoakReport {
-    /// Host memory growth from the end of warm-up to the end, bytes (0 when unknown).
-    pub fn rss_growth_bytes(&self) -> i64 {
-        match (self.rss_after_warmup_bytes, self.rss_end_bytes) {
-            (Some(a), Some(b)) => b as i64 - a as i64,
-            _ => 0,
-        }
+    /// Host memory growth from the end of warm-up to the end, bytes; None where the
+    /// platform does not report resident memory.
+    pub fn rss_growth_bytes(&self) -> Option<i64> {
+        Some(self.rss_end_bytes? as i64 - self.rss_after_warmup_bytes? as i64)
     }
 }
 
@@ -64,25 +62,37 @@ impl std::fmt::Display for SoakReport {
     }
 }
 
-/// Resident set size of this process (Linux `/proc/self/statm`).
+/// Resident set size of this process: `memory-stats` reads it on Linux (with the real
+/// page size), macOS and Windows.
 pub fn resident_bytes() -> Option<u64> {
-    let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
-    let pages: u64 = statm.split_whitespace().nth(1)?.parse().ok()?;
-    Some(pages * 4096)
+    memory_stats::memory_stats().map(|m| m.physical_mem as u64)
 }
 
-/// Runs `iterations` inferences (seeds cycling through `seeds` values), the first `warmup`
-/// of them uncounted; `progress(i)` after each.
+/// How long a soak runs.
+#[derive(Debug, Clone, Copy)]
+pub struct SoakOptions {
+    /// Inferences in all.
+    pub iterations: usize,
+    /// The first inferences, not counted in the latencies nor in the growth.
+    pub warmup: usize,
+    /// Seeds cycle through this many values, each checked against its first output.
+    pub seeds: u32,
+}
+
+/// Runs `soak.iterations` inferences; `progress(i)` after each.
 pub fn soak(
     engine: &mut Engine,
     frame: &Frame<'_>,
     state: &RobotState<'_>,
     options: &InferOptions,
-    iterations: usize,
-    warmup: usize,
-    seeds: u32,
+    soak: SoakOptions,
     progress: &mut dyn FnMut(usize),
 ) -> Result<SoakReport> {
+    let SoakOptions {
+        iterations,
+        warmup,
+        seeds,
+    } = soak;
     let seeds = seeds.max(1);
     let mut first: Vec<Option<Vec<Vec<f32>>>> = vec![None; seeds as usize];
     let mut latencies = Vec::with_capacity(iterations);

@@ -88,13 +88,13 @@ fn config(store: &TensorStore) -> Result<serde_json::Value> {
 /// here, before any GPU work (the fuzz target `vectors` calls this).
 pub enum Vector {
     Dinov2 {
-        model: Dinov2,
+        model: Box<Dinov2>,
         pixels: HostTensor,
         last_hidden_state: HostTensor,
         pooler_output: HostTensor,
     },
     UNet {
-        model: UNet,
+        model: Box<UNet>,
         sample: HostTensor,
         timestep: HostTensor,
         context: HostTensor,
@@ -137,7 +137,7 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Vector> {
             let mut weights = store.split_prefix("weights.");
             let model = Dinov2::from_store(config, &mut weights)?;
             Ok(Vector::Dinov2 {
-                model,
+                model: Box::new(model),
                 pixels: store.take_any("inputs.pixel_values")?,
                 last_hidden_state: store.take_any("outputs.last_hidden_state")?,
                 pooler_output: store.take_any("outputs.pooler_output")?,
@@ -148,7 +148,7 @@ pub fn parse(bytes: &[u8], file: &str) -> Result<Vector> {
             let mut weights = store.split_prefix("weights.");
             let model = UNet::from_store(config, &mut weights)?;
             Ok(Vector::UNet {
-                model,
+                model: Box::new(model),
                 sample: store.take_any("inputs.sample")?,
                 timestep: store.take_any("inputs.timestep")?,
                 context: store.take_any("inputs.encoder_hidden_states")?,

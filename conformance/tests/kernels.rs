@@ -701,8 +701,48 @@ fn resize_matches_cpu_mirror() {
 }
 
 #[test]
+fn bicubic_reproduces_pytorch_on_an_asymmetric_case() {
+    // An input with no symmetry, up (3x5 -> 4x7) and down (3x5 -> 2x3), so that a tap
+    // mirrored or shifted on either axis shows. Numbers printed by torch 2.15.0:
+    // F.interpolate(x, size=s, mode="bicubic", align_corners=False). The GPU and native
+    // kernels are checked against this mirror at other shapes (`resize_*` above, native.rs).
+    use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
+    #[rustfmt::skip]
+    let x = [
+        0.3f32, -1.2, 2.5, 0.0, 4.1,
+        1.7, 0.4, -0.6, 3.3, -2.2,
+        -0.9, 2.8, 1.1, -3.5, 0.6,
+    ];
+    let x = CpuTensor::new(x.to_vec(), &[1, 1, 3, 5]).unwrap();
+    #[rustfmt::skip]
+    let up = [
+        0.318718f32, -1.102825, -0.2857389, 2.72251, 0.1969355, 1.463097, 4.929182,
+        1.632399, 0.2855367, -0.557524, 0.3303222, 2.563117, 1.823707, -0.4810576,
+        0.8756682, 1.406375, 0.9638879, -0.3279785, 1.066861, 0.0743158, -2.12681,
+        -1.406127, 1.451943, 3.182069, 1.222021, -3.213535, -2.524351, 1.17796,
+    ];
+    let down = [
+        0.04753361f32,
+        1.737891,
+        2.032717,
+        0.6434969,
+        0.6058594,
+        -0.891696,
+    ];
+    for ((oh, ow), want) in [((4, 7), &up[..]), ((2, 3), &down[..])] {
+        let y = CpuBackend.resize_bicubic(&x, oh, ow).unwrap();
+        for (i, (g, w)) in y.data.iter().zip(want).enumerate() {
+            assert!(
+                (g - w).abs() < 2e-6 * (1.0 + w.abs()),
+                "{oh}x{ow} element {i}: {g} vs PyTorch {w}"
+            );
+        }
+    }
+}
+
+#[test]
 fn bicubic_reproduces_pytorch_on_a_known_case() {
-    // torch.nn.functional.interpolate(torch.arange(16.).reshape(1,1,4,4), size=(3,5),
+    // torch.nn.functional.interpolate(torch.arange(16.).reshape(1,1,4,4), size=(2,2),
     // mode="bicubic", align_corners=False), computed by hand from PyTorch's formula.
     use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
     let x = CpuTensor::new((0..16).map(|v| v as f32).collect(), &[1, 1, 4, 4]).unwrap();

@@ -5,7 +5,7 @@
 
 use embodied_diffusion::model::network::Preset;
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
-use embodied_diffusion_conformance::soak::soak;
+use embodied_diffusion_conformance::soak::{soak, SoakOptions};
 
 #[test]
 fn many_inferences_keep_memory_and_resources_flat_and_results_deterministic() {
@@ -34,7 +34,12 @@ fn many_inferences_keep_memory_and_resources_flat_and_results_deterministic() {
         seed: 5,
         ..Default::default()
     };
-    let r = soak(&mut e, &frame, &state, &o, 120, 20, 3, &mut |_| {}).unwrap();
+    let run = SoakOptions {
+        iterations: 120,
+        warmup: 20,
+        seeds: 3,
+    };
+    let r = soak(&mut e, &frame, &state, &o, run, &mut |_| {}).unwrap();
     eprintln!("soak: {r}");
     assert_eq!(r.mismatches, 0, "same seed, same output: {r}");
     assert_eq!(
@@ -47,7 +52,9 @@ fn many_inferences_keep_memory_and_resources_flat_and_results_deterministic() {
         "{r}"
     );
     // Host memory: a leak of one readback (~16 KiB) per inference would add ~1.6 MiB here.
-    let growth = r.rss_growth_bytes();
+    let growth = r
+        .rss_growth_bytes()
+        .expect("resident memory is measurable on the platforms CI runs on");
     assert!(
         growth < 1 << 20,
         "host memory grew by {growth} bytes after warm-up: {r}"

@@ -458,7 +458,7 @@ pub fn inference_cost(
     net: &crate::model::network::Network,
     o: &crate::pipeline::InferOptions,
 ) -> Result<InferenceCost> {
-    use crate::pipeline::{run_inference, StepPlan};
+    use crate::pipeline::{run_inference, InferenceInputs, StepPlan};
     let (h, w) = net.config.input_size;
     let pixels = ShapeOnly::new(&[1, 3, h, w]);
     let state = ShapeOnly::new(&[1, crate::model::student::STATE_DIM]);
@@ -493,10 +493,12 @@ pub fn inference_cost(
         net,
         &plan,
         o.candidates,
-        &pixels,
-        &state,
-        &ShapeOnly::new(&[4]),
-        &ShapeOnly::new(&[1]),
+        InferenceInputs {
+            pixels: &pixels,
+            state: &state,
+            request: &ShapeOnly::new(&[4]),
+            seed: &ShapeOnly::new(&[1]),
+        },
     )?;
     Ok(InferenceCost {
         backbone,

@@ -20,7 +20,7 @@ use crate::native::{
     NativeGraph, NativeOptions, NativePlan, NativePlanStats, NativeTensor, OpTime,
 };
 use crate::ops::{pack_rgb8_into, preprocess_params, seed_tensor_data, ResampleParams};
-use crate::pipeline::{goal_request, run_inference, InferOptions, StepPlan};
+use crate::pipeline::{goal_request, run_inference, InferOptions, InferenceInputs, StepPlan};
 
 /// ImageNet normalisation, as DINOv2 was trained with.
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -429,10 +429,12 @@ impl Engine {
             net,
             plan,
             o.candidates,
-            &pixels,
-            &state,
-            &request,
-            &seed,
+            InferenceInputs {
+                pixels: &pixels,
+                state: &state,
+                request: &request,
+                seed: &seed,
+            },
         )?;
         Ok((
             [
@@ -539,10 +541,12 @@ impl Engine {
             net,
             &steps,
             o.candidates,
-            &pixels,
-            &state,
-            &request,
-            &seed,
+            InferenceInputs {
+                pixels: &pixels,
+                state: &state,
+                request: &request,
+                seed: &seed,
+            },
         )?;
         g.output(&out.traversability)?;
         g.output(&out.goal)?;
@@ -626,10 +630,12 @@ impl Engine {
             net,
             &steps,
             o.candidates,
-            &pixels,
-            &state,
-            &request,
-            &seed,
+            InferenceInputs {
+                pixels: &pixels,
+                state: &state,
+                request: &request,
+                seed: &seed,
+            },
         )?;
         g.output(out.traversability)?;
         g.output(out.goal)?;

@@ -23,6 +23,7 @@ pub mod pipeline;
 pub mod rng;
 pub mod sampler;
 pub mod shaders;
+pub mod uniforms;
 pub mod weights;
 
 pub use engine::{

@@ -1,10 +1,13 @@
-//! The op set shared by the GPU graph and the CPU reference: descriptors, the uniform
-//! parameter blocks the kernels read, and the shape rules (checked once, here, for both
-//! backends). A network written against [`Backend`] runs unchanged on either.
-
-use bytemuck::{Pod, Zeroable};
+//! The op set shared by the GPU graph and the CPU backends: descriptors and the shape
+//! rules (checked once, here, for every backend), which produce the uniform blocks of
+//! [`crate::uniforms`]. A network written against [`Backend`] runs unchanged on each.
 
 use crate::error::{Error, Result};
+pub use crate::uniforms::{
+    coefficient_table, AttentionParams, Conv2dParams, ElementwiseParams, EmbedParams, GoalParams,
+    MatmulParams, NormParams, PeakParams, ReduceParams, ResampleParams, SamplerParams,
+    StepCoefficients, STEP_COEFFICIENT_FLOATS,
+};
 
 /// Activation fused into an op's epilogue. Values match `ACT_*` in `shaders/common.wgsl`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -133,144 +136,6 @@ pub fn attention_tile_keys(head_dim: usize) -> usize {
     ATTENTION_MAX_TILE_KEYS.min(ATTENTION_KV_TILE_FLOATS / head_dim)
 }
 
-// ---- uniform parameter blocks (layouts mirror the WGSL structs) ----
-
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct MatmulParams {
-    pub m: u32,
-    pub n: u32,
-    pub k: u32,
-    pub batch: u32,
-    pub lda: u32,
-    pub ldb: u32,
-    pub ldc: u32,
-    pub ldr: u32,
-    pub a_batch_stride: u32,
-    pub b_batch_stride: u32,
-    pub c_batch_stride: u32,
-    pub r_batch_stride: u32,
-    pub alpha: f32,
-    pub _pad: [u32; 3],
-}
-
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct NormParams {
-    pub batch: u32,
-    pub channels: u32,
-    pub hw: u32,
-    pub groups: u32,
-    pub eps: f32,
-    pub film_stride: u32,
-    pub film_beta_offset: u32,
-    pub _pad: u32,
-}
-
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct AttentionParams {
-    pub batch: u32,
-    pub heads: u32,
-    pub q_len: u32,
-    pub kv_len: u32,
-    pub head_dim: u32,
-    pub scale: f32,
-    pub keys_per_split: u32,
-    pub splits: u32,
-    pub q_offset: u32,
-    pub q_row_stride: u32,
-    pub q_batch_stride: u32,
-    pub _pad1: u32,
-    pub k_offset: u32,
-    pub k_row_stride: u32,
-    pub k_batch_stride: u32,
-    pub _pad2: u32,
-    pub v_offset: u32,
-    pub v_row_stride: u32,
-    pub v_batch_stride: u32,
-    pub _pad3: u32,
-    pub o_offset: u32,
-    pub o_row_stride: u32,
-    pub o_batch_stride: u32,
-    pub _pad4: u32,
-}
-
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct Conv2dParams {
-    pub batch: u32,
-    pub in_channels: u32,
-    pub in_h: u32,
-    pub in_w: u32,
-    pub out_channels: u32,
-    pub out_h: u32,
-    pub out_w: u32,
-    pub kernel_h: u32,
-    pub kernel_w: u32,
-    pub stride: u32,
-    pub pad: u32,
-    pub channel_add_stride: u32,
-    pub out_scale: f32,
-    pub residual_batch_stride: u32,
-    pub channel_add_offset: u32,
-    pub _pad: u32,
-}
-
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct ResampleParams {
-    pub planes: u32,
-    pub in_h: u32,
-    pub in_w: u32,
-    pub out_h: u32,
-    pub out_w: u32,
-    pub _pad: [u32; 3],
-    pub mean: [f32; 4],
-    pub inv_std: [f32; 4],
-}
-
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct ElementwiseParams {
-    pub n: u32,
-    pub b_len: u32,
-    pub width: u32,
-    pub hw: u32,
-    pub channels_a: u32,
-    pub channels_b: u32,
-    pub rows: u32,
-    pub _pad: u32,
-}
-
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct EmbedParams {
-    pub batch: u32,
-    pub dim: u32,
-    pub patches: u32,
-    pub _pad: u32,
-}
-
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct ReduceParams {
-    pub maps: u32,
-    pub height: u32,
-    pub width: u32,
-    pub inv_temperature: f32,
-}
-
-/// Parameters of the device-limit kernels (`shaders/peak.wgsl`); `n` and `x_len` count vec4s.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct PeakParams {
-    pub n: u32,
-    pub iterations: u32,
-    pub x_len: u32,
-    pub _pad: u32,
-}
-
 /// FLOPs of one `fma_peak` dispatch: 8 vec4 FMA chains of 2 FLOPs per lane per round.
 pub fn fma_peak_flops(p: &PeakParams) -> u64 {
     p.n as u64 * p.iterations as u64 * 64
@@ -279,7 +144,7 @@ pub fn fma_peak_flops(p: &PeakParams) -> u64 {
 /// `fma_peak` over `threads` threads reading `x_len` floats: its parameters (the seeds and
 /// coefficients need at least 3 vec4s).
 pub fn fma_peak_params(threads: usize, iterations: u32, x_len: usize) -> Result<PeakParams> {
-    if x_len % 4 != 0 || x_len < 12 {
+    if !x_len.is_multiple_of(4) || x_len < 12 {
         return Err(Error::Shape {
             what: "fma_peak input".into(),
             expected: "a multiple of 4 floats, at least 12".into(),
@@ -297,7 +162,7 @@ pub fn fma_peak_params(threads: usize, iterations: u32, x_len: usize) -> Result<
 
 /// `copy_peak` of `len` floats (a multiple of 4).
 pub fn copy_peak_params(len: usize) -> Result<PeakParams> {
-    if len % 4 != 0 || len == 0 {
+    if !len.is_multiple_of(4) || len == 0 {
         return Err(Error::Shape {
             what: "copy_peak input".into(),
             expected: "a positive multiple of 4 floats".into(),
@@ -311,40 +176,6 @@ pub fn copy_peak_params(len: usize) -> Result<PeakParams> {
         x_len: (len / 4) as u32,
         _pad: 0,
     })
-}
-
-/// One sampler step as affine coefficients (see `shaders/sampler.wgsl`).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default, PartialEq)]
-pub struct StepCoefficients {
-    pub x0_from_x: f32,
-    pub x0_from_model: f32,
-    pub clip: f32,
-    pub c_x0: f32,
-    pub c_x: f32,
-    pub c_model: f32,
-    pub sigma: f32,
-    pub _pad: f32,
-}
-
-/// Floats per [`StepCoefficients`] row in a coefficient table tensor [steps, 8].
-pub const STEP_COEFFICIENT_FLOATS: usize = 8;
-
-/// The data of a coefficient table tensor [steps, 8].
-pub fn coefficient_table(steps: &[StepCoefficients]) -> Vec<f32> {
-    bytemuck::cast_slice(steps).to_vec()
-}
-
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, Default)]
-pub struct SamplerParams {
-    pub n: u32,
-    pub step: u32,
-    pub model_offset: u32,
-    pub noise_offset: u32,
-    pub _unused: u32,
-    pub noise_stream: u32,
-    pub _pad: [u32; 2],
 }
 
 /// Where a sampler step's noise comes from.
@@ -368,31 +199,6 @@ pub enum Noise<'a, T> {
 /// same word as a u32).
 pub fn seed_tensor_data(seed: u32) -> [f32; 1] {
     [f32::from_bits(seed)]
-}
-
-/// Parameters of goal selection and the start-goal map (`shaders/planning.wgsl`), in cells.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Pod, Zeroable, PartialEq)]
-pub struct GoalParams {
-    pub width: u32,
-    pub height: u32,
-    pub smooth_radius: u32,
-    pub _pad0: u32,
-    pub start_x: f32,
-    pub start_y: f32,
-    /// Cells fewer than this many rows ahead of the start are never picked as the goal.
-    pub exclude_radius: f32,
-    /// Weight of forward distance in the goal score: smoothed_T * (1 - w + w * ahead /
-    /// start_y), ahead = start_y - y (see `cpu::planning::goal_score`).
-    pub distance_weight: f32,
-    /// Sigma (cells) of the Gaussian blobs of the start-goal map.
-    pub blob_sigma: f32,
-    /// Gains of the UNet's two conditioning channels, S_g and T: 1 as trained; 0 removes
-    /// the input (the input ablations of closed-loop evaluation).
-    pub start_goal_gain: f32,
-    pub traversability_gain: f32,
-    /// Sigma (cells) of the Gaussian weight around a caller's goal hint.
-    pub hint_sigma: f32,
 }
 
 // ---- shape rules ----
@@ -1115,7 +921,8 @@ pub fn planning_check(
     }
     if p.width == 0
         || p.height == 0
-        || !(p.blob_sigma > 0.0)
+        || p.blob_sigma.is_nan()
+        || p.blob_sigma <= 0.0
         || !p.start_x.is_finite()
         || !p.start_y.is_finite()
     {

@@ -188,18 +188,32 @@ pub struct InferenceTensors<T> {
     pub samples: T,
 }
 
-/// Records (GPU) or evaluates (CPU) one inference from normalised pixels [1, 3, H, W],
-/// the normalised state [1, 6], the goal request [4] and the seed word [1].
+/// The tensors one inference reads, already on the backend.
+pub struct InferenceInputs<'a, T> {
+    /// Normalised pixels [1, 3, H, W].
+    pub pixels: &'a T,
+    /// Normalised state [1, 6].
+    pub state: &'a T,
+    /// Goal request [4].
+    pub request: &'a T,
+    /// Seed word [1].
+    pub seed: &'a T,
+}
+
+/// Records (GPU) or evaluates (CPU) one inference of `candidates` heatmaps.
 pub fn run_inference<B: Backend>(
     be: &mut B,
     net: &Network,
     plan: &StepPlan,
     candidates: usize,
-    pixels: &B::Tensor,
-    state: &B::Tensor,
-    request: &B::Tensor,
-    seed: &B::Tensor,
+    inputs: InferenceInputs<'_, B::Tensor>,
 ) -> Result<InferenceTensors<B::Tensor>> {
+    let InferenceInputs {
+        pixels,
+        state,
+        request,
+        seed,
+    } = inputs;
     let p = net.perceive(be, pixels, state)?;
     let t = p.student.traversability;
     let goal = be.select_goal(&t, request, &plan.goal)?;

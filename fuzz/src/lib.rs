@@ -5,9 +5,11 @@
 //!
 //! The search keeps, per target, every input that produced an outcome not seen before (a
 //! new error message shape): a cheap stand-in for coverage feedback. Inputs that panic are
-//! written to `fuzz/crashes/<target>/` and become regression tests in `tests/regressions.rs`.
+//! written to `fuzz/crashes/<target>/` and are replayed by
+//! `tests/fuzz_smoke.rs::recorded_crashes_are_errors_now`.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -226,7 +228,7 @@ impl Rng {
         Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
     }
 
-    pub fn next(&mut self) -> u64 {
+    pub fn next_u64(&mut self) -> u64 {
         self.0 ^= self.0 >> 12;
         self.0 ^= self.0 << 25;
         self.0 ^= self.0 >> 27;
@@ -234,7 +236,7 @@ impl Rng {
     }
 
     pub fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
+        (self.next_u64() % n.max(1) as u64) as usize
     }
 }
 
@@ -276,7 +278,7 @@ pub fn mutate(rng: &mut Rng, input: &[u8], corpus: &[Vec<u8>]) -> Vec<u8> {
             }
             1 if n > 0 => {
                 let i = pos(rng, n);
-                v[i] = rng.next() as u8;
+                v[i] = rng.next_u64() as u8;
             }
             2 if n > 0 => {
                 let i = pos(rng, n);
@@ -324,7 +326,7 @@ pub fn mutate(rng: &mut Rng, input: &[u8], corpus: &[Vec<u8>]) -> Vec<u8> {
             }
             _ => {
                 let at = rng.below(n + 1);
-                let x = rng.next().to_le_bytes();
+                let x = rng.next_u64().to_le_bytes();
                 v.splice(at..at, x[..1 + rng.below(8)].iter().copied());
             }
         }
@@ -410,9 +412,7 @@ pub fn fuzz(
             }
         }
     };
-    // Quiet the default hook: panics are expected findings here, reported with their input.
-    let hook = std::panic::take_hook();
-    std::panic::set_hook(Box::new(|_| {}));
+    let _quiet = QuietPanics::on_this_thread();
     for input in corpus.clone() {
         if let Some(c) = run(&input, &mut report) {
             seen.insert(c);
@@ -434,9 +434,40 @@ pub fn fuzz(
             }
         }
     }
-    std::panic::set_hook(hook);
     report.classes = seen.len();
     report
+}
+
+thread_local! {
+    static QUIET: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Silences the panic hook on the fuzzing thread only: panics there are expected findings,
+/// reported with their input, while the panics of other threads (other tests running in
+/// parallel) still reach the hook that was installed before. The process-wide hook is
+/// wrapped once and never swapped back and forth, so no thread's message is lost.
+pub struct QuietPanics(());
+
+impl QuietPanics {
+    pub fn on_this_thread() -> QuietPanics {
+        static WRAP: std::sync::Once = std::sync::Once::new();
+        WRAP.call_once(|| {
+            let previous = std::panic::take_hook();
+            std::panic::set_hook(Box::new(move |info| {
+                if !QUIET.with(Cell::get) {
+                    previous(info);
+                }
+            }));
+        });
+        QUIET.with(|q| q.set(true));
+        QuietPanics(())
+    }
+}
+
+impl Drop for QuietPanics {
+    fn drop(&mut self) {
+        QUIET.with(|q| q.set(false));
+    }
 }
 
 pub fn hash(b: &[u8]) -> u64 {

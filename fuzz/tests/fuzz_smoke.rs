@@ -4,7 +4,9 @@
 
 use std::time::Duration;
 
-use embodied_diffusion_fuzz::{fuzz, fuzz_dir, read_dir_inputs, CappedAllocator, Target};
+use embodied_diffusion_fuzz::{
+    fuzz, fuzz_dir, read_dir_inputs, CappedAllocator, QuietPanics, Target,
+};
 
 #[global_allocator]
 static ALLOC: CappedAllocator = CappedAllocator;
@@ -89,11 +91,26 @@ fn argument_parsers_never_panic() {
     check(Target::Args, 5000);
 }
 
-/// Inputs that once panicked (`fuzz/crashes/<target>/`) stay fixed.
+/// The recorded crash inputs (`fuzz/crashes/<target>/`, see its README) stay errors. A
+/// missing or empty folder fails: the regression set is part of the repository.
 #[test]
 fn recorded_crashes_are_errors_now() {
+    let crashes = fuzz_dir().join("crashes");
+    assert!(
+        crashes.join("README.md").is_file(),
+        "{} is missing: the crash regressions are part of the repository",
+        crashes.display()
+    );
     for t in Target::ALL {
-        for (path, input) in read_dir_inputs(&fuzz_dir().join("crashes").join(t.name())) {
+        let inputs = read_dir_inputs(&crashes.join(t.name()));
+        assert!(
+            !inputs.is_empty(),
+            "no crash regressions for {} in {}",
+            t.name(),
+            crashes.display()
+        );
+        let _quiet = QuietPanics::on_this_thread();
+        for (path, input) in inputs {
             let r = std::panic::catch_unwind(|| t.run(&input));
             assert!(r.is_ok(), "{} panics again on {}", t.name(), path.display());
         }

@@ -203,7 +203,7 @@ impl Builder {
         let window = (yw - window_w * 0.5, yw + window_w * 0.5);
         let passage = (yp - passage_w * 0.5, yp + passage_w * 0.5);
         let m = self.material(&[Pattern::Plain, Pattern::Stripes]);
-        let mut cuts = vec![-half_w, window.0, window.1, passage.0, passage.1, half_w];
+        let mut cuts = [-half_w, window.0, window.1, passage.0, passage.1, half_w];
         cuts.iter_mut().for_each(|c| *c = c.clamp(-half_w, half_w));
         cuts.sort_by(f32::total_cmp);
         for pair in cuts.windows(2) {

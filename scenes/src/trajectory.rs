@@ -184,7 +184,7 @@ pub fn supervise(
             teacher.len()
         )));
     }
-    if o.waypoints == 0 || o.attempts == 0 || !(o.sigma_fraction >= 0.0) {
+    if o.waypoints == 0 || o.attempts == 0 || o.sigma_fraction.is_nan() || o.sigma_fraction < 0.0 {
         return Err(Error::Invalid(format!(
             "supervision options {o:?}: need waypoints >= 1, attempts >= 1, sigma >= 0"
         )));

@@ -198,9 +198,9 @@ fn teacher_at_a_gate_ugv_cannot_uav_can() {
             "seed {seed}"
         );
         // A drone does not fly through the low passage.
-        for i in 0..r.portals.len() {
-            if r.portals[i] & PortalClass::Passage.bit() != 0 {
-                assert_eq!(t_uav[i], 0.0, "seed {seed}: pixel {i}");
+        for (i, (&portals, &t)) in r.portals.iter().zip(&t_uav).enumerate() {
+            if portals & PortalClass::Passage.bit() != 0 {
+                assert_eq!(t, 0.0, "seed {seed}: pixel {i}");
             }
         }
     }
@@ -220,13 +220,12 @@ fn teacher_floor_respects_the_body_and_the_tables_are_checked() {
     let k = intrinsics_for(96, 96, 70.0);
     let r = render(&scene, &[0.0, 0.0, 0.3, 0.0, 0.15, 0.0], &k);
     let t = teacher_pixels(&r, &scene, &ugv, 0.3, tables.get("ugv").unwrap());
-    for i in 0..t.len() {
-        let p = r.points[i];
-        if Class::from_id(r.class[i]) == Class::Floor {
+    for ((&t, &p), &class) in t.iter().zip(&r.points).zip(&r.class) {
+        if Class::from_id(class) == Class::Floor {
             let near_box = p.x > 2.0 - 0.25 && p.x < 2.4 + 0.25 && p.y.abs() < 0.3 + 0.25;
-            assert_eq!(t[i], if near_box { 0.0 } else { 1.0 }, "floor point {p}");
+            assert_eq!(t, if near_box { 0.0 } else { 1.0 }, "floor point {p}");
         } else {
-            assert_eq!(t[i], 0.0);
+            assert_eq!(t, 0.0);
         }
     }
     // Tables are data and are checked.
@@ -258,7 +257,7 @@ fn supervision_starts_at_the_bottom_ends_at_the_goal_and_stays_on_traversable_ce
     let teacher: Vec<f32> = (0..n * n)
         .map(|i| {
             let (x, y) = (i % n, i / n);
-            (y >= 36 || (x >= 44 && x < 56)) as u8 as f32
+            (y >= 36 || (44..56).contains(&x)) as u8 as f32
         })
         .collect();
     let o = SupervisionOptions::default();
@@ -313,7 +312,7 @@ fn supervision_starts_at_the_bottom_ends_at_the_goal_and_stays_on_traversable_ce
                 })
                 .count();
             assert!(
-                neighbours >= 1 && neighbours <= 4,
+                (1..=4).contains(&neighbours),
                 "cell ({x}, {y}) has {neighbours} neighbours"
             );
         }

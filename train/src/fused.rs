@@ -150,7 +150,7 @@ fn sigmoid(z: f32) -> f32 {
 impl GroupNormOp {
     fn dims(&self, l: &Layout) -> Result<(usize, usize, usize)> {
         let d = l.shape().dims();
-        if d.len() < 2 || d[1] % self.groups != 0 {
+        if d.len() < 2 || !d[1].is_multiple_of(self.groups) {
             candle_core::bail!("group_norm: shape {d:?} with {} groups", self.groups);
         }
         Ok((d[0], d[1], d[2..].iter().product()))
@@ -329,7 +329,7 @@ pub struct GroupNorm {
 }
 
 pub fn group_norm(groups: usize, channels: usize, eps: f64, vb: VarBuilder) -> Result<GroupNorm> {
-    if channels % groups != 0 {
+    if !channels.is_multiple_of(groups) {
         candle_core::bail!("group_norm: {channels} channels do not split into {groups} groups");
     }
     let weight = vb.get_with_hints(channels, "weight", Init::Const(1.0))?;

@@ -83,26 +83,25 @@ impl Model {
                 let b = 1.0 / (fan_in.max(1) as f32).sqrt();
                 (0..n).map(|_| rng.random_range(-b..=b)).collect()
             };
-            let values: Vec<f32> =
-                if name.ends_with("cls_token") || name.ends_with("position_embeddings") {
-                    let d = Normal::new(0.0f32, 0.02).expect("valid");
-                    (0..n).map(|_| d.sample(&mut rng)).collect()
-                } else if name.ends_with("lambda1") {
-                    vec![1.0; n]
-                } else if name.ends_with(".weight") && dims.len() == 1 {
-                    vec![1.0; n]
-                } else if name.ends_with(".weight") {
-                    uniform(&mut rng, dims[1..].iter().product())
-                } else if let Some(stem) = name.strip_suffix(".bias") {
-                    match dims_of(&format!("{stem}.weight")) {
-                        Some(w) if w.len() > 1 => uniform(&mut rng, w[1..].iter().product()),
-                        _ => vec![0.0; n],
-                    }
-                } else {
-                    return Err(candle_core::Error::Msg(format!(
-                        "no initialiser for `{name}`"
-                    )));
-                };
+            let values: Vec<f32> = if name.ends_with("cls_token")
+                || name.ends_with("position_embeddings")
+            {
+                let d = Normal::new(0.0f32, 0.02).expect("valid");
+                (0..n).map(|_| d.sample(&mut rng)).collect()
+            } else if name.ends_with("lambda1") || (name.ends_with(".weight") && dims.len() == 1) {
+                vec![1.0; n]
+            } else if name.ends_with(".weight") {
+                uniform(&mut rng, dims[1..].iter().product())
+            } else if let Some(stem) = name.strip_suffix(".bias") {
+                match dims_of(&format!("{stem}.weight")) {
+                    Some(w) if w.len() > 1 => uniform(&mut rng, w[1..].iter().product()),
+                    _ => vec![0.0; n],
+                }
+            } else {
+                return Err(candle_core::Error::Msg(format!(
+                    "no initialiser for `{name}`"
+                )));
+            };
             var.set(&Tensor::from_vec(values, dims.as_slice(), &self.device)?)?;
         }
         Ok(())

@@ -9,7 +9,8 @@ pub fn loss_curves(history: &[StepReport], width: u32, height: u32) -> RgbImage 
     if history.len() < 2 {
         return img;
     }
-    let series: [(fn(&StepReport) -> f32, [u8; 3]); 5] = [
+    type Series = (fn(&StepReport) -> f32, [u8; 3]);
+    let series: [Series; 5] = [
         (|r| r.total, [0, 0, 0]),
         (|r| r.noise, [220, 40, 40]),
         (|r| r.trav, [40, 150, 40]),

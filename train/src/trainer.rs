@@ -296,7 +296,7 @@ pub fn make_batch(
             .collect()
     };
     let total_weight: f64 = pools.iter().map(|p| p.1).sum();
-    if !pools.is_empty() && !(total_weight > 0.0) {
+    if !pools.is_empty() && (total_weight.is_nan() || total_weight <= 0.0) {
         return Err(Error(format!(
             "embodiment weights {:?} give no embodiment of the data a positive weight",
             o.embodiment_weights

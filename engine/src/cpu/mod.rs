@@ -2,6 +2,10 @@
 //! written loop for loop like the shader (same accumulation order), and the CPU
 //! reference backend that evaluates a network with them.
 
+// The mirrors index their buffers by invocation id as the shaders do; iterator rewrites
+// would hide the correspondence with the WGSL.
+#![allow(clippy::needless_range_loop)]
+
 pub mod attention;
 pub mod common;
 pub mod conv2d;

@@ -12,7 +12,8 @@ const WG: u32 = 256;
 /// `shaders/elementwise.wgsl::unary`.
 pub fn unary(g: &mut Graph, x: &TensorId, act: Activation) -> Result<TensorId> {
     let p = unary_params(g.shape_of(*x))?;
-    let out = g.activation("unary", &g.shape_of(*x).to_vec());
+    let shape = g.shape_of(*x).to_vec();
+    let out = g.activation("unary", &shape);
     dispatch(
         g,
         "elementwise",
@@ -28,7 +29,8 @@ pub fn unary(g: &mut Graph, x: &TensorId, act: Activation) -> Result<TensorId> {
 /// `shaders/elementwise.wgsl::binary`: `a op b`, b broadcast when it is a suffix of a.
 pub fn binary(g: &mut Graph, a: &TensorId, b: &TensorId, op: BinaryOp) -> Result<TensorId> {
     let p = binary_params(g.shape_of(*a), g.shape_of(*b))?;
-    let out = g.activation("binary", &g.shape_of(*a).to_vec());
+    let shape = g.shape_of(*a).to_vec();
+    let out = g.activation("binary", &shape);
     dispatch(
         g,
         "elementwise",
@@ -84,7 +86,8 @@ pub fn concat_channels(g: &mut Graph, a: &TensorId, b: &TensorId) -> Result<Tens
 /// `shaders/elementwise.wgsl::film`.
 pub fn film(g: &mut Graph, x: &TensorId, film: &TensorId) -> Result<TensorId> {
     let p = film_params(g.shape_of(*x), g.shape_of(*film))?;
-    let out = g.activation("film", &g.shape_of(*x).to_vec());
+    let shape = g.shape_of(*x).to_vec();
+    let out = g.activation("film", &shape);
     dispatch(
         g,
         "elementwise",

@@ -15,7 +15,8 @@ pub fn layer_norm(
     eps: f32,
 ) -> Result<TensorId> {
     let p = layer_norm_params(g.shape_of(*x), g.shape_of(*w), g.shape_of(*b), eps)?;
-    let out = g.activation("layer_norm", &g.shape_of(*x).to_vec());
+    let shape = g.shape_of(*x).to_vec();
+    let out = g.activation("layer_norm", &shape);
     let rows = p.batch.max(1);
     dispatch(
         g,
@@ -55,7 +56,8 @@ pub fn group_norm(
         eps,
         film_shape.as_deref(),
     )?;
-    let out = g.activation("group_norm", &g.shape_of(*x).to_vec());
+    let shape = g.shape_of(*x).to_vec();
+    let out = g.activation("group_norm", &shape);
     dispatch(
         g,
         "norm",

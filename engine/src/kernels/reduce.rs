@@ -13,7 +13,8 @@ pub fn softmax_centroid(
     temperature: f32,
 ) -> Result<(TensorId, TensorId)> {
     let p = softmax_centroid_params(g.shape_of(*x), temperature)?;
-    let probs = g.activation("softmax", &g.shape_of(*x).to_vec());
+    let shape = g.shape_of(*x).to_vec();
+    let probs = g.activation("softmax", &shape);
     let centroid = g.activation("centroid", &[p.maps as usize, 2]);
     dispatch(
         g,

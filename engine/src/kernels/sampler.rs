@@ -38,7 +38,8 @@ pub fn scheduler_step(
             (2.0, Bind::Unused, Bind::Tensor(*seed))
         }
     };
-    let out = g.activation("scheduler_step", &g.shape_of(*x).to_vec());
+    let shape = g.shape_of(*x).to_vec();
+    let out = g.activation("scheduler_step", &shape);
     dispatch(
         g,
         "sampler",

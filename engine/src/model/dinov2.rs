@@ -78,7 +78,7 @@ impl Dinov2Config {
         };
         if c.hidden_size == 0
             || c.num_attention_heads == 0
-            || c.hidden_size % c.num_attention_heads != 0
+            || !c.hidden_size.is_multiple_of(c.num_attention_heads)
         {
             return Err(Error::Unsupported {
                 option: "hidden_size / num_attention_heads".into(),

@@ -77,7 +77,7 @@ impl UNetConfig {
             "reverse_transformer_layers_per_block",
             "projection_class_embeddings_input_dim",
         ] {
-            j.require(key, &[null.clone()])?;
+            j.require(key, std::slice::from_ref(&null))?;
         }
         if j.has("num_attention_heads") {
             return Err(Error::Unsupported {
