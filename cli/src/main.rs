@@ -867,7 +867,7 @@ fn infer(a: &InferArgs, base: &EngineOptions) -> Result<(), String> {
     let rows = |v: &[f32]| v.chunks(p.map_size).map(|r| r.to_vec()).collect::<Vec<_>>();
     let stats = engine.last_stats().map(|s| json!({
         "dispatches": s.dispatches_per_run, "submissions_total": s.submissions, "bytes_read_back": s.bytes_read_back_per_run,
-        "plan_memory_bytes": s.memory_bytes(),
+        "plan_memory_bytes": s.memory_bytes(), "gemm_tilings": s.gemm_tilings,
     }));
     let doc = json!({
         "weights": weights_label,

@@ -334,7 +334,47 @@ fn tune_writes_a_table_that_infer_uses_without_changing_the_output() {
         serde_json::from_str(&std::fs::read_to_string(&table).unwrap()).unwrap();
     assert!(doc["choices"].as_array().unwrap().len() > 10, "{doc}");
 
-    // The same inference with and without the table: tilings do not change the bits.
+    // The plan must run what the table says. Tilings give identical bits, so the output
+    // cannot show it: the table is edited so that every problem gets a measured candidate
+    // other than its default, and the plan's report of the tilings it recorded is checked.
+    let mut edited = doc.clone();
+    let mut want_with_table = std::collections::BTreeSet::new();
+    let mut want_default = std::collections::BTreeSet::new();
+    for entry in edited["choices"].as_array_mut().unwrap() {
+        let c = &mut entry[1];
+        let baseline = c["baseline"].clone();
+        let other = c["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|pair| pair[0].clone())
+            .find(|t| *t != baseline)
+            .expect("every problem measured more than one candidate");
+        let tiling = |t: &serde_json::Value| {
+            let f = |k: &str| t[k].as_u64().unwrap();
+            let (m, n) = (
+                f("threads_y") * f("per_thread_m"),
+                f("threads_x") * f("per_thread_n"),
+            );
+            format!(
+                "{} {m}x{n}x{} ({}x{} threads of {}x{})",
+                c["kernel"].as_str().unwrap(),
+                f("tile_k"),
+                f("threads_x"),
+                f("threads_y"),
+                f("per_thread_m"),
+                f("per_thread_n")
+            )
+        };
+        want_with_table.insert(tiling(&other));
+        want_default.insert(tiling(&baseline));
+        c["chosen"] = other;
+    }
+    assert_ne!(want_with_table, want_default);
+    let edited_table = dir.join("edited.json");
+    std::fs::write(&edited_table, serde_json::to_string(&edited).unwrap()).unwrap();
+
+    // The same inference with and without the table: the same bits, other tilings.
     let infer = |extra: &[&std::ffi::OsStr], out: &std::path::Path| {
         let o = bin()
             .args(extra)
@@ -364,14 +404,32 @@ fn tune_writes_a_table_that_infer_uses_without_changing_the_output() {
         let doc: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap())
                 .unwrap();
-        (doc["heatmaps"].clone(), doc["traversability"].clone())
+        let tilings: std::collections::BTreeSet<String> = doc["gpu_plan"]["gemm_tilings"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .cloned()
+            .collect();
+        (
+            doc["heatmaps"].clone(),
+            doc["traversability"].clone(),
+            tilings,
+        )
     };
     let with_table = infer(
-        &["--tuning-table".as_ref(), table.as_os_str()],
+        &["--tuning-table".as_ref(), edited_table.as_os_str()],
         &dir.join("a"),
     );
     let without = infer(&[], &dir.join("b"));
-    assert_eq!(with_table, without);
+    assert_eq!((&with_table.0, &with_table.1), (&without.0, &without.1));
+    assert_eq!(
+        with_table.2, want_with_table,
+        "the plan did not run the table's tilings"
+    );
+    assert_eq!(
+        without.2, want_default,
+        "without a table, the default tilings"
+    );
 
     // Not a table: an error that names the file and says how to make one.
     let junk = dir.join("junk.json");

@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use super::arena::{plan_arena, Lifetime};
 use super::context::{GpuContext, PipelineKey};
+use super::tuning::GemmTiling;
 use crate::error::{Error, Result};
 
 /// A tensor in a graph (and in the plan built from it).
@@ -71,6 +72,7 @@ pub struct Graph {
     storages: Vec<Storage>,
     ops: Vec<OpRecord>,
     outputs: Vec<TensorId>,
+    gemm_tilings: std::collections::BTreeMap<String, usize>,
 }
 
 /// Workgroup counts for `threads` threads in groups of `wg`, folded into y past 65535.
@@ -88,7 +90,16 @@ impl Graph {
             storages: Vec::new(),
             ops: Vec::new(),
             outputs: Vec::new(),
+            gemm_tilings: Default::default(),
         }
+    }
+
+    /// Counts one GEMM-shaped dispatch under the tiling it was recorded with.
+    pub(crate) fn note_gemm_tiling(&mut self, family: &str, tiling: GemmTiling) {
+        *self
+            .gemm_tilings
+            .entry(format!("{family} {tiling}"))
+            .or_default() += 1;
     }
 
     pub fn context(&self) -> &Arc<GpuContext> {
@@ -254,6 +265,7 @@ impl Graph {
         }
         let mut stats = PlanStats {
             arena_bytes: layout.total_bytes(),
+            gemm_tilings: self.gemm_tilings.clone(),
             ..Default::default()
         };
         let mut inputs = Vec::new();
@@ -399,6 +411,9 @@ pub struct PlanStats {
     pub arena_bytes: u64,
     pub constant_bytes: u64,
     pub io_bytes: u64,
+    /// The GEMM tilings the plan's dispatches were recorded with ("matmul 32x64x8 (...)"
+    /// -> dispatches): what a tuning table or measurement actually changed.
+    pub gemm_tilings: std::collections::BTreeMap<String, usize>,
 }
 
 impl PlanStats {

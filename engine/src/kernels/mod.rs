@@ -109,6 +109,7 @@ pub(crate) fn dispatch_gemm<P: bytemuck::Pod>(
         describe: &describe,
     };
     let tiling = g.context().gemm_tiling(&problem)?;
+    g.note_gemm_tiling(family, tiling);
     dispatch(
         g,
         family,
