@@ -240,16 +240,36 @@ impl UNetConfig {
                 return bad(name, format!("{k} (must be odd)"));
             }
         }
+        let n = self.block_out_channels.len();
         for (i, &c) in self.block_out_channels.iter().enumerate() {
-            if c == 0 || c % self.norm_num_groups != 0 {
+            if c == 0 || !c.is_multiple_of(self.norm_num_groups) {
                 return bad(
                     "block_out_channels / norm_num_groups",
                     format!("{c} channels in {} groups", self.norm_num_groups),
                 );
             }
+            // diffusers reads the heads of level i only where that level has attention:
+            // down block i, up block n - 1 - i (reversed lists), the mid block at n - 1. Each
+            // head has channels // heads dimensions (the remainder is dropped by proj_in).
+            let attention = self.down_block_types[i] == DownBlockType::CrossAttnDown
+                || self.up_block_types[n - 1 - i] == UpBlockType::CrossAttnUp
+                || (self.mid_block && i == n - 1);
             let h = self.attention_heads[i];
-            if h == 0 || c % h != 0 || c / h > crate::ops::MAX_HEAD_DIM {
-                return bad("attention_head_dim", format!("{h} heads for {c} channels"));
+            if attention && (h == 0 || c / h == 0) {
+                return bad(
+                    "attention_head_dim",
+                    format!("{h} heads for {c} channels (each head needs at least one)"),
+                );
+            }
+            if attention && c / h > crate::ops::MAX_HEAD_DIM {
+                return bad(
+                    "attention_head_dim",
+                    format!(
+                        "{h} heads for {c} channels: {} dimensions per head, above this engine's attention kernels' {} (use more heads)",
+                        c / h,
+                        crate::ops::MAX_HEAD_DIM
+                    ),
+                );
             }
         }
         if self.layers_per_block.contains(&0) {
@@ -407,6 +427,11 @@ struct TransformerBlock {
 #[derive(Debug, Clone)]
 struct Transformer {
     heads: usize,
+    /// Token width: heads x (channels / heads), as diffusers' blocks build
+    /// `Transformer2DModel(heads, channels // heads, in_channels=channels)`; less than the
+    /// channels when they are not a multiple of the heads. proj_in maps the channels to it,
+    /// proj_out back.
+    inner: usize,
     norm: Affine,
     proj_in: Affine,
     blocks: Vec<TransformerBlock>,
@@ -422,18 +447,21 @@ impl Transformer {
         cfg: &UNetConfig,
     ) -> Result<Self> {
         let dc = cfg.cross_attention_dim;
-        let proj_shape: Vec<usize> = if cfg.use_linear_projection {
-            vec![c, c]
-        } else {
-            vec![c, c, 1, 1]
-        };
-        let proj = |s: &mut TensorStore, n: &str| -> Result<Affine> {
-            let mut a = take_affine(s, &format!("{p}.{n}"), &proj_shape, Some(c))?;
-            a.weight.shape = vec![c, c];
+        let width = heads * (c / heads);
+        // (out, in) of a projection: a 1x1 conv or a Linear, the same matrix.
+        let proj = |s: &mut TensorStore, n: &str, out: usize, inp: usize| -> Result<Affine> {
+            let shape = if cfg.use_linear_projection {
+                vec![out, inp]
+            } else {
+                vec![out, inp, 1, 1]
+            };
+            let mut a = take_affine(s, &format!("{p}.{n}"), &shape, Some(out))?;
+            a.weight.shape = vec![out, inp];
             Ok(a)
         };
-        let proj_in = proj(s, "proj_in")?;
-        let proj_out = proj(s, "proj_out")?;
+        let proj_in = proj(s, "proj_in", width, c)?;
+        let proj_out = proj(s, "proj_out", c, width)?;
+        let c = width;
         let b = format!("{p}.transformer_blocks.0");
         let attn = |s: &mut TensorStore, n: &str, kin: usize| -> Result<(HostTensor, HostTensor)> {
             Ok((
@@ -478,9 +506,11 @@ impl Transformer {
             )?,
             ff_out: take_affine(s, &format!("{b}.ff.net.2"), &[c, inner], Some(c))?,
         };
+        let channels = proj_in.weight.shape[1];
         Ok(Transformer {
             heads,
-            norm: take_affine(s, &format!("{p}.norm"), &[c], Some(c))?,
+            inner: width,
+            norm: take_affine(s, &format!("{p}.norm"), &[channels], Some(channels))?,
             proj_in,
             blocks: vec![block],
             proj_out,
@@ -1180,7 +1210,9 @@ impl UNet {
         let ti = *index;
         *index += 1;
         let s = w.be.shape(x);
-        let (batch, ch, hw) = (s[0], s[1], s[2] * s[3]);
+        let (batch, channels, hw) = (s[0], s[1], s[2] * s[3]);
+        // Token width from here to proj_out.
+        let ch = t.inner;
         let head_dim = ch / t.heads;
         let attn = AttentionDesc {
             batch,
@@ -1198,8 +1230,8 @@ impl UNet {
             None,
             false,
         )?;
-        let h = w.be.reshape(&h, &[batch, ch, hw])?;
-        // proj_in over channels (1x1 conv or Linear, the same matrix), NCHW -> tokens [B, HW, C].
+        let h = w.be.reshape(&h, &[batch, channels, hw])?;
+        // proj_in over channels (1x1 conv or Linear, the same matrix), NCHW -> tokens [B, HW, inner].
         let (piw, pib) = w.affine(&format!("{p}.proj_in"), &t.proj_in)?;
         let mut tok = w.be.matmul(
             &h,
@@ -1277,7 +1309,7 @@ impl UNet {
         }
         // proj_out back to NCHW: out[b, c, p] = W[c, :] . tok[b, p, :] + bias[c] + x[b, c, p].
         let (pow_, pob) = w.affine(&format!("{p}.proj_out"), &t.proj_out)?;
-        let residual = w.be.reshape(x, &[batch, ch, hw])?;
+        let residual = w.be.reshape(x, &[batch, channels, hw])?;
         let out = w.be.matmul(
             &pow_,
             &tok,

@@ -1,0 +1,76 @@
+//! UNet2DConditionModel vectors made by diffusers itself on configurations unlike the
+//! shipped ones (`conformance/vectors/`, made by `make_unet_vectors.py`: asymmetric block
+//! types, uneven heads, linear and conv projections, 1 to 3 layers per block, no mid block,
+//! non-square samples, contexts up to 1370 tokens), through the GPU plan, the native CPU
+//! plan and the CPU reference.
+
+use std::path::PathBuf;
+
+use embodied_diffusion::Runtime;
+use embodied_diffusion_conformance::{gpu, native_pool, vectors};
+
+fn vectors_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("vectors")
+}
+
+fn run(name: &str) {
+    let path = vectors_dir().join(format!("unet2d_{name}.safetensors"));
+    for target in [
+        Runtime::Gpu(gpu()),
+        Runtime::Native(native_pool(0)),
+        Runtime::Reference,
+    ] {
+        let on = target.name();
+        let report = vectors::run_file(&target, &path)
+            .unwrap_or_else(|e| panic!("{} on {on}: {e}", path.display()));
+        assert!(!report.checks.is_empty());
+        for c in &report.checks {
+            eprintln!(
+                "{name} on {on}, {}: rel L2 {:.3e}, max abs {:.3e}",
+                c.name, c.rel_l2, c.max_abs
+            );
+            assert!(
+                c.passed(),
+                "{name} on {on}, {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}, {} non-finite",
+                c.name,
+                c.rel_l2,
+                c.tolerance,
+                c.max_abs,
+                c.non_finite
+            );
+        }
+    }
+}
+
+#[test]
+fn asymmetric_blocks_uneven_heads_linear_projection() {
+    run("asymmetric_linear");
+}
+
+#[test]
+fn three_layers_conv_projection_no_mid_block_long_context() {
+    run("three_layers_conv_proj");
+}
+
+#[test]
+fn per_block_layers_single_head_uneven_mid_block() {
+    run("per_block_layers_mid");
+}
+
+/// Every vector in the folder has a test above.
+#[test]
+fn every_vector_file_is_run() {
+    let src = include_str!("diffusers_vectors.rs");
+    for entry in std::fs::read_dir(vectors_dir()).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        if let Some(stem) = name
+            .strip_prefix("unet2d_")
+            .and_then(|n| n.strip_suffix(".safetensors"))
+        {
+            assert!(
+                src.contains(&format!("run(\"{stem}\")")),
+                "conformance/vectors/{name} has no test"
+            );
+        }
+    }
+}
