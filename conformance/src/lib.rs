@@ -145,9 +145,27 @@ pub fn check_gpu_against_cpu_on(
     cpu_case: impl Fn(&mut CpuBackend, &[CpuTensor]) -> Result<Vec<CpuTensor>>,
     tol: f64,
 ) -> Vec<Comparison> {
+    let got = run_gpu(ctx, what, inputs, gpu_case);
+    let want = run_cpu(what, inputs, cpu_case);
+    assert_eq!(got.len(), want.len());
+    got.iter()
+        .zip(&want)
+        .enumerate()
+        .map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, w, tol))
+        .collect()
+}
+
+/// The GPU's outputs of a case (inputs written to a built plan, outputs poisoned with NaN
+/// first).
+pub fn run_gpu(
+    ctx: &Arc<GpuContext>,
+    what: &str,
+    inputs: &[Input],
+    case: impl Fn(&mut Graph, &[TensorId]) -> Result<Vec<TensorId>>,
+) -> Vec<Vec<f32>> {
     let mut g = Graph::new(ctx);
     let ids: Vec<TensorId> = inputs.iter().map(|i| g.input(i.name, &i.shape)).collect();
-    let outs = gpu_case(&mut g, &ids).unwrap_or_else(|e| panic!("{what}: recording failed: {e}"));
+    let outs = case(&mut g, &ids).unwrap_or_else(|e| panic!("{what}: recording failed: {e}"));
     for o in &outs {
         g.output(*o).unwrap();
     }
@@ -158,23 +176,8 @@ pub fn check_gpu_against_cpu_on(
         plan.write(*id, &i.data).unwrap();
     }
     plan.poison();
-    let got = plan
-        .run()
-        .unwrap_or_else(|e| panic!("{what}: GPU run failed: {e}"));
-
-    let mut cpu = CpuBackend;
-    let cpu_inputs: Vec<CpuTensor> = inputs
-        .iter()
-        .map(|i| CpuTensor::new(i.data.clone(), &i.shape).unwrap())
-        .collect();
-    let want = cpu_case(&mut cpu, &cpu_inputs)
-        .unwrap_or_else(|e| panic!("{what}: CPU reference failed: {e}"));
-    assert_eq!(got.len(), want.len());
-    got.iter()
-        .zip(&want)
-        .enumerate()
-        .map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, &w.data, tol))
-        .collect()
+    plan.run()
+        .unwrap_or_else(|e| panic!("{what}: GPU run failed: {e}"))
 }
 
 /// A native-backend worker pool of `threads` threads (0: rayon's default).
