@@ -161,7 +161,8 @@ fn denoise_matches_forward_on_the_tiny_preset() {
 #[test]
 fn denoise_matches_forward_on_an_unshipped_config() {
     // Asymmetric blocks, uneven heads (token widths below the channels), linear
-    // projections, two layers per block, no mid block.
+    // projections, two layers per block, several transformer blocks per level (a context
+    // projection each), no mid block.
     let config = UNetConfig::from_json(&serde_json::json!({
         "in_channels": 3, "out_channels": 1,
         "block_out_channels": [16, 24, 32],
@@ -169,6 +170,7 @@ fn denoise_matches_forward_on_an_unshipped_config() {
         "up_block_types": ["CrossAttnUpBlock2D", "CrossAttnUpBlock2D", "UpBlock2D"],
         "mid_block_type": null,
         "layers_per_block": 2, "attention_head_dim": [3, 5, 4],
+        "transformer_layers_per_block": [2, 1, 3],
         "cross_attention_dim": 20, "norm_num_groups": 8, "use_linear_projection": true,
     }))
     .unwrap();

@@ -1,7 +1,8 @@
 //! UNet2DConditionModel vectors made by diffusers itself on configurations unlike the
 //! shipped ones (`conformance/vectors/`, made by `make_unet_vectors.py`: asymmetric block
 //! types, uneven heads, linear and conv projections, 1 to 3 layers per block, no mid block,
-//! non-square samples, contexts up to 1370 tokens), through the GPU plan, the native CPU
+//! non-square samples, contexts up to 1370 tokens, several transformer
+//! blocks per level), through the GPU plan, the native CPU
 //! plan and the CPU reference.
 
 use std::path::PathBuf;
@@ -55,6 +56,11 @@ fn three_layers_conv_projection_no_mid_block_long_context() {
 #[test]
 fn per_block_layers_single_head_uneven_mid_block() {
     run("per_block_layers_mid");
+}
+
+#[test]
+fn several_transformer_blocks_per_level() {
+    run("transformer_layers");
 }
 
 /// Every vector in the folder has a test above.

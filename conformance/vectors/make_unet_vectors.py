@@ -76,6 +76,23 @@ CASES = {
         ),
         1, (6, 10), 77, [123.0],
     ),
+    # Several transformer blocks per Transformer2DModel, per block (2 and 3: the up blocks
+    # read them reversed, the mid block the last), cross-attention K/V per block.
+    "transformer_layers": (
+        dict(
+            in_channels=3,
+            out_channels=1,
+            block_out_channels=(16, 24),
+            down_block_types=("CrossAttnDownBlock2D", "CrossAttnDownBlock2D"),
+            up_block_types=("CrossAttnUpBlock2D", "CrossAttnUpBlock2D"),
+            layers_per_block=1,
+            transformer_layers_per_block=(2, 3),
+            attention_head_dim=(2, 4),
+            cross_attention_dim=16,
+            norm_num_groups=8,
+        ),
+        2, (8, 8), 40, [600.0, 30.0],
+    ),
 }
 
 

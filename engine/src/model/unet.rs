@@ -43,6 +43,9 @@ pub struct UNetConfig {
     /// `UNetMidBlock2DCrossAttn` when true, no mid block when false.
     pub mid_block: bool,
     pub layers_per_block: Vec<usize>,
+    /// `BasicTransformerBlock`s per `Transformer2DModel`, per level (diffusers'
+    /// `transformer_layers_per_block`; up blocks read it reversed, the mid block the last).
+    pub transformer_layers_per_block: Vec<usize>,
     /// Heads per block (from `attention_head_dim`, see the module docs).
     pub attention_heads: Vec<usize>,
     pub cross_attention_dim: usize,
@@ -159,17 +162,13 @@ impl UNetConfig {
                 })
             }
         };
-        match &v["transformer_layers_per_block"] {
-            Value::Null => {}
-            x if *x == json!(1) => {}
-            Value::Array(a) if a.iter().all(|x| *x == json!(1)) => {}
-            other => {
-                return Err(Error::Unsupported {
-                    option: "transformer_layers_per_block".into(),
-                    value: other.to_string(),
-                })
-            }
-        }
+        // An int or one int per block; per-layer lists (nested) come with
+        // `reverse_transformer_layers_per_block`, which this engine refuses by name above.
+        let transformer_layers_per_block = if j.has("transformer_layers_per_block") {
+            j.usizes_or_one("transformer_layers_per_block", n)?
+        } else {
+            vec![1; n]
+        };
         let cross_attention_dim = match &v["cross_attention_dim"] {
             Value::Array(a) if !a.is_empty() && a.iter().all(|x| *x == a[0]) => {
                 a[0].as_u64().unwrap_or(0) as usize
@@ -201,6 +200,7 @@ impl UNetConfig {
                 vec![2; n]
             },
             attention_heads,
+            transformer_layers_per_block,
             cross_attention_dim,
             norm_num_groups: j.usize_or("norm_num_groups", 32)?,
             norm_eps: j.f32_or("norm_eps", 1e-5)?,
@@ -291,7 +291,7 @@ impl UNetConfig {
             "downsample_padding": self.downsample_padding, "mid_block_scale_factor": self.mid_block_scale_factor,
             "resnet_out_scale_factor": self.resnet_out_scale_factor, "time_embedding_dim": self.time_embed_dim,
             "conv_in_kernel": self.conv_in_kernel, "conv_out_kernel": self.conv_out_kernel,
-            "act_fn": "silu", "time_embedding_type": "positional", "resnet_time_scale_shift": "default", "transformer_layers_per_block": 1,
+            "act_fn": "silu", "time_embedding_type": "positional", "resnet_time_scale_shift": "default", "transformer_layers_per_block": self.transformer_layers_per_block,
         })
     }
 }
@@ -444,6 +444,7 @@ impl Transformer {
         p: &str,
         c: usize,
         heads: usize,
+        layers: usize,
         cfg: &UNetConfig,
     ) -> Result<Self> {
         let dc = cfg.cross_attention_dim;
@@ -462,7 +463,28 @@ impl Transformer {
         let proj_in = proj(s, "proj_in", width, c)?;
         let proj_out = proj(s, "proj_out", c, width)?;
         let c = width;
-        let b = format!("{p}.transformer_blocks.0");
+        let mut blocks = Vec::new();
+        for k in 0..layers {
+            blocks.push(Self::load_block(
+                s,
+                &format!("{p}.transformer_blocks.{k}"),
+                c,
+                dc,
+            )?);
+        }
+        let channels = proj_in.weight.shape[1];
+        Ok(Transformer {
+            heads,
+            inner: c,
+            norm: take_affine(s, &format!("{p}.norm"), &[channels], Some(channels))?,
+            proj_in,
+            blocks,
+            proj_out,
+        })
+    }
+
+    /// One `BasicTransformerBlock` of token width `c` (`dc`: the context's width).
+    fn load_block(s: &mut TensorStore, b: &str, c: usize, dc: usize) -> Result<TransformerBlock> {
         let attn = |s: &mut TensorStore, n: &str, kin: usize| -> Result<(HostTensor, HostTensor)> {
             Ok((
                 s.take(&format!("{b}.{n}.weight"), &[c, kin])?,
@@ -506,15 +528,7 @@ impl Transformer {
             )?,
             ff_out: take_affine(s, &format!("{b}.ff.net.2"), &[c, inner], Some(c))?,
         };
-        let channels = proj_in.weight.shape[1];
-        Ok(Transformer {
-            heads,
-            inner: width,
-            norm: take_affine(s, &format!("{p}.norm"), &[channels], Some(channels))?,
-            proj_in,
-            blocks: vec![block],
-            proj_out,
-        })
+        Ok(block)
     }
 }
 
@@ -609,6 +623,7 @@ impl UNet {
                         &format!("{p}.attentions.{j}"),
                         out_c,
                         c.attention_heads[i],
+                        c.transformer_layers_per_block[i],
                         c,
                     )?);
                 }
@@ -636,6 +651,7 @@ impl UNet {
                     "mid_block.attentions.0",
                     last,
                     c.attention_heads[n - 1],
+                    c.transformer_layers_per_block[n - 1],
                     c,
                 )?],
                 resample: None,
@@ -646,6 +662,12 @@ impl UNet {
         let rev: Vec<usize> = ch.iter().rev().copied().collect();
         let rev_heads: Vec<usize> = c.attention_heads.iter().rev().copied().collect();
         let rev_layers: Vec<usize> = c.layers_per_block.iter().rev().copied().collect();
+        let rev_transformer_layers: Vec<usize> = c
+            .transformer_layers_per_block
+            .iter()
+            .rev()
+            .copied()
+            .collect();
         let mut up = Vec::new();
         let mut out_c = rev[0];
         for (i, t) in c.up_block_types.iter().enumerate() {
@@ -676,6 +698,7 @@ impl UNet {
                         &format!("{p}.attentions.{j}"),
                         out_c,
                         rev_heads[i],
+                        rev_transformer_layers[i],
                         c,
                     )?);
                 }
@@ -902,9 +925,13 @@ impl UNet {
         )?;
         let conv_in_x = w.w("conv_in.weight.sample", &split_x)?;
         let mut context_kv = Vec::new();
-        for (i, t) in self.transformers_in_order().into_iter().enumerate() {
-            let b = &t.blocks[0];
-            let (kvw, kvb) = w.affine(&format!("transformer{i}.attn2.kv"), &b.attn2_kv)?;
+        // One projection per transformer block, in the order `walk` meets them.
+        let blocks = self
+            .transformers_in_order()
+            .into_iter()
+            .flat_map(|t| t.blocks.iter());
+        for (i, b) in blocks.enumerate() {
+            let (kvw, kvb) = w.affine(&format!("transformer_block{i}.attn2.kv"), &b.attn2_kv)?;
             context_kv.push(w.be.linear(context, &kvw, kvb.as_ref(), Activation::None)?);
         }
         let mut time_tables = Vec::new();
@@ -1207,8 +1234,6 @@ impl UNet {
         ctx: &ContextSource<'_, B::Tensor>,
         index: &mut usize,
     ) -> Result<B::Tensor> {
-        let ti = *index;
-        *index += 1;
         let s = w.be.shape(x);
         let (batch, channels, hw) = (s[0], s[1], s[2] * s[3]);
         // Token width from here to proj_out.
@@ -1244,6 +1269,9 @@ impl UNet {
             },
         )?;
         for (k, b) in t.blocks.iter().enumerate() {
+            // Index of this block among all the UNet's transformer blocks (context_kv).
+            let block_index = *index;
+            *index += 1;
             let q = format!("{p}.transformer_blocks.{k}");
             let ln = |w: &mut Bound<'_, B>,
                       name: &str,
@@ -1276,7 +1304,7 @@ impl UNet {
                     let (kvw, kvb) = w.affine(&format!("{q}.attn2.kv"), &b.attn2_kv)?;
                     w.be.linear(context, &kvw, kvb.as_ref(), Activation::None)?
                 }
-                ContextSource::Projected(kvs) => kvs[ti].clone(),
+                ContextSource::Projected(kvs) => kvs[block_index].clone(),
             };
             let ks = w.be.shape(&kv);
             let ctx_len = ks[1];
@@ -1337,7 +1365,7 @@ enum TimeSource<'a, T> {
 enum ContextSource<'a, T> {
     /// encoder_hidden_states [B, L, Dc], projected by each transformer.
     Raw(&'a T),
-    /// Keys and values [1 or B, L, 2C] per transformer, projected once per inference.
+    /// Keys and values [1 or B, L, 2C] per transformer block, projected once per inference.
     Projected(&'a [T]),
 }
 

@@ -1,0 +1,94 @@
+//! `dataset`: procedural scenes, teacher maps and trajectories on disk.
+
+use std::path::PathBuf;
+
+use crate::error::{CliError, Result};
+
+#[derive(clap::Args)]
+pub(crate) struct DatasetArgs {
+    /// `ugv`, `uav` or `both` (alternating).
+    #[arg(long, required_unless_present = "from_list")]
+    embodiment: Option<String>,
+    #[arg(long, required_unless_present = "from_list")]
+    count: Option<usize>,
+    /// Real frames with external teacher maps instead of generated scenes: a JSON Lines
+    /// file, one {"image", "teacher", "state", "embodiment", optional "depth"} per line.
+    #[arg(long, conflicts_with_all = ["embodiment", "count", "kinds"])]
+    from_list: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Frame width and height in pixels.
+    #[arg(long, default_value_t = 224)]
+    size: usize,
+    /// Synthetic trajectories per frame.
+    #[arg(long, default_value_t = 1)]
+    paths_per_frame: usize,
+    #[arg(long, default_value_t = 256)]
+    shard_size: usize,
+    /// Scene kinds, comma-separated (default: all): room, corridor, gate, two_gates,
+    /// gate_obstacle, narrow_gap, overhang.
+    #[arg(long, value_delimiter = ',')]
+    kinds: Vec<String>,
+    /// Teacher tables JSON (default: the built-in scenes/teacher_tables.json).
+    #[arg(long)]
+    tables: Option<PathBuf>,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub(crate) fn run(a: &DatasetArgs) -> Result<()> {
+    use embodied_diffusion_scenes::teacher::TeacherTables;
+    use embodied_diffusion_scenes::{DatasetOptions, SceneKind};
+    let embodiments = DatasetOptions::parse_embodiments(a.embodiment.as_deref().unwrap_or("both"))?;
+    let frames = match &a.from_list {
+        Some(list) => Some(embodied_diffusion_scenes::dataset::ExternalFrame::read_list(list)?),
+        None => None,
+    };
+    let count = frames.as_ref().map_or(a.count.unwrap_or(0), Vec::len);
+    let mut o = DatasetOptions::new(embodiments, count, a.seed);
+    o.size = a.size;
+    o.paths_per_frame = a.paths_per_frame;
+    o.shard_size = a.shard_size;
+    if !a.kinds.is_empty() {
+        o.kinds = a
+            .kinds
+            .iter()
+            .map(|k| {
+                SceneKind::parse(k).ok_or_else(|| {
+                    CliError::Input(format!(
+                        "unknown scene kind `{k}`; known: {}",
+                        SceneKind::ALL.map(|k| k.name()).join(", ")
+                    ))
+                })
+            })
+            .collect::<Result<_>>()?;
+    }
+    if let Some(path) = &a.tables {
+        let text = std::fs::read_to_string(path).map_err(|e| CliError::file(path.display(), e))?;
+        o.tables =
+            TeacherTables::from_json(&text).map_err(|e| CliError::file(path.display(), e))?;
+    }
+    o.validate()?;
+    let bar = indicatif::ProgressBar::new(count as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} samples, {per_sec}, ETA {eta}",
+        )
+        .expect("valid template"),
+    );
+    let progress = |done: usize| bar.set_position(done as u64);
+    let m = match &frames {
+        Some(f) => {
+            embodied_diffusion_scenes::dataset::write_external_dataset(&a.out, f, &o, &progress)
+        }
+        None => embodied_diffusion_scenes::dataset::write_dataset(&a.out, &o, &progress),
+    }?;
+    bar.finish_and_clear();
+    println!(
+        "{} samples ({}) in {:.1} s ({:.0} samples/s), {} shards, {} paths and {} frames redrawn -> {}",
+        m.count,
+        m.per_embodiment.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "),
+        m.seconds, m.count as f64 / m.seconds, m.shards.len(), m.rejected_paths, m.rejected_frames, a.out.display()
+    );
+    Ok(())
+}
