@@ -69,14 +69,47 @@ fn every_vector_file_is_run() {
     let src = include_str!("diffusers_vectors.rs");
     for entry in std::fs::read_dir(vectors_dir()).unwrap() {
         let name = entry.unwrap().file_name().into_string().unwrap();
-        if let Some(stem) = name
-            .strip_prefix("unet2d_")
-            .and_then(|n| n.strip_suffix(".safetensors"))
-        {
+        if let Some(stem) = name.strip_suffix(".safetensors") {
+            let unet = stem
+                .strip_prefix("unet2d_")
+                .is_some_and(|s| src.contains(&format!("run(\"{s}\")")));
+            let scheduler = src.contains(&format!("run_scheduler(\"{stem}\")"));
+            assert!(unet || scheduler, "conformance/vectors/{name} has no test");
+        }
+    }
+}
+
+fn run_scheduler(name: &str) {
+    let path = vectors_dir().join(format!("{name}.safetensors"));
+    for target in [
+        Runtime::Gpu(gpu()),
+        Runtime::Native(native_pool(0)),
+        Runtime::Reference,
+    ] {
+        let on = target.name();
+        let report = vectors::run_file(&target, &path)
+            .unwrap_or_else(|e| panic!("{} on {on}: {e}", path.display()));
+        assert!(!report.checks.is_empty());
+        for c in &report.checks {
             assert!(
-                src.contains(&format!("run(\"{stem}\")")),
-                "conformance/vectors/{name} has no test"
+                c.passed(),
+                "{name} on {on}, {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}",
+                c.name,
+                c.rel_l2,
+                c.tolerance,
+                c.max_abs
             );
         }
     }
+}
+
+#[test]
+fn ddim_v_prediction_matches_diffusers() {
+    run_scheduler("ddim_v_prediction_trailing20");
+    run_scheduler("ddim_v_prediction_leading7");
+}
+
+#[test]
+fn ddpm_v_prediction_matches_diffusers() {
+    run_scheduler("ddpm_v_prediction_trailing20");
 }

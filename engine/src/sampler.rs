@@ -27,8 +27,25 @@ pub enum SamplerKind {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Prediction {
+    /// The noise (diffusers' `epsilon`, the method's choice).
     Epsilon,
+    /// x0 itself (`sample`).
     Sample,
+    /// v = sqrt(ab) eps - sqrt(1 - ab) x0 (`v_prediction`, Salimans & Ho 2022): well
+    /// conditioned at both ends of the schedule, where epsilon's x0 estimate divides by
+    /// sqrt(ab) ~ 0 near t = 999.
+    V,
+}
+
+impl Prediction {
+    /// diffusers' `prediction_type` string.
+    pub fn diffusers_name(self) -> &'static str {
+        match self {
+            Prediction::Epsilon => "epsilon",
+            Prediction::Sample => "sample",
+            Prediction::V => "v_prediction",
+        }
+    }
 }
 
 /// A scheduler's configuration (the diffusers fields the engine implements).
@@ -84,6 +101,7 @@ impl SchedulerConfig {
         let prediction = match v["prediction_type"].as_str().unwrap_or("epsilon") {
             "epsilon" => Prediction::Epsilon,
             "sample" => Prediction::Sample,
+            "v_prediction" => Prediction::V,
             other => {
                 return Err(Error::Unsupported {
                     option: "prediction_type".into(),
@@ -184,6 +202,7 @@ pub fn step_coefficients(
         let (x0_from_x, x0_from_model) = match c.prediction {
             Prediction::Epsilon => (1.0 / a.sqrt(), -b.sqrt() / a.sqrt()),
             Prediction::Sample => (0.0, 1.0),
+            Prediction::V => (a.sqrt(), -b.sqrt()),
         };
         let k = match c.kind {
             SamplerKind::Ddpm => {
@@ -216,10 +235,12 @@ pub fn step_coefficients(
                 let variance = (b_prev / b) * (1.0 - a / a_prev);
                 let std = eta as f64 * variance.sqrt();
                 let dir = (1.0 - a_prev - std * std).max(0.0).sqrt();
-                // pred_epsilon is the model output (epsilon) or (x - sqrt(a) x0) / sqrt(b) (sample).
+                // pred_epsilon is the model output (epsilon), (x - sqrt(a) x0) / sqrt(b)
+                // (sample) or sqrt(a) v + sqrt(b) x (v), from the unclipped output.
                 let (c_x, c_model) = match c.prediction {
                     Prediction::Epsilon => (0.0, dir),
                     Prediction::Sample => (dir / b.sqrt(), -dir * a.sqrt() / b.sqrt()),
+                    Prediction::V => (dir * b.sqrt(), dir * a.sqrt()),
                 };
                 StepCoefficients {
                     x0_from_x: x0_from_x as f32,

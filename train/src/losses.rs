@@ -146,6 +146,12 @@ pub fn losses(
             (model_output - x0_true)?.sqr()?.mean_all()?,
             model_output.clone(),
         ),
+        Prediction::V => {
+            // v = sqrt(ab) eps - sqrt(1 - ab) x0; x0_hat = sqrt(ab) x_t - sqrt(1 - ab) v_hat.
+            let v = (eps.broadcast_mul(sqrt_ab)? - x0_true.broadcast_mul(sqrt_1mab)?)?;
+            let x0 = (x_t.broadcast_mul(sqrt_ab)? - model_output.broadcast_mul(sqrt_1mab)?)?;
+            ((model_output - v)?.sqr()?.mean_all()?, x0)
+        }
     };
     let x0 = x0.clamp(-1.0, 1.0)?;
     let flat = x0.reshape((b, ()))?;
@@ -265,20 +271,26 @@ mod tests {
         };
         let e = run(Prediction::Epsilon, &eps);
         let s = run(Prediction::Sample, &x0);
+        let v_true =
+            (eps.broadcast_mul(&sab).unwrap() - x0.broadcast_mul(&s1mab).unwrap()).unwrap();
+        let v = run(Prediction::V, &v_true);
         assert!(
-            e.noise < 1e-12 && s.noise < 1e-12,
-            "noise terms {} {}",
+            e.noise < 1e-12 && s.noise < 1e-12 && v.noise < 1e-12,
+            "noise terms {} {} {}",
             e.noise,
-            s.noise
+            s.noise,
+            v.noise
         );
-        assert!(
-            (e.trav - s.trav).abs() < 1e-5 && (e.path - s.path).abs() < 1e-5,
-            "trav {} vs {}, path {} vs {}",
-            e.trav,
-            s.trav,
-            e.path,
-            s.path
-        );
+        for (name, l) in [("epsilon", &e), ("v", &v)] {
+            assert!(
+                (l.trav - s.trav).abs() < 1e-5 && (l.path - s.path).abs() < 1e-5,
+                "{name}: trav {} vs {}, path {} vs {}",
+                l.trav,
+                s.trav,
+                l.path,
+                s.path
+            );
+        }
         let wrong = run(Prediction::Sample, &eps);
         let expected = (eps.clone() - &x0)
             .unwrap()

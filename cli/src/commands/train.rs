@@ -62,9 +62,9 @@ pub(crate) struct TrainArgs {
     /// Loss weights lambda_trav, lambda_distil, lambda_g.
     #[arg(long, value_parser = parse_triple, default_value = "0.1,1.0,0.05")]
     loss_weights: [f32; 3],
-    /// What the UNet predicts: `epsilon` (the method's L_noise) or `sample` (x0; the
-    /// denoising term becomes the x0 MSE). The shipped weights use `sample`: see
-    /// weights/README.md.
+    /// What the UNet predicts: `epsilon` (the method's L_noise), `sample` (x0; the
+    /// denoising term becomes the x0 MSE) or `v` (the v MSE). The shipped weights use
+    /// `sample`: see weights/README.md.
     #[arg(long, value_enum, default_value = "epsilon")]
     prediction: PredictionArg,
     /// Sampling weight per embodiment, e.g. `uav:2,ugv:1` (two thirds of the draws are uav
@@ -85,8 +85,12 @@ pub(crate) enum ModeArg {
 
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub(crate) enum PredictionArg {
+    /// The noise (the method's choice).
     Epsilon,
+    /// x0 itself.
     Sample,
+    /// v = sqrt(ab) eps - sqrt(1 - ab) x0 (diffusers' v_prediction).
+    V,
 }
 
 pub(crate) fn run(a: &TrainArgs) -> Result<()> {
@@ -119,6 +123,7 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     config.scheduler.prediction = match a.prediction {
         PredictionArg::Epsilon => Prediction::Epsilon,
         PredictionArg::Sample => Prediction::Sample,
+        PredictionArg::V => Prediction::V,
     };
     let generate = |count: usize, seed: u64, dir: PathBuf| -> Result<PathBuf> {
         let mut o = embodied_diffusion_scenes::DatasetOptions::new(

@@ -255,7 +255,7 @@ impl NetworkConfig {
                 "beta_schedule": "squaredcos_cap_v2", "num_train_timesteps": s.num_train_timesteps,
                 "timestep_spacing": match s.spacing { crate::sampler::TimestepSpacing::Trailing => "trailing", crate::sampler::TimestepSpacing::Leading => "leading", crate::sampler::TimestepSpacing::Linspace => "linspace" },
                 "steps_offset": s.steps_offset,
-                "prediction_type": match s.prediction { crate::sampler::Prediction::Epsilon => "epsilon", crate::sampler::Prediction::Sample => "sample" },
+                "prediction_type": s.prediction.diffusers_name(),
                 "clip_sample": s.clip_sample_range.is_some(), "clip_sample_range": s.clip_sample_range.unwrap_or(1.0),
             },
             "embodiments": self.embodiments.iter().map(|(k, e)| (k.clone(), json!({"state_mean": e.state_mean, "state_std": e.state_std}))).collect::<serde_json::Map<_, _>>(),
