@@ -1,13 +1,14 @@
 // Resampling over NCHW planes, with PyTorch's `interpolate` semantics:
 // - resize_nearest: mode="nearest" (src = floor(dst * in / out)), covers Upsample2D's x2;
 // - resize_bicubic: mode="bicubic", align_corners=False, A = -0.75, borders clamped;
-// - preprocess_rgb8: packed RGB8 frame -> bilinear (align_corners=False) resize ->
+// - preprocess_frame: a frame's bytes packed in u32 words (RGB8, BGR8, RGBA8 or BGRA8, any
+//   row stride) -> bilinear (align_corners=False) resize ->
 //   (v / 255 - mean) / std, NCHW float, the backbone's input.
 // One thread per output element.
 
 struct ResampleParams {
     planes: u32, in_h: u32, in_w: u32, out_h: u32,
-    out_w: u32, _pad0: u32, _pad1: u32, _pad2: u32,
+    out_w: u32, row_stride: u32, pixel_bytes: u32, blue_first: u32,
     mean: vec4<f32>,
     inv_std: vec4<f32>,
 }
@@ -72,8 +73,15 @@ fn resize_bicubic(@builtin(global_invocation_id) gid: vec3<u32>) {
     y[i] = rows[0] * wy[0] + rows[1] * wy[1] + rows[2] * wy[2] + rows[3] * wy[3];
 }
 
-fn rgb_byte(index: u32) -> f32 {
+fn frame_byte(index: u32) -> f32 {
     return f32((rgb[index / 4u] >> (8u * (index % 4u))) & 0xffu);
+}
+
+// Byte of channel c (0 red, 1 green, 2 blue) of pixel (x, y): rows row_stride bytes apart,
+// pixels pixel_bytes apart (3 or 4), blue first in BGR8 / BGRA8.
+fn pixel_byte(x: u32, y: u32, c: u32) -> f32 {
+    let channel = select(c, 2u - c, p.blue_first == 1u);
+    return frame_byte(y * p.row_stride + x * p.pixel_bytes + channel);
 }
 
 // Source coordinate of bilinear resampling, align_corners=False, clamped at 0 as PyTorch does.
@@ -82,7 +90,7 @@ fn linear_source(dst: u32, in_size: u32, out_size: u32) -> f32 {
 }
 
 @compute @workgroup_size(WG)
-fn preprocess_rgb8(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn preprocess_frame(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = flat_index(gid);
     let per_plane = p.out_h * p.out_w;
     if (i >= 3u * per_plane) { return; }
@@ -97,10 +105,10 @@ fn preprocess_rgb8(@builtin(global_invocation_id) gid: vec3<u32>) {
     let x1 = min(x0 + 1u, p.in_w - 1u);
     let ly = sy - f32(y0);
     let lx = sx - f32(x0);
-    let v00 = rgb_byte((y0 * p.in_w + x0) * 3u + c);
-    let v01 = rgb_byte((y0 * p.in_w + x1) * 3u + c);
-    let v10 = rgb_byte((y1 * p.in_w + x0) * 3u + c);
-    let v11 = rgb_byte((y1 * p.in_w + x1) * 3u + c);
+    let v00 = pixel_byte(x0, y0, c);
+    let v01 = pixel_byte(x1, y0, c);
+    let v10 = pixel_byte(x0, y1, c);
+    let v11 = pixel_byte(x1, y1, c);
     let v = (1.0 - ly) * ((1.0 - lx) * v00 + lx * v01) + ly * ((1.0 - lx) * v10 + lx * v11);
     y[i] = (v / 255.0 - p.mean[c]) * p.inv_std[c];
 }

@@ -124,11 +124,7 @@ fn whole_inference(c: &mut Criterion) {
         let net = Network::random(preset, 7).unwrap();
         let (h, w) = net.config.input_size;
         let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
-        let frame = Frame {
-            width: w,
-            height: h,
-            rgb: &rgb,
-        };
+        let frame = Frame::rgb8(w, h, &rgb);
         let state = RobotState {
             pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0],
             embodiment: "ugv",

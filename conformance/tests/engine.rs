@@ -45,11 +45,7 @@ fn native_sampler_matches_cpu_reference_sampler() {
 fn sampler_matches_cpu_reference_sampler(backend: BackendChoice, name: &str) {
     let seed = seed_for(&format!("engine {name} vs reference"));
     let rgb = frame(seed, 96, 80);
-    let f = Frame {
-        width: 96,
-        height: 80,
-        rgb: &rgb,
-    };
+    let f = Frame::rgb8(96, 80, &rgb);
     let mut gpu = engine(backend, seed);
     let mut cpu = engine(BackendChoice::Reference, seed);
     for (sampler, goal) in [
@@ -106,11 +102,7 @@ fn sampler_matches_cpu_reference_sampler(backend: BackendChoice, name: &str) {
 fn one_submission_and_one_readback_per_inference_and_plans_are_reused() {
     let mut e = engine(BackendChoice::Gpu, 3);
     let rgb = frame(1, 64, 48);
-    let f = Frame {
-        width: 64,
-        height: 48,
-        rgb: &rgb,
-    };
+    let f = Frame::rgb8(64, 48, &rgb);
     let o = InferOptions {
         candidates: 2,
         steps: 2,
@@ -167,11 +159,7 @@ fn one_submission_and_one_readback_per_inference_and_plans_are_reused() {
 fn native_inference_is_identical_on_any_thread_count() {
     use embodied_diffusion::native::NativeOptions;
     let rgb = frame(6, 64, 48);
-    let f = Frame {
-        width: 64,
-        height: 48,
-        rgb: &rgb,
-    };
+    let f = Frame::rgb8(64, 48, &rgb);
     let o = InferOptions {
         candidates: 3,
         steps: 3,
@@ -210,11 +198,7 @@ fn plan_memory(backend: BackendChoice, steps: usize) -> (u64, u64) {
     let mut e = engine(backend, 9);
     let rgb = frame(2, 32, 32);
     e.infer(
-        &Frame {
-            width: 32,
-            height: 32,
-            rgb: &rgb,
-        },
+        &Frame::rgb8(32, 32, &rgb),
         &STATE,
         &InferOptions {
             candidates: 1,
@@ -316,11 +300,7 @@ fn auto_takes_a_hardware_gpu_or_else_the_native_cpu_backend() {
 fn bad_inputs_are_clear_errors() {
     let mut e = engine(BackendChoice::Cpu, 5);
     let rgb = frame(1, 32, 32);
-    let f = Frame {
-        width: 32,
-        height: 32,
-        rgb: &rgb,
-    };
+    let f = Frame::rgb8(32, 32, &rgb);
     let o = InferOptions {
         candidates: 1,
         steps: 1,
@@ -358,26 +338,8 @@ fn bad_inputs_are_clear_errors() {
         }
     ))
     .contains("outside"));
-    assert!(msg(e.infer(
-        &Frame {
-            width: 32,
-            height: 31,
-            rgb: &rgb
-        },
-        &STATE,
-        &o
-    ))
-    .contains("RGB8 bytes"));
-    assert!(msg(e.infer(
-        &Frame {
-            width: 0,
-            height: 0,
-            rgb: &[]
-        },
-        &STATE,
-        &o
-    ))
-    .contains("frame"));
+    assert!(msg(e.infer(&Frame::rgb8(32, 31, &rgb), &STATE, &o)).contains("RGB8 bytes"));
+    assert!(msg(e.infer(&Frame::rgb8(0, 0, &[]), &STATE, &o)).contains("frame"));
     assert!(msg(e.infer(
         &f,
         &RobotState {
@@ -410,11 +372,7 @@ fn engine_is_send_and_network_is_shareable() {
         let mut e = engine(BackendChoice::Cpu, 2);
         let rgb = frame(4, 16, 16);
         e.infer(
-            &Frame {
-                width: 16,
-                height: 16,
-                rgb: &rgb,
-            },
+            &Frame::rgb8(16, 16, &rgb),
             &STATE,
             &InferOptions {
                 candidates: 1,
@@ -433,11 +391,7 @@ fn every_gemm_tiling_gives_the_same_inference_bits() {
     // whole inference (backbone, student, 2 UNet steps) is bit-identical across them.
     use embodied_diffusion::gpu::{GemmTiling, GpuOptions, Tuning};
     let rgb = frame(5, 64, 48);
-    let f = Frame {
-        width: 64,
-        height: 48,
-        rgb: &rgb,
-    };
+    let f = Frame::rgb8(64, 48, &rgb);
     let o = InferOptions {
         candidates: 2,
         steps: 2,
@@ -470,5 +424,50 @@ fn every_gemm_tiling_gives_the_same_inference_bits() {
             got.traversability == want.traversability && got.heatmaps == want.heatmaps,
             "tiling {t} changes the output against the default tilings"
         );
+    }
+}
+
+/// A camera's BGRA8 frame with padded rows (as ROS drivers deliver them) gives the same
+/// prediction, bit for bit, as the same picture in packed RGB8, on the GPU and native plans.
+#[test]
+fn every_pixel_format_and_row_stride_gives_the_rgb8_prediction() {
+    use embodied_diffusion::PixelFormat;
+    let (w, h) = (37, 29);
+    let rgb = frame(seed_for("pixel formats"), w, h);
+    let o = InferOptions {
+        candidates: 2,
+        steps: 2,
+        ..Default::default()
+    };
+    for backend in [BackendChoice::Gpu, BackendChoice::Cpu] {
+        let mut e = engine(backend, 4);
+        let want = e.infer(&Frame::rgb8(w, h, &rgb), &STATE, &o).unwrap();
+        for format in [PixelFormat::Bgr8, PixelFormat::Rgba8, PixelFormat::Bgra8] {
+            let pad = 12;
+            let stride = w * format.bytes_per_pixel() + pad;
+            let mut bytes = Vec::new();
+            for y in 0..h {
+                for x in 0..w {
+                    let p = &rgb[(y * w + x) * 3..(y * w + x) * 3 + 3];
+                    if format.blue_first() {
+                        bytes.extend_from_slice(&[p[2], p[1], p[0]]);
+                    } else {
+                        bytes.extend_from_slice(p);
+                    }
+                    if format.bytes_per_pixel() == 4 {
+                        bytes.push(255);
+                    }
+                }
+                bytes.extend(std::iter::repeat_n(7u8, pad));
+            }
+            let got = e
+                .infer(&Frame::new(w, h, format, stride, &bytes), &STATE, &o)
+                .unwrap();
+            assert!(
+                got.traversability == want.traversability && got.heatmaps == want.heatmaps,
+                "{backend:?} {}: the prediction differs from RGB8",
+                format.name()
+            );
+        }
     }
 }

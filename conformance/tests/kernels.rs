@@ -5,6 +5,7 @@ use embodied_diffusion::ops::{Activation, Backend, BinaryOp, MatmulDesc};
 use std::sync::Arc;
 
 use embodied_diffusion::gpu::{GemmTiling, GpuContext, GpuOptions, Graph, TensorId, Tuning};
+use embodied_diffusion::PixelFormat;
 use embodied_diffusion_conformance::cases::{AttentionCase, ConvCase, MatmulCase};
 use embodied_diffusion_conformance::{
     check_gpu_against_cpu, check_gpu_against_cpu_on, seed_for, Input,
@@ -916,15 +917,40 @@ fn softmax_centroid_finds_a_peak() {
     );
 }
 
+/// The image `rgb` (tightly packed RGB8) re-encoded in `format` with `pad` bytes after
+/// each row.
+fn encode_frame(rgb: &[u8], w: usize, h: usize, format: PixelFormat, pad: usize) -> Vec<u8> {
+    let bpp = format.bytes_per_pixel();
+    let mut out = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let px = &rgb[(y * w + x) * 3..(y * w + x) * 3 + 3];
+            let ordered = if format.blue_first() {
+                [px[2], px[1], px[0]]
+            } else {
+                [px[0], px[1], px[2]]
+            };
+            out.extend_from_slice(&ordered);
+            if bpp == 4 {
+                out.push(0xA5);
+            }
+        }
+        out.extend(std::iter::repeat_n(0x5A, pad));
+    }
+    out
+}
+
 #[test]
-fn preprocess_rgb8_matches_cpu_mirror() {
-    use embodied_diffusion::cpu::resample::preprocess_rgb8 as cpu_preprocess;
+fn preprocess_frame_matches_cpu_mirror_in_every_format_and_stride() {
+    use embodied_diffusion::cpu::resample::preprocess_frame as cpu_preprocess;
     use embodied_diffusion::gpu::Graph;
-    use embodied_diffusion::kernels::preprocess_rgb8;
-    use embodied_diffusion::ops::{pack_rgb8, preprocess_params};
+    use embodied_diffusion::kernels::preprocess_frame;
+    use embodied_diffusion::ops::{pack_frame, preprocess_params};
+    use embodied_diffusion::{Frame, FrameLayout};
     use embodied_diffusion_conformance::{assert_close, gpu};
     let seed = seed_for("preprocess");
     let (mean, std) = ([0.485f32, 0.456, 0.406], [0.229f32, 0.224, 0.225]);
+    let ctx = gpu();
     for (i, (h, w, oh, ow)) in [
         (480usize, 640usize, 224usize, 224usize),
         (31, 17, 56, 42),
@@ -934,29 +960,39 @@ fn preprocess_rgb8_matches_cpu_mirror() {
     .enumerate()
     {
         let s = seed.wrapping_add(i as u32);
-        let bytes: Vec<u8> = (0..h * w * 3)
+        let rgb: Vec<u8> = (0..h * w * 3)
             .map(|j| (embodied_diffusion::cpu::common::pcg_hash(s ^ j as u32) & 0xff) as u8)
             .collect();
-        let words = pack_rgb8(&bytes);
-        let ctx = gpu();
-        let mut g = Graph::new(&ctx);
-        let frame = g.input_words("frame", words.len());
-        let y = preprocess_rgb8(&mut g, &frame, h, w, oh, ow, mean, std).unwrap();
-        g.output(y).unwrap();
-        let mut plan = g.build().unwrap();
-        plan.write_words(frame, &words).unwrap();
-        plan.poison();
-        let got = plan.run().unwrap().remove(0);
-        let p = preprocess_params(h, w, oh, ow, mean, std).unwrap();
-        let mut want = vec![0.0f32; 3 * oh * ow];
-        cpu_preprocess(&p, &bytes, &mut want);
-        assert_close(
-            &format!("preprocess {w}x{h} -> {ow}x{oh}"),
-            s,
-            &got,
-            &want,
-            TOL,
-        );
+        let reference = {
+            let p = preprocess_params(&FrameLayout::rgb8(w, h), oh, ow, mean, std).unwrap();
+            let mut y = vec![0.0f32; 3 * oh * ow];
+            cpu_preprocess(&p, &rgb, &mut y);
+            y
+        };
+        for format in PixelFormat::ALL {
+            for pad in [0usize, 3, 64] {
+                let bytes = encode_frame(&rgb, w, h, format, pad);
+                let stride = w * format.bytes_per_pixel() + pad;
+                let frame = Frame::new(w, h, format, stride, &bytes);
+                let used = frame.checked_bytes().unwrap();
+                let what = format!("preprocess {w}x{h} {} stride {stride}", format.name());
+                let p = preprocess_params(&frame.layout, oh, ow, mean, std).unwrap();
+                let mut want = vec![0.0f32; 3 * oh * ow];
+                cpu_preprocess(&p, used, &mut want);
+                // The same picture in any layout gives the same tensor, bit for bit.
+                assert!(want == reference, "{what}: the mirror differs from RGB8");
+                let words = pack_frame(used);
+                let mut g = Graph::new(&ctx);
+                let t = g.input_words("frame", words.len());
+                let y = preprocess_frame(&mut g, &t, &frame.layout, (oh, ow), mean, std).unwrap();
+                g.output(y).unwrap();
+                let mut plan = g.build().unwrap();
+                plan.write_words(t, &words).unwrap();
+                plan.poison();
+                let got = plan.run().unwrap().remove(0);
+                assert_close(&what, s, &got, &want, TOL);
+            }
+        }
     }
 }
 

@@ -32,11 +32,7 @@ fn gpu_engine(seed: u32) -> Engine {
 fn infer(e: &mut Engine, seed: u32) -> Prediction {
     let rgb = rgb();
     e.infer(
-        &Frame {
-            width: 24,
-            height: 24,
-            rgb: &rgb,
-        },
+        &Frame::rgb8(24, 24, &rgb),
         &STATE,
         &InferOptions {
             candidates: 2,
@@ -69,11 +65,7 @@ fn a_lost_device_is_an_error_and_a_rebuilt_engine_serves_again() {
         let before = infer(&mut e, 1);
         e.force_device_loss();
         let rgb = rgb();
-        let frame = Frame {
-            width: 24,
-            height: 24,
-            rgb: &rgb,
-        };
+        let frame = Frame::rgb8(24, 24, &rgb);
         let o = InferOptions {
             candidates: 2,
             steps: 1,
@@ -94,15 +86,7 @@ fn a_lost_device_is_an_error_and_a_rebuilt_engine_serves_again() {
         // A new plan on the lost device fails the same way.
         let other_size = vec![0u8; 16 * 16 * 3];
         assert!(matches!(
-            e.infer(
-                &Frame {
-                    width: 16,
-                    height: 16,
-                    rgb: &other_size
-                },
-                &STATE,
-                &o
-            ),
+            e.infer(&Frame::rgb8(16, 16, &other_size), &STATE, &o),
             Err(Error::DeviceLost(_))
         ));
         let mut rebuilt = gpu_engine(4);

@@ -19,11 +19,7 @@ fn many_inferences_keep_memory_and_resources_flat_and_results_deterministic() {
     )
     .unwrap_or_else(|e| panic!("the soak test needs a GPU adapter: {e}"));
     let rgb: Vec<u8> = (0..32 * 32 * 3).map(|i| (i * 37 % 251) as u8).collect();
-    let frame = Frame {
-        width: 32,
-        height: 32,
-        rgb: &rgb,
-    };
+    let frame = Frame::rgb8(32, 32, &rgb);
     let state = RobotState {
         pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0],
         embodiment: "ugv",

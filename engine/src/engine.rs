@@ -10,16 +10,19 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::cpu::resample::preprocess_rgb8 as cpu_preprocess;
+use crate::cpu::resample::preprocess_frame as cpu_preprocess;
 use crate::cpu::{CpuBackend, CpuTensor};
 use crate::error::{Error, Result};
+use crate::frame::{Frame, FrameLayout};
 use crate::gpu::{GpuContext, GpuOptions, Graph, Plan, PlanStats, TensorId};
-use crate::kernels::preprocess_rgb8;
+use crate::kernels::preprocess_frame;
 use crate::model::network::{Network, Preset};
 use crate::native::{
     NativeGraph, NativeOptions, NativePlan, NativePlanStats, NativeTensor, OpTime,
 };
-use crate::ops::{pack_rgb8_into, preprocess_params, seed_tensor_data, ResampleParams};
+use crate::ops::{
+    frame_words, pack_frame_into, preprocess_params, seed_tensor_data, ResampleParams,
+};
 use crate::pipeline::{goal_request, run_inference, InferOptions, InferenceInputs, StepPlan};
 
 /// ImageNet normalisation, as DINOv2 was trained with.
@@ -62,14 +65,6 @@ pub struct EngineOptions {
     pub gpu: GpuOptions,
     /// The native CPU backend's options (threads).
     pub cpu: NativeOptions,
-}
-
-/// An RGB8 frame, row-major, 3 bytes per pixel, any size.
-#[derive(Debug, Clone, Copy)]
-pub struct Frame<'a> {
-    pub width: usize,
-    pub height: usize,
-    pub rgb: &'a [u8],
 }
 
 /// The robot's camera pose [x, y, z, roll, pitch, yaw] and its embodiment's name.
@@ -125,8 +120,7 @@ struct GpuPlan {
 
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 struct PlanKey {
-    width: usize,
-    height: usize,
+    frame: FrameLayout,
     candidates: usize,
     steps: usize,
     sampler: String,
@@ -337,21 +331,7 @@ impl Engine {
         state: &RobotState<'_>,
         options: &InferOptions,
     ) -> Result<Prediction> {
-        if frame.width == 0
-            || frame.height == 0
-            || frame.rgb.len() != frame.width * frame.height * 3
-        {
-            return Err(Error::InvalidValue {
-                what: "frame".into(),
-                detail: format!(
-                    "{}x{} needs {} RGB8 bytes, got {}",
-                    frame.width,
-                    frame.height,
-                    frame.width * frame.height * 3,
-                    frame.rgb.len()
-                ),
-            });
-        }
+        frame.checked_bytes()?;
         let norm_state = self
             .network
             .normalize_state(state.embodiment, &state.pose)?;
@@ -416,9 +396,9 @@ impl Engine {
         let plan = &self.cpu_steps[&key];
         let net = &self.network;
         let (h, w) = net.config.input_size;
-        let p = preprocess_params(frame.height, frame.width, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
+        let p = preprocess_params(&frame.layout, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
         let mut pixels = vec![0.0; 3 * h * w];
-        cpu_preprocess(&p, frame.rgb, &mut pixels);
+        cpu_preprocess(&p, frame.checked_bytes()?, &mut pixels);
         let mut cpu = CpuBackend;
         let pixels = CpuTensor::new(pixels, &[1, 3, h, w])?;
         let state = CpuTensor::new(state.to_vec(), &[1, 6])?;
@@ -451,8 +431,7 @@ impl Engine {
 
     fn plan_key(frame: &Frame<'_>, options: &InferOptions) -> PlanKey {
         PlanKey {
-            width: frame.width,
-            height: frame.height,
+            frame: frame.layout,
             candidates: options.candidates,
             steps: options.steps,
             sampler: format!("{:?}", options.sampler),
@@ -505,7 +484,11 @@ impl Engine {
             self.native_plans.insert(key.clone(), plan);
         }
         let cp = self.native_plans.get_mut(&key).expect("plan just built");
-        cpu_preprocess(&cp.preprocess, frame.rgb, cp.plan.input_mut(&cp.pixels)?);
+        cpu_preprocess(
+            &cp.preprocess,
+            frame.checked_bytes()?,
+            cp.plan.input_mut(&cp.pixels)?,
+        );
         cp.plan.write(&cp.state, state)?;
         cp.plan.write(&cp.request, request)?;
         cp.plan.write(&cp.seed, &seed_tensor_data(o.seed))?;
@@ -527,8 +510,7 @@ impl Engine {
     ) -> Result<CpuPlan> {
         let net = &self.network;
         let (h, w) = net.config.input_size;
-        let preprocess =
-            preprocess_params(frame.height, frame.width, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
+        let preprocess = preprocess_params(&frame.layout, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
         let steps = StepPlan::new(net, o)?;
         let recording = Instant::now();
         let mut g = NativeGraph::new(pool);
@@ -584,7 +566,7 @@ impl Engine {
             self.plans.insert(key.clone(), plan);
         }
         let gp = self.plans.get_mut(&key).expect("plan just built");
-        pack_rgb8_into(frame.rgb, &mut gp.frame_words);
+        pack_frame_into(frame.checked_bytes()?, &mut gp.frame_words);
         gp.plan.write_words(gp.frame, &gp.frame_words)?;
         gp.plan.write(gp.state, state)?;
         gp.plan.write(gp.request, request)?;
@@ -608,20 +590,15 @@ impl Engine {
         let steps = StepPlan::new(net, o)?;
         let recording = Instant::now();
         let mut g = Graph::new(ctx);
-        let frame_t = g.input_words(
-            "frame",
-            crate::ops::rgb8_words(frame.width * frame.height * 3),
-        );
+        let frame_t = g.input_words("frame", frame_words(frame.layout.min_bytes()));
         let state = g.input("state", &[1, 6]);
         let request = g.input("goal request", &[4]);
         let seed = g.input_words("seed", 1);
-        let pixels = preprocess_rgb8(
+        let pixels = preprocess_frame(
             &mut g,
             &frame_t,
-            frame.height,
-            frame.width,
-            h,
-            w,
+            &frame.layout,
+            (h, w),
             IMAGENET_MEAN,
             IMAGENET_STD,
         )?;

@@ -13,6 +13,7 @@ pub mod cost;
 pub mod cpu;
 pub mod engine;
 pub mod error;
+pub mod frame;
 pub mod geometry;
 pub mod gpu;
 pub mod kernels;
@@ -27,8 +28,9 @@ pub mod uniforms;
 pub mod weights;
 
 pub use engine::{
-    BackendChoice, Engine, EngineOptions, Frame, Prediction, Resources, RobotState, Runtime,
+    BackendChoice, Engine, EngineOptions, Prediction, Resources, RobotState, Runtime,
 };
 pub use error::{Error, Result};
+pub use frame::{Frame, FrameLayout, PixelFormat};
 pub use geometry::{DepthImage, Intrinsics, Plan, PlanOptions};
 pub use pipeline::{Conditioning, InferOptions};

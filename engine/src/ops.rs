@@ -3,6 +3,7 @@
 //! [`crate::uniforms`]. A network written against [`Backend`] runs unchanged on each.
 
 use crate::error::{Error, Result};
+use crate::frame::FrameLayout;
 pub use crate::uniforms::{
     coefficient_table, AttentionParams, Conv2dParams, ElementwiseParams, EmbedParams, GoalParams,
     MatmulParams, NormParams, PeakParams, ReduceParams, ResampleParams, SamplerParams,
@@ -596,19 +597,21 @@ pub fn resize_params(
     ))
 }
 
-/// Preprocessing of a packed RGB8 frame (height x width x 3 bytes) into [1, 3, out_h, out_w].
+/// Preprocessing of a frame (any pixel format, rows `row_stride` bytes apart) into a
+/// normalised RGB tensor [1, 3, out_h, out_w].
 pub fn preprocess_params(
-    height: usize,
-    width: usize,
+    frame: &FrameLayout,
     out_h: usize,
     out_w: usize,
     mean: [f32; 3],
     std: [f32; 3],
 ) -> Result<ResampleParams> {
-    if height == 0 || width == 0 || out_h == 0 || out_w == 0 {
+    frame.check()?;
+    let (height, width) = (frame.height, frame.width);
+    if out_h == 0 || out_w == 0 {
         return Err(Error::InvalidValue {
             what: "frame".into(),
-            detail: format!("empty size {width}x{height} -> {out_w}x{out_h}"),
+            detail: format!("empty output size {out_w}x{out_h}"),
         });
     }
     if std.iter().any(|s| !(s.is_finite() && *s > 0.0)) || mean.iter().any(|m| !m.is_finite()) {
@@ -617,33 +620,34 @@ pub fn preprocess_params(
             detail: format!("mean {mean:?}, std {std:?}"),
         });
     }
-    check_len("frame", height * width * 3)?;
     Ok(ResampleParams {
         planes: 3,
         in_h: height as u32,
         in_w: width as u32,
         out_h: out_h as u32,
         out_w: out_w as u32,
-        _pad: [0; 3],
+        row_stride: frame.row_stride as u32,
+        pixel_bytes: frame.format.bytes_per_pixel() as u32,
+        blue_first: frame.format.blue_first() as u32,
         mean: [mean[0], mean[1], mean[2], 0.0],
         inv_std: [1.0 / std[0], 1.0 / std[1], 1.0 / std[2], 0.0],
     })
 }
 
-/// Number of u32 words holding `bytes` bytes of a packed frame.
-pub fn rgb8_words(bytes: usize) -> usize {
+/// Number of u32 words holding `bytes` bytes of a frame.
+pub fn frame_words(bytes: usize) -> usize {
     bytes.div_ceil(4)
 }
 
-/// Packs RGB8 bytes into little-endian u32 words (the layout `preprocess_rgb8` reads).
-pub fn pack_rgb8(bytes: &[u8]) -> Vec<u32> {
+/// Packs a frame's bytes into little-endian u32 words (the layout `preprocess_frame` reads).
+pub fn pack_frame(bytes: &[u8]) -> Vec<u32> {
     let mut words = Vec::new();
-    pack_rgb8_into(bytes, &mut words);
+    pack_frame_into(bytes, &mut words);
     words
 }
 
-/// [`pack_rgb8`] into a reused buffer (no allocation once it has the frame's size).
-pub fn pack_rgb8_into(bytes: &[u8], words: &mut Vec<u32>) {
+/// [`pack_frame`] into a reused buffer (no allocation once it has the frame's size).
+pub fn pack_frame_into(bytes: &[u8], words: &mut Vec<u32>) {
     words.clear();
     words.extend(bytes.chunks(4).map(|c| {
         let mut w = [0u8; 4];

@@ -94,7 +94,10 @@ pub struct ResampleParams {
     pub in_w: u32,
     pub out_h: u32,
     pub out_w: u32,
-    pub _pad: [u32; 3],
+    /// Frame preprocessing only: bytes per row, bytes per pixel, 1 when blue comes first.
+    pub row_stride: u32,
+    pub pixel_bytes: u32,
+    pub blue_first: u32,
     pub mean: [f32; 4],
     pub inv_std: [f32; 4],
 }
@@ -295,6 +298,9 @@ mod tests {
                 in_w,
                 out_h,
                 out_w,
+                row_stride,
+                pixel_bytes,
+                blue_first,
                 mean,
                 inv_std
             }),

@@ -37,11 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let hint = std::env::var("PLAN_STEP_GOAL").as_deref() != Ok("exact_where_visible")
         || !visible(target, &pose, &k, &depth);
     let p = engine.infer(
-        &Frame {
-            width: r.width,
-            height: r.height,
-            rgb: &r.rgb,
-        },
+        &Frame::rgb8(r.width, r.height, &r.rgb),
         &RobotState {
             pose,
             embodiment: s.embodiment.name,

@@ -342,11 +342,7 @@ pub fn decide(
                 },
                 ..Default::default()
             };
-            let frame = Frame {
-                width: obs.render.width,
-                height: obs.render.height,
-                rgb: &obs.render.rgb,
-            };
+            let frame = Frame::rgb8(obs.render.width, obs.render.height, &obs.render.rgb);
             let p = engine.infer(
                 &frame,
                 &RobotState {

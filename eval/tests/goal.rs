@@ -65,11 +65,7 @@ fn the_chosen_goal_lies_well_ahead_of_the_start() {
             }
             let prediction = engine
                 .infer(
-                    &Frame {
-                        width: r.width,
-                        height: r.height,
-                        rgb: &r.rgb,
-                    },
+                    &Frame::rgb8(r.width, r.height, &r.rgb),
                     &RobotState {
                         pose,
                         embodiment: "ugv",

@@ -6,7 +6,9 @@ use std::collections::HashMap;
 
 use embodied_diffusion::gpu::{GpuContext, GpuOptions};
 use embodied_diffusion::model::network::{Network, Preset};
-use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
+use embodied_diffusion::{
+    BackendChoice, Engine, EngineOptions, Frame, InferOptions, PixelFormat, RobotState,
+};
 
 type Tensors = Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)>;
 
@@ -62,11 +64,7 @@ fn infer_error(o: &InferOptions, frame: &Frame<'_>, state: &RobotState<'_>) -> S
 fn every_bad_input_in_the_table_gives_the_documented_error() {
     let good = Network::random_file(Preset::Tiny, 3).unwrap();
     let rgb = vec![100u8; 16 * 16 * 3];
-    let frame = Frame {
-        width: 16,
-        height: 16,
-        rgb: &rgb,
-    };
+    let frame = Frame::rgb8(16, 16, &rgb);
     let state = RobotState {
         pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0],
         embodiment: "ugv",
@@ -160,27 +158,23 @@ fn every_bad_input_in_the_table_gives_the_documented_error() {
         ),
         (
             "empty frame",
+            infer_error(&o, &Frame::rgb8(0, 0, &[]), &state),
+        ),
+        (
+            "frame bytes do not match its size",
+            infer_error(&o, &Frame::rgb8(16, 15, &rgb), &state),
+        ),
+        (
+            "row stride shorter than a row",
             infer_error(
                 &o,
-                &Frame {
-                    width: 0,
-                    height: 0,
-                    rgb: &[],
-                },
+                &Frame::new(16, 16, PixelFormat::Bgra8, 60, &rgb),
                 &state,
             ),
         ),
         (
-            "frame bytes do not match its size",
-            infer_error(
-                &o,
-                &Frame {
-                    width: 16,
-                    height: 15,
-                    rgb: &rgb,
-                },
-                &state,
-            ),
+            "unknown pixel format",
+            PixelFormat::parse("yuv422").unwrap_err().to_string(),
         ),
         (
             "zero candidates",

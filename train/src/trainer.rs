@@ -13,6 +13,7 @@ use embodied_diffusion::model::network::{Embodiment as StateStats, NetworkConfig
 use embodied_diffusion::model::unet::timestep_embedding;
 use embodied_diffusion::ops::preprocess_params;
 use embodied_diffusion::sampler::cosine_alphas_cumprod;
+use embodied_diffusion::FrameLayout;
 use embodied_diffusion_scenes::embodiment::EMBODIMENTS;
 use embodied_diffusion_scenes::{Dataset, Sample};
 use rand::{Rng, SeedableRng};
@@ -108,8 +109,7 @@ impl TrainData {
         let mut ds = Dataset::open(dir).map_err(|e| Error(e.to_string()))?;
         let m = ds.manifest.clone();
         let p = preprocess_params(
-            m.height,
-            m.width,
+            &FrameLayout::rgb8(m.width, m.height),
             input_size.0,
             input_size.1,
             IMAGENET_MEAN,
@@ -131,7 +131,7 @@ impl TrainData {
         for i in 0..ds.len() {
             let s: Sample = ds.get(i).map_err(|e| Error(e.to_string()))?;
             let mut px = vec![0.0; 3 * input_size.0 * input_size.1];
-            embodied_diffusion::cpu::resample::preprocess_rgb8(&p, &s.rgb, &mut px);
+            embodied_diffusion::cpu::resample::preprocess_frame(&p, &s.rgb, &mut px);
             d.pixels.push(px);
             d.states.push(s.state);
             d.embodiment.push(s.embodiment);

@@ -340,11 +340,7 @@ fn run_cpu(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
         .map_err(e)?;
         let (rgb, embodiment) = bench_inputs(net);
         let (h, w) = net.config.input_size;
-        let frame = Frame {
-            width: w,
-            height: h,
-            rgb: &rgb,
-        };
+        let frame = Frame::rgb8(w, h, &rgb);
         let state = RobotState {
             pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0],
             embodiment: &embodiment,
@@ -508,11 +504,7 @@ fn main() -> Result<(), String> {
         };
         let (rgb, embodiment) = bench_inputs(net);
         let (h, w) = net.config.input_size;
-        let frame = Frame {
-            width: w,
-            height: h,
-            rgb: &rgb,
-        };
+        let frame = Frame::rgb8(w, h, &rgb);
         let state = RobotState {
             pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0],
             embodiment: &embodiment,

@@ -175,11 +175,7 @@ pub(crate) fn run(a: &InferArgs, base: &EngineOptions) -> Result<()> {
         _ => None,
     };
     let p = engine.infer(
-        &Frame {
-            width: w as usize,
-            height: h as usize,
-            rgb: frame.as_raw(),
-        },
+        &Frame::rgb8(w as usize, h as usize, frame.as_raw()),
         &state,
         &o,
     )?;

@@ -48,11 +48,7 @@ pub(crate) fn run(a: &SoakArgs, base: &EngineOptions) -> Result<()> {
         }),
     };
     let (w, h) = frame.dimensions();
-    let f = Frame {
-        width: w as usize,
-        height: h as usize,
-        rgb: frame.as_raw(),
-    };
+    let f = Frame::rgb8(w as usize, h as usize, frame.as_raw());
     let state = RobotState {
         pose: [0.0, 0.0, 0.3, 0.0, 0.05, 0.0],
         embodiment: "ugv",

@@ -44,11 +44,7 @@ pub(crate) fn run(a: &TuneArgs, base: &EngineOptions) -> Result<()> {
     let net = engine.network().clone();
     let (h, w) = net.config.input_size;
     let rgb: Vec<u8> = (0..h * w * 3).map(|i| (i * 37 % 251) as u8).collect();
-    let frame = Frame {
-        width: w,
-        height: h,
-        rgb: &rgb,
-    };
+    let frame = Frame::rgb8(w, h, &rgb);
     let embodiment = net
         .config
         .embodiments

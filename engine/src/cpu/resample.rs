@@ -70,11 +70,17 @@ fn linear_source(dst: usize, in_size: u32, out_size: u32) -> f32 {
     ((in_size as f32 / out_size as f32) * (dst as f32 + 0.5) - 0.5).max(0.0)
 }
 
-/// CPU mirror of `shaders/resample.wgsl::preprocess_rgb8`, reading the frame as bytes.
-pub fn preprocess_rgb8(p: &ResampleParams, rgb: &[u8], y: &mut [f32]) {
+/// CPU mirror of `shaders/resample.wgsl::pixel_byte`.
+fn pixel_byte(p: &ResampleParams, frame: &[u8], x: usize, y: usize, c: usize) -> f32 {
+    let channel = if p.blue_first == 1 { 2 - c } else { c };
+    frame[y * p.row_stride as usize + x * p.pixel_bytes as usize + channel] as f32
+}
+
+/// CPU mirror of `shaders/resample.wgsl::preprocess_frame`, reading the frame as bytes.
+pub fn preprocess_frame(p: &ResampleParams, frame: &[u8], y: &mut [f32]) {
     let u = |v: u32| v as usize;
     let per_plane = u(p.out_h) * u(p.out_w);
-    let byte = |i: usize| rgb[i] as f32;
+    let byte = |x: usize, y: usize, c: usize| pixel_byte(p, frame, x, y, c);
     for i in 0..3 * per_plane {
         let c = i / per_plane;
         let oy = (i % per_plane) / u(p.out_w);
@@ -87,11 +93,10 @@ pub fn preprocess_rgb8(p: &ResampleParams, rgb: &[u8], y: &mut [f32]) {
         let x1 = (x0 + 1).min(u(p.in_w) - 1);
         let ly = sy - y0 as f32;
         let lx = sx - x0 as f32;
-        let w = u(p.in_w);
-        let v00 = byte((y0 * w + x0) * 3 + c);
-        let v01 = byte((y0 * w + x1) * 3 + c);
-        let v10 = byte((y1 * w + x0) * 3 + c);
-        let v11 = byte((y1 * w + x1) * 3 + c);
+        let v00 = byte(x0, y0, c);
+        let v01 = byte(x1, y0, c);
+        let v10 = byte(x0, y1, c);
+        let v11 = byte(x1, y1, c);
         let v = (1.0 - ly) * ((1.0 - lx) * v00 + lx * v01) + ly * ((1.0 - lx) * v10 + lx * v11);
         y[i] = (v / 255.0 - p.mean[c]) * p.inv_std[c];
     }

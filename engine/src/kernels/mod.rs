@@ -22,7 +22,7 @@ pub use matmul::matmul;
 pub use norm::{group_norm, layer_norm};
 pub use planning::{select_goal, start_goal_map};
 pub use reduce::softmax_centroid;
-pub use resample::{preprocess_rgb8, resize_bicubic, resize_nearest};
+pub use resample::{preprocess_frame, resize_bicubic, resize_nearest};
 pub use sampler::{sample_noise, scheduler_step};
 
 use crate::error::Result;

@@ -1,8 +1,9 @@
 use super::dispatch;
 use crate::error::{Error, Result};
+use crate::frame::FrameLayout;
 use crate::gpu::graph::{flat_groups, Bind, DType};
 use crate::gpu::{Graph, TensorId};
-use crate::ops::{preprocess_params, resize_params, rgb8_words};
+use crate::ops::{frame_words, preprocess_params, resize_params};
 
 const WG: u32 = 256;
 
@@ -37,33 +38,30 @@ pub fn resize_bicubic(g: &mut Graph, x: &TensorId, out_h: usize, out_w: usize) -
     resize(g, "resize_bicubic", x, out_h, out_w)
 }
 
-/// `shaders/resample.wgsl::preprocess_rgb8`: a packed RGB8 frame (u32 input, see
-/// `ops::pack_rgb8`) to a normalised [1, 3, out_h, out_w] tensor.
-#[allow(clippy::too_many_arguments)]
-pub fn preprocess_rgb8(
+/// `shaders/resample.wgsl::preprocess_frame`: a frame's bytes (u32 input, see
+/// `ops::pack_frame`) in any [`FrameLayout`] to a normalised [1, 3, out_h, out_w] tensor.
+pub fn preprocess_frame(
     g: &mut Graph,
     frame: &TensorId,
-    height: usize,
-    width: usize,
-    out_h: usize,
-    out_w: usize,
+    layout: &FrameLayout,
+    (out_h, out_w): (usize, usize),
     mean: [f32; 3],
     std: [f32; 3],
 ) -> Result<TensorId> {
-    let p = preprocess_params(height, width, out_h, out_w, mean, std)?;
-    let words = rgb8_words(height * width * 3);
+    let p = preprocess_params(layout, out_h, out_w, mean, std)?;
+    let words = frame_words(layout.min_bytes());
     if g.dtype_of(*frame) != DType::U32 || g.shape_of(*frame) != [words] {
         return Err(Error::Shape {
-            what: "RGB8 frame".into(),
-            expected: format!("{words} packed u32 words for {width}x{height}x3 bytes"),
+            what: "frame".into(),
+            expected: format!("{words} packed u32 words for {layout:?}"),
             got: format!("{:?} {:?}", g.dtype_of(*frame), g.shape_of(*frame)),
         });
     }
-    let out = g.activation("preprocess_rgb8", &[1, 3, out_h, out_w]);
+    let out = g.activation("preprocess_frame", &[1, 3, out_h, out_w]);
     dispatch(
         g,
         "resample",
-        "preprocess_rgb8",
+        "preprocess_frame",
         &[("WG", WG as f64)],
         &p,
         &[(3, Bind::Tensor(*frame)), (2, Bind::Tensor(out))],
