@@ -471,3 +471,58 @@ fn every_pixel_format_and_row_stride_gives_the_rgb8_prediction() {
         }
     }
 }
+
+/// An application's own wgpu device (default limits, as a renderer would open it) serves
+/// two engines sharing one context and one network: the same predictions as an engine on
+/// its own device, and the second engine's plan builds no new pipeline.
+#[test]
+fn engines_share_an_application_device_context_and_network() {
+    use embodied_diffusion::gpu::{GpuContext, GpuOptions};
+    use embodied_diffusion::model::network::Network;
+    use embodied_diffusion::Runtime;
+    use std::sync::Arc;
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter =
+        pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default()))
+            .expect("an adapter (lavapipe in CI)");
+    let (device, queue) =
+        pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor::default()))
+            .expect("a device with default limits");
+    let ctx = GpuContext::from_device(&adapter.get_info(), device, queue, &GpuOptions::default())
+        .unwrap();
+    let net = Arc::new(Network::random(Preset::Tiny, 3).unwrap());
+    let mut first = Engine::on_runtime(net.clone(), Runtime::Gpu(ctx.clone()), "app device");
+    let mut second = Engine::on_runtime(
+        first.shared_network(),
+        Runtime::Gpu(ctx.clone()),
+        "app device",
+    );
+    let mut own = Engine::new(
+        net.clone(),
+        &EngineOptions {
+            backend: BackendChoice::Gpu,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let rgb = frame(seed_for("shared device"), 48, 40);
+    let f = Frame::rgb8(48, 40, &rgb);
+    let o = InferOptions {
+        candidates: 2,
+        steps: 2,
+        ..Default::default()
+    };
+    let a = first.infer(&f, &STATE, &o).unwrap();
+    let pipelines = ctx.pipeline_count();
+    let b = second.infer(&f, &STATE, &o).unwrap();
+    assert_eq!(
+        ctx.pipeline_count(),
+        pipelines,
+        "the second engine compiled pipelines again"
+    );
+    let c = own.infer(&f, &STATE, &o).unwrap();
+    assert!(a.heatmaps == b.heatmaps && a.heatmaps == c.heatmaps);
+    assert!(a.traversability == c.traversability);
+    assert_eq!(Arc::strong_count(&net), 4, "one network for three engines");
+}

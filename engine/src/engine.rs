@@ -206,7 +206,7 @@ pub struct Resources {
 
 /// The inference engine. Reusable across frames.
 pub struct Engine {
-    network: Network,
+    network: Arc<Network>,
     runtime: Runtime,
     plans: HashMap<PlanKey, GpuPlan>,
     native_plans: HashMap<PlanKey, CpuPlan>,
@@ -222,20 +222,34 @@ pub struct Engine {
 }
 
 impl Engine {
-    pub fn new(network: Network, options: &EngineOptions) -> Result<Self> {
+    /// An engine on the backend the options choose. The network may be shared with other
+    /// engines (`Arc<Network>`): weights are held once on the host.
+    pub fn new(network: impl Into<Arc<Network>>, options: &EngineOptions) -> Result<Self> {
         let (runtime, selection) = Runtime::open(options)?;
+        Ok(Self::on_runtime(network, runtime, selection))
+    }
+
+    /// An engine on a runtime opened once and shared: several engines on one
+    /// [`GpuContext`] (see [`GpuContext::from_device`] for an application's own device)
+    /// share its pipelines and tuning; on one native pool, its threads. `selection` says
+    /// what runs and why (kept in [`Engine::selection`]).
+    pub fn on_runtime(
+        network: impl Into<Arc<Network>>,
+        runtime: Runtime,
+        selection: impl Into<String>,
+    ) -> Self {
         let warning = matches!(runtime, Runtime::Reference).then(|| "the CPU reference is slow (minutes per inference at the method's settings); use `cpu` for the native backend".to_string());
-        Ok(Engine {
-            network,
+        Engine {
+            network: network.into(),
             runtime,
             plans: HashMap::new(),
             native_plans: HashMap::new(),
             cpu_steps: HashMap::new(),
             last_stats: None,
             last_native: None,
-            selection,
+            selection: selection.into(),
             warning,
-        })
+        }
     }
 
     /// Loads a weights file (see `model::network` for the format).
@@ -254,6 +268,11 @@ impl Engine {
 
     pub fn network(&self) -> &Network {
         &self.network
+    }
+
+    /// The network, to share with another engine.
+    pub fn shared_network(&self) -> Arc<Network> {
+        self.network.clone()
     }
 
     /// "gpu: <adapter>", "cpu: native, N threads" or "cpu reference".

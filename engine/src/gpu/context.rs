@@ -204,14 +204,50 @@ impl GpuContext {
             let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
             slot.get_or_insert(Error::DeviceLost(format!("{reason:?}: {msg}")));
         });
+        Self::assemble(&info, adapter.features(), device, queue, options, fault)
+    }
 
+    /// A context on a device the application already has (its renderer's, say), so that
+    /// the engine and the app share one device and queue, and several engines share one
+    /// context (pipelines, shader modules, tuning). `info` is the adapter's
+    /// (`Adapter::get_info`): the tuning's defaults depend on the device type. The
+    /// device's granted limits bound the kernels' tilings.
+    ///
+    /// The engine installs no uncaptured-error or device-lost handler on a device it did
+    /// not create (wgpu keeps one of each, the app's): GPU faults reach the app's handlers,
+    /// and [`GpuContext::check`] reports none.
+    pub fn from_device(
+        info: &wgpu::AdapterInfo,
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        options: &GpuOptions,
+    ) -> Result<Arc<Self>> {
+        let features = device.features();
+        Self::assemble(
+            info,
+            features,
+            device,
+            queue,
+            options,
+            Arc::new(Mutex::new(None)),
+        )
+    }
+
+    fn assemble(
+        info: &wgpu::AdapterInfo,
+        offered: wgpu::Features,
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        options: &GpuOptions,
+        fault: Arc<Mutex<Option<Error>>>,
+    ) -> Result<Arc<Self>> {
+        let limits = device.limits();
         let report = AdapterReport {
             name: info.name.clone(),
             backend: format!("{:?}", info.backend),
             device_type: format!("{:?}", info.device_type),
             driver: format!("{} {}", info.driver, info.driver_info),
             features: {
-                let offered = adapter.features();
                 let optional: Vec<&str> = [
                     (wgpu::Features::SUBGROUP, "subgroup"),
                     (wgpu::Features::SHADER_F16, "shader-f16"),
