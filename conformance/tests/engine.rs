@@ -338,7 +338,7 @@ fn bad_inputs_are_clear_errors() {
         }
     ))
     .contains("outside"));
-    assert!(msg(e.infer(&Frame::rgb8(32, 31, &rgb), &STATE, &o)).contains("RGB8 bytes"));
+    assert!(msg(e.infer(&Frame::rgb8(32, 31, &rgb), &STATE, &o)).contains("needs 2976 bytes"));
     assert!(msg(e.infer(&Frame::rgb8(0, 0, &[]), &STATE, &o)).contains("frame"));
     assert!(msg(e.infer(
         &f,
