@@ -526,3 +526,42 @@ fn engines_share_an_application_device_context_and_network() {
     assert!(a.traversability == c.traversability);
     assert_eq!(Arc::strong_count(&net), 4, "one network for three engines");
 }
+
+/// Plans are bounded: a new frame size beyond the capacity drops the least recently used
+/// plan (and its memory), a plan in use is kept, and `clear_plans` drops them all.
+#[test]
+fn plans_are_kept_in_a_bounded_cache() {
+    for backend in [BackendChoice::Gpu, BackendChoice::Cpu] {
+        let mut e = engine(backend, 6);
+        e.set_plan_capacity(2);
+        let o = InferOptions {
+            candidates: 1,
+            steps: 1,
+            ..Default::default()
+        };
+        let mut run = |e: &mut Engine, w: usize| {
+            let rgb = frame(w as u32, w, 24);
+            e.infer(&Frame::rgb8(w, 24, &rgb), &STATE, &o).unwrap()
+        };
+        let first = run(&mut e, 30);
+        run(&mut e, 31);
+        run(&mut e, 30); // 30 is now the most recent
+        let two = e.resources();
+        run(&mut e, 32); // drops 31
+        assert_eq!(e.plan_count(), 2, "{backend:?}");
+        let again = run(&mut e, 30);
+        assert_eq!(again.timings.plan_build_ms, 0.0, "{backend:?}: 30 was kept");
+        assert!(again.heatmaps == first.heatmaps);
+        assert!(
+            run(&mut e, 31).timings.plan_build_ms > 0.0,
+            "{backend:?}: 31 was dropped"
+        );
+        assert!(
+            e.resources().plan_memory_bytes <= two.plan_memory_bytes * 11 / 10,
+            "{backend:?}: plan memory grew past two plans"
+        );
+        e.clear_plans();
+        assert_eq!(e.plan_count(), 0);
+        assert_eq!(e.resources().plan_memory_bytes, 0);
+    }
+}

@@ -6,7 +6,6 @@
 //! share one engine across threads behind a `Mutex`, or give each thread its own. `infer`
 //! blocks until the result is read back.
 
-use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -24,6 +23,7 @@ use crate::ops::{
     frame_words, pack_frame_into, preprocess_params, seed_tensor_data, ResampleParams,
 };
 use crate::pipeline::{goal_request, run_inference, InferOptions, InferenceInputs, StepPlan};
+use crate::plan_cache::{PlanCache, DEFAULT_PLAN_CAPACITY};
 
 /// ImageNet normalisation, as DINOv2 was trained with.
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -208,10 +208,10 @@ pub struct Resources {
 pub struct Engine {
     network: Arc<Network>,
     runtime: Runtime,
-    plans: HashMap<PlanKey, GpuPlan>,
-    native_plans: HashMap<PlanKey, CpuPlan>,
+    plans: PlanCache<PlanKey, GpuPlan>,
+    native_plans: PlanCache<PlanKey, CpuPlan>,
     /// The CPU reference's host-side plans (coefficients, time tables), built once per key.
-    cpu_steps: HashMap<PlanKey, StepPlan>,
+    cpu_steps: PlanCache<PlanKey, StepPlan>,
     last_stats: Option<PlanStats>,
     /// The plan the last native-backend inference ran.
     last_native: Option<PlanKey>,
@@ -242,9 +242,9 @@ impl Engine {
         Engine {
             network: network.into(),
             runtime,
-            plans: HashMap::new(),
-            native_plans: HashMap::new(),
-            cpu_steps: HashMap::new(),
+            plans: PlanCache::new(DEFAULT_PLAN_CAPACITY),
+            native_plans: PlanCache::new(DEFAULT_PLAN_CAPACITY),
+            cpu_steps: PlanCache::new(DEFAULT_PLAN_CAPACITY),
             last_stats: None,
             last_native: None,
             selection: selection.into(),
@@ -270,6 +270,25 @@ impl Engine {
         &self.network
     }
 
+    /// Keeps at most `plans` built plans per backend (default [`DEFAULT_PLAN_CAPACITY`]):
+    /// a new frame layout or option set beyond it drops the least recently used plan and
+    /// its buffers.
+    pub fn set_plan_capacity(&mut self, plans: usize) {
+        self.plans.set_capacity(plans);
+        self.native_plans.set_capacity(plans);
+        self.cpu_steps.set_capacity(plans);
+    }
+
+    /// Drops every built plan (their GPU buffers and bind groups with them); the next
+    /// inference builds its plan again.
+    pub fn clear_plans(&mut self) {
+        self.plans.clear();
+        self.native_plans.clear();
+        self.cpu_steps.clear();
+        self.last_native = None;
+        self.last_stats = None;
+    }
+
     /// The network, to share with another engine.
     pub fn shared_network(&self) -> Arc<Network> {
         self.network.clone()
@@ -289,7 +308,8 @@ impl Engine {
     pub fn last_native_stats(&self) -> Option<NativePlanStats> {
         self.last_native
             .as_ref()
-            .map(|k| self.native_plans[k].plan.stats())
+            .and_then(|k| self.native_plans.get(k))
+            .map(|p| p.plan.stats())
     }
 
     /// The GPU context (adapter report, tuning report); `None` on the CPU backends.
@@ -406,13 +426,14 @@ impl Engine {
         o: &InferOptions,
     ) -> Result<([Vec<f32>; 3], Timings)> {
         let mut build_ms = 0.0;
-        if !self.cpu_steps.contains_key(&key) {
+        if !self.cpu_steps.contains(&key) {
             let t0 = Instant::now();
             let steps = StepPlan::new(&self.network, o)?;
             build_ms = t0.elapsed().as_secs_f64() * 1e3;
             self.cpu_steps.insert(key.clone(), steps);
         }
-        let plan = &self.cpu_steps[&key];
+        let plan = self.cpu_steps.get_mut(&key).expect("plan just built");
+        let plan = &*plan;
         let net = &self.network;
         let (h, w) = net.config.input_size;
         let p = preprocess_params(&frame.layout, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
@@ -495,7 +516,7 @@ impl Engine {
         o: &InferOptions,
     ) -> Result<([Vec<f32>; 3], Timings)> {
         let mut built = Timings::default();
-        if !self.native_plans.contains_key(&key) {
+        if !self.native_plans.contains(&key) {
             let t0 = Instant::now();
             let plan = self.build_native_plan(pool, frame, o)?;
             built.plan_build_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -575,7 +596,7 @@ impl Engine {
         o: &InferOptions,
     ) -> Result<([Vec<f32>; 3], Timings)> {
         let mut built = Timings::default();
-        if !self.plans.contains_key(&key) {
+        if !self.plans.contains(&key) {
             let t0 = Instant::now();
             let tuned_before = ctx.tuning_seconds();
             let plan = self.build_plan(ctx, frame, o)?;

@@ -21,6 +21,7 @@ pub mod model;
 pub mod native;
 pub mod ops;
 pub mod pipeline;
+pub mod plan_cache;
 pub mod rng;
 pub mod sampler;
 pub mod shaders;
