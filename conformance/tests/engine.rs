@@ -539,7 +539,7 @@ fn plans_are_kept_in_a_bounded_cache() {
             steps: 1,
             ..Default::default()
         };
-        let mut run = |e: &mut Engine, w: usize| {
+        let run = |e: &mut Engine, w: usize| {
             let rgb = frame(w as u32, w, 24);
             e.infer(&Frame::rgb8(w, 24, &rgb), &STATE, &o).unwrap()
         };
