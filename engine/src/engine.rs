@@ -89,7 +89,7 @@ pub struct Timings {
 }
 
 /// The result of one inference.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Prediction {
     pub map_size: usize,
     /// Traversability [map_size * map_size] in [0, 1], row-major, row 0 at the top.
@@ -104,6 +104,14 @@ pub struct Prediction {
     pub goal_from_caller: bool,
     pub timings: Timings,
     pub backend: String,
+}
+
+/// One inference's host-side inputs: the frame, the normalised state, the goal request.
+#[derive(Clone, Copy)]
+struct HostInputs<'a> {
+    frame: &'a Frame<'a>,
+    state: &'a [f32; 6],
+    request: &'a [f32; 4],
 }
 
 struct GpuPlan {
@@ -215,6 +223,10 @@ pub struct Engine {
     last_stats: Option<PlanStats>,
     /// The plan the last native-backend inference ran.
     last_native: Option<PlanKey>,
+    /// Readback vectors, reused by every inference.
+    outputs: [Vec<f32>; 3],
+    /// `Runtime::name`, once.
+    backend_label: String,
     /// Which backend runs and why (e.g. what `Auto` found).
     pub selection: String,
     /// Set when the chosen backend is a slow one the caller may not have meant.
@@ -241,6 +253,8 @@ impl Engine {
         let warning = matches!(runtime, Runtime::Reference).then(|| "the CPU reference is slow (minutes per inference at the method's settings); use `cpu` for the native backend".to_string());
         Engine {
             network: network.into(),
+            backend_label: runtime.name(),
+            outputs: Default::default(),
             runtime,
             plans: PlanCache::new(DEFAULT_PLAN_CAPACITY),
             native_plans: PlanCache::new(DEFAULT_PLAN_CAPACITY),
@@ -364,67 +378,96 @@ impl Engine {
         }
     }
 
+    /// One inference: traversability, goal and K candidate heatmaps.
     pub fn infer(
         &mut self,
         frame: &Frame<'_>,
         state: &RobotState<'_>,
         options: &InferOptions,
     ) -> Result<Prediction> {
+        let mut p = Prediction::default();
+        self.infer_into(frame, state, options, &mut p)?;
+        Ok(p)
+    }
+
+    /// [`Engine::infer`] into the caller's prediction, reusing its vectors: after the
+    /// first call with a plan, the result costs no allocation of the caller's.
+    pub fn infer_into(
+        &mut self,
+        frame: &Frame<'_>,
+        state: &RobotState<'_>,
+        options: &InferOptions,
+        out: &mut Prediction,
+    ) -> Result<()> {
         frame.checked_bytes()?;
         let norm_state = self
             .network
             .normalize_state(state.embodiment, &state.pose)?;
         let request = goal_request(options.goal, options.goal_hint);
         let key = Self::plan_key(frame, options);
+        let inputs = HostInputs {
+            frame,
+            state: &norm_state,
+            request: &request,
+        };
         let started = Instant::now();
-        let (outputs, built) = match &self.runtime {
+        // The engine's readback vectors, lent to the backend for this call.
+        let mut raw = std::mem::take(&mut self.outputs);
+        let built = match &self.runtime {
             Runtime::Gpu(ctx) => {
                 let ctx = ctx.clone();
-                self.infer_gpu(&ctx, key, frame, &norm_state, &request, options)?
+                self.infer_gpu(&ctx, key, &inputs, options, &mut raw)
             }
             Runtime::Native(pool) => {
                 let pool = pool.clone();
-                self.infer_native(&pool, key, frame, &norm_state, &request, options)?
+                self.infer_native(&pool, key, &inputs, options, &mut raw)
             }
-            Runtime::Reference => self.infer_cpu(key, frame, &norm_state, &request, options)?,
+            Runtime::Reference => self.infer_cpu(key, &inputs, options, &mut raw),
         };
-        let inference_ms = started.elapsed().as_secs_f64() * 1e3 - built.plan_build_ms;
-        let [t, goal, samples] = outputs;
-        let map = self.network.config.student.map_size;
-        let plan_start = options
-            .start
-            .unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
-        let heatmaps = samples
-            .chunks(map * map)
-            .map(|c| {
-                c.iter()
-                    .map(|v| ((v + 1.0) / 2.0).clamp(0.0, 1.0))
-                    .collect()
-            })
-            .collect();
-        Ok(Prediction {
-            map_size: map,
-            traversability: t,
-            heatmaps,
-            start: plan_start,
-            goal: [goal[0], goal[1]],
-            goal_from_caller: (0.5..1.5).contains(&goal[3]),
-            timings: Timings {
+        let result = built.map(|built| {
+            let inference_ms = started.elapsed().as_secs_f64() * 1e3 - built.plan_build_ms;
+            let [t, goal, samples] = &raw;
+            let map = self.network.config.student.map_size;
+            out.map_size = map;
+            out.traversability.clear();
+            out.traversability.extend_from_slice(t);
+            let k = samples.len() / (map * map);
+            out.heatmaps.truncate(k);
+            out.heatmaps.resize_with(k, Vec::new);
+            for (h, c) in out.heatmaps.iter_mut().zip(samples.chunks(map * map)) {
+                h.clear();
+                h.extend(c.iter().map(|v| ((v + 1.0) / 2.0).clamp(0.0, 1.0)));
+            }
+            out.start = options
+                .start
+                .unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
+            out.goal = [goal[0], goal[1]];
+            out.goal_from_caller = (0.5..1.5).contains(&goal[3]);
+            out.timings = Timings {
                 inference_ms,
                 ..built
-            },
-            backend: self.backend_name(),
-        })
+            };
+            if out.backend != self.backend_label {
+                out.backend.clear();
+                out.backend.push_str(&self.backend_label);
+            }
+        });
+        self.outputs = raw;
+        result
     }
 
     fn infer_cpu(
         &mut self,
         key: PlanKey,
-        frame: &Frame<'_>,
-        state: &[f32; 6],
-        request: &[f32; 4],
+        inputs: &HostInputs<'_>,
         o: &InferOptions,
-    ) -> Result<([Vec<f32>; 3], Timings)> {
+        outputs: &mut [Vec<f32>; 3],
+    ) -> Result<Timings> {
+        let HostInputs {
+            frame,
+            state,
+            request,
+        } = *inputs;
         let mut build_ms = 0.0;
         if !self.cpu_steps.contains(&key) {
             let t0 = Instant::now();
@@ -456,17 +499,17 @@ impl Engine {
                 seed: &seed,
             },
         )?;
-        Ok((
-            [
-                out.traversability.data.to_vec(),
-                out.goal.data.to_vec(),
-                out.samples.data.to_vec(),
-            ],
-            Timings {
-                plan_build_ms: build_ms,
-                ..Default::default()
-            },
-        ))
+        for (v, t) in outputs
+            .iter_mut()
+            .zip([&out.traversability, &out.goal, &out.samples])
+        {
+            v.clear();
+            v.extend_from_slice(&t.data);
+        }
+        Ok(Timings {
+            plan_build_ms: build_ms,
+            ..Default::default()
+        })
     }
 
     fn plan_key(frame: &Frame<'_>, options: &InferOptions) -> PlanKey {
@@ -510,11 +553,15 @@ impl Engine {
         &mut self,
         pool: &Arc<rayon::ThreadPool>,
         key: PlanKey,
-        frame: &Frame<'_>,
-        state: &[f32; 6],
-        request: &[f32; 4],
+        inputs: &HostInputs<'_>,
         o: &InferOptions,
-    ) -> Result<([Vec<f32>; 3], Timings)> {
+        outputs: &mut [Vec<f32>; 3],
+    ) -> Result<Timings> {
+        let HostInputs {
+            frame,
+            state,
+            request,
+        } = *inputs;
         let mut built = Timings::default();
         if !self.native_plans.contains(&key) {
             let t0 = Instant::now();
@@ -533,13 +580,12 @@ impl Engine {
         cp.plan.write(&cp.request, request)?;
         cp.plan.write(&cp.seed, &seed_tensor_data(o.seed))?;
         cp.plan.run();
-        let outputs = [
-            cp.plan.output(0).to_vec(),
-            cp.plan.output(1).to_vec(),
-            cp.plan.output(2).to_vec(),
-        ];
+        for (i, v) in outputs.iter_mut().enumerate() {
+            v.clear();
+            v.extend_from_slice(cp.plan.output(i));
+        }
         self.last_native = Some(key);
-        Ok((outputs, built))
+        Ok(built)
     }
 
     fn build_native_plan(
@@ -590,11 +636,15 @@ impl Engine {
         &mut self,
         ctx: &Arc<GpuContext>,
         key: PlanKey,
-        frame: &Frame<'_>,
-        state: &[f32; 6],
-        request: &[f32; 4],
+        inputs: &HostInputs<'_>,
         o: &InferOptions,
-    ) -> Result<([Vec<f32>; 3], Timings)> {
+        outputs: &mut [Vec<f32>; 3],
+    ) -> Result<Timings> {
+        let HostInputs {
+            frame,
+            state,
+            request,
+        } = *inputs;
         let mut built = Timings::default();
         if !self.plans.contains(&key) {
             let t0 = Instant::now();
@@ -611,12 +661,9 @@ impl Engine {
         gp.plan.write(gp.state, state)?;
         gp.plan.write(gp.request, request)?;
         gp.plan.write_words(gp.seed, &[o.seed])?;
-        let mut out = gp.plan.run()?;
+        gp.plan.run_into(outputs)?;
         self.last_stats = Some(gp.plan.stats().clone());
-        let samples = out.pop().expect("three outputs");
-        let goal = out.pop().expect("three outputs");
-        let t = out.pop().expect("three outputs");
-        Ok(([t, goal, samples], built))
+        Ok(built)
     }
 
     fn build_plan(

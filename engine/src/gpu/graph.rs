@@ -518,6 +518,20 @@ impl Plan {
     /// Runs every op in one compute pass and one submission, then reads all outputs back
     /// in one mapping. Returns them in the order they were marked.
     pub fn run(&mut self) -> Result<Vec<Vec<f32>>> {
+        let mut out = vec![Vec::new(); self.outputs.len()];
+        self.run_into(&mut out)?;
+        Ok(out)
+    }
+
+    /// [`Plan::run`] into the caller's vectors, one per output: no allocation once they
+    /// have the outputs' sizes.
+    pub fn run_into(&mut self, out: &mut [Vec<f32>]) -> Result<()> {
+        if out.len() != self.outputs.len() {
+            return Err(Error::InvalidValue {
+                what: "plan outputs".into(),
+                detail: format!("{} vectors for {} outputs", out.len(), self.outputs.len()),
+            });
+        }
         if let Some(i) = self.input_written.iter().position(|w| !w) {
             return Err(Error::InvalidValue {
                 what: format!("plan input `{}`", self.labels[self.inputs[i]]),
@@ -571,16 +585,17 @@ impl Plan {
         let data = slice
             .get_mapped_range()
             .map_err(|e| Error::Gpu(format!("reading the readback buffer: {e}")))?;
-        let results = self
-            .outputs
-            .iter()
-            .map(|o| {
-                let bytes = &data[o.staging_offset as usize..(o.staging_offset + o.bytes) as usize];
-                bytemuck::pod_collect_to_vec::<u8, f32>(bytes)
-            })
-            .collect();
+        for (o, v) in self.outputs.iter().zip(out.iter_mut()) {
+            let bytes = &data[o.staging_offset as usize..(o.staging_offset + o.bytes) as usize];
+            v.clear();
+            v.extend(
+                bytes
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),
+            );
+        }
         drop(data);
         self.staging.unmap();
-        Ok(results)
+        Ok(())
     }
 }
