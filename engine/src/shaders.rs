@@ -31,7 +31,8 @@ pub fn source(family: &str) -> Option<String> {
 }
 
 /// Parses and validates one family with naga, as the GPU driver would before compiling it.
-pub fn validate(family: &str) -> Result<naga::Module, String> {
+#[cfg(test)]
+pub(crate) fn validate(family: &str) -> Result<naga::Module, String> {
     let src = source(family).ok_or_else(|| format!("unknown shader family {family}"))?;
     let module = naga::front::wgsl::parse_str(&src).map_err(|e| e.emit_to_string(&src))?;
     naga::valid::Validator::new(
