@@ -9,7 +9,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use embodied_diffusion::cost::inference_cost;
-use embodied_diffusion::gpu::{Graph, Plan, TensorId};
+use embodied_diffusion::gpu::{GpuPlan, Graph, TensorId};
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::pipeline::{InferOptions, StepPlan};
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, RobotState};
@@ -35,7 +35,7 @@ fn candidate_counts() -> Vec<usize> {
 fn part_plan(
     inputs: &[(&str, Vec<usize>)],
     record: impl Fn(&mut Graph, &[TensorId]) -> embodied_diffusion::Result<TensorId>,
-) -> Plan {
+) -> GpuPlan {
     let ctx = gpu();
     let mut g = Graph::new(&ctx);
     let ids: Vec<TensorId> = inputs.iter().map(|(n, s)| g.input(n, s)).collect();

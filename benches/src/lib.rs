@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use embodied_diffusion::gpu::{GpuContext, GpuOptions, Graph, Plan, TensorId, Tuning};
+use embodied_diffusion::gpu::{GpuContext, GpuOptions, GpuPlan, Graph, TensorId, Tuning};
 use embodied_diffusion::Result;
 
 /// Options for benchmarks: `ED_ADAPTER` picks an adapter by name, `ED_TUNING=measure`
@@ -37,7 +37,7 @@ pub fn repeated_plan(
     inputs: &[(&str, Vec<usize>)],
     reps: usize,
     op: impl Fn(&mut Graph, &[TensorId]) -> Result<TensorId>,
-) -> Plan {
+) -> GpuPlan {
     let mut g = Graph::new(ctx);
     let ids: Vec<TensorId> = inputs.iter().map(|(n, s)| g.input(n, s)).collect();
     let mut last = None;
@@ -72,7 +72,7 @@ pub struct DeviceLimits {
 /// Runs `plan` until one run takes at least `target_ms`, doubling the work through
 /// `reps`; returns (reps, best wall ms over 3 runs).
 fn time_adaptive(
-    mut make: impl FnMut(usize) -> Result<Plan>,
+    mut make: impl FnMut(usize) -> Result<GpuPlan>,
     target_ms: f64,
 ) -> Result<(usize, f64)> {
     let mut reps = 1;
@@ -103,7 +103,7 @@ pub fn measure_limits(ctx: &Arc<GpuContext>) -> Result<DeviceLimits> {
         .into_iter()
         .chain((0..56).map(|i| i as f32 * 0.01))
         .collect();
-    let fma_plan = |reps: usize| -> Result<Plan> {
+    let fma_plan = |reps: usize| -> Result<GpuPlan> {
         let mut g = Graph::new(ctx);
         let x = g.input("coefficients", &[coefficients.len()]);
         let mut last = None;
@@ -125,7 +125,7 @@ pub fn measure_limits(ctx: &Arc<GpuContext>) -> Result<DeviceLimits> {
     // previous copy; the last copy is read back, so its readback is in the timed run too
     // (amortised over the reps).
     let len = 1usize << 22;
-    let copy_plan = |reps: usize| -> Result<Plan> {
+    let copy_plan = |reps: usize| -> Result<GpuPlan> {
         let mut g = Graph::new(ctx);
         let x = g.input("x", &[len]);
         let mut cur = x;

@@ -1000,13 +1000,13 @@ fn preprocess_frame_matches_cpu_mirror_in_every_format_and_stride() {
 fn scheduler_step_matches_cpu_mirror() {
     use embodied_diffusion::ops::{Noise, STEP_COEFFICIENT_FLOATS};
     use embodied_diffusion::sampler::{
-        step_coefficients, Prediction, SamplerKind, SchedulerConfig,
+        step_coefficients, PredictionType, SamplerKind, SchedulerConfig,
     };
     let seed = seed_for("scheduler_step");
     for (i, (kind, prediction)) in [
-        (SamplerKind::Ddpm, Prediction::Epsilon),
-        (SamplerKind::Ddim { eta: 0.0 }, Prediction::Epsilon),
-        (SamplerKind::Ddim { eta: 1.0 }, Prediction::Sample),
+        (SamplerKind::Ddpm, PredictionType::Epsilon),
+        (SamplerKind::Ddim { eta: 0.0 }, PredictionType::Epsilon),
+        (SamplerKind::Ddim { eta: 1.0 }, PredictionType::Sample),
     ]
     .into_iter()
     .enumerate()

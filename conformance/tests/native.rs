@@ -7,7 +7,9 @@ use std::sync::{Arc, OnceLock};
 use embodied_diffusion::ops::{
     self, Activation, Backend, BinaryOp, GoalParams, Noise, STEP_COEFFICIENT_FLOATS,
 };
-use embodied_diffusion::sampler::{step_coefficients, Prediction, SamplerKind, SchedulerConfig};
+use embodied_diffusion::sampler::{
+    step_coefficients, PredictionType, SamplerKind, SchedulerConfig,
+};
 use embodied_diffusion_conformance::cases::{AttentionCase, ConvCase, MatmulCase};
 use embodied_diffusion_conformance::{
     assert_close, native_pool, run_cpu, run_native, seed_for, Input,
@@ -462,7 +464,7 @@ fn native_mirror_run_ops_are_wired_as_the_mirror() {
 
     let cfg = SchedulerConfig {
         kind: SamplerKind::Ddim { eta: 1.0 },
-        prediction: Prediction::Epsilon,
+        prediction: PredictionType::Epsilon,
         ..Default::default()
     };
     let (_, coeffs) = step_coefficients(&cfg, 5).unwrap();

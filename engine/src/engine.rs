@@ -13,7 +13,7 @@ use crate::cpu::resample::preprocess_frame as cpu_preprocess;
 use crate::cpu::{CpuBackend, CpuTensor};
 use crate::error::{Error, Result};
 use crate::frame::{Frame, FrameLayout};
-use crate::gpu::{GpuContext, GpuOptions, Graph, Plan, PlanStats, TensorId};
+use crate::gpu::{GpuContext, GpuOptions, GpuPlan, Graph, PlanStats, TensorId};
 use crate::kernels::preprocess_frame;
 use crate::model::network::{Network, Preset};
 use crate::native::{
@@ -114,8 +114,8 @@ struct HostInputs<'a> {
     request: &'a [f32; 4],
 }
 
-struct GpuPlan {
-    plan: Plan,
+struct BuiltGpuPlan {
+    plan: GpuPlan,
     /// The packed frame, reused across inferences.
     frame_words: Vec<u32>,
     frame: TensorId,
@@ -138,7 +138,7 @@ struct PlanKey {
 }
 
 /// A built native plan and its input tensors.
-struct CpuPlan {
+struct BuiltNativePlan {
     plan: NativePlan,
     pixels: NativeTensor,
     state: NativeTensor,
@@ -216,8 +216,8 @@ pub struct Resources {
 pub struct Engine {
     network: Arc<Network>,
     runtime: Runtime,
-    plans: PlanCache<PlanKey, GpuPlan>,
-    native_plans: PlanCache<PlanKey, CpuPlan>,
+    plans: PlanCache<PlanKey, BuiltGpuPlan>,
+    native_plans: PlanCache<PlanKey, BuiltNativePlan>,
     /// The CPU reference's host-side plans (coefficients, time tables), built once per key.
     cpu_steps: PlanCache<PlanKey, StepPlan>,
     last_stats: Option<PlanStats>,
@@ -593,7 +593,7 @@ impl Engine {
         pool: &Arc<rayon::ThreadPool>,
         frame: &Frame<'_>,
         o: &InferOptions,
-    ) -> Result<CpuPlan> {
+    ) -> Result<BuiltNativePlan> {
         let net = &self.network;
         let (h, w) = net.config.input_size;
         let preprocess = preprocess_params(&frame.layout, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
@@ -620,7 +620,7 @@ impl Engine {
         g.output(&out.goal)?;
         g.output(&out.samples)?;
         let record_ms = recording.elapsed().as_secs_f64() * 1e3;
-        Ok(CpuPlan {
+        Ok(BuiltNativePlan {
             plan: g.build()?,
             pixels,
             state,
@@ -671,7 +671,7 @@ impl Engine {
         ctx: &Arc<GpuContext>,
         frame: &Frame<'_>,
         o: &InferOptions,
-    ) -> Result<GpuPlan> {
+    ) -> Result<BuiltGpuPlan> {
         let net = &self.network;
         let (h, w) = net.config.input_size;
         let steps = StepPlan::new(net, o)?;
@@ -706,7 +706,7 @@ impl Engine {
         g.output(out.samples)?;
         let record_ms = recording.elapsed().as_secs_f64() * 1e3;
         let plan = g.build()?;
-        Ok(GpuPlan {
+        Ok(BuiltGpuPlan {
             plan,
             frame_words: Vec::new(),
             frame: frame_t,

@@ -3,7 +3,7 @@
 //!
 //! - [`ops`]: the op set, its parameter blocks and shape rules, and the [`ops::Backend`]
 //!   trait that networks are written against;
-//! - [`gpu`]: device context, the recording [`gpu::Graph`] and the executable [`gpu::Plan`];
+//! - [`gpu`]: device context, the recording [`gpu::Graph`] and the executable [`gpu::GpuPlan`];
 //! - [`kernels`]: GPU wrappers, one per WGSL kernel, that record dispatches;
 //! - [`cpu`]: CPU mirrors of the kernels, loop for loop, and the CPU reference backend;
 //! - [`native`]: the fast CPU backend (SIMD GEMM, threads), recorded into a plan like the GPU's;

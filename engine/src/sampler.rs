@@ -26,7 +26,7 @@ pub enum SamplerKind {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Prediction {
+pub enum PredictionType {
     /// The noise (diffusers' `epsilon`, the method's choice).
     Epsilon,
     /// x0 itself (`sample`).
@@ -37,13 +37,13 @@ pub enum Prediction {
     V,
 }
 
-impl Prediction {
+impl PredictionType {
     /// diffusers' `prediction_type` string.
     pub fn diffusers_name(self) -> &'static str {
         match self {
-            Prediction::Epsilon => "epsilon",
-            Prediction::Sample => "sample",
-            Prediction::V => "v_prediction",
+            PredictionType::Epsilon => "epsilon",
+            PredictionType::Sample => "sample",
+            PredictionType::V => "v_prediction",
         }
     }
 }
@@ -55,7 +55,7 @@ pub struct SchedulerConfig {
     pub num_train_timesteps: usize,
     pub spacing: TimestepSpacing,
     pub steps_offset: usize,
-    pub prediction: Prediction,
+    pub prediction: PredictionType,
     /// x0 is clamped to +-this when set (`clip_sample` with `clip_sample_range`).
     pub clip_sample_range: Option<f32>,
     /// DDIM's `set_alpha_to_one`: alpha_prod of the step past t = 0 is 1 (else alphas_cumprod[0]).
@@ -69,7 +69,7 @@ impl Default for SchedulerConfig {
             num_train_timesteps: 1000,
             spacing: TimestepSpacing::Trailing,
             steps_offset: 0,
-            prediction: Prediction::Epsilon,
+            prediction: PredictionType::Epsilon,
             clip_sample_range: Some(1.0),
             set_alpha_to_one: true,
         }
@@ -99,9 +99,9 @@ impl SchedulerConfig {
             }
         };
         let prediction = match v["prediction_type"].as_str().unwrap_or("epsilon") {
-            "epsilon" => Prediction::Epsilon,
-            "sample" => Prediction::Sample,
-            "v_prediction" => Prediction::V,
+            "epsilon" => PredictionType::Epsilon,
+            "sample" => PredictionType::Sample,
+            "v_prediction" => PredictionType::V,
             other => {
                 return Err(Error::Unsupported {
                     option: "prediction_type".into(),
@@ -200,9 +200,9 @@ pub fn step_coefficients(
         let a = ac[t as usize];
         let b = 1.0 - a;
         let (x0_from_x, x0_from_model) = match c.prediction {
-            Prediction::Epsilon => (1.0 / a.sqrt(), -b.sqrt() / a.sqrt()),
-            Prediction::Sample => (0.0, 1.0),
-            Prediction::V => (a.sqrt(), -b.sqrt()),
+            PredictionType::Epsilon => (1.0 / a.sqrt(), -b.sqrt() / a.sqrt()),
+            PredictionType::Sample => (0.0, 1.0),
+            PredictionType::V => (a.sqrt(), -b.sqrt()),
         };
         let k = match c.kind {
             SamplerKind::Ddpm => {
@@ -238,9 +238,9 @@ pub fn step_coefficients(
                 // pred_epsilon is the model output (epsilon), (x - sqrt(a) x0) / sqrt(b)
                 // (sample) or sqrt(a) v + sqrt(b) x (v), from the unclipped output.
                 let (c_x, c_model) = match c.prediction {
-                    Prediction::Epsilon => (0.0, dir),
-                    Prediction::Sample => (dir / b.sqrt(), -dir * a.sqrt() / b.sqrt()),
-                    Prediction::V => (dir * b.sqrt(), dir * a.sqrt()),
+                    PredictionType::Epsilon => (0.0, dir),
+                    PredictionType::Sample => (dir / b.sqrt(), -dir * a.sqrt() / b.sqrt()),
+                    PredictionType::V => (dir * b.sqrt(), dir * a.sqrt()),
                 };
                 StepCoefficients {
                     x0_from_x: x0_from_x as f32,

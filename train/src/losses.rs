@@ -14,7 +14,7 @@
 //!   map widths.
 
 use candle_core::{Device, Result, Tensor, D};
-use embodied_diffusion::sampler::Prediction;
+use embodied_diffusion::sampler::PredictionType;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LossWeights {
@@ -119,7 +119,7 @@ pub fn path_loss(p: &Tensor, alpha: f64) -> Result<Tensor> {
 
 #[allow(clippy::too_many_arguments)]
 pub fn losses(
-    prediction: Prediction,
+    prediction: PredictionType,
     model_output: &Tensor,
     eps: &Tensor,
     x0_true: &Tensor,
@@ -135,18 +135,18 @@ pub fn losses(
     let b = eps.dim(0)?;
     let distil = (t_hat - t_teacher)?.abs()?.mean_all()?;
     let (noise, x0) = match prediction {
-        Prediction::Epsilon => {
+        PredictionType::Epsilon => {
             // x0_hat = (x_t - sqrt(1 - ab) eps_hat) / sqrt(ab), per sample.
             let x0 = x_t
                 .broadcast_sub(&model_output.broadcast_mul(sqrt_1mab)?)?
                 .broadcast_div(sqrt_ab)?;
             ((model_output - eps)?.sqr()?.mean_all()?, x0)
         }
-        Prediction::Sample => (
+        PredictionType::Sample => (
             (model_output - x0_true)?.sqr()?.mean_all()?,
             model_output.clone(),
         ),
-        Prediction::V => {
+        PredictionType::V => {
             // v = sqrt(ab) eps - sqrt(1 - ab) x0; x0_hat = sqrt(ab) x_t - sqrt(1 - ab) v_hat.
             let v = (eps.broadcast_mul(sqrt_ab)? - x0_true.broadcast_mul(sqrt_1mab)?)?;
             let x0 = (x_t.broadcast_mul(sqrt_ab)? - model_output.broadcast_mul(sqrt_1mab)?)?;
@@ -263,17 +263,17 @@ mod tests {
             waypoints: 4,
             ..Default::default()
         };
-        let run = |p: Prediction, out: &Tensor| {
+        let run = |p: PredictionType, out: &Tensor| {
             losses(
                 p, out, &eps, &x0, &x_t, &sab, &s1mab, &teacher, &teacher, &masks, &coords, &w,
             )
             .unwrap()
         };
-        let e = run(Prediction::Epsilon, &eps);
-        let s = run(Prediction::Sample, &x0);
+        let e = run(PredictionType::Epsilon, &eps);
+        let s = run(PredictionType::Sample, &x0);
         let v_true =
             (eps.broadcast_mul(&sab).unwrap() - x0.broadcast_mul(&s1mab).unwrap()).unwrap();
-        let v = run(Prediction::V, &v_true);
+        let v = run(PredictionType::V, &v_true);
         assert!(
             e.noise < 1e-12 && s.noise < 1e-12 && v.noise < 1e-12,
             "noise terms {} {} {}",
@@ -291,7 +291,7 @@ mod tests {
                 s.path
             );
         }
-        let wrong = run(Prediction::Sample, &eps);
+        let wrong = run(PredictionType::Sample, &eps);
         let expected = (eps.clone() - &x0)
             .unwrap()
             .sqr()

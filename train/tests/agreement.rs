@@ -38,7 +38,7 @@ fn engine_reproduces_the_trainer_after_a_few_steps() {
     let data = TrainData::load(&dir.join("data"), config.input_size).unwrap();
     config.embodiments = data.state_stats();
     // The shipped weights' parameterisation (x0 prediction; the UNet pass is the same).
-    config.scheduler.prediction = embodied_diffusion::sampler::Prediction::Sample;
+    config.scheduler.prediction = embodied_diffusion::sampler::PredictionType::Sample;
     let model = Model::new(config, 1).unwrap();
     let opts = TrainOptions {
         steps: 3,

@@ -95,7 +95,7 @@ pub(crate) enum PredictionArg {
 
 pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     use embodied_diffusion::model::network::NetworkConfig;
-    use embodied_diffusion::sampler::Prediction;
+    use embodied_diffusion::sampler::PredictionType;
     use embodied_diffusion_train::trainer::{load_checkpoint, Mode, TrainData, TrainOptions};
     // Reuse freed memory instead of returning it to the kernel: the trainer allocates and
     // frees large tensors every op, and fresh pages cost page faults (about 25% here).
@@ -121,9 +121,9 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     }
     let mut config = NetworkConfig::preset(preset);
     config.scheduler.prediction = match a.prediction {
-        PredictionArg::Epsilon => Prediction::Epsilon,
-        PredictionArg::Sample => Prediction::Sample,
-        PredictionArg::V => Prediction::V,
+        PredictionArg::Epsilon => PredictionType::Epsilon,
+        PredictionArg::Sample => PredictionType::Sample,
+        PredictionArg::V => PredictionType::V,
     };
     let generate = |count: usize, seed: u64, dir: PathBuf| -> Result<PathBuf> {
         let mut o = embodied_diffusion_scenes::DatasetOptions::new(

@@ -1,6 +1,6 @@
 //! Record, then submit. A [`Graph`] records ops (pipelines, bindings, uniform params) into
-//! a description; [`Graph::build`] turns it into a [`Plan`] with every pipeline, buffer and
-//! bind group created once. [`Plan::run`] then costs one submission and one readback.
+//! a description; [`Graph::build`] turns it into a [`GpuPlan`] with every pipeline, buffer and
+//! bind group created once. [`GpuPlan::run`] then costs one submission and one readback.
 
 use std::num::NonZeroU64;
 use std::sync::Arc;
@@ -130,7 +130,7 @@ impl Graph {
         TensorId(self.tensors.len() - 1)
     }
 
-    /// A tensor the host writes before each run (`Plan::write`).
+    /// A tensor the host writes before each run (`GpuPlan::write`).
     pub fn input(&mut self, label: &str, shape: &[usize]) -> TensorId {
         self.new_tensor(label, shape, DType::F32, StorageKind::Input)
     }
@@ -235,7 +235,7 @@ impl Graph {
     }
 
     /// Creates every buffer, pipeline and bind group of the plan.
-    pub fn build(self) -> Result<Plan> {
+    pub fn build(self) -> Result<GpuPlan> {
         let ctx = self.ctx.clone();
         let n_ops = self.ops.len();
         // Activations in the arena; inputs and outputs get buffers of their own.
@@ -370,7 +370,7 @@ impl Graph {
         stats.bind_groups = dispatches.len();
         stats.bytes_read_back_per_run = staging_bytes;
         let input_written = vec![false; inputs.len()];
-        Ok(Plan {
+        Ok(GpuPlan {
             ctx,
             tensors: self.tensors,
             labels: self.storages.iter().map(|s| s.label.clone()).collect(),
@@ -424,7 +424,7 @@ impl PlanStats {
 }
 
 /// A built execution plan: run it as often as needed.
-pub struct Plan {
+pub struct GpuPlan {
     ctx: Arc<GpuContext>,
     tensors: Vec<TensorInfo>,
     labels: Vec<String>,
@@ -438,7 +438,7 @@ pub struct Plan {
     stats: PlanStats,
 }
 
-impl Plan {
+impl GpuPlan {
     pub fn stats(&self) -> &PlanStats {
         &self.stats
     }
@@ -523,7 +523,7 @@ impl Plan {
         Ok(out)
     }
 
-    /// [`Plan::run`] into the caller's vectors, one per output: no allocation once they
+    /// [`GpuPlan::run`] into the caller's vectors, one per output: no allocation once they
     /// have the outputs' sizes.
     pub fn run_into(&mut self, out: &mut [Vec<f32>]) -> Result<()> {
         if out.len() != self.outputs.len() {
@@ -535,7 +535,7 @@ impl Plan {
         if let Some(i) = self.input_written.iter().position(|w| !w) {
             return Err(Error::InvalidValue {
                 what: format!("plan input `{}`", self.labels[self.inputs[i]]),
-                detail: "was never written; call Plan::write before run".into(),
+                detail: "was never written; call GpuPlan::write before run".into(),
             });
         }
         self.ctx.check()?;

@@ -5,5 +5,5 @@ pub mod graph;
 pub mod tuning;
 
 pub use context::{AdapterReport, GpuContext, GpuOptions};
-pub use graph::{DType, Graph, Plan, PlanStats, TensorId};
+pub use graph::{DType, GpuPlan, Graph, PlanStats, TensorId};
 pub use tuning::{GemmTiling, Tuning, TuningChoice};
