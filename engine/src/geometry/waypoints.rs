@@ -154,20 +154,45 @@ pub fn heatmap_waypoints(
     let mut mass = vec![0.0f64; o.count];
     let mut moment = vec![[0.0f64; 2]; o.count];
     let mut bin_peak = vec![f32::NEG_INFINITY; o.count];
+    // Each bin is a strip 1/count of the axis wide. On a short axis (the goal a few cells
+    // ahead) a strip can fall between two rows of cell centres and hold none, and a whole
+    // trace would read as broken: there the heat is sampled s x s times per cell
+    // (bilinearly), s chosen so that a strip spans at least two samples. On axes of
+    // 2 * count cells and more, s = 1: the cell centres, as training defines waypoints.
+    let s = ((2.0 * o.count as f32 / length2.sqrt()).ceil() as usize).clamp(1, 8);
+    let at = |x: usize, y: usize| heat[y.min(map_size - 1) * map_size + x.min(map_size - 1)];
     for y in 0..map_size {
         for x in 0..map_size {
-            let c = Vec2::new(x as f32, y as f32);
-            let u = (c - start).dot(axis) / length2 * o.count as f32 - 0.5;
-            if !(0.0..o.count as f32).contains(&u) {
-                continue;
+            for j in 0..s {
+                for i in 0..s {
+                    let (fx, fy) = (
+                        (i as f32 + 0.5) / s as f32 - 0.5,
+                        (j as f32 + 0.5) / s as f32 - 0.5,
+                    );
+                    let c = Vec2::new(x as f32 + fx, y as f32 + fy);
+                    let u = (c - start).dot(axis) / length2 * o.count as f32 - 0.5;
+                    if !(0.0..o.count as f32).contains(&u) {
+                        continue;
+                    }
+                    let h = if s == 1 {
+                        heat[y * map_size + x]
+                    } else {
+                        // Bilinear between the cell centres around c (clamped at the edges).
+                        let (px, py) = (c.x.max(0.0), c.y.max(0.0));
+                        let (x0, y0) = (px.floor() as usize, py.floor() as usize);
+                        let (tx, ty) = (px - x0 as f32, py - y0 as f32);
+                        let top = at(x0, y0) * (1.0 - tx) + at(x0 + 1, y0) * tx;
+                        let bottom = at(x0, y0 + 1) * (1.0 - tx) + at(x0 + 1, y0 + 1) * tx;
+                        top * (1.0 - ty) + bottom * ty
+                    };
+                    let b = (u as usize).min(o.count - 1);
+                    let w = (((h - peak) / o.temperature) as f64).exp();
+                    mass[b] += w;
+                    moment[b][0] += w * c.x as f64;
+                    moment[b][1] += w * c.y as f64;
+                    bin_peak[b] = bin_peak[b].max(h);
+                }
             }
-            let b = (u as usize).min(o.count - 1);
-            let h = heat[y * map_size + x];
-            let w = (((h - peak) / o.temperature) as f64).exp();
-            mass[b] += w;
-            moment[b][0] += w * x as f64;
-            moment[b][1] += w * y as f64;
-            bin_peak[b] = bin_peak[b].max(h);
         }
     }
     let mut points = Vec::with_capacity(o.count);
@@ -283,5 +308,28 @@ mod tests {
         )
         .is_err());
         assert!(heatmap_waypoints(&heat[1..], M, start, goal, &o).is_err());
+    }
+
+    #[test]
+    fn a_goal_a_few_rows_ahead_still_gives_a_path() {
+        // A straight trace to a goal 3 to 7 rows ahead: the 8 strips are narrower than a
+        // cell, and without sub-cell sampling some held no cell centre (NoPath Gap).
+        for rows in [3.0f32, 5.0, 6.0, 7.0] {
+            let (start, goal) = (Vec2::new(31.5, 63.0), Vec2::new(31.5, 63.0 - rows));
+            let mut heat = vec![0.0; M * M];
+            for y in (63 - rows as usize)..M {
+                for x in 30..34 {
+                    heat[y * M + x] = 1.0;
+                }
+            }
+            let r = heatmap_waypoints(&heat, M, start, goal, &WaypointOptions::default()).unwrap();
+            let Waypoints::Path(p) = r else {
+                panic!("goal {rows} rows ahead: {r:?}")
+            };
+            assert!(
+                p.windows(2).all(|w| w[1].y < w[0].y) && p.iter().all(|w| (w.x - 31.5).abs() < 0.6),
+                "goal {rows} rows ahead: {p:?}"
+            );
+        }
     }
 }
