@@ -147,9 +147,20 @@ pub fn check_gpu_against_cpu_on(
 ) -> Vec<Comparison> {
     let got = run_gpu(ctx, what, inputs, gpu_case);
     let want = run_cpu(what, inputs, cpu_case);
+    compare_outputs(what, seed, &got, &want, tol)
+}
+
+/// Every output of a case against the reference's, within `tol` (rel L2).
+fn compare_outputs(
+    what: &str,
+    seed: u32,
+    got: &[Vec<f32>],
+    want: &[Vec<f32>],
+    tol: f64,
+) -> Vec<Comparison> {
     assert_eq!(got.len(), want.len());
     got.iter()
-        .zip(&want)
+        .zip(want)
         .enumerate()
         .map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, w, tol))
         .collect()
@@ -236,14 +247,72 @@ pub fn check_native_against_cpu(
 ) -> Vec<Comparison> {
     let got = run_native(&native_pool(0), what, inputs, native_case);
     let want = run_cpu(what, inputs, cpu_case);
-    assert_eq!(got.len(), want.len());
-    got.iter()
-        .zip(&want)
-        .enumerate()
-        .map(|(k, (g, w))| assert_close(&format!("{what} output {k}"), seed, g, w, tol))
-        .collect()
+    compare_outputs(what, seed, &got, &want, tol)
+}
+
+/// The image `rgb` (tightly packed RGB8) re-encoded in `format` with `pad` bytes after
+/// each row.
+pub fn encode_frame(
+    rgb: &[u8],
+    w: usize,
+    h: usize,
+    format: embodied_diffusion::PixelFormat,
+    pad: usize,
+) -> Vec<u8> {
+    let bpp = format.bytes_per_pixel();
+    let mut out = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let px = &rgb[(y * w + x) * 3..(y * w + x) * 3 + 3];
+            let ordered = if format.blue_first() {
+                [px[2], px[1], px[0]]
+            } else {
+                [px[0], px[1], px[2]]
+            };
+            out.extend_from_slice(&ordered);
+            if bpp == 4 {
+                out.push(0xA5);
+            }
+        }
+        out.extend(std::iter::repeat_n(0x5A, pad));
+    }
+    out
 }
 
 pub mod cases;
 pub mod soak;
 pub mod vectors;
+
+/// Runs a vector file (shared/reference format) through the GPU plan, the native CPU plan
+/// and the CPU reference, printing each check, and fails on any check that does not pass.
+pub fn check_vector_file(path: &std::path::Path) {
+    let name = path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    for target in [
+        embodied_diffusion::Runtime::Gpu(gpu()),
+        embodied_diffusion::Runtime::Native(native_pool(0)),
+        embodied_diffusion::Runtime::Reference,
+    ] {
+        let on = target.name();
+        let report = vectors::run_file(&target, path)
+            .unwrap_or_else(|e| panic!("{} on {on}: {e}", path.display()));
+        assert!(!report.checks.is_empty(), "{name}: no checks");
+        for c in &report.checks {
+            eprintln!(
+                "{name} on {on}, {}: rel L2 {:.3e}, max abs {:.3e}",
+                c.name, c.rel_l2, c.max_abs
+            );
+            assert!(
+                c.passed(),
+                "{name} on {on}, {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}, {} non-finite",
+                c.name,
+                c.rel_l2,
+                c.tolerance,
+                c.max_abs,
+                c.non_finite
+            );
+        }
+    }
+}

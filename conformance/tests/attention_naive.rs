@@ -7,7 +7,7 @@
 
 use std::collections::BTreeSet;
 
-use embodied_diffusion::ops::{attention_params, AttentionDesc, SeqView};
+use embodied_diffusion::ops::attention_splits;
 use embodied_diffusion_conformance::cases::AttentionCase;
 use embodied_diffusion_conformance::{
     assert_close, gpu, native_pool, run_cpu, run_gpu, run_native, seed_for, Input,
@@ -62,32 +62,8 @@ fn naive(c: &AttentionCase, x: &[Input]) -> Vec<f32> {
 }
 
 /// (splits, keys per split) that the kernels use for a case.
-fn split_of(c: &AttentionCase) -> (u32, u32) {
-    let w = c.heads * c.head_dim;
-    // Only the shapes matter: the views need no tensor.
-    let qs = SeqView {
-        tensor: &(),
-        len: c.q_len,
-        offset: 0,
-        row_stride: w,
-        batch_stride: c.q_len * w,
-    };
-    let ks = SeqView {
-        tensor: &(),
-        len: c.kv_len,
-        offset: 0,
-        row_stride: w,
-        batch_stride: c.kv_len * w,
-    };
-    let d = AttentionDesc {
-        batch: c.batch,
-        heads: c.heads,
-        head_dim: c.head_dim,
-        scale: 1.0,
-    };
-    let (q_len, kv_len) = (c.batch * c.q_len * w, c.batch * c.kv_len * w);
-    let (p, _) = attention_params(&qs, q_len, &ks, kv_len, &ks, kv_len, &d).unwrap();
-    (p.splits, p.keys_per_split)
+fn split_of(c: &AttentionCase) -> (usize, usize) {
+    attention_splits(c.head_dim, c.kv_len)
 }
 
 #[test]
@@ -106,7 +82,6 @@ fn split_kv_attention_matches_naive_softmax_in_f64() {
             kv_len: 1,
             ..base
         });
-        let per = per as usize;
         for kv_len in [
             1,
             per - 1,
@@ -148,11 +123,11 @@ fn split_kv_attention_matches_naive_softmax_in_f64() {
     for (i, c) in cases.iter().enumerate() {
         let s = seed.wrapping_add(i as u32);
         let (splits, per) = split_of(c);
-        let last = c.kv_len - (splits as usize - 1) * per as usize;
+        let last = c.kv_len - (splits - 1) * per;
         reached.insert(match (splits, last) {
             (1, _) => "one split",
             (_, 1) => "a last split of one key",
-            (_, l) if l == per as usize => "full splits only",
+            (_, l) if l == per => "full splits only",
             (2, _) => "two splits, the last partial",
             _ => "three or more splits, the last partial",
         });

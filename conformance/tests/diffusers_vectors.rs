@@ -1,46 +1,24 @@
 //! UNet2DConditionModel vectors made by diffusers itself on configurations unlike the
 //! shipped ones (`conformance/vectors/`, made by `make_unet_vectors.py`: asymmetric block
 //! types, uneven heads, linear and conv projections, 1 to 3 layers per block, no mid block,
-//! non-square samples, contexts up to 1370 tokens, several transformer
-//! blocks per level), through the GPU plan, the native CPU
-//! plan and the CPU reference.
+//! non-square samples, contexts up to 1370 tokens, several transformer blocks per level;
+//! DDIM / DDPM v-prediction by `make_scheduler_vectors.py`), through the GPU plan, the
+//! native CPU plan and the CPU reference.
 
 use std::path::PathBuf;
 
-use embodied_diffusion::Runtime;
-use embodied_diffusion_conformance::{gpu, native_pool, vectors};
+use embodied_diffusion_conformance::check_vector_file;
 
 fn vectors_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("vectors")
 }
 
 fn run(name: &str) {
-    let path = vectors_dir().join(format!("unet2d_{name}.safetensors"));
-    for target in [
-        Runtime::Gpu(gpu()),
-        Runtime::Native(native_pool(0)),
-        Runtime::Reference,
-    ] {
-        let on = target.name();
-        let report = vectors::run_file(&target, &path)
-            .unwrap_or_else(|e| panic!("{} on {on}: {e}", path.display()));
-        assert!(!report.checks.is_empty());
-        for c in &report.checks {
-            eprintln!(
-                "{name} on {on}, {}: rel L2 {:.3e}, max abs {:.3e}",
-                c.name, c.rel_l2, c.max_abs
-            );
-            assert!(
-                c.passed(),
-                "{name} on {on}, {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}, {} non-finite",
-                c.name,
-                c.rel_l2,
-                c.tolerance,
-                c.max_abs,
-                c.non_finite
-            );
-        }
-    }
+    check_vector_file(&vectors_dir().join(format!("unet2d_{name}.safetensors")));
+}
+
+fn run_scheduler(name: &str) {
+    check_vector_file(&vectors_dir().join(format!("{name}.safetensors")));
 }
 
 #[test]
@@ -75,30 +53,6 @@ fn every_vector_file_is_run() {
                 .is_some_and(|s| src.contains(&format!("run(\"{s}\")")));
             let scheduler = src.contains(&format!("run_scheduler(\"{stem}\")"));
             assert!(unet || scheduler, "conformance/vectors/{name} has no test");
-        }
-    }
-}
-
-fn run_scheduler(name: &str) {
-    let path = vectors_dir().join(format!("{name}.safetensors"));
-    for target in [
-        Runtime::Gpu(gpu()),
-        Runtime::Native(native_pool(0)),
-        Runtime::Reference,
-    ] {
-        let on = target.name();
-        let report = vectors::run_file(&target, &path)
-            .unwrap_or_else(|e| panic!("{} on {on}: {e}", path.display()));
-        assert!(!report.checks.is_empty());
-        for c in &report.checks {
-            assert!(
-                c.passed(),
-                "{name} on {on}, {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}",
-                c.name,
-                c.rel_l2,
-                c.tolerance,
-                c.max_abs
-            );
         }
     }
 }

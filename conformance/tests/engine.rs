@@ -7,7 +7,7 @@ use embodied_diffusion::sampler::SamplerKind;
 use embodied_diffusion::{
     BackendChoice, Engine, EngineOptions, Error, Frame, InferOptions, RobotState,
 };
-use embodied_diffusion_conformance::{assert_close, seed_for};
+use embodied_diffusion_conformance::{assert_close, encode_frame, seed_for};
 
 fn frame(seed: u32, w: usize, h: usize) -> Vec<u8> {
     (0..w * h * 3)
@@ -445,21 +445,7 @@ fn every_pixel_format_and_row_stride_gives_the_rgb8_prediction() {
         for format in [PixelFormat::Bgr8, PixelFormat::Rgba8, PixelFormat::Bgra8] {
             let pad = 12;
             let stride = w * format.bytes_per_pixel() + pad;
-            let mut bytes = Vec::new();
-            for y in 0..h {
-                for x in 0..w {
-                    let p = &rgb[(y * w + x) * 3..(y * w + x) * 3 + 3];
-                    if format.blue_first() {
-                        bytes.extend_from_slice(&[p[2], p[1], p[0]]);
-                    } else {
-                        bytes.extend_from_slice(p);
-                    }
-                    if format.bytes_per_pixel() == 4 {
-                        bytes.push(255);
-                    }
-                }
-                bytes.extend(std::iter::repeat_n(7u8, pad));
-            }
+            let bytes = encode_frame(&rgb, w, h, format, pad);
             let got = e
                 .infer(&Frame::new(w, h, format, stride, &bytes), &STATE, &o)
                 .unwrap();

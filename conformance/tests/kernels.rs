@@ -917,29 +917,6 @@ fn softmax_centroid_finds_a_peak() {
     );
 }
 
-/// The image `rgb` (tightly packed RGB8) re-encoded in `format` with `pad` bytes after
-/// each row.
-fn encode_frame(rgb: &[u8], w: usize, h: usize, format: PixelFormat, pad: usize) -> Vec<u8> {
-    let bpp = format.bytes_per_pixel();
-    let mut out = Vec::new();
-    for y in 0..h {
-        for x in 0..w {
-            let px = &rgb[(y * w + x) * 3..(y * w + x) * 3 + 3];
-            let ordered = if format.blue_first() {
-                [px[2], px[1], px[0]]
-            } else {
-                [px[0], px[1], px[2]]
-            };
-            out.extend_from_slice(&ordered);
-            if bpp == 4 {
-                out.push(0xA5);
-            }
-        }
-        out.extend(std::iter::repeat_n(0x5A, pad));
-    }
-    out
-}
-
 #[test]
 fn preprocess_frame_matches_cpu_mirror_in_every_format_and_stride() {
     use embodied_diffusion::cpu::resample::preprocess_frame as cpu_preprocess;
@@ -947,7 +924,7 @@ fn preprocess_frame_matches_cpu_mirror_in_every_format_and_stride() {
     use embodied_diffusion::kernels::preprocess_frame;
     use embodied_diffusion::ops::{pack_frame, preprocess_params};
     use embodied_diffusion::{Frame, FrameLayout};
-    use embodied_diffusion_conformance::{assert_close, gpu};
+    use embodied_diffusion_conformance::{assert_close, encode_frame, gpu};
     let seed = seed_for("preprocess");
     let (mean, std) = ([0.485f32, 0.456, 0.406], [0.229f32, 0.224, 0.225]);
     let ctx = gpu();

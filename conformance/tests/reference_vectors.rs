@@ -3,8 +3,7 @@
 
 use std::path::PathBuf;
 
-use embodied_diffusion::Runtime;
-use embodied_diffusion_conformance::{gpu, native_pool, vectors};
+use embodied_diffusion_conformance::check_vector_file;
 
 fn reference_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference")
@@ -17,33 +16,7 @@ fn run(name: &str) {
         "missing reference vector {}: the shared/ folder must sit beside the checkout",
         path.display()
     );
-    for target in [
-        Runtime::Gpu(gpu()),
-        Runtime::Native(native_pool(0)),
-        Runtime::Reference,
-    ] {
-        let on = target.name();
-        let report =
-            vectors::run_file(&target, &path).unwrap_or_else(|e| panic!("{name} on {on}: {e}"));
-        for c in &report.checks {
-            eprintln!(
-                "{name} on {on}, {}: rel L2 {:.3e}, max abs {:.3e}",
-                c.name, c.rel_l2, c.max_abs
-            );
-        }
-        assert!(!report.checks.is_empty());
-        for c in &report.checks {
-            assert!(
-                c.passed(),
-                "{name} on {on}, {}: rel L2 {:.3e} (tolerance {:e}), max abs {:.3e}, {} non-finite",
-                c.name,
-                c.rel_l2,
-                c.tolerance,
-                c.max_abs,
-                c.non_finite
-            );
-        }
-    }
+    check_vector_file(&path);
 }
 
 #[test]

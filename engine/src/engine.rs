@@ -106,10 +106,12 @@ pub struct Prediction {
     pub backend: String,
 }
 
-/// One inference's host-side inputs: the frame, the normalised state, the goal request.
+/// One inference's host-side inputs: the frame and its bytes (checked once, in
+/// `infer_into`), the normalised state, the goal request.
 #[derive(Clone, Copy)]
 struct HostInputs<'a> {
     frame: &'a Frame<'a>,
+    bytes: &'a [u8],
     state: &'a [f32; 6],
     request: &'a [f32; 4],
 }
@@ -220,7 +222,8 @@ pub struct Engine {
     native_plans: PlanCache<PlanKey, BuiltNativePlan>,
     /// The CPU reference's host-side plans (coefficients, time tables), built once per key.
     cpu_steps: PlanCache<PlanKey, StepPlan>,
-    last_stats: Option<PlanStats>,
+    /// The plan the last GPU inference ran (its stats are read from it, not copied).
+    last_gpu: Option<PlanKey>,
     /// The plan the last native-backend inference ran.
     last_native: Option<PlanKey>,
     /// Readback vectors, reused by every inference.
@@ -259,7 +262,7 @@ impl Engine {
             plans: PlanCache::new(DEFAULT_PLAN_CAPACITY),
             native_plans: PlanCache::new(DEFAULT_PLAN_CAPACITY),
             cpu_steps: PlanCache::new(DEFAULT_PLAN_CAPACITY),
-            last_stats: None,
+            last_gpu: None,
             last_native: None,
             selection: selection.into(),
             warning,
@@ -300,7 +303,7 @@ impl Engine {
         self.native_plans.clear();
         self.cpu_steps.clear();
         self.last_native = None;
-        self.last_stats = None;
+        self.last_gpu = None;
     }
 
     /// The network, to share with another engine.
@@ -310,7 +313,7 @@ impl Engine {
 
     /// "gpu: <adapter>", "cpu: native, N threads" or "cpu reference".
     pub fn backend_name(&self) -> String {
-        self.runtime.name()
+        self.backend_label.clone()
     }
 
     /// Counters of the native plans (one per frame size and options), in no particular order.
@@ -336,7 +339,10 @@ impl Engine {
 
     /// Counters of the plan used by the last GPU inference.
     pub fn last_stats(&self) -> Option<&PlanStats> {
-        self.last_stats.as_ref()
+        self.last_gpu
+            .as_ref()
+            .and_then(|k| self.plans.get(k))
+            .map(|p| p.plan.stats())
     }
 
     /// Number of GPU plans built so far (one per frame size and options).
@@ -399,7 +405,7 @@ impl Engine {
         options: &InferOptions,
         out: &mut Prediction,
     ) -> Result<()> {
-        frame.checked_bytes()?;
+        let bytes = frame.checked_bytes()?;
         let norm_state = self
             .network
             .normalize_state(state.embodiment, &state.pose)?;
@@ -407,6 +413,7 @@ impl Engine {
         let key = Self::plan_key(frame, options);
         let inputs = HostInputs {
             frame,
+            bytes,
             state: &norm_state,
             request: &request,
         };
@@ -416,13 +423,13 @@ impl Engine {
         let built = match &self.runtime {
             Runtime::Gpu(ctx) => {
                 let ctx = ctx.clone();
-                self.infer_gpu(&ctx, key, &inputs, options, &mut raw)
+                self.infer_gpu(&ctx, key, inputs, options, &mut raw)
             }
             Runtime::Native(pool) => {
                 let pool = pool.clone();
-                self.infer_native(&pool, key, &inputs, options, &mut raw)
+                self.infer_native(&pool, key, inputs, options, &mut raw)
             }
-            Runtime::Reference => self.infer_cpu(key, &inputs, options, &mut raw),
+            Runtime::Reference => self.infer_cpu(key, inputs, options, &mut raw),
         };
         let result = built.map(|built| {
             let inference_ms = started.elapsed().as_secs_f64() * 1e3 - built.plan_build_ms;
@@ -459,15 +466,15 @@ impl Engine {
     fn infer_cpu(
         &mut self,
         key: PlanKey,
-        inputs: &HostInputs<'_>,
+        HostInputs {
+            frame,
+            bytes,
+            state,
+            request,
+        }: HostInputs<'_>,
         o: &InferOptions,
         outputs: &mut [Vec<f32>; 3],
     ) -> Result<Timings> {
-        let HostInputs {
-            frame,
-            state,
-            request,
-        } = *inputs;
         let mut build_ms = 0.0;
         if !self.cpu_steps.contains(&key) {
             let t0 = Instant::now();
@@ -475,13 +482,12 @@ impl Engine {
             build_ms = t0.elapsed().as_secs_f64() * 1e3;
             self.cpu_steps.insert(key.clone(), steps);
         }
-        let plan = self.cpu_steps.get_mut(&key).expect("plan just built");
-        let plan = &*plan;
+        let plan: &StepPlan = self.cpu_steps.get_mut(&key).expect("plan just built");
         let net = &self.network;
         let (h, w) = net.config.input_size;
         let p = preprocess_params(&frame.layout, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
         let mut pixels = vec![0.0; 3 * h * w];
-        cpu_preprocess(&p, frame.checked_bytes()?, &mut pixels);
+        cpu_preprocess(&p, bytes, &mut pixels);
         let mut cpu = CpuBackend;
         let pixels = CpuTensor::new(pixels, &[1, 3, h, w])?;
         let state = CpuTensor::new(state.to_vec(), &[1, 6])?;
@@ -553,15 +559,15 @@ impl Engine {
         &mut self,
         pool: &Arc<rayon::ThreadPool>,
         key: PlanKey,
-        inputs: &HostInputs<'_>,
+        HostInputs {
+            frame,
+            bytes,
+            state,
+            request,
+        }: HostInputs<'_>,
         o: &InferOptions,
         outputs: &mut [Vec<f32>; 3],
     ) -> Result<Timings> {
-        let HostInputs {
-            frame,
-            state,
-            request,
-        } = *inputs;
         let mut built = Timings::default();
         if !self.native_plans.contains(&key) {
             let t0 = Instant::now();
@@ -571,11 +577,7 @@ impl Engine {
             self.native_plans.insert(key.clone(), plan);
         }
         let cp = self.native_plans.get_mut(&key).expect("plan just built");
-        cpu_preprocess(
-            &cp.preprocess,
-            frame.checked_bytes()?,
-            cp.plan.input_mut(&cp.pixels)?,
-        );
+        cpu_preprocess(&cp.preprocess, bytes, cp.plan.input_mut(&cp.pixels)?);
         cp.plan.write(&cp.state, state)?;
         cp.plan.write(&cp.request, request)?;
         cp.plan.write(&cp.seed, &seed_tensor_data(o.seed))?;
@@ -636,15 +638,15 @@ impl Engine {
         &mut self,
         ctx: &Arc<GpuContext>,
         key: PlanKey,
-        inputs: &HostInputs<'_>,
+        HostInputs {
+            frame,
+            bytes,
+            state,
+            request,
+        }: HostInputs<'_>,
         o: &InferOptions,
         outputs: &mut [Vec<f32>; 3],
     ) -> Result<Timings> {
-        let HostInputs {
-            frame,
-            state,
-            request,
-        } = *inputs;
         let mut built = Timings::default();
         if !self.plans.contains(&key) {
             let t0 = Instant::now();
@@ -656,13 +658,13 @@ impl Engine {
             self.plans.insert(key.clone(), plan);
         }
         let gp = self.plans.get_mut(&key).expect("plan just built");
-        pack_frame_into(frame.checked_bytes()?, &mut gp.frame_words);
+        pack_frame_into(bytes, &mut gp.frame_words);
         gp.plan.write_words(gp.frame, &gp.frame_words)?;
         gp.plan.write(gp.state, state)?;
         gp.plan.write(gp.request, request)?;
         gp.plan.write_words(gp.seed, &[o.seed])?;
         gp.plan.run_into(outputs)?;
-        self.last_stats = Some(gp.plan.stats().clone());
+        self.last_gpu = Some(key);
         Ok(built)
     }
 

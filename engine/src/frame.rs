@@ -147,14 +147,6 @@ impl<'a> Frame<'a> {
         }
     }
 
-    pub fn width(&self) -> usize {
-        self.layout.width
-    }
-
-    pub fn height(&self) -> usize {
-        self.layout.height
-    }
-
     /// Checks the layout and that the bytes fit it (the last row's padding may be absent,
     /// nothing may follow it); returns the bytes the kernels read.
     pub fn checked_bytes(&self) -> Result<&'a [u8]> {

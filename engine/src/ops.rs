@@ -137,6 +137,15 @@ pub fn attention_tile_keys(head_dim: usize) -> usize {
     ATTENTION_MAX_TILE_KEYS.min(ATTENTION_KV_TILE_FLOATS / head_dim)
 }
 
+/// How split-KV attention divides `kv_len` keys: (splits, keys per split). Each
+/// invocation's loop work (about 2 * head_dim + 4 iterations per key) is bounded by
+/// ATTENTION_LOOP_BUDGET; keys per split are a multiple of the kernel's key tile.
+pub fn attention_splits(head_dim: usize, kv_len: usize) -> (usize, usize) {
+    let tile = attention_tile_keys(head_dim);
+    let keys_per_split = ((ATTENTION_LOOP_BUDGET / (2 * head_dim + 4)) / tile * tile).max(tile);
+    (kv_len.div_ceil(keys_per_split), keys_per_split)
+}
+
 /// FLOPs of one `fma_peak` dispatch: 8 vec4 FMA chains of 2 FLOPs per lane per round.
 pub fn fma_peak_flops(p: &PeakParams) -> u64 {
     p.n as u64 * p.iterations as u64 * 64
@@ -430,11 +439,7 @@ pub fn attention_params<T>(
     }
     let out = vec![d.batch, q.len, width];
     check_len("attention output", out.iter().product())?;
-    // Bound each invocation's loop work (about 2 * head_dim + 4 iterations per key) by
-    // ATTENTION_LOOP_BUDGET; keys per split are a multiple of the kernel's key tile.
-    let tile = attention_tile_keys(d.head_dim);
-    let keys_per_split = ((ATTENTION_LOOP_BUDGET / (2 * d.head_dim + 4)) / tile * tile).max(tile);
-    let splits = k.len.div_ceil(keys_per_split);
+    let (splits, keys_per_split) = attention_splits(d.head_dim, k.len);
     check_len(
         "attention partials",
         d.batch * d.heads * splits * q.len * (d.head_dim + 2),

@@ -27,19 +27,9 @@ impl<K: Hash + Eq + Clone, V> PlanCache<K, V> {
         self.entries.contains_key(key)
     }
 
-    /// Inserts a plan, first dropping the least recently used ones beyond the capacity.
+    /// Inserts a plan, first dropping the least recently used ones to make room.
     pub(crate) fn insert(&mut self, key: K, value: V) {
-        while self.entries.len() >= self.capacity {
-            let oldest = self
-                .entries
-                .iter()
-                .min_by_key(|(_, (_, used))| *used)
-                .map(|(k, _)| k.clone());
-            match oldest {
-                Some(k) => self.entries.remove(&k),
-                None => break,
-            };
-        }
+        self.keep_at_most(self.capacity - 1);
         self.clock += 1;
         self.entries.insert(key, (value, self.clock));
     }
@@ -73,15 +63,19 @@ impl<K: Hash + Eq + Clone, V> PlanCache<K, V> {
     /// Changes the capacity, dropping the least recently used plans beyond it.
     pub(crate) fn set_capacity(&mut self, capacity: usize) {
         self.capacity = capacity.max(1);
-        while self.entries.len() > self.capacity {
+        self.keep_at_most(self.capacity);
+    }
+
+    /// Drops the least recently used plans until at most `n` remain.
+    fn keep_at_most(&mut self, n: usize) {
+        while self.entries.len() > n {
             let oldest = self
                 .entries
                 .iter()
                 .min_by_key(|(_, (_, used))| *used)
-                .map(|(k, _)| k.clone());
-            if let Some(k) = oldest {
-                self.entries.remove(&k);
-            }
+                .map(|(k, _)| k.clone())
+                .expect("not empty");
+            self.entries.remove(&oldest);
         }
     }
 }

@@ -462,21 +462,13 @@ impl Transformer {
         };
         let proj_in = proj(s, "proj_in", width, c)?;
         let proj_out = proj(s, "proj_out", c, width)?;
-        let c = width;
-        let mut blocks = Vec::new();
-        for k in 0..layers {
-            blocks.push(Self::load_block(
-                s,
-                &format!("{p}.transformer_blocks.{k}"),
-                c,
-                dc,
-            )?);
-        }
-        let channels = proj_in.weight.shape[1];
+        let blocks = (0..layers)
+            .map(|k| Self::load_block(s, &format!("{p}.transformer_blocks.{k}"), width, dc))
+            .collect::<Result<Vec<_>>>()?;
         Ok(Transformer {
             heads,
-            inner: c,
-            norm: take_affine(s, &format!("{p}.norm"), &[channels], Some(channels))?,
+            inner: width,
+            norm: take_affine(s, &format!("{p}.norm"), &[c], Some(c))?,
             proj_in,
             blocks,
             proj_out,
