@@ -9,15 +9,25 @@
 //   hint's direction (a goal behind a wall becomes the floor seen through its opening, not
 //   the floor in front of the wall below the hint).
 //   Writes goal = (x, y, score, source: 0 chosen, 1 the caller's cell, 2 moved from the hint).
-//   Writes goal = (x, y, score, source).
 // - start_goal_map: cond[0] = max of Gaussian blobs at start and goal, cond[1] = T, each
 //   times its gain (1 as trained, 0 ablates the input).
+// The plan fixes GoalParams; what changes per inference is the request (ops::GoalRequest):
+// [flag (0 none, 1 goal, 2 hint), x, y, start_x, start_y, blob_sigma, start_goal_gain,
+// traversability_gain].
 
 struct GoalParams {
-    width: u32, height: u32, smooth_radius: u32, _pad0: u32,
-    start_x: f32, start_y: f32, exclude_radius: f32, distance_weight: f32,
-    blob_sigma: f32, start_goal_gain: f32, traversability_gain: f32, hint_sigma: f32,
+    width: u32, height: u32, smooth_radius: u32, exclude_radius: f32,
+    distance_weight: f32, hint_sigma: f32, _pad0: u32, _pad1: u32,
 }
+
+const REQUEST_FLAG: u32 = 0u;
+const REQUEST_X: u32 = 1u;
+const REQUEST_Y: u32 = 2u;
+const REQUEST_START_X: u32 = 3u;
+const REQUEST_START_Y: u32 = 4u;
+const REQUEST_BLOB_SIGMA: u32 = 5u;
+const REQUEST_START_GOAL_GAIN: u32 = 6u;
+const REQUEST_TRAVERSABILITY_GAIN: u32 = 7u;
 
 override WG: u32 = 256u;
 
@@ -51,21 +61,22 @@ fn smoothed(x: i32, y: i32) -> f32 {
 @compute @workgroup_size(WG)
 fn select_goal(@builtin(local_invocation_index) lid: u32) {
     let n = p.width * p.height;
-    let ahead_max = max(p.start_y, 1.0);
-    let hinted = request[0] > 1.5;
+    let start_y = request[REQUEST_START_Y];
+    let ahead_max = max(start_y, 1.0);
+    let hinted = request[REQUEST_FLAG] > 1.5;
     let k_hint = -0.5 / (p.hint_sigma * p.hint_sigma);
     var score = -1.0;
     var index = 0u;
     for (var i = lid; i < n; i += WG) {
         let x = f32(i % p.width);
         let y = f32(i / p.width);
-        let ahead = p.start_y - y;
+        let ahead = start_y - y;
         if (ahead < p.exclude_radius) { continue; }
         let t = smoothed(i32(i % p.width), i32(i / p.width));
         let a = ahead / ahead_max;
         var s = t * (1.0 - p.distance_weight + p.distance_weight * a);
         if (hinted) {
-            let dx = x - request[1];
+            let dx = x - request[REQUEST_X];
             s = t * a * a * exp(k_hint * dx * dx);
         }
         if (s > score) { score = s; index = i; }
@@ -85,10 +96,11 @@ fn select_goal(@builtin(local_invocation_index) lid: u32) {
         workgroupBarrier();
     }
     if (lid == 0u) {
-        let keep_hint = hinted && smoothed(i32(round(request[1])), i32(round(request[2]))) >= 0.5;
-        if ((request[0] > 0.5 && !hinted) || keep_hint) {
-            goal[0] = request[1];
-            goal[1] = request[2];
+        let keep_hint = hinted
+            && smoothed(i32(round(request[REQUEST_X])), i32(round(request[REQUEST_Y]))) >= 0.5;
+        if ((request[REQUEST_FLAG] > 0.5 && !hinted) || keep_hint) {
+            goal[0] = request[REQUEST_X];
+            goal[1] = request[REQUEST_Y];
             goal[2] = 0.0;
             goal[3] = 1.0;
         } else if (hinted) {
@@ -112,9 +124,12 @@ fn start_goal_map(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (i >= n) { return; }
     let x = f32(i % p.width);
     let y = f32(i / p.width);
-    let k = -0.5 / (p.blob_sigma * p.blob_sigma);
-    let ds = (x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y);
+    let sigma = request[REQUEST_BLOB_SIGMA];
+    let k = -0.5 / (sigma * sigma);
+    let sx = x - request[REQUEST_START_X];
+    let sy = y - request[REQUEST_START_Y];
+    let ds = sx * sx + sy * sy;
     let dg = (x - goal_in[0]) * (x - goal_in[0]) + (y - goal_in[1]) * (y - goal_in[1]);
-    cond[i] = p.start_goal_gain * max(exp(k * ds), exp(k * dg));
-    cond[n + i] = p.traversability_gain * trav[i];
+    cond[i] = request[REQUEST_START_GOAL_GAIN] * max(exp(k * ds), exp(k * dg));
+    cond[n + i] = request[REQUEST_TRAVERSABILITY_GAIN] * trav[i];
 }

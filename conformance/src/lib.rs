@@ -105,6 +105,7 @@ pub fn assert_close(what: &str, seed: u32, got: &[f32], want: &[f32], tol: f64) 
 }
 
 /// One random input of an op test.
+#[derive(Debug, Clone)]
 pub struct Input {
     pub name: &'static str,
     pub shape: Vec<usize>,

@@ -551,3 +551,62 @@ fn plans_are_kept_in_a_bounded_cache() {
         assert_eq!(e.resources().plan_memory_bytes, 0);
     }
 }
+
+/// Per-frame values are run inputs, not plan keys: one plan serves every start, goal, hint,
+/// blob sigma, conditioning ablation and seed, and each result equals a fresh engine's (on
+/// the GPU and the native backend), so nothing of an earlier run's values stays behind.
+#[test]
+fn per_frame_values_run_on_one_plan() {
+    use embodied_diffusion::Conditioning;
+    let rgb = frame(9, 40, 30);
+    let f = Frame::rgb8(40, 30, &rgb);
+    let base = InferOptions {
+        candidates: 2,
+        steps: 2,
+        ..Default::default()
+    };
+    let variants = [
+        base.clone(),
+        InferOptions {
+            start: Some([10.0, 60.0]),
+            blob_sigma: 3.5,
+            seed: 5,
+            ..base.clone()
+        },
+        InferOptions {
+            goal: Some([40.0, 12.0]),
+            conditioning: Conditioning {
+                start_goal: true,
+                traversability: false,
+            },
+            ..base.clone()
+        },
+        InferOptions {
+            goal_hint: Some([50.0, 20.0]),
+            start: Some([31.5, 50.0]),
+            conditioning: Conditioning {
+                start_goal: false,
+                traversability: true,
+            },
+            ..base.clone()
+        },
+    ];
+    for backend in [BackendChoice::Gpu, BackendChoice::Cpu] {
+        let mut shared = engine(backend, 12);
+        let mut results = Vec::new();
+        for o in &variants {
+            let p = shared.infer(&f, &STATE, o).unwrap();
+            let fresh = engine(backend, 12).infer(&f, &STATE, o).unwrap();
+            assert_eq!(
+                (&p.heatmaps, p.goal, p.start),
+                (&fresh.heatmaps, fresh.goal, fresh.start),
+                "{backend:?} {o:?}: the shared plan differs from a fresh one"
+            );
+            results.push(p.heatmaps);
+        }
+        assert_eq!(shared.plan_count(), 1, "{backend:?}: one plan for all");
+        for (i, r) in results.iter().enumerate().skip(1) {
+            assert_ne!(r, &results[0], "{backend:?}: variant {i} changed nothing");
+        }
+    }
+}

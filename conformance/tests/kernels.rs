@@ -1097,28 +1097,35 @@ fn film_transpose_and_patch_map_match_cpu_mirror() {
 
 #[test]
 fn goal_selection_and_start_goal_map_match_cpu_mirror() {
-    use embodied_diffusion::ops::GoalParams;
+    use embodied_diffusion::ops::{GoalParams, GoalRequest, GOAL_REQUEST_FLOATS};
     let seed = seed_for("planning");
     let p = GoalParams {
         width: 64,
         height: 64,
         smooth_radius: 2,
-        _pad0: 0,
-        start_x: 31.5,
-        start_y: 63.0,
         exclude_radius: 12.0,
         distance_weight: 0.5,
-        blob_sigma: 2.0,
-        start_goal_gain: 1.0,
-        traversability_gain: 1.0,
         hint_sigma: 16.0,
+        _pad: [0; 2],
     };
-    // Choose; the caller's goal; a hint (kept or moved, as the random map decides).
+    let bottom = GoalRequest::new([31.5, 63.0], 2.0);
+    // Choose; the caller's goal; a hint (kept or moved, as the random map decides); a start
+    // off the bottom centre with a wider blob (run inputs, not plan parameters).
     for (i, request) in [
-        [0.0f32, 0.0, 0.0, 0.0],
-        [1.0, 10.0, 5.0, 0.0],
-        [2.0, 10.0, 5.0, 0.0],
-        [2.0, 40.0, 20.0, 0.0],
+        bottom,
+        GoalRequest {
+            goal: Some([10.0, 5.0]),
+            ..bottom
+        },
+        GoalRequest {
+            hint: Some([10.0, 5.0]),
+            ..bottom
+        },
+        GoalRequest {
+            hint: Some([40.0, 20.0]),
+            ..bottom
+        },
+        GoalRequest::new([12.0, 50.0], 3.5),
     ]
     .into_iter()
     .enumerate()
@@ -1128,27 +1135,29 @@ fn goal_selection_and_start_goal_map_match_cpu_mirror() {
         t.data
             .iter_mut()
             .for_each(|v| *v = 1.0 / (1.0 + (-*v).exp()));
-        let inputs = vec![
-            t,
-            Input {
-                name: "request",
-                shape: vec![4],
-                data: request.to_vec(),
-            },
-        ];
+        let inputs = |r: &GoalRequest| {
+            vec![
+                t.clone(),
+                Input {
+                    name: "request",
+                    shape: vec![GOAL_REQUEST_FLOATS],
+                    data: r.to_floats().to_vec(),
+                },
+            ]
+        };
         fn run<B: Backend>(
             be: &mut B,
             x: &[B::Tensor],
             p: &GoalParams,
         ) -> embodied_diffusion::Result<Vec<B::Tensor>> {
             let goal = be.select_goal(&x[0], &x[1], p)?;
-            let cond = be.start_goal_map(&x[0], &goal, p)?;
+            let cond = be.start_goal_map(&x[0], &x[1], &goal, p)?;
             Ok(vec![goal, cond])
         }
         let c = check_gpu_against_cpu(
             &format!("planning request {request:?}"),
             s,
-            &inputs,
+            &inputs(&request),
             |g, x| run(g, x, &p),
             |cpu, x| run(cpu, x, &p),
             TOL,
@@ -1156,27 +1165,29 @@ fn goal_selection_and_start_goal_map_match_cpu_mirror() {
         assert_eq!(c.len(), 2);
         // Conditioning gains (input ablations): GPU against CPU, and the CPU output is the
         // gains times the full conditioning.
-        let ablated = GoalParams {
+        let ablated = GoalRequest {
             start_goal_gain: 0.5,
             traversability_gain: 0.0,
-            ..p
+            ..request
         };
         check_gpu_against_cpu(
             &format!("planning ablated request {request:?}"),
             s,
-            &inputs,
-            |g, x| run(g, x, &ablated),
-            |cpu, x| run(cpu, x, &ablated),
+            &inputs(&ablated),
+            |g, x| run(g, x, &p),
+            |cpu, x| run(cpu, x, &p),
             TOL,
         );
         let mut cpu = embodied_diffusion::cpu::CpuBackend;
-        let x: Vec<_> = inputs
-            .iter()
-            .map(|i| embodied_diffusion::cpu::CpuTensor::new(i.data.clone(), &i.shape).unwrap())
-            .collect();
+        let tensors = |inputs: Vec<Input>| -> Vec<_> {
+            inputs
+                .iter()
+                .map(|i| embodied_diffusion::cpu::CpuTensor::new(i.data.clone(), &i.shape).unwrap())
+                .collect()
+        };
         let (full, half) = (
-            run(&mut cpu, &x, &p).unwrap(),
-            run(&mut cpu, &x, &ablated).unwrap(),
+            run(&mut cpu, &tensors(inputs(&request)), &p).unwrap(),
+            run(&mut cpu, &tensors(inputs(&ablated)), &p).unwrap(),
         );
         let n = 64 * 64;
         assert!(
@@ -1191,13 +1202,20 @@ fn goal_selection_and_start_goal_map_match_cpu_mirror() {
                 && full[1].data[n..].iter().any(|v| *v != 0.0),
             "T gain 0"
         );
+        // The start blob peaks at the request's start.
+        let [sx, sy] = request.start.map(|v| v.round() as usize);
+        assert!(
+            (full[1].data[sy * 64 + sx] - 1.0).abs() < 0.2,
+            "no start blob at {:?}",
+            request.start
+        );
     }
 }
 
 #[test]
 fn goal_selection_prefers_distant_traversable_cells() {
     use embodied_diffusion::cpu::{CpuBackend, CpuTensor};
-    use embodied_diffusion::ops::GoalParams;
+    use embodied_diffusion::ops::{GoalRequest, GOAL_REQUEST_FLOATS};
     // Traversable only in a corridor x in 40..48 up to y >= 10; the goal must land in it, far from the start.
     let map: Vec<f32> = (0..64 * 64)
         .map(|i| {
@@ -1209,22 +1227,13 @@ fn goal_selection_prefers_distant_traversable_cells() {
             }
         })
         .collect();
-    let p = GoalParams {
-        width: 64,
-        height: 64,
-        smooth_radius: 2,
-        _pad0: 0,
-        start_x: 44.0,
-        start_y: 63.0,
+    let p = embodied_diffusion::ops::GoalParams {
         exclude_radius: 12.0,
-        distance_weight: 0.5,
-        blob_sigma: 2.0,
-        start_goal_gain: 1.0,
-        traversability_gain: 1.0,
-        hint_sigma: 16.0,
+        ..embodied_diffusion::pipeline::goal_params(64)
     };
     let t = CpuTensor::new(map, &[1, 1, 64, 64]).unwrap();
-    let req = CpuTensor::new(vec![0.0; 4], &[4]).unwrap();
+    let request = GoalRequest::new([44.0, 63.0], 2.0).to_floats().to_vec();
+    let req = CpuTensor::new(request, &[GOAL_REQUEST_FLOATS]).unwrap();
     let g = CpuBackend.select_goal(&t, &req, &p).unwrap();
     let (x, y) = (g.data[0], g.data[1]);
     assert!(

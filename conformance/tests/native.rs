@@ -5,7 +5,8 @@
 use std::sync::{Arc, OnceLock};
 
 use embodied_diffusion::ops::{
-    self, Activation, Backend, BinaryOp, GoalParams, Noise, STEP_COEFFICIENT_FLOATS,
+    self, Activation, Backend, BinaryOp, GoalParams, GoalRequest, Noise, GOAL_REQUEST_FLOATS,
+    STEP_COEFFICIENT_FLOATS,
 };
 use embodied_diffusion::sampler::{
     step_coefficients, PredictionType, SamplerKind, SchedulerConfig,
@@ -490,23 +491,23 @@ fn native_mirror_run_ops_are_wired_as_the_mirror() {
         t,
         Input {
             name: "request",
-            shape: vec![4],
-            data: vec![0.0; 4],
+            shape: vec![GOAL_REQUEST_FLOATS],
+            data: GoalRequest {
+                traversability_gain: 0.5,
+                ..GoalRequest::new([31.5, 63.0], 2.0)
+            }
+            .to_floats()
+            .to_vec(),
         },
     ];
     let p = GoalParams {
         width: 64,
         height: 64,
         smooth_radius: 2,
-        _pad0: 0,
-        start_x: 31.5,
-        start_y: 63.0,
         exclude_radius: 12.0,
         distance_weight: 0.5,
-        blob_sigma: 2.0,
-        start_goal_gain: 1.0,
-        traversability_gain: 0.5,
         hint_sigma: 16.0,
+        _pad: [0; 2],
     };
     let (want, got) = check!(
         "native sampler and planning".to_string(),
@@ -540,7 +541,7 @@ fn native_mirror_run_ops_are_wired_as_the_mirror() {
                 )?,
                 be.scheduler_step(&x[0], &x[1], 0, Noise::None, &x[3], 4)?,
                 be.sample_noise(&[n], &x[4], 7)?,
-                be.start_goal_map(&x[5], &goal, &p)?,
+                be.start_goal_map(&x[5], &x[6], &goal, &p)?,
                 goal,
             ])
         }

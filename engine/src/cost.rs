@@ -382,7 +382,7 @@ impl Backend for CostBackend {
         request: &ShapeOnly,
         p: &GoalParams,
     ) -> Result<ShapeOnly> {
-        ops::planning_check(&t.shape, Some(&request.shape), None, p)?;
+        ops::planning_check(&t.shape, &request.shape, None, p)?;
         let out = ShapeOnly::new(&[4]);
         self.record("select_goal", 0, &[Some(t), Some(request)], &out);
         Ok(out)
@@ -391,12 +391,13 @@ impl Backend for CostBackend {
     fn start_goal_map(
         &mut self,
         t: &ShapeOnly,
+        request: &ShapeOnly,
         goal: &ShapeOnly,
         p: &GoalParams,
     ) -> Result<ShapeOnly> {
-        ops::planning_check(&t.shape, None, Some(&goal.shape), p)?;
+        ops::planning_check(&t.shape, &request.shape, Some(&goal.shape), p)?;
         let out = ShapeOnly::new(&[1, 2, p.height as usize, p.width as usize]);
-        self.record("start_goal_map", 0, &[Some(t), Some(goal)], &out);
+        self.record("start_goal_map", 0, &[Some(t), Some(request), Some(goal)], &out);
         Ok(out)
     }
 
@@ -496,7 +497,7 @@ pub fn inference_cost(
         InferenceInputs {
             pixels: &pixels,
             state: &state,
-            request: &ShapeOnly::new(&[4]),
+            request: &ShapeOnly::new(&[ops::GOAL_REQUEST_FLOATS]),
             seed: &ShapeOnly::new(&[1]),
         },
     )?;

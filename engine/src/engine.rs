@@ -21,8 +21,10 @@ use crate::native::{
 };
 use crate::ops::{
     frame_words, pack_frame_into, preprocess_params, seed_tensor_data, ResampleParams,
+    GOAL_REQUEST_FLOATS,
 };
 use crate::pipeline::{goal_request, run_inference, InferOptions, InferenceInputs, StepPlan};
+use crate::sampler::SamplerKind;
 use crate::plan_cache::{PlanCache, DEFAULT_PLAN_CAPACITY};
 
 /// ImageNet normalisation, as DINOv2 was trained with.
@@ -113,7 +115,7 @@ struct HostInputs<'a> {
     frame: &'a Frame<'a>,
     bytes: &'a [u8],
     state: &'a [f32; 6],
-    request: &'a [f32; 4],
+    request: &'a [f32; GOAL_REQUEST_FLOATS],
 }
 
 struct BuiltGpuPlan {
@@ -128,15 +130,32 @@ struct BuiltGpuPlan {
     record_ms: f64,
 }
 
+/// What a plan is built for: shapes, steps and the sampler. Per-frame values (start, goal,
+/// hint, blob sigma, conditioning gains, seed) are run inputs written before each run.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 struct PlanKey {
     frame: FrameLayout,
     candidates: usize,
     steps: usize,
-    sampler: String,
-    start: Option<[u32; 2]>,
-    sigma: u32,
-    conditioning: crate::pipeline::Conditioning,
+    sampler: SamplerKey,
+}
+
+/// [`SamplerKind`] as a hashable key (DDIM's eta by its bits).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+enum SamplerKey {
+    Ddpm,
+    Ddim { eta_bits: u32 },
+}
+
+impl From<SamplerKind> for SamplerKey {
+    fn from(kind: SamplerKind) -> Self {
+        match kind {
+            SamplerKind::Ddpm => SamplerKey::Ddpm,
+            SamplerKind::Ddim { eta } => SamplerKey::Ddim {
+                eta_bits: eta.to_bits(),
+            },
+        }
+    }
 }
 
 /// A built native plan and its input tensors.
@@ -409,7 +428,9 @@ impl Engine {
         let norm_state = self
             .network
             .normalize_state(state.embodiment, &state.pose)?;
-        let request = goal_request(options.goal, options.goal_hint);
+        let map = self.network.config.student.map_size;
+        let goal_request = goal_request(options, map)?;
+        let request = goal_request.to_floats();
         let key = Self::plan_key(frame, options);
         let inputs = HostInputs {
             frame,
@@ -434,7 +455,6 @@ impl Engine {
         let result = built.map(|built| {
             let inference_ms = started.elapsed().as_secs_f64() * 1e3 - built.plan_build_ms;
             let [t, goal, samples] = &raw;
-            let map = self.network.config.student.map_size;
             out.map_size = map;
             out.traversability.clear();
             out.traversability.extend_from_slice(t);
@@ -445,9 +465,7 @@ impl Engine {
                 h.clear();
                 h.extend(c.iter().map(|v| ((v + 1.0) / 2.0).clamp(0.0, 1.0)));
             }
-            out.start = options
-                .start
-                .unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
+            out.start = goal_request.start;
             out.goal = [goal[0], goal[1]];
             out.goal_from_caller = (0.5..1.5).contains(&goal[3]);
             out.timings = Timings {
@@ -491,7 +509,7 @@ impl Engine {
         let mut cpu = CpuBackend;
         let pixels = CpuTensor::new(pixels, &[1, 3, h, w])?;
         let state = CpuTensor::new(state.to_vec(), &[1, 6])?;
-        let request = CpuTensor::new(request.to_vec(), &[4])?;
+        let request = CpuTensor::new(request.to_vec(), &[GOAL_REQUEST_FLOATS])?;
         let seed = CpuTensor::new(seed_tensor_data(o.seed).to_vec(), &[1])?;
         let out = run_inference(
             &mut cpu,
@@ -523,10 +541,7 @@ impl Engine {
             frame: frame.layout,
             candidates: options.candidates,
             steps: options.steps,
-            sampler: format!("{:?}", options.sampler),
-            start: options.start.map(|s| s.map(f32::to_bits)),
-            sigma: options.blob_sigma.to_bits(),
-            conditioning: options.conditioning,
+            sampler: options.sampler.into(),
         }
     }
 
@@ -604,7 +619,7 @@ impl Engine {
         let mut g = NativeGraph::new(pool);
         let pixels = g.input("pixels", &[1, 3, h, w]);
         let state = g.input("state", &[1, 6]);
-        let request = g.input("goal request", &[4]);
+        let request = g.input("goal request", &[GOAL_REQUEST_FLOATS]);
         let seed = g.input("seed", &[1]);
         let out = run_inference(
             &mut g,
@@ -681,7 +696,7 @@ impl Engine {
         let mut g = Graph::new(ctx);
         let frame_t = g.input_words("frame", frame_words(frame.layout.min_bytes()));
         let state = g.input("state", &[1, 6]);
-        let request = g.input("goal request", &[4]);
+        let request = g.input("goal request", &[GOAL_REQUEST_FLOATS]);
         let seed = g.input_words("seed", 1);
         let pixels = preprocess_frame(
             &mut g,

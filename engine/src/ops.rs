@@ -910,10 +910,106 @@ pub fn sampler_params(
     })
 }
 
+/// Floats of the goal request tensor (see [`GoalRequest::to_floats`]).
+pub const GOAL_REQUEST_FLOATS: usize = 8;
+
+/// The planning kernels' run inputs, written into the plan's request tensor before each
+/// inference (never part of a plan key): a robot whose start, goal or gains change every
+/// frame runs one plan. Layout (`shaders/planning.wgsl`): [flag (0 none, 1 goal, 2 hint),
+/// x, y, start_x, start_y, blob_sigma, start_goal_gain, traversability_gain].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GoalRequest {
+    /// The caller's goal cell; wins over `hint`.
+    pub goal: Option<[f32; 2]>,
+    /// Where the caller wants to go; the goal is chosen toward it.
+    pub hint: Option<[f32; 2]>,
+    pub start: [f32; 2],
+    /// Sigma (cells) of the Gaussian blobs of the start-goal map.
+    pub blob_sigma: f32,
+    /// Gains of the UNet's two conditioning channels, S_g and T: 1 as trained; 0 removes
+    /// the input (the input ablations of closed-loop evaluation).
+    pub start_goal_gain: f32,
+    pub traversability_gain: f32,
+}
+
+impl GoalRequest {
+    /// No goal or hint, both conditioning inputs on.
+    pub fn new(start: [f32; 2], blob_sigma: f32) -> Self {
+        GoalRequest {
+            goal: None,
+            hint: None,
+            start,
+            blob_sigma,
+            start_goal_gain: 1.0,
+            traversability_gain: 1.0,
+        }
+    }
+
+    /// Checks the cells lie on a `map` x `map` map and the sigma and gains are usable.
+    pub fn check(&self, map: usize) -> Result<()> {
+        for (what, p) in [
+            ("start", Some(self.start)),
+            ("goal", self.goal),
+            ("goal hint", self.hint),
+        ] {
+            if let Some([x, y]) = p {
+                if !(x.is_finite()
+                    && y.is_finite()
+                    && (0.0..map as f32).contains(&x)
+                    && (0.0..map as f32).contains(&y))
+                {
+                    return Err(Error::InvalidValue {
+                        what: what.into(),
+                        detail: format!(
+                            "({x}, {y}) is outside the {map}x{map} map; give a cell with 0 <= x, y < {map}"
+                        ),
+                    });
+                }
+            }
+        }
+        if !(self.blob_sigma.is_finite() && self.blob_sigma > 0.0) {
+            return Err(Error::InvalidValue {
+                what: "blob sigma".into(),
+                detail: format!("{} (need a finite sigma > 0 cells)", self.blob_sigma),
+            });
+        }
+        for (what, g) in [
+            ("start-goal gain", self.start_goal_gain),
+            ("traversability gain", self.traversability_gain),
+        ] {
+            if !g.is_finite() {
+                return Err(Error::InvalidValue {
+                    what: what.into(),
+                    detail: format!("{g} (need a finite gain; 1 as trained, 0 ablates)"),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    pub fn to_floats(&self) -> [f32; GOAL_REQUEST_FLOATS] {
+        let (flag, [x, y]) = match (self.goal, self.hint) {
+            (Some(g), _) => (1.0, g),
+            (None, Some(h)) => (2.0, h),
+            (None, None) => (0.0, [0.0; 2]),
+        };
+        [
+            flag,
+            x,
+            y,
+            self.start[0],
+            self.start[1],
+            self.blob_sigma,
+            self.start_goal_gain,
+            self.traversability_gain,
+        ]
+    }
+}
+
 /// Shape checks shared by the planning kernels.
 pub fn planning_check(
     trav: &[usize],
-    request: Option<&[usize]>,
+    request: &[usize],
     goal: Option<&[usize]>,
     p: &GoalParams,
 ) -> Result<()> {
@@ -922,19 +1018,11 @@ pub fn planning_check(
         trav,
         &[1, 1, p.height as usize, p.width as usize],
     )?;
-    if let Some(r) = request {
-        expect("goal request", r, &[4])?;
-    }
+    expect("goal request", request, &[GOAL_REQUEST_FLOATS])?;
     if let Some(g) = goal {
         expect("goal", g, &[4])?;
     }
-    if p.width == 0
-        || p.height == 0
-        || p.blob_sigma.is_nan()
-        || p.blob_sigma <= 0.0
-        || !p.start_x.is_finite()
-        || !p.start_y.is_finite()
-    {
+    if p.width == 0 || p.height == 0 || !p.hint_sigma.is_finite() || p.hint_sigma <= 0.0 {
         return Err(Error::InvalidValue {
             what: "goal parameters".into(),
             detail: format!("{p:?}"),
@@ -1034,18 +1122,21 @@ pub trait Backend {
         seed: &Self::Tensor,
         stream: u32,
     ) -> Result<Self::Tensor>;
-    /// Goal selection on a traversability map [1, 1, H, W]: returns [4] = (x, y, score,
-    /// source), source 1 when `request` [4] = (flag, x, y, _) with flag > 0.5 gives the goal.
+    /// Goal selection on a traversability map [1, 1, H, W] for a request
+    /// [`GOAL_REQUEST_FLOATS`] ([`GoalRequest::to_floats`]): returns [4] = (x, y, score,
+    /// source: 0 chosen, 1 the caller's cell, 2 moved from the hint).
     fn select_goal(
         &mut self,
         traversability: &Self::Tensor,
         request: &Self::Tensor,
         p: &GoalParams,
     ) -> Result<Self::Tensor>;
-    /// Conditioning [1, 2, H, W]: Gaussian blobs at start and goal, then the map itself.
+    /// Conditioning [1, 2, H, W]: Gaussian blobs at the request's start and the goal, then
+    /// the map itself, each times the request's gain.
     fn start_goal_map(
         &mut self,
         traversability: &Self::Tensor,
+        request: &Self::Tensor,
         goal: &Self::Tensor,
         p: &GoalParams,
     ) -> Result<Self::Tensor>;

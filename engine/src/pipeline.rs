@@ -4,7 +4,11 @@
 
 use crate::error::{Error, Result};
 use crate::model::network::Network;
-use crate::ops::{coefficient_table, Backend, GoalParams, Noise, STEP_COEFFICIENT_FLOATS};
+#[cfg(doc)]
+use crate::ops::GOAL_REQUEST_FLOATS;
+use crate::ops::{
+    coefficient_table, Backend, GoalParams, GoalRequest, Noise, STEP_COEFFICIENT_FLOATS,
+};
 use crate::sampler::{step_coefficients, SamplerKind, SchedulerConfig};
 use crate::weights::HostTensor;
 
@@ -99,33 +103,9 @@ impl StepPlan {
         };
         let (timesteps, coeffs) = step_coefficients(&cfg, o.steps)?;
         let map = net.config.student.map_size;
-        let start = o
-            .start
-            .unwrap_or([(map as f32 - 1.0) / 2.0, map as f32 - 1.0]);
-        for (what, p) in [
-            ("start", Some(start)),
-            ("goal", o.goal),
-            ("goal hint", o.goal_hint),
-        ] {
-            if let Some([x, y]) = p {
-                if !(x.is_finite()
-                    && y.is_finite()
-                    && (0.0..map as f32).contains(&x)
-                    && (0.0..map as f32).contains(&y))
-                {
-                    return Err(Error::InvalidValue {
-                        what: what.into(),
-                        detail: format!("({x}, {y}) is outside the {map}x{map} map"),
-                    });
-                }
-            }
-        }
-        if !(o.blob_sigma.is_finite() && o.blob_sigma > 0.0) {
-            return Err(Error::InvalidValue {
-                what: "blob sigma".into(),
-                detail: format!("{}", o.blob_sigma),
-            });
-        }
+        // The run inputs are checked here too: a plan is never built for options that
+        // cannot run.
+        goal_request(o, map)?;
         let stochastic = coeffs.iter().any(|c| c.sigma != 0.0);
         let data = coefficient_table(&coeffs);
         let time_tables = net
@@ -138,44 +118,43 @@ impl StepPlan {
             },
             timesteps,
             time_tables,
-            goal: GoalParams {
-                blob_sigma: o.blob_sigma,
-                start_goal_gain: o.conditioning.start_goal as u8 as f32,
-                traversability_gain: o.conditioning.traversability as u8 as f32,
-                ..goal_params(map, start)
-            },
+            goal: goal_params(map),
             stochastic,
         })
     }
 }
 
-/// The goal selection's parameters for a map and a start cell: 5x5 smoothing, a quarter map
-/// excluded ahead of the start, forward distance weight 0.5, a hint Gaussian of a third of
-/// the map; blobs of sigma 2 and both conditioning inputs on.
-pub fn goal_params(map: usize, start: [f32; 2]) -> GoalParams {
+/// The goal selection's parameters for a map: 5x5 smoothing, a quarter map excluded ahead
+/// of the start, forward distance weight 0.5, a hint Gaussian of a third of the map.
+pub fn goal_params(map: usize) -> GoalParams {
     GoalParams {
         width: map as u32,
         height: map as u32,
         smooth_radius: 2,
-        _pad0: 0,
-        start_x: start[0],
-        start_y: start[1],
         exclude_radius: map as f32 / 4.0,
         distance_weight: 0.5,
-        blob_sigma: 2.0,
-        start_goal_gain: 1.0,
-        traversability_gain: 1.0,
         hint_sigma: map as f32 / 3.0,
+        _pad: [0; 2],
     }
 }
 
-/// The goal request tensor data: (flag, x, y, 0); flag 1 a goal, 2 a hint, 0 neither.
-pub fn goal_request(goal: Option<[f32; 2]>, hint: Option<[f32; 2]>) -> [f32; 4] {
-    match (goal, hint) {
-        (Some([x, y]), _) => [1.0, x, y, 0.0],
-        (None, Some([x, y])) => [2.0, x, y, 0.0],
-        (None, None) => [0.0; 4],
-    }
+/// The start cell when the options give none: the bottom centre of the map.
+pub fn default_start(map: usize) -> [f32; 2] {
+    [(map as f32 - 1.0) / 2.0, map as f32 - 1.0]
+}
+
+/// The per-inference inputs of the planning kernels for these options, checked.
+pub fn goal_request(o: &InferOptions, map: usize) -> Result<GoalRequest> {
+    let request = GoalRequest {
+        goal: o.goal,
+        hint: o.goal_hint,
+        start: o.start.unwrap_or_else(|| default_start(map)),
+        blob_sigma: o.blob_sigma,
+        start_goal_gain: o.conditioning.start_goal as u8 as f32,
+        traversability_gain: o.conditioning.traversability as u8 as f32,
+    };
+    request.check(map)?;
+    Ok(request)
 }
 
 /// The inference's outputs as backend tensors.
@@ -194,7 +173,7 @@ pub struct InferenceInputs<'a, T> {
     pub pixels: &'a T,
     /// Normalised state [1, 6].
     pub state: &'a T,
-    /// Goal request [4].
+    /// Goal request [`GOAL_REQUEST_FLOATS`] ([`GoalRequest::to_floats`]).
     pub request: &'a T,
     /// Seed word [1].
     pub seed: &'a T,
@@ -217,7 +196,7 @@ pub fn run_inference<B: Backend>(
     let p = net.perceive(be, pixels, state)?;
     let t = p.student.traversability;
     let goal = be.select_goal(&t, request, &plan.goal)?;
-    let cond = be.start_goal_map(&t, &goal, &plan.goal)?;
+    let cond = be.start_goal_map(&t, request, &goal, &plan.goal)?;
     let mut prepared =
         net.unet
             .prepare_denoising(be, &cond, &p.student.z_film, &plan.time_tables)?;

@@ -176,29 +176,23 @@ pub struct SamplerParams {
     pub _pad: [u32; 3],
 }
 
-/// Parameters of goal selection and the start-goal map (`shaders/planning.wgsl`), in cells.
+/// Parameters of goal selection and the start-goal map (`shaders/planning.wgsl`), in cells:
+/// what a plan fixes. What changes per inference (the start, the caller's goal, the blob
+/// sigma, the conditioning gains) is the run input [`crate::ops::GoalRequest`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Pod, Zeroable, PartialEq)]
 pub struct GoalParams {
     pub width: u32,
     pub height: u32,
     pub smooth_radius: u32,
-    pub _pad0: u32,
-    pub start_x: f32,
-    pub start_y: f32,
     /// Cells fewer than this many rows ahead of the start are never picked as the goal.
     pub exclude_radius: f32,
     /// Weight of forward distance in the goal score: smoothed_T * (1 - w + w * ahead /
     /// start_y), ahead = start_y - y (see `cpu::planning::goal_score`).
     pub distance_weight: f32,
-    /// Sigma (cells) of the Gaussian blobs of the start-goal map.
-    pub blob_sigma: f32,
-    /// Gains of the UNet's two conditioning channels, S_g and T: 1 as trained; 0 removes
-    /// the input (the input ablations of closed-loop evaluation).
-    pub start_goal_gain: f32,
-    pub traversability_gain: f32,
     /// Sigma (cells) of the Gaussian weight around a caller's goal hint.
     pub hint_sigma: f32,
+    pub _pad: [u32; 2],
 }
 
 #[cfg(test)]
@@ -349,13 +343,8 @@ mod tests {
                 width,
                 height,
                 smooth_radius,
-                start_x,
-                start_y,
                 exclude_radius,
                 distance_weight,
-                blob_sigma,
-                start_goal_gain,
-                traversability_gain,
                 hint_sigma,
             }),
         ]

@@ -434,9 +434,13 @@ pub fn decide(
 /// The engine's goal rule for a hint ([`GoalUse::Hint`]) applied to a map on the host,
 /// through the CPU mirror of its kernel with the engine's parameters.
 pub fn hinted_goal(t: &[f32], map: usize, start: Vec2, hint: Vec2) -> Vec2 {
-    let p = embodied_diffusion::pipeline::goal_params(map, start.into());
+    let p = embodied_diffusion::pipeline::goal_params(map);
+    let request = embodied_diffusion::ops::GoalRequest {
+        hint: Some(hint.into()),
+        ..embodied_diffusion::ops::GoalRequest::new(start.into(), 2.0)
+    };
     let mut goal = [0.0f32; 4];
-    embodied_diffusion::cpu::planning::select_goal(&p, t, &[2.0, hint.x, hint.y, 0.0], &mut goal);
+    embodied_diffusion::cpu::planning::select_goal(&p, t, &request.to_floats(), &mut goal);
     Vec2::new(goal[0], goal[1])
 }
 

@@ -5,7 +5,7 @@
 //! CPU mirror of `select_goal`, and on the shipped model's own map through the engine.
 
 use embodied_diffusion::cpu::planning::{select_goal, smoothed};
-use embodied_diffusion::ops::GoalParams;
+use embodied_diffusion::ops::{GoalParams, GoalRequest};
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
 use embodied_diffusion_eval::world::Scenario;
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
@@ -18,7 +18,7 @@ const AHEAD: f32 = 20.0;
 
 fn params() -> GoalParams {
     // The engine's own parameters.
-    embodied_diffusion::pipeline::goal_params(MAP, [31.5, 63.0])
+    embodied_diffusion::pipeline::goal_params(MAP)
 }
 
 #[test]
@@ -55,7 +55,8 @@ fn the_chosen_goal_lies_well_ahead_of_the_start() {
             );
             let p = params();
             let mut goal = [0.0f32; 4];
-            select_goal(&p, &t, &[0.0; 4], &mut goal);
+            let request = GoalRequest::new([31.5, 63.0], 2.0).to_floats();
+            select_goal(&p, &t, &request, &mut goal);
             let floor = smoothed(&p, &t, goal[0] as i32, goal[1] as i32);
             if 63.0 - goal[1] < AHEAD || floor < 0.5 {
                 failures.push(format!(

@@ -74,13 +74,13 @@ pub fn goal_candidates(
     o: &SupervisionOptions,
 ) -> Vec<Vec2> {
     use embodied_diffusion::cpu::planning::{goal_score, smoothed};
-    let p = goal_params(size, start, o.goal_min_distance);
+    let p = goal_params(size, o.goal_min_distance);
     let scored: Vec<(Vec2, f32)> = (0..size * size)
         .filter(|&i| {
             smoothed(&p, teacher, (i % size) as i32, (i / size) as i32) >= o.goal_min_traversability
         })
         .filter_map(|i| {
-            goal_score(&p, teacher, i).map(|s| (Vec2::new((i % size) as f32, (i / size) as f32), s))
+            goal_score(&p, teacher, i, start.y).map(|s| (Vec2::new((i % size) as f32, (i / size) as f32), s))
         })
         .collect();
     let best = scored.iter().map(|s| s.1).fold(0.0f32, f32::max);
@@ -91,24 +91,12 @@ pub fn goal_candidates(
         .collect()
 }
 
-/// The engine's goal parameters (5x5 smoothing, distance weight 0.5) for a start cell.
-fn goal_params(
-    size: usize,
-    start: Vec2,
-    exclude_radius: f32,
-) -> embodied_diffusion::ops::GoalParams {
+/// The engine's goal parameters (5x5 smoothing, distance weight 0.5), with the
+/// supervision's own exclusion radius.
+fn goal_params(size: usize, exclude_radius: f32) -> embodied_diffusion::ops::GoalParams {
     embodied_diffusion::ops::GoalParams {
-        width: size as u32,
-        height: size as u32,
-        smooth_radius: 2,
-        start_x: start.x,
-        start_y: start.y,
         exclude_radius,
-        distance_weight: 0.5,
-        blob_sigma: 2.0,
-        start_goal_gain: 1.0,
-        traversability_gain: 1.0,
-        ..bytemuck::Zeroable::zeroed()
+        ..embodied_diffusion::pipeline::goal_params(size)
     }
 }
 

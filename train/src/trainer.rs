@@ -220,18 +220,16 @@ pub struct Batch {
 /// The start-goal map S_g [map * map]: the engine's own `start_goal_map` (max of Gaussian
 /// blobs at start and goal).
 pub fn start_goal_map(start: [f32; 2], goal: [f32; 2], map: usize, sigma: f32) -> Vec<f32> {
-    let p = embodied_diffusion::ops::GoalParams {
-        width: map as u32,
-        height: map as u32,
-        start_x: start[0],
-        start_y: start[1],
-        blob_sigma: sigma,
-        start_goal_gain: 1.0,
-        traversability_gain: 1.0,
-        ..bytemuck::Zeroable::zeroed()
-    };
+    let p = embodied_diffusion::pipeline::goal_params(map);
+    let request = embodied_diffusion::ops::GoalRequest::new(start, sigma).to_floats();
     let mut cond = vec![0.0; 2 * map * map];
-    embodied_diffusion::cpu::planning::start_goal_map(&p, &vec![0.0; map * map], &goal, &mut cond);
+    embodied_diffusion::cpu::planning::start_goal_map(
+        &p,
+        &vec![0.0; map * map],
+        &request,
+        &goal,
+        &mut cond,
+    );
     cond.truncate(map * map);
     cond
 }

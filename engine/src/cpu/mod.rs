@@ -362,7 +362,7 @@ impl Backend for CpuBackend {
         request: &CpuTensor,
         p: &GoalParams,
     ) -> Result<CpuTensor> {
-        ops::planning_check(&t.shape, Some(&request.shape), None, p)?;
+        ops::planning_check(&t.shape, &request.shape, None, p)?;
         let mut goal = vec![0.0; 4];
         planning::select_goal(p, &t.data, &request.data, &mut goal);
         CpuTensor::new(goal, &[4])
@@ -371,13 +371,14 @@ impl Backend for CpuBackend {
     fn start_goal_map(
         &mut self,
         t: &CpuTensor,
+        request: &CpuTensor,
         goal: &CpuTensor,
         p: &GoalParams,
     ) -> Result<CpuTensor> {
-        ops::planning_check(&t.shape, None, Some(&goal.shape), p)?;
+        ops::planning_check(&t.shape, &request.shape, Some(&goal.shape), p)?;
         let shape = [1, 2, p.height as usize, p.width as usize];
         let mut cond = CpuTensor::filled(&shape);
-        planning::start_goal_map(p, &t.data, &goal.data, &mut cond);
+        planning::start_goal_map(p, &t.data, &request.data, &goal.data, &mut cond);
         CpuTensor::new(cond, &shape)
     }
 }

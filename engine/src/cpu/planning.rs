@@ -1,5 +1,16 @@
 use crate::ops::GoalParams;
 
+/// Indices into the goal request (`crate::ops::GoalRequest::to_floats`), as the shader's
+/// `REQUEST_*` constants.
+const REQUEST_FLAG: usize = 0;
+const REQUEST_X: usize = 1;
+const REQUEST_Y: usize = 2;
+const REQUEST_START_X: usize = 3;
+const REQUEST_START_Y: usize = 4;
+const REQUEST_BLOB_SIGMA: usize = 5;
+const REQUEST_START_GOAL_GAIN: usize = 6;
+const REQUEST_TRAVERSABILITY_GAIN: usize = 7;
+
 /// Box-smoothed traversability at cell (x, y), radius `smooth_radius` (edges average the
 /// cells that exist).
 pub fn smoothed(p: &GoalParams, trav: &[f32], x: i32, y: i32) -> f32 {
@@ -17,17 +28,17 @@ pub fn smoothed(p: &GoalParams, trav: &[f32], x: i32, y: i32) -> f32 {
     s / n
 }
 
-/// The goal score of cell `i`: smoothed T * (1 - w + w * ahead / start_y), where ahead =
-/// start_y - y counts the rows between the cell and the start (up the image is forward);
+/// The goal score of cell `i` for a start in row `start_y`: smoothed T * (1 - w + w * ahead
+/// / start_y), where ahead = start_y - y counts the rows between the cell and the start (up the image is forward);
 /// `None` fewer than `exclude_radius` rows ahead. A forward distance, not a Euclidean one:
 /// the far floor ahead wins over the bottom corners beside the start. The formula of
 /// `select_goal`, shared with the trainer's synthetic supervision so that training goals
 /// follow the same definition.
-pub fn goal_score(p: &GoalParams, trav: &[f32], i: usize) -> Option<f32> {
+pub fn goal_score(p: &GoalParams, trav: &[f32], i: usize, start_y: f32) -> Option<f32> {
     let w = p.width as usize;
-    let ahead_max = p.start_y.max(1.0);
+    let ahead_max = start_y.max(1.0);
     let y = (i / w) as f32;
-    let ahead = p.start_y - y;
+    let ahead = start_y - y;
     if ahead < p.exclude_radius {
         return None;
     }
@@ -40,13 +51,19 @@ pub fn goal_score(p: &GoalParams, trav: &[f32], i: usize) -> Option<f32> {
 /// The goal score of cell `i` toward a hint in column `hint_x`: smoothed T * (ahead /
 /// start_y)^2 * exp(-dx^2 / (2 hint_sigma^2)), dx the column offset; `None` where
 /// [`goal_score`] excludes the cell.
-pub fn hint_score(p: &GoalParams, trav: &[f32], i: usize, hint_x: f32) -> Option<f32> {
+pub fn hint_score(
+    p: &GoalParams,
+    trav: &[f32],
+    i: usize,
+    hint_x: f32,
+    start_y: f32,
+) -> Option<f32> {
     let w = p.width as usize;
-    let ahead = p.start_y - (i / w) as f32;
+    let ahead = start_y - (i / w) as f32;
     if ahead < p.exclude_radius {
         return None;
     }
-    let a = ahead / p.start_y.max(1.0);
+    let a = ahead / start_y.max(1.0);
     let dx = (i % w) as f32 - hint_x;
     let k_hint = -0.5 / (p.hint_sigma * p.hint_sigma);
     Some(smoothed(p, trav, (i % w) as i32, (i / w) as i32) * a * a * (k_hint * dx * dx).exp())
@@ -56,15 +73,16 @@ pub fn hint_score(p: &GoalParams, trav: &[f32], i: usize, hint_x: f32) -> Option
 pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f32]) {
     let wg = crate::kernels::planning::WG as usize;
     let n = (p.width * p.height) as usize;
-    let hinted = request[0] > 1.5;
+    let start_y = request[REQUEST_START_Y];
+    let hinted = request[REQUEST_FLAG] > 1.5;
     let mut best: Vec<(f32, u32)> = (0..wg)
         .map(|lane| {
             let (mut score, mut index) = (-1.0f32, 0u32);
             for i in (lane..n).step_by(wg) {
                 let candidate = if hinted {
-                    hint_score(p, trav, i, request[1])
+                    hint_score(p, trav, i, request[REQUEST_X], start_y)
                 } else {
-                    goal_score(p, trav, i)
+                    goal_score(p, trav, i, start_y)
                 };
                 let Some(s) = candidate else {
                     continue;
@@ -91,11 +109,11 @@ pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f3
         && smoothed(
             p,
             trav,
-            request[1].round() as i32,
-            request[2].round() as i32,
+            request[REQUEST_X].round() as i32,
+            request[REQUEST_Y].round() as i32,
         ) >= 0.5;
-    if (request[0] > 0.5 && !hinted) || keep_hint {
-        goal.copy_from_slice(&[request[1], request[2], 0.0, 1.0]);
+    if (request[REQUEST_FLAG] > 0.5 && !hinted) || keep_hint {
+        goal.copy_from_slice(&[request[REQUEST_X], request[REQUEST_Y], 0.0, 1.0]);
     } else if hinted {
         goal.copy_from_slice(&[
             (best[0].1 % p.width) as f32,
@@ -114,21 +132,31 @@ pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f3
 }
 
 /// CPU mirror of `shaders/planning.wgsl::start_goal_map`.
-pub fn start_goal_map(p: &GoalParams, trav: &[f32], goal: &[f32], cond: &mut [f32]) {
+pub fn start_goal_map(
+    p: &GoalParams,
+    trav: &[f32],
+    request: &[f32],
+    goal: &[f32],
+    cond: &mut [f32],
+) {
     let n = (p.width * p.height) as usize;
-    let k = -0.5 / (p.blob_sigma * p.blob_sigma);
+    let sigma = request[REQUEST_BLOB_SIGMA];
+    let k = -0.5 / (sigma * sigma);
     for i in 0..n {
         let (x, y) = ((i % p.width as usize) as f32, (i / p.width as usize) as f32);
-        let ds = (x - p.start_x) * (x - p.start_x) + (y - p.start_y) * (y - p.start_y);
+        let sx = x - request[REQUEST_START_X];
+        let sy = y - request[REQUEST_START_Y];
+        let ds = sx * sx + sy * sy;
         let dg = (x - goal[0]) * (x - goal[0]) + (y - goal[1]) * (y - goal[1]);
-        cond[i] = p.start_goal_gain * (k * ds).exp().max((k * dg).exp());
-        cond[n + i] = p.traversability_gain * trav[i];
+        cond[i] = request[REQUEST_START_GOAL_GAIN] * (k * ds).exp().max((k * dg).exp());
+        cond[n + i] = request[REQUEST_TRAVERSABILITY_GAIN] * trav[i];
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ops::GoalRequest;
 
     /// A corridor as a forward camera sees it: the floor widens toward the bottom, the near
     /// floor is a little more certain (T = 1) than the far floor (T = 0.9). The goal must be
@@ -150,18 +178,15 @@ mod tests {
             width: w as u32,
             height: h as u32,
             smooth_radius: 2,
-            _pad0: 0,
-            start_x: 31.5,
-            start_y: 63.0,
             exclude_radius: 16.0,
             distance_weight: 0.5,
-            blob_sigma: 2.0,
-            start_goal_gain: 1.0,
-            traversability_gain: 1.0,
             hint_sigma: 16.0,
+            _pad: [0; 2],
         };
+        let request = |r: GoalRequest| r.to_floats();
+        let none = request(GoalRequest::new([31.5, 63.0], 2.0));
         let mut goal = [0.0f32; 4];
-        select_goal(&p, &t, &[0.0; 4], &mut goal);
+        select_goal(&p, &t, &none, &mut goal);
         assert!(
             goal[1] <= 30.0 && (goal[0] - 31.5).abs() < 8.0,
             "goal ({}, {}) is not the far floor ahead",
@@ -169,7 +194,11 @@ mod tests {
             goal[1]
         );
         // A caller's goal wins.
-        select_goal(&p, &t, &[1.0, 5.0, 60.0, 0.0], &mut goal);
+        let given = GoalRequest {
+            goal: Some([5.0, 60.0]),
+            ..GoalRequest::new([31.5, 63.0], 2.0)
+        };
+        select_goal(&p, &t, &request(given), &mut goal);
         assert_eq!(goal, [5.0, 60.0, 0.0, 1.0]);
     }
 
@@ -191,17 +220,25 @@ mod tests {
                 }
             })
             .collect();
-        let p = crate::pipeline::goal_params(w, [31.5, 63.0]);
+        let p = crate::pipeline::goal_params(w);
+        let hint = |h: [f32; 2]| {
+            GoalRequest {
+                hint: Some(h),
+                ..GoalRequest::new([31.5, 63.0], 2.0)
+            }
+            .to_floats()
+        };
         let mut goal = [0.0f32; 4];
-        select_goal(&p, &t, &[2.0, 31.0, 32.0, 0.0], &mut goal);
+        select_goal(&p, &t, &hint([31.0, 32.0]), &mut goal);
         assert!(
             (46.0..=60.0).contains(&goal[0]) && goal[1] < 36.0 && goal[3] == 2.0,
             "goal {goal:?}: not through the opening"
         );
-        select_goal(&p, &t, &[2.0, 20.0, 45.0, 0.0], &mut goal);
+        select_goal(&p, &t, &hint([20.0, 45.0]), &mut goal);
         assert_eq!(goal, [20.0, 45.0, 0.0, 1.0], "a traversable hint is kept");
         // Without the hint the goal is the far floor, wherever it is most open.
-        select_goal(&p, &t, &[0.0; 4], &mut goal);
+        let none = GoalRequest::new([31.5, 63.0], 2.0).to_floats();
+        select_goal(&p, &t, &none, &mut goal);
         assert_eq!(goal[3], 0.0);
     }
 }

@@ -244,10 +244,11 @@ impl Backend for Graph {
     fn start_goal_map(
         &mut self,
         t: &TensorId,
+        request: &TensorId,
         goal: &TensorId,
         p: &GoalParams,
     ) -> Result<TensorId> {
-        start_goal_map(self, t, goal, p)
+        start_goal_map(self, t, request, goal, p)
     }
     fn scheduler_step(
         &mut self,

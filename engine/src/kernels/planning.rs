@@ -15,7 +15,7 @@ pub fn select_goal(
 ) -> Result<TensorId> {
     planning_check(
         g.shape_of(*traversability),
-        Some(g.shape_of(*request)),
+        g.shape_of(*request),
         None,
         p,
     )?;
@@ -40,12 +40,13 @@ pub fn select_goal(
 pub fn start_goal_map(
     g: &mut Graph,
     traversability: &TensorId,
+    request: &TensorId,
     goal: &TensorId,
     p: &GoalParams,
 ) -> Result<TensorId> {
     planning_check(
         g.shape_of(*traversability),
-        None,
+        g.shape_of(*request),
         Some(g.shape_of(*goal)),
         p,
     )?;
@@ -61,6 +62,7 @@ pub fn start_goal_map(
         p,
         &[
             (1, Bind::Tensor(*traversability)),
+            (2, Bind::Tensor(*request)),
             (4, Bind::Tensor(*goal)),
             (5, Bind::Tensor(cond)),
         ],

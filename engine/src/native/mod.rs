@@ -809,7 +809,7 @@ impl Backend for NativeGraph {
         request: &NativeTensor,
         p: &GoalParams,
     ) -> Result<NativeTensor> {
-        ops::planning_check(&t.shape, Some(&request.shape), None, p)?;
+        ops::planning_check(&t.shape, &request.shape, None, p)?;
         let p = *p;
         Ok(self.record1(
             "select_goal",
@@ -823,18 +823,19 @@ impl Backend for NativeGraph {
     fn start_goal_map(
         &mut self,
         t: &NativeTensor,
+        request: &NativeTensor,
         goal: &NativeTensor,
         p: &GoalParams,
     ) -> Result<NativeTensor> {
-        ops::planning_check(&t.shape, None, Some(&goal.shape), p)?;
+        ops::planning_check(&t.shape, &request.shape, Some(&goal.shape), p)?;
         let p = *p;
         let shape = [1, 2, p.height as usize, p.width as usize];
         Ok(self.record1(
             "start_goal_map",
-            &[t, goal],
+            &[t, request, goal],
             &shape,
             ScratchSize::NONE,
-            move |i, y, _| planning::start_goal_map(&p, i[0], i[1], y),
+            move |i, y, _| planning::start_goal_map(&p, i[0], i[1], i[2], y),
         ))
     }
 
