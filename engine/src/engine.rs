@@ -6,8 +6,9 @@
 //! share one engine across threads behind a `Mutex`, or give each thread its own. `infer`
 //! blocks until the result is read back.
 
-use std::sync::Arc;
-use std::time::Instant;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::task::Waker;
+use std::time::{Duration, Instant};
 
 use crate::cpu::resample::preprocess_frame as cpu_preprocess;
 use crate::cpu::{CpuBackend, CpuTensor};
@@ -26,6 +27,7 @@ use crate::ops::{
 use crate::pipeline::{goal_request, run_inference, InferOptions, InferenceInputs, StepPlan};
 use crate::sampler::SamplerKind;
 use crate::plan_cache::{PlanCache, DEFAULT_PLAN_CAPACITY};
+use crate::submission::{next_engine_id, Collecting, Completion, Pending};
 
 /// ImageNet normalisation, as DINOv2 was trained with.
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -158,6 +160,29 @@ impl From<SamplerKind> for SamplerKey {
     }
 }
 
+/// An inference submitted and not collected yet.
+struct InFlight {
+    id: u64,
+    key: PlanKey,
+    started: Instant,
+    /// The plan-build part of the timings.
+    built: Timings,
+    start: [f32; 2],
+    /// Its future was dropped: the next submission discards it.
+    abandoned: bool,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "no message".into())
+}
+
 /// A built native plan and its input tensors.
 struct BuiltNativePlan {
     plan: NativePlan,
@@ -238,7 +263,8 @@ pub struct Engine {
     network: Arc<Network>,
     runtime: Runtime,
     plans: PlanCache<PlanKey, BuiltGpuPlan>,
-    native_plans: PlanCache<PlanKey, BuiltNativePlan>,
+    /// Behind a mutex: a submitted run holds its plan on the pool.
+    native_plans: PlanCache<PlanKey, Arc<Mutex<BuiltNativePlan>>>,
     /// The CPU reference's host-side plans (coefficients, time tables), built once per key.
     cpu_steps: PlanCache<PlanKey, StepPlan>,
     /// The plan the last GPU inference ran (its stats are read from it, not copied).
@@ -247,6 +273,13 @@ pub struct Engine {
     last_native: Option<PlanKey>,
     /// Readback vectors, reused by every inference.
     outputs: [Vec<f32>; 3],
+    /// This engine's number (see `Pending`) and its submissions so far.
+    id: u64,
+    submissions: u64,
+    /// The inference submitted and not collected yet.
+    in_flight: Option<InFlight>,
+    /// Signalled by a native run on the pool.
+    completion: Arc<Completion>,
     /// `Runtime::name`, once.
     backend_label: String,
     /// Which backend runs and why (e.g. what `Auto` found).
@@ -277,6 +310,10 @@ impl Engine {
             network: network.into(),
             backend_label: runtime.name(),
             outputs: Default::default(),
+            id: next_engine_id(),
+            submissions: 0,
+            in_flight: None,
+            completion: Arc::default(),
             runtime,
             plans: PlanCache::new(DEFAULT_PLAN_CAPACITY),
             native_plans: PlanCache::new(DEFAULT_PLAN_CAPACITY),
@@ -337,7 +374,10 @@ impl Engine {
 
     /// Counters of the native plans (one per frame size and options), in no particular order.
     pub fn native_stats(&self) -> Vec<NativePlanStats> {
-        self.native_plans.values().map(|p| p.plan.stats()).collect()
+        self.native_plans
+            .values()
+            .map(|p| lock(p).plan.stats())
+            .collect()
     }
 
     /// Counters of the plan used by the last native-backend inference.
@@ -345,7 +385,7 @@ impl Engine {
         self.last_native
             .as_ref()
             .and_then(|k| self.native_plans.get(k))
-            .map(|p| p.plan.stats())
+            .map(|p| lock(p).plan.stats())
     }
 
     /// The GPU context (adapter report, tuning report); `None` on the CPU backends.
@@ -389,7 +429,7 @@ impl Engine {
                 + self
                     .native_plans
                     .values()
-                    .map(|p| p.plan.stats().memory_bytes())
+                    .map(|p| lock(p).plan.stats().memory_bytes())
                     .sum::<u64>(),
         }
     }
@@ -403,7 +443,8 @@ impl Engine {
         }
     }
 
-    /// One inference: traversability, goal and K candidate heatmaps.
+    /// One inference: traversability, goal and K candidate heatmaps. Blocks until the
+    /// result is read back (see [`Engine::submit`] for a call that does not).
     pub fn infer(
         &mut self,
         frame: &Frame<'_>,
@@ -424,6 +465,118 @@ impl Engine {
         options: &InferOptions,
         out: &mut Prediction,
     ) -> Result<()> {
+        // The native backend runs on the caller's thread here: no hand-off to the pool.
+        let pending = self.submit_inner(frame, state, options, true)?;
+        if !self.wait_in_flight(None)? {
+            self.in_flight = None;
+            return Err(Error::DeviceLost("the inference never completed".into()));
+        }
+        self.finish(&pending, out)
+    }
+
+    /// Starts an inference and returns at once (GPU: recorded plan submitted, readback
+    /// requested; native: the plan runs on the engine's thread pool; reference: computed
+    /// here). Collect it with [`Engine::try_collect`] (never blocks) or
+    /// [`Engine::collect`] (waits up to a deadline). One inference is in flight per engine:
+    /// submitting another before collecting is an error.
+    pub fn submit(
+        &mut self,
+        frame: &Frame<'_>,
+        state: &RobotState<'_>,
+        options: &InferOptions,
+    ) -> Result<Pending> {
+        self.submit_inner(frame, state, options, false)
+    }
+
+    /// Collects a submitted inference if it has completed: `Ok(true)` with `out` filled,
+    /// `Ok(false)` while it runs. Never blocks.
+    pub fn try_collect(&mut self, pending: &Pending, out: &mut Prediction) -> Result<bool> {
+        self.poll_collect(pending, out, None)
+    }
+
+    /// Waits up to `within` for a submitted inference and fills `out`. When the deadline
+    /// passes it returns [`Error::Timeout`] and the inference stays in flight: collect it
+    /// again, or drop the engine if its device is wedged.
+    pub fn collect(
+        &mut self,
+        pending: &Pending,
+        within: Duration,
+        out: &mut Prediction,
+    ) -> Result<()> {
+        self.check_pending(pending)?;
+        if within.is_zero() {
+            return Err(Error::InvalidValue {
+                what: "collect deadline".into(),
+                detail: "zero; give a positive duration, or call try_collect to check without waiting"
+                    .into(),
+            });
+        }
+        if !self.wait_in_flight(Some(within))? {
+            return Err(Error::Timeout {
+                what: format!("inference {}", pending.id),
+                waited_ms: within.as_secs_f64() * 1e3,
+            });
+        }
+        self.finish(pending, out)
+    }
+
+    /// [`Engine::infer`] as a future that never blocks its executor (tokio, a browser's
+    /// event loop): woken by the device or the thread pool when the result is ready.
+    pub async fn infer_async(
+        &mut self,
+        frame: &Frame<'_>,
+        state: &RobotState<'_>,
+        options: &InferOptions,
+    ) -> Result<Prediction> {
+        let mut p = Prediction::default();
+        self.infer_into_async(frame, state, options, &mut p).await?;
+        Ok(p)
+    }
+
+    /// [`Engine::infer_into`] as a future (see [`Engine::infer_async`]). Dropped before it
+    /// completes, the inference is discarded by the engine's next submission.
+    pub async fn infer_into_async(
+        &mut self,
+        frame: &Frame<'_>,
+        state: &RobotState<'_>,
+        options: &InferOptions,
+        out: &mut Prediction,
+    ) -> Result<()> {
+        let pending = self.submit(frame, state, options)?;
+        Collecting {
+            engine: self,
+            pending: Some(pending),
+            out,
+        }
+        .await
+    }
+
+    /// Whether a submitted inference has not been collected yet.
+    pub fn in_flight(&self) -> bool {
+        self.in_flight.is_some()
+    }
+
+    fn submit_inner(
+        &mut self,
+        frame: &Frame<'_>,
+        state: &RobotState<'_>,
+        options: &InferOptions,
+        inline: bool,
+    ) -> Result<Pending> {
+        match &self.in_flight {
+            Some(f) if f.abandoned => self.discard_in_flight()?,
+            Some(f) => {
+                return Err(Error::InvalidValue {
+                    what: "submission".into(),
+                    detail: format!(
+                        "inference {} is still in flight on this engine; collect it \
+                         (try_collect or collect) before submitting the next",
+                        f.id
+                    ),
+                })
+            }
+            None => {}
+        }
         let bytes = frame.checked_bytes()?;
         let norm_state = self
             .network
@@ -439,22 +592,163 @@ impl Engine {
             request: &request,
         };
         let started = Instant::now();
-        // The engine's readback vectors, lent to the backend for this call.
-        let mut raw = std::mem::take(&mut self.outputs);
         let built = match &self.runtime {
             Runtime::Gpu(ctx) => {
                 let ctx = ctx.clone();
-                self.infer_gpu(&ctx, key, inputs, options, &mut raw)
+                self.submit_gpu(&ctx, &key, inputs, options)?
             }
             Runtime::Native(pool) => {
                 let pool = pool.clone();
-                self.infer_native(&pool, key, inputs, options, &mut raw)
+                self.submit_native(&pool, &key, inputs, options, inline)?
             }
-            Runtime::Reference => self.infer_cpu(key, inputs, options, &mut raw),
+            Runtime::Reference => self.run_reference(&key, inputs, options)?,
         };
-        let result = built.map(|built| {
-            let inference_ms = started.elapsed().as_secs_f64() * 1e3 - built.plan_build_ms;
+        self.submissions += 1;
+        self.in_flight = Some(InFlight {
+            id: self.submissions,
+            key,
+            started,
+            built,
+            start: goal_request.start,
+            abandoned: false,
+        });
+        Ok(Pending {
+            engine: self.id,
+            id: self.submissions,
+        })
+    }
+
+    fn check_pending(&self, pending: &Pending) -> Result<()> {
+        let current = self.in_flight.as_ref().map(|f| f.id);
+        if pending.engine != self.id || current != Some(pending.id) {
+            return Err(Error::InvalidValue {
+                what: "inference handle".into(),
+                detail: if pending.engine != self.id {
+                    "it belongs to another engine; collect it there".into()
+                } else {
+                    format!("inference {} was already collected", pending.id)
+                },
+            });
+        }
+        Ok(())
+    }
+
+    /// One non-blocking look at the inference in flight; fills `out` when it completed.
+    pub(crate) fn poll_collect(
+        &mut self,
+        pending: &Pending,
+        out: &mut Prediction,
+        waker: Option<&Waker>,
+    ) -> Result<bool> {
+        self.check_pending(pending)?;
+        let key = &self.in_flight.as_ref().expect("checked").key;
+        let ready = match &self.runtime {
+            Runtime::Gpu(_ctx) => {
+                let Some(gp) = self.plans.get(key) else {
+                    return self.finish(pending, out).map(|_| true);
+                };
+                let ready = gp.plan.poll_ready(waker);
+                #[cfg(not(target_arch = "wasm32"))]
+                if let (Ok(false), Some(w)) = (&ready, waker) {
+                    _ctx.wake_after_progress(w);
+                }
+                match ready {
+                    Ok(r) => r,
+                    Err(e) => {
+                        self.in_flight = None;
+                        return Err(e);
+                    }
+                }
+            }
+            Runtime::Native(_) => self.completion.poll(waker),
+            Runtime::Reference => true,
+        };
+        if ready {
+            self.finish(pending, out)?;
+        }
+        Ok(ready)
+    }
+
+    /// Blocks until the inference in flight completes or `timeout` passes.
+    fn wait_in_flight(&mut self, timeout: Option<Duration>) -> Result<bool> {
+        let Some(f) = &self.in_flight else {
+            return Ok(true);
+        };
+        match &self.runtime {
+            Runtime::Gpu(_) => match self.plans.get(&f.key) {
+                Some(gp) => gp.plan.wait(timeout).inspect_err(|_| self.in_flight = None),
+                None => Ok(true),
+            },
+            Runtime::Native(_) => Ok(self.completion.wait(timeout)),
+            Runtime::Reference => Ok(true),
+        }
+    }
+
+    /// Marks the inference in flight as given up by its caller (a dropped future).
+    pub(crate) fn abandon_in_flight(&mut self) {
+        if let Some(f) = &mut self.in_flight {
+            f.abandoned = true;
+        }
+    }
+
+    /// Waits for an abandoned inference and drops its result.
+    fn discard_in_flight(&mut self) -> Result<()> {
+        let Some(f) = &self.in_flight else {
+            return Ok(());
+        };
+        let pending = Pending {
+            engine: self.id,
+            id: f.id,
+        };
+        if !self.wait_in_flight(None)? {
+            self.in_flight = None;
+            return Ok(());
+        }
+        self.finish(&pending, &mut Prediction::default())
+    }
+
+    /// Reads the completed inference in flight into `out`; the engine is free afterwards,
+    /// whatever the outcome.
+    fn finish(&mut self, pending: &Pending, out: &mut Prediction) -> Result<()> {
+        self.check_pending(pending)?;
+        let f = self.in_flight.take().expect("checked");
+        let cleared = || Error::InvalidValue {
+            what: "inference in flight".into(),
+            detail: "its plan was cleared before it was collected; submit it again".into(),
+        };
+        // The engine's readback vectors, lent to the backend for this call.
+        let mut raw = std::mem::take(&mut self.outputs);
+        let read = match &self.runtime {
+            Runtime::Gpu(_) => match self.plans.get_mut(&f.key) {
+                Some(gp) => {
+                    self.last_gpu = Some(f.key.clone());
+                    gp.plan.finish_into(&mut raw)
+                }
+                None => Err(cleared()),
+            },
+            Runtime::Native(_) => match (self.completion.outcome(), self.native_plans.get(&f.key)) {
+                (Some(Err(panic)), _) => Err(Error::InvalidValue {
+                    what: "native inference".into(),
+                    detail: format!("a kernel panicked ({panic}); an engine bug, please report it"),
+                }),
+                (_, Some(plan)) => {
+                    let cp = lock(plan);
+                    for (i, v) in raw.iter_mut().enumerate() {
+                        v.clear();
+                        v.extend_from_slice(cp.plan.output(i));
+                    }
+                    self.last_native = Some(f.key.clone());
+                    Ok(())
+                }
+                (_, None) => Err(cleared()),
+            },
+            // Computed at submission, into the readback vectors.
+            Runtime::Reference => Ok(()),
+        };
+        let result = read.map(|()| {
+            let inference_ms = f.started.elapsed().as_secs_f64() * 1e3 - f.built.plan_build_ms;
             let [t, goal, samples] = &raw;
+            let map = self.network.config.student.map_size;
             out.map_size = map;
             out.traversability.clear();
             out.traversability.extend_from_slice(t);
@@ -465,12 +759,12 @@ impl Engine {
                 h.clear();
                 h.extend(c.iter().map(|v| ((v + 1.0) / 2.0).clamp(0.0, 1.0)));
             }
-            out.start = goal_request.start;
+            out.start = f.start;
             out.goal = [goal[0], goal[1]];
             out.goal_from_caller = (0.5..1.5).contains(&goal[3]);
             out.timings = Timings {
                 inference_ms,
-                ..built
+                ..f.built
             };
             if out.backend != self.backend_label {
                 out.backend.clear();
@@ -481,9 +775,10 @@ impl Engine {
         result
     }
 
-    fn infer_cpu(
+    /// The CPU reference computes the whole inference here, into the readback vectors.
+    fn run_reference(
         &mut self,
-        key: PlanKey,
+        key: &PlanKey,
         HostInputs {
             frame,
             bytes,
@@ -491,16 +786,15 @@ impl Engine {
             request,
         }: HostInputs<'_>,
         o: &InferOptions,
-        outputs: &mut [Vec<f32>; 3],
     ) -> Result<Timings> {
         let mut build_ms = 0.0;
-        if !self.cpu_steps.contains(&key) {
+        if !self.cpu_steps.contains(key) {
             let t0 = Instant::now();
             let steps = StepPlan::new(&self.network, o)?;
             build_ms = t0.elapsed().as_secs_f64() * 1e3;
             self.cpu_steps.insert(key.clone(), steps);
         }
-        let plan: &StepPlan = self.cpu_steps.get_mut(&key).expect("plan just built");
+        let plan: &StepPlan = self.cpu_steps.get_mut(key).expect("plan just built");
         let net = &self.network;
         let (h, w) = net.config.input_size;
         let p = preprocess_params(&frame.layout, h, w, IMAGENET_MEAN, IMAGENET_STD)?;
@@ -523,7 +817,8 @@ impl Engine {
                 seed: &seed,
             },
         )?;
-        for (v, t) in outputs
+        for (v, t) in self
+            .outputs
             .iter_mut()
             .zip([&out.traversability, &out.goal, &out.samples])
         {
@@ -567,13 +862,15 @@ impl Engine {
             .native_plans
             .get_mut(&Self::plan_key(frame, options))
             .expect("infer built the plan");
-        Ok(plan.plan.profile())
+        Ok(lock(plan).plan.profile())
     }
 
-    fn infer_native(
+    /// Builds the plan if needed, writes the inputs and runs it: here (`inline`) or on
+    /// the pool, signalling `self.completion` at the end.
+    fn submit_native(
         &mut self,
         pool: &Arc<rayon::ThreadPool>,
-        key: PlanKey,
+        key: &PlanKey,
         HostInputs {
             frame,
             bytes,
@@ -581,27 +878,41 @@ impl Engine {
             request,
         }: HostInputs<'_>,
         o: &InferOptions,
-        outputs: &mut [Vec<f32>; 3],
+        inline: bool,
     ) -> Result<Timings> {
         let mut built = Timings::default();
-        if !self.native_plans.contains(&key) {
+        if !self.native_plans.contains(key) {
             let t0 = Instant::now();
             let plan = self.build_native_plan(pool, frame, o)?;
             built.plan_build_ms = t0.elapsed().as_secs_f64() * 1e3;
             built.plan_record_ms = plan.record_ms;
-            self.native_plans.insert(key.clone(), plan);
+            self.native_plans
+                .insert(key.clone(), Arc::new(Mutex::new(plan)));
         }
-        let cp = self.native_plans.get_mut(&key).expect("plan just built");
-        cpu_preprocess(&cp.preprocess, bytes, cp.plan.input_mut(&cp.pixels)?);
-        cp.plan.write(&cp.state, state)?;
-        cp.plan.write(&cp.request, request)?;
-        cp.plan.write(&cp.seed, &seed_tensor_data(o.seed))?;
-        cp.plan.run();
-        for (i, v) in outputs.iter_mut().enumerate() {
-            v.clear();
-            v.extend_from_slice(cp.plan.output(i));
+        let shared = self.native_plans.get(key).expect("plan just built").clone();
+        {
+            let mut cp = lock(&shared);
+            let cp = &mut *cp;
+            cpu_preprocess(&cp.preprocess, bytes, cp.plan.input_mut(&cp.pixels)?);
+            cp.plan.write(&cp.state, state)?;
+            cp.plan.write(&cp.request, request)?;
+            cp.plan.write(&cp.seed, &seed_tensor_data(o.seed))?;
+            if inline {
+                cp.plan.run();
+            }
         }
-        self.last_native = Some(key);
+        self.completion.start();
+        if inline {
+            self.completion.finish(Ok(()));
+        } else {
+            let completion = self.completion.clone();
+            pool.spawn(move || {
+                let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    lock(&shared).plan.run();
+                }));
+                completion.finish(run.map_err(|p| panic_message(p.as_ref())));
+            });
+        }
         Ok(built)
     }
 
@@ -648,11 +959,12 @@ impl Engine {
         })
     }
 
-    /// Outputs, and the plan-build part of the timings (zero when the plan was cached).
-    fn infer_gpu(
+    /// Builds the plan if needed, writes the inputs and submits it; returns the plan-build
+    /// part of the timings (zero when the plan was cached).
+    fn submit_gpu(
         &mut self,
         ctx: &Arc<GpuContext>,
-        key: PlanKey,
+        key: &PlanKey,
         HostInputs {
             frame,
             bytes,
@@ -660,10 +972,9 @@ impl Engine {
             request,
         }: HostInputs<'_>,
         o: &InferOptions,
-        outputs: &mut [Vec<f32>; 3],
     ) -> Result<Timings> {
         let mut built = Timings::default();
-        if !self.plans.contains(&key) {
+        if !self.plans.contains(key) {
             let t0 = Instant::now();
             let tuned_before = ctx.tuning_seconds();
             let plan = self.build_plan(ctx, frame, o)?;
@@ -672,14 +983,13 @@ impl Engine {
             built.plan_tuning_ms = (ctx.tuning_seconds() - tuned_before) * 1e3;
             self.plans.insert(key.clone(), plan);
         }
-        let gp = self.plans.get_mut(&key).expect("plan just built");
+        let gp = self.plans.get_mut(key).expect("plan just built");
         pack_frame_into(bytes, &mut gp.frame_words);
         gp.plan.write_words(gp.frame, &gp.frame_words)?;
         gp.plan.write(gp.state, state)?;
         gp.plan.write(gp.request, request)?;
         gp.plan.write_words(gp.seed, &[o.seed])?;
-        gp.plan.run_into(outputs)?;
-        self.last_gpu = Some(key);
+        gp.plan.submit()?;
         Ok(built)
     }
 

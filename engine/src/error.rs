@@ -39,6 +39,8 @@ pub enum Error {
     InvalidValue { what: String, detail: String },
     /// Reading or writing a file failed.
     Io { path: String, detail: String },
+    /// An inference did not complete within the caller's deadline; it is still in flight.
+    Timeout { what: String, waited_ms: f64 },
 }
 
 impl fmt::Display for Error {
@@ -92,6 +94,12 @@ impl fmt::Display for Error {
             ),
             Error::InvalidValue { what, detail } => write!(f, "invalid {what}: {detail}"),
             Error::Io { path, detail } => write!(f, "{path}: {detail}"),
+            Error::Timeout { what, waited_ms } => write!(
+                f,
+                "{what} did not complete within {waited_ms:.1} ms and is still in flight: \
+                 collect it again later, or, if the device is wedged, drop this engine and \
+                 open a new one (it opens a new device)"
+            ),
         }
     }
 }

@@ -25,6 +25,7 @@ pub mod plan_cache;
 pub mod rng;
 pub mod sampler;
 pub mod shaders;
+pub mod submission;
 pub mod uniforms;
 pub mod weights;
 
@@ -35,3 +36,4 @@ pub use error::{Error, Result};
 pub use frame::{Frame, FrameLayout, PixelFormat};
 pub use geometry::{DepthImage, Intrinsics, Plan, PlanOptions};
 pub use pipeline::{Conditioning, InferOptions};
+pub use submission::Pending;

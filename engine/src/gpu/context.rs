@@ -127,6 +127,10 @@ pub struct GpuContext {
     pub(crate) tuning_table: Mutex<TuningTable>,
     /// First uncaptured error or device loss, taken by `check`.
     fault: Arc<Mutex<Option<Error>>>,
+    /// Wakers of async collects, woken by a thread that polls the device (native only:
+    /// in a browser, WebGPU delivers mappings by itself). Started on first use.
+    #[cfg(not(target_arch = "wasm32"))]
+    poller: Mutex<Option<std::sync::mpsc::Sender<std::task::Waker>>>,
 }
 
 impl GpuContext {
@@ -280,6 +284,8 @@ impl GpuContext {
             device_type: info.device_type,
             tuning_table: Mutex::new(TuningTable::new()),
             fault,
+            #[cfg(not(target_arch = "wasm32"))]
+            poller: Mutex::new(None),
         };
         if let Some(path) = &options.tuning_table {
             ctx.load_tuning(path)?;
@@ -406,6 +412,37 @@ impl GpuContext {
     }
 
     /// Blocks until the queue is idle, reporting device loss.
+    /// Has the device polled until the latest submission completes (or 50 ms pass), then
+    /// wakes `waker`: the mapping callbacks of an async collect fire from that poll. One
+    /// thread per context, started on first use and ended with the context.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub(crate) fn wake_after_progress(&self, waker: &std::task::Waker) {
+        let mut slot = self.poller.lock().unwrap_or_else(|p| p.into_inner());
+        if slot.is_none() {
+            let (tx, rx) = std::sync::mpsc::channel::<std::task::Waker>();
+            let device = self.device.clone();
+            let started = std::thread::Builder::new()
+                .name("embodied-diffusion device poll".into())
+                .spawn(move || {
+                    while let Ok(w) = rx.recv() {
+                        let _ = device.poll(wgpu::PollType::Wait {
+                            submission_index: None,
+                            timeout: Some(std::time::Duration::from_millis(50)),
+                        });
+                        w.wake();
+                    }
+                });
+            if started.is_ok() {
+                *slot = Some(tx);
+            }
+        }
+        match slot.as_ref() {
+            Some(tx) if tx.send(waker.clone()).is_ok() => {}
+            // No thread (it could not start): poll again soon.
+            _ => waker.wake_by_ref(),
+        }
+    }
+
     pub(crate) fn wait_idle(&self) -> Result<()> {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())

@@ -3,7 +3,9 @@
 //! bind group created once. [`GpuPlan::run`] then costs one submission and one readback.
 
 use std::num::NonZeroU64;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
+use std::task::Waker;
+use std::time::Duration;
 
 use super::arena::{plan_arena, Lifetime};
 use super::context::{GpuContext, PipelineKey};
@@ -382,8 +384,21 @@ impl Graph {
             staging,
             dispatches,
             stats,
+            readback: Arc::new(Mutex::new(Readback::default())),
+            submission: None,
         })
     }
+}
+
+/// The readback mapping of a submitted run, shared with wgpu's `map_async` callback.
+#[derive(Default)]
+struct Readback {
+    /// True from `submit` until the run is read (`finish_into`).
+    in_flight: bool,
+    /// Set by the callback: the mapping's outcome.
+    mapped: Option<std::result::Result<(), wgpu::BufferAsyncError>>,
+    /// Woken by the callback (an async collect).
+    waker: Option<Waker>,
 }
 
 struct Dispatch {
@@ -436,6 +451,9 @@ pub struct GpuPlan {
     staging: wgpu::Buffer,
     dispatches: Vec<Dispatch>,
     stats: PlanStats,
+    readback: Arc<Mutex<Readback>>,
+    /// The last run's submission, waited for by `wait`.
+    submission: Option<wgpu::SubmissionIndex>,
 }
 
 impl GpuPlan {
@@ -526,10 +544,30 @@ impl GpuPlan {
     /// [`GpuPlan::run`] into the caller's vectors, one per output: no allocation once they
     /// have the outputs' sizes.
     pub fn run_into(&mut self, out: &mut [Vec<f32>]) -> Result<()> {
-        if out.len() != self.outputs.len() {
+        self.submit()?;
+        if !self.wait(None)? {
+            return Err(self.fault_or(Error::DeviceLost("the readback never completed".into())));
+        }
+        self.finish_into(out)
+    }
+
+    fn readback(&self) -> std::sync::MutexGuard<'_, Readback> {
+        self.readback.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Whether a submitted run has not been read yet.
+    pub fn in_flight(&self) -> bool {
+        self.readback().in_flight
+    }
+
+    /// Records every op into one compute pass, submits it with the copies to the readback
+    /// buffer and asks for its mapping; returns without waiting. Read the outputs with
+    /// [`GpuPlan::finish_into`] once [`GpuPlan::poll_ready`] or [`GpuPlan::wait`] says so.
+    pub fn submit(&mut self) -> Result<()> {
+        if self.in_flight() {
             return Err(Error::InvalidValue {
-                what: "plan outputs".into(),
-                detail: format!("{} vectors for {} outputs", out.len(), self.outputs.len()),
+                what: "plan submission".into(),
+                detail: "the previous run of this plan was not read yet; finish it first".into(),
             });
         }
         if let Some(i) = self.input_written.iter().position(|w| !w) {
@@ -562,26 +600,109 @@ impl GpuPlan {
                 .expect("outputs have buffers");
             encoder.copy_buffer_to_buffer(src, 0, &self.staging, o.staging_offset, o.bytes);
         }
-        self.ctx.queue.submit([encoder.finish()]);
+        self.submission = Some(self.ctx.queue.submit([encoder.finish()]));
         self.stats.submissions += 1;
         self.stats.runs += 1;
+        {
+            let mut r = self.readback();
+            r.in_flight = true;
+            r.mapped = None;
+        }
+        let shared = self.readback.clone();
+        self.staging
+            .slice(..)
+            .map_async(wgpu::MapMode::Read, move |result| {
+                let mut r = shared.lock().unwrap_or_else(|p| p.into_inner());
+                r.mapped = Some(result);
+                if let Some(w) = r.waker.take() {
+                    w.wake();
+                }
+            });
+        Ok(())
+    }
 
-        let slice = self.staging.slice(..);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        self.ctx.wait_idle()?;
-        match rx.recv() {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => {
-                // A lost device fails the mapping too: report the loss, not its symptom.
-                self.ctx.check()?;
-                return Err(Error::Gpu(format!("mapping the readback buffer: {e}")));
+    /// Checks the device once without blocking (on WebGPU the browser delivers the
+    /// mapping by itself) and says whether the submitted run can be read. `waker`, when
+    /// given, is woken once the mapping completes.
+    pub fn poll_ready(&self, waker: Option<&Waker>) -> Result<bool> {
+        if let Some(w) = waker {
+            let mut r = self.readback();
+            match &mut r.waker {
+                Some(old) if old.will_wake(w) => {}
+                slot => *slot = Some(w.clone()),
             }
-            Err(_) => return Err(Error::DeviceLost("the readback never completed".into())),
+        }
+        if self.readback().mapped.is_some() {
+            return Ok(true);
+        }
+        self.ctx
+            .device
+            .poll(wgpu::PollType::Poll)
+            .map_err(|e| self.fault_or(Error::DeviceLost(e.to_string())))?;
+        Ok(self.readback().mapped.is_some())
+    }
+
+    /// Blocks until the submitted run can be read or `timeout` passes (`None`: no limit);
+    /// returns whether it can be read.
+    pub fn wait(&self, timeout: Option<Duration>) -> Result<bool> {
+        if self.readback().mapped.is_some() {
+            return Ok(true);
+        }
+        match self.ctx.device.poll(wgpu::PollType::Wait {
+            submission_index: self.submission.clone(),
+            timeout,
+        }) {
+            Ok(_) | Err(wgpu::PollError::Timeout) => {}
+            Err(e) => return Err(self.fault_or(Error::DeviceLost(e.to_string()))),
+        }
+        Ok(self.readback().mapped.is_some())
+    }
+
+    /// The context's recorded fault (a lost device reports its loss), else `otherwise`.
+    fn fault_or(&self, otherwise: Error) -> Error {
+        self.ctx.check().err().unwrap_or(otherwise)
+    }
+
+    /// Reads a completed run's outputs into the caller's vectors (one per output, in
+    /// marking order) and releases the readback buffer for the next run.
+    pub fn finish_into(&mut self, out: &mut [Vec<f32>]) -> Result<()> {
+        if out.len() != self.outputs.len() {
+            return Err(Error::InvalidValue {
+                what: "plan outputs".into(),
+                detail: format!("{} vectors for {} outputs", out.len(), self.outputs.len()),
+            });
+        }
+        let mapped = {
+            let mut r = self.readback();
+            if !r.in_flight {
+                return Err(Error::InvalidValue {
+                    what: "plan readback".into(),
+                    detail: "no run was submitted; call GpuPlan::submit first".into(),
+                });
+            }
+            let Some(m) = r.mapped.take() else {
+                return Err(Error::InvalidValue {
+                    what: "plan readback".into(),
+                    detail: "the run has not completed; wait for it (GpuPlan::wait)".into(),
+                });
+            };
+            r.in_flight = false;
+            r.waker = None;
+            m
+        };
+        // A fault during the run (validation, out of memory, a lost device, which fails
+        // the mapping too) is reported instead of its outputs; the plan can run again.
+        if let Err(e) = self.ctx.check() {
+            if mapped.is_ok() {
+                self.staging.unmap();
+            }
+            return Err(e);
+        }
+        if let Err(e) = mapped {
+            return Err(Error::Gpu(format!("mapping the readback buffer: {e}")));
         }
         self.stats.readbacks += 1;
+        let slice = self.staging.slice(..);
         let data = slice
             .get_mapped_range()
             .map_err(|e| Error::Gpu(format!("reading the readback buffer: {e}")))?;
