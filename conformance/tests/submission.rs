@@ -64,7 +64,8 @@ fn assert_same(got: &Prediction, want: &Prediction, what: &str) {
     );
 }
 
-/// Holds every thread of a pool until opened.
+/// Holds every thread of a pool until opened (by the test, or by a watchdog after 60 s, so
+/// that a call that blocks where it must not fails the test instead of hanging it).
 #[derive(Default)]
 struct Gate {
     open: Mutex<bool>,
@@ -73,6 +74,12 @@ struct Gate {
 
 impl Gate {
     fn hold(self: &Arc<Self>, pool: &rayon::ThreadPool) {
+        *self.open.lock().unwrap() = false;
+        let watchdog = self.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs(60));
+            watchdog.open();
+        });
         for _ in 0..pool.current_num_threads() {
             let gate = self.clone();
             pool.spawn(move || {
@@ -214,9 +221,8 @@ async fn infer_async_gives_infer_s_result_under_tokio() {
 }
 
 /// On a single-threaded executor, a ticking task keeps running while the inference waits
-/// on the (held) pool, and it is the ticker that opens the pool: an `infer_async` that
-/// blocked its thread would never finish (a watchdog opens the gate after 60 s and the
-/// test fails).
+/// on the (held) pool, and it is the ticker that opens the pool: were `infer_async` to
+/// block its thread, only the gate's watchdog would open it, 60 s later, and the test fails.
 #[tokio::test(flavor = "current_thread")]
 async fn infer_async_never_blocks_its_executor() {
     let want = expected();
@@ -226,14 +232,6 @@ async fn infer_async_never_blocks_its_executor() {
     e.infer(&frame, &STATE, &options()).unwrap();
     let gate = Arc::new(Gate::default());
     gate.hold(&pool);
-    let watchdog = {
-        let gate = gate.clone();
-        std::thread::spawn(move || {
-            std::thread::sleep(Duration::from_secs(60));
-            gate.open();
-        })
-    };
-    drop(watchdog);
     let ticker = {
         let gate = gate.clone();
         tokio::spawn(async move {
@@ -255,7 +253,6 @@ async fn infer_async_never_blocks_its_executor() {
 
     // A future dropped before it completes leaves its inference to be discarded by the
     // next submission, which then runs normally.
-    gate.open.lock().map(|mut o| *o = false).unwrap();
     gate.hold(&pool);
     let dropped = tokio::time::timeout(
         Duration::from_millis(20),
