@@ -149,17 +149,28 @@ fn submit_and_collect_give_infer_s_result_on_every_backend() {
     let want = expected();
     let rgb = rgb();
     let frame = Frame::rgb8(48, 36, &rgb);
-    for backend in [BackendChoice::Gpu, BackendChoice::Cpu, BackendChoice::Reference] {
+    for backend in [
+        BackendChoice::Gpu,
+        BackendChoice::Cpu,
+        BackendChoice::Reference,
+    ] {
         let mut e = engine(backend);
         let mut out = Prediction::default();
         for round in 0..2 {
             let pending = e.submit(&frame, &STATE, &options()).unwrap();
             let t0 = Instant::now();
             while !e.try_collect(&pending, &mut out).unwrap() {
-                assert!(t0.elapsed() < Duration::from_secs(120), "{backend:?}: never ready");
+                assert!(
+                    t0.elapsed() < Duration::from_secs(120),
+                    "{backend:?}: never ready"
+                );
                 std::thread::sleep(Duration::from_millis(1));
             }
-            assert_same(&out, &want, &format!("{backend:?} try_collect round {round}"));
+            assert_same(
+                &out,
+                &want,
+                &format!("{backend:?} try_collect round {round}"),
+            );
             let pending = e.submit(&frame, &STATE, &options()).unwrap();
             // A tiny deadline may pass first; the inference then stays collectable.
             match e.collect(&pending, Duration::from_nanos(1), &mut out) {
@@ -172,7 +183,10 @@ fn submit_and_collect_give_infer_s_result_on_every_backend() {
             }
             assert_same(&out, &want, &format!("{backend:?} collect round {round}"));
         }
-        assert_eq!(e.plan_count(), usize::from(backend != BackendChoice::Reference));
+        assert_eq!(
+            e.plan_count(),
+            usize::from(backend != BackendChoice::Reference)
+        );
     }
 }
 
@@ -188,14 +202,19 @@ fn bad_collects_are_clear_errors() {
         .collect(&pending, Duration::ZERO, &mut out)
         .unwrap_err()
         .to_string();
-    assert!(zero.contains("zero") && zero.contains("try_collect"), "{zero}");
+    assert!(
+        zero.contains("zero") && zero.contains("try_collect"),
+        "{zero}"
+    );
     let other = b.try_collect(&pending, &mut out).unwrap_err().to_string();
     assert!(other.contains("another engine"), "{other}");
     a.collect(&pending, Duration::from_secs(60), &mut out)
         .unwrap();
     // A bad frame is refused at submission and leaves nothing in flight.
     let short = &rgb[..100];
-    assert!(a.submit(&Frame::rgb8(48, 36, short), &STATE, &options()).is_err());
+    assert!(a
+        .submit(&Frame::rgb8(48, 36, short), &STATE, &options())
+        .is_err());
     assert!(!a.in_flight());
 }
 

@@ -397,7 +397,12 @@ impl Backend for CostBackend {
     ) -> Result<ShapeOnly> {
         ops::planning_check(&t.shape, &request.shape, Some(&goal.shape), p)?;
         let out = ShapeOnly::new(&[1, 2, p.height as usize, p.width as usize]);
-        self.record("start_goal_map", 0, &[Some(t), Some(request), Some(goal)], &out);
+        self.record(
+            "start_goal_map",
+            0,
+            &[Some(t), Some(request), Some(goal)],
+            &out,
+        );
         Ok(out)
     }
 

@@ -25,8 +25,8 @@ use crate::ops::{
     GOAL_REQUEST_FLOATS,
 };
 use crate::pipeline::{goal_request, run_inference, InferOptions, InferenceInputs, StepPlan};
-use crate::sampler::SamplerKind;
 use crate::plan_cache::{PlanCache, DEFAULT_PLAN_CAPACITY};
+use crate::sampler::SamplerKind;
 use crate::submission::{next_engine_id, Collecting, Completion, Pending};
 
 /// ImageNet normalisation, as DINOv2 was trained with.
@@ -507,8 +507,9 @@ impl Engine {
         if within.is_zero() {
             return Err(Error::InvalidValue {
                 what: "collect deadline".into(),
-                detail: "zero; give a positive duration, or call try_collect to check without waiting"
-                    .into(),
+                detail:
+                    "zero; give a positive duration, or call try_collect to check without waiting"
+                        .into(),
             });
         }
         if !self.wait_in_flight(Some(within))? {
@@ -726,22 +727,26 @@ impl Engine {
                 }
                 None => Err(cleared()),
             },
-            Runtime::Native(_) => match (self.completion.outcome(), self.native_plans.get(&f.key)) {
-                (Some(Err(panic)), _) => Err(Error::InvalidValue {
-                    what: "native inference".into(),
-                    detail: format!("a kernel panicked ({panic}); an engine bug, please report it"),
-                }),
-                (_, Some(plan)) => {
-                    let cp = lock(plan);
-                    for (i, v) in raw.iter_mut().enumerate() {
-                        v.clear();
-                        v.extend_from_slice(cp.plan.output(i));
+            Runtime::Native(_) => {
+                match (self.completion.outcome(), self.native_plans.get(&f.key)) {
+                    (Some(Err(panic)), _) => Err(Error::InvalidValue {
+                        what: "native inference".into(),
+                        detail: format!(
+                            "a kernel panicked ({panic}); an engine bug, please report it"
+                        ),
+                    }),
+                    (_, Some(plan)) => {
+                        let cp = lock(plan);
+                        for (i, v) in raw.iter_mut().enumerate() {
+                            v.clear();
+                            v.extend_from_slice(cp.plan.output(i));
+                        }
+                        self.last_native = Some(f.key.clone());
+                        Ok(())
                     }
-                    self.last_native = Some(f.key.clone());
-                    Ok(())
+                    (_, None) => Err(cleared()),
                 }
-                (_, None) => Err(cleared()),
-            },
+            }
             // Computed at submission, into the readback vectors.
             Runtime::Reference => Ok(()),
         };
@@ -889,7 +894,12 @@ impl Engine {
             self.native_plans
                 .insert(key.clone(), Arc::new(Mutex::new(plan)));
         }
-        let shared = self.native_plans.get(key).expect("plan just built").clone();
+        // `get_mut` marks the plan as recently used.
+        let shared = self
+            .native_plans
+            .get_mut(key)
+            .expect("plan just built")
+            .clone();
         {
             let mut cp = lock(&shared);
             let cp = &mut *cp;

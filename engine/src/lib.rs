@@ -34,6 +34,6 @@ pub use engine::{
 };
 pub use error::{Error, Result};
 pub use frame::{Frame, FrameLayout, PixelFormat};
-pub use geometry::{DepthImage, Intrinsics, Plan, PlanOptions};
+pub use geometry::{DepthEncoding, DepthImage, DepthLayout, Intrinsics, Plan, PlanOptions};
 pub use pipeline::{Conditioning, InferOptions};
 pub use submission::Pending;

@@ -123,7 +123,10 @@ impl Future for Collecting<'_> {
         let Some(pending) = &this.pending else {
             return Poll::Ready(Ok(()));
         };
-        match this.engine.poll_collect(pending, this.out, Some(cx.waker())) {
+        match this
+            .engine
+            .poll_collect(pending, this.out, Some(cx.waker()))
+        {
             Ok(false) => Poll::Pending,
             done => {
                 this.pending = None;

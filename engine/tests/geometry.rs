@@ -596,3 +596,78 @@ fn the_safe_prefix_ends_where_the_body_comes_within_the_margin() {
     let s = score_path(&stub, Vec3::new(4.0, 0.0, 0.0), &obstacles, &o).unwrap();
     assert!(s.safe && (s.safe_length - 1.0).abs() < 1e-4, "{s:?}");
 }
+
+/// Camera depth bytes: u16 millimetres and f32 metres, either byte order, rows with padding,
+/// each decoded to the same metres as the packed image; bad layouts are errors that say
+/// what is wrong.
+#[test]
+fn depth_bytes_with_a_row_stride_decode_to_metres() {
+    let (w, h) = (5usize, 3usize);
+    let mm: Vec<u16> = (0..w * h).map(|i| 500 + 137 * i as u16).collect();
+    let want: Vec<f32> = mm.iter().map(|&v| v as f32 / 1000.0).collect();
+    for encoding in [DepthEncoding::MillimetresU16, DepthEncoding::MetresF32] {
+        for big_endian in [false, true] {
+            for pad in [0usize, 3, 8] {
+                let bpp = encoding.bytes_per_pixel();
+                let stride = w * bpp + pad;
+                let mut bytes = vec![0xAAu8; stride * h];
+                for (i, &v) in mm.iter().enumerate() {
+                    let at = (i / w) * stride + (i % w) * bpp;
+                    let px: Vec<u8> = match (encoding, big_endian) {
+                        (DepthEncoding::MillimetresU16, false) => v.to_le_bytes().to_vec(),
+                        (DepthEncoding::MillimetresU16, true) => v.to_be_bytes().to_vec(),
+                        (DepthEncoding::MetresF32, false) => {
+                            (v as f32 / 1000.0).to_le_bytes().to_vec()
+                        }
+                        (DepthEncoding::MetresF32, true) => {
+                            (v as f32 / 1000.0).to_be_bytes().to_vec()
+                        }
+                    };
+                    bytes[at..at + bpp].copy_from_slice(&px);
+                }
+                let layout = DepthLayout {
+                    row_stride: stride,
+                    big_endian,
+                    ..DepthLayout::packed(w, h, encoding)
+                };
+                // The last row needs no padding after it.
+                let d = DepthImage::from_bytes(&layout, &bytes[..stride * h - pad]).unwrap();
+                assert_eq!((d.width, d.height), (w, h));
+                assert_eq!(
+                    d.metres, want,
+                    "{encoding:?} big-endian {big_endian} pad {pad}"
+                );
+                let mut reused = DepthImage::from_metres(1, 1, vec![0.0]).unwrap();
+                reused.fill_from_bytes(&layout, &bytes).unwrap();
+                assert_eq!(reused, d);
+            }
+        }
+    }
+    let layout = DepthLayout::packed(w, h, DepthEncoding::MillimetresU16);
+    let short = DepthLayout {
+        row_stride: 9,
+        ..layout
+    };
+    let e = DepthImage::from_bytes(&short, &[0; 100])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("stride") && e.contains("shorter than a row"),
+        "{e}"
+    );
+    let e = DepthImage::from_bytes(&layout, &[0; 29])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("at least 30 bytes"), "{e}");
+    let huge = DepthLayout {
+        row_stride: usize::MAX,
+        ..layout
+    };
+    assert!(DepthImage::from_bytes(&huge, &[0; 30]).is_err());
+    let e = DepthEncoding::from_ros("rgb8").unwrap_err().to_string();
+    assert!(e.contains("16UC1") && e.contains("32FC1"), "{e}");
+    assert_eq!(
+        DepthEncoding::from_ros("16UC1").unwrap(),
+        DepthEncoding::MillimetresU16
+    );
+}

@@ -80,7 +80,8 @@ pub fn goal_candidates(
             smoothed(&p, teacher, (i % size) as i32, (i / size) as i32) >= o.goal_min_traversability
         })
         .filter_map(|i| {
-            goal_score(&p, teacher, i, start.y).map(|s| (Vec2::new((i % size) as f32, (i / size) as f32), s))
+            goal_score(&p, teacher, i, start.y)
+                .map(|s| (Vec2::new((i % size) as f32, (i / size) as f32), s))
         })
         .collect();
     let best = scored.iter().map(|s| s.1).fold(0.0f32, f32::max);

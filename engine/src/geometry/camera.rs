@@ -153,6 +153,108 @@ impl DepthRange {
     }
 }
 
+/// How a camera encodes depth: the two encodings ROS depth cameras publish.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum DepthEncoding {
+    /// `u16` millimetres, 0 for no return (`16UC1`, RealSense's aligned depth).
+    MillimetresU16,
+    /// `f32` metres, NaN or 0 for no return (`32FC1`).
+    MetresF32,
+}
+
+impl DepthEncoding {
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            DepthEncoding::MillimetresU16 => 2,
+            DepthEncoding::MetresF32 => 4,
+        }
+    }
+
+    /// From a ROS `sensor_msgs/Image` encoding name (`16UC1`, `mono16`, `32FC1`).
+    pub fn from_ros(encoding: &str) -> Result<Self> {
+        match encoding {
+            "16UC1" | "mono16" => Ok(DepthEncoding::MillimetresU16),
+            "32FC1" => Ok(DepthEncoding::MetresF32),
+            other => Err(Error::InvalidValue {
+                what: "depth encoding".into(),
+                detail: format!("`{other}`; depth must be 16UC1 (millimetres) or 32FC1 (metres)"),
+            }),
+        }
+    }
+}
+
+/// The layout of a camera's depth bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct DepthLayout {
+    pub width: usize,
+    pub height: usize,
+    /// Bytes from one row's start to the next's, at least `width * bytes_per_pixel`.
+    pub row_stride: usize,
+    pub encoding: DepthEncoding,
+    pub big_endian: bool,
+}
+
+impl DepthLayout {
+    /// Tightly packed rows, little-endian.
+    pub fn packed(width: usize, height: usize, encoding: DepthEncoding) -> Self {
+        DepthLayout {
+            width,
+            height,
+            row_stride: width * encoding.bytes_per_pixel(),
+            encoding,
+            big_endian: false,
+        }
+    }
+
+    /// Checks the layout and that `len` bytes hold it.
+    pub fn check(&self, len: usize) -> Result<()> {
+        let too_large = || Error::InvalidValue {
+            what: "depth image size".into(),
+            detail: format!(
+                "{}x{} with a {}-byte stride overflows the address space",
+                self.width, self.height, self.row_stride
+            ),
+        };
+        let row = self
+            .width
+            .checked_mul(self.encoding.bytes_per_pixel())
+            .ok_or_else(too_large)?;
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::InvalidValue {
+                what: "depth image size".into(),
+                detail: format!("{}x{}: need at least 1x1", self.width, self.height),
+            });
+        }
+        if self.row_stride < row {
+            return Err(Error::InvalidValue {
+                what: "depth row stride".into(),
+                detail: format!(
+                    "{} bytes is shorter than a row ({} pixels x {} bytes = {row}); give the \
+                     distance between row starts in bytes",
+                    self.row_stride,
+                    self.width,
+                    self.encoding.bytes_per_pixel()
+                ),
+            });
+        }
+        let needed = (self.height - 1)
+            .checked_mul(self.row_stride)
+            .and_then(|b| b.checked_add(row))
+            .ok_or_else(too_large)?;
+        if len < needed {
+            return Err(Error::Shape {
+                what: "depth bytes".into(),
+                expected: format!(
+                    "at least {needed} bytes ({} rows {} bytes apart, {row} bytes each)",
+                    self.height, self.row_stride
+                ),
+                got: format!("{len} bytes"),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// A depth image in metres along the optical axis (z-depth, as RealSense and most RGB-D
 /// cameras report), row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -185,6 +287,52 @@ impl DepthImage {
             height,
             millimetres.iter().map(|&d| d as f32 / 1000.0).collect(),
         )
+    }
+
+    /// A camera's depth bytes as it delivers them: `u16` millimetres or `f32` metres, rows
+    /// `layout.row_stride` bytes apart (ROS `sensor_msgs/Image` `16UC1` / `32FC1` with its
+    /// `step` and `is_bigendian`).
+    pub fn from_bytes(layout: &DepthLayout, bytes: &[u8]) -> Result<Self> {
+        let mut d = DepthImage {
+            width: 0,
+            height: 0,
+            metres: Vec::new(),
+        };
+        d.fill_from_bytes(layout, bytes)?;
+        Ok(d)
+    }
+
+    /// [`DepthImage::from_bytes`] into this image, reusing its buffer: no allocation once
+    /// it has held an image of the size.
+    pub fn fill_from_bytes(&mut self, layout: &DepthLayout, bytes: &[u8]) -> Result<()> {
+        layout.check(bytes.len())?;
+        let (w, h) = (layout.width, layout.height);
+        self.metres.clear();
+        self.metres.reserve(w * h);
+        for row in bytes.chunks(layout.row_stride).take(h) {
+            let row = &row[..w * layout.encoding.bytes_per_pixel()];
+            match (layout.encoding, layout.big_endian) {
+                (DepthEncoding::MillimetresU16, false) => self.metres.extend(
+                    row.chunks_exact(2)
+                        .map(|c| u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0),
+                ),
+                (DepthEncoding::MillimetresU16, true) => self.metres.extend(
+                    row.chunks_exact(2)
+                        .map(|c| u16::from_be_bytes([c[0], c[1]]) as f32 / 1000.0),
+                ),
+                (DepthEncoding::MetresF32, false) => self.metres.extend(
+                    row.chunks_exact(4)
+                        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),
+                ),
+                (DepthEncoding::MetresF32, true) => self.metres.extend(
+                    row.chunks_exact(4)
+                        .map(|c| f32::from_be_bytes([c[0], c[1], c[2], c[3]])),
+                ),
+            }
+        }
+        self.width = w;
+        self.height = h;
+        Ok(())
     }
 
     pub fn valid_count(&self, range: &DepthRange) -> usize {

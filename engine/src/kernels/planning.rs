@@ -13,12 +13,7 @@ pub fn select_goal(
     request: &TensorId,
     p: &GoalParams,
 ) -> Result<TensorId> {
-    planning_check(
-        g.shape_of(*traversability),
-        g.shape_of(*request),
-        None,
-        p,
-    )?;
+    planning_check(g.shape_of(*traversability), g.shape_of(*request), None, p)?;
     let goal = g.activation("goal", &[4]);
     dispatch(
         g,
