@@ -479,6 +479,31 @@ impl Engine {
     /// here). Collect it with [`Engine::try_collect`] (never blocks) or
     /// [`Engine::collect`] (waits up to a deadline). One inference is in flight per engine:
     /// submitting another before collecting is an error.
+    ///
+    /// ```
+    /// # use embodied_diffusion::*;
+    /// # use std::time::Duration;
+    /// # fn main() -> Result<()> {
+    /// let options = EngineOptions { backend: BackendChoice::Cpu, ..Default::default() };
+    /// let mut engine = Engine::random(Preset::Tiny, 0, &options)?;
+    /// let rgb = vec![90u8; 64 * 48 * 3];
+    /// let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], embodiment: "ugv" };
+    /// let o = InferOptions { candidates: 1, steps: 2, ..Default::default() };
+    /// let mut prediction = Prediction::default();
+    ///
+    /// let pending = engine.submit(&Frame::rgb8(64, 48, &rgb), &state, &o)?;
+    /// // ... the control loop goes on; later, without blocking:
+    /// if !engine.try_collect(&pending, &mut prediction)? {
+    ///     // Or wait, but never longer than the control period allows.
+    ///     match engine.collect(&pending, Duration::from_secs(10), &mut prediction) {
+    ///         Err(Error::Timeout { .. }) => { /* still in flight: keep the last plan */ }
+    ///         other => other?,
+    ///     }
+    /// }
+    /// assert_eq!(prediction.heatmaps.len(), 1);
+    /// # Ok(())
+    /// # }
+    /// ```
     pub fn submit(
         &mut self,
         frame: &Frame<'_>,
@@ -523,6 +548,23 @@ impl Engine {
 
     /// [`Engine::infer`] as a future that never blocks its executor (tokio, a browser's
     /// event loop): woken by the device or the thread pool when the result is ready.
+    ///
+    /// ```
+    /// # use embodied_diffusion::*;
+    /// # fn main() -> Result<()> {
+    /// # let options = EngineOptions { backend: BackendChoice::Cpu, ..Default::default() };
+    /// # let mut engine = Engine::random(Preset::Tiny, 0, &options)?;
+    /// # let rgb = vec![90u8; 64 * 48 * 3];
+    /// # let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], embodiment: "ugv" };
+    /// # let o = InferOptions { candidates: 1, steps: 2, ..Default::default() };
+    /// // In an async task (tokio::spawn, wasm_bindgen_futures::spawn_local, ...):
+    /// let plan = pollster::block_on(async {
+    ///     engine.infer_async(&Frame::rgb8(64, 48, &rgb), &state, &o).await
+    /// })?;
+    /// # assert_eq!(plan.heatmaps.len(), 1);
+    /// # Ok(())
+    /// # }
+    /// ```
     pub async fn infer_async(
         &mut self,
         frame: &Frame<'_>,
@@ -1071,6 +1113,34 @@ impl Prediction {
     /// Lifts the candidates to 3D through a depth image of the same frame and selects one.
     /// `camera_to_base` maps the camera's optical frame into the robot's base frame (see
     /// [`crate::geometry::camera_to_base_from_state`] when there is no calibration).
+    ///
+    /// ```
+    /// # use embodied_diffusion::*;
+    /// # use embodied_diffusion::geometry::camera_to_base_from_state;
+    /// # fn main() -> Result<()> {
+    /// # let options = EngineOptions { backend: BackendChoice::Cpu, ..Default::default() };
+    /// # let mut engine = Engine::random(Preset::Tiny, 0, &options)?;
+    /// # let rgb = vec![90u8; 64 * 48 * 3];
+    /// let pose = [0.0, 0.0, 0.3, 0.0, 0.0, 0.0];
+    /// # let state = RobotState { pose, embodiment: "ugv" };
+    /// # let o = InferOptions { candidates: 2, steps: 2, ..Default::default() };
+    /// let prediction = engine.infer(&Frame::rgb8(64, 48, &rgb), &state, &o)?;
+    /// // The camera's aligned depth as it arrives: u16 millimetres, rows 136 bytes apart.
+    /// let mm: Vec<u8> = (0..48).flat_map(|_| [0xB8, 0x0B].repeat(64).into_iter().chain([0; 8]))
+    ///     .collect(); // 3000 mm everywhere
+    /// let depth = DepthImage::from_bytes(
+    ///     &DepthLayout { row_stride: 136, ..DepthLayout::packed(64, 48, DepthEncoding::MillimetresU16) },
+    ///     &mm,
+    /// )?;
+    /// let k = Intrinsics { fx: 40.0, fy: 40.0, cx: 31.5, cy: 23.5, width: 64, height: 48 };
+    /// let plan = prediction.plan(&depth, &k, &camera_to_base_from_state(&pose)?, &PlanOptions::ground(0.3))?;
+    /// match plan.selected_candidate() {
+    ///     Some(path) => println!("follow {} waypoints (metres, base frame)", path.waypoints_base.len()),
+    ///     None => println!("no safe path: stop, turn and plan again"),
+    /// }
+    /// # Ok(())
+    /// # }
+    /// ```
     pub fn plan(
         &self,
         depth: &crate::geometry::DepthImage,

@@ -128,7 +128,19 @@ impl<'a> Frame<'a> {
         }
     }
 
-    /// Any supported format, rows `row_stride` bytes apart.
+    /// Any supported format, rows `row_stride` bytes apart: a camera's buffer as it
+    /// arrives, converted on the device (or in the native backend's preprocessing).
+    ///
+    /// ```
+    /// use embodied_diffusion::{Frame, PixelFormat};
+    /// // A 640x480 BGRA8 image whose rows are padded to 2688 bytes (ROS `step`).
+    /// let bytes = vec![0u8; 2688 * 480];
+    /// let frame = Frame::new(640, 480, PixelFormat::Bgra8, 2688, &bytes);
+    /// assert!(frame.checked_bytes().is_ok());
+    /// // A stride shorter than a row is an error that says so.
+    /// let e = Frame::new(640, 480, PixelFormat::Bgra8, 2000, &bytes).checked_bytes();
+    /// assert!(e.unwrap_err().to_string().contains("stride"));
+    /// ```
     pub fn new(
         width: usize,
         height: usize,

@@ -1,39 +1,96 @@
-//! EmbodiedDiffusion: a GPU inference engine (wgpu + hand-written WGSL) for
-//! traversability-guided visual diffusion navigation.
+//! EmbodiedDiffusion: an inference engine (wgpu + hand-written WGSL, and a native CPU
+//! backend) for traversability-guided visual diffusion navigation.
 //!
-//! - [`ops`]: the op set, its parameter blocks and shape rules, and the [`ops::Backend`]
-//!   trait that networks are written against;
-//! - [`gpu`]: device context, the recording [`gpu::Graph`] and the executable [`gpu::GpuPlan`];
-//! - [`kernels`]: GPU wrappers, one per WGSL kernel, that record dispatches;
-//! - [`cpu`]: CPU mirrors of the kernels, loop for loop, and the CPU reference backend;
-//! - [`native`]: the fast CPU backend (SIMD GEMM, threads), recorded into a plan like the GPU's;
-//! - [`geometry`]: heatmaps -> waypoints -> 3D paths through depth, and candidate selection.
+//! From one RGB frame and the robot's camera pose, an [`Engine`] predicts a traversability
+//! map, picks a goal and denoises K candidate trajectory heatmaps; a [`Prediction`] lifts
+//! them through a depth image into 3D paths and selects one ([`Prediction::plan`]).
+//!
+//! ```
+//! use embodied_diffusion::{
+//!     BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState,
+//! };
+//!
+//! # fn main() -> embodied_diffusion::Result<()> {
+//! let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/../weights/default.safetensors");
+//! let options = EngineOptions {
+//!     backend: BackendChoice::Cpu, // `Auto` (the default): a hardware GPU, else the CPU
+//!     ..Default::default()
+//! };
+//! let mut engine = Engine::load(weights, &options)?;
+//! let rgb = vec![128u8; 160 * 120 * 3]; // a camera frame, tightly packed RGB8
+//! let state = RobotState {
+//!     pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], // x, y, z, roll, pitch, yaw
+//!     embodiment: "ugv",
+//! };
+//! let o = InferOptions {
+//!     candidates: 2,
+//!     steps: 4,
+//!     ..Default::default() // the method's settings: K = 4, 20 DDIM steps
+//! };
+//! let prediction = engine.infer(&Frame::rgb8(160, 120, &rgb), &state, &o)?;
+//! assert_eq!(prediction.heatmaps.len(), 2);
+//! assert_eq!(prediction.traversability.len(), 64 * 64);
+//! # Ok(())
+//! # }
+//! ```
+//!
+//! - Frames in the camera's own layout: [`Frame`] ([`PixelFormat`] RGB8, BGR8, RGBA8,
+//!   BGRA8 with a row stride); depth as it arrives: [`DepthImage::from_bytes`].
+//! - Blocking ([`Engine::infer`], [`Engine::infer_into`]), non-blocking
+//!   ([`Engine::submit`], [`Engine::try_collect`], [`Engine::collect`] with a deadline) and
+//!   async ([`Engine::infer_async`]) inference.
+//! - An application's own wgpu device: [`GpuContext::from_device`], [`Engine::on_runtime`].
+//! - Paths: [`geometry`].
+//!
+//! The engine's internals (kernels and their CPU mirrors, the op set, the model modules)
+//! are public only with the `internals` feature, which the workspace's own tools
+//! (conformance tests, training, evaluation, benchmarks) enable. It is not a stable API.
 
-pub mod cost;
-pub mod cpu;
-pub mod engine;
-pub mod error;
-pub mod frame;
+mod engine;
+mod error;
+mod frame;
 pub mod geometry;
-pub mod gpu;
-pub mod kernels;
-pub mod model;
-pub mod native;
-pub mod ops;
-pub mod pipeline;
-pub mod plan_cache;
-pub mod rng;
-pub mod sampler;
-pub mod shaders;
-pub mod submission;
-pub mod uniforms;
-pub mod weights;
+mod submission;
+
+/// Declares modules that are public with the `internals` feature and private otherwise.
+macro_rules! internal_modules {
+    ($($name:ident),* $(,)?) => {$(
+        #[cfg(feature = "internals")]
+        #[doc(hidden)]
+        pub mod $name;
+        #[cfg(not(feature = "internals"))]
+        #[allow(dead_code, unused_imports)]
+        mod $name;
+    )*};
+}
+
+internal_modules!(
+    cost, cpu, gpu, kernels, model, native, ops, pipeline, plan_cache, rng, sampler, shaders,
+    uniforms, weights,
+);
+
+/// The glam version the geometry API speaks (`Vec2`, `Vec3`, `Affine3A`).
+pub use glam;
 
 pub use engine::{
-    BackendChoice, Engine, EngineOptions, Prediction, Resources, RobotState, Runtime,
+    BackendChoice, Engine, EngineOptions, Prediction, Resources, RobotState, Runtime, Timings,
+    IMAGENET_MEAN, IMAGENET_STD,
 };
 pub use error::{Error, Result};
 pub use frame::{Frame, FrameLayout, PixelFormat};
 pub use geometry::{DepthEncoding, DepthImage, DepthLayout, Intrinsics, Plan, PlanOptions};
+pub use gpu::{AdapterReport, GemmTiling, GpuContext, GpuOptions, PlanStats, Tuning, TuningChoice};
+pub use model::network::{Network, NetworkConfig, Preset, StateNormalization};
+pub use native::{NativeOptions, NativePlanStats, OpTime};
 pub use pipeline::{Conditioning, InferOptions};
+pub use sampler::{PredictionType, SamplerKind};
 pub use submission::Pending;
+
+/// The model's configuration types, as read from a weights file's metadata
+/// ([`NetworkConfig`]).
+pub mod config {
+    pub use crate::model::dinov2::Dinov2Config;
+    pub use crate::model::student::StudentConfig;
+    pub use crate::model::unet::{DownBlockType, UNetConfig, UpBlockType};
+    pub use crate::sampler::{SchedulerConfig, TimestepSpacing};
+}

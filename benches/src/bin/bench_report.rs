@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 use clap::Parser;
 use embodied_diffusion::cost::inference_cost;
-use embodied_diffusion::engine::Timings;
+use embodied_diffusion::Timings;
 use embodied_diffusion::gpu::{GemmTiling, GpuOptions, Tuning, TuningChoice};
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::pipeline::InferOptions;

@@ -57,9 +57,10 @@ impl Preset {
     }
 }
 
-/// Per-embodiment normalisation of the 6-D camera state.
+/// One embodiment's normalisation of the 6-D camera state (its statistics in the training
+/// data), keyed by the embodiment's name in [`NetworkConfig::embodiments`].
 #[derive(Debug, Clone, PartialEq)]
-pub struct Embodiment {
+pub struct StateNormalization {
     pub state_mean: [f32; STATE_DIM],
     pub state_std: [f32; STATE_DIM],
 }
@@ -73,22 +74,22 @@ pub struct NetworkConfig {
     pub student: StudentConfig,
     pub unet: UNetConfig,
     pub scheduler: SchedulerConfig,
-    pub embodiments: BTreeMap<String, Embodiment>,
+    pub embodiments: BTreeMap<String, StateNormalization>,
 }
 
-fn default_embodiments() -> BTreeMap<String, Embodiment> {
+fn default_embodiments() -> BTreeMap<String, StateNormalization> {
     let pi = std::f32::consts::PI;
     BTreeMap::from([
         (
             "ugv".to_string(),
-            Embodiment {
+            StateNormalization {
                 state_mean: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0],
                 state_std: [2.0, 2.0, 0.05, 0.05, 0.05, pi],
             },
         ),
         (
             "uav".to_string(),
-            Embodiment {
+            StateNormalization {
                 state_mean: [0.0, 0.0, 1.25, 0.0, 0.0, 0.0],
                 state_std: [2.0, 2.0, 0.25, 0.1, 0.1, pi],
             },
@@ -214,7 +215,7 @@ impl NetworkConfig {
                 v.try_into()
                     .map_err(|_| bad(format!("embodiments.{name}.{key} must be 6 numbers")))
             };
-            let emb = Embodiment {
+            let emb = StateNormalization {
                 state_mean: vec6("state_mean")?,
                 state_std: vec6("state_std")?,
             };
@@ -306,8 +307,11 @@ impl NetworkConfig {
 #[derive(Debug, Clone)]
 pub struct Network {
     pub config: NetworkConfig,
+    #[doc(hidden)]
     pub backbone: Dinov2,
+    #[doc(hidden)]
     pub student: Student,
+    #[doc(hidden)]
     pub unet: UNet,
 }
 
@@ -446,6 +450,7 @@ impl Network {
     }
 
     /// Backbone and student on normalised pixels [B, 3, H, W] and normalised states [B, 6].
+    #[doc(hidden)]
     pub fn perceive<B: Backend>(
         &self,
         be: &mut B,
