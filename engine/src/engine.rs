@@ -35,6 +35,11 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// Which backend runs inference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "snake_case")
+)]
 pub enum BackendChoice {
     /// A wgpu adapter, software ones (lavapipe, llvmpipe) included; fails without one.
     Gpu,
@@ -64,6 +69,11 @@ impl BackendChoice {
 }
 
 #[derive(Debug, Clone, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct EngineOptions {
     pub backend: BackendChoice,
     pub gpu: GpuOptions,

@@ -6,6 +6,11 @@ use crate::error::{Error, Result};
 
 /// How a pixel's bytes are laid out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "snake_case")
+)]
 pub enum PixelFormat {
     #[default]
     Rgb8,

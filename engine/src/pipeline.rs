@@ -14,6 +14,11 @@ use crate::weights::HostTensor;
 
 /// Options of one inference.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct InferOptions {
     /// Number of candidate trajectories K.
     pub candidates: usize,
@@ -40,6 +45,11 @@ pub struct InferOptions {
 /// The UNet's conditioning channels beside x_t. Turning one off feeds zeros in its place:
 /// an inference-time input ablation of weights trained with both (closed-loop evaluation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct Conditioning {
     /// The start-goal map S_g.
     pub start_goal: bool,

@@ -16,13 +16,71 @@ pub enum TimestepSpacing {
     Linspace,
 }
 
+/// Serialised as `"ddim"` (eta 0), `"ddpm"`, or `{"ddim": {"eta": 0.5}}`.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(from = "serde_repr::Sampler", into = "serde_repr::Sampler")
+)]
 pub enum SamplerKind {
     Ddpm,
     /// DDIM with stochasticity `eta` (0: deterministic).
     Ddim {
         eta: f32,
     },
+}
+
+impl Default for SamplerKind {
+    /// Deterministic DDIM, the method's sampler.
+    fn default() -> Self {
+        SamplerKind::Ddim { eta: 0.0 }
+    }
+}
+
+#[cfg(feature = "serde")]
+mod serde_repr {
+    #[derive(serde::Serialize, serde::Deserialize)]
+    #[serde(rename_all = "snake_case")]
+    pub enum Name {
+        Ddim,
+        Ddpm,
+    }
+
+    #[derive(serde::Serialize, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct Ddim {
+        pub eta: f32,
+    }
+
+    #[derive(serde::Serialize, serde::Deserialize)]
+    #[serde(untagged)]
+    pub enum Sampler {
+        Name(Name),
+        Ddim { ddim: Ddim },
+    }
+
+    impl From<Sampler> for super::SamplerKind {
+        fn from(s: Sampler) -> Self {
+            match s {
+                Sampler::Name(Name::Ddim) => super::SamplerKind::Ddim { eta: 0.0 },
+                Sampler::Name(Name::Ddpm) => super::SamplerKind::Ddpm,
+                Sampler::Ddim { ddim } => super::SamplerKind::Ddim { eta: ddim.eta },
+            }
+        }
+    }
+
+    impl From<super::SamplerKind> for Sampler {
+        fn from(k: super::SamplerKind) -> Self {
+            match k {
+                super::SamplerKind::Ddpm => Sampler::Name(Name::Ddpm),
+                super::SamplerKind::Ddim { eta } if eta == 0.0 => Sampler::Name(Name::Ddim),
+                super::SamplerKind::Ddim { eta } => Sampler::Ddim {
+                    ddim: Ddim { eta },
+                },
+            }
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -67,14 +67,6 @@ impl GoalUse {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SamplerName {
-    #[default]
-    Ddim,
-    Ddpm,
-}
-
 fn yes() -> bool {
     true
 }
@@ -94,8 +86,9 @@ pub enum PolicyKind {
         candidates: usize,
         #[serde(default = "twenty")]
         steps: usize,
+        /// The engine's own sampler type: `"ddim"`, `"ddpm"` or `{"ddim": {"eta": 0.5}}`.
         #[serde(default)]
-        sampler: SamplerName,
+        sampler: SamplerKind,
         #[serde(default)]
         selection: Selection,
         /// Feed S_g to the UNet (false: zeros, an inference-time input ablation).
@@ -329,10 +322,7 @@ pub fn decide(
             let o = InferOptions {
                 candidates: *candidates,
                 steps: *steps,
-                sampler: match sampler {
-                    SamplerName::Ddim => SamplerKind::Ddim { eta: 0.0 },
-                    SamplerName::Ddpm => SamplerKind::Ddpm,
-                },
+                sampler: *sampler,
                 seed,
                 goal: (!hint).then_some(cell),
                 goal_hint: hint.then_some(cell),

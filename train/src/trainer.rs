@@ -8,12 +8,12 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
-use embodied_diffusion::{IMAGENET_MEAN, IMAGENET_STD};
 use embodied_diffusion::model::network::{NetworkConfig, StateNormalization as StateStats};
 use embodied_diffusion::model::unet::timestep_embedding;
 use embodied_diffusion::ops::preprocess_params;
 use embodied_diffusion::sampler::cosine_alphas_cumprod;
 use embodied_diffusion::FrameLayout;
+use embodied_diffusion::{IMAGENET_MEAN, IMAGENET_STD};
 use embodied_diffusion_scenes::embodiment::EMBODIMENTS;
 use embodied_diffusion_scenes::{Dataset, Sample};
 use rand::{Rng, SeedableRng};

@@ -9,10 +9,10 @@ use std::path::PathBuf;
 
 use clap::Parser;
 use embodied_diffusion::cost::inference_cost;
-use embodied_diffusion::Timings;
 use embodied_diffusion::gpu::{GemmTiling, GpuOptions, Tuning, TuningChoice};
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::pipeline::InferOptions;
+use embodied_diffusion::Timings;
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, RobotState};
 use embodied_diffusion_benches::{gpu, measure_limits, DeviceLimits};
 use serde_json::json;

@@ -122,6 +122,11 @@ pub fn validate_extrinsics(t: &Affine3A) -> Result<()> {
 
 /// The depths that count as measurements; 0, NaN and anything outside are "no return".
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct DepthRange {
     pub min: f32,
     pub max: f32,
@@ -155,6 +160,11 @@ impl DepthRange {
 
 /// How a camera encodes depth: the two encodings ROS depth cameras publish.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "snake_case")
+)]
 pub enum DepthEncoding {
     /// `u16` millimetres, 0 for no return (`16UC1`, RealSense's aligned depth).
     MillimetresU16,

@@ -8,6 +8,11 @@ use super::camera::{validate_depth, validate_extrinsics, DepthImage, DepthRange,
 use crate::error::{Error, Result};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct CloudOptions {
     /// Take every `stride`-th pixel in x and y.
     pub stride: usize,

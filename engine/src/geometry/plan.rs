@@ -13,6 +13,11 @@ use crate::error::{Error, Result};
 
 /// How the robot moves, which decides what counts as an obstacle and where its path lies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "snake_case")
+)]
 pub enum Mobility {
     /// Walks or drives on the floor (quadruped, UGV): the floor is not an obstacle, the path
     /// lies on the floor where the heatmap's pixels see it.
@@ -48,6 +53,11 @@ impl Mobility {
 
 /// How a map cell is lifted to 3D.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct ProjectionOptions {
     /// Radius (pixels) of the window whose median valid depth is taken; doubled up to three
     /// times when the window holds no valid depth.
@@ -68,6 +78,11 @@ impl Default for ProjectionOptions {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
 pub struct PlanOptions {
     pub mobility: Mobility,
     /// Drones: every waypoint keeps the camera's height (x and y come from the depth image).

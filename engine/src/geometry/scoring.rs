@@ -8,6 +8,11 @@ use glam::Vec3;
 use crate::error::{Error, Result};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct ScoreOptions {
     /// Repulsion acts within this distance of an obstacle (metres).
     pub influence: f32,

@@ -17,6 +17,11 @@ use glam::Vec2;
 use crate::error::{Error, Result};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct WaypointOptions {
     /// Number of waypoints (bins along start -> goal).
     pub count: usize,

@@ -9,10 +9,17 @@ use crate::shaders;
 
 /// How to choose the GPU adapter.
 #[derive(Debug, Clone, Default)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct GpuOptions {
     /// Pick the first adapter whose name contains this (case-insensitive), e.g. "llvmpipe".
     pub adapter_name: Option<String>,
     /// Backends to consider. `None`: the `WGPU_BACKEND` environment variable, else all.
+    /// (Not serialised: set it in code, or with `WGPU_BACKEND`.)
+    #[cfg_attr(feature = "serde", serde(skip))]
     pub backends: Option<wgpu::Backends>,
     /// How the GEMM kernels' tiling is chosen (see [`Tuning`]).
     pub tuning: Tuning,

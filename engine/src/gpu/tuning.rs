@@ -19,6 +19,11 @@ use crate::error::{Error, Result};
 
 /// How the GEMM kernels' tiling is chosen.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(rename_all = "snake_case")
+)]
 pub enum Tuning {
     /// [`GemmTiling::default_for`] the adapter's type and the problem's size: no
     /// measurement, the quickest plan build (problems in a loaded table use its choice).

@@ -26,6 +26,11 @@ use kernels::{Scratch, ScratchSize};
 
 /// Options of the native backend.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(default, deny_unknown_fields)
+)]
 pub struct NativeOptions {
     /// Worker threads; 0 = rayon's default (`RAYON_NUM_THREADS`, else one per core).
     pub threads: usize,
