@@ -2,9 +2,10 @@
 //! size, options): on the GPU, each inference is one submission and one readback; on the
 //! native CPU backend, one pass over the recorded kernels that allocates no tensors.
 //!
-//! Threading: `Engine` is `Send` (move it to a worker thread) and `infer` takes `&mut self`;
-//! share one engine across threads behind a `Mutex`, or give each thread its own. `infer`
-//! blocks until the result is read back.
+//! Threading: `Engine` is `Send` (move it to a worker thread) and takes `&mut self`; share
+//! one engine across threads behind a `Mutex`, or give each thread its own. `infer` blocks
+//! until the result is read back; `submit` + `try_collect` / `collect` (with a deadline)
+//! and `infer_async` do not. One inference is in flight per engine.
 
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::task::Waker;

@@ -987,7 +987,7 @@ impl GoalRequest {
         Ok(())
     }
 
-    pub fn to_floats(&self) -> [f32; GOAL_REQUEST_FLOATS] {
+    pub fn to_floats(self) -> [f32; GOAL_REQUEST_FLOATS] {
         let (flag, [x, y]) = match (self.goal, self.hint) {
             (Some(g), _) => (1.0, g),
             (None, Some(h)) => (2.0, h),

@@ -74,7 +74,7 @@ mod serde_repr {
         fn from(k: super::SamplerKind) -> Self {
             match k {
                 super::SamplerKind::Ddpm => Sampler::Name(Name::Ddpm),
-                super::SamplerKind::Ddim { eta } if eta == 0.0 => Sampler::Name(Name::Ddim),
+                super::SamplerKind::Ddim { eta: 0.0 } => Sampler::Name(Name::Ddim),
                 super::SamplerKind::Ddim { eta } => Sampler::Ddim {
                     ddim: Ddim { eta },
                 },
