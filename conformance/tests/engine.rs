@@ -475,6 +475,15 @@ fn engines_share_an_application_device_context_and_network() {
     let (device, queue) =
         pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor::default()))
             .expect("a device with default limits");
+    // Adapter info of another device is refused by name.
+    let other = wgpu::AdapterInfo {
+        name: "another adapter".into(),
+        ..adapter.get_info()
+    };
+    let e = GpuContext::from_device(&other, device.clone(), queue.clone(), &GpuOptions::default())
+        .err()
+        .expect("info of another adapter accepted");
+    assert!(e.to_string().contains("another adapter"), "{e}");
     let ctx = GpuContext::from_device(&adapter.get_info(), device, queue, &GpuOptions::default())
         .unwrap();
     let net = Arc::new(Network::random(Preset::Tiny, 3).unwrap());

@@ -224,6 +224,8 @@ impl GpuContext {
     /// (`Adapter::get_info`): the tuning's defaults depend on the device type. The
     /// device's granted limits bound the kernels' tilings.
     ///
+    /// `info` must describe the device's own adapter (checked: an error names both).
+    ///
     /// The engine installs no uncaptured-error or device-lost handler on a device it did
     /// not create (wgpu keeps one of each, the app's): GPU faults reach the app's handlers,
     /// and [`GpuContext::check`] reports none.
@@ -233,6 +235,19 @@ impl GpuContext {
         queue: wgpu::Queue,
         options: &GpuOptions,
     ) -> Result<Arc<Self>> {
+        let own = device.adapter_info();
+        if (&own.name, own.vendor, own.device, own.backend, own.device_type)
+            != (&info.name, info.vendor, info.device, info.backend, info.device_type)
+        {
+            return Err(Error::InvalidValue {
+                what: "GPU context".into(),
+                detail: format!(
+                    "the adapter info names {} ({:?}) but the device is on {} ({:?}): pass \
+                     `adapter.get_info()` of the adapter that created this device",
+                    info.name, info.backend, own.name, own.backend
+                ),
+            });
+        }
         let features = device.features();
         Self::assemble(
             info,
