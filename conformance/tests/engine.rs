@@ -480,9 +480,14 @@ fn engines_share_an_application_device_context_and_network() {
         name: "another adapter".into(),
         ..adapter.get_info()
     };
-    let e = GpuContext::from_device(&other, device.clone(), queue.clone(), &GpuOptions::default())
-        .err()
-        .expect("info of another adapter accepted");
+    let e = GpuContext::from_device(
+        &other,
+        device.clone(),
+        queue.clone(),
+        &GpuOptions::default(),
+    )
+    .err()
+    .expect("info of another adapter accepted");
     assert!(e.to_string().contains("another adapter"), "{e}");
     let ctx = GpuContext::from_device(&adapter.get_info(), device, queue, &GpuOptions::default())
         .unwrap();
