@@ -409,3 +409,49 @@ pub fn validate_depth(
     }
     Ok(())
 }
+
+/// A world goal as a map cell for [`crate::InferOptions::goal_hint`], for a camera at
+/// `pose` ([x, y, z, roll, pitch, yaw], the engine's state): the goal's own pixel when the
+/// camera sees it in front of it, else a point 2.5 m toward it at the edge of the view (a
+/// goal behind or beside the robot is steered toward). Always inside the map.
+pub fn goal_cell(goal: Vec3, pose: &[f32; 6], k: &Intrinsics, map: usize) -> Vec2 {
+    goal_view(goal, pose, k, map).0
+}
+
+/// [`goal_cell`] and the world point the cell shows: the goal itself when in view, else
+/// the stand-in 2.5 m toward it.
+pub fn goal_view(goal: Vec3, pose: &[f32; 6], k: &Intrinsics, map: usize) -> (Vec2, Vec3) {
+    let world_to_camera = camera_to_world(pose).inverse();
+    let to_cell = |pixel: Vec2| {
+        let m = map as f32;
+        Vec2::new(
+            ((pixel.x + 0.5) * m / k.width as f32 - 0.5).clamp(0.0, m - 1.0),
+            ((pixel.y + 0.5) * m / k.height as f32 - 0.5).clamp(0.0, m - 1.0),
+        )
+    };
+    let in_image = |p: Vec2| {
+        p.x >= 0.0 && p.y >= 0.0 && p.x <= k.width as f32 - 1.0 && p.y <= k.height as f32 - 1.0
+    };
+    let optical = world_to_camera.transform_point3(goal);
+    if let Some(pixel) = k
+        .project(optical)
+        .filter(|&p| optical.z > 0.1 && in_image(p))
+    {
+        return (to_cell(pixel), goal);
+    }
+    let camera = Vec2::new(pose[0], pose[1]);
+    let to_goal = goal.truncate() - camera;
+    let half_fov = (k.width as f32 * 0.5 / k.fx).atan() - 5f32.to_radians();
+    let bearing = (to_goal.y.atan2(to_goal.x) - pose[5] + std::f32::consts::PI)
+        .rem_euclid(std::f32::consts::TAU)
+        - std::f32::consts::PI;
+    let b = pose[5] + bearing.clamp(-half_fov, half_fov);
+    let d = to_goal.length().min(2.5);
+    let toward = Vec3::new(camera.x + d * b.cos(), camera.y + d * b.sin(), goal.z);
+    let optical = world_to_camera.transform_point3(toward);
+    match k.project(optical).filter(|_| optical.z > 0.1) {
+        Some(pixel) => (to_cell(pixel), toward),
+        // Straight down or behind (cannot happen with a level camera): the map's centre.
+        None => (Vec2::splat((map as f32 - 1.0) * 0.5), toward),
+    }
+}

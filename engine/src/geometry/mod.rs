@@ -9,8 +9,8 @@ pub mod scoring;
 pub mod waypoints;
 
 pub use camera::{
-    camera_to_base_from_state, camera_to_world, map_to_pixel, DepthEncoding, DepthImage,
-    DepthLayout, DepthRange, Intrinsics,
+    camera_to_base_from_state, camera_to_world, goal_cell, goal_view, map_to_pixel, DepthEncoding,
+    DepthImage, DepthLayout, DepthRange, Intrinsics,
 };
 pub use cloud::{point_cloud, CloudOptions};
 pub use plan::{

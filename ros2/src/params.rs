@@ -1,0 +1,259 @@
+//! The node's parameters, set as ROS 2 does on the command line: `--ros-args -p name:=value`
+//! (topic names are parameters too). Every parameter has a default; an unknown name or a
+//! bad value is an error that says which and what is accepted.
+
+use embodied_diffusion::glam::{Affine3A, Quat, Vec3};
+use embodied_diffusion::BackendChoice;
+
+/// What the node runs with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Params {
+    pub image_topic: String,
+    pub depth_topic: String,
+    pub camera_info_topic: String,
+    pub odom_topic: String,
+    pub goal_topic: String,
+    pub path_topic: String,
+    pub traversability_topic: String,
+    pub candidates_topic: String,
+    pub diagnostics_topic: String,
+    /// "ugv" or "uav": the state normalisation and the path lifting rules.
+    pub embodiment: String,
+    pub candidates: usize,
+    pub steps: usize,
+    pub backend: BackendChoice,
+    /// The weights file (the shipped one by default).
+    pub weights: String,
+    /// The camera's optical frame in the base frame: x, y, z (m), roll, pitch, yaw (rad) of
+    /// the camera *body* frame (x forward, y left, z up), as `static_transform_publisher`
+    /// takes it.
+    pub camera_to_base: [f32; 6],
+    /// The base frame's name (the published path's `frame_id`).
+    pub base_frame: String,
+    /// Highest planning rate (Hz); the node also never queues frames: it plans on the
+    /// latest RGB-D pair whenever the engine is free.
+    pub planning_rate_hz: f32,
+    /// The largest stamp difference of an RGB and a depth image paired together.
+    pub max_pair_skew_s: f32,
+    pub seed: u32,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Params {
+            image_topic: "/camera/color/image_raw".into(),
+            depth_topic: "/camera/aligned_depth_to_color/image_raw".into(),
+            camera_info_topic: "/camera/color/camera_info".into(),
+            odom_topic: "/odom".into(),
+            goal_topic: "/goal_pose".into(),
+            path_topic: "/embodied_diffusion/path".into(),
+            traversability_topic: "/embodied_diffusion/traversability".into(),
+            candidates_topic: "/embodied_diffusion/candidates".into(),
+            diagnostics_topic: "/diagnostics".into(),
+            embodiment: "ugv".into(),
+            candidates: 4,
+            steps: 20,
+            backend: BackendChoice::Auto,
+            weights: concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../weights/default.safetensors"
+            )
+            .into(),
+            camera_to_base: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0],
+            base_frame: "base_link".into(),
+            planning_rate_hz: 10.0,
+            max_pair_skew_s: 0.05,
+            seed: 0,
+        }
+    }
+}
+
+const NAMES: &[&str] = &[
+    "image_topic",
+    "depth_topic",
+    "camera_info_topic",
+    "odom_topic",
+    "goal_topic",
+    "path_topic",
+    "traversability_topic",
+    "candidates_topic",
+    "diagnostics_topic",
+    "embodiment",
+    "candidates",
+    "steps",
+    "backend",
+    "weights",
+    "camera_to_base",
+    "base_frame",
+    "planning_rate_hz",
+    "max_pair_skew_s",
+    "seed",
+];
+
+impl Params {
+    /// Reads `-p name:=value` pairs after `--ros-args` (other ROS arguments are ignored).
+    pub fn from_args(args: impl IntoIterator<Item = String>) -> Result<Params, String> {
+        let mut p = Params::default();
+        let mut args = args.into_iter().skip_while(|a| a != "--ros-args").skip(1);
+        while let Some(a) = args.next() {
+            if a == "-p" || a == "--param" {
+                let kv = args.next().ok_or("`-p` needs `name:=value` after it")?;
+                let (k, v) = kv
+                    .split_once(":=")
+                    .ok_or_else(|| format!("parameter `{kv}`: write it as name:=value"))?;
+                p.set(k, v)?;
+            }
+        }
+        Ok(p)
+    }
+
+    /// Sets one parameter from its text.
+    pub fn set(&mut self, name: &str, value: &str) -> Result<(), String> {
+        let number = |what: &str| format!("parameter {name}: `{value}` is not {what}");
+        match name {
+            "image_topic" => self.image_topic = topic(name, value)?,
+            "depth_topic" => self.depth_topic = topic(name, value)?,
+            "camera_info_topic" => self.camera_info_topic = topic(name, value)?,
+            "odom_topic" => self.odom_topic = topic(name, value)?,
+            "goal_topic" => self.goal_topic = topic(name, value)?,
+            "path_topic" => self.path_topic = topic(name, value)?,
+            "traversability_topic" => self.traversability_topic = topic(name, value)?,
+            "candidates_topic" => self.candidates_topic = topic(name, value)?,
+            "diagnostics_topic" => self.diagnostics_topic = topic(name, value)?,
+            "embodiment" => self.embodiment = value.to_string(),
+            "candidates" => {
+                self.candidates = value
+                    .parse()
+                    .ok()
+                    .filter(|&k| k > 0)
+                    .ok_or_else(|| number("a count of at least 1"))?
+            }
+            "steps" => {
+                self.steps = value
+                    .parse()
+                    .ok()
+                    .filter(|&n| n > 0)
+                    .ok_or_else(|| number("a step count of at least 1"))?
+            }
+            "backend" => self.backend = BackendChoice::parse(value).map_err(|e| e.to_string())?,
+            "weights" => self.weights = value.to_string(),
+            "camera_to_base" => {
+                let v: Vec<f32> = value
+                    .trim_matches(|c| c == '[' || c == ']')
+                    .split(',')
+                    .map(|s| s.trim().parse::<f32>())
+                    .collect::<Result<_, _>>()
+                    .map_err(|_| number("six numbers [x, y, z, roll, pitch, yaw]"))?;
+                self.camera_to_base = v
+                    .try_into()
+                    .ok()
+                    .filter(|v: &[f32; 6]| v.iter().all(|x| x.is_finite()))
+                    .ok_or_else(|| number("six finite numbers [x, y, z, roll, pitch, yaw]"))?;
+            }
+            "base_frame" => self.base_frame = value.to_string(),
+            "planning_rate_hz" => {
+                self.planning_rate_hz = value
+                    .parse()
+                    .ok()
+                    .filter(|&r: &f32| r.is_finite() && r > 0.0)
+                    .ok_or_else(|| number("a rate above 0 Hz"))?
+            }
+            "max_pair_skew_s" => {
+                self.max_pair_skew_s = value
+                    .parse()
+                    .ok()
+                    .filter(|&s: &f32| s.is_finite() && s >= 0.0)
+                    .ok_or_else(|| number("a non-negative number of seconds"))?
+            }
+            "seed" => self.seed = value.parse().map_err(|_| number("an unsigned integer"))?,
+            other => {
+                return Err(format!(
+                    "unknown parameter `{other}`; the node's parameters are: {}",
+                    NAMES.join(", ")
+                ))
+            }
+        }
+        Ok(())
+    }
+
+    /// The camera's *optical* frame (x right, y down, z forward) in the base frame.
+    pub fn camera_to_base(&self) -> Affine3A {
+        let [x, y, z, roll, pitch, yaw] = self.camera_to_base;
+        let body = Affine3A::from_rotation_translation(
+            Quat::from_euler(embodied_diffusion::glam::EulerRot::ZYX, yaw, pitch, roll),
+            Vec3::new(x, y, z),
+        );
+        body * optical_in_body()
+    }
+}
+
+/// The optical frame in the camera body frame (REP 103: body x forward, y left, z up;
+/// optical z forward, x right, y down).
+pub fn optical_in_body() -> Affine3A {
+    Affine3A::from_mat3(embodied_diffusion::glam::Mat3::from_cols(
+        Vec3::new(0.0, -1.0, 0.0),
+        Vec3::new(0.0, 0.0, -1.0),
+        Vec3::new(1.0, 0.0, 0.0),
+    ))
+}
+
+fn topic(name: &str, value: &str) -> Result<String, String> {
+    let ok = !value.is_empty()
+        && value
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '/' || c == '~');
+    if ok {
+        Ok(value.to_string())
+    } else {
+        Err(format!(
+            "parameter {name}: `{value}` is not a topic name (letters, digits, _ and /)"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ros_style_parameters_set_and_bad_ones_are_named() {
+        let args = [
+            "node",
+            "--ros-args",
+            "-p",
+            "candidates:=2",
+            "-p",
+            "image_topic:=/cam/image",
+            "-p",
+            "backend:=cpu",
+            "-p",
+            "camera_to_base:=[0.1, 0, 0.4, 0, 0.2, 0]",
+        ]
+        .map(String::from);
+        let p = Params::from_args(args).unwrap();
+        assert_eq!(p.candidates, 2);
+        assert_eq!(p.image_topic, "/cam/image");
+        assert_eq!(p.backend, BackendChoice::Cpu);
+        assert_eq!(p.camera_to_base, [0.1, 0.0, 0.4, 0.0, 0.2, 0.0]);
+        let e = Params::default().set("candidate", "2").unwrap_err();
+        assert!(
+            e.contains("unknown parameter `candidate`") && e.contains("candidates"),
+            "{e}"
+        );
+        assert!(Params::default().set("steps", "0").is_err());
+        assert!(Params::default().set("camera_to_base", "1,2").is_err());
+        assert!(Params::default().set("image_topic", "a b").is_err());
+    }
+
+    #[test]
+    fn a_level_forward_camera_looks_along_base_x() {
+        let p = Params::default();
+        let t = p.camera_to_base();
+        // Optical +z (forward) is base +x; optical +x (right) is base -y; the camera 0.3 m up.
+        let forward = t.transform_vector3(Vec3::Z);
+        let right = t.transform_vector3(Vec3::X);
+        assert!((forward - Vec3::X).length() < 1e-6, "{forward}");
+        assert!((right + Vec3::Y).length() < 1e-6, "{right}");
+        assert!((t.translation.z - 0.3).abs() < 1e-6);
+    }
+}
