@@ -1,7 +1,7 @@
 //! The node against an independent DDS implementation: Python `cyclonedds` (Cyclone DDS),
-//! bound to the loopback interface, publishes ROS 2 `Image`, `CameraInfo` and `Odometry`
-//! (with a malformed image and a NaN pose among them) and must receive a `nav_msgs/Path`
-//! stamped with one of its images. The node runs with `ROS_LOCALHOST_ONLY=1` on a domain
+//! bound to the loopback interface, publishes ROS 2 `Image`, `CameraInfo`, `Odometry` and a
+//! goal `PoseStamped` (with a malformed image and a NaN pose among them) and must receive a
+//! `nav_msgs/Path` stamped with one of its images and that frame's traversability image. The node runs with `ROS_LOCALHOST_ONLY=1` on a domain
 //! of its own. The peer waits for discovery matches, not fixed sleeps; the test is bounded.
 //!
 //! The peer's Python: `ED_DDS_PYTHON`, else `target/dds-peer/bin/python` (`.ci/run` makes it:
@@ -125,6 +125,13 @@ fn a_cyclone_dds_peer_gets_a_path_for_its_images() {
     // The path leads ahead of the robot (base x forward), from near the robot.
     let last = poses.last().unwrap();
     assert!(last[0].as_f64().unwrap() > 0.3, "path end {last}");
+    // The traversability map of the same frame: 64x64 32FC1 in [0, 1].
+    let t = &result["traversability"];
+    assert!(
+        t["width"] == 64 && t["height"] == 64 && t["encoding"] == "32FC1" && t["step"] == 256,
+        "traversability {t}"
+    );
+    assert_eq!(t["in_unit_range"], true, "traversability {t}");
     // The malformed image and the NaN pose were logged and skipped; the node kept serving.
     assert!(
         log.contains("skipped a camera message") && log.contains("skipped a odometry message"),

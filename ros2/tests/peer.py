@@ -9,6 +9,7 @@ nav_msgs/Path stamped with one of its images. Prints one JSON line with the resu
 """
 import json
 import math
+import struct
 import os
 import sys
 import time
@@ -158,12 +159,15 @@ def main():
     depth_w = DataWriter(dp, Topic(dp, "rt/camera/aligned_depth_to_color/image_raw", Image), qos=best_effort)
     info_w = DataWriter(dp, Topic(dp, "rt/camera/color/camera_info", CameraInfo), qos=best_effort)
     odom_w = DataWriter(dp, Topic(dp, "rt/odom", Odometry), qos=best_effort)
+    goal_w = DataWriter(dp, Topic(dp, "rt/goal_pose", PoseStamped), qos=best_effort)
     path_r = DataReader(dp, Topic(dp, "rt/embodied_diffusion/path", Path), qos=reliable)
+    trav_r = DataReader(dp, Topic(dp, "rt/embodied_diffusion/traversability", Image), qos=reliable)
 
     # Discovery: every writer matched by the node's reader, the path reader by its writer.
     while time.time() < deadline:
-        if all(len(wr.get_matched_subscriptions()) > 0 for wr in (image_w, depth_w, info_w, odom_w)) \
-                and len(path_r.get_matched_publications()) > 0:
+        if all(len(wr.get_matched_subscriptions()) > 0
+               for wr in (image_w, depth_w, info_w, odom_w, goal_w)) \
+                and all(len(rd.get_matched_publications()) > 0 for rd in (path_r, trav_r)):
             break
         time.sleep(0.05)
     else:
@@ -202,23 +206,23 @@ def main():
         seq += 1
         stamp = Time(sec=1000 + seq, nanosec=0)
         info_w.write(info)
+        # The goal 3 m ahead of the robot, on the floor (odometry frame).
+        goal_w.write(PoseStamped(header=Header(frame_id="odom"),
+                                 pose=Pose(position=Point(x=x + 3.0 * math.cos(yaw),
+                                                          y=y + 3.0 * math.sin(yaw), z=0.0))))
         # A NaN pose first (skipped by the node), then the real one.
         if seq == 1:
             odom_w.write(odometry(float("nan")))
         odom_w.write(odometry(x))
-        if seq == 1:
-            # A malformed image: its data is shorter than height * step.
-            image_w.write(Image(header=Header(stamp=stamp, frame_id="cam"), height=h, width=w,
-                                encoding="rgb8", is_bigendian=0, step=3 * w, data=list(rgb[:100])))
-            depth_w.write(Image(header=Header(stamp=stamp, frame_id="cam"), height=h, width=w,
-                                encoding="16UC1", is_bigendian=0, step=2 * w, data=list(depth)))
-        else:
+        # The first colour image is malformed: its data is shorter than height * step.
+        colour = rgb[:100] if seq == 1 else rgb
+        if seq > 1:
             published_at[stamp.sec] = time.time()
-            image_w.write(Image(header=Header(stamp=stamp, frame_id="cam"), height=h, width=w,
-                                encoding="rgb8", is_bigendian=0, step=3 * w, data=list(rgb)))
-            depth_w.write(Image(header=Header(stamp=stamp, frame_id="cam"), height=h, width=w,
-                                encoding="16UC1", is_bigendian=0, step=2 * w, data=list(depth)))
             sent[stamp.sec] = True
+        for writer, encoding, step, data in ((image_w, "rgb8", 3 * w, colour),
+                                             (depth_w, "16UC1", 2 * w, depth)):
+            writer.write(Image(header=Header(stamp=stamp, frame_id="cam"), height=h, width=w,
+                               encoding=encoding, is_bigendian=0, step=step, data=list(data)))
         t_end = time.time() + 0.5
         while time.time() < t_end:
             for p in path_r.take(10):
@@ -231,6 +235,16 @@ def main():
     if got is None:
         print(json.dumps({"ok": False, "why": "no path within the timeout", "frames": seq}))
         return 1
+    # The traversability map of the same frame.
+    trav = None
+    t_end = time.time() + 5.0
+    while time.time() < t_end and trav is None:
+        for t in trav_r.take(10):
+            if t.header.stamp.sec == got.header.stamp.sec:
+                values = struct.unpack("<%df" % (len(t.data) // 4), bytes(t.data))
+                trav = {"width": t.width, "height": t.height, "encoding": t.encoding,
+                        "step": t.step, "in_unit_range": all(0.0 <= v <= 1.0 for v in values)}
+        time.sleep(0.01)
     print(json.dumps({
         "ok": True,
         "matched_after_s": matched_after,
@@ -239,6 +253,7 @@ def main():
         "poses": [[ps.pose.position.x, ps.pose.position.y, ps.pose.position.z] for ps in got.poses],
         "latency_s": time.time() - published_at[got.header.stamp.sec],
         "frames": seq,
+        "traversability": trav,
     }), flush=True)
     return 0
 
