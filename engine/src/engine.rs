@@ -9,7 +9,9 @@
 
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::task::Waker;
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use web_time::Instant;
 
 use crate::cpu::resample::preprocess_frame as cpu_preprocess;
 use crate::cpu::{CpuBackend, CpuTensor};

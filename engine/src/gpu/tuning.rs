@@ -12,7 +12,7 @@
 
 use std::collections::HashMap;
 use std::num::NonZeroU64;
-use std::time::Instant;
+use web_time::Instant;
 
 use super::context::{GpuContext, PipelineKey};
 use crate::error::{Error, Result};

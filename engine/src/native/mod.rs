@@ -365,7 +365,7 @@ impl NativePlan {
         let mut times: Vec<OpTime> = Vec::new();
         pool.install(|| {
             for i in 0..self.ops.len() {
-                let t0 = std::time::Instant::now();
+                let t0 = web_time::Instant::now();
                 self.run_op(i);
                 let seconds = t0.elapsed().as_secs_f64();
                 let op = self.ops[i].name;
