@@ -32,8 +32,10 @@ use crate::plan_cache::{PlanCache, DEFAULT_PLAN_CAPACITY};
 use crate::sampler::SamplerKind;
 use crate::submission::{next_engine_id, Collecting, Completion, Pending};
 
-/// ImageNet normalisation, as DINOv2 was trained with.
+/// ImageNet normalisation (mean, then standard deviation per RGB channel), as DINOv2 was
+/// trained with.
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+/// See [`IMAGENET_MEAN`].
 pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// Which backend runs inference.
@@ -57,6 +59,7 @@ pub enum BackendChoice {
 }
 
 impl BackendChoice {
+    /// `gpu`, `cpu`, `reference` or `auto`.
     pub fn parse(s: &str) -> Result<Self> {
         match s {
             "gpu" => Ok(BackendChoice::Gpu),
@@ -77,8 +80,11 @@ impl BackendChoice {
     derive(serde::Serialize, serde::Deserialize),
     serde(default, deny_unknown_fields)
 )]
+/// How an engine is opened.
 pub struct EngineOptions {
+    /// Which backend runs inference (default `Auto`).
     pub backend: BackendChoice,
+    /// Which GPU adapter, and how its kernels are tuned.
     pub gpu: GpuOptions,
     /// The native CPU backend's options (threads).
     pub cpu: NativeOptions,
@@ -87,11 +93,14 @@ pub struct EngineOptions {
 /// The robot's camera pose [x, y, z, roll, pitch, yaw] and its embodiment's name.
 #[derive(Debug, Clone, Copy)]
 pub struct RobotState<'a> {
+    /// The camera body's pose [x, y, z, roll, pitch, yaw] (metres, radians; REP 103 axes).
     pub pose: [f32; 6],
+    /// A name the weights hold state statistics for (`ugv`, `uav` in the shipped file).
     pub embodiment: &'a str,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
+/// Where an inference's time went.
 pub struct Timings {
     /// Building the plan (first inference of a frame size and option set only), milliseconds.
     pub plan_build_ms: f64,
@@ -108,6 +117,7 @@ pub struct Timings {
 /// The result of one inference.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Prediction {
+    /// Side of the square maps (64 in the shipped model).
     pub map_size: usize,
     /// Traversability [map_size * map_size] in [0, 1], row-major, row 0 at the top.
     pub traversability: Vec<f32>,
@@ -115,11 +125,14 @@ pub struct Prediction {
     pub heatmaps: Vec<Vec<f32>>,
     /// Start and goal cells (x, y).
     pub start: [f32; 2],
+    /// See `start`.
     pub goal: [f32; 2],
     /// Whether the goal is the caller's cell (its goal, or its hint where traversable),
     /// else chosen from the map.
     pub goal_from_caller: bool,
+    /// Where the inference's time went.
     pub timings: Timings,
+    /// The backend that ran it (see [`Engine::backend_name`]).
     pub backend: String,
 }
 
@@ -211,8 +224,11 @@ struct BuiltNativePlan {
 /// Where inference runs: what [`BackendChoice`] resolves to on this machine.
 #[derive(Clone)]
 pub enum Runtime {
+    /// A wgpu device and the engine's caches on it.
     Gpu(Arc<GpuContext>),
+    /// The native CPU backend's thread pool.
     Native(Arc<rayon::ThreadPool>),
+    /// The kernels' CPU mirrors.
     Reference,
 }
 
@@ -265,9 +281,13 @@ impl Runtime {
 /// GPU resources an engine holds (see `Engine::resources`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Resources {
+    /// Built plans, all backends.
     pub plans: usize,
+    /// Compiled compute pipelines of the GPU context.
     pub pipelines: usize,
+    /// Bind groups the GPU plans hold.
     pub bind_groups: usize,
+    /// Memory the plans hold (GPU buffers, native activations and scratch), bytes.
     pub plan_memory_bytes: u64,
 }
 
@@ -343,6 +363,7 @@ impl Engine {
         Self::new(Network::load(path)?, options)
     }
 
+    /// [`Engine::load`] from a weights file's bytes.
     pub fn load_bytes(bytes: &[u8], options: &EngineOptions) -> Result<Self> {
         Self::new(Network::from_bytes(bytes, "weights bytes")?, options)
     }
@@ -352,6 +373,7 @@ impl Engine {
         Self::new(Network::random(preset, seed)?, options)
     }
 
+    /// The network: its configuration (input size, map size, embodiments) and weights.
     pub fn network(&self) -> &Network {
         &self.network
     }

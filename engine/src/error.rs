@@ -6,7 +6,10 @@ use std::fmt;
 /// The engine's result type.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
+/// What went wrong. The fields hold what the `Display` message names (the input, what was
+/// expected, what was found); match on the variant to react, print it to tell a person.
 #[derive(Debug, Clone, PartialEq)]
+#[allow(missing_docs)] // the fields: see each variant's message in `Display`
 pub enum Error {
     /// No GPU adapter matched the request.
     NoAdapter {

@@ -13,14 +13,18 @@ use crate::error::{Error, Result};
 )]
 pub enum PixelFormat {
     #[default]
+    /// Red, green, blue; 3 bytes per pixel.
     Rgb8,
+    /// Blue, green, red (OpenCV's order); 3 bytes per pixel.
     Bgr8,
     /// Red, green, blue, then an ignored fourth byte (alpha or padding).
     Rgba8,
+    /// Blue, green, red, alpha (alpha ignored); 4 bytes per pixel.
     Bgra8,
 }
 
 impl PixelFormat {
+    /// Every format, in the order of their ROS names.
     pub const ALL: [PixelFormat; 4] = [
         PixelFormat::Rgb8,
         PixelFormat::Bgr8,
@@ -28,6 +32,7 @@ impl PixelFormat {
         PixelFormat::Bgra8,
     ];
 
+    /// 3 or 4.
     pub fn bytes_per_pixel(self) -> usize {
         match self {
             PixelFormat::Rgb8 | PixelFormat::Bgr8 => 3,
@@ -68,8 +73,11 @@ impl PixelFormat {
 /// A frame's geometry without its bytes: what a plan is built for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct FrameLayout {
+    /// Pixels per row.
     pub width: usize,
+    /// Rows.
     pub height: usize,
+    /// How each pixel's bytes are ordered.
     pub format: PixelFormat,
     /// Bytes from the start of one row to the next (at least width x bytes per pixel).
     pub row_stride: usize,
@@ -120,7 +128,9 @@ impl FrameLayout {
 /// One camera frame borrowed from the caller.
 #[derive(Debug, Clone, Copy)]
 pub struct Frame<'a> {
+    /// Size, format and row stride.
     pub layout: FrameLayout,
+    /// The pixels, rows `layout.row_stride` bytes apart.
     pub data: &'a [u8],
 }
 

@@ -46,6 +46,10 @@
 //! are public only with the `internals` feature, which the workspace's own tools
 //! (conformance tests, training, evaluation, benchmarks) enable. It is not a stable API.
 
+// The facade is documented (CI: clippy -D warnings); the internal modules are not held to
+// it (`internal_modules!` allows them), nor are the types re-exported from them yet.
+#![warn(missing_docs)]
+
 mod engine;
 mod error;
 mod frame;
@@ -57,9 +61,10 @@ macro_rules! internal_modules {
     ($($name:ident),* $(,)?) => {$(
         #[cfg(feature = "internals")]
         #[doc(hidden)]
+        #[allow(missing_docs)]
         pub mod $name;
         #[cfg(not(feature = "internals"))]
-        #[allow(dead_code, unused_imports)]
+        #[allow(dead_code, unused_imports, missing_docs)]
         mod $name;
     )*};
 }

@@ -14,11 +14,17 @@ use crate::error::{Error, Result};
 /// Pinhole intrinsics of the original frame (before any resizing for the network).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intrinsics {
+    /// Focal length along x, pixels.
     pub fx: f32,
+    /// Focal length along y, pixels.
     pub fy: f32,
+    /// Principal point x, pixels (0 at the first pixel centre).
     pub cx: f32,
+    /// Principal point y, pixels.
     pub cy: f32,
+    /// Image width the intrinsics are for, pixels.
     pub width: usize,
+    /// Image height, pixels.
     pub height: usize,
 }
 
@@ -128,7 +134,9 @@ pub fn validate_extrinsics(t: &Affine3A) -> Result<()> {
     serde(default, deny_unknown_fields)
 )]
 pub struct DepthRange {
+    /// Nearest valid depth, metres.
     pub min: f32,
+    /// Farthest valid depth, metres.
     pub max: f32,
 }
 
@@ -142,10 +150,12 @@ impl Default for DepthRange {
 }
 
 impl DepthRange {
+    /// Whether `z` is a finite depth inside the range.
     pub fn contains(&self, z: f32) -> bool {
         z.is_finite() && z >= self.min && z <= self.max
     }
 
+    /// Checks 0 < min < max.
     pub fn validate(&self) -> Result<()> {
         if !(self.min.is_finite() && self.max.is_finite() && self.min > 0.0 && self.max > self.min)
         {
@@ -173,6 +183,7 @@ pub enum DepthEncoding {
 }
 
 impl DepthEncoding {
+    /// 2 or 4.
     pub fn bytes_per_pixel(self) -> usize {
         match self {
             DepthEncoding::MillimetresU16 => 2,
@@ -196,11 +207,15 @@ impl DepthEncoding {
 /// The layout of a camera's depth bytes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct DepthLayout {
+    /// Pixels per row.
     pub width: usize,
+    /// Rows.
     pub height: usize,
     /// Bytes from one row's start to the next's, at least `width * bytes_per_pixel`.
     pub row_stride: usize,
+    /// How each pixel is encoded.
     pub encoding: DepthEncoding,
+    /// Whether pixels are big-endian (ROS `is_bigendian`).
     pub big_endian: bool,
 }
 
@@ -269,12 +284,16 @@ impl DepthLayout {
 /// cameras report), row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthImage {
+    /// Pixels per row.
     pub width: usize,
+    /// Rows.
     pub height: usize,
+    /// Depth per pixel, metres, row-major; 0 or NaN where there is no return.
     pub metres: Vec<f32>,
 }
 
 impl DepthImage {
+    /// Depth in metres, `width * height` values, row-major.
     pub fn from_metres(width: usize, height: usize, metres: Vec<f32>) -> Result<Self> {
         if width == 0 || height == 0 || metres.len() != width * height {
             return Err(Error::Shape {
@@ -345,6 +364,7 @@ impl DepthImage {
         Ok(())
     }
 
+    /// Pixels whose depth lies in `range`.
     pub fn valid_count(&self, range: &DepthRange) -> usize {
         self.metres.iter().filter(|&&z| range.contains(z)).count()
     }

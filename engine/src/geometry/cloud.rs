@@ -7,6 +7,7 @@ use glam::{Affine3A, Vec2, Vec3};
 use super::camera::{validate_depth, validate_extrinsics, DepthImage, DepthRange, Intrinsics};
 use crate::error::{Error, Result};
 
+/// How depth pixels become obstacle points.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(
     feature = "serde",
@@ -16,6 +17,7 @@ use crate::error::{Error, Result};
 pub struct CloudOptions {
     /// Take every `stride`-th pixel in x and y.
     pub stride: usize,
+    /// Depths used.
     pub range: DepthRange,
     /// Drop points below this height in the base frame (the floor, for ground robots).
     pub min_height: Option<f32>,

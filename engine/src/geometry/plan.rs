@@ -62,6 +62,7 @@ pub struct ProjectionOptions {
     /// Radius (pixels) of the window whose median valid depth is taken; doubled up to three
     /// times when the window holds no valid depth.
     pub window_radius: usize,
+    /// Depths used.
     pub range: DepthRange,
     /// Pull each point back toward the camera along its ray by this much (metres).
     pub standoff: f32,
@@ -77,6 +78,7 @@ impl Default for ProjectionOptions {
     }
 }
 
+/// How candidates are lifted, checked and scored.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(
     feature = "serde",
@@ -84,14 +86,19 @@ impl Default for ProjectionOptions {
     serde(deny_unknown_fields)
 )]
 pub struct PlanOptions {
+    /// Ground robot or drone: which points are obstacles and how waypoints are lifted.
     pub mobility: Mobility,
     /// Drones: every waypoint keeps the camera's height (x and y come from the depth image).
     /// A drone in altitude hold flies its path level; lifted as they are, the waypoints of
     /// a path drawn over the floor ahead would dive to the floor. Ignored for ground robots.
     pub hold_altitude: bool,
+    /// How heatmaps become waypoints.
     pub waypoints: WaypointOptions,
+    /// How waypoints are lifted through depth.
     pub projection: ProjectionOptions,
+    /// Which depth pixels are obstacles.
     pub cloud: CloudOptions,
+    /// The body and the score.
     pub score: ScoreOptions,
 }
 
@@ -154,28 +161,34 @@ impl PlanOptions {
 /// What became of one candidate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CandidateStatus {
+    /// Lifted and scored (see its score).
     Scored,
     /// The heatmap draws no path.
     NoPath(NoPath),
     /// No valid depth around this waypoint's pixel, even in the widest window.
     NoDepth {
+        /// Index of the waypoint.
         waypoint: usize,
     },
 }
 
+/// One candidate: its waypoints on the map and in 3D, and its score.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CandidatePlan {
+    /// What became of it.
     pub status: CandidateStatus,
     /// Waypoints on the map (cell coordinates), empty without a path.
     pub waypoints_map: Vec<Vec2>,
     /// The same waypoints in the base frame (metres), empty unless all were projected.
     pub waypoints_base: Vec<Vec3>,
+    /// The score, when it was lifted.
     pub score: Option<CandidateScore>,
 }
 
 /// The candidates, each with its 3D path and score, and the one selected.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
+    /// Every candidate, in the order of the heatmaps.
     pub candidates: Vec<CandidatePlan>,
     /// Index of the best-scoring safe candidate (its body keeps the safety margin); `None`
     /// when no candidate is safe. Then the robot should not follow any of them: stop or turn
@@ -186,14 +199,17 @@ pub struct Plan {
     pub best_scored: Option<usize>,
     /// Where every path starts: the robot in the base frame (on the floor for ground robots).
     pub robot: Vec3,
+    /// The goal in the base frame.
     pub goal_base: Vec3,
     /// False when the goal's pixel had no valid depth and the goal was put at the far end of
     /// the depth range along its ray.
     pub goal_depth_valid: bool,
+    /// Obstacle points the clearances were measured against.
     pub obstacle_points: usize,
 }
 
 impl Plan {
+    /// The selected candidate, if one is safe.
     pub fn selected_candidate(&self) -> Option<&CandidatePlan> {
         self.selected.map(|i| &self.candidates[i])
     }

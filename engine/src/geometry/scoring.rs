@@ -7,6 +7,8 @@ use glam::Vec3;
 
 use crate::error::{Error, Result};
 
+/// Options of the potential-field score of a path: goal progress, obstacle repulsion, the
+/// body.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(
     feature = "serde",
@@ -16,6 +18,7 @@ use crate::error::{Error, Result};
 pub struct ScoreOptions {
     /// Repulsion acts within this distance of an obstacle (metres).
     pub influence: f32,
+    /// Weight of goal progress in the score.
     pub goal_weight: f32,
     /// Gain eta of the repulsive potential 0.5 eta (1/d - 1/influence)^2.
     pub repulsion_weight: f32,
@@ -57,6 +60,7 @@ impl Default for ScoreOptions {
 }
 
 impl ScoreOptions {
+    /// Checks the weights, radius and margins.
     pub fn validate(&self) -> Result<()> {
         let all = [
             self.influence,
@@ -98,6 +102,7 @@ pub struct CandidateScore {
     /// Smallest and mean distance from the path's centre line to an obstacle point (the
     /// body's surface is `body_radius` closer); infinite without obstacles.
     pub min_clearance: f32,
+    /// Mean clearance along the path, metres.
     pub mean_clearance: f32,
     /// Fraction of path points with clearance above `safe_clearance`.
     pub safe_fraction: f32,

@@ -16,6 +16,7 @@ use glam::Vec2;
 
 use crate::error::{Error, Result};
 
+/// How a heatmap becomes ordered waypoints.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(
     feature = "serde",
@@ -45,6 +46,7 @@ impl Default for WaypointOptions {
 }
 
 impl WaypointOptions {
+    /// Checks the bins, temperature and thresholds.
     pub fn validate(&self) -> Result<()> {
         let bad = |detail: String| {
             Err(Error::InvalidValue {
@@ -75,11 +77,20 @@ impl WaypointOptions {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum NoPath {
     /// Nothing drawn: the maximum heat is below `min_peak`.
-    Empty { peak: f32 },
+    Empty {
+        /// The maximum heat.
+        peak: f32,
+    },
     /// The heat is (nearly) uniform: maximum minus mean below `min_contrast`.
-    Flat { contrast: f32 },
+    Flat {
+        /// Maximum minus mean heat.
+        contrast: f32,
+    },
     /// The trace is broken: no heat above `min_peak` in this bin along start -> goal.
-    Gap { bin: usize },
+    Gap {
+        /// The bin (0 nearest the start).
+        bin: usize,
+    },
     /// Start and goal coincide, so there is no axis to order along.
     Degenerate,
 }
@@ -98,11 +109,14 @@ impl std::fmt::Display for NoPath {
 /// The waypoints a heatmap draws, or why it draws none.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Waypoints {
+    /// Waypoints on the map, from the start toward the goal.
     Path(Vec<Vec2>),
+    /// No path, and why.
     NoPath(NoPath),
 }
 
 impl Waypoints {
+    /// The waypoints, if the heatmap draws a path.
     pub fn path(&self) -> Option<&[Vec2]> {
         match self {
             Waypoints::Path(p) => Some(p),
