@@ -14,7 +14,7 @@ use embodied_diffusion::native::NativeOptions;
 use embodied_diffusion::{BackendChoice, EngineOptions};
 
 use commands::{conformance, dataset, eval, infer, render_scene, soak, train, tune};
-use options::BackendArg;
+use options::parse_backend;
 
 #[derive(Parser)]
 #[command(
@@ -49,8 +49,8 @@ enum Command {
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// `auto` here: a hardware GPU, else the native CPU backend.
-        #[arg(long, value_enum, default_value = "gpu")]
-        backend: BackendArg,
+        #[arg(long, value_parser = parse_backend, default_value = "gpu")]
+        backend: BackendChoice,
     },
     /// Print the GPU adapter the engine would use.
     Adapter,

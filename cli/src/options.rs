@@ -1,33 +1,25 @@
 //! Arguments shared by several subcommands.
 
-use clap::ValueEnum;
-use embodied_diffusion::model::network::Preset;
+use embodied_diffusion::Preset;
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions};
 
-/// `gpu`: any wgpu adapter, software ones included; `cpu`: the native CPU backend;
-/// `reference`: the kernels' CPU mirrors (slow); `auto`: a hardware GPU, else `cpu`.
-#[derive(Clone, Copy, ValueEnum)]
-pub(crate) enum BackendArg {
-    Gpu,
-    Cpu,
-    Reference,
-    Auto,
+/// `--backend`: the engine's own names (`gpu`: any wgpu adapter, software ones included;
+/// `cpu`: the native CPU backend; `reference`: the kernels' CPU mirrors, slow; `auto`: a
+/// hardware GPU, else `cpu`), parsed by the engine.
+pub(crate) fn parse_backend(s: &str) -> Result<BackendChoice, embodied_diffusion::Error> {
+    BackendChoice::parse(s)
 }
-impl BackendArg {
-    pub(crate) fn choice(self) -> BackendChoice {
-        match self {
-            BackendArg::Gpu => BackendChoice::Gpu,
-            BackendArg::Cpu => BackendChoice::Cpu,
-            BackendArg::Reference => BackendChoice::Reference,
-            BackendArg::Auto => BackendChoice::Auto,
-        }
-    }
 
-    pub(crate) fn options(self, base: &EngineOptions) -> EngineOptions {
-        EngineOptions {
-            backend: self.choice(),
-            ..base.clone()
-        }
+/// `--preset`: `tiny` or `paper`, parsed by the engine.
+pub(crate) fn parse_preset(s: &str) -> Result<Preset, embodied_diffusion::Error> {
+    Preset::parse(s)
+}
+
+/// The base options with the command's backend.
+pub(crate) fn with_backend(base: &EngineOptions, backend: BackendChoice) -> EngineOptions {
+    EngineOptions {
+        backend,
+        ..base.clone()
     }
 }
 
@@ -36,19 +28,5 @@ pub(crate) fn announce(engine: &Engine) {
     eprintln!("backend: {}", engine.selection);
     if let Some(w) = &engine.warning {
         eprintln!("warning: {w}");
-    }
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-pub(crate) enum PresetArg {
-    Tiny,
-    Paper,
-}
-impl PresetArg {
-    pub(crate) fn preset(self) -> Preset {
-        match self {
-            PresetArg::Tiny => Preset::Tiny,
-            PresetArg::Paper => Preset::Paper,
-        }
     }
 }

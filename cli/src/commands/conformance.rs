@@ -2,15 +2,15 @@
 
 use std::path::PathBuf;
 
-use embodied_diffusion::EngineOptions;
 use embodied_diffusion::Runtime;
+use embodied_diffusion::{BackendChoice, EngineOptions};
 use embodied_diffusion_conformance::vectors;
 
 use crate::error::{CliError, Result};
-use crate::options::BackendArg;
+use crate::options::with_backend;
 
-pub(crate) fn run(files: &[PathBuf], backend: BackendArg, base: &EngineOptions) -> Result<()> {
-    let (target, selection) = Runtime::open(&backend.options(base))?;
+pub(crate) fn run(files: &[PathBuf], backend: BackendChoice, base: &EngineOptions) -> Result<()> {
+    let (target, selection) = Runtime::open(&with_backend(base, backend))?;
     eprintln!("backend: {selection}");
     let (mut passed, mut failed) = (0usize, 0usize);
     for f in files {

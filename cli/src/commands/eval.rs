@@ -2,10 +2,10 @@
 
 use std::path::PathBuf;
 
-use embodied_diffusion::{Engine, EngineOptions};
+use embodied_diffusion::{BackendChoice, Engine, EngineOptions};
 
 use crate::error::{CliError, Result};
-use crate::options::{announce, BackendArg};
+use crate::options::{announce, parse_backend, with_backend};
 
 #[derive(clap::Args)]
 pub(crate) struct EvalArgs {
@@ -15,8 +15,8 @@ pub(crate) struct EvalArgs {
     /// Weights for the diffusion policies (default: weights/default.safetensors).
     #[arg(long)]
     weights: Option<PathBuf>,
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendArg,
+    #[arg(long, value_parser = parse_backend, default_value = "auto")]
+    backend: BackendChoice,
     /// Output folder: report.md, episodes.csv, plots/*.png.
     #[arg(long)]
     out: PathBuf,
@@ -30,7 +30,7 @@ pub(crate) fn run(a: &EvalArgs, base: &EngineOptions) -> Result<()> {
             .weights
             .clone()
             .unwrap_or_else(|| PathBuf::from("weights/default.safetensors"));
-        let e = Engine::load(&path, &a.backend.options(base))
+        let e = Engine::load(&path, &with_backend(base, a.backend))
             .map_err(|e| CliError::file(path.display(), e))?;
         announce(&e);
         eprintln!(

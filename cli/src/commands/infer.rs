@@ -8,13 +8,15 @@ use embodied_diffusion::geometry::{
     WaypointOptions, Waypoints,
 };
 use embodied_diffusion::sampler::SamplerKind;
-use embodied_diffusion::{Engine, EngineOptions, Frame, InferOptions, RobotState};
+use embodied_diffusion::{
+    BackendChoice, Engine, EngineOptions, Frame, InferOptions, Preset, RobotState,
+};
 use embodied_diffusion_cli::args::{parse_intrinsics, parse_pair, parse_state};
 use embodied_diffusion_cli::depth;
 use serde_json::json;
 
 use crate::error::{CliError, Result};
-use crate::options::{announce, BackendArg, PresetArg};
+use crate::options::{announce, parse_backend, parse_preset, with_backend};
 use crate::render;
 
 #[derive(clap::Args)]
@@ -25,8 +27,8 @@ pub(crate) struct InferArgs {
     /// `random`: run the pipeline on random (untrained) weights of --preset.
     #[arg(long, value_parser = ["random"], conflicts_with = "weights")]
     init: Option<String>,
-    #[arg(long, value_enum, default_value = "tiny")]
-    preset: PresetArg,
+    #[arg(long, value_parser = parse_preset, default_value = "tiny")]
+    preset: Preset,
     /// RGB frame (PNG or JPEG), any size.
     #[arg(long)]
     image: PathBuf,
@@ -46,8 +48,8 @@ pub(crate) struct InferArgs {
     /// Goal cell x,y on the 64x64 map (default: chosen from the traversability map).
     #[arg(long, value_parser = parse_pair)]
     goal: Option<[f32; 2]>,
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendArg,
+    #[arg(long, value_parser = parse_backend, default_value = "auto")]
+    backend: BackendChoice,
     /// Depth of the same frame: 16-bit PNG in millimetres, or .safetensors with an f32 tensor
     /// `depth` [height, width] in metres. Lifts the candidates to 3D and selects one.
     #[arg(long, requires = "intrinsics")]
@@ -120,11 +122,11 @@ pub(crate) fn plan_json(plan: &Plan) -> serde_json::Value {
 }
 
 pub(crate) fn run(a: &InferArgs, base: &EngineOptions) -> Result<()> {
-    let options = a.backend.options(base);
+    let options = with_backend(base, a.backend);
     let (mut engine, weights_label) = match &a.weights {
         Some(path) => (Engine::load(path, &options)?, path.display().to_string()),
         None => {
-            let preset = a.preset.preset();
+            let preset = a.preset;
             eprintln!("warning: RANDOM (untrained) {} weights: the outputs show the pipeline, not a trained model", preset.name());
             (
                 Engine::random(preset, 0, &options)?,

@@ -2,18 +2,20 @@
 
 use std::path::PathBuf;
 
-use embodied_diffusion::{Engine, EngineOptions, Frame, InferOptions, RobotState};
+use embodied_diffusion::{
+    BackendChoice, Engine, EngineOptions, Frame, InferOptions, Preset, RobotState,
+};
 
 use crate::error::{CliError, Result};
-use crate::options::{announce, BackendArg, PresetArg};
+use crate::options::{announce, parse_backend, parse_preset, with_backend};
 
 #[derive(clap::Args)]
 pub(crate) struct SoakArgs {
     /// Weights file; default: random weights of --preset.
     #[arg(long)]
     weights: Option<PathBuf>,
-    #[arg(long, value_enum, default_value = "tiny")]
-    preset: PresetArg,
+    #[arg(long, value_parser = parse_preset, default_value = "tiny")]
+    preset: Preset,
     /// RGB frame (PNG or JPEG); default: a generated 224x224 pattern.
     #[arg(long)]
     image: Option<PathBuf>,
@@ -25,13 +27,13 @@ pub(crate) struct SoakArgs {
     candidates: usize,
     #[arg(long, default_value_t = 20)]
     steps: usize,
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendArg,
+    #[arg(long, value_parser = parse_backend, default_value = "auto")]
+    backend: BackendChoice,
 }
 
 pub(crate) fn run(a: &SoakArgs, base: &EngineOptions) -> Result<()> {
-    let options = a.backend.options(base);
-    let preset = a.preset.preset();
+    let options = with_backend(base, a.backend);
+    let preset = a.preset;
     let mut engine = match &a.weights {
         Some(path) => Engine::load(path, &options),
         None => Engine::random(preset, 0, &options),

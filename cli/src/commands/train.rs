@@ -3,11 +3,12 @@
 use std::path::PathBuf;
 
 use clap::ValueEnum;
+use embodied_diffusion::Preset;
 use embodied_diffusion_cli::args::{parse_embodiment_weights, parse_triple};
 use serde_json::json;
 
 use crate::error::{CliError, Result};
-use crate::options::PresetArg;
+use crate::options::parse_preset;
 
 #[derive(clap::Args)]
 pub(crate) struct TrainArgs {
@@ -29,8 +30,8 @@ pub(crate) struct TrainArgs {
     /// per embodiment: heat on traversable cells, reaching the goal, gate openings crossed.
     #[arg(long, default_value_t = 0)]
     eval_paths: usize,
-    #[arg(long, value_enum, default_value = "tiny")]
-    preset: PresetArg,
+    #[arg(long, value_parser = parse_preset, default_value = "tiny")]
+    preset: Preset,
     /// Training steps; 0 with --init only evaluates those weights on the held-out data.
     #[arg(long, default_value_t = 1000)]
     steps: usize,
@@ -103,7 +104,7 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
         libc::mallopt(libc::M_MMAP_THRESHOLD, i32::MAX);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }
-    let preset = a.preset.preset();
+    let preset = a.preset;
     let mode = match a.mode {
         Some(ModeArg::Full) => Mode::Full,
         Some(ModeArg::FrozenBackbone) => Mode::FrozenBackbone,

@@ -3,10 +3,12 @@
 use std::path::PathBuf;
 
 use embodied_diffusion::gpu::{GpuOptions, Tuning};
-use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
+use embodied_diffusion::{
+    BackendChoice, Engine, EngineOptions, Frame, InferOptions, Preset, RobotState,
+};
 
 use crate::error::{CliError, Result};
-use crate::options::PresetArg;
+use crate::options::parse_preset;
 
 #[derive(clap::Args)]
 pub(crate) struct TuneArgs {
@@ -15,8 +17,8 @@ pub(crate) struct TuneArgs {
     weights: Option<PathBuf>,
     #[arg(long, value_parser = ["random"])]
     init: Option<String>,
-    #[arg(long, value_enum, default_value = "tiny")]
-    preset: PresetArg,
+    #[arg(long, value_parser = parse_preset, default_value = "tiny")]
+    preset: Preset,
     #[arg(long, default_value_t = 4)]
     candidates: usize,
     #[arg(long, default_value_t = 20)]
@@ -37,7 +39,7 @@ pub(crate) fn run(a: &TuneArgs, base: &EngineOptions) -> Result<()> {
         ..base.clone()
     };
     let mut engine = match (&a.weights, &a.init) {
-        (_, Some(_)) => Engine::random(a.preset.preset(), 0, &options),
+        (_, Some(_)) => Engine::random(a.preset, 0, &options),
         (Some(path), None) => Engine::load(path, &options),
         (None, None) => Engine::load("weights/default.safetensors", &options),
     }?;
