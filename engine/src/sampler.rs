@@ -31,6 +31,27 @@ pub enum SamplerKind {
     },
 }
 
+impl SamplerKind {
+    /// `ddim` (deterministic, eta 0), `ddim:<eta>` or `ddpm`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s.split_once(':') {
+            None if s == "ddim" => Ok(SamplerKind::Ddim { eta: 0.0 }),
+            None if s == "ddpm" => Ok(SamplerKind::Ddpm),
+            Some(("ddim", eta)) => match eta.parse::<f32>() {
+                Ok(eta) if eta.is_finite() && eta >= 0.0 => Ok(SamplerKind::Ddim { eta }),
+                _ => Err(Error::InvalidValue {
+                    what: "DDIM eta".into(),
+                    detail: format!("`{eta}` (need a finite number >= 0)"),
+                }),
+            },
+            _ => Err(Error::InvalidValue {
+                what: "sampler".into(),
+                detail: format!("`{s}` (expected ddim, ddim:<eta> or ddpm)"),
+            }),
+        }
+    }
+}
+
 impl Default for SamplerKind {
     /// Deterministic DDIM, the method's sampler.
     fn default() -> Self {
@@ -320,6 +341,24 @@ pub fn step_coefficients(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sampler_names_parse_and_bad_ones_say_what_is_expected() {
+        assert_eq!(
+            SamplerKind::parse("ddim").unwrap(),
+            SamplerKind::Ddim { eta: 0.0 }
+        );
+        assert_eq!(
+            SamplerKind::parse("ddim:0.5").unwrap(),
+            SamplerKind::Ddim { eta: 0.5 }
+        );
+        assert_eq!(SamplerKind::parse("ddpm").unwrap(), SamplerKind::Ddpm);
+        for bad in ["euler", "ddim:-1", "ddim:nan", "ddpm:1", ""] {
+            assert!(SamplerKind::parse(bad).is_err(), "{bad}");
+        }
+        let e = SamplerKind::parse("euler").unwrap_err().to_string();
+        assert!(e.contains("ddim, ddim:<eta> or ddpm"), "{e}");
+    }
 
     #[test]
     fn spacings_match_diffusers() {

@@ -7,7 +7,7 @@ use embodied_diffusion::geometry::{
     camera_to_base_from_state, CandidateStatus, Intrinsics, Mobility, Plan, PlanOptions,
     WaypointOptions, Waypoints,
 };
-use embodied_diffusion::sampler::SamplerKind;
+use embodied_diffusion::SamplerKind;
 use embodied_diffusion::{
     BackendChoice, Engine, EngineOptions, Frame, InferOptions, Preset, RobotState,
 };
@@ -41,8 +41,9 @@ pub(crate) struct InferArgs {
     candidates: usize,
     #[arg(long, default_value_t = 20)]
     steps: usize,
-    #[arg(long, value_enum, default_value = "ddim")]
-    sampler: Sampler,
+    /// `ddim` (deterministic), `ddim:<eta>` or `ddpm`.
+    #[arg(long, value_parser = SamplerKind::parse, default_value = "ddim")]
+    sampler: SamplerKind,
     #[arg(long, default_value_t = 0)]
     seed: u32,
     /// Goal cell x,y on the 64x64 map (default: chosen from the traversability map).
@@ -63,12 +64,6 @@ pub(crate) struct InferArgs {
     /// Output folder for traversability.png, trajectories.png and prediction.json.
     #[arg(long)]
     out: PathBuf,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-pub(crate) enum Sampler {
-    Ddim,
-    Ddpm,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -140,10 +135,7 @@ pub(crate) fn run(a: &InferArgs, base: &EngineOptions) -> Result<()> {
     let o = InferOptions {
         candidates: a.candidates,
         steps: a.steps,
-        sampler: match a.sampler {
-            Sampler::Ddim => SamplerKind::Ddim { eta: 0.0 },
-            Sampler::Ddpm => SamplerKind::Ddpm,
-        },
+        sampler: a.sampler,
         seed: a.seed,
         goal: a.goal,
         ..Default::default()
