@@ -7,6 +7,8 @@ use std::sync::{Arc, Mutex};
 use std::task::Waker;
 use std::time::Duration;
 
+use web_time::Instant;
+
 use super::arena::{plan_arena, Lifetime};
 use super::context::{GpuContext, PipelineKey};
 use super::tuning::GemmTiling;
@@ -385,7 +387,6 @@ impl Graph {
             dispatches,
             stats,
             readback: Arc::new(Mutex::new(Readback::default())),
-            submission: None,
         })
     }
 }
@@ -452,8 +453,6 @@ pub struct GpuPlan {
     dispatches: Vec<Dispatch>,
     stats: PlanStats,
     readback: Arc<Mutex<Readback>>,
-    /// The last run's submission, waited for by `wait`.
-    submission: Option<wgpu::SubmissionIndex>,
 }
 
 impl GpuPlan {
@@ -600,7 +599,7 @@ impl GpuPlan {
                 .expect("outputs have buffers");
             encoder.copy_buffer_to_buffer(src, 0, &self.staging, o.staging_offset, o.bytes);
         }
-        self.submission = Some(self.ctx.queue.submit([encoder.finish()]));
+        self.ctx.queue.submit([encoder.finish()]);
         self.stats.submissions += 1;
         self.stats.runs += 1;
         {
@@ -645,17 +644,36 @@ impl GpuPlan {
     /// Blocks until the submitted run can be read or `timeout` passes (`None`: no limit);
     /// returns whether it can be read.
     pub fn wait(&self, timeout: Option<Duration>) -> Result<bool> {
-        if self.readback().mapped.is_some() {
-            return Ok(true);
+        let deadline = timeout.map(|t| Instant::now() + t);
+        // Polls after the queue has drained, for a mapping callback that a finished wait
+        // did not deliver (seen on lavapipe under load); bounded, then "not ready".
+        let mut drained_polls = 0;
+        loop {
+            if self.readback().mapped.is_some() {
+                return Ok(true);
+            }
+            let left = deadline.map(|d| d.saturating_duration_since(Instant::now()));
+            if left.is_some_and(|l| l.is_zero()) || drained_polls == 200 {
+                return Ok(false);
+            }
+            let poll = if drained_polls > 0 {
+                std::thread::sleep(Duration::from_millis(1));
+                wgpu::PollType::Poll
+            } else {
+                // The most recent submission: this plan's run, or a later one on a
+                // shared device.
+                wgpu::PollType::Wait {
+                    submission_index: None,
+                    timeout: left,
+                }
+            };
+            match self.ctx.device.poll(poll) {
+                Ok(status) if status.is_queue_empty() || drained_polls > 0 => drained_polls += 1,
+                Ok(_) => {}
+                Err(wgpu::PollError::Timeout) => return Ok(self.readback().mapped.is_some()),
+                Err(e) => return Err(self.fault_or(Error::DeviceLost(e.to_string()))),
+            }
         }
-        match self.ctx.device.poll(wgpu::PollType::Wait {
-            submission_index: self.submission.clone(),
-            timeout,
-        }) {
-            Ok(_) | Err(wgpu::PollError::Timeout) => {}
-            Err(e) => return Err(self.fault_or(Error::DeviceLost(e.to_string()))),
-        }
-        Ok(self.readback().mapped.is_some())
     }
 
     /// The context's recorded fault (a lost device reports its loss), else `otherwise`.
