@@ -1,7 +1,8 @@
 //! The node against an independent DDS implementation: Python `cyclonedds` (Cyclone DDS),
 //! bound to the loopback interface, publishes ROS 2 `Image`, `CameraInfo`, `Odometry` and a
 //! goal `PoseStamped` (with a malformed image and a NaN pose among them) and must receive a
-//! `nav_msgs/Path` stamped with one of its images and that frame's traversability image. The node runs with `ROS_LOCALHOST_ONLY=1` on a domain
+//! `nav_msgs/Path` stamped with one of its images, that frame's traversability image and
+//! the node's diagnostics. The node runs with `ROS_LOCALHOST_ONLY=1` on a domain
 //! of its own. The peer waits for discovery matches, not fixed sleeps; the test is bounded.
 //!
 //! The peer's Python: `ED_DDS_PYTHON`, else `target/dds-peer/bin/python` (`.ci/run` makes it:
@@ -132,6 +133,20 @@ fn a_cyclone_dds_peer_gets_a_path_for_its_images() {
         "traversability {t}"
     );
     assert_eq!(t["in_unit_range"], true, "traversability {t}");
+    // Diagnostics: the backend, and the bad messages counted.
+    let d = &result["diagnostics"];
+    assert!(
+        d["backend"]
+            .as_str()
+            .is_some_and(|b| b.starts_with("cpu: native")),
+        "diagnostics {d}"
+    );
+    let malformed: u64 = d["malformed_messages"]
+        .as_str()
+        .unwrap_or("0")
+        .parse()
+        .unwrap();
+    assert!(malformed >= 2, "diagnostics {d}");
     // The malformed image and the NaN pose were logged and skipped; the node kept serving.
     assert!(
         log.contains("skipped a camera message") && log.contains("skipped a odometry message"),

@@ -144,6 +144,27 @@ class Path(IdlStruct, typename="nav_msgs::msg::dds_::Path_"):
     poses: sequence[PoseStamped]
 
 
+@dataclass
+class KeyValue(IdlStruct, typename="diagnostic_msgs::msg::dds_::KeyValue_"):
+    key: str
+    value: str
+
+
+@dataclass
+class DiagnosticStatus(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticStatus_"):
+    level: uint8
+    name: str
+    message: str
+    hardware_id: str
+    values: sequence[KeyValue]
+
+
+@dataclass
+class DiagnosticArray(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticArray_"):
+    header: Header
+    status: sequence[DiagnosticStatus]
+
+
 def main():
     rgb_file, depth_file, w, h, fx, cx, cy, pose_json, timeout = sys.argv[1:10]
     w, h, fx, cx, cy, timeout = int(w), int(h), float(fx), float(cx), float(cy), float(timeout)
@@ -162,12 +183,13 @@ def main():
     goal_w = DataWriter(dp, Topic(dp, "rt/goal_pose", PoseStamped), qos=best_effort)
     path_r = DataReader(dp, Topic(dp, "rt/embodied_diffusion/path", Path), qos=reliable)
     trav_r = DataReader(dp, Topic(dp, "rt/embodied_diffusion/traversability", Image), qos=reliable)
+    diag_r = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=reliable)
 
     # Discovery: every writer matched by the node's reader, the path reader by its writer.
     while time.time() < deadline:
         if all(len(wr.get_matched_subscriptions()) > 0
                for wr in (image_w, depth_w, info_w, odom_w, goal_w)) \
-                and all(len(rd.get_matched_publications()) > 0 for rd in (path_r, trav_r)):
+                and all(len(rd.get_matched_publications()) > 0 for rd in (path_r, trav_r, diag_r)):
             break
         time.sleep(0.05)
     else:
@@ -245,8 +267,21 @@ def main():
                 trav = {"width": t.width, "height": t.height, "encoding": t.encoding,
                         "step": t.step, "in_unit_range": all(0.0 <= v <= 1.0 for v in values)}
         time.sleep(0.01)
+    # The node's diagnostics (published once a second): the values after the path.
+    diag = None
+    t_end = time.time() + 3.0
+    while time.time() < t_end:
+        for d in diag_r.take(10):
+            for st in d.status:
+                values = {kv.key: kv.value for kv in st.values}
+                if int(values.get("paths", "0")) > 0:
+                    diag = values
+        if diag is not None:
+            break
+        time.sleep(0.02)
     print(json.dumps({
         "ok": True,
+        "diagnostics": diag,
         "matched_after_s": matched_after,
         "stamp": got.header.stamp.sec,
         "frame_id": got.header.frame_id,
