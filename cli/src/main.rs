@@ -14,7 +14,6 @@ use embodied_diffusion::native::NativeOptions;
 use embodied_diffusion::{BackendChoice, EngineOptions};
 
 use commands::{conformance, dataset, eval, infer, render_scene, soak, train, tune};
-use options::parse_backend;
 
 #[derive(Parser)]
 #[command(
@@ -48,8 +47,9 @@ enum Command {
         /// Vector files (.safetensors).
         #[arg(required = true)]
         files: Vec<PathBuf>,
-        /// `auto` here: a hardware GPU, else the native CPU backend.
-        #[arg(long, value_parser = parse_backend, default_value = "gpu")]
+        /// Default `gpu` (any adapter, software ones included); `auto`: a hardware GPU, else
+        /// the native CPU backend.
+        #[arg(long, value_parser = BackendChoice::parse, default_value = "gpu")]
         backend: BackendChoice,
     },
     /// Print the GPU adapter the engine would use.

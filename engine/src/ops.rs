@@ -912,6 +912,15 @@ pub fn sampler_params(
 
 /// Floats of the goal request tensor (see [`GoalRequest::to_floats`]).
 pub const GOAL_REQUEST_FLOATS: usize = 8;
+/// Indices into the goal request, as the `REQUEST_*` constants of `shaders/planning.wgsl`.
+pub const REQUEST_FLAG: usize = 0;
+pub const REQUEST_X: usize = 1;
+pub const REQUEST_Y: usize = 2;
+pub const REQUEST_START_X: usize = 3;
+pub const REQUEST_START_Y: usize = 4;
+pub const REQUEST_BLOB_SIGMA: usize = 5;
+pub const REQUEST_START_GOAL_GAIN: usize = 6;
+pub const REQUEST_TRAVERSABILITY_GAIN: usize = 7;
 
 /// The planning kernels' run inputs, written into the plan's request tensor before each
 /// inference (never part of a plan key): a robot whose start, goal or gains change every
@@ -993,16 +1002,16 @@ impl GoalRequest {
             (None, Some(h)) => (2.0, h),
             (None, None) => (0.0, [0.0; 2]),
         };
-        [
-            flag,
-            x,
-            y,
-            self.start[0],
-            self.start[1],
-            self.blob_sigma,
-            self.start_goal_gain,
-            self.traversability_gain,
-        ]
+        let mut r = [0.0; GOAL_REQUEST_FLOATS];
+        r[REQUEST_FLAG] = flag;
+        r[REQUEST_X] = x;
+        r[REQUEST_Y] = y;
+        r[REQUEST_START_X] = self.start[0];
+        r[REQUEST_START_Y] = self.start[1];
+        r[REQUEST_BLOB_SIGMA] = self.blob_sigma;
+        r[REQUEST_START_GOAL_GAIN] = self.start_goal_gain;
+        r[REQUEST_TRAVERSABILITY_GAIN] = self.traversability_gain;
+        r
     }
 }
 

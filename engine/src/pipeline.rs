@@ -4,8 +4,6 @@
 
 use crate::error::{Error, Result};
 use crate::model::network::Network;
-#[cfg(doc)]
-use crate::ops::GOAL_REQUEST_FLOATS;
 use crate::ops::{
     coefficient_table, Backend, GoalParams, GoalRequest, Noise, STEP_COEFFICIENT_FLOATS,
 };
@@ -183,7 +181,7 @@ pub struct InferenceInputs<'a, T> {
     pub pixels: &'a T,
     /// Normalised state [1, 6].
     pub state: &'a T,
-    /// Goal request [`GOAL_REQUEST_FLOATS`] ([`GoalRequest::to_floats`]).
+    /// Goal request [`crate::ops::GOAL_REQUEST_FLOATS`] ([`GoalRequest::to_floats`]).
     pub request: &'a T,
     /// Seed word [1].
     pub seed: &'a T,

@@ -7,12 +7,13 @@
 use std::net::Ipv4Addr;
 use std::time::{Duration, Instant};
 
+use embodied_diffusion::geometry::camera::optical_to_body;
 use embodied_diffusion::geometry::{goal_view, PlanOptions};
-use embodied_diffusion::glam::Vec3;
+use embodied_diffusion::glam::{Affine3A, Vec3};
 use embodied_diffusion::{
     DepthImage, Engine, EngineOptions, InferOptions, Pending, Prediction, RobotState,
 };
-use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::dds::rustdds::{DomainParticipantBuilder, Topic};
 use ros2_client::qos::{Durability, History, WhenFull};
 use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
@@ -27,7 +28,7 @@ use crate::msg::{
     MarkerArray, Odometry, Path, Point, Pose, PoseStamped, Quaternion,
 };
 use crate::pairing::Pairing;
-use crate::params::{optical_in_body, Params};
+use crate::params::Params;
 
 /// Where DDS may talk, from ROS 2's own switches.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -81,13 +82,22 @@ const OUTPUT_QOS: QosProfile = QosProfile::publisher_default()
     .durability(Durability::Volatile)
     .history(History::KeepLast { depth: 5 });
 
-fn ros_name(topic: &str) -> Result<Name, String> {
+/// A topic of `package/kind` messages by its ROS name (`/a/b/c`: namespace `/a/b`, base `c`).
+fn ros_topic(
+    node: &Node,
+    topic: &str,
+    package: &str,
+    kind: &str,
+    qos: &QosProfile,
+) -> Result<Topic, String> {
     let t = topic.trim_start_matches('/');
     let (ns, base) = match t.rsplit_once('/') {
         Some((ns, base)) => (format!("/{ns}"), base),
         None => ("/".to_string(), t),
     };
-    Name::new(&ns, base).map_err(|e| format!("topic `{topic}`: {e:?}"))
+    let name = Name::new(&ns, base).map_err(|e| format!("topic `{topic}`: {e:?}"))?;
+    node.create_topic(&name, MessageTypeName::new(package, kind), qos)
+        .map_err(|e| format!("topic {topic}: {e:?}"))
 }
 
 fn subscribe<M: DeserializeOwned + 'static>(
@@ -96,13 +106,7 @@ fn subscribe<M: DeserializeOwned + 'static>(
     package: &str,
     kind: &str,
 ) -> Result<Subscription<M>, String> {
-    let t = node
-        .create_topic(
-            &ros_name(topic)?,
-            MessageTypeName::new(package, kind),
-            &SENSOR_QOS,
-        )
-        .map_err(|e| format!("topic {topic}: {e:?}"))?;
+    let t = ros_topic(node, topic, package, kind, &SENSOR_QOS)?;
     node.create_subscription::<M>(&t, Some(SENSOR_QOS))
         .map_err(|e| format!("subscribing to {topic}: {e:?}"))
 }
@@ -113,13 +117,7 @@ fn advertise<M: Serialize>(
     package: &str,
     kind: &str,
 ) -> Result<Publisher<M>, String> {
-    let t = node
-        .create_topic(
-            &ros_name(topic)?,
-            MessageTypeName::new(package, kind),
-            &OUTPUT_QOS,
-        )
-        .map_err(|e| format!("topic {topic}: {e:?}"))?;
+    let t = ros_topic(node, topic, package, kind, &OUTPUT_QOS)?;
     node.create_publisher::<M>(&t, Some(OUTPUT_QOS))
         .map_err(|e| format!("publishing {topic}: {e:?}"))
 }
@@ -225,14 +223,15 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
     )?;
 
     let camera_to_base = params.camera_to_base();
-    let camera_body_in_base = camera_to_base * optical_in_body().inverse();
+    let camera_body_in_base = camera_to_base * Affine3A::from_mat3(optical_to_body()).inverse();
     let plan_options = PlanOptions::for_embodiment(&params.embodiment);
     let period = Duration::from_secs_f32(1.0 / params.planning_rate_hz);
     let skew_ns = (params.max_pair_skew_s as f64 * 1e9) as i64;
 
     let mut pairing = Pairing::default();
     let mut info: Option<CameraInfo> = None;
-    let mut odom: Option<Odometry> = None;
+    // The camera state of the latest odometry, computed once per message.
+    let mut camera_pose: Option<[f32; 6]> = None;
     let mut goal: Option<Vec3> = None;
     let mut counters = Counters::default();
     let mut in_flight: Option<InFlight> = None;
@@ -259,7 +258,7 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
         }
         while let Ok(Some((m, _))) = odom_sub.take() {
             match convert::camera_state(&m, &camera_body_in_base) {
-                Ok(_) => odom = Some(m),
+                Ok(pose) => camera_pose = Some(pose),
                 Err(e) => malformed("odometry", e, &mut counters),
             }
         }
@@ -271,12 +270,11 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
         }
 
         if in_flight.is_none() && last_submit.elapsed() >= period {
-            if let (Some(ci), Some(od)) = (&info, &odom) {
+            if let (Some(ci), Some(pose)) = (&info, camera_pose) {
                 if let Some((colour, depth_msg)) = pairing.take_pair(skew_ns) {
                     let started = (|| -> Result<InFlight, String> {
                         let frame = convert::frame(&colour)?;
                         let k = convert::intrinsics(ci, frame.layout.width, frame.layout.height)?;
-                        let pose = convert::camera_state(od, &camera_body_in_base)?;
                         let hint = goal.map(|g| <[f32; 2]>::from(goal_view(g, &pose, &k, map).0));
                         let o = InferOptions {
                             candidates: params.candidates,

@@ -2,7 +2,8 @@
 //! (topic names are parameters too). Every parameter has a default; an unknown name or a
 //! bad value is an error that says which and what is accepted.
 
-use embodied_diffusion::glam::{Affine3A, Quat, Vec3};
+use embodied_diffusion::geometry::camera_to_world;
+use embodied_diffusion::glam::Affine3A;
 use embodied_diffusion::BackendChoice;
 
 /// What the node runs with.
@@ -176,25 +177,11 @@ impl Params {
         Ok(())
     }
 
-    /// The camera's *optical* frame (x right, y down, z forward) in the base frame.
+    /// The camera's *optical* frame (x right, y down, z forward) in the base frame: the
+    /// engine's camera rule ([`camera_to_world`]) with the mount as the pose.
     pub fn camera_to_base(&self) -> Affine3A {
-        let [x, y, z, roll, pitch, yaw] = self.camera_to_base;
-        let body = Affine3A::from_rotation_translation(
-            Quat::from_euler(embodied_diffusion::glam::EulerRot::ZYX, yaw, pitch, roll),
-            Vec3::new(x, y, z),
-        );
-        body * optical_in_body()
+        camera_to_world(&self.camera_to_base)
     }
-}
-
-/// The optical frame in the camera body frame (REP 103: body x forward, y left, z up;
-/// optical z forward, x right, y down).
-pub fn optical_in_body() -> Affine3A {
-    Affine3A::from_mat3(embodied_diffusion::glam::Mat3::from_cols(
-        Vec3::new(0.0, -1.0, 0.0),
-        Vec3::new(0.0, 0.0, -1.0),
-        Vec3::new(1.0, 0.0, 0.0),
-    ))
 }
 
 fn topic(name: &str, value: &str) -> Result<String, String> {
@@ -214,6 +201,7 @@ fn topic(name: &str, value: &str) -> Result<String, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use embodied_diffusion::glam::Vec3;
 
     #[test]
     fn ros_style_parameters_set_and_bad_ones_are_named() {

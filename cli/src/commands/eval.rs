@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions};
 
 use crate::error::{CliError, Result};
-use crate::options::{announce, parse_backend, with_backend};
+use crate::options::{announce, with_backend};
 
 #[derive(clap::Args)]
 pub(crate) struct EvalArgs {
@@ -15,7 +15,7 @@ pub(crate) struct EvalArgs {
     /// Weights for the diffusion policies (default: weights/default.safetensors).
     #[arg(long)]
     weights: Option<PathBuf>,
-    #[arg(long, value_parser = parse_backend, default_value = "auto")]
+    #[arg(long, value_parser = BackendChoice::parse, default_value = "auto")]
     backend: BackendChoice,
     /// Output folder: report.md, episodes.csv, plots/*.png.
     #[arg(long)]

@@ -16,7 +16,7 @@ use embodied_diffusion_cli::depth;
 use serde_json::json;
 
 use crate::error::{CliError, Result};
-use crate::options::{announce, parse_backend, parse_preset, with_backend};
+use crate::options::{announce, with_backend};
 use crate::render;
 
 #[derive(clap::Args)]
@@ -27,7 +27,7 @@ pub(crate) struct InferArgs {
     /// `random`: run the pipeline on random (untrained) weights of --preset.
     #[arg(long, value_parser = ["random"], conflicts_with = "weights")]
     init: Option<String>,
-    #[arg(long, value_parser = parse_preset, default_value = "tiny")]
+    #[arg(long, value_parser = Preset::parse, default_value = "tiny")]
     preset: Preset,
     /// RGB frame (PNG or JPEG), any size.
     #[arg(long)]
@@ -49,7 +49,7 @@ pub(crate) struct InferArgs {
     /// Goal cell x,y on the 64x64 map (default: chosen from the traversability map).
     #[arg(long, value_parser = parse_pair)]
     goal: Option<[f32; 2]>,
-    #[arg(long, value_parser = parse_backend, default_value = "auto")]
+    #[arg(long, value_parser = BackendChoice::parse, default_value = "auto")]
     backend: BackendChoice,
     /// Depth of the same frame: 16-bit PNG in millimetres, or .safetensors with an f32 tensor
     /// `depth` [height, width] in metres. Lifts the candidates to 3D and selects one.

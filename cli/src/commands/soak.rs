@@ -7,14 +7,14 @@ use embodied_diffusion::{
 };
 
 use crate::error::{CliError, Result};
-use crate::options::{announce, parse_backend, parse_preset, with_backend};
+use crate::options::{announce, with_backend};
 
 #[derive(clap::Args)]
 pub(crate) struct SoakArgs {
     /// Weights file; default: random weights of --preset.
     #[arg(long)]
     weights: Option<PathBuf>,
-    #[arg(long, value_parser = parse_preset, default_value = "tiny")]
+    #[arg(long, value_parser = Preset::parse, default_value = "tiny")]
     preset: Preset,
     /// RGB frame (PNG or JPEG); default: a generated 224x224 pattern.
     #[arg(long)]
@@ -27,7 +27,7 @@ pub(crate) struct SoakArgs {
     candidates: usize,
     #[arg(long, default_value_t = 20)]
     steps: usize,
-    #[arg(long, value_parser = parse_backend, default_value = "auto")]
+    #[arg(long, value_parser = BackendChoice::parse, default_value = "auto")]
     backend: BackendChoice,
 }
 

@@ -8,7 +8,6 @@ use embodied_diffusion_cli::args::{parse_embodiment_weights, parse_triple};
 use serde_json::json;
 
 use crate::error::{CliError, Result};
-use crate::options::parse_preset;
 
 #[derive(clap::Args)]
 pub(crate) struct TrainArgs {
@@ -30,7 +29,7 @@ pub(crate) struct TrainArgs {
     /// per embodiment: heat on traversable cells, reaching the goal, gate openings crossed.
     #[arg(long, default_value_t = 0)]
     eval_paths: usize,
-    #[arg(long, value_parser = parse_preset, default_value = "tiny")]
+    #[arg(long, value_parser = Preset::parse, default_value = "tiny")]
     preset: Preset,
     /// Training steps; 0 with --init only evaluates those weights on the held-out data.
     #[arg(long, default_value_t = 1000)]

@@ -8,7 +8,6 @@ use embodied_diffusion::{
 };
 
 use crate::error::{CliError, Result};
-use crate::options::parse_preset;
 
 #[derive(clap::Args)]
 pub(crate) struct TuneArgs {
@@ -17,7 +16,7 @@ pub(crate) struct TuneArgs {
     weights: Option<PathBuf>,
     #[arg(long, value_parser = ["random"])]
     init: Option<String>,
-    #[arg(long, value_parser = parse_preset, default_value = "tiny")]
+    #[arg(long, value_parser = Preset::parse, default_value = "tiny")]
     preset: Preset,
     #[arg(long, default_value_t = 4)]
     candidates: usize,

@@ -1,15 +1,7 @@
-use crate::ops::GoalParams;
-
-/// Indices into the goal request (`crate::ops::GoalRequest::to_floats`), as the shader's
-/// `REQUEST_*` constants.
-const REQUEST_FLAG: usize = 0;
-const REQUEST_X: usize = 1;
-const REQUEST_Y: usize = 2;
-const REQUEST_START_X: usize = 3;
-const REQUEST_START_Y: usize = 4;
-const REQUEST_BLOB_SIGMA: usize = 5;
-const REQUEST_START_GOAL_GAIN: usize = 6;
-const REQUEST_TRAVERSABILITY_GAIN: usize = 7;
+use crate::ops::{
+    GoalParams, REQUEST_BLOB_SIGMA, REQUEST_FLAG, REQUEST_START_GOAL_GAIN, REQUEST_START_X,
+    REQUEST_START_Y, REQUEST_TRAVERSABILITY_GAIN, REQUEST_X, REQUEST_Y,
+};
 
 /// Box-smoothed traversability at cell (x, y), radius `smooth_radius` (edges average the
 /// cells that exist).

@@ -336,28 +336,22 @@ impl DepthImage {
     pub fn fill_from_bytes(&mut self, layout: &DepthLayout, bytes: &[u8]) -> Result<()> {
         layout.check(bytes.len())?;
         let (w, h) = (layout.width, layout.height);
+        let bpp = layout.encoding.bytes_per_pixel();
+        let decode: fn(&[u8]) -> f32 = match (layout.encoding, layout.big_endian) {
+            (DepthEncoding::MillimetresU16, false) => {
+                |c| u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0
+            }
+            (DepthEncoding::MillimetresU16, true) => {
+                |c| u16::from_be_bytes([c[0], c[1]]) as f32 / 1000.0
+            }
+            (DepthEncoding::MetresF32, false) => |c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]),
+            (DepthEncoding::MetresF32, true) => |c| f32::from_be_bytes([c[0], c[1], c[2], c[3]]),
+        };
         self.metres.clear();
         self.metres.reserve(w * h);
         for row in bytes.chunks(layout.row_stride).take(h) {
-            let row = &row[..w * layout.encoding.bytes_per_pixel()];
-            match (layout.encoding, layout.big_endian) {
-                (DepthEncoding::MillimetresU16, false) => self.metres.extend(
-                    row.chunks_exact(2)
-                        .map(|c| u16::from_le_bytes([c[0], c[1]]) as f32 / 1000.0),
-                ),
-                (DepthEncoding::MillimetresU16, true) => self.metres.extend(
-                    row.chunks_exact(2)
-                        .map(|c| u16::from_be_bytes([c[0], c[1]]) as f32 / 1000.0),
-                ),
-                (DepthEncoding::MetresF32, false) => self.metres.extend(
-                    row.chunks_exact(4)
-                        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),
-                ),
-                (DepthEncoding::MetresF32, true) => self.metres.extend(
-                    row.chunks_exact(4)
-                        .map(|c| f32::from_be_bytes([c[0], c[1], c[2], c[3]])),
-                ),
-            }
+            self.metres
+                .extend(row[..w * bpp].chunks_exact(bpp).map(decode));
         }
         self.width = w;
         self.height = h;
