@@ -3,8 +3,8 @@
 
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::native::{thread_pool, NativeGraph, NativeOptions};
-use embodied_diffusion::ops::seed_tensor_data;
-use embodied_diffusion::pipeline::{run_inference, InferOptions, InferenceInputs, StepPlan};
+use embodied_diffusion::ops::{seed_tensor_data, GOAL_REQUEST_FLOATS};
+use embodied_diffusion::pipeline::{goal_request, run_inference, InferOptions, InferenceInputs, StepPlan};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -27,7 +27,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut g = NativeGraph::new(&pool);
     let pixels = g.input("pixels", &[1, 3, h, w]);
     let state = g.input("state", &[1, 6]);
-    let request = g.input("request", &[4]);
+    let request = g.input("request", &[GOAL_REQUEST_FLOATS]);
     let seed = g.input("seed", &[1]);
     let out = run_inference(
         &mut g,
@@ -49,7 +49,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .map(|i| ((i * 37 % 251) as f32 / 125.0) - 1.0)
             .collect::<Vec<_>>(),
     )?;
-    plan.write(&request, &[1.0, 32.0, 20.0, 0.0])?;
+    plan.write(&request, &goal_request(&o, net.config.student.map_size)?.to_floats())?;
     plan.write(&seed, &seed_tensor_data(1))?;
     plan.run();
     let t0 = std::time::Instant::now();

@@ -305,6 +305,24 @@ fn native_attention_matches_cpu_mirror() {
             kv_len: 4096,
             ..base
         },
+        // Small-head kernel remainders: dimensions past the groups of four, fewer keys than
+        // a register block, a query block cut short.
+        AttentionCase {
+            batch: 2,
+            heads: 3,
+            head_dim: 7,
+            q_len: 5,
+            kv_len: 50,
+            ..base
+        },
+        AttentionCase {
+            batch: 1,
+            heads: 1,
+            head_dim: 1,
+            q_len: 1,
+            kv_len: 1,
+            ..base
+        },
     ];
     for (i, c) in cases.into_iter().enumerate() {
         let s = seed.wrapping_add(i as u32);

@@ -7,7 +7,8 @@ use std::sync::Mutex;
 
 use rayon::prelude::*;
 
-use super::gemm::{sgemm, sgemm_beta, sgemm_small, MatMut, MatRef, SharedOut};
+use super::gemm::{sgemm, sgemm_beta, MatMut, MatRef, SharedOut};
+use super::small_heads;
 use super::math::{activate_slice, mean_var, scale_shift, softmax_numerators};
 use crate::ops::{Activation, AttentionParams, Conv2dParams, MatmulParams, NormParams};
 
@@ -16,8 +17,6 @@ pub const MATMUL_TILE_ROWS: usize = 64;
 pub const MATMUL_TILE_COLS: usize = 256;
 /// Output pixels per convolution tile (its im2col block is in_channels * taps x this).
 pub const CONV_TILE_PIXELS: usize = 256;
-/// Head dimensions up to which attention's O = P V runs transposed through `gemm`.
-const SMALL_HEAD_DIM: usize = 16;
 /// Queries per attention tile (its score block is this x keys).
 pub const ATTENTION_TILE_QUERIES: usize = 256;
 
@@ -101,8 +100,13 @@ pub fn conv2d_scratch(p: &Conv2dParams) -> ScratchSize {
 
 /// Scratch floats one attention tile needs.
 pub fn attention_scratch(p: &AttentionParams) -> ScratchSize {
+    let (dh, kv_len) = (p.head_dim as usize, p.kv_len as usize);
     ScratchSize {
-        per_thread: ATTENTION_TILE_QUERIES.min(p.q_len as usize) * p.kv_len as usize,
+        per_thread: if dh <= small_heads::MAX_HEAD_DIM {
+            small_heads::scratch_floats(dh, kv_len)
+        } else {
+            ATTENTION_TILE_QUERIES.min(p.q_len as usize) * kv_len
+        },
         shared: 0,
     }
 }
@@ -499,8 +503,10 @@ fn im2col(
     }
 }
 
-/// Native `attention`: per (sample, head, block of queries) the scores S = scale * Q K^T as
-/// one GEMM into scratch, a row softmax, then O = P V as a second GEMM.
+/// Native `attention`, in tiles of (sample, head, block of queries). Heads up to
+/// [`small_heads::MAX_HEAD_DIM`] run the fused small-head kernel; wider ones compute the
+/// scores S = scale * Q K^T as one GEMM into scratch, a row softmax, then O = P V as a
+/// second GEMM.
 pub fn attention(
     p: &AttentionParams,
     q: &[f32],
@@ -522,110 +528,108 @@ pub fn attention(
                 t % q_tiles * ATTENTION_TILE_QUERIES,
             );
             let rows = ATTENTION_TILE_QUERIES.min(q_len - q0);
-            scratch.with(rows * kv_len, |scores| {
-                let mut inv_sum = [0.0f32; ATTENTION_TILE_QUERIES];
-                // SAFETY: `ops::attention_params` checked each view against its tensor; this tile
-                // alone writes rows q0.. x head `head` of the output.
-                unsafe {
-                    let q_ptr = q.as_ptr().add(
+            // SAFETY: `ops::attention_params` checked each view against its tensor; this tile
+            // alone writes rows q0.. x head `head` of the output.
+            let tile = unsafe {
+                small_heads::HeadTile {
+                    q: q.as_ptr().add(
                         u(p.q_offset)
                             + b * u(p.q_batch_stride)
                             + q0 * u(p.q_row_stride)
                             + head * dh,
-                    );
-                    let k_ptr = k
+                    ),
+                    q_row_stride: u(p.q_row_stride),
+                    k: k
                         .as_ptr()
-                        .add(u(p.k_offset) + b * u(p.k_batch_stride) + head * dh);
-                    let v_ptr = v
+                        .add(u(p.k_offset) + b * u(p.k_batch_stride) + head * dh),
+                    k_row_stride: u(p.k_row_stride),
+                    v: v
                         .as_ptr()
-                        .add(u(p.v_offset) + b * u(p.v_batch_stride) + head * dh);
-                    let o_ptr = out.ptr().add(
+                        .add(u(p.v_offset) + b * u(p.v_batch_stride) + head * dh),
+                    v_row_stride: u(p.v_row_stride),
+                    o: out.ptr().add(
                         u(p.o_offset)
                             + b * u(p.o_batch_stride)
                             + q0 * u(p.o_row_stride)
                             + head * dh,
-                    );
-                    sgemm(
-                        rows,
-                        kv_len,
-                        dh,
-                        p.scale,
-                        MatRef {
-                            ptr: q_ptr,
-                            rs: p.q_row_stride as isize,
-                            cs: 1,
-                        },
-                        MatRef {
-                            ptr: k_ptr,
-                            rs: 1,
-                            cs: p.k_row_stride as isize,
-                        },
-                        MatMut {
-                            ptr: scores.as_mut_ptr(),
-                            rs: kv_len as isize,
-                            cs: 1,
-                        },
-                    );
-                    for (row, inv) in scores.chunks_exact_mut(kv_len).zip(inv_sum.iter_mut()) {
-                        *inv = 1.0 / softmax_numerators(row);
-                    }
-                    if dh <= SMALL_HEAD_DIM {
-                        // O^T = V^T P^T: the head dimension as the GEMM's rows, which `gemm`
-                        // runs twice as fast as any crate runs a product with dh columns.
-                        sgemm_small(
-                            dh,
-                            rows,
-                            kv_len,
-                            1.0,
-                            MatRef {
-                                ptr: v_ptr,
-                                rs: 1,
-                                cs: p.v_row_stride as isize,
-                            },
-                            MatRef {
-                                ptr: scores.as_ptr(),
-                                rs: 1,
-                                cs: kv_len as isize,
-                            },
-                            MatMut {
-                                ptr: o_ptr,
-                                rs: 1,
-                                cs: p.o_row_stride as isize,
-                            },
-                        );
-                    } else {
-                        sgemm(
-                            rows,
-                            dh,
-                            kv_len,
-                            1.0,
-                            MatRef {
-                                ptr: scores.as_ptr(),
-                                rs: kv_len as isize,
-                                cs: 1,
-                            },
-                            MatRef {
-                                ptr: v_ptr,
-                                rs: p.v_row_stride as isize,
-                                cs: 1,
-                            },
-                            MatMut {
-                                ptr: o_ptr,
-                                rs: p.o_row_stride as isize,
-                                cs: 1,
-                            },
-                        );
-                    }
-                    for (r, inv) in inv_sum.iter().enumerate().take(rows) {
-                        let row =
-                            std::slice::from_raw_parts_mut(o_ptr.add(r * u(p.o_row_stride)), dh);
-                        for x in row {
-                            *x *= inv;
-                        }
-                    }
+                    ),
+                    o_row_stride: u(p.o_row_stride),
+                    rows,
+                    kv_len,
+                    head_dim: dh,
+                    scale: p.scale,
                 }
-            });
+            };
+            if dh <= small_heads::MAX_HEAD_DIM {
+                scratch.with(small_heads::scratch_floats(dh, kv_len), |s| {
+                    // SAFETY: as above.
+                    unsafe { small_heads::attention_tile(&tile, s) }
+                });
+            } else {
+                // SAFETY: as above.
+                scratch.with(rows * kv_len, |s| unsafe { wide_head_tile(&tile, s) });
+            }
         });
+}
+
+/// One tile of a head wider than the small-head kernel takes, through the GEMM crate.
+///
+/// # Safety
+/// As [`small_heads::attention_tile`], with `scores` of `rows * kv_len` floats.
+unsafe fn wide_head_tile(t: &small_heads::HeadTile, scores: &mut [f32]) {
+    let (rows, kv_len, dh) = (t.rows, t.kv_len, t.head_dim);
+    sgemm(
+        rows,
+        kv_len,
+        dh,
+        t.scale,
+        MatRef {
+            ptr: t.q,
+            rs: t.q_row_stride as isize,
+            cs: 1,
+        },
+        MatRef {
+            ptr: t.k,
+            rs: 1,
+            cs: t.k_row_stride as isize,
+        },
+        MatMut {
+            ptr: scores.as_mut_ptr(),
+            rs: kv_len as isize,
+            cs: 1,
+        },
+    );
+    let mut inv_sum = [0.0f32; ATTENTION_TILE_QUERIES];
+    for (row, inv) in scores.chunks_exact_mut(kv_len).zip(inv_sum.iter_mut()) {
+        *inv = 1.0 / softmax_numerators(row);
+    }
+    sgemm(
+        rows,
+        dh,
+        kv_len,
+        1.0,
+        MatRef {
+            ptr: scores.as_ptr(),
+            rs: kv_len as isize,
+            cs: 1,
+        },
+        MatRef {
+            ptr: t.v,
+            rs: t.v_row_stride as isize,
+            cs: 1,
+        },
+        MatMut {
+            ptr: t.o,
+            rs: t.o_row_stride as isize,
+            cs: 1,
+        },
+    );
+    for (r, inv) in inv_sum.iter().enumerate().take(rows) {
+        let row = std::slice::from_raw_parts_mut(t.o.add(r * t.o_row_stride), dh);
+        for x in row {
+            *x *= inv;
+        }
+    }
 }
 
 /// Native `layer_norm`, rows in parallel.

@@ -33,6 +33,7 @@ macro_rules! multiversion {
         }
     };
 }
+pub(crate) use multiversion;
 
 /// e^x for f32, Cephes' `expf` scheme: x = n ln2 + r with |r| <= ln2 / 2, a degree-6
 /// polynomial for e^r, and 2^n put into the exponent bits. Clamped to the normal range.
@@ -47,15 +48,15 @@ pub fn exp(x: f32) -> f32 {
     const ROUND: f32 = 12_582_912.0;
     // Below -87.3 e^x is subnormal, above 88.0 n would reach 128: clamp to keep 2^n normal.
     let x = x.clamp(-87.3, 88.0);
-    let n = (x * LOG2E + ROUND) - ROUND;
-    let r = x - n * LN2_HI - n * LN2_LO;
+    let n = x.mul_add(LOG2E, ROUND) - ROUND;
+    let r = (-n).mul_add(LN2_LO, (-n).mul_add(LN2_HI, x));
     let p = 1.987_569_1e-4f32;
-    let p = p * r + 1.398_2e-3;
-    let p = p * r + 8.333_452e-3;
-    let p = p * r + 4.166_579_6e-2;
-    let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 0.5;
-    let er = p * r * r + r + 1.0;
+    let p = p.mul_add(r, 1.398_2e-3);
+    let p = p.mul_add(r, 8.333_452e-3);
+    let p = p.mul_add(r, 4.166_579_6e-2);
+    let p = p.mul_add(r, 1.666_666_5e-1);
+    let p = p.mul_add(r, 0.5);
+    let er = (p * r).mul_add(r, r) + 1.0;
     // SAFETY: n is an integer in [-126, 127] here (x was clamped), so the conversion is
     // exact; the checked `as` saturates with extra instructions that cost a tenth of a step.
     let ni = unsafe { n.to_int_unchecked::<i32>() };
@@ -144,6 +145,27 @@ multiversion! {
             *s = exp(*s - max);
         }
         lane_sum(row, |x| x)
+    }
+}
+
+multiversion! {
+    /// Replaces a row of scores by exp(score - max) and returns their sum (one pass, the
+    /// sum over sixteen interleaved lanes, then the lanes and the tail in order).
+    pub fn exp_sum(row: &mut [f32], max: f32) -> f32 {
+        let mut lanes = [0.0f32; 16];
+        let mut chunks = row.chunks_exact_mut(16);
+        for c in &mut chunks {
+            for (l, s) in lanes.iter_mut().zip(c) {
+                *s = exp(*s - max);
+                *l += *s;
+            }
+        }
+        let mut rest = 0.0f32;
+        for s in chunks.into_remainder() {
+            *s = exp(*s - max);
+            rest += *s;
+        }
+        lanes.iter().sum::<f32>() + rest
     }
 }
 

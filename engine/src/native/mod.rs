@@ -12,6 +12,7 @@ pub mod elementwise;
 pub mod gemm;
 pub mod kernels;
 pub mod math;
+pub mod small_heads;
 
 use std::sync::Arc;
 
