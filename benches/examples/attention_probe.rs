@@ -1,57 +1,158 @@
-use embodied_diffusion::native::math::exp_sum;
-use embodied_diffusion::native::small_heads::{block_scores, block_values, QUERY_BLOCK, MAX_HEAD_DIM};
+//! One attention head of the paper preset's UNet (1024 tokens at 32x32, head dimension 8;
+//! 256 tokens at 16x16, head dimension 16), one thread: the native backend's fused
+//! small-head kernel part by part, against the same head as two `matrixmultiply` products
+//! around the same softmax (the route wide heads take):
+//! `cargo run --release -p embodied-diffusion-benches --example attention_probe`.
+
 use std::time::Instant;
-fn main() {
-    calib();
-    let (dh, kv, rows) = (8usize, 1024usize, 1024usize);
-    let kt: Vec<f32> = (0..dh * kv).map(|i| ((i * 37 % 101) as f32) / 101.0 - 0.5).collect();
-    let vt = kt.clone();
-    let qs: Vec<f32> = (0..QUERY_BLOCK * dh).map(|i| i as f32 / 32.0).collect();
-    let mut scores = vec![0.0f32; QUERY_BLOCK * kv];
-    let mut out = [[0.0f32; MAX_HEAD_DIM]; QUERY_BLOCK];
-    let big = vec![0.001f32; 256 * kv];
-    let mut o = vec![0.0f32; 256 * dh];
-    for _ in 0..5 {
-        let t = Instant::now();
-        let mut m = [0.0; QUERY_BLOCK];
-        for _ in 0..rows / QUERY_BLOCK { m = block_scores(&qs, &kt, dh, kv, 0.3, &mut scores); }
-        let a = t.elapsed();
-        let keep = scores.clone();
-        let t = Instant::now();
-        for _ in 0..rows / QUERY_BLOCK { scores.copy_from_slice(&keep); for (r, m) in scores.chunks_exact_mut(kv).zip(m) { std::hint::black_box(exp_sum(r, m)); } }
-        let b = t.elapsed();
-        let t = Instant::now();
-        for _ in 0..rows / QUERY_BLOCK { block_values(&scores, &vt, dh, kv, &mut out); }
-        let c = t.elapsed();
-        let t = Instant::now();
-        for _ in 0..4 * rows / QUERY_BLOCK { block_values(&scores[..QUERY_BLOCK * 256], &vt[..dh * 256], dh, 256, &mut out); }
-        let d = t.elapsed();
-        let t = Instant::now();
-        for _ in 0..rows / 256 {
-            unsafe {
-                embodied_diffusion::native::gemm::sgemm_small(dh, 256, kv, 1.0,
-                    embodied_diffusion::native::gemm::MatRef { ptr: vt.as_ptr(), rs: kv as isize, cs: 1 },
-                    embodied_diffusion::native::gemm::MatRef { ptr: big.as_ptr(), rs: 1, cs: kv as isize },
-                    embodied_diffusion::native::gemm::MatMut { ptr: o.as_mut_ptr(), rs: 256, cs: 1 });
-            }
-        }
-        let e = t.elapsed();
-        println!("values kv=256 x4 {:?}, gemm crate {:?}", d, e);
-        println!("one head 1024x1024 dh8: scores {:?} softmax(+copy) {:?} values {:?}  {}", a, b, c, out[0][0]);
-    }
+
+use embodied_diffusion::native::gemm::{sgemm, MatMut, MatRef};
+use embodied_diffusion::native::math::{exp_sum, softmax_numerators};
+use embodied_diffusion::native::small_heads::{
+    block_scores, block_values, MAX_HEAD_DIM, QUERY_BLOCK,
+};
+
+/// Best of `reps` timings of `f`, in microseconds.
+fn best_us(reps: usize, mut f: impl FnMut()) -> f64 {
+    (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .fold(f64::INFINITY, f64::min)
 }
-#[allow(dead_code)]
-fn calib() {
-    use embodied_diffusion::native::gemm::{sgemm, MatMut, MatRef};
-    let n = 512;
-    let a = vec![0.5f32; n * n];
-    let mut c = vec![0.0f32; n * n];
-    for _ in 0..3 {
-        let t = Instant::now();
-        unsafe {
-            sgemm(n, n, n, 1.0, MatRef { ptr: a.as_ptr(), rs: n as isize, cs: 1 }, MatRef { ptr: a.as_ptr(), rs: n as isize, cs: 1 }, MatMut { ptr: c.as_mut_ptr(), rs: n as isize, cs: 1 });
-        }
-        let e = t.elapsed().as_secs_f64();
-        println!("512^3 gemm {:.1} GFLOP/s", 2.0 * (n * n * n) as f64 / e / 1e9);
+
+fn main() {
+    println!("| tokens | head dim | fused: scores | exp + sum | P V | total | GEMM route: Q K^T | softmax | P V | total |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for (tokens, dh) in [(1024usize, 8usize), (256, 16)] {
+        let fill = |n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|i| ((i * 37 % 101) as f32) / 101.0 - 0.5)
+                .collect()
+        };
+        let (q, k, v) = (fill(tokens * dh), fill(tokens * dh), fill(tokens * dh));
+        let scale = 1.0 / (dh as f32).sqrt();
+        // Fused kernel: keys and values dimension-major, queries in blocks.
+        let kt: Vec<f32> = (0..dh * tokens)
+            .map(|i| k[(i % tokens) * dh + i / tokens])
+            .collect();
+        let vt: Vec<f32> = (0..dh * tokens)
+            .map(|i| v[(i % tokens) * dh + i / tokens])
+            .collect();
+        let mut scores = vec![0.0f32; QUERY_BLOCK * tokens];
+        let mut out = [[0.0f32; MAX_HEAD_DIM]; QUERY_BLOCK];
+        let blocks = tokens / QUERY_BLOCK;
+        let mut max = [0.0; QUERY_BLOCK];
+        let fused_scores = best_us(5, || {
+            for b in 0..blocks {
+                max = block_scores(
+                    &q[b * QUERY_BLOCK * dh..],
+                    &kt,
+                    dh,
+                    tokens,
+                    scale,
+                    &mut scores,
+                );
+            }
+        });
+        let kept = scores.clone();
+        let copy = best_us(5, || {
+            for _ in 0..blocks {
+                scores.copy_from_slice(&kept);
+            }
+        });
+        let fused_exp = best_us(5, || {
+            for _ in 0..blocks {
+                scores.copy_from_slice(&kept);
+                for (row, m) in scores.chunks_exact_mut(tokens).zip(max) {
+                    std::hint::black_box(exp_sum(row, m));
+                }
+            }
+        }) - copy;
+        let fused_values = best_us(5, || {
+            for _ in 0..blocks {
+                block_values(&scores, &vt, dh, tokens, &mut out);
+            }
+        });
+        // GEMM route, in 256-query tiles as the wide-head path runs.
+        let rows = 256.min(tokens);
+        let mut s = vec![0.0f32; rows * tokens];
+        let mut o = vec![0.0f32; tokens * dh];
+        let tiles = tokens / rows;
+        // SAFETY (both closures): every view lies inside its vector for these sizes.
+        let gemm_scores = best_us(5, || unsafe {
+            for t in 0..tiles {
+                sgemm(
+                    rows,
+                    tokens,
+                    dh,
+                    scale,
+                    MatRef {
+                        ptr: q.as_ptr().add(t * rows * dh),
+                        rs: dh as isize,
+                        cs: 1,
+                    },
+                    MatRef {
+                        ptr: k.as_ptr(),
+                        rs: 1,
+                        cs: dh as isize,
+                    },
+                    MatMut {
+                        ptr: s.as_mut_ptr(),
+                        rs: tokens as isize,
+                        cs: 1,
+                    },
+                );
+            }
+        });
+        let kept = s.clone();
+        let gemm_softmax = best_us(5, || {
+            for _ in 0..tiles {
+                s.copy_from_slice(&kept);
+                for row in s.chunks_exact_mut(tokens) {
+                    std::hint::black_box(softmax_numerators(row));
+                }
+            }
+        });
+        let gemm_values = best_us(5, || unsafe {
+            for t in 0..tiles {
+                sgemm(
+                    rows,
+                    dh,
+                    tokens,
+                    1.0,
+                    MatRef {
+                        ptr: s.as_ptr(),
+                        rs: tokens as isize,
+                        cs: 1,
+                    },
+                    MatRef {
+                        ptr: v.as_ptr(),
+                        rs: dh as isize,
+                        cs: 1,
+                    },
+                    MatMut {
+                        ptr: o.as_mut_ptr().add(t * rows * dh),
+                        rs: dh as isize,
+                        cs: 1,
+                    },
+                );
+            }
+        });
+        let us = |x: f64| format!("{x:.0} us");
+        println!(
+            "| {tokens} | {dh} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            us(fused_scores),
+            us(fused_exp),
+            us(fused_values),
+            us(fused_scores + fused_exp + fused_values),
+            us(gemm_scores),
+            us(gemm_softmax),
+            us(gemm_values),
+            us(gemm_scores + gemm_softmax + gemm_values),
+        );
+        std::hint::black_box((&out, &o));
     }
 }

@@ -4,7 +4,9 @@
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::native::{thread_pool, NativeGraph, NativeOptions};
 use embodied_diffusion::ops::{seed_tensor_data, GOAL_REQUEST_FLOATS};
-use embodied_diffusion::pipeline::{goal_request, run_inference, InferOptions, InferenceInputs, StepPlan};
+use embodied_diffusion::pipeline::{
+    goal_request, run_inference, InferOptions, InferenceInputs, StepPlan,
+};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -49,7 +51,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .map(|i| ((i * 37 % 251) as f32 / 125.0) - 1.0)
             .collect::<Vec<_>>(),
     )?;
-    plan.write(&request, &goal_request(&o, net.config.student.map_size)?.to_floats())?;
+    plan.write(
+        &request,
+        &goal_request(&o, net.config.student.map_size)?.to_floats(),
+    )?;
     plan.write(&seed, &seed_tensor_data(1))?;
     plan.run();
     let t0 = std::time::Instant::now();

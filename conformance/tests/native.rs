@@ -334,21 +334,24 @@ fn native_attention_matches_cpu_mirror() {
             |be, x| c.run(be, x)
         );
     }
-    // Scores near 1e3: the softmax must subtract the row maximum.
-    let c = AttentionCase {
-        heads: 2,
-        head_dim: 32,
-        q_len: 40,
-        kv_len: 90,
-        ..base
-    };
-    let _ = check!(
-        "native attention, large scores".to_string(),
-        seed,
-        c.inputs(seed, 30.0),
-        1e-4,
-        |be, x| c.run(be, x)
-    );
+    // Scores near 1e3: the softmax must subtract the row maximum (wide heads through the
+    // GEMM crate; small heads with keys past the register blocks).
+    for head_dim in [32, 8] {
+        let c = AttentionCase {
+            heads: 2,
+            head_dim,
+            q_len: 40,
+            kv_len: 90,
+            ..base
+        };
+        let _ = check!(
+            format!("native attention, large scores, head_dim {head_dim}"),
+            seed,
+            c.inputs(seed, 30.0),
+            1e-4,
+            |be, x| c.run(be, x)
+        );
+    }
 }
 
 #[test]

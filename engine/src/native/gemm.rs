@@ -1,6 +1,7 @@
-//! The one place the native backend calls its GEMM crates: `matrixmultiply` for every
-//! product but attention's O^T, `gemm` for that one, each chosen by measurement on the
-//! network's shapes (`benches/examples/gemm_crates.rs`, BENCHMARKS.md).
+//! The one place the native backend calls its GEMM crate: `matrixmultiply`, chosen over
+//! `gemm` by measurement on the network's shapes (`benches/examples/gemm_crates.rs`,
+//! BENCHMARKS.md). Attention with small heads, where neither crate does well, has its own
+//! fused kernel (`small_heads`).
 //!
 //! Every call is single-threaded: the native kernels split their work into tiles of fixed
 //! size and spread the tiles over rayon's pool. Each output element is then summed over k by
@@ -65,48 +66,6 @@ pub unsafe fn sgemm(m: usize, n: usize, k: usize, alpha: f32, a: MatRef, b: MatR
     }
     matrixmultiply::sgemm(
         m, k, n, alpha, a.ptr, a.rs, a.cs, b.ptr, b.rs, b.cs, 0.0, c.ptr, c.rs, c.cs,
-    );
-}
-
-/// [`sgemm`] through the `gemm` crate, which measured twice as fast as `matrixmultiply` on
-/// products with few rows, attention's O^T = V^T P^T with the head dimension (8-16) as m
-/// (`benches/examples/gemm_crates.rs`); `matrixmultiply` wins on every other shape.
-///
-/// # Safety
-/// As [`sgemm`].
-pub unsafe fn sgemm_small(
-    m: usize,
-    n: usize,
-    k: usize,
-    alpha: f32,
-    a: MatRef,
-    b: MatRef,
-    c: MatMut,
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    // gemm computes dst = alpha * dst + beta * lhs @ rhs; with read_dst false dst is only written.
-    gemm::gemm(
-        m,
-        n,
-        k,
-        c.ptr,
-        c.cs,
-        c.rs,
-        false,
-        a.ptr,
-        a.cs,
-        a.rs,
-        b.ptr,
-        b.cs,
-        b.rs,
-        0.0,
-        alpha,
-        false,
-        false,
-        false,
-        gemm::Parallelism::None,
     );
 }
 

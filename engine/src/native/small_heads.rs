@@ -12,6 +12,9 @@
 //! so results are identical seed for seed; against the mirror (`cpu::attention`, online
 //! softmax with FMAs) they agree to rounding.
 
+// Index loops spell out the register blocking (which accumulator takes which lane).
+#![allow(clippy::needless_range_loop)]
+
 use super::math::{exp_sum, multiversion};
 
 /// Largest head dimension this kernel takes; wider heads go through the GEMM crate.
