@@ -171,21 +171,20 @@ pub fn cpu_gemm_peak(
     };
     let single = best(Box::new(|| unsafe {
         let s = size as isize;
-        matrixmultiply::sgemm(
+        use embodied_diffusion::native::gemm::{sgemm, MatMut, MatRef};
+        let view = |ptr: *const f32| MatRef { ptr, rs: s, cs: 1 };
+        sgemm(
             size,
             size,
             size,
             1.0,
-            a.as_ptr(),
-            s,
-            1,
-            a.as_ptr(),
-            s,
-            1,
-            0.0,
-            c.as_mut_ptr(),
-            s,
-            1,
+            view(a.as_ptr()),
+            view(a.as_ptr()),
+            MatMut {
+                ptr: c.as_mut_ptr(),
+                rs: s,
+                cs: 1,
+            },
         );
     }));
     let mut g = NativeGraph::new(pool);

@@ -322,7 +322,7 @@ fn run_cpu(a: &Args, nets: &[(String, Network)]) -> Result<(), String> {
         Some(embodied_diffusion_benches::cpu_gemm_peak(&pool, 1024, 5).map_err(e)?)
     };
     if let Some((single, all)) = peak {
-        println!("GEMM peak (1024^3, matrixmultiply): {single:.1} GFLOP/s on 1 thread (one call), {all:.1} GFLOP/s on {threads} threads (the native tiled matmul)");
+        println!("GEMM peak (1024^3, the native backend's GEMM crate): {single:.1} GFLOP/s on 1 thread (one call), {all:.1} GFLOP/s on {threads} threads (the native tiled matmul)");
     }
     let mut rows = Vec::new();
     let mut op_tables = Vec::new();
