@@ -1,8 +1,8 @@
-//! The one place the native backend calls its GEMM crate: `gemm` with its AVX-512 kernels
-//! (`x86-v4`, chosen at run time; AVX2 / FMA, NEON or scalar elsewhere), chosen over
-//! `matrixmultiply` (AVX2 at most) by measurement on the network's shapes
-//! (`benches/examples/gemm_crates.rs`, BENCHMARKS.md). Attention with small heads has its
-//! own fused kernel (`small_heads`).
+//! The one place the native backend calls its GEMM crate: `matrixmultiply`, chosen over
+//! `gemm` by measurement (`benches/examples/gemm_crates.rs`, BENCHMARKS.md): `gemm` with
+//! its AVX-512 kernels is faster per call on most tile shapes, but the whole inference on
+//! two threads was within 2-5%, and `matrixmultiply` is the lighter dependency. Attention
+//! with small heads has its own fused kernel (`small_heads`).
 //!
 //! Every call is single-threaded: the native kernels split their work into tiles of fixed
 //! size and spread the tiles over rayon's pool. Each output element is then summed over k by
@@ -43,7 +43,9 @@ pub unsafe fn sgemm_beta(
     if m == 0 || n == 0 || k == 0 {
         return;
     }
-    product(m, n, k, alpha, a, b, Some(beta), c);
+    matrixmultiply::sgemm(
+        m, k, n, alpha, a.ptr, a.rs, a.cs, b.ptr, b.rs, b.cs, beta, c.ptr, c.rs, c.cs,
+    );
 }
 
 /// `c = alpha * a @ b` for an m x k `a` and a k x n `b` (c is overwritten).
@@ -63,43 +65,8 @@ pub unsafe fn sgemm(m: usize, n: usize, k: usize, alpha: f32, a: MatRef, b: MatR
         }
         return;
     }
-    product(m, n, k, alpha, a, b, None, c);
-}
-
-/// The crate call: `c = alpha * a @ b (+ beta * c)`, on the calling thread.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-unsafe fn product(
-    m: usize,
-    n: usize,
-    k: usize,
-    alpha: f32,
-    a: MatRef,
-    b: MatRef,
-    beta: Option<f32>,
-    c: MatMut,
-) {
-    // gemm computes dst = alpha * dst + beta * lhs @ rhs, dst read only with read_dst.
-    gemm::gemm(
-        m,
-        n,
-        k,
-        c.ptr,
-        c.cs,
-        c.rs,
-        beta.is_some(),
-        a.ptr,
-        a.cs,
-        a.rs,
-        b.ptr,
-        b.cs,
-        b.rs,
-        beta.unwrap_or(0.0),
-        alpha,
-        false,
-        false,
-        false,
-        gemm::Parallelism::None,
+    matrixmultiply::sgemm(
+        m, k, n, alpha, a.ptr, a.rs, a.cs, b.ptr, b.rs, b.cs, 0.0, c.ptr, c.rs, c.cs,
     );
 }
 
