@@ -203,7 +203,7 @@ trait Harness {
     fn be(&mut self) -> &mut Self::B;
     fn input(&mut self, label: &str, t: &HostTensor) -> Result<<Self::B as Backend>::Tensor>;
     /// Runs (plans: builds, writes the inputs, poisons the activations, runs) and reads back.
-    fn finish(self, outputs: &[<Self::B as Backend>::Tensor]) -> Result<Vec<Vec<f32>>>;
+    async fn finish(self, outputs: &[<Self::B as Backend>::Tensor]) -> Result<Vec<Vec<f32>>>;
 }
 
 struct GpuHarness {
@@ -221,7 +221,7 @@ impl Harness for GpuHarness {
         self.writes.push((id, t.data.clone()));
         Ok(id)
     }
-    fn finish(mut self, outputs: &[TensorId]) -> Result<Vec<Vec<f32>>> {
+    async fn finish(mut self, outputs: &[TensorId]) -> Result<Vec<Vec<f32>>> {
         for o in outputs {
             self.g.output(*o)?;
         }
@@ -230,7 +230,7 @@ impl Harness for GpuHarness {
             plan.write(*id, data)?;
         }
         plan.poison();
-        plan.run()
+        plan.run_async().await
     }
 }
 
@@ -249,7 +249,7 @@ impl Harness for NativeHarness {
         self.writes.push((id.clone(), t.data.clone()));
         Ok(id)
     }
-    fn finish(mut self, outputs: &[NativeTensor]) -> Result<Vec<Vec<f32>>> {
+    async fn finish(mut self, outputs: &[NativeTensor]) -> Result<Vec<Vec<f32>>> {
         for o in outputs {
             self.g.output(o)?;
         }
@@ -273,7 +273,7 @@ impl Harness for ReferenceHarness {
     fn input(&mut self, _label: &str, t: &HostTensor) -> Result<CpuTensor> {
         CpuTensor::new(t.data.clone(), &t.shape)
     }
-    fn finish(self, outputs: &[CpuTensor]) -> Result<Vec<Vec<f32>>> {
+    async fn finish(self, outputs: &[CpuTensor]) -> Result<Vec<Vec<f32>>> {
         Ok(outputs.iter().map(|t| t.data.to_vec()).collect())
     }
 }
@@ -284,47 +284,59 @@ pub fn run_file(target: &Runtime, path: &Path) -> Result<FileReport> {
         path: path.display().to_string(),
         detail: e.to_string(),
     })?;
-    let vector = parse(&bytes, &path.display().to_string())?;
+    pollster::block_on(run_bytes(target, &bytes, &path.display().to_string()))
+}
+
+/// Runs one vector file's bytes on a target without blocking (`file` names it in the
+/// report): the form a browser runs, where the GPU answers on the event loop.
+pub async fn run_bytes(target: &Runtime, bytes: &[u8], file: &str) -> Result<FileReport> {
+    let vector = parse(bytes, file)?;
     let module = vector.module().to_string();
     let checks = match target {
-        Runtime::Gpu(ctx) => run_vector(
-            GpuHarness {
-                g: Graph::new(ctx),
-                writes: Vec::new(),
-            },
-            vector,
-        )?,
-        Runtime::Native(pool) => run_vector(
-            NativeHarness {
-                g: NativeGraph::new(pool),
-                writes: Vec::new(),
-            },
-            vector,
-        )?,
-        Runtime::Reference => run_vector(ReferenceHarness(CpuBackend), vector)?,
+        Runtime::Gpu(ctx) => {
+            run_vector(
+                GpuHarness {
+                    g: Graph::new(ctx),
+                    writes: Vec::new(),
+                },
+                vector,
+            )
+            .await?
+        }
+        Runtime::Native(pool) => {
+            run_vector(
+                NativeHarness {
+                    g: NativeGraph::new(pool),
+                    writes: Vec::new(),
+                },
+                vector,
+            )
+            .await?
+        }
+        Runtime::Reference => run_vector(ReferenceHarness(CpuBackend), vector).await?,
     };
     Ok(FileReport {
-        file: path.display().to_string(),
+        file: file.to_string(),
         module,
         checks,
     })
 }
 
-fn run_vector<H: Harness>(h: H, vector: Vector) -> Result<Vec<OutputCheck>> {
+async fn run_vector<H: Harness>(h: H, vector: Vector) -> Result<Vec<OutputCheck>> {
     Ok(match vector {
         Vector::Dinov2 {
             model,
             pixels,
             last_hidden_state,
             pooler_output,
-        } => run_dinov2(h, &model, &pixels, &last_hidden_state, &pooler_output)?,
+        } => run_dinov2(h, &model, &pixels, &last_hidden_state, &pooler_output).await?,
         Vector::UNet {
             model,
             sample,
             timestep,
             context,
             want,
-        } => run_unet(h, &model, &sample, &timestep, &context, &want)?,
+        } => run_unet(h, &model, &sample, &timestep, &context, &want).await?,
         Vector::Scheduler {
             config,
             steps,
@@ -335,21 +347,24 @@ fn run_vector<H: Harness>(h: H, vector: Vector) -> Result<Vec<OutputCheck>> {
             alphas_cumprod,
             trajectory,
             ..
-        } => run_scheduler(
-            h,
-            &config,
-            steps,
-            &sample,
-            &model_outputs,
-            &noises,
-            &timesteps,
-            &alphas_cumprod,
-            &trajectory,
-        )?,
+        } => {
+            run_scheduler(
+                h,
+                &config,
+                steps,
+                &sample,
+                &model_outputs,
+                &noises,
+                &timesteps,
+                &alphas_cumprod,
+                &trajectory,
+            )
+            .await?
+        }
     })
 }
 
-fn run_dinov2<H: Harness>(
+async fn run_dinov2<H: Harness>(
     mut h: H,
     model: &Dinov2,
     pixels: &HostTensor,
@@ -358,7 +373,7 @@ fn run_dinov2<H: Harness>(
 ) -> Result<Vec<OutputCheck>> {
     let x = h.input("pixel_values", pixels)?;
     let out = model.forward(h.be(), &x)?;
-    let got = h.finish(&[out.last_hidden_state])?.remove(0);
+    let got = h.finish(&[out.last_hidden_state]).await?.remove(0);
 
     let (b, t, d) = (lhs.shape[0], lhs.shape[1], lhs.shape[2]);
     let got_pooler: Vec<f32> = (0..b)
@@ -370,7 +385,7 @@ fn run_dinov2<H: Harness>(
     ])
 }
 
-fn run_unet<H: Harness>(
+async fn run_unet<H: Harness>(
     mut h: H,
     model: &UNet,
     sample: &HostTensor,
@@ -390,7 +405,7 @@ fn run_unet<H: Harness>(
     let t = h.input("timestep_features", &features)?;
     let c = h.input("encoder_hidden_states", context)?;
     let y = model.forward(h.be(), &x, &t, &c)?;
-    let got = h.finish(&[y])?.remove(0);
+    let got = h.finish(&[y]).await?.remove(0);
     Ok(vec![OutputCheck::new(
         "sample",
         &got,
@@ -400,7 +415,7 @@ fn run_unet<H: Harness>(
 }
 
 #[allow(clippy::too_many_arguments)]
-fn run_scheduler<H: Harness>(
+async fn run_scheduler<H: Harness>(
     mut h: H,
     cfg: &SchedulerConfig,
     steps: usize,
@@ -439,7 +454,7 @@ fn run_scheduler<H: Harness>(
         )?;
         states.push(x.clone());
     }
-    let states = h.finish(&states)?;
+    let states = h.finish(&states).await?;
     let mut got = sample.data.clone();
     for s in states {
         got.extend(s);

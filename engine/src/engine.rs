@@ -253,6 +253,12 @@ impl Runtime {
                 "CPU reference (the kernels' mirrors), as asked".into(),
             )),
             BackendChoice::Gpu => gpu(&options.gpu, "GPU, as asked:"),
+            #[cfg(target_arch = "wasm32")]
+            BackendChoice::Auto => Err(Error::Blocking {
+                call: "Engine::new with the `auto` backend".into(),
+                instead: "Engine::new_async (Runtime::open_async)".into(),
+            }),
+            #[cfg(not(target_arch = "wasm32"))]
             BackendChoice::Auto => match crate::gpu::context::hardware_adapter(&options.gpu) {
                 Ok(name) => gpu(
                     &GpuOptions {
@@ -265,6 +271,25 @@ impl Runtime {
                     "auto: no hardware GPU ({found}), native CPU backend"
                 )),
             },
+        }
+    }
+
+    /// [`Runtime::open`] without blocking, the one to use in a browser: there `auto` is the
+    /// browser's WebGPU adapter (the native CPU backend needs threads a page does not have).
+    pub async fn open_async(options: &EngineOptions) -> Result<(Self, String)> {
+        let gpu_why = match options.backend {
+            BackendChoice::Gpu => Some("GPU, as asked:"),
+            #[cfg(target_arch = "wasm32")]
+            BackendChoice::Auto => Some("auto: the browser's WebGPU adapter"),
+            _ => None,
+        };
+        match gpu_why {
+            Some(why) => {
+                let c = GpuContext::new_async(&options.gpu).await?;
+                let why = format!("{why} {} ({})", c.report.name, c.report.device_type);
+                Ok((Runtime::Gpu(c), why))
+            }
+            None => Self::open(options),
         }
     }
 
@@ -329,6 +354,16 @@ impl Engine {
         Ok(Self::on_runtime(network, runtime, selection))
     }
 
+    /// [`Engine::new`] without blocking: the one to use in a browser (WebGPU), where the
+    /// adapter and device arrive asynchronously.
+    pub async fn new_async(
+        network: impl Into<Arc<Network>>,
+        options: &EngineOptions,
+    ) -> Result<Self> {
+        let (runtime, selection) = Runtime::open_async(options).await?;
+        Ok(Self::on_runtime(network, runtime, selection))
+    }
+
     /// An engine on a runtime opened once and shared: several engines on one
     /// [`GpuContext`] (see [`GpuContext::from_device`] for an application's own device)
     /// share its pipelines and tuning; on one native pool, its threads. `selection` says
@@ -366,6 +401,11 @@ impl Engine {
     /// [`Engine::load`] from a weights file's bytes.
     pub fn load_bytes(bytes: &[u8], options: &EngineOptions) -> Result<Self> {
         Self::new(Network::from_bytes(bytes, "weights bytes")?, options)
+    }
+
+    /// [`Engine::load_bytes`] without blocking (see [`Engine::new_async`]).
+    pub async fn load_bytes_async(bytes: &[u8], options: &EngineOptions) -> Result<Self> {
+        Self::new_async(Network::from_bytes(bytes, "weights bytes")?, options).await
     }
 
     /// An engine on random weights of a preset (benchmarks, demos before training).

@@ -44,6 +44,9 @@ pub enum Error {
     Io { path: String, detail: String },
     /// An inference did not complete within the caller's deadline; it is still in flight.
     Timeout { what: String, waited_ms: f64 },
+    /// A call that blocks the thread, which WebGPU in a browser cannot do (its device,
+    /// mappings and errors arrive on the page's event loop); `instead` names the async call.
+    Blocking { call: String, instead: String },
 }
 
 impl fmt::Display for Error {
@@ -96,6 +99,10 @@ impl fmt::Display for Error {
                 "config option `{option}` = {value} is not supported by this engine"
             ),
             Error::InvalidValue { what, detail } => write!(f, "invalid {what}: {detail}"),
+            Error::Blocking { call, instead } => write!(
+                f,
+                "{call} blocks until the GPU answers, which WebGPU in a browser cannot do: use {instead}"
+            ),
             Error::Io { path, detail } => write!(f, "{path}: {detail}"),
             Error::Timeout { what, waited_ms } => write!(
                 f,

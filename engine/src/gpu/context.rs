@@ -81,6 +81,8 @@ pub fn is_software_adapter(info: &wgpu::AdapterInfo) -> bool {
 }
 
 /// What wgpu reports of every adapter on the options' backends (no device is opened).
+/// Blocks, so native only.
+#[cfg(not(target_arch = "wasm32"))]
 pub fn adapter_infos(options: &GpuOptions) -> Vec<wgpu::AdapterInfo> {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
     if let Some(b) = options.backends {
@@ -96,7 +98,8 @@ pub fn adapter_infos(options: &GpuOptions) -> Vec<wgpu::AdapterInfo> {
 
 /// The name of the first hardware adapter on the options' backends (the options' adapter
 /// name, when given, must match too); else, as the error, a list of what was found.
-/// Enumerates without opening a device.
+/// Enumerates without opening a device. Blocks, so native only.
+#[cfg(not(target_arch = "wasm32"))]
 pub fn hardware_adapter(options: &GpuOptions) -> std::result::Result<String, String> {
     let infos = adapter_infos(options);
     let wanted = options.adapter_name.as_ref().map(|n| n.to_lowercase());
@@ -122,6 +125,21 @@ pub fn hardware_adapter(options: &GpuOptions) -> std::result::Result<String, Str
     }
 }
 
+/// Keeps the first fault (an uncaptured error, or one an error scope caught in a browser).
+fn record_fault(sink: &Mutex<Option<Error>>, e: wgpu::Error, what: &str) {
+    let text = if what.is_empty() {
+        e.to_string()
+    } else {
+        format!("{what}: {e}")
+    };
+    let err = match &e {
+        wgpu::Error::OutOfMemory { .. } => Error::OutOfMemory(text),
+        _ => Error::Gpu(text),
+    };
+    let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
+    slot.get_or_insert(err);
+}
+
 /// One wgpu device with the engine's caches. Cheap to share behind an `Arc`.
 pub struct GpuContext {
     pub device: wgpu::Device,
@@ -141,12 +159,23 @@ pub struct GpuContext {
 }
 
 impl GpuContext {
-    /// Opens the default high-performance adapter, or the one the options name.
+    /// Opens the default high-performance adapter, or the one the options name. Blocks;
+    /// in a browser (WebGPU) use [`GpuContext::new_async`].
     pub fn new(options: &GpuOptions) -> Result<Arc<Self>> {
+        #[cfg(target_arch = "wasm32")]
+        {
+            let _ = options;
+            Err(Error::Blocking {
+                call: "GpuContext::new".into(),
+                instead: "GpuContext::new_async (or Engine::new_async)".into(),
+            })
+        }
+        #[cfg(not(target_arch = "wasm32"))]
         pollster::block_on(Self::new_async(options))
     }
 
-    async fn new_async(options: &GpuOptions) -> Result<Arc<Self>> {
+    /// [`GpuContext::new`] without blocking: the one to use in a browser.
+    pub async fn new_async(options: &GpuOptions) -> Result<Arc<Self>> {
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
         if let Some(b) = options.backends {
             desc.backends = b;
@@ -202,14 +231,7 @@ impl GpuContext {
 
         let fault: Arc<Mutex<Option<Error>>> = Arc::new(Mutex::new(None));
         let sink = fault.clone();
-        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
-            let err = match &e {
-                wgpu::Error::OutOfMemory { .. } => Error::OutOfMemory(e.to_string()),
-                _ => Error::Gpu(e.to_string()),
-            };
-            let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
-            slot.get_or_insert(err);
-        }));
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| record_fault(&sink, e, "")));
         let sink = fault.clone();
         device.set_device_lost_callback(move |reason, msg| {
             let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
@@ -392,7 +414,7 @@ impl GpuContext {
                 },
                 cache: None,
             });
-        if let Some(e) = pollster::block_on(scope.pop()) {
+        if let Some(e) = self.end_scope(scope, &format!("pipeline {}::{}", key.family, key.entry)) {
             return Err(Error::Gpu(format!(
                 "pipeline {}::{}: {e}",
                 key.family, key.entry
@@ -425,7 +447,7 @@ impl GpuContext {
             usage,
             mapped_at_creation: false,
         });
-        if let Some(e) = pollster::block_on(scope.pop()) {
+        if let Some(e) = self.end_scope(scope, &format!("buffer `{label}` of {size} bytes")) {
             return Err(Error::OutOfMemory(format!(
                 "buffer `{label}` of {size} bytes: {e}"
             )));
@@ -465,10 +487,42 @@ impl GpuContext {
         }
     }
 
+    /// Ends an error scope and returns what it caught. Native wgpu answers at once. In a
+    /// browser the answer comes later on the event loop, so none is returned here: a caught
+    /// error becomes the context's fault (`what` names the call), which the next
+    /// [`GpuContext::check`] reports, at the latest when the inference is read.
+    pub(crate) fn end_scope(&self, scope: wgpu::ErrorScopeGuard, what: &str) -> Option<wgpu::Error> {
+        #[cfg(not(target_arch = "wasm32"))]
+        {
+            let _ = what;
+            pollster::block_on(scope.pop())
+        }
+        #[cfg(target_arch = "wasm32")]
+        {
+            let (sink, what, answer) = (self.fault.clone(), what.to_string(), scope.pop());
+            wasm_bindgen_futures::spawn_local(async move {
+                if let Some(e) = answer.await {
+                    record_fault(&sink, e, &what);
+                }
+            });
+            None
+        }
+    }
+
     pub(crate) fn wait_idle(&self) -> Result<()> {
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::DeviceLost(e.to_string()))?;
-        self.check()
+        #[cfg(target_arch = "wasm32")]
+        {
+            Err(Error::Blocking {
+                call: "waiting for the GPU queue".into(),
+                instead: "the async inference (Engine::infer_async)".into(),
+            })
+        }
+        #[cfg(not(target_arch = "wasm32"))]
+        {
+            self.device
+                .poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| Error::DeviceLost(e.to_string()))?;
+            self.check()
+        }
     }
 }

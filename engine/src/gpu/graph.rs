@@ -7,6 +7,7 @@ use std::sync::{Arc, Mutex};
 use std::task::Waker;
 use std::time::Duration;
 
+#[cfg(not(target_arch = "wasm32"))]
 use web_time::Instant;
 
 use super::arena::{plan_arena, Lifetime};
@@ -366,7 +367,7 @@ impl Graph {
                 workgroups: op.workgroups,
             });
         }
-        if let Some(e) = pollster::block_on(scope.pop()) {
+        if let Some(e) = ctx.end_scope(scope, "building the plan") {
             return Err(Error::Gpu(format!("building the plan: {e}")));
         }
         ctx.check()?;
@@ -550,6 +551,29 @@ impl GpuPlan {
         self.finish_into(out)
     }
 
+    /// [`GpuPlan::run`] without blocking: the future completes when the device has
+    /// delivered the readback (woken by the mapping callback in a browser, by the
+    /// context's poller thread on native wgpu).
+    pub async fn run_async(&mut self) -> Result<Vec<Vec<f32>>> {
+        self.submit()?;
+        std::future::poll_fn(|cx| {
+            let ready = self.poll_ready(Some(cx.waker()));
+            #[cfg(not(target_arch = "wasm32"))]
+            if let Ok(false) = ready {
+                self.ctx.wake_after_progress(cx.waker());
+            }
+            match ready {
+                Ok(true) => std::task::Poll::Ready(Ok(())),
+                Ok(false) => std::task::Poll::Pending,
+                Err(e) => std::task::Poll::Ready(Err(e)),
+            }
+        })
+        .await?;
+        let mut out = vec![Vec::new(); self.outputs.len()];
+        self.finish_into(&mut out)?;
+        Ok(out)
+    }
+
     fn readback(&self) -> std::sync::MutexGuard<'_, Readback> {
         self.readback.lock().unwrap_or_else(|p| p.into_inner())
     }
@@ -644,6 +668,24 @@ impl GpuPlan {
     /// Blocks until the submitted run can be read or `timeout` passes (`None`: no limit);
     /// returns whether it can be read.
     pub fn wait(&self, timeout: Option<Duration>) -> Result<bool> {
+        #[cfg(target_arch = "wasm32")]
+        {
+            // The browser maps the buffer on its event loop, which a wait here would block.
+            let _ = timeout;
+            if self.readback().mapped.is_some() {
+                return Ok(true);
+            }
+            Err(Error::Blocking {
+                call: "a blocking wait for the GPU (Engine::infer, Engine::collect)".into(),
+                instead: "Engine::infer_async, or Engine::submit with Engine::try_collect".into(),
+            })
+        }
+        #[cfg(not(target_arch = "wasm32"))]
+        self.wait_blocking(timeout)
+    }
+
+    #[cfg(not(target_arch = "wasm32"))]
+    fn wait_blocking(&self, timeout: Option<Duration>) -> Result<bool> {
         let deadline = timeout.map(|t| Instant::now() + t);
         // Polls after the queue has drained, for a mapping callback that a finished wait
         // did not deliver (seen on lavapipe under load); bounded, then "not ready".

@@ -454,7 +454,7 @@ impl GpuContext {
                 layout: &pipeline.get_bind_group_layout(0),
                 entries: &entries,
             });
-            if let Some(e) = pollster::block_on(scope.pop()) {
+            if let Some(e) = self.end_scope(scope, "tuning") {
                 return Err(Error::Gpu(format!("tuning {}: {e}", problem.key.family)));
             }
             let groups = (problem.workgroups)(t);
