@@ -35,8 +35,13 @@ impl Planner {
         let engine = Engine::load_bytes_async(&weights, &options)
             .await
             .map_err(js_error)?;
+        // Browsers may hide the adapter's name (an empty string).
+        let backend = match engine.backend_name().as_str() {
+            "gpu: " => "gpu: WebGPU (the browser does not name its adapter)".to_string(),
+            name => name.to_string(),
+        };
         Ok(Planner {
-            backend: engine.backend_name(),
+            backend,
             selection: engine.selection.clone(),
             embodiments: engine
                 .network()

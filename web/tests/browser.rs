@@ -105,6 +105,20 @@ async fn tiny_inference_matches_the_native_backend() {
         web_sys_log(&format!("heatmap {k} against native: {h:?}"));
         assert!(h.rel_l2 < 1e-3, "heatmap {k}, WebGPU against native: {h:?}");
     }
+    // The plan is reused: the same case again gives the same bits, without a build.
+    let again = engine
+        .infer_async(
+            &fixture::frame(&bytes),
+            &fixture::state(),
+            &fixture::options(),
+        )
+        .await
+        .unwrap();
+    web_sys_log(&format!(
+        "tiny inference on WebGPU, plan reused: {:.1} ms (plan build {:.1} ms)",
+        again.timings.inference_ms, again.timings.plan_build_ms
+    ));
+    assert!(again.traversability == p.traversability && again.heatmaps == p.heatmaps);
     // A blocking call says what to use instead of hanging the page.
     let e = engine
         .infer(
