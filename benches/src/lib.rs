@@ -18,6 +18,7 @@ pub fn gpu_options() -> GpuOptions {
         backends: None,
         tuning,
         tuning_table: std::env::var_os("ED_TUNING_TABLE").map(Into::into),
+        ..Default::default()
     }
 }
 

@@ -85,6 +85,7 @@ fn main() -> ExitCode {
         backends: None,
         tuning,
         tuning_table: cli.tuning_table.clone(),
+        ..Default::default()
     };
     let engine_options = EngineOptions {
         backend: BackendChoice::Auto,

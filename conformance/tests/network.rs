@@ -1,10 +1,11 @@
 //! The whole network (backbone, student, one UNet evaluation) on the GPU and on the native
 //! CPU backend against the CPU reference, with random weights, at both presets.
 
+use embodied_diffusion::gpu::{GpuContext, GpuOptions};
 use embodied_diffusion::model::network::{Network, Preset};
 use embodied_diffusion::ops::Backend;
 use embodied_diffusion_conformance::{
-    check_gpu_against_cpu, check_native_against_cpu, seed_for, Input,
+    check_gpu_against_cpu, check_gpu_against_cpu_on, check_native_against_cpu, seed_for, Input,
 };
 
 fn network_case<B: Backend>(
@@ -107,4 +108,37 @@ fn bad_states_and_embodiments_are_errors() {
         e.to_string().contains("submarine") && e.to_string().contains("ugv"),
         "{e}"
     );
+}
+
+/// WebGPU's default limits (8 storage buffers per stage, 16 KiB of workgroup storage, 256
+/// invocations, 128 MiB per binding) are what every browser and the smallest devices grant:
+/// the paper preset, the larger one, runs on a device opened with them and still matches.
+#[test]
+fn paper_network_fits_webgpu_default_limits() {
+    let ctx = GpuContext::new(&GpuOptions {
+        default_limits: true,
+        ..Default::default()
+    })
+    .expect("a GPU adapter (lavapipe in CI)");
+    let l = ctx.device.limits();
+    assert_eq!(
+        (
+            l.max_storage_buffers_per_shader_stage,
+            l.max_compute_workgroup_storage_size
+        ),
+        (8, 16384),
+        "the device was not opened with WebGPU's default limits"
+    );
+    let seed = seed_for("paper at WebGPU default limits");
+    let (net, inputs) = network_inputs(Preset::Paper, seed);
+    let comparisons = check_gpu_against_cpu_on(
+        &ctx,
+        "network paper, default limits",
+        seed,
+        &inputs,
+        |g, x| network_case(g, x, &net),
+        |c, x| network_case(c, x, &net),
+        1e-5,
+    );
+    assert_eq!(comparisons.len(), 4);
 }

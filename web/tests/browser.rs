@@ -5,7 +5,7 @@
 
 use embodied_diffusion::gpu::{GpuContext, GpuOptions};
 use embodied_diffusion::model::network::{Network, Preset};
-use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Runtime};
+use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Prediction, Runtime};
 use embodied_diffusion_conformance::{compare, vectors};
 use embodied_diffusion_web::fixture;
 use wasm_bindgen_test::*;
@@ -66,6 +66,23 @@ async fn ddpm_scheduler_matches_diffusers_on_webgpu() {
     .await;
 }
 
+/// The fixture's case on `engine`, its timing logged under `what`.
+async fn infer_logged(engine: &mut Engine, bytes: &[u8], what: &str) -> Prediction {
+    let p = engine
+        .infer_async(
+            &fixture::frame(bytes),
+            &fixture::state(),
+            &fixture::options(),
+        )
+        .await
+        .unwrap();
+    web_sys_log(&format!(
+        "{what}: {:.1} ms (plan build {:.1} ms)",
+        p.timings.inference_ms, p.timings.plan_build_ms
+    ));
+    p
+}
+
 #[wasm_bindgen_test]
 async fn tiny_inference_matches_the_native_backend() {
     let options = EngineOptions {
@@ -75,22 +92,14 @@ async fn tiny_inference_matches_the_native_backend() {
     let network = Network::random(Preset::Tiny, fixture::WEIGHTS_SEED).unwrap();
     let mut engine = Engine::new_async(network, &options).await.unwrap();
     web_sys_log(&format!("engine: {}", engine.selection));
+    if let Some(ctx) = engine.gpu_context() {
+        web_sys_log(&format!("adapter limits: {}", ctx.report));
+    }
     let bytes = fixture::frame_bytes();
-    let p = engine
-        .infer_async(
-            &fixture::frame(&bytes),
-            &fixture::state(),
-            &fixture::options(),
-        )
-        .await
-        .unwrap();
+    let p = infer_logged(&mut engine, &bytes, "tiny inference on WebGPU").await;
     let want = fixture::from_bytes(include_bytes!("fixtures/tiny_k2_s4.f32"));
     let cells = p.traversability.len();
     assert_eq!(want.len(), cells * (1 + p.heatmaps.len()), "fixture size");
-    web_sys_log(&format!(
-        "tiny inference on WebGPU: {:.1} ms (plan build {:.1} ms)",
-        p.timings.inference_ms, p.timings.plan_build_ms
-    ));
     // The conformance tests' tolerances for a whole inference against another backend:
     // every network output to 1e-5; the heatmaps to 1e-3, since the first DDIM step at
     // t = 999 multiplies the UNet's ~1e-6 difference by up to 1e4 (conformance/tests/engine.rs).
@@ -106,18 +115,7 @@ async fn tiny_inference_matches_the_native_backend() {
         assert!(h.rel_l2 < 1e-3, "heatmap {k}, WebGPU against native: {h:?}");
     }
     // The plan is reused: the same case again gives the same bits, without a build.
-    let again = engine
-        .infer_async(
-            &fixture::frame(&bytes),
-            &fixture::state(),
-            &fixture::options(),
-        )
-        .await
-        .unwrap();
-    web_sys_log(&format!(
-        "tiny inference on WebGPU, plan reused: {:.1} ms (plan build {:.1} ms)",
-        again.timings.inference_ms, again.timings.plan_build_ms
-    ));
+    let again = infer_logged(&mut engine, &bytes, "tiny inference on WebGPU, plan reused").await;
     assert!(again.traversability == p.traversability && again.heatmaps == p.heatmaps);
     // A blocking call says what to use instead of hanging the page.
     let e = engine

@@ -5,31 +5,22 @@
 //! them); nothing is skipped.
 #![cfg(not(target_arch = "wasm32"))]
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-fn find(program: &str, env: &str, hint: &str) -> PathBuf {
-    if let Some(p) = std::env::var_os(env) {
-        return PathBuf::from(p);
-    }
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    let home_cargo = std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cargo/bin"));
-    std::env::split_paths(&path)
-        .chain(home_cargo)
-        .map(|d| d.join(program))
-        .find(|p| p.is_file())
-        .unwrap_or_else(|| panic!("{program} not found (set {env} or install it: {hint})"))
-}
+use std::path::Path;
+
+use common::tool;
+use std::process::Command;
 
 #[test]
 fn browser_suite_passes_in_headless_chromium() {
     let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let runner = find(
+    let runner = tool(
         "wasm-bindgen-test-runner",
         "ED_WASM_BINDGEN_TEST_RUNNER",
         "cargo install wasm-bindgen-cli --version 0.2.130",
     );
-    let chromedriver = find(
+    let chromedriver = tool(
         "chromedriver",
         "CHROMEDRIVER",
         "apt-get install chromium chromium-driver",

@@ -7,9 +7,13 @@
 //! `target/wasm/demo.png`. Missing tools fail with what to install.
 #![cfg(not(target_arch = "wasm32"))]
 
+mod common;
+
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
+
+use common::tool;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -22,19 +26,6 @@ const CANDIDATE_COLOURS: [[u8; 3]; 4] = [
     [0x43, 0x63, 0xd8],
     [0xf5, 0x82, 0x31],
 ];
-
-fn tool(program: &str, env: &str, hint: &str) -> PathBuf {
-    if let Some(p) = std::env::var_os(env) {
-        return PathBuf::from(p);
-    }
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    let home_cargo = std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cargo/bin"));
-    std::env::split_paths(&path)
-        .chain(home_cargo)
-        .map(|d| d.join(program))
-        .find(|p| p.is_file())
-        .unwrap_or_else(|| panic!("{program} not found (set {env} or install it: {hint})"))
-}
 
 fn run(cmd: &mut Command, what: &str) {
     let out = cmd.output().unwrap_or_else(|e| panic!("{what}: {e}"));

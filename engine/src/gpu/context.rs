@@ -25,6 +25,10 @@ pub struct GpuOptions {
     pub tuning: Tuning,
     /// A table saved by `GpuContext::save_tuning` on this adapter, loaded at creation.
     pub tuning_table: Option<std::path::PathBuf>,
+    /// Open the device with WebGPU's default limits (8 storage buffers per stage, 16 KiB of
+    /// workgroup storage, 256 invocations, 128 MiB per binding), which every WebGPU device
+    /// grants, instead of the adapter's own: to check that a network fits the smallest.
+    pub default_limits: bool,
 }
 
 /// What was chosen, for logs and benchmark reports.
@@ -216,12 +220,17 @@ impl GpuContext {
         })?;
         let info = adapter.get_info();
         let limits = adapter.limits();
-        // The engine asks for the adapter's own limits: large bindings for big activations.
+        // The engine asks for the adapter's own limits (large bindings for big activations)
+        // unless told to keep to WebGPU's defaults.
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("embodied-diffusion"),
                 required_features: wgpu::Features::empty(),
-                required_limits: limits.clone(),
+                required_limits: if options.default_limits {
+                    wgpu::Limits::default()
+                } else {
+                    limits.clone()
+                },
                 experimental_features: wgpu::ExperimentalFeatures::disabled(),
                 memory_hints: wgpu::MemoryHints::Performance,
                 trace: wgpu::Trace::Off,
