@@ -7,7 +7,7 @@
 use std::time::Instant;
 
 use embodied_diffusion::native::gemm::{sgemm, MatMut, MatRef};
-use embodied_diffusion::native::math::{exp_sum, softmax_numerators};
+use embodied_diffusion::native::math::{exp_sum, row_max};
 use embodied_diffusion::native::small_heads::{
     block_scores, block_values, MAX_HEAD_DIM, QUERY_BLOCK,
 };
@@ -108,14 +108,19 @@ fn main() {
             }
         });
         let kept = s.clone();
+        let copy = best_us(5, || {
+            for _ in 0..tiles {
+                s.copy_from_slice(&kept);
+            }
+        });
         let gemm_softmax = best_us(5, || {
             for _ in 0..tiles {
                 s.copy_from_slice(&kept);
                 for row in s.chunks_exact_mut(tokens) {
-                    std::hint::black_box(softmax_numerators(row));
+                    std::hint::black_box(exp_sum(row, row_max(row)));
                 }
             }
-        });
+        }) - copy;
         let gemm_values = best_us(5, || unsafe {
             for t in 0..tiles {
                 sgemm(

@@ -241,11 +241,7 @@ impl Runtime {
             let why = format!("{why}; {} threads", pool.current_num_threads());
             Ok((Runtime::Native(pool), why))
         };
-        let gpu = |gpu: &GpuOptions, why: &str| -> Result<(Runtime, String)> {
-            let c = GpuContext::new(gpu)?;
-            let why = format!("{why} {} ({})", c.report.name, c.report.device_type);
-            Ok((Runtime::Gpu(c), why))
-        };
+        let gpu = |gpu: &GpuOptions, why: &str| Ok(Self::on_gpu(GpuContext::new(gpu)?, why));
         match options.backend {
             BackendChoice::Cpu => native("native CPU backend, as asked".into()),
             BackendChoice::Reference => Ok((
@@ -284,13 +280,18 @@ impl Runtime {
             _ => None,
         };
         match gpu_why {
-            Some(why) => {
-                let c = GpuContext::new_async(&options.gpu).await?;
-                let why = format!("{why} {} ({})", c.report.name, c.report.device_type);
-                Ok((Runtime::Gpu(c), why))
-            }
+            Some(why) => Ok(Self::on_gpu(
+                GpuContext::new_async(&options.gpu).await?,
+                why,
+            )),
             None => Self::open(options),
         }
+    }
+
+    /// The GPU runtime on `c`, and why: `why` then the adapter.
+    fn on_gpu(c: Arc<GpuContext>, why: &str) -> (Self, String) {
+        let why = format!("{why} {} ({})", c.report.name, c.report.device_type);
+        (Runtime::Gpu(c), why)
     }
 
     /// "gpu: <adapter>", "cpu: native, N threads" or "cpu reference".
@@ -761,16 +762,11 @@ impl Engine {
         self.check_pending(pending)?;
         let key = &self.in_flight.as_ref().expect("checked").key;
         let ready = match &self.runtime {
-            Runtime::Gpu(_ctx) => {
+            Runtime::Gpu(_) => {
                 let Some(gp) = self.plans.get(key) else {
                     return self.finish(pending, out).map(|_| true);
                 };
-                let ready = gp.plan.poll_ready(waker);
-                #[cfg(not(target_arch = "wasm32"))]
-                if let (Ok(false), Some(w)) = (&ready, waker) {
-                    _ctx.wake_after_progress(w);
-                }
-                match ready {
+                match gp.plan.poll_ready(waker) {
                     Ok(r) => r,
                     Err(e) => {
                         self.in_flight = None;

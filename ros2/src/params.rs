@@ -123,19 +123,9 @@ impl Params {
             "diagnostics_topic" => self.diagnostics_topic = topic(name, value)?,
             "embodiment" => self.embodiment = value.to_string(),
             "candidates" => {
-                self.candidates = value
-                    .parse()
-                    .ok()
-                    .filter(|&k| k > 0)
-                    .ok_or_else(|| number("a count of at least 1"))?
+                self.candidates = parsed(name, value, |&k| k > 0, "a count of at least 1")?
             }
-            "steps" => {
-                self.steps = value
-                    .parse()
-                    .ok()
-                    .filter(|&n| n > 0)
-                    .ok_or_else(|| number("a step count of at least 1"))?
-            }
+            "steps" => self.steps = parsed(name, value, |&n| n > 0, "a step count of at least 1")?,
             "backend" => self.backend = BackendChoice::parse(value).map_err(|e| e.to_string())?,
             "weights" => self.weights = value.to_string(),
             "camera_to_base" => {
@@ -153,20 +143,22 @@ impl Params {
             }
             "base_frame" => self.base_frame = value.to_string(),
             "planning_rate_hz" => {
-                self.planning_rate_hz = value
-                    .parse()
-                    .ok()
-                    .filter(|&r: &f32| r.is_finite() && r > 0.0)
-                    .ok_or_else(|| number("a rate above 0 Hz"))?
+                self.planning_rate_hz = parsed(
+                    name,
+                    value,
+                    |r: &f32| r.is_finite() && *r > 0.0,
+                    "a rate above 0 Hz",
+                )?
             }
             "max_pair_skew_s" => {
-                self.max_pair_skew_s = value
-                    .parse()
-                    .ok()
-                    .filter(|&s: &f32| s.is_finite() && s >= 0.0)
-                    .ok_or_else(|| number("a non-negative number of seconds"))?
+                self.max_pair_skew_s = parsed(
+                    name,
+                    value,
+                    |s: &f32| s.is_finite() && *s >= 0.0,
+                    "a non-negative number of seconds",
+                )?
             }
-            "seed" => self.seed = value.parse().map_err(|_| number("an unsigned integer"))?,
+            "seed" => self.seed = parsed(name, value, |_| true, "an unsigned integer")?,
             other => {
                 return Err(format!(
                     "unknown parameter `{other}`; the node's parameters are: {}",
@@ -182,6 +174,21 @@ impl Params {
     pub fn camera_to_base(&self) -> Affine3A {
         camera_to_world(&self.camera_to_base)
     }
+}
+
+/// `value` as a `T` that `ok` accepts, else an error naming the parameter and `what` it
+/// must be.
+fn parsed<T: std::str::FromStr>(
+    name: &str,
+    value: &str,
+    ok: impl Fn(&T) -> bool,
+    what: &str,
+) -> Result<T, String> {
+    value
+        .parse()
+        .ok()
+        .filter(ok)
+        .ok_or_else(|| format!("parameter {name}: `{value}` is not {what}"))
 }
 
 fn topic(name: &str, value: &str) -> Result<String, String> {

@@ -129,17 +129,9 @@ pub fn hardware_adapter(options: &GpuOptions) -> std::result::Result<String, Str
     }
 }
 
-/// Keeps the first fault (an uncaptured error, or one an error scope caught in a browser).
-fn record_fault(sink: &Mutex<Option<Error>>, e: wgpu::Error, what: &str) {
-    let text = if what.is_empty() {
-        e.to_string()
-    } else {
-        format!("{what}: {e}")
-    };
-    let err = match &e {
-        wgpu::Error::OutOfMemory { .. } => Error::OutOfMemory(text),
-        _ => Error::Gpu(text),
-    };
+/// Keeps the first fault the device reports outside a call's own result: an uncaptured
+/// error, a lost device, or what an error scope caught in a browser.
+fn keep_first_fault(sink: &Mutex<Option<Error>>, err: Error) {
     let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
     slot.get_or_insert(err);
 }
@@ -240,11 +232,16 @@ impl GpuContext {
 
         let fault: Arc<Mutex<Option<Error>>> = Arc::new(Mutex::new(None));
         let sink = fault.clone();
-        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| record_fault(&sink, e, "")));
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let err = match &e {
+                wgpu::Error::OutOfMemory { .. } => Error::OutOfMemory(e.to_string()),
+                _ => Error::Gpu(e.to_string()),
+            };
+            keep_first_fault(&sink, err);
+        }));
         let sink = fault.clone();
         device.set_device_lost_callback(move |reason, msg| {
-            let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
-            slot.get_or_insert(Error::DeviceLost(format!("{reason:?}: {msg}")));
+            keep_first_fault(&sink, Error::DeviceLost(format!("{reason:?}: {msg}")));
         });
         Self::assemble(&info, adapter.features(), device, queue, options, fault)
     }
@@ -423,12 +420,10 @@ impl GpuContext {
                 },
                 cache: None,
             });
-        if let Some(e) = self.end_scope(scope, &format!("pipeline {}::{}", key.family, key.entry)) {
-            return Err(Error::Gpu(format!(
-                "pipeline {}::{}: {e}",
-                key.family, key.entry
-            )));
-        }
+        let (family, entry) = (key.family, key.entry);
+        self.end_scope(scope, move |e| {
+            Error::Gpu(format!("pipeline {family}::{entry}: {e}"))
+        })?;
         self.pipelines
             .lock()
             .unwrap_or_else(|p| p.into_inner())
@@ -456,15 +451,13 @@ impl GpuContext {
             usage,
             mapped_at_creation: false,
         });
-        if let Some(e) = self.end_scope(scope, &format!("buffer `{label}` of {size} bytes")) {
-            return Err(Error::OutOfMemory(format!(
-                "buffer `{label}` of {size} bytes: {e}"
-            )));
-        }
+        let label = label.to_string();
+        self.end_scope(scope, move |e| {
+            Error::OutOfMemory(format!("buffer `{label}` of {size} bytes: {e}"))
+        })?;
         Ok(buffer)
     }
 
-    /// Blocks until the queue is idle, reporting device loss.
     /// Has the device polled until the latest submission completes (or 50 ms pass), then
     /// wakes `waker`: the mapping callbacks of an async collect fire from that poll. One
     /// thread per context, started on first use and ended with the context.
@@ -496,28 +489,32 @@ impl GpuContext {
         }
     }
 
-    /// Ends an error scope and returns what it caught. Native wgpu answers at once. In a
-    /// browser the answer comes later on the event loop, so none is returned here: a caught
-    /// error becomes the context's fault (`what` names the call), which the next
-    /// [`GpuContext::check`] reports, at the latest when the inference is read.
-    pub(crate) fn end_scope(&self, scope: wgpu::ErrorScopeGuard, what: &str) -> Option<wgpu::Error> {
+    /// Ends an error scope; what it caught becomes `error(caught)`. Native wgpu answers at
+    /// once, and the error is returned. In a browser the answer comes later on the event
+    /// loop, so the error becomes the context's fault instead, which the next
+    /// [`GpuContext::check`] reports (at the latest when the inference is read).
+    pub(crate) fn end_scope(
+        &self,
+        scope: wgpu::ErrorScopeGuard,
+        error: impl FnOnce(wgpu::Error) -> Error + 'static,
+    ) -> Result<()> {
         #[cfg(not(target_arch = "wasm32"))]
         {
-            let _ = what;
-            pollster::block_on(scope.pop())
+            pollster::block_on(scope.pop()).map_or(Ok(()), |e| Err(error(e)))
         }
         #[cfg(target_arch = "wasm32")]
         {
-            let (sink, what, answer) = (self.fault.clone(), what.to_string(), scope.pop());
+            let (sink, answer) = (self.fault.clone(), scope.pop());
             wasm_bindgen_futures::spawn_local(async move {
                 if let Some(e) = answer.await {
-                    record_fault(&sink, e, &what);
+                    keep_first_fault(&sink, error(e));
                 }
             });
-            None
+            Ok(())
         }
     }
 
+    /// Blocks until the queue is idle, reporting device loss.
     pub(crate) fn wait_idle(&self) -> Result<()> {
         #[cfg(target_arch = "wasm32")]
         {

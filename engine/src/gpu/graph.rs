@@ -367,9 +367,7 @@ impl Graph {
                 workgroups: op.workgroups,
             });
         }
-        if let Some(e) = ctx.end_scope(scope, "building the plan") {
-            return Err(Error::Gpu(format!("building the plan: {e}")));
-        }
+        ctx.end_scope(scope, |e| Error::Gpu(format!("building the plan: {e}")))?;
         ctx.check()?;
         stats.dispatches_per_run = dispatches.len();
         stats.bind_groups = dispatches.len();
@@ -552,21 +550,13 @@ impl GpuPlan {
     }
 
     /// [`GpuPlan::run`] without blocking: the future completes when the device has
-    /// delivered the readback (woken by the mapping callback in a browser, by the
-    /// context's poller thread on native wgpu).
+    /// delivered the readback (see [`GpuPlan::poll_ready`]).
     pub async fn run_async(&mut self) -> Result<Vec<Vec<f32>>> {
         self.submit()?;
-        std::future::poll_fn(|cx| {
-            let ready = self.poll_ready(Some(cx.waker()));
-            #[cfg(not(target_arch = "wasm32"))]
-            if let Ok(false) = ready {
-                self.ctx.wake_after_progress(cx.waker());
-            }
-            match ready {
-                Ok(true) => std::task::Poll::Ready(Ok(())),
-                Ok(false) => std::task::Poll::Pending,
-                Err(e) => std::task::Poll::Ready(Err(e)),
-            }
+        std::future::poll_fn(|cx| match self.poll_ready(Some(cx.waker())) {
+            Ok(true) => std::task::Poll::Ready(Ok(())),
+            Ok(false) => std::task::Poll::Pending,
+            Err(e) => std::task::Poll::Ready(Err(e)),
         })
         .await?;
         let mut out = vec![Vec::new(); self.outputs.len()];
@@ -644,10 +634,20 @@ impl GpuPlan {
         Ok(())
     }
 
-    /// Checks the device once without blocking (on WebGPU the browser delivers the
-    /// mapping by itself) and says whether the submitted run can be read. `waker`, when
-    /// given, is woken once the mapping completes.
+    /// Checks the device once without blocking and says whether the submitted run can be
+    /// read. `waker`, when given, is woken once the mapping completes: in a browser by the
+    /// mapping itself, on native wgpu by the context's poller thread, which polls the device
+    /// for it while the run is not ready.
     pub fn poll_ready(&self, waker: Option<&Waker>) -> Result<bool> {
+        let ready = self.poll_once(waker)?;
+        #[cfg(not(target_arch = "wasm32"))]
+        if let (false, Some(w)) = (ready, waker) {
+            self.ctx.wake_after_progress(w);
+        }
+        Ok(ready)
+    }
+
+    fn poll_once(&self, waker: Option<&Waker>) -> Result<bool> {
         if let Some(w) = waker {
             let mut r = self.readback();
             match &mut r.waker {

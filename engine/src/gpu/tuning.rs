@@ -454,9 +454,8 @@ impl GpuContext {
                 layout: &pipeline.get_bind_group_layout(0),
                 entries: &entries,
             });
-            if let Some(e) = self.end_scope(scope, "tuning") {
-                return Err(Error::Gpu(format!("tuning {}: {e}", problem.key.family)));
-            }
+            let family = problem.key.family;
+            self.end_scope(scope, move |e| Error::Gpu(format!("tuning {family}: {e}")))?;
             let groups = (problem.workgroups)(t);
             let run = |reps: u32| -> Result<f64> {
                 let mut encoder =

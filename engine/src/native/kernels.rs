@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use super::gemm::{sgemm, sgemm_beta, MatMut, MatRef, SharedOut};
 use super::small_heads;
-use super::math::{activate_slice, mean_var, scale_shift, softmax_numerators};
+use super::math::{activate_slice, exp_sum, mean_var, row_max, scale_shift};
 use crate::ops::{Activation, AttentionParams, Conv2dParams, MatmulParams, NormParams};
 
 /// Output rows and columns per matmul tile.
@@ -601,7 +601,7 @@ unsafe fn wide_head_tile(t: &small_heads::HeadTile, scores: &mut [f32]) {
     );
     let mut inv_sum = [0.0f32; ATTENTION_TILE_QUERIES];
     for (row, inv) in scores.chunks_exact_mut(kv_len).zip(inv_sum.iter_mut()) {
-        *inv = 1.0 / softmax_numerators(row);
+        *inv = 1.0 / exp_sum(row, row_max(row));
     }
     sgemm(
         rows,

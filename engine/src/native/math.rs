@@ -7,8 +7,10 @@ use crate::ops::Activation;
 
 /// Defines a slice function for the baseline target, with AVX2 + FMA and with AVX-512
 /// enabled, and picks the widest the CPU has at run time. All versions do the same
-/// arithmetic in the same order (Rust never contracts `a * b + c` into an FMA), so results
-/// do not depend on the CPU; the wider registers only make the loops 2-4x faster.
+/// arithmetic in the same order (Rust never contracts `a * b + c` into an FMA, and
+/// `mul_add` is an exact fused multiply-add everywhere: an instruction with FMA, libm's
+/// `fmaf` on the baseline target), so results do not depend on the CPU; the wider
+/// registers and the FMA instruction only make the loops faster.
 macro_rules! multiversion {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])* $vis fn $name($($arg: $ty),*) $(-> $ret)? {
@@ -36,9 +38,9 @@ macro_rules! multiversion {
 pub(crate) use multiversion;
 
 /// e^x for f32, Cephes' `expf` scheme: x = n ln2 + r with |r| <= ln2 / 2, a degree-6
-/// polynomial for e^r, and 2^n put into the exponent bits. Clamped to the normal range.
-/// Plain multiplies and adds only: without a target feature for them, `mul_add` and
-/// `round` are library calls that keep the loop scalar (and `fmaf` is emulated).
+/// polynomial for e^r (fused multiply-adds), and 2^n put into the exponent bits. Clamped to
+/// the normal range. Rounding by adding and removing 1.5 * 2^23, not `round`, which is a
+/// library call without SSE4.1 and would keep the loop scalar.
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
@@ -131,20 +133,15 @@ multiversion! {
 }
 
 multiversion! {
-    /// Replaces a row of scores by exp(score - max) and returns their sum, over eight lanes
-    /// so that both reductions vectorise.
-    pub fn softmax_numerators(row: &mut [f32]) -> f32 {
+    /// The largest score of a row, over eight lanes so that the reduction vectorises.
+    pub fn row_max(row: &[f32]) -> f32 {
         let mut lanes = [f32::NEG_INFINITY; 8];
         let chunks = row.chunks_exact(8);
-        let mut max = chunks.remainder().iter().fold(f32::NEG_INFINITY, |m, &s| if s > m { s } else { m });
+        let max = chunks.remainder().iter().fold(f32::NEG_INFINITY, |m, &s| if s > m { s } else { m });
         for c in chunks {
             for (l, &s) in lanes.iter_mut().zip(c) { *l = if s > *l { s } else { *l }; }
         }
-        max = lanes.iter().fold(max, |m, &s| if s > m { s } else { m });
-        for s in row.iter_mut() {
-            *s = exp(*s - max);
-        }
-        lane_sum(row, |x| x)
+        lanes.iter().fold(max, |m, &s| if s > m { s } else { m })
     }
 }
 
