@@ -1,14 +1,17 @@
 //! One closed-loop episode: render -> decide -> track for one planning period -> repeat,
 //! until the goal region is reached, the body collides (clearance below its radius) or the
 //! time limit passes. Without a usable path the robot turns in place to look around (a
-//! sweep around the goal's bearing) and plans again.
+//! sweep around the goal's bearing) and plans again. Two loop rules apply to the policies
+//! that plan from the camera: near a goal it sees, the robot drives straight to it where the
+//! body fits (the final approach), and a path that leads away from the goal is not
+//! followed (after a sweep toward the side or back, a candidate ahead points away).
 
 use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
-use crate::policy::{decide, Observation, PolicySpec};
+use crate::policy::{decide, final_approach, leads_away, Observation, PolicySpec};
 use crate::robot::{path_length, pursuit_point, tight_pursuit_point, MotionLimits};
 use crate::suite::{Settings, Tracking};
 use crate::world::{clearance, Scenario};
@@ -105,7 +108,7 @@ pub fn run_episode(
             .wrapping_mul(7919)
             .wrapping_add(replans as u32);
         let horizon = limits.speed * settings.planning_period_s + STOPPING_ROOM_M;
-        let d = decide(
+        let mut d = decide(
             policy,
             engine.as_deref_mut(),
             s,
@@ -114,6 +117,18 @@ pub fn run_episode(
             seed,
             horizon,
         )?;
+        if policy.perceives() {
+            if settings.final_approach_m > 0.0 {
+                if let Some(p) = final_approach(s, &robot, &obs, settings.final_approach_m)? {
+                    d.path = Some(p);
+                }
+            }
+            if let Some(f) = settings.away_fraction {
+                if d.path.as_deref().is_some_and(|p| leads_away(p, s.goal, f)) {
+                    d.path = None;
+                }
+            }
+        }
         replans += 1;
         if let Some(ms) = d.inference_ms {
             inference.push(ms);

@@ -11,8 +11,8 @@
 //! toward the goal and the goal comes into view as the robot turns.
 
 use embodied_diffusion::geometry::{
-    camera_to_base_from_state, camera_to_world, project_cell, DepthImage, Intrinsics, Mobility,
-    PlanOptions,
+    camera_to_base_from_state, camera_to_world, point_cloud, project_cell, score_path, DepthImage,
+    Intrinsics, Mobility, PlanOptions, ScoreOptions,
 };
 use embodied_diffusion::sampler::SamplerKind;
 use embodied_diffusion::{Conditioning, Engine, Frame, InferOptions, RobotState};
@@ -381,6 +381,73 @@ pub fn decide(
     }
 }
 
+impl PolicySpec {
+    /// Whether the loop's final approach and away check apply: policies that plan from the
+    /// camera (the oracle knows the scene, the straight line is a reference).
+    pub fn perceives(&self) -> bool {
+        matches!(
+            self.kind,
+            PolicyKind::Diffusion { .. } | PolicyKind::TeacherPotentialField { .. }
+        )
+    }
+}
+
+/// The final approach ([`crate::suite::Settings::final_approach_m`]): the straight segment
+/// from the robot to the goal (world), when the goal lies within `reach`, the camera sees
+/// it, and the body keeps the policy's safety margin along the whole segment from every
+/// obstacle point of the current depth. `None` otherwise.
+pub fn final_approach(
+    s: &Scenario,
+    robot: &RobotPose,
+    obs: &Observation,
+    reach: f32,
+) -> Result<Option<Vec<Vec3>>, Error> {
+    let goal = match s.embodiment.mobility {
+        Mobility::Ground => s.goal.with_z(0.0),
+        Mobility::Aerial => s.goal.with_z(robot.position.z),
+    };
+    if robot.position.truncate().distance(goal.truncate()) > reach {
+        return Ok(None);
+    }
+    let depth = DepthImage::from_metres(
+        obs.render.width,
+        obs.render.height,
+        obs.render.depth.clone(),
+    )?;
+    if !visible(goal, &obs.pose, &obs.intrinsics, &depth) {
+        return Ok(None);
+    }
+    let camera_to_base = camera_to_base_from_state(&obs.pose)?;
+    let options = plan_options(s);
+    let obstacles = point_cloud(&depth, &obs.intrinsics, &camera_to_base, &options.cloud)?;
+    let to_base = base_to_world(&obs.pose).inverse();
+    let origin = s.embodiment.mobility.path_origin(&camera_to_base);
+    let mut goal_base = to_base.transform_point3(goal);
+    if s.embodiment.mobility == Mobility::Aerial {
+        goal_base.z = origin.z;
+    }
+    let whole = ScoreOptions {
+        safety_horizon: f32::INFINITY,
+        ..options.score
+    };
+    let score = score_path(&[origin, goal_base], goal_base, &obstacles, &whole)?;
+    Ok(score.safe.then(|| vec![robot.position, goal]))
+}
+
+/// Whether a path (world, starting at the robot) leads away from `goal`: its end is farther
+/// from the goal (horizontally) than its start by more than `fraction` of its length.
+pub fn leads_away(path: &[Vec3], goal: Vec3, fraction: f32) -> bool {
+    let (Some(first), Some(last)) = (path.first(), path.last()) else {
+        return false;
+    };
+    let goal = goal.truncate();
+    let length: f32 = path
+        .windows(2)
+        .map(|w| w[0].truncate().distance(w[1].truncate()))
+        .sum();
+    last.truncate().distance(goal) - first.truncate().distance(goal) > fraction * length
+}
+
 /// The engine's goal rule for a hint ([`GoalUse::Hint`]) applied to a map on the host,
 /// through the CPU mirror of its kernel with the engine's parameters.
 pub fn hinted_goal(t: &[f32], map: usize, start: Vec2, hint: Vec2) -> Vec2 {
@@ -540,6 +607,80 @@ mod tests {
             ..s.scene.clone()
         };
         assert!(seen(&empty), "the goal in an empty room");
+    }
+
+    /// An empty room with the goal 1.5 m ahead of the start: the final approach drives
+    /// straight there; not with a post too close beside the segment, a goal out of reach,
+    /// or one behind.
+    #[test]
+    fn final_approach_takes_a_clear_visible_goal_in_reach_only() {
+        use embodied_diffusion_scenes::render::render;
+        use embodied_diffusion_scenes::scene::{Class, Obb, Solid};
+        for e in ["ugv", "uav"] {
+            let base =
+                Scenario::new("R", embodied_diffusion_scenes::SceneKind::Room, 1, e).unwrap();
+            let robot = base.start;
+            let ahead = Vec3::new(robot.yaw.cos(), robot.yaw.sin(), 0.0);
+            let at = |scene: &embodied_diffusion_scenes::Scene, goal: Vec3, reach: f32| {
+                let s = Scenario {
+                    scene: scene.clone(),
+                    goal,
+                    ..base.clone()
+                };
+                let pose = robot.camera_state(s.embodiment.pitch.0);
+                let obs = Observation {
+                    pose,
+                    render: render(&s.scene, &pose, &k()),
+                    intrinsics: k(),
+                };
+                final_approach(&s, &robot, &obs, reach).unwrap()
+            };
+            let empty = embodied_diffusion_scenes::Scene {
+                solids: vec![],
+                ..base.scene.clone()
+            };
+            let goal = (robot.position + 1.5 * ahead).with_z(base.goal.z);
+            let path = at(&empty, goal, 2.0).unwrap_or_else(|| panic!("{e}: a clear goal"));
+            assert_eq!(path, vec![robot.position, goal], "{e}");
+            assert!(at(&empty, goal, 1.0).is_none(), "{e}: out of reach");
+            let behind = (robot.position - 1.5 * ahead).with_z(base.goal.z);
+            assert!(at(&empty, behind, 2.0).is_none(), "{e}: not seen");
+            // A post whose surface comes within 0.2 m of the segment's line, beside it (not
+            // hiding the goal): the body would pass closer than radius + margin.
+            let beside = Vec3::new(-ahead.y, ahead.x, 0.0);
+            let middle = robot.position + 0.9 * ahead + 0.25 * beside;
+            let blocked = embodied_diffusion_scenes::Scene {
+                solids: vec![Solid {
+                    class: Class::Box,
+                    shape: Obb::from_bounds(
+                        Vec3::new(middle.x - 0.05, middle.y - 0.05, 0.0),
+                        Vec3::new(middle.x + 0.05, middle.y + 0.05, 2.0),
+                    ),
+                    material: 0,
+                }],
+                ..base.scene.clone()
+            };
+            assert!(
+                at(&blocked, goal, 2.0).is_none(),
+                "{e}: a post beside the way"
+            );
+        }
+    }
+
+    #[test]
+    fn a_path_that_turns_its_back_on_the_goal_leads_away() {
+        let goal = Vec3::new(5.0, 0.0, 0.0);
+        let o = Vec3::ZERO;
+        let toward = [o, Vec3::new(1.0, 0.0, 0.0)];
+        let sideways = [o, Vec3::new(0.0, 1.0, 0.0)];
+        let back = [o, Vec3::new(-0.7, 0.7, 0.0)];
+        assert!(!leads_away(&toward, goal, 0.3));
+        assert!(
+            !leads_away(&sideways, goal, 0.3),
+            "a detour beside an obstacle"
+        );
+        assert!(leads_away(&back, goal, 0.3));
+        assert!(!leads_away(&[o], goal, 0.3));
     }
 
     #[test]

@@ -35,6 +35,16 @@ pub struct Settings {
     pub snapshots: usize,
     /// How the robot follows its path.
     pub tracking: Tracking,
+    /// Final approach: within this distance (metres) of a goal the camera sees, the robot
+    /// drives the straight segment to it when that keeps the body's safety margin from
+    /// every seen obstacle (0: never). Applies to the perception policies (diffusion and
+    /// PF + teacher) alike.
+    pub final_approach_m: f32,
+    /// A perception policy's path whose end is farther from the goal than its start by more
+    /// than this fraction of its length leads away from the goal (heading more than about
+    /// 107 degrees off at 0.3) and is not followed: the robot scans instead. `null`: every
+    /// path is followed.
+    pub away_fraction: Option<f32>,
 }
 
 /// Path tracking of the loop's controller.
@@ -62,6 +72,8 @@ impl Default for Settings {
             safe_margin_m: 0.2,
             snapshots: 4,
             tracking: Tracking::default(),
+            final_approach_m: 2.0,
+            away_fraction: Some(0.3),
         }
     }
 }
@@ -157,6 +169,13 @@ impl Suite {
             || st.time_limit_s.is_some_and(|t| !(t.is_finite() && t > 0.0))
         {
             return Err(Error(format!("settings: hfov_degrees {} must be below 170, frame_size {} at least 8, time_limit_s {:?} positive", st.hfov_degrees, st.frame_size, st.time_limit_s)));
+        }
+        if !(st.final_approach_m.is_finite() && st.final_approach_m >= 0.0)
+            || st
+                .away_fraction
+                .is_some_and(|f| !(f.is_finite() && f >= 0.0))
+        {
+            return Err(Error(format!("settings: final_approach_m {} must be a distance >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.away_fraction)));
         }
         Ok(())
     }

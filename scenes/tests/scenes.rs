@@ -206,6 +206,48 @@ fn teacher_at_a_gate_ugv_cannot_uav_can() {
     }
 }
 
+/// The low passage is the ground robot's way through a barrier: the whole opening is free
+/// space for it (as the window is for the drone), not only the floor seen through it, which
+/// is a sliver no path fits through, so the supervision never went through it.
+#[test]
+fn teacher_at_the_low_passage_ugv_can_uav_cannot() {
+    let tables = TeacherTables::builtin();
+    let (ugv, uav) = (
+        Embodiment::named("ugv").unwrap(),
+        Embodiment::named("uav").unwrap(),
+    );
+    let k = intrinsics_for(96, 96, 70.0);
+    for seed in 0..5 {
+        let scene = generate(SceneKind::Gate, seed);
+        let passage = *scene
+            .portals
+            .iter()
+            .find(|p| p.class == PortalClass::Passage)
+            .unwrap();
+        let c = passage.shape.center;
+        let pose = [0.0, 0.0, 0.3, 0.0, 0.1, (c.y).atan2(c.x)];
+        let r = render(&scene, &pose, &k);
+        let t_ugv = teacher_pixels(&r, &scene, &ugv, pose[2], tables.get("ugv").unwrap());
+        let t_uav = teacher_pixels(&r, &scene, &uav, pose[2], tables.get("uav").unwrap());
+        let seen: Vec<usize> = (0..r.portals.len())
+            .filter(|&i| r.portals[i] & PortalClass::Passage.bit() != 0)
+            .collect();
+        assert!(
+            seen.len() > 50,
+            "seed {seed}: the passage is in view ({} pixels)",
+            seen.len()
+        );
+        assert!(
+            seen.iter().all(|&i| t_ugv[i] == 1.0),
+            "seed {seed}: a quadruped walks through the passage"
+        );
+        assert!(
+            seen.iter().all(|&i| t_uav[i] == 0.0),
+            "seed {seed}: a drone does not fly through it"
+        );
+    }
+}
+
 #[test]
 fn teacher_floor_respects_the_body_and_the_tables_are_checked() {
     let tables = TeacherTables::builtin();
