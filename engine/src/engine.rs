@@ -1219,7 +1219,21 @@ impl Prediction {
         camera_to_base: &glam::Affine3A,
         o: &crate::geometry::PlanOptions,
     ) -> Result<crate::geometry::Plan> {
-        crate::geometry::plan_paths(
+        self.plan_among(depth, intrinsics, camera_to_base, &[], o)
+    }
+
+    /// [`Prediction::plan`] that also keeps the body clear of `remembered` obstacle points
+    /// (base frame): what earlier frames saw, registered by odometry
+    /// ([`crate::geometry::plan_paths_among`]).
+    pub fn plan_among(
+        &self,
+        depth: &crate::geometry::DepthImage,
+        intrinsics: &crate::geometry::Intrinsics,
+        camera_to_base: &glam::Affine3A,
+        remembered: &[glam::Vec3],
+        o: &crate::geometry::PlanOptions,
+    ) -> Result<crate::geometry::Plan> {
+        crate::geometry::plan_paths_among(
             &self.heatmaps,
             self.map_size,
             self.start.into(),
@@ -1227,6 +1241,7 @@ impl Prediction {
             depth,
             intrinsics,
             camera_to_base,
+            remembered,
             o,
         )
     }

@@ -274,6 +274,49 @@ fn box_in_front_is_avoided() {
     assert!(through.safe_fraction < around.safe_fraction);
 }
 
+/// A post the frame does not show (beside the body after a turn, say) but an earlier frame
+/// did: passed as a remembered point on the way around, it makes that path unsafe too, and
+/// no candidate is selected; a non-finite point is an error that names it.
+#[test]
+fn remembered_obstacles_count_like_seen_ones() {
+    let cam = ground_camera();
+    let boxes = [Aabb {
+        min: Vec3::new(1.5, -0.4, 0.0),
+        max: Vec3::new(1.8, 0.4, 0.2),
+    }];
+    let depth = render_depth(&cam, true, None, &boxes);
+    let k = intrinsics();
+    let goal = floor(3.5, 0.6);
+    let start = floor(0.5, 0.0);
+    let p = prediction(
+        &[vec![start, goal], vec![start, floor(1.4, 0.9), goal]],
+        goal,
+        &cam,
+    );
+    let o = PlanOptions::ground(0.5);
+    let seen = p.plan_among(&depth, &k, &cam, &[], &o).unwrap();
+    assert_eq!(seen.selected, Some(1), "the way around, as without memory");
+    // At the way around's corner, within the safety horizon (1.3 m from the start).
+    let post: Vec<Vec3> = (0..4)
+        .map(|i| Vec3::new(1.4, 0.9 + 0.02 * i as f32, 0.2))
+        .collect();
+    let remembered = p.plan_among(&depth, &k, &cam, &post, &o).unwrap();
+    assert_eq!(
+        remembered.selected, None,
+        "the post on the way around: {:?}",
+        remembered.candidates[1].score
+    );
+    assert_eq!(
+        remembered.obstacle_points,
+        seen.obstacle_points + post.len()
+    );
+    let e = p
+        .plan_among(&depth, &k, &cam, &[Vec3::NAN], &o)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("remembered obstacle points"), "{e}");
+}
+
 #[test]
 fn gap_between_two_boxes_is_taken() {
     let cam = ground_camera();

@@ -4,14 +4,18 @@
 //! sweep around the goal's bearing) and plans again. Two loop rules apply to the policies
 //! that plan from the camera: near a goal it sees, the robot drives straight to it where the
 //! body fits (the final approach), and a path that leads away from the goal is not
-//! followed (after a sweep toward the side or back, a candidate ahead points away).
+//! followed (after a sweep toward the side or back, a candidate ahead points away); both
+//! the candidates and the final approach keep clear of what earlier frames saw.
 
 use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
-use crate::policy::{decide, final_approach, leads_away, Observation, PolicySpec};
+use crate::memory::ObstacleMemory;
+use crate::policy::{
+    base_to_world, decide, final_approach, leads_away, obstacle_points, Observation, PolicySpec,
+};
 use crate::robot::{path_length, pursuit_point, tight_pursuit_point, MotionLimits};
 use crate::suite::{Settings, Tracking};
 use crate::world::{clearance, Scenario};
@@ -95,6 +99,7 @@ pub fn run_episode(
     let mut stuck = 0usize;
     let mut inference = Vec::new();
     let mut snapshots = Vec::new();
+    let mut memory = ObstacleMemory::default();
     let goal_xy = s.goal.truncate();
     let mut outcome = Outcome::Timeout;
     'episode: while step < limit_steps {
@@ -108,6 +113,14 @@ pub fn run_episode(
             .wrapping_mul(7919)
             .wrapping_add(replans as u32);
         let horizon = limits.speed * settings.planning_period_s + STOPPING_ROOM_M;
+        let to_world = base_to_world(&pose);
+        // Earlier frames' obstacles within reach of this period's paths.
+        let remembered = if settings.obstacle_memory && policy.perceives() {
+            let reach = horizon + settings.final_approach_m + 1.0;
+            memory.near(robot.position, reach, &to_world)
+        } else {
+            Vec::new()
+        };
         let mut d = decide(
             policy,
             engine.as_deref_mut(),
@@ -116,10 +129,15 @@ pub fn run_episode(
             &obs,
             seed,
             horizon,
+            &remembered,
         )?;
+        if settings.obstacle_memory && policy.perceives() {
+            memory.add(&obstacle_points(s, &obs)?, &to_world);
+        }
         if policy.perceives() {
             if settings.final_approach_m > 0.0 {
-                if let Some(p) = final_approach(s, &robot, &obs, settings.final_approach_m)? {
+                let reach = settings.final_approach_m;
+                if let Some(p) = final_approach(s, &robot, &obs, reach, &remembered)? {
                     d.path = Some(p);
                 }
             }

@@ -6,6 +6,7 @@
 //!
 //! - [`suite`]: scenario suites as JSON data (scenes, seeds, policies, settings);
 //! - [`world`]: one scenario's scene, start and goal, and obstacle clearance;
+//! - [`memory`]: the obstacle points of earlier frames, for safety beyond the view;
 //! - [`robot`]: the unicycle (ugv) and holonomic (uav) models and path tracking;
 //! - [`oracle`]: A* on the true geometry, the check that a suite is passable;
 //! - [`policy`]: the diffusion planner and the baselines (potential field on the teacher
@@ -14,6 +15,7 @@
 //! - [`report`]: tables (report.md), per-episode CSV and top-down PNG plots.
 
 pub mod episode;
+pub mod memory;
 pub mod oracle;
 pub mod policy;
 pub mod report;

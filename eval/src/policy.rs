@@ -219,7 +219,8 @@ pub fn plan_options(s: &Scenario) -> PlanOptions {
 
 /// Runs a policy on an observation. `safety_horizon`: how far along its path the robot
 /// drives before it plans again, plus room to stop (metres): the part of a candidate that
-/// must be safe.
+/// must be safe. `remembered`: obstacle points of earlier frames (base frame of `obs`),
+/// which the diffusion planner's candidates must also keep clear of.
 #[allow(clippy::too_many_arguments)]
 pub fn decide(
     policy: &PolicySpec,
@@ -229,6 +230,7 @@ pub fn decide(
     obs: &Observation,
     seed: u32,
     safety_horizon: f32,
+    remembered: &[Vec3],
 ) -> Result<Decision, Error> {
     let to_world = base_to_world(&obs.pose);
     let depth = DepthImage::from_metres(
@@ -301,7 +303,13 @@ pub fn decide(
                 },
                 &o,
             )?;
-            let plan = p.plan(&depth, &obs.intrinsics, &camera_to_base, &options)?;
+            let plan = p.plan_among(
+                &depth,
+                &obs.intrinsics,
+                &camera_to_base,
+                remembered,
+                &options,
+            )?;
             let lift = |c: &embodied_diffusion::geometry::CandidatePlan| -> Option<Vec<Vec3>> {
                 (!c.waypoints_base.is_empty()).then(|| {
                     std::iter::once(plan.robot)
@@ -395,12 +403,13 @@ impl PolicySpec {
 /// The final approach ([`crate::suite::Settings::final_approach_m`]): the straight segment
 /// from the robot to the goal (world), when the goal lies within `reach`, the camera sees
 /// it, and the body keeps the policy's safety margin along the whole segment from every
-/// obstacle point of the current depth. `None` otherwise.
+/// obstacle point of the current depth and `remembered` (base frame). `None` otherwise.
 pub fn final_approach(
     s: &Scenario,
     robot: &RobotPose,
     obs: &Observation,
     reach: f32,
+    remembered: &[Vec3],
 ) -> Result<Option<Vec<Vec3>>, Error> {
     let goal = match s.embodiment.mobility {
         Mobility::Ground => s.goal.with_z(0.0),
@@ -419,7 +428,8 @@ pub fn final_approach(
     }
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
     let options = plan_options(s);
-    let obstacles = point_cloud(&depth, &obs.intrinsics, &camera_to_base, &options.cloud)?;
+    let mut obstacles = point_cloud(&depth, &obs.intrinsics, &camera_to_base, &options.cloud)?;
+    obstacles.extend_from_slice(remembered);
     let to_base = base_to_world(&obs.pose).inverse();
     let origin = s.embodiment.mobility.path_origin(&camera_to_base);
     let mut goal_base = to_base.transform_point3(goal);
@@ -432,6 +442,22 @@ pub fn final_approach(
     };
     let score = score_path(&[origin, goal_base], goal_base, &obstacles, &whole)?;
     Ok(score.safe.then(|| vec![robot.position, goal]))
+}
+
+/// The obstacle points of an observation's depth (base frame), as the planner sees them.
+pub fn obstacle_points(s: &Scenario, obs: &Observation) -> Result<Vec<Vec3>, Error> {
+    let depth = DepthImage::from_metres(
+        obs.render.width,
+        obs.render.height,
+        obs.render.depth.clone(),
+    )?;
+    let camera_to_base = camera_to_base_from_state(&obs.pose)?;
+    Ok(point_cloud(
+        &depth,
+        &obs.intrinsics,
+        &camera_to_base,
+        &plan_options(s).cloud,
+    )?)
 }
 
 /// Whether a path (world, starting at the robot) leads away from `goal`: its end is farther
@@ -633,7 +659,7 @@ mod tests {
                     render: render(&s.scene, &pose, &k()),
                     intrinsics: k(),
                 };
-                final_approach(&s, &robot, &obs, reach).unwrap()
+                final_approach(&s, &robot, &obs, reach, &[]).unwrap()
             };
             let empty = embodied_diffusion_scenes::Scene {
                 solids: vec![],

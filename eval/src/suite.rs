@@ -45,6 +45,9 @@ pub struct Settings {
     /// 107 degrees off at 0.3) and is not followed: the robot scans instead. `null`: every
     /// path is followed.
     pub away_fraction: Option<f32>,
+    /// The diffusion planner's candidates and the final approach keep clear of what
+    /// earlier frames of the episode saw ([`crate::memory`]), not only the current frame.
+    pub obstacle_memory: bool,
 }
 
 /// Path tracking of the loop's controller.
@@ -74,6 +77,7 @@ impl Default for Settings {
             tracking: Tracking::default(),
             final_approach_m: 2.0,
             away_fraction: Some(0.3),
+            obstacle_memory: true,
         }
     }
 }

@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use candle_core::Tensor;
 use embodied_diffusion::geometry::{heatmap_waypoints, WaypointOptions, Waypoints};
 use embodied_diffusion_scenes::embodiment::EMBODIMENTS;
+use embodied_diffusion_scenes::scene::PortalClass;
 use serde::Serialize;
 
 use crate::trainer::TrainData;
@@ -115,6 +116,10 @@ pub struct PathMetrics {
     /// `None` without gate frames.
     pub through_gate_opening: Option<f64>,
     pub gate_candidates: usize,
+    /// The same test on the low passage (ugv should, uav should not), over the candidates
+    /// of frames that see it.
+    pub through_passage: Option<f64>,
+    pub passage_candidates: usize,
 }
 
 /// Samples `candidates` heatmaps per frame with `steps` denoising steps.
@@ -205,20 +210,21 @@ pub fn sample_heatmaps(
         .collect())
 }
 
-/// Map cells (64x64) that see a gate opening, from a re-render of the sample's scene.
-pub fn gate_opening_cells(
+/// Map cells (64x64) that see a portal of class `portal` (the gate's window, the low
+/// passage), from a re-render of the sample's scene.
+pub fn portal_cells(
     scene: &embodied_diffusion_scenes::Scene,
     state: &[f32; 6],
     size: usize,
     map: usize,
+    portal: PortalClass,
 ) -> Vec<bool> {
-    use embodied_diffusion_scenes::scene::PortalClass;
     let k = embodied_diffusion_scenes::render::intrinsics_for(size, size, 70.0);
     let r = embodied_diffusion_scenes::render::render(scene, state, &k);
     let mut cells = vec![false; map * map];
     for v in 0..size {
         for u in 0..size {
-            if r.portals[v * size + u] & PortalClass::GateOpening.bit() != 0 {
+            if r.portals[v * size + u] & portal.bit() != 0 {
                 cells[(v * map / size) * map + u * map / size] = true;
             }
         }
@@ -252,6 +258,7 @@ struct CandidateOutcome {
     reaches_goal: bool,
     /// Some(crossed) on gate frames.
     through_gate_opening: Option<bool>,
+    through_passage: Option<bool>,
 }
 
 /// The candidates' outcomes and whether the frame's first supervision trace reaches the goal.
@@ -278,10 +285,13 @@ fn frame_outcomes(
         steps,
         i as u64,
     )?;
-    let opening = data.scenes[i]
-        .as_ref()
-        .map(|scene| gate_opening_cells(scene, &data.states[i], data.frame_size, map))
-        .filter(|cells| cells.iter().any(|&c| c));
+    let seen = |portal| {
+        data.scenes[i]
+            .as_ref()
+            .map(|scene| portal_cells(scene, &data.states[i], data.frame_size, map, portal))
+            .filter(|cells| cells.iter().any(|&c| c))
+    };
+    let (opening, passage) = (seen(PortalClass::GateOpening), seen(PortalClass::Passage));
     let mut out = Vec::with_capacity(heats.len());
     for heat in &heats {
         let total: f64 = heat.iter().map(|&v| v as f64).sum();
@@ -294,17 +304,18 @@ fn frame_outcomes(
         let reaches_goal = path_reaches_goal(heat, map, start, goal)?;
         // Through the opening: its cells hold at least twice the mean heat of the rest of
         // the map (a diffuse map, ratio ~1, does not count).
-        let through_gate_opening = opening.as_ref().map(|cells| {
+        let through = |cells: &Vec<bool>| {
             let (inside, n_in) = (0..map * map)
                 .filter(|&c| cells[c])
                 .fold((0.0f64, 0usize), |(s, n), c| (s + heat[c] as f64, n + 1));
             let outside = (total - inside) / (map * map - n_in).max(1) as f64;
             inside / n_in as f64 >= 2.0 * outside && inside > 0.0
-        });
+        };
         out.push(CandidateOutcome {
             mass_on_traversable: if total > 0.0 { on / total } else { 0.0 },
             reaches_goal,
-            through_gate_opening,
+            through_gate_opening: opening.as_ref().map(through),
+            through_passage: passage.as_ref().map(through),
         });
     }
     let trace: Vec<f32> = data.traces[i][0].iter().map(|&v| v as f32).collect();
@@ -359,7 +370,8 @@ pub fn path_metrics(
     }
     per_frame.sort_by_key(|(i, _)| *i);
     let mut out: BTreeMap<String, PathMetrics> = BTreeMap::new();
-    let mut through: BTreeMap<String, (usize, usize)> = BTreeMap::new();
+    // (crossed, total) per embodiment: the window, the passage.
+    let mut through: BTreeMap<String, [(usize, usize); 2]> = BTreeMap::new();
     for (i, (outcomes, trace_reaches)) in per_frame {
         let name = EMBODIMENTS[data.embodiment[i] as usize].to_string();
         let m = out.entry(name.clone()).or_default();
@@ -369,10 +381,15 @@ pub fn path_metrics(
             m.candidates += 1;
             m.mass_on_traversable += c.mass_on_traversable;
             m.reaches_goal += c.reaches_goal as u8 as f64;
-            if let Some(crossed) = c.through_gate_opening {
-                let t = through.entry(name.clone()).or_default();
-                t.0 += crossed as usize;
-                t.1 += 1;
+            let t = through.entry(name.clone()).or_default();
+            for (k, crossed) in [c.through_gate_opening, c.through_passage]
+                .into_iter()
+                .enumerate()
+            {
+                if let Some(crossed) = crossed {
+                    t[k].0 += crossed as usize;
+                    t[k].1 += 1;
+                }
             }
         }
     }
@@ -381,9 +398,11 @@ pub fn path_metrics(
         m.mass_on_traversable /= n;
         m.reaches_goal /= n;
         m.supervision_reaches_goal /= m.frames.max(1) as f64;
-        if let Some(&(k, total)) = through.get(name) {
+        if let Some(&[(k, total), (kp, total_p)]) = through.get(name) {
             m.gate_candidates = total;
             m.through_gate_opening = (total > 0).then(|| k as f64 / total as f64);
+            m.passage_candidates = total_p;
+            m.through_passage = (total_p > 0).then(|| kp as f64 / total_p as f64);
         }
     }
     Ok(out)

@@ -327,8 +327,8 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     if let Some(m) = paths {
         for (e, v) in m {
             println!(
-                "held-out {e} paths: heat on traversable {:.3}, reach the goal {:.3} (supervision traces {:.3}), through a gate opening {} ({} candidates of {} frames)",
-                v.mass_on_traversable, v.reaches_goal, v.supervision_reaches_goal, v.through_gate_opening.map_or("n/a".into(), |f| format!("{f:.3} of {}", v.gate_candidates)), v.candidates, v.frames
+                "held-out {e} paths: heat on traversable {:.3}, reach the goal {:.3} (supervision traces {:.3}), through a gate opening {}, through the low passage {} ({} candidates of {} frames)",
+                v.mass_on_traversable, v.reaches_goal, v.supervision_reaches_goal, v.through_gate_opening.map_or("n/a".into(), |f| format!("{f:.3} of {}", v.gate_candidates)), v.through_passage.map_or("n/a".into(), |f| format!("{f:.3} of {}", v.passage_candidates)), v.candidates, v.frames
             );
         }
     }

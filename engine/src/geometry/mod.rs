@@ -14,8 +14,8 @@ pub use camera::{
 };
 pub use cloud::{point_cloud, CloudOptions};
 pub use plan::{
-    plan_paths, project_cell, CandidatePlan, CandidateStatus, Mobility, Plan, PlanOptions,
-    ProjectionOptions,
+    plan_paths, plan_paths_among, project_cell, CandidatePlan, CandidateStatus, Mobility, Plan,
+    PlanOptions, ProjectionOptions,
 };
 pub use scoring::{score_path, CandidateScore, ScoreOptions};
 pub use waypoints::{heatmap_waypoints, NoPath, WaypointOptions, Waypoints};

@@ -247,6 +247,43 @@ pub fn plan_paths(
     camera_to_base: &Affine3A,
     o: &PlanOptions,
 ) -> Result<Plan> {
+    plan_paths_among(
+        heatmaps,
+        map_size,
+        start,
+        goal,
+        depth,
+        intrinsics,
+        camera_to_base,
+        &[],
+        o,
+    )
+}
+
+/// [`plan_paths`] with `remembered` obstacle points (base frame) beside the frame's own:
+/// what earlier frames saw and this one does not (beside the body after a turn, say),
+/// registered by the robot's odometry. They count for safety and repulsion alike.
+#[allow(clippy::too_many_arguments)]
+pub fn plan_paths_among(
+    heatmaps: &[Vec<f32>],
+    map_size: usize,
+    start: Vec2,
+    goal: Vec2,
+    depth: &DepthImage,
+    intrinsics: &Intrinsics,
+    camera_to_base: &Affine3A,
+    remembered: &[Vec3],
+    o: &PlanOptions,
+) -> Result<Plan> {
+    if let Some(bad) = remembered.iter().position(|p| !p.is_finite()) {
+        return Err(Error::InvalidValue {
+            what: "remembered obstacle points".into(),
+            detail: format!(
+                "point {bad} is {}: pass finite base-frame points",
+                remembered[bad]
+            ),
+        });
+    }
     validate_depth(depth, intrinsics, &o.projection.range)?;
     validate_extrinsics(camera_to_base)?;
     o.score.validate()?;
@@ -256,7 +293,8 @@ pub fn plan_paths(
             detail: format!("{} must be finite and non-negative", o.projection.standoff),
         });
     }
-    let obstacles = point_cloud(depth, intrinsics, camera_to_base, &o.cloud)?;
+    let mut obstacles = point_cloud(depth, intrinsics, camera_to_base, &o.cloud)?;
+    obstacles.extend_from_slice(remembered);
     let robot = o.mobility.path_origin(camera_to_base);
     let (goal_base, goal_depth_valid) = match project_cell(
         goal,
