@@ -237,23 +237,30 @@ fn flat_floor_lifts_onto_the_floor_and_has_no_obstacles() {
     );
 }
 
-#[test]
-fn box_in_front_is_avoided() {
+/// A low box ahead of a ground camera and two candidates: straight through it, and around
+/// it on the left. The goal is seen over the box; the way around stays in view (a path
+/// hidden behind the box would be lifted onto the box, as any image-space path is).
+fn box_ahead_and_a_way_around() -> (Affine3A, DepthImage, Prediction) {
     let cam = ground_camera();
     let boxes = [Aabb {
         min: Vec3::new(1.5, -0.4, 0.0),
         max: Vec3::new(1.8, 0.4, 0.2),
     }];
     let depth = render_depth(&cam, true, None, &boxes);
-    let k = intrinsics();
-    // The goal is seen over the box; the way around stays in view (a path hidden behind the
-    // box would be lifted onto the box, as any image-space path is).
     let goal = floor(3.5, 0.6);
     let start = floor(0.5, 0.0);
     let straight = vec![start, goal];
     let left = vec![start, floor(1.4, 0.9), goal];
     let p = prediction(&[straight, left], goal, &cam);
-    let plan = p.plan(&depth, &k, &cam, &PlanOptions::ground(0.5)).unwrap();
+    (cam, depth, p)
+}
+
+#[test]
+fn box_in_front_is_avoided() {
+    let (cam, depth, p) = box_ahead_and_a_way_around();
+    let plan = p
+        .plan(&depth, &intrinsics(), &cam, &PlanOptions::ground(0.5))
+        .unwrap();
     assert!(plan.obstacle_points > 10, "the box is seen: {plan:#?}");
     let through = plan.candidates[0].score.unwrap();
     let around = plan.candidates[1].score.unwrap();
@@ -279,20 +286,8 @@ fn box_in_front_is_avoided() {
 /// no candidate is selected; a non-finite point is an error that names it.
 #[test]
 fn remembered_obstacles_count_like_seen_ones() {
-    let cam = ground_camera();
-    let boxes = [Aabb {
-        min: Vec3::new(1.5, -0.4, 0.0),
-        max: Vec3::new(1.8, 0.4, 0.2),
-    }];
-    let depth = render_depth(&cam, true, None, &boxes);
+    let (cam, depth, p) = box_ahead_and_a_way_around();
     let k = intrinsics();
-    let goal = floor(3.5, 0.6);
-    let start = floor(0.5, 0.0);
-    let p = prediction(
-        &[vec![start, goal], vec![start, floor(1.4, 0.9), goal]],
-        goal,
-        &cam,
-    );
     let o = PlanOptions::ground(0.5);
     let seen = p.plan_among(&depth, &k, &cam, &[], &o).unwrap();
     assert_eq!(seen.selected, Some(1), "the way around, as without memory");

@@ -171,6 +171,17 @@ pub struct Observation {
     pub intrinsics: Intrinsics,
 }
 
+impl Observation {
+    /// The render's depth as the geometry module takes it.
+    pub fn depth(&self) -> Result<DepthImage, Error> {
+        Ok(DepthImage::from_metres(
+            self.render.width,
+            self.render.height,
+            self.render.depth.clone(),
+        )?)
+    }
+}
+
 /// One planning decision.
 #[derive(Debug, Clone, Default)]
 pub struct Decision {
@@ -233,11 +244,7 @@ pub fn decide(
     remembered: &[Vec3],
 ) -> Result<Decision, Error> {
     let to_world = base_to_world(&obs.pose);
-    let depth = DepthImage::from_metres(
-        obs.render.width,
-        obs.render.height,
-        obs.render.depth.clone(),
-    )?;
+    let depth = obs.depth()?;
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
     let mut options = plan_options(s);
     options.score.safety_horizon = safety_horizon;
@@ -418,11 +425,7 @@ pub fn final_approach(
     if robot.position.truncate().distance(goal.truncate()) > reach {
         return Ok(None);
     }
-    let depth = DepthImage::from_metres(
-        obs.render.width,
-        obs.render.height,
-        obs.render.depth.clone(),
-    )?;
+    let depth = obs.depth()?;
     if !visible(goal, &obs.pose, &obs.intrinsics, &depth) {
         return Ok(None);
     }
@@ -446,11 +449,7 @@ pub fn final_approach(
 
 /// The obstacle points of an observation's depth (base frame), as the planner sees them.
 pub fn obstacle_points(s: &Scenario, obs: &Observation) -> Result<Vec<Vec3>, Error> {
-    let depth = DepthImage::from_metres(
-        obs.render.width,
-        obs.render.height,
-        obs.render.depth.clone(),
-    )?;
+    let depth = obs.depth()?;
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
     Ok(point_cloud(
         &depth,

@@ -6,7 +6,7 @@ use embodied_diffusion_scenes::render::{intrinsics_for, render};
 use embodied_diffusion_scenes::scene::*;
 use embodied_diffusion_scenes::teacher::{area_resample, teacher_pixels, TeacherTables};
 use embodied_diffusion_scenes::trajectory::{natural_spline, supervise, SupervisionOptions};
-use embodied_diffusion_scenes::{generate, Embodiment};
+use embodied_diffusion_scenes::{generate, Embodiment, Render};
 use glam::{Vec2, Vec3};
 use rand::SeedableRng;
 
@@ -140,35 +140,44 @@ fn a_box_edge_lands_where_the_camera_model_puts_it() {
     );
 }
 
-/// A camera at flight height in front of the (first) gate barrier, looking at its window.
-fn gate_view(seed: u64) -> (Scene, [f32; 6], Portal) {
+/// A camera at height `z` (pitched down by `pitch`) in front of the (first) gate barrier,
+/// looking at its opening of class `opening`.
+fn gate_view(seed: u64, opening: PortalClass, z: f32, pitch: f32) -> (Scene, [f32; 6], Portal) {
     let scene = generate(SceneKind::Gate, seed);
-    let window = *scene
-        .portals
-        .iter()
-        .find(|p| p.class == PortalClass::GateOpening)
-        .unwrap();
-    let c = window.shape.center;
-    let pose = [0.0, 0.0, 1.25, 0.0, 0.0, (c.y).atan2(c.x)];
-    (scene, pose, window)
+    let portal = *scene.portals.iter().find(|p| p.class == opening).unwrap();
+    let c = portal.shape.center;
+    let pose = [0.0, 0.0, z, 0.0, pitch, (c.y).atan2(c.x)];
+    (scene, pose, portal)
 }
 
-#[test]
-fn teacher_at_a_gate_ugv_cannot_uav_can() {
+/// Both embodiments' teacher pixels of a gate view and the pixels that see `opening`.
+fn teacher_at_gate(
+    seed: u64,
+    opening: PortalClass,
+    z: f32,
+    pitch: f32,
+) -> (Render, Vec<f32>, Vec<f32>, Vec<usize>) {
     let tables = TeacherTables::builtin();
     let (ugv, uav) = (
         Embodiment::named("ugv").unwrap(),
         Embodiment::named("uav").unwrap(),
     );
-    let k = intrinsics_for(96, 96, 70.0);
+    let (scene, pose, _) = gate_view(seed, opening, z, pitch);
+    let r = render(&scene, &pose, &intrinsics_for(96, 96, 70.0));
+    let t_ugv = teacher_pixels(&r, &scene, &ugv, pose[2], tables.get("ugv").unwrap());
+    let t_uav = teacher_pixels(&r, &scene, &uav, pose[2], tables.get("uav").unwrap());
+    let seen = (0..r.portals.len())
+        .filter(|&i| r.portals[i] & opening.bit() != 0)
+        .collect();
+    (r, t_ugv, t_uav, seen)
+}
+
+#[test]
+fn teacher_at_a_gate_ugv_cannot_uav_can() {
     for seed in 0..5 {
-        let (scene, pose, _) = gate_view(seed);
-        let r = render(&scene, &pose, &k);
-        let t_ugv = teacher_pixels(&r, &scene, &ugv, pose[2], tables.get("ugv").unwrap());
-        let t_uav = teacher_pixels(&r, &scene, &uav, pose[2], tables.get("uav").unwrap());
-        let opening: Vec<usize> = (0..r.portals.len())
-            .filter(|&i| r.portals[i] & PortalClass::GateOpening.bit() != 0)
-            .collect();
+        let pose_z = 1.25;
+        let (r, t_ugv, t_uav, opening) =
+            teacher_at_gate(seed, PortalClass::GateOpening, pose_z, 0.0);
         assert!(
             opening.len() > 50,
             "seed {seed}: the window is in view ({} pixels)",
@@ -187,7 +196,7 @@ fn teacher_at_a_gate_ugv_cannot_uav_can() {
             .filter(|&i| {
                 Class::from_id(r.class[i]) == Class::Gate
                     && r.portals[i] == 0
-                    && (r.points[i].z - pose[2]).abs() < 0.1
+                    && (r.points[i].z - pose_z).abs() < 0.1
             })
             .collect();
         assert!(!panel_at_flight.is_empty());
@@ -211,27 +220,8 @@ fn teacher_at_a_gate_ugv_cannot_uav_can() {
 /// is a sliver no path fits through, so the supervision never went through it.
 #[test]
 fn teacher_at_the_low_passage_ugv_can_uav_cannot() {
-    let tables = TeacherTables::builtin();
-    let (ugv, uav) = (
-        Embodiment::named("ugv").unwrap(),
-        Embodiment::named("uav").unwrap(),
-    );
-    let k = intrinsics_for(96, 96, 70.0);
     for seed in 0..5 {
-        let scene = generate(SceneKind::Gate, seed);
-        let passage = *scene
-            .portals
-            .iter()
-            .find(|p| p.class == PortalClass::Passage)
-            .unwrap();
-        let c = passage.shape.center;
-        let pose = [0.0, 0.0, 0.3, 0.0, 0.1, (c.y).atan2(c.x)];
-        let r = render(&scene, &pose, &k);
-        let t_ugv = teacher_pixels(&r, &scene, &ugv, pose[2], tables.get("ugv").unwrap());
-        let t_uav = teacher_pixels(&r, &scene, &uav, pose[2], tables.get("uav").unwrap());
-        let seen: Vec<usize> = (0..r.portals.len())
-            .filter(|&i| r.portals[i] & PortalClass::Passage.bit() != 0)
-            .collect();
+        let (_, t_ugv, t_uav, seen) = teacher_at_gate(seed, PortalClass::Passage, 0.3, 0.1);
         assert!(
             seen.len() > 50,
             "seed {seed}: the passage is in view ({} pixels)",
