@@ -86,10 +86,11 @@ pub fn markdown(suite: &Suite, results: &[EpisodeResult], header: &str) -> Strin
     let st = &suite.settings;
     let _ = writeln!(
         md,
-        "Settings: {0}x{0} frames, hfov {1} deg, planning period {2} s, dt {3} s, goal radius {4} m, time limit {5}; Safe = share of trajectory points whose body surface keeps {6} m from every obstacle (Safe_min / Safe_max: smallest / largest over episodes); clearance = mean over episodes of the smallest body-centre-to-obstacle distance; path length and time to goal over successful episodes.\n",
+        "Settings: {0}x{0} frames, hfov {1} deg, planning period {2} s, dt {3} s, goal radius {4} m, time limit {5}; camera-planning policies: {7}; Safe = share of trajectory points whose body surface keeps {6} m from every obstacle (Safe_min / Safe_max: smallest / largest over episodes); clearance = mean over episodes of the smallest body-centre-to-obstacle distance; path length and time to goal over successful episodes.\n",
         st.frame_size, st.hfov_degrees, st.planning_period_s, st.dt_s, st.goal_radius_m,
         st.time_limit_s.map_or(format!("{} x straight distance / speed + 10 s", st.time_limit_factor), |t| format!("{t} s")),
-        st.safe_margin_m
+        st.safe_margin_m,
+        loop_rules(st)
     );
     let policies: Vec<&str> = suite.policies.iter().map(|p| p.name.as_str()).collect();
     let group_of: BTreeMap<&str, &str> = suite
@@ -388,4 +389,24 @@ pub fn write_all(
             .map_err(|e| Error(format!("{}: {e}", path.display())))?;
     }
     Ok(())
+}
+
+/// The loop rules a report's settings line names (README, "Closed-loop evaluation").
+fn loop_rules(st: &crate::suite::Settings) -> String {
+    let approach = if st.final_approach_m > 0.0 {
+        format!("final approach within {} m", st.final_approach_m)
+    } else {
+        "no final approach".into()
+    };
+    let away = st
+        .away_fraction
+        .map_or("paths leading away followed".into(), |f| {
+            format!("paths leading away (by more than {f} of their length) not followed")
+        });
+    let memory = if st.obstacle_memory {
+        "obstacle memory"
+    } else {
+        "current frame's obstacles only"
+    };
+    format!("{approach}, {away}, {memory}")
 }
