@@ -238,11 +238,17 @@ mod tests {
 
     #[test]
     fn shipped_suites_parse_and_bad_ones_say_what_is_wrong() {
-        for f in ["smoke.json", "quick.json", "full.json"] {
-            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("suites").join(f);
-            let s = Suite::load(&path).unwrap();
-            assert!(s.episode_count() > 0);
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("suites");
+        let mut shipped = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "json") {
+                let s = Suite::load(&path).unwrap_or_else(|e| panic!("{}: {e:?}", path.display()));
+                assert!(s.episode_count() > 0, "{}", path.display());
+                shipped += 1;
+            }
         }
+        assert!(shipped >= 3, "{shipped} suites in {}", dir.display());
         let full =
             Suite::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("suites/full.json")).unwrap();
         assert!(
