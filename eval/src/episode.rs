@@ -114,8 +114,10 @@ pub fn run_episode(
             .wrapping_add(replans as u32);
         let horizon = limits.speed * settings.planning_period_s + STOPPING_ROOM_M;
         let to_world = base_to_world(&pose);
+        let perceives = policy.perceives();
+        let remember = settings.obstacle_memory && perceives;
         // Earlier frames' obstacles within reach of this period's paths.
-        let remembered = if settings.obstacle_memory && policy.perceives() {
+        let remembered = if remember {
             let reach = horizon + settings.final_approach_m + 1.0;
             memory.near(robot.position, reach, &to_world)
         } else {
@@ -131,15 +133,18 @@ pub fn run_episode(
             horizon,
             &remembered,
         )?;
-        if settings.obstacle_memory && policy.perceives() {
-            memory.add(&obstacle_points(s, &obs)?, &to_world);
-        }
-        if policy.perceives() {
+        if perceives {
+            // This frame's obstacle points, computed once for the memory and the approach.
+            let seen = obstacle_points(s, &obs)?;
             if settings.final_approach_m > 0.0 {
+                let obstacles: Vec<Vec3> = seen.iter().chain(&remembered).copied().collect();
                 let reach = settings.final_approach_m;
-                if let Some(p) = final_approach(s, &robot, &obs, reach, &remembered)? {
+                if let Some(p) = final_approach(s, &robot, &obs, reach, &obstacles)? {
                     d.path = Some(p);
                 }
+            }
+            if remember {
+                memory.add(&seen, &to_world);
             }
             if let Some(f) = settings.away_fraction {
                 if d.path.as_deref().is_some_and(|p| leads_away(p, s.goal, f)) {

@@ -410,13 +410,14 @@ impl PolicySpec {
 /// The final approach ([`crate::suite::Settings::final_approach_m`]): the straight segment
 /// from the robot to the goal (world), when the goal lies within `reach`, the camera sees
 /// it, and the body keeps the policy's safety margin along the whole segment from every
-/// obstacle point of the current depth and `remembered` (base frame). `None` otherwise.
+/// point of `obstacles` (base frame: the frame's [`obstacle_points`] and what earlier
+/// frames saw). `None` otherwise.
 pub fn final_approach(
     s: &Scenario,
     robot: &RobotPose,
     obs: &Observation,
     reach: f32,
-    remembered: &[Vec3],
+    obstacles: &[Vec3],
 ) -> Result<Option<Vec<Vec3>>, Error> {
     let goal = match s.embodiment.mobility {
         Mobility::Ground => s.goal.with_z(0.0),
@@ -431,8 +432,6 @@ pub fn final_approach(
     }
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
     let options = plan_options(s);
-    let mut obstacles = point_cloud(&depth, &obs.intrinsics, &camera_to_base, &options.cloud)?;
-    obstacles.extend_from_slice(remembered);
     let to_base = base_to_world(&obs.pose).inverse();
     let origin = s.embodiment.mobility.path_origin(&camera_to_base);
     let mut goal_base = to_base.transform_point3(goal);
@@ -443,7 +442,7 @@ pub fn final_approach(
         safety_horizon: f32::INFINITY,
         ..options.score
     };
-    let score = score_path(&[origin, goal_base], goal_base, &obstacles, &whole)?;
+    let score = score_path(&[origin, goal_base], goal_base, obstacles, &whole)?;
     Ok(score.safe.then(|| vec![robot.position, goal]))
 }
 
@@ -658,7 +657,8 @@ mod tests {
                     render: render(&s.scene, &pose, &k()),
                     intrinsics: k(),
                 };
-                final_approach(&s, &robot, &obs, reach, &[]).unwrap()
+                let seen = obstacle_points(&s, &obs).unwrap();
+                final_approach(&s, &robot, &obs, reach, &seen).unwrap()
             };
             let empty = embodied_diffusion_scenes::Scene {
                 solids: vec![],
