@@ -14,7 +14,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::memory::ObstacleMemory;
 use crate::policy::{
-    base_to_world, decide, final_approach, leads_away, obstacle_points, Observation, PolicySpec,
+    base_to_world, decide, final_approach, leads_away, obstacle_points, plan_options, Observation,
+    PolicySpec,
 };
 use crate::robot::{path_length, pursuit_point, tight_pursuit_point, MotionLimits};
 use crate::suite::{Settings, Tracking};
@@ -113,6 +114,9 @@ pub fn run_episode(
             .wrapping_mul(7919)
             .wrapping_add(replans as u32);
         let horizon = limits.speed * settings.planning_period_s + STOPPING_ROOM_M;
+        let mut options = plan_options(s);
+        options.score.safety_margin = settings.safety_margin_m;
+        options.score.safety_horizon = horizon;
         let to_world = base_to_world(&pose);
         let perceives = policy.perceives();
         let remember = settings.obstacle_memory && perceives;
@@ -130,7 +134,7 @@ pub fn run_episode(
             &robot,
             &obs,
             seed,
-            horizon,
+            &options,
             &remembered,
         )?;
         if perceives {
@@ -139,7 +143,7 @@ pub fn run_episode(
             if settings.final_approach_m > 0.0 {
                 let obstacles: Vec<Vec3> = seen.iter().chain(&remembered).copied().collect();
                 let reach = settings.final_approach_m;
-                if let Some(p) = final_approach(s, &robot, &obs, reach, &obstacles)? {
+                if let Some(p) = final_approach(s, &robot, &obs, reach, &obstacles, &options)? {
                     d.path = Some(p);
                 }
             }

@@ -228,9 +228,9 @@ pub fn plan_options(s: &Scenario) -> PlanOptions {
     .with_body_radius(s.embodiment.radius)
 }
 
-/// Runs a policy on an observation. `safety_horizon`: how far along its path the robot
-/// drives before it plans again, plus room to stop (metres): the part of a candidate that
-/// must be safe. `remembered`: obstacle points of earlier frames (base frame of `obs`),
+/// Runs a policy on an observation. `options`: the embodiment's [`plan_options`] with the
+/// loop's safety margin and horizon (how far along its path the robot drives before it
+/// plans again, plus room to stop: the part of a candidate that must be safe). `remembered`: obstacle points of earlier frames (base frame of `obs`),
 /// which the diffusion planner's candidates must also keep clear of.
 #[allow(clippy::too_many_arguments)]
 pub fn decide(
@@ -240,14 +240,12 @@ pub fn decide(
     robot: &RobotPose,
     obs: &Observation,
     seed: u32,
-    safety_horizon: f32,
+    options: &PlanOptions,
     remembered: &[Vec3],
 ) -> Result<Decision, Error> {
     let to_world = base_to_world(&obs.pose);
     let depth = obs.depth()?;
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
-    let mut options = plan_options(s);
-    options.score.safety_horizon = safety_horizon;
     match &policy.kind {
         PolicyKind::StraightLine => Ok(Decision {
             path: Some(vec![
@@ -315,7 +313,7 @@ pub fn decide(
                 &obs.intrinsics,
                 &camera_to_base,
                 remembered,
-                &options,
+                options,
             )?;
             let lift = |c: &embodied_diffusion::geometry::CandidatePlan| -> Option<Vec<Vec3>> {
                 (!c.waypoints_base.is_empty()).then(|| {
@@ -409,7 +407,7 @@ impl PolicySpec {
 
 /// The final approach ([`crate::suite::Settings::final_approach_m`]): the straight segment
 /// from the robot to the goal (world), when the goal lies within `reach`, the camera sees
-/// it, and the body keeps the policy's safety margin along the whole segment from every
+/// it, and the body keeps `options`' safety margin along the whole segment from every
 /// point of `obstacles` (base frame: the frame's [`obstacle_points`] and what earlier
 /// frames saw). `None` otherwise.
 pub fn final_approach(
@@ -418,6 +416,7 @@ pub fn final_approach(
     obs: &Observation,
     reach: f32,
     obstacles: &[Vec3],
+    options: &PlanOptions,
 ) -> Result<Option<Vec<Vec3>>, Error> {
     let goal = match s.embodiment.mobility {
         Mobility::Ground => s.goal.with_z(0.0),
@@ -431,7 +430,6 @@ pub fn final_approach(
         return Ok(None);
     }
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
-    let options = plan_options(s);
     let to_base = base_to_world(&obs.pose).inverse();
     let origin = s.embodiment.mobility.path_origin(&camera_to_base);
     let mut goal_base = to_base.transform_point3(goal);
@@ -645,7 +643,10 @@ mod tests {
                 Scenario::new("R", embodied_diffusion_scenes::SceneKind::Room, 1, e).unwrap();
             let robot = base.start;
             let ahead = Vec3::new(robot.yaw.cos(), robot.yaw.sin(), 0.0);
-            let at = |scene: &embodied_diffusion_scenes::Scene, goal: Vec3, reach: f32| {
+            let at_with = |scene: &embodied_diffusion_scenes::Scene,
+                           goal: Vec3,
+                           reach: f32,
+                           options: &PlanOptions| {
                 let s = Scenario {
                     scene: scene.clone(),
                     goal,
@@ -658,7 +659,10 @@ mod tests {
                     intrinsics: k(),
                 };
                 let seen = obstacle_points(&s, &obs).unwrap();
-                final_approach(&s, &robot, &obs, reach, &seen).unwrap()
+                final_approach(&s, &robot, &obs, reach, &seen, options).unwrap()
+            };
+            let at = |scene: &embodied_diffusion_scenes::Scene, goal: Vec3, reach: f32| {
+                at_with(scene, goal, reach, &plan_options(&base))
             };
             let empty = embodied_diffusion_scenes::Scene {
                 solids: vec![],
@@ -688,6 +692,27 @@ mod tests {
             assert!(
                 at(&blocked, goal, 2.0).is_none(),
                 "{e}: a post beside the way"
+            );
+            // A post 0.3 m from the line: the body passes 0.05 m from it, inside the
+            // default 0.1 m margin, outside a 0.02 m one (the loop's `safety_margin_m`).
+            let post = robot.position + 0.9 * ahead + 0.35 * beside;
+            let near = embodied_diffusion_scenes::Scene {
+                solids: vec![Solid {
+                    class: Class::Box,
+                    shape: Obb::from_bounds(
+                        Vec3::new(post.x - 0.05, post.y - 0.05, 0.0),
+                        Vec3::new(post.x + 0.05, post.y + 0.05, 2.0),
+                    ),
+                    material: 0,
+                }],
+                ..base.scene.clone()
+            };
+            assert!(at(&near, goal, 2.0).is_none(), "{e}: inside the margin");
+            let mut small = plan_options(&base);
+            small.score.safety_margin = 0.02;
+            assert!(
+                at_with(&near, goal, 2.0, &small).is_some(),
+                "{e}: outside a 0.02 m margin"
             );
         }
     }

@@ -408,5 +408,8 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
     } else {
         "current frame's obstacles only"
     };
-    format!("{approach}, {away}, {memory}")
+    format!(
+        "{approach}, {away}, {memory}, safety margin {} m",
+        st.safety_margin_m
+    )
 }

@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use embodied_diffusion::geometry::ScoreOptions;
 use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::{Embodiment, SceneKind};
 use serde::{Deserialize, Serialize};
@@ -48,6 +49,10 @@ pub struct Settings {
     /// The diffusion planner's candidates and the final approach keep clear of what
     /// earlier frames of the episode saw ([`crate::memory`]), not only the current frame.
     pub obstacle_memory: bool,
+    /// The planner's safety margin (metres): a perception policy's candidates and final
+    /// approach keep the body surface this far from every obstacle point it knows of (the
+    /// engine's `ScoreOptions::safety_margin`). A collision is a margin below 0.
+    pub safety_margin_m: f32,
 }
 
 /// Path tracking of the loop's controller.
@@ -78,6 +83,7 @@ impl Default for Settings {
             final_approach_m: 2.0,
             away_fraction: Some(0.3),
             obstacle_memory: true,
+            safety_margin_m: ScoreOptions::default().safety_margin,
         }
     }
 }
@@ -175,11 +181,12 @@ impl Suite {
             return Err(Error(format!("settings: hfov_degrees {} must be below 170, frame_size {} at least 8, time_limit_s {:?} positive", st.hfov_degrees, st.frame_size, st.time_limit_s)));
         }
         if !(st.final_approach_m.is_finite() && st.final_approach_m >= 0.0)
+            || !(st.safety_margin_m.is_finite() && st.safety_margin_m >= 0.0)
             || st
                 .away_fraction
                 .is_some_and(|f| !(f.is_finite() && f >= 0.0))
         {
-            return Err(Error(format!("settings: final_approach_m {} must be a distance >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.away_fraction)));
+            return Err(Error(format!("settings: final_approach_m {} and safety_margin_m {} must be distances >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.safety_margin_m, st.away_fraction)));
         }
         Ok(())
     }
@@ -312,5 +319,14 @@ mod tests {
         )
         .unwrap();
         assert_eq!(pursuit.settings.tracking, Tracking::Pursuit);
+        let margin = |m: &str| {
+            base.replace(
+                r#""name":"x","#,
+                &format!(r#""name":"x","settings":{{"safety_margin_m":{m}}},"#),
+            )
+        };
+        let small = Suite::from_json(&margin("0.05"), "t").unwrap();
+        assert_eq!(small.settings.safety_margin_m, 0.05);
+        assert!(err(&margin("-0.1")).contains("safety_margin_m"));
     }
 }
