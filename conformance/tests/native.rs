@@ -139,6 +139,78 @@ fn native_matmul_matches_cpu_mirror() {
     }
 }
 
+/// 3x3 stride-1 pad-1 convolutions with a constant weight run as Winograd F(2x2, 3x3)
+/// (`native::winograd`): odd sizes (a last half tile), one tile row and several per block,
+/// blocks across samples, the epilogue's addends.
+#[test]
+fn native_winograd_conv2d_matches_cpu_mirror() {
+    let seed = seed_for("native winograd conv2d");
+    let base = ConvCase {
+        cin: 8,
+        cout: 8,
+        ..ConvCase::BASE
+    };
+    let cases = [
+        base,
+        ConvCase {
+            batch: 3,
+            cin: 24,
+            cout: 40,
+            h: 23,
+            w: 19,
+            channel_add: true,
+            residual: true,
+            out_scale: 0.5,
+            ..base
+        },
+        ConvCase {
+            batch: 2,
+            cin: 16,
+            cout: 12,
+            h: 9,
+            w: 150,
+            ..base
+        },
+        ConvCase {
+            batch: 4,
+            cin: 32,
+            cout: 16,
+            h: 64,
+            w: 64,
+            bias: false,
+            channel_add: true,
+            residual: true,
+            broadcast: true,
+            ..base
+        },
+        ConvCase {
+            batch: 1,
+            cin: 9,
+            cout: 70,
+            h: 1,
+            w: 3,
+            ..base
+        },
+    ];
+    for (i, c) in cases.into_iter().enumerate() {
+        let s = seed.wrapping_add(i as u32);
+        let mut inputs = c.inputs(s);
+        let weight = inputs.remove(1);
+        let _ = check!(
+            format!("native winograd conv2d {c:?}"),
+            s,
+            inputs,
+            TOL,
+            |be, x| {
+                let w = be.constant("w", &weight.data, &weight.shape)?;
+                let mut all = x.to_vec();
+                all.insert(1, w);
+                c.run(be, &all)
+            }
+        );
+    }
+}
+
 #[test]
 fn native_conv2d_matches_cpu_mirror() {
     let seed = seed_for("native conv2d");

@@ -180,8 +180,9 @@ impl Suite {
         {
             return Err(Error(format!("settings: hfov_degrees {} must be below 170, frame_size {} at least 8, time_limit_s {:?} positive", st.hfov_degrees, st.frame_size, st.time_limit_s)));
         }
-        if !(st.final_approach_m.is_finite() && st.final_approach_m >= 0.0)
-            || !(st.safety_margin_m.is_finite() && st.safety_margin_m >= 0.0)
+        let distance = |m: f32| m.is_finite() && m >= 0.0;
+        if !distance(st.final_approach_m)
+            || !distance(st.safety_margin_m)
             || st
                 .away_fraction
                 .is_some_and(|f| !(f.is_finite() && f >= 0.0))

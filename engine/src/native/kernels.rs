@@ -64,13 +64,13 @@ impl Scratch {
     }
 
     /// Runs `f` on the op-wide block (its first `floats` elements); called outside the tiles.
-    fn with_shared<R>(&self, floats: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    pub(super) fn with_shared<R>(&self, floats: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
         let mut block = self.shared.lock().unwrap_or_else(|p| p.into_inner());
         f(&mut block[..floats])
     }
 
     /// Runs `f` on the calling worker's block (its first `floats` elements).
-    fn with<R>(&self, floats: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    pub(super) fn with<R>(&self, floats: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
         let i = rayon::current_thread_index().unwrap_or(0) % self.blocks.len();
         let mut block = self.blocks[i].lock().unwrap_or_else(|p| p.into_inner());
         f(&mut block[..floats])
@@ -248,7 +248,7 @@ pub struct ConvOperands<'a> {
 
 /// The epilogue on output pixels at..at + values.len() of (sample b, channel co), in place:
 /// `(acc + bias + channel_add + residual) * out_scale`, the mirror's order.
-fn conv_epilogue(
+pub(super) fn conv_epilogue(
     p: &Conv2dParams,
     o: &ConvOperands<'_>,
     b: usize,
@@ -278,6 +278,8 @@ fn conv_epilogue(
 
 /// Native `conv2d`: implicit GEMM per (sample, block of output pixels); the block's im2col
 /// columns live in per-thread scratch, 1x1 stride-1 convolutions read the input directly.
+/// (3x3 convolutions with a constant weight run as `winograd::conv2d` instead; the graph
+/// chooses when it records them.)
 pub fn conv2d(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &Scratch) {
     let (x, weight) = (o.x, o.weight);
     let u = |v: u32| v as usize;

@@ -4,7 +4,8 @@
 //! slot) and the per-thread scratch, so that [`NativePlan::run`] allocates nothing.
 //!
 //! GEMM-shaped ops (matmul, conv2d, attention) and the norms have native kernels
-//! ([`kernels`]), the memory-bound ops that run per step too ([`elementwise`]); the ones
+//! ([`kernels`]; 3x3 convolutions with constant weights as Winograd F(2x2, 3x3),
+//! [`winograd`], their weights transformed once per graph), the memory-bound ops that run per step too ([`elementwise`]); the ones
 //! that run once per inference (embedding, bicubic resampling, goal selection, softmax
 //! centroid, sampler steps) run the CPU mirrors themselves and agree with them bit for bit.
 
@@ -13,6 +14,7 @@ pub mod gemm;
 pub mod kernels;
 pub mod math;
 pub mod small_heads;
+pub mod winograd;
 
 use std::sync::Arc;
 
@@ -97,6 +99,9 @@ pub struct NativeGraph {
     ops: Vec<OpRecord>,
     outputs: Vec<usize>,
     scratch: ScratchSize,
+    /// Winograd-transformed copies of constant conv weights, by the weight's storage: made
+    /// once per graph however many ops (denoising steps) use the weight.
+    winograd_weights: std::collections::HashMap<usize, NativeTensor>,
 }
 
 impl NativeGraph {
@@ -107,6 +112,7 @@ impl NativeGraph {
             ops: Vec::new(),
             outputs: Vec::new(),
             scratch: ScratchSize::NONE,
+            winograd_weights: Default::default(),
         }
     }
 
@@ -187,6 +193,27 @@ impl NativeGraph {
         .remove(0)
     }
 
+    /// The Winograd transform of weight `w` when it is a constant (made on first use, then
+    /// shared by every op of the graph that reads `w`); `None` for a weight computed at run
+    /// time, which keeps the direct methods.
+    fn winograd_weight(&mut self, w: &NativeTensor, p: &ops::Conv2dParams) -> Option<NativeTensor> {
+        if let Some(t) = self.winograd_weights.get(&w.storage) {
+            return Some(t.clone());
+        }
+        let StorageKind::Constant(data) = &self.storages[w.storage].kind else {
+            return None;
+        };
+        let u = winograd::transform_weight(data, p.out_channels as usize, p.in_channels as usize);
+        let label = format!("{} (winograd)", self.storages[w.storage].label);
+        let t = self.new_storage(
+            &label,
+            &[winograd::transformed_len(p)],
+            StorageKind::Constant(Arc::new(u)),
+        );
+        self.winograd_weights.insert(w.storage, t.clone());
+        Some(t)
+    }
+
     /// Plans memory and returns the executable plan.
     pub fn build(self) -> Result<NativePlan> {
         let end = self.ops.len();
@@ -214,6 +241,12 @@ impl NativeGraph {
         }
         let mut inputs = Vec::new();
         let mut constants = Vec::new();
+        // Constants no op reads (weights that only their Winograd copy serves) stay out.
+        let mut read = vec![false; self.storages.len()];
+        self.ops
+            .iter()
+            .flat_map(|op| &op.inputs)
+            .for_each(|&s| read[s] = true);
         for (i, s) in self.storages.iter().enumerate() {
             match &s.kind {
                 StorageKind::Activation => {}
@@ -221,6 +254,7 @@ impl NativeGraph {
                     location[i] = Location::Input(inputs.len());
                     inputs.push(vec![0.0; s.len]);
                 }
+                StorageKind::Constant(_) if !read[i] => {}
                 StorageKind::Constant(data) => {
                     location[i] = Location::Constant(constants.len());
                     constants.push(data.clone());
@@ -616,11 +650,21 @@ impl Backend for NativeGraph {
             opt_shape(d.residual),
             d.out_scale,
         )?;
+        // A constant 3x3 weight runs as Winograd F(2x2, 3x3) from its transformed copy.
+        let transformed = winograd::applies(&p)
+            .then(|| self.winograd_weight(w, &p))
+            .flatten();
+        let winograd = transformed.is_some();
+        let w = transformed.as_ref().unwrap_or(w);
         let mut inputs = vec![x, w];
         let bias = push_opt(&mut inputs, d.bias);
         let add = push_opt(&mut inputs, d.channel_add);
         let residual = push_opt(&mut inputs, d.residual);
-        let scratch = kernels::conv2d_scratch(&p);
+        let scratch = if winograd {
+            winograd::scratch(&p)
+        } else {
+            kernels::conv2d_scratch(&p)
+        };
         Ok(
             self.record1("conv2d", &inputs, &out, scratch, move |i, y, s| {
                 let operands = kernels::ConvOperands {
@@ -630,7 +674,11 @@ impl Backend for NativeGraph {
                     channel_add: add.map(|k| i[k]),
                     residual: residual.map(|k| i[k]),
                 };
-                kernels::conv2d(&p, &operands, y, s)
+                if winograd {
+                    winograd::conv2d(&p, &operands, y, s)
+                } else {
+                    kernels::conv2d(&p, &operands, y, s)
+                }
             }),
         )
     }
