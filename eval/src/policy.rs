@@ -674,39 +674,31 @@ mod tests {
             assert!(at(&empty, goal, 1.0).is_none(), "{e}: out of reach");
             let behind = (robot.position - 1.5 * ahead).with_z(base.goal.z);
             assert!(at(&empty, behind, 2.0).is_none(), "{e}: not seen");
-            // A post whose surface comes within 0.2 m of the segment's line, beside it (not
-            // hiding the goal): the body would pass closer than radius + margin.
+            // A 0.1 m post beside the segment (not hiding the goal), its centre `off` from
+            // the segment's line.
             let beside = Vec3::new(-ahead.y, ahead.x, 0.0);
-            let middle = robot.position + 0.9 * ahead + 0.25 * beside;
-            let blocked = embodied_diffusion_scenes::Scene {
-                solids: vec![Solid {
-                    class: Class::Box,
-                    shape: Obb::from_bounds(
-                        Vec3::new(middle.x - 0.05, middle.y - 0.05, 0.0),
-                        Vec3::new(middle.x + 0.05, middle.y + 0.05, 2.0),
-                    ),
-                    material: 0,
-                }],
-                ..base.scene.clone()
+            let post_at = |off: f32| {
+                let c = robot.position + 0.9 * ahead + off * beside;
+                embodied_diffusion_scenes::Scene {
+                    solids: vec![Solid {
+                        class: Class::Box,
+                        shape: Obb::from_bounds(
+                            Vec3::new(c.x - 0.05, c.y - 0.05, 0.0),
+                            Vec3::new(c.x + 0.05, c.y + 0.05, 2.0),
+                        ),
+                        material: 0,
+                    }],
+                    ..base.scene.clone()
+                }
             };
+            // Its surface 0.2 m from the line: the body would pass closer than radius + margin.
             assert!(
-                at(&blocked, goal, 2.0).is_none(),
+                at(&post_at(0.25), goal, 2.0).is_none(),
                 "{e}: a post beside the way"
             );
-            // A post 0.3 m from the line: the body passes 0.05 m from it, inside the
+            // Its surface 0.3 m from the line: the body passes 0.05 m from it, inside the
             // default 0.1 m margin, outside a 0.02 m one (the loop's `safety_margin_m`).
-            let post = robot.position + 0.9 * ahead + 0.35 * beside;
-            let near = embodied_diffusion_scenes::Scene {
-                solids: vec![Solid {
-                    class: Class::Box,
-                    shape: Obb::from_bounds(
-                        Vec3::new(post.x - 0.05, post.y - 0.05, 0.0),
-                        Vec3::new(post.x + 0.05, post.y + 0.05, 2.0),
-                    ),
-                    material: 0,
-                }],
-                ..base.scene.clone()
-            };
+            let near = post_at(0.35);
             assert!(at(&near, goal, 2.0).is_none(), "{e}: inside the margin");
             let mut small = plan_options(&base);
             small.score.safety_margin = 0.02;
