@@ -6,8 +6,9 @@
 //! multiply-adds per 4 outputs instead of 36, i.e. 2.25x fewer than the shifted taps.
 //!
 //! The transforms' coefficients are 0, +-1 and 1/2, so the result differs from the direct
-//! sum (the mirror's) by rounding only: about 1e-7 relative in float32. Work items are
-//! fixed blocks of tile rows, so the bits do not depend on the thread count.
+//! sum (the mirror's) by rounding only (well inside the conformance tests' 1e-5 relative).
+//! Work items are blocks of tile rows fixed by the shape, so the bits do not depend on the
+//! thread count.
 
 use rayon::prelude::*;
 
