@@ -5,9 +5,10 @@
 //!
 //! GEMM-shaped ops (matmul, conv2d, attention) and the norms have native kernels
 //! ([`kernels`]; 3x3 convolutions with constant weights as Winograd F(2x2, 3x3),
-//! [`winograd`], their weights transformed once per graph), the memory-bound ops that run per step too ([`elementwise`]); the ones
-//! that run once per inference (embedding, bicubic resampling, goal selection, softmax
-//! centroid, sampler steps) run the CPU mirrors themselves and agree with them bit for bit.
+//! [`winograd`], their weights transformed once per graph), the memory-bound ops that run
+//! per step too ([`elementwise`]); the ones that run once per inference (embedding, bicubic
+//! resampling, goal selection, softmax centroid, sampler steps) run the CPU mirrors
+//! themselves and agree with them bit for bit.
 
 pub mod elementwise;
 pub mod gemm;
@@ -99,9 +100,9 @@ pub struct NativeGraph {
     ops: Vec<OpRecord>,
     outputs: Vec<usize>,
     scratch: ScratchSize,
-    /// Winograd-transformed copies of constant conv weights, by the weight's storage: made
-    /// once per graph however many ops (denoising steps) use the weight.
-    winograd_weights: std::collections::HashMap<usize, NativeTensor>,
+    /// Winograd-transformed copies of constant conv weights, by the weight's storage and
+    /// (out, in) channels: made once per graph however many ops (denoising steps) use them.
+    winograd_weights: std::collections::HashMap<(usize, u32, u32), NativeTensor>,
 }
 
 impl NativeGraph {
@@ -197,7 +198,8 @@ impl NativeGraph {
     /// shared by every op of the graph that reads `w`); `None` for a weight computed at run
     /// time, which keeps the direct methods.
     fn winograd_weight(&mut self, w: &NativeTensor, p: &ops::Conv2dParams) -> Option<NativeTensor> {
-        if let Some(t) = self.winograd_weights.get(&w.storage) {
+        let key = (w.storage, p.out_channels, p.in_channels);
+        if let Some(t) = self.winograd_weights.get(&key) {
             return Some(t.clone());
         }
         let StorageKind::Constant(data) = &self.storages[w.storage].kind else {
@@ -210,7 +212,7 @@ impl NativeGraph {
             &[winograd::transformed_len(p)],
             StorageKind::Constant(Arc::new(u)),
         );
-        self.winograd_weights.insert(w.storage, t.clone());
+        self.winograd_weights.insert(key, t.clone());
         Some(t)
     }
 
