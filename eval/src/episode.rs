@@ -103,6 +103,14 @@ pub fn run_episode(
     let mut memory = ObstacleMemory::default();
     let goal_xy = s.goal.truncate();
     let mut outcome = Outcome::Timeout;
+    // The part of a path that must be safe, the planner's options and the loop rules that
+    // apply to this policy: the same at every replan.
+    let horizon = limits.speed * settings.planning_period_s + STOPPING_ROOM_M;
+    let mut options = plan_options(s);
+    options.score.safety_margin = settings.safety_margin_m;
+    options.score.safety_horizon = horizon;
+    let perceives = policy.perceives();
+    let remember = settings.obstacle_memory && perceives;
     'episode: while step < limit_steps {
         let pose = robot.camera_state(pitch);
         let obs = Observation {
@@ -113,13 +121,7 @@ pub fn run_episode(
         let seed = (s.seed as u32)
             .wrapping_mul(7919)
             .wrapping_add(replans as u32);
-        let horizon = limits.speed * settings.planning_period_s + STOPPING_ROOM_M;
-        let mut options = plan_options(s);
-        options.score.safety_margin = settings.safety_margin_m;
-        options.score.safety_horizon = horizon;
         let to_world = base_to_world(&pose);
-        let perceives = policy.perceives();
-        let remember = settings.obstacle_memory && perceives;
         // Earlier frames' obstacles within reach of this period's paths.
         let remembered = if remember {
             let reach = horizon + settings.final_approach_m + 1.0;

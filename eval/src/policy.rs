@@ -230,8 +230,9 @@ pub fn plan_options(s: &Scenario) -> PlanOptions {
 
 /// Runs a policy on an observation. `options`: the embodiment's [`plan_options`] with the
 /// loop's safety margin and horizon (how far along its path the robot drives before it
-/// plans again, plus room to stop: the part of a candidate that must be safe). `remembered`: obstacle points of earlier frames (base frame of `obs`),
-/// which the diffusion planner's candidates must also keep clear of.
+/// plans again, plus room to stop: the part of a candidate that must be safe).
+/// `remembered`: obstacle points of earlier frames (base frame of `obs`), which the
+/// diffusion planner's candidates must also keep clear of.
 #[allow(clippy::too_many_arguments)]
 pub fn decide(
     policy: &PolicySpec,

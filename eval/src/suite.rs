@@ -180,12 +180,10 @@ impl Suite {
         {
             return Err(Error(format!("settings: hfov_degrees {} must be below 170, frame_size {} at least 8, time_limit_s {:?} positive", st.hfov_degrees, st.frame_size, st.time_limit_s)));
         }
-        let distance = |m: f32| m.is_finite() && m >= 0.0;
-        if !distance(st.final_approach_m)
-            || !distance(st.safety_margin_m)
-            || st
-                .away_fraction
-                .is_some_and(|f| !(f.is_finite() && f >= 0.0))
+        let non_negative = |v: f32| v.is_finite() && v >= 0.0;
+        if !non_negative(st.final_approach_m)
+            || !non_negative(st.safety_margin_m)
+            || st.away_fraction.is_some_and(|f| !non_negative(f))
         {
             return Err(Error(format!("settings: final_approach_m {} and safety_margin_m {} must be distances >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.safety_margin_m, st.away_fraction)));
         }

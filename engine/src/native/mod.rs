@@ -207,11 +207,7 @@ impl NativeGraph {
         };
         let u = winograd::transform_weight(data, p.out_channels as usize, p.in_channels as usize);
         let label = format!("{} (winograd)", self.storages[w.storage].label);
-        let t = self.new_storage(
-            &label,
-            &[winograd::transformed_len(p)],
-            StorageKind::Constant(Arc::new(u)),
-        );
+        let t = self.new_storage(&label, &[u.len()], StorageKind::Constant(Arc::new(u)));
         self.winograd_weights.insert(key, t.clone());
         Some(t)
     }
@@ -656,17 +652,16 @@ impl Backend for NativeGraph {
         let transformed = winograd::applies(&p)
             .then(|| self.winograd_weight(w, &p))
             .flatten();
-        let winograd = transformed.is_some();
+        type ConvKernel = fn(&ops::Conv2dParams, &kernels::ConvOperands, &mut [f32], &Scratch);
+        let (kernel, scratch): (ConvKernel, _) = match transformed {
+            Some(_) => (winograd::conv2d, winograd::scratch(&p)),
+            None => (kernels::conv2d, kernels::conv2d_scratch(&p)),
+        };
         let w = transformed.as_ref().unwrap_or(w);
         let mut inputs = vec![x, w];
         let bias = push_opt(&mut inputs, d.bias);
         let add = push_opt(&mut inputs, d.channel_add);
         let residual = push_opt(&mut inputs, d.residual);
-        let scratch = if winograd {
-            winograd::scratch(&p)
-        } else {
-            kernels::conv2d_scratch(&p)
-        };
         Ok(
             self.record1("conv2d", &inputs, &out, scratch, move |i, y, s| {
                 let operands = kernels::ConvOperands {
@@ -676,11 +671,7 @@ impl Backend for NativeGraph {
                     channel_add: add.map(|k| i[k]),
                     residual: residual.map(|k| i[k]),
                 };
-                if winograd {
-                    winograd::conv2d(&p, &operands, y, s)
-                } else {
-                    kernels::conv2d(&p, &operands, y, s)
-                }
+                kernel(&p, &operands, y, s)
             }),
         )
     }

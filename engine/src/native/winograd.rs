@@ -72,11 +72,6 @@ pub fn transform_weight(weight: &[f32], out_channels: usize, in_channels: usize)
     u
 }
 
-/// The transformed weight's length for a [out, in, 3, 3] weight.
-pub fn transformed_len(p: &Conv2dParams) -> usize {
-    COMPONENTS * (p.out_channels * p.in_channels) as usize
-}
-
 /// Output tiles across and down, tile rows per block, and parts the output channels are
 /// split into.
 fn tiling(p: &Conv2dParams) -> (usize, usize, usize, usize) {
