@@ -52,6 +52,10 @@ pub struct DatasetOptions {
     pub kinds: Vec<SceneKind>,
     pub supervision: SupervisionOptions,
     pub tables: TeacherTables,
+    /// Fraction of frames whose pose roams along the route
+    /// ([`Embodiment::sample_roaming_pose`]) instead of standing near the start; 0 (the
+    /// default) draws every frame as datasets before this option did, byte for byte.
+    pub roam_fraction: f32,
 }
 
 impl DatasetOptions {
@@ -68,6 +72,7 @@ impl DatasetOptions {
             kinds: SceneKind::ALL.to_vec(),
             supervision: SupervisionOptions::default(),
             tables: TeacherTables::builtin(),
+            roam_fraction: 0.0,
         }
     }
 
@@ -95,6 +100,12 @@ impl DatasetOptions {
         }
         if self.paths_per_frame == 0 || self.shard_size == 0 {
             return bad("paths per frame and shard size must be at least 1".into());
+        }
+        if !(0.0..=1.0).contains(&self.roam_fraction) {
+            return bad(format!(
+                "roam fraction {} must be between 0 and 1 (the share of frames posed along the route)",
+                self.roam_fraction
+            ));
         }
         if !(self.hfov_degrees > 1.0 && self.hfov_degrees < 170.0) {
             return bad(format!(
@@ -145,7 +156,13 @@ pub fn generate_sample(index: usize, o: &DatasetOptions) -> Result<Sample, Error
     for frame_attempt in 0..FRAME_ATTEMPTS {
         let kind = o.kinds[rng.random_range(0..o.kinds.len())];
         let scene = generate(kind, rng.random());
-        let state = e.sample_pose(&scene, &mut rng);
+        // No draw for the choice at fraction 0: older datasets keep their bytes.
+        let roams = o.roam_fraction > 0.0 && rng.random::<f32>() < o.roam_fraction;
+        let state = if roams {
+            e.sample_roaming_pose(&scene, &mut rng)
+        } else {
+            e.sample_pose(&scene, &mut rng)
+        };
         let r = render(&scene, &state, &k);
         let teacher = teacher_map(&r, &scene, e, state[2], table, o.map_size);
         let sup = supervise(
@@ -202,6 +219,9 @@ pub struct Manifest {
     pub rejected_frames: usize,
     /// Samples per embodiment name.
     pub per_embodiment: BTreeMap<String, usize>,
+    /// [`DatasetOptions::roam_fraction`] (0 in manifests written before it existed).
+    #[serde(default)]
+    pub roam_fraction: f32,
     pub seconds: f64,
 }
 
@@ -356,6 +376,7 @@ fn write_samples(
         rejected_paths,
         rejected_frames,
         per_embodiment,
+        roam_fraction: o.roam_fraction,
         seconds: started.elapsed().as_secs_f64(),
     };
     let text = serde_json::to_string_pretty(&manifest).expect("manifest serialises");

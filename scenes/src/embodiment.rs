@@ -109,4 +109,53 @@ impl Embodiment {
         }
         [0.0, 0.0, self.camera_height.0, 0.0, self.pitch.0, 0.0]
     }
+
+    /// A camera pose anywhere along the route, where a robot in closed loop finds itself:
+    /// x from the start area to [`ROAM_END_M`] before the far wall, y across the room, the
+    /// heading spread by [`ROAM_YAW_SD`] (scans turn the robot well off the room's axis), the
+    /// body keeping [`ROAM_CLEARANCE_M`] beyond its radius. Frames from the start alone
+    /// never show a barrier from up close, where the loop spends most of its time.
+    /// Falls back to [`Embodiment::sample_pose`] when no drawn position fits.
+    pub fn sample_roaming_pose(&self, scene: &Scene, rng: &mut impl Rng) -> [f32; 6] {
+        let n = |sd: f32| Normal::new(0.0f32, sd.max(1e-9)).expect("positive sd");
+        let room = &scene.room;
+        let (x0, x1) = (-0.4f32, (room.max.x - ROAM_END_M).max(0.0));
+        let keep = self.radius + ROAM_CLEARANCE_M;
+        let (y0, y1) = (room.min.y + keep, room.max.y - keep);
+        for _ in 0..32 {
+            let x = rng.random_range(x0..=x1);
+            let y = if y0 < y1 {
+                rng.random_range(y0..y1)
+            } else {
+                0.0
+            };
+            let z = if self.camera_height.0 < self.camera_height.1 {
+                rng.random_range(self.camera_height.0..self.camera_height.1)
+            } else {
+                self.camera_height.0
+            } + n(self.height_jitter).sample(rng);
+            let pose = [
+                x,
+                y,
+                z,
+                n(self.roll_sd).sample(rng),
+                self.pitch.0 + n(self.pitch.1).sample(rng),
+                n(ROAM_YAW_SD).sample(rng),
+            ];
+            let (z0, z1) = self.body_band(z);
+            if scene.body_fits(glam::Vec2::new(x, y), keep, z0, z1) {
+                return pose;
+            }
+        }
+        self.sample_pose(scene, rng)
+    }
 }
+
+/// Roaming poses ([`Embodiment::sample_roaming_pose`]) stop this far before the far wall,
+/// so that a frame still looks down a route toward a distant goal.
+pub const ROAM_END_M: f32 = 1.5;
+/// Standard deviation of a roaming pose's heading (radians, about 34 degrees).
+pub const ROAM_YAW_SD: f32 = 0.6;
+/// A roaming pose keeps the body this far (metres) beyond its radius from every solid: the
+/// loop's planner keeps a 0.1 m margin.
+pub const ROAM_CLEARANCE_M: f32 = 0.1;

@@ -436,6 +436,64 @@ fn datasets_are_deterministic_and_read_back() {
 }
 
 #[test]
+fn roaming_poses_cover_the_route_keep_the_body_clear_and_only_when_asked() {
+    use embodied_diffusion_scenes::embodiment::{ROAM_CLEARANCE_M, ROAM_END_M};
+    for name in ["ugv", "uav"] {
+        let e = Embodiment::named(name).unwrap();
+        for (i, kind) in [SceneKind::Gate, SceneKind::TwoGates, SceneKind::Room]
+            .into_iter()
+            .enumerate()
+        {
+            let scene = generate(kind, 40 + i as u64);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let poses: Vec<[f32; 6]> = (0..300)
+                .map(|_| e.sample_roaming_pose(&scene, &mut rng))
+                .collect();
+            let end = scene.room.max.x - ROAM_END_M;
+            for p in &poses {
+                let (z0, z1) = e.body_band(p[2]);
+                let fits =
+                    scene.body_fits(Vec2::new(p[0], p[1]), e.radius + ROAM_CLEARANCE_M, z0, z1);
+                assert!(fits && p[0] <= end + 1e-4, "{name} {kind:?}: pose {p:?}");
+            }
+            let far = poses.iter().filter(|p| p[0] > 1.0).count();
+            let last = poses.iter().map(|p| p[0]).fold(f32::MIN, f32::max);
+            assert!(
+                far > poses.len() / 3 && last > end - 1.0,
+                "{name} {kind:?}: {far} of {} poses beyond 1 m, the farthest at {last} of {end}",
+                poses.len()
+            );
+            let yaw_sd = (poses.iter().map(|p| p[5] * p[5]).sum::<f32>() / 300.0).sqrt();
+            assert!(
+                (0.45..0.75).contains(&yaw_sd),
+                "{name} {kind:?}: yaw sd {yaw_sd}"
+            );
+        }
+    }
+    // In a dataset only at the asked fraction: none by default, every frame at 1.
+    let mut o = DatasetOptions::new(DatasetOptions::parse_embodiments("both").unwrap(), 24, 3);
+    o.size = 64;
+    let xs = |o: &DatasetOptions| -> Vec<f32> {
+        (0..o.count)
+            .map(|i| generate_sample(i, o).unwrap().state[0])
+            .collect()
+    };
+    assert!(xs(&o).iter().all(|x| x.abs() <= 0.4), "{:?}", xs(&o));
+    o.roam_fraction = 1.0;
+    let roaming = xs(&o);
+    assert!(
+        roaming.iter().filter(|&&x| x > 1.0).count() >= 6,
+        "{roaming:?}"
+    );
+    o.roam_fraction = -0.1;
+    assert!(o
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("roam fraction"));
+}
+
+#[test]
 fn bad_dataset_requests_are_clear_errors() {
     let e = Embodiment::named("tank").unwrap_err().to_string();
     assert!(

@@ -32,6 +32,11 @@ pub(crate) struct DatasetArgs {
     /// Teacher tables JSON (default: the built-in scenes/teacher_tables.json).
     #[arg(long)]
     tables: Option<PathBuf>,
+    /// Fraction of frames (0-1) posed anywhere along the route with headings spread (where
+    /// a robot in closed loop stands: before a barrier, turned by a scan) instead of near
+    /// the start looking down the room.
+    #[arg(long, default_value_t = 0.0)]
+    roam_fraction: f32,
     #[arg(long)]
     out: PathBuf,
 }
@@ -49,6 +54,7 @@ pub(crate) fn run(a: &DatasetArgs) -> Result<()> {
     o.size = a.size;
     o.paths_per_frame = a.paths_per_frame;
     o.shard_size = a.shard_size;
+    o.roam_fraction = a.roam_fraction;
     if !a.kinds.is_empty() {
         o.kinds = a
             .kinds

@@ -22,6 +22,10 @@ pub(crate) struct TrainArgs {
     /// evaluate on them, instead of --eval-data.
     #[arg(long, conflicts_with = "eval_data")]
     generate_eval: Option<usize>,
+    /// With --generate / --generate-eval: the fraction of frames posed anywhere along the
+    /// route, headings spread, instead of near the start (see `dataset --roam-fraction`).
+    #[arg(long, default_value_t = 0.0)]
+    roam_fraction: f32,
     /// Held-out dataset for the final metrics (traversability L1 and IoU per embodiment).
     #[arg(long)]
     eval_data: Option<PathBuf>,
@@ -132,6 +136,7 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
             seed,
         );
         o.size = config.input_size.0;
+        o.roam_fraction = a.roam_fraction;
         let m = embodied_diffusion_scenes::dataset::write_dataset(&dir, &o, &|_| {})?;
         eprintln!(
             "generated {} samples in {:.1} s -> {}",
