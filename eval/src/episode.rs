@@ -5,8 +5,10 @@
 //! that plan from the camera: near a goal it sees, the robot drives straight to it where the
 //! body fits (the final approach), and a path that leads away from the goal is not
 //! followed (after a sweep toward the side or back, a candidate ahead points away); both
-//! the candidates and the final approach keep clear of what earlier frames saw.
+//! the candidates and the final approach keep clear of what earlier frames saw. Optionally
+//! a robot stuck inside its safety margin backs off before it scans.
 
+use embodied_diffusion::geometry::camera_to_base_from_state;
 use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
 use glam::{Vec2, Vec3};
@@ -14,8 +16,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::memory::ObstacleMemory;
 use crate::policy::{
-    base_to_world, decide, final_approach, leads_away, obstacle_points, plan_options, Observation,
-    PolicySpec,
+    back_off, base_to_world, decide, final_approach, leads_away, obstacle_points, plan_options,
+    Observation, PolicySpec,
 };
 use crate::robot::{path_length, pursuit_point, tight_pursuit_point, MotionLimits};
 use crate::suite::{Settings, Tracking};
@@ -139,11 +141,13 @@ pub fn run_episode(
             &options,
             &remembered,
         )?;
+        let mut backed_off = false;
         if perceives {
-            // This frame's obstacle points, computed once for the memory and the approach.
+            // This frame's obstacle points, computed once for the memory, the approach and
+            // the recovery.
             let seen = obstacle_points(s, &obs)?;
+            let obstacles: Vec<Vec3> = seen.iter().chain(&remembered).copied().collect();
             if settings.final_approach_m > 0.0 {
-                let obstacles: Vec<Vec3> = seen.iter().chain(&remembered).copied().collect();
                 let reach = settings.final_approach_m;
                 if let Some(p) = final_approach(s, &robot, &obs, reach, &obstacles, &options)? {
                     d.path = Some(p);
@@ -157,13 +161,22 @@ pub fn run_episode(
                     d.path = None;
                 }
             }
+            if settings.back_off && d.path.is_none() {
+                let origin = mobility.path_origin(&camera_to_base_from_state(&pose)?);
+                if let Some(to) = back_off(origin, &obstacles, &options.score)? {
+                    d.path = Some(vec![robot.position, to_world.transform_point3(to)]);
+                    backed_off = true;
+                }
+            }
         }
         replans += 1;
         if let Some(ms) = d.inference_ms {
             inference.push(ms);
         }
+        no_path += backed_off as usize;
         // No usable path: turn in place and look again, sweeping wider each time around
-        // the goal's bearing (+45, -45, +90, -90, +135, -135 degrees, then from the start).
+        // the goal's bearing (+45, -45, +90, -90, +135, -135 degrees, then from the start);
+        // a back-off keeps the sweep where it was.
         let scan_heading = if d.path.is_none() {
             no_path += 1;
             stuck += 1;
@@ -171,7 +184,9 @@ pub fn run_episode(
             let to_goal = goal_xy - robot.position.truncate();
             Some(to_goal.y.atan2(to_goal.x) + sweep.to_radians())
         } else {
-            stuck = 0;
+            if !backed_off {
+                stuck = 0;
+            }
             None
         };
         if snapshots.len() < settings.snapshots {

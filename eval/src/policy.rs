@@ -445,6 +445,52 @@ pub fn final_approach(
     Ok(score.safe.then(|| vec![robot.position, goal]))
 }
 
+/// How far beyond the safety margin a [`back_off`] retreats (metres): enough that the next
+/// plan's first samples do not fall inside the margin again.
+pub const BACK_OFF_BEYOND_M: f32 = 0.15;
+
+/// The loop's recovery ([`crate::suite::Settings::back_off`]): where a robot standing
+/// inside its safety margin (body radius + margin of `score`) retreats to, straight and
+/// horizontally away from the obstacle points within that distance (each weighted by how
+/// far inside it is), to [`BACK_OFF_BEYOND_M`] beyond the margin. `origin` and
+/// `obstacles` in the base frame (distances in the floor plane where `score.planar`).
+/// `None` when the robot keeps its margin, when the points within it surround it (no way
+/// away), or when the retreat would bring the body closer to any obstacle than it stands.
+pub fn back_off(
+    origin: Vec3,
+    obstacles: &[Vec3],
+    score: &ScoreOptions,
+) -> Result<Option<Vec3>, Error> {
+    let keep = score.body_radius + score.safety_margin;
+    let distance = |p: Vec3| {
+        if score.planar {
+            p.truncate().distance(origin.truncate())
+        } else {
+            p.distance(origin)
+        }
+    };
+    let (mut away, mut nearest) = (Vec2::ZERO, f32::INFINITY);
+    for &p in obstacles {
+        let d = distance(p);
+        nearest = nearest.min(d);
+        let flat = origin.truncate() - p.truncate();
+        if d < keep && flat.length() > 1e-4 {
+            away += flat.normalize() * (keep - d);
+        }
+    }
+    // Opposite pushes cancel: boxed in, there is no way out to back off along.
+    if nearest >= keep || away.length() < 0.25 * (keep - nearest) {
+        return Ok(None);
+    }
+    let target = origin + (away.normalize() * (keep - nearest + BACK_OFF_BEYOND_M)).extend(0.0);
+    let whole = ScoreOptions {
+        safety_horizon: f32::INFINITY,
+        ..*score
+    };
+    let retreat = score_path(&[origin, target], target, obstacles, &whole)?;
+    Ok(retreat.safe.then_some(target))
+}
+
 /// The obstacle points of an observation's depth (base frame), as the planner sees them.
 pub fn obstacle_points(s: &Scenario, obs: &Observation) -> Result<Vec<Vec3>, Error> {
     let depth = obs.depth()?;
@@ -707,6 +753,39 @@ mod tests {
                 at_with(&near, goal, 2.0, &small).is_some(),
                 "{e}: outside a 0.02 m margin"
             );
+        }
+    }
+
+    /// A wall 0.3 m ahead, inside the 0.35 m of body radius + margin: the robot backs off
+    /// straight away from it to 0.15 m beyond the margin; not when it keeps its margin,
+    /// when walls ahead and behind box it in, or when a post behind is in the way.
+    #[test]
+    fn back_off_retreats_from_an_obstacle_inside_the_margin_only_where_the_way_is_clear() {
+        let wall = |x: f32| -> Vec<Vec3> {
+            (0..=100)
+                .flat_map(|i| {
+                    let y = -1.0 + 0.02 * i as f32;
+                    [0.1f32, 0.3].map(|z| Vec3::new(x, y, z))
+                })
+                .collect()
+        };
+        for planar in [true, false] {
+            let score = ScoreOptions {
+                planar,
+                ..Default::default()
+            };
+            let origin = Vec3::new(0.0, 0.0, if planar { 0.0 } else { 0.3 });
+            let to = back_off(origin, &wall(0.3), &score)
+                .unwrap()
+                .expect("inside the margin");
+            let expected = origin + Vec3::new(-(0.35 - 0.3 + BACK_OFF_BEYOND_M), 0.0, 0.0);
+            assert!(to.distance(expected) < 0.01, "planar {planar}: {to}");
+            assert_eq!(back_off(origin, &wall(0.5), &score).unwrap(), None);
+            let boxed_in: Vec<Vec3> = wall(0.3).into_iter().chain(wall(-0.3)).collect();
+            assert_eq!(back_off(origin, &boxed_in, &score).unwrap(), None);
+            let post = [Vec3::new(-0.45, 0.0, origin.z)];
+            let blocked: Vec<Vec3> = wall(0.3).into_iter().chain(post).collect();
+            assert_eq!(back_off(origin, &blocked, &score).unwrap(), None);
         }
     }
 

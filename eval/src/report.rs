@@ -408,8 +408,13 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
     } else {
         "current frame's obstacles only"
     };
+    let recovery = if st.back_off {
+        "back off inside the margin, else scan"
+    } else {
+        "scan when no path is usable"
+    };
     format!(
-        "{approach}, {away}, {memory}, safety margin {} m",
+        "{approach}, {away}, {memory}, safety margin {} m, {recovery}",
         st.safety_margin_m
     )
 }
