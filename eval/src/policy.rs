@@ -446,22 +446,24 @@ pub fn final_approach(
 }
 
 /// How far beyond the safety margin a [`back_off`] retreats (metres): enough that the next
-/// plan's first samples do not fall inside the margin again.
+/// plan's first samples do not fall inside the margin again. A robot that followed a safe
+/// prefix to its end stands right at the margin, not inside it.
 pub const BACK_OFF_BEYOND_M: f32 = 0.15;
 
 /// The loop's recovery ([`crate::suite::Settings::back_off`]): where a robot standing
-/// inside its safety margin (body radius + margin of `score`) retreats to, straight and
-/// horizontally away from the obstacle points within that distance (each weighted by how
-/// far inside it is), to [`BACK_OFF_BEYOND_M`] beyond the margin. `origin` and
-/// `obstacles` in the base frame (distances in the floor plane where `score.planar`).
-/// `None` when the robot keeps its margin, when the points within it surround it (no way
-/// away), or when the retreat would bring the body closer to any obstacle than it stands.
+/// within [`BACK_OFF_BEYOND_M`] of its safety margin (body radius + margin of `score`), or
+/// inside it, retreats to: straight and horizontally away from the obstacle points within
+/// that band (each weighted by how far inside it is), until the nearest is the band's
+/// width away. `origin` and `obstacles` in the base frame (distances in the floor plane
+/// where `score.planar`). `None` when the robot is clear of the band, when the points in
+/// it surround it (no way away), or when the retreat would bring the body closer to any
+/// obstacle than it stands.
 pub fn back_off(
     origin: Vec3,
     obstacles: &[Vec3],
     score: &ScoreOptions,
 ) -> Result<Option<Vec3>, Error> {
-    let keep = score.body_radius + score.safety_margin;
+    let band = score.body_radius + score.safety_margin + BACK_OFF_BEYOND_M;
     let distance = |p: Vec3| {
         if score.planar {
             p.truncate().distance(origin.truncate())
@@ -474,15 +476,15 @@ pub fn back_off(
         let d = distance(p);
         nearest = nearest.min(d);
         let flat = origin.truncate() - p.truncate();
-        if d < keep && flat.length() > 1e-4 {
-            away += flat.normalize() * (keep - d);
+        if d < band && flat.length() > 1e-4 {
+            away += flat.normalize() * (band - d);
         }
     }
     // Opposite pushes cancel: boxed in, there is no way out to back off along.
-    if nearest >= keep || away.length() < 0.25 * (keep - nearest) {
+    if nearest >= band || away.length() < 0.25 * (band - nearest) {
         return Ok(None);
     }
-    let target = origin + (away.normalize() * (keep - nearest + BACK_OFF_BEYOND_M)).extend(0.0);
+    let target = origin + (away.normalize() * (band - nearest)).extend(0.0);
     let whole = ScoreOptions {
         safety_horizon: f32::INFINITY,
         ..*score
@@ -756,9 +758,10 @@ mod tests {
         }
     }
 
-    /// A wall 0.3 m ahead, inside the 0.35 m of body radius + margin: the robot backs off
-    /// straight away from it to 0.15 m beyond the margin; not when it keeps its margin,
-    /// when walls ahead and behind box it in, or when a post behind is in the way.
+    /// A wall 0.3 m ahead, inside the 0.35 m of body radius + margin, or 0.4 m ahead, just
+    /// outside it: the robot backs off straight away from it to 0.15 m beyond the margin;
+    /// not when it stands that far already, when walls ahead and behind box it in, or when
+    /// a post behind is in the way.
     #[test]
     fn back_off_retreats_from_an_obstacle_inside_the_margin_only_where_the_way_is_clear() {
         let wall = |x: f32| -> Vec<Vec3> {
@@ -780,7 +783,10 @@ mod tests {
                 .expect("inside the margin");
             let expected = origin + Vec3::new(-(0.35 - 0.3 + BACK_OFF_BEYOND_M), 0.0, 0.0);
             assert!(to.distance(expected) < 0.01, "planar {planar}: {to}");
-            assert_eq!(back_off(origin, &wall(0.5), &score).unwrap(), None);
+            let to = back_off(origin, &wall(0.4), &score).unwrap();
+            let expected = origin + Vec3::new(-0.1, 0.0, 0.0);
+            assert!(to.is_some_and(|t| t.distance(expected) < 0.01), "{to:?}");
+            assert_eq!(back_off(origin, &wall(0.51), &score).unwrap(), None);
             let boxed_in: Vec<Vec3> = wall(0.3).into_iter().chain(wall(-0.3)).collect();
             assert_eq!(back_off(origin, &boxed_in, &score).unwrap(), None);
             let post = [Vec3::new(-0.45, 0.0, origin.z)];

@@ -53,11 +53,11 @@ pub struct Settings {
     /// approach keep the body surface this far from every obstacle point it knows of (the
     /// engine's `ScoreOptions::safety_margin`). A collision is a margin below 0.
     pub safety_margin_m: f32,
-    /// Recovery of a perception policy that finds no usable path while it stands inside
-    /// its safety margin (a followed safe prefix ends where the margin does; from there
-    /// every candidate comes closer within its first centimetres): it backs off, straight
-    /// away from the obstacle points within the margin, until the margin is restored
-    /// ([`crate::policy::back_off`]). False: it only scans.
+    /// Recovery of a perception policy that finds no usable path while it stands at or
+    /// inside its safety margin (a followed safe prefix ends where the margin does; from
+    /// there every candidate comes closer within its first centimetres): it backs off,
+    /// straight away from the obstacles near it, to 0.15 m beyond the margin
+    /// ([`crate::policy::back_off`]), then scans on. False: it only scans.
     pub back_off: bool,
 }
 
