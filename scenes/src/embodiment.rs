@@ -82,27 +82,33 @@ impl Embodiment {
         }
     }
 
+    /// The rest of a camera pose at (x, y): height, roll, pitch and a heading spread by
+    /// `yaw_sd`, drawn in this order (a dataset's bytes depend on it).
+    fn pose_at(&self, x: f32, y: f32, yaw_sd: f32, rng: &mut impl Rng) -> [f32; 6] {
+        let n = |sd: f32| Normal::new(0.0f32, sd.max(1e-9)).expect("positive sd");
+        let z = if self.camera_height.0 < self.camera_height.1 {
+            rng.random_range(self.camera_height.0..self.camera_height.1)
+        } else {
+            self.camera_height.0
+        } + n(self.height_jitter).sample(rng);
+        [
+            x,
+            y,
+            z,
+            n(self.roll_sd).sample(rng),
+            self.pitch.0 + n(self.pitch.1).sample(rng),
+            n(yaw_sd).sample(rng),
+        ]
+    }
+
     /// A camera pose [x, y, z, roll, pitch, yaw] near the scene's start, looking down the
     /// room, with realistic jitter; the body fits where it stands.
     pub fn sample_pose(&self, scene: &Scene, rng: &mut impl Rng) -> [f32; 6] {
-        let n = |sd: f32| Normal::new(0.0f32, sd.max(1e-9)).expect("positive sd");
         for _ in 0..32 {
             let x = rng.random_range(-0.4..0.4f32);
             let y = rng.random_range(-0.4..0.4f32) * (scene.room.max.y - 0.5).clamp(0.0, 1.0);
-            let z = if self.camera_height.0 < self.camera_height.1 {
-                rng.random_range(self.camera_height.0..self.camera_height.1)
-            } else {
-                self.camera_height.0
-            } + n(self.height_jitter).sample(rng);
-            let pose = [
-                x,
-                y,
-                z,
-                n(self.roll_sd).sample(rng),
-                self.pitch.0 + n(self.pitch.1).sample(rng),
-                n(self.yaw_sd).sample(rng),
-            ];
-            let (z0, z1) = self.body_band(z);
+            let pose = self.pose_at(x, y, self.yaw_sd, rng);
+            let (z0, z1) = self.body_band(pose[2]);
             if scene.body_fits(glam::Vec2::new(x, y), self.radius, z0, z1) {
                 return pose;
             }
@@ -117,7 +123,6 @@ impl Embodiment {
     /// never show a barrier from up close, where the loop spends most of its time.
     /// Falls back to [`Embodiment::sample_pose`] when no drawn position fits.
     pub fn sample_roaming_pose(&self, scene: &Scene, rng: &mut impl Rng) -> [f32; 6] {
-        let n = |sd: f32| Normal::new(0.0f32, sd.max(1e-9)).expect("positive sd");
         let room = &scene.room;
         let (x0, x1) = (-0.4f32, (room.max.x - ROAM_END_M).max(0.0));
         let keep = self.radius + ROAM_CLEARANCE_M;
@@ -129,20 +134,8 @@ impl Embodiment {
             } else {
                 0.0
             };
-            let z = if self.camera_height.0 < self.camera_height.1 {
-                rng.random_range(self.camera_height.0..self.camera_height.1)
-            } else {
-                self.camera_height.0
-            } + n(self.height_jitter).sample(rng);
-            let pose = [
-                x,
-                y,
-                z,
-                n(self.roll_sd).sample(rng),
-                self.pitch.0 + n(self.pitch.1).sample(rng),
-                n(ROAM_YAW_SD).sample(rng),
-            ];
-            let (z0, z1) = self.body_band(z);
+            let pose = self.pose_at(x, y, ROAM_YAW_SD, rng);
+            let (z0, z1) = self.body_band(pose[2]);
             if scene.body_fits(glam::Vec2::new(x, y), keep, z0, z1) {
                 return pose;
             }
