@@ -6,7 +6,7 @@
 //! body fits (the final approach), and a path that leads away from the goal is not
 //! followed (after a sweep toward the side or back, a candidate ahead points away); both
 //! the candidates and the final approach keep clear of what earlier frames saw. Optionally
-//! a robot stuck inside its safety margin backs off before it scans.
+//! a robot stuck at its safety margin backs off before it scans.
 
 use embodied_diffusion::geometry::camera_to_base_from_state;
 use embodied_diffusion::Engine;
@@ -173,22 +173,20 @@ pub fn run_episode(
         if let Some(ms) = d.inference_ms {
             inference.push(ms);
         }
-        no_path += backed_off as usize;
         // No usable path: turn in place and look again, sweeping wider each time around
         // the goal's bearing (+45, -45, +90, -90, +135, -135 degrees, then from the start);
-        // a back-off keeps the sweep where it was.
-        let scan_heading = if d.path.is_none() {
-            no_path += 1;
+        // a back-off is no usable path either, and keeps the sweep where it was.
+        let usable = d.path.is_some() && !backed_off;
+        no_path += !usable as usize;
+        if usable {
+            stuck = 0;
+        }
+        let scan_heading = d.path.is_none().then(|| {
             stuck += 1;
             let sweep = [45f32, -45.0, 90.0, -90.0, 135.0, -135.0][(stuck - 1) % 6];
             let to_goal = goal_xy - robot.position.truncate();
-            Some(to_goal.y.atan2(to_goal.x) + sweep.to_radians())
-        } else {
-            if !backed_off {
-                stuck = 0;
-            }
-            None
-        };
+            to_goal.y.atan2(to_goal.x) + sweep.to_radians()
+        });
         if snapshots.len() < settings.snapshots {
             snapshots.push(Snapshot {
                 at: robot.position,

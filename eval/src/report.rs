@@ -409,7 +409,7 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
         "current frame's obstacles only"
     };
     let recovery = if st.back_off {
-        "back off inside the margin, else scan"
+        "back off at the margin, else scan"
     } else {
         "scan when no path is usable"
     };
