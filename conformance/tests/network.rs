@@ -1,5 +1,5 @@
 //! The whole network (backbone, student, one UNet evaluation) on the GPU and on the native
-//! CPU backend against the CPU reference, with random weights, at both presets.
+//! CPU backend against the CPU reference, with random weights, at every preset.
 
 use embodied_diffusion::gpu::{GpuContext, GpuOptions};
 use embodied_diffusion::model::network::{Network, Preset};
@@ -79,6 +79,17 @@ fn check_native(preset: Preset, tol: f64) {
 #[test]
 fn tiny_network_native_matches_cpu_reference() {
     check_native(Preset::Tiny, 1e-5);
+}
+
+/// The 16x16 token grid (patch 7) and its two-stage decoder.
+#[test]
+fn tiny_fine_network_native_matches_cpu_reference() {
+    check_native(Preset::TinyFine, 1e-5);
+}
+
+#[test]
+fn tiny_fine_network_gpu_matches_cpu_reference() {
+    check(Preset::TinyFine, 1e-5);
 }
 
 #[test]

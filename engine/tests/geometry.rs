@@ -542,7 +542,21 @@ fn selection_never_picks_a_grazing_path_while_a_safe_one_exists() {
         point.candidates.iter().map(|c| c.score).collect::<Vec<_>>()
     );
 
-    // Randomised: boxes and three candidates through random floor points.
+    let (with_safe, none_safe) = selection_over_random_boxes(&body);
+    assert!(
+        with_safe >= 10 && none_safe >= 1,
+        "{with_safe} with a safe candidate, {none_safe} without"
+    );
+}
+
+/// Randomised boxes and three candidates through random floor points: the selected path
+/// never brings the body within the safety margin of an obstacle point, and one is selected
+/// whenever some candidate keeps it. Returns how many plans had a safe candidate and how
+/// many had none.
+fn selection_over_random_boxes(body: &PlanOptions) -> (usize, usize) {
+    let cam = ground_camera();
+    let k = intrinsics();
+    let start = floor(0.5, 0.0);
     let mut state = 0x2545_f491_u32;
     let mut rand = || {
         state ^= state << 13;
@@ -564,7 +578,7 @@ fn selection_never_picks_a_grazing_path_while_a_safe_one_exists() {
             .map(|_| vec![start, floor(1.0 + 1.5 * rand(), -1.0 + 2.0 * rand()), goal])
             .collect();
         let plan = prediction(&paths, goal, &cam)
-            .plan(&depth, &k, &cam, &body)
+            .plan(&depth, &k, &cam, body)
             .unwrap();
         let scores: Vec<CandidateScore> = plan.candidates.iter().filter_map(|c| c.score).collect();
         let any_safe = scores.iter().any(|s| s.min_clearance >= keep);
@@ -586,10 +600,41 @@ fn selection_never_picks_a_grazing_path_while_a_safe_one_exists() {
             }
         }
     }
-    assert!(
-        with_safe >= 10 && none_safe >= 1,
-        "{with_safe} with a safe candidate, {none_safe} without"
+    (with_safe, none_safe)
+}
+
+/// With refinement on, the grazing path above is bent clear of the box instead of dropped:
+/// it keeps the body's margin, and, having the most progress, is selected. Over the
+/// randomised boxes the selected path still never comes within the margin.
+#[test]
+fn refinement_bends_a_grazing_path_clear_and_selection_stays_safe() {
+    let cam = ground_camera();
+    let box_ = Aabb {
+        min: Vec3::new(1.5, -0.4, 0.0),
+        max: Vec3::new(1.8, 0.3, 0.2),
+    };
+    let depth = render_depth(&cam, true, None, &[box_]);
+    let k = intrinsics();
+    let goal = floor(3.5, 0.6);
+    let start = floor(0.5, 0.0);
+    let graze = vec![start, floor(1.65, 0.53), goal];
+    let detour = vec![start, floor(1.5, 1.0), floor(2.5, 1.0)];
+    let p = prediction(&[graze, detour], goal, &cam);
+    let mut body = PlanOptions::ground(0.5).with_body_radius(0.25);
+    body.score.safety_horizon = f32::INFINITY;
+    body.refine = Some(RefineOptions::default());
+    let plan = p.plan(&depth, &k, &cam, &body).unwrap();
+    let (g, d) = (&plan.candidates[0], &plan.candidates[1]);
+    let gs = g.score.unwrap();
+    assert!(g.refined && !d.refined, "only the unsafe candidate is bent");
+    assert!(gs.safe && gs.min_clearance >= 0.35, "bent graze {gs:?}");
+    assert_eq!(
+        plan.selected,
+        Some(0),
+        "the bent graze has the most progress"
     );
+    let (with_safe, _) = selection_over_random_boxes(&body);
+    assert!(with_safe >= 10, "{with_safe} plans with a safe candidate");
 }
 
 /// A receding-horizon planner needs only the part of a path it drives before it plans again:

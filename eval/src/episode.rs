@@ -8,7 +8,7 @@
 //! the candidates and the final approach keep clear of what earlier frames saw. Optionally
 //! a robot stuck at its safety margin backs off before it scans.
 
-use embodied_diffusion::geometry::camera_to_base_from_state;
+use embodied_diffusion::geometry::{camera_to_base_from_state, RefineOptions};
 use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
 use glam::{Vec2, Vec3};
@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::memory::ObstacleMemory;
 use crate::policy::{
     back_off, base_to_world, decide, final_approach, leads_away, obstacle_points, plan_options,
-    Observation, PolicySpec,
+    CandidateNote, Observation, PolicySpec,
 };
 use crate::robot::{path_length, pursuit_point, tight_pursuit_point, MotionLimits};
 use crate::suite::{Settings, Tracking};
@@ -38,6 +38,47 @@ pub struct Snapshot {
     pub at: Vec3,
     pub candidates: Vec<Vec<Vec3>>,
     pub chosen: Option<Vec<Vec3>>,
+}
+
+/// What the loop did at one replan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    /// Followed the policy's path (for scored selection, a safe candidate's safe prefix).
+    Path,
+    /// Drove straight to the goal it sees ([`Settings::final_approach_m`]).
+    FinalApproach,
+    /// Followed the safe prefix of an unsafe candidate ([`Settings::partial_prefix_m`]).
+    Partial,
+    /// Backed off from the obstacles at its margin ([`Settings::back_off`]).
+    BackOff,
+    /// Had no usable path and turned in place to look around.
+    Scan,
+}
+
+impl Action {
+    pub fn name(self) -> &'static str {
+        match self {
+            Action::Path => "path",
+            Action::FinalApproach => "final_approach",
+            Action::Partial => "partial",
+            Action::BackOff => "back_off",
+            Action::Scan => "scan",
+        }
+    }
+}
+
+/// One replan of an episode (the report's `replans.csv`): where the robot stood, what
+/// became of each candidate and what the loop did.
+#[derive(Debug, Clone)]
+pub struct Replan {
+    /// Simulated seconds since the start.
+    pub time_s: f32,
+    pub position: Vec3,
+    pub yaw: f32,
+    /// Horizontal distance to the goal.
+    pub goal_distance_m: f32,
+    pub candidates: Vec<CandidateNote>,
+    pub action: Action,
 }
 
 #[derive(Debug, Clone)]
@@ -64,6 +105,7 @@ pub struct EpisodeResult {
     pub final_goal_distance_m: f32,
     pub trace: Vec<Vec3>,
     pub snapshots: Vec<Snapshot>,
+    pub replan_log: Vec<Replan>,
 }
 
 /// Beyond one planning period's drive, the part of a path that must also be safe (metres).
@@ -102,6 +144,7 @@ pub fn run_episode(
     let mut stuck = 0usize;
     let mut inference = Vec::new();
     let mut snapshots = Vec::new();
+    let mut replan_log = Vec::new();
     let mut memory = ObstacleMemory::default();
     let goal_xy = s.goal.truncate();
     let mut outcome = Outcome::Timeout;
@@ -111,6 +154,7 @@ pub fn run_episode(
     let mut options = plan_options(s);
     options.score.safety_margin = settings.safety_margin_m;
     options.score.safety_horizon = horizon;
+    options.refine = settings.refine_candidates.then(RefineOptions::default);
     let perceives = policy.perceives();
     let remember = settings.obstacle_memory && perceives;
     'episode: while step < limit_steps {
@@ -141,7 +185,11 @@ pub fn run_episode(
             &options,
             &remembered,
         )?;
-        let mut backed_off = false;
+        let mut action = if d.path.is_some() {
+            Action::Path
+        } else {
+            Action::Scan
+        };
         if perceives {
             // This frame's obstacle points, computed once for the memory, the approach and
             // the recovery.
@@ -151,24 +199,45 @@ pub fn run_episode(
                 let reach = settings.final_approach_m;
                 if let Some(p) = final_approach(s, &robot, &obs, reach, &obstacles, &options)? {
                     d.path = Some(p);
+                    action = Action::FinalApproach;
                 }
             }
             if remember {
                 memory.add(&seen, &to_world);
             }
-            if let Some(f) = settings.away_fraction {
-                if d.path.as_deref().is_some_and(|p| leads_away(p, s.goal, f)) {
-                    d.path = None;
+            let away = |p: &[Vec3]| {
+                settings
+                    .away_fraction
+                    .is_some_and(|f| leads_away(p, s.goal, f))
+            };
+            if d.path.as_deref().is_some_and(away) {
+                d.path = None;
+                action = Action::Scan;
+            }
+            if let (None, Some(min), Some((prefix, length))) =
+                (&d.path, settings.partial_prefix_m, d.partial.take())
+            {
+                if length >= min && !away(&prefix) {
+                    d.path = Some(prefix);
+                    action = Action::Partial;
                 }
             }
             if settings.back_off && d.path.is_none() {
                 let origin = mobility.path_origin(&camera_to_base_from_state(&pose)?);
                 if let Some(to) = back_off(origin, &obstacles, &options.score)? {
                     d.path = Some(vec![robot.position, to_world.transform_point3(to)]);
-                    backed_off = true;
+                    action = Action::BackOff;
                 }
             }
         }
+        replan_log.push(Replan {
+            time_s: step as f32 * dt,
+            position: robot.position,
+            yaw: robot.yaw,
+            goal_distance_m: robot.position.truncate().distance(goal_xy),
+            candidates: std::mem::take(&mut d.notes),
+            action,
+        });
         replans += 1;
         if let Some(ms) = d.inference_ms {
             inference.push(ms);
@@ -176,7 +245,7 @@ pub fn run_episode(
         // No usable path: turn in place and look again, sweeping wider each time around
         // the goal's bearing (+45, -45, +90, -90, +135, -135 degrees, then from the start);
         // a back-off is no usable path either, and keeps the sweep where it was.
-        let usable = d.path.is_some() && !backed_off;
+        let usable = d.path.is_some() && action != Action::BackOff;
         no_path += !usable as usize;
         if usable {
             stuck = 0;
@@ -255,6 +324,7 @@ pub fn run_episode(
         final_goal_distance_m: robot.position.truncate().distance(goal_xy),
         trace,
         snapshots,
+        replan_log,
     })
 }
 
@@ -320,6 +390,15 @@ mod tests {
         };
         let r = run_episode(&s, &straight(), None, &settings).unwrap();
         assert_eq!(r.outcome, Outcome::Success, "{r:?}");
+        assert_eq!(r.replan_log.len(), r.replans);
+        assert!(r
+            .replan_log
+            .iter()
+            .all(|p| p.action == Action::Path && p.candidates.is_empty()));
+        let first = &r.replan_log[0];
+        assert_eq!((first.time_s, first.position), (0.0, s.start.position));
+        let last = r.replan_log.last().unwrap();
+        assert!(last.goal_distance_m < first.goal_distance_m);
         let direct = s.start.position.truncate().distance(s.goal.truncate());
         assert!(
             r.path_length_m < direct + 0.5

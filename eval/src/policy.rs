@@ -11,8 +11,8 @@
 //! toward the goal and the goal comes into view as the robot turns.
 
 use embodied_diffusion::geometry::{
-    camera_to_base_from_state, camera_to_world, point_cloud, project_cell, score_path, DepthImage,
-    Intrinsics, Mobility, PlanOptions, ScoreOptions,
+    camera_to_base_from_state, camera_to_world, point_cloud, project_cell, score_path,
+    CandidateStatus, DepthImage, Intrinsics, Mobility, PlanOptions, ScoreOptions,
 };
 use embodied_diffusion::sampler::SamplerKind;
 use embodied_diffusion::{Conditioning, Engine, Frame, InferOptions, RobotState};
@@ -191,6 +191,25 @@ pub struct Decision {
     pub candidates: Vec<Vec<Vec3>>,
     /// Inference time of the engine (milliseconds), diffusion only.
     pub inference_ms: Option<f64>,
+    /// What became of each candidate, in the order of the heatmaps (diffusion only).
+    pub notes: Vec<CandidateNote>,
+    /// Where no candidate is safe: the safe prefix (world, starting at the robot) of the
+    /// scored candidate whose prefix ends nearest the world goal, and that prefix's length
+    /// (metres). The loop follows it only where its settings allow
+    /// ([`crate::suite::Settings::partial_prefix_m`]).
+    pub partial: Option<(Vec<Vec3>, f32)>,
+}
+
+/// What became of one candidate at one replan, for the replan log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CandidateNote {
+    pub status: CandidateStatus,
+    /// Scored and safe over the horizon.
+    pub safe: bool,
+    /// The length of its prefix that keeps the safety margin (metres), when scored.
+    pub safe_length: Option<f32>,
+    /// Bent clear of the obstacles ([`crate::suite::Settings::refine_candidates`]).
+    pub refined: bool,
 }
 
 /// Base frame (floor under the camera, heading along its yaw) to world.
@@ -264,7 +283,7 @@ pub fn decide(
             Ok(Decision {
                 candidates: path.iter().cloned().collect(),
                 path,
-                inference_ms: None,
+                ..Default::default()
             })
         }
         PolicyKind::Diffusion {
@@ -333,10 +352,30 @@ pub fn decide(
                 }),
                 Selection::First => plan.candidates.first().and_then(lift),
             };
+            let partial = (plan.selected.is_none() && *selection == Selection::Score)
+                .then(|| {
+                    let scored = plan
+                        .candidates
+                        .iter()
+                        .filter_map(|c| Some((lift(c)?, c.score?.safe_length)));
+                    nearest_safe_prefix(scored, s.goal)
+                })
+                .flatten();
             Ok(Decision {
                 path: path.filter(|p| p.len() > 1),
                 candidates: plan.candidates.iter().filter_map(lift).collect(),
                 inference_ms: Some(p.timings.inference_ms),
+                notes: plan
+                    .candidates
+                    .iter()
+                    .map(|c| CandidateNote {
+                        status: c.status,
+                        safe: c.score.is_some_and(|s| s.safe),
+                        safe_length: c.score.map(|s| s.safe_length),
+                        refined: c.refined,
+                    })
+                    .collect(),
+                partial,
             })
         }
         PolicyKind::TeacherPotentialField { goal: goal_use } => {
@@ -389,7 +428,7 @@ pub fn decide(
             Ok(Decision {
                 candidates: path.iter().cloned().collect(),
                 path,
-                inference_ms: None,
+                ..Default::default()
             })
         }
     }
@@ -491,6 +530,23 @@ pub fn back_off(
     };
     let retreat = score_path(&[origin, target], target, obstacles, &whole)?;
     Ok(retreat.safe.then_some(target))
+}
+
+/// Among `(path, safe length)` pairs (world paths starting at the robot), the safe prefix
+/// that ends nearest `goal` (horizontally), with its length; a prefix of no length counts
+/// for nothing. `None` when no path has one.
+pub fn nearest_safe_prefix(
+    paths: impl IntoIterator<Item = (Vec<Vec3>, f32)>,
+    goal: Vec3,
+) -> Option<(Vec<Vec3>, f32)> {
+    let end_distance = |p: &[Vec3]| p[p.len() - 1].truncate().distance(goal.truncate());
+    paths
+        .into_iter()
+        .filter_map(|(path, safe)| {
+            let prefix = truncate_polyline(&path, safe);
+            (prefix.len() > 1 && safe > 0.0).then_some((prefix, safe))
+        })
+        .min_by(|a, b| end_distance(&a.0).total_cmp(&end_distance(&b.0)))
 }
 
 /// The obstacle points of an observation's depth (base frame), as the planner sees them.
@@ -793,6 +849,24 @@ mod tests {
             let blocked: Vec<Vec3> = wall(0.3).into_iter().chain(post).collect();
             assert_eq!(back_off(origin, &blocked, &score).unwrap(), None);
         }
+    }
+
+    /// Two unsafe candidates toward a goal 4 m ahead: the one whose safe prefix ends nearer
+    /// the goal wins, though its whole path ends farther away; a prefix of no length never.
+    #[test]
+    fn the_partial_step_is_the_safe_prefix_that_ends_nearest_the_goal() {
+        let goal = Vec3::new(4.0, 0.0, 0.0);
+        let o = Vec3::ZERO;
+        let short = vec![o, Vec3::new(3.5, 0.0, 0.0)];
+        let long = vec![o, Vec3::new(1.0, 1.0, 0.0), Vec3::new(2.0, 0.0, 0.0)];
+        let (prefix, length) =
+            nearest_safe_prefix([(short.clone(), 0.5), (long.clone(), 2.0)], goal).unwrap();
+        assert_eq!(length, 2.0);
+        assert_eq!(prefix.len(), 3, "{prefix:?}");
+        assert!(prefix[2].distance(Vec3::new(1.0, 1.0, 0.0).lerp(long[2], 0.414)) < 0.01);
+        let (prefix, _) = nearest_safe_prefix([(short.clone(), 3.0), (long, 2.0)], goal).unwrap();
+        assert_eq!(prefix, vec![o, Vec3::new(3.0, 0.0, 0.0)]);
+        assert_eq!(nearest_safe_prefix([(short, 0.0)], goal), None);
     }
 
     #[test]

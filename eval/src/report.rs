@@ -1,5 +1,6 @@
 //! What an evaluation writes: `report.md` (tables per embodiment and scenario, baselines and
-//! ablations beside the method), `episodes.csv` (one row per episode) and a top-down PNG per
+//! ablations beside the method), `episodes.csv` (one row per episode), `replans.csv` (one
+//! row per replan: what became of the candidates, what the loop did) and a top-down PNG per
 //! episode (scene, trajectory, candidates at the first planning steps).
 
 use std::collections::BTreeMap;
@@ -10,7 +11,10 @@ use embodied_diffusion_scenes::scene::{Class, Obb};
 use glam::{Vec2, Vec3};
 use image::{Rgb, RgbImage};
 
+use embodied_diffusion::geometry::CandidateStatus;
+
 use crate::episode::{EpisodeResult, Outcome};
+use crate::policy::CandidateNote;
 use crate::suite::Suite;
 use crate::world::Scenario;
 use crate::Error;
@@ -200,6 +204,46 @@ pub fn csv(results: &[EpisodeResult]) -> String {
     s
 }
 
+/// One CSV row per replan: where the robot stood, how many candidates were safe, unsafe
+/// (with the longest safe prefix among them), not drawn or without depth, how many were
+/// bent clear of obstacles, and what the loop did.
+pub fn replans_csv(results: &[EpisodeResult]) -> String {
+    let mut s = String::from("embodiment,scenario,seed,policy,replan,time_s,x,y,yaw,goal_distance_m,safe,unsafe,no_path,no_depth,longest_safe_prefix_m,refined,action\n");
+    for r in results {
+        for (i, p) in r.replan_log.iter().enumerate() {
+            let count =
+                |f: &dyn Fn(&CandidateNote) -> bool| p.candidates.iter().filter(|c| f(c)).count();
+            let longest = p
+                .candidates
+                .iter()
+                .filter(|c| !c.safe)
+                .filter_map(|c| c.safe_length)
+                .fold(None, |m: Option<f32>, l| Some(m.map_or(l, |m| m.max(l))));
+            let _ = writeln!(
+                s,
+                "{},{},{},{},{i},{:.2},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{},{},{}",
+                r.embodiment,
+                r.scenario,
+                r.seed,
+                r.policy.replace(',', ";"),
+                p.time_s,
+                p.position.x,
+                p.position.y,
+                p.yaw,
+                p.goal_distance_m,
+                count(&|c| c.safe),
+                count(&|c| c.status == CandidateStatus::Scored && !c.safe),
+                count(&|c| matches!(c.status, CandidateStatus::NoPath(_))),
+                count(&|c| matches!(c.status, CandidateStatus::NoDepth { .. })),
+                longest.map_or(String::new(), |l| format!("{l:.3}")),
+                count(&|c| c.refined),
+                p.action.name()
+            );
+        }
+    }
+    s
+}
+
 /// A file-name-safe form of a policy name.
 pub fn slug(name: &str) -> String {
     name.chars()
@@ -360,7 +404,7 @@ pub fn plot(s: &Scenario, r: &EpisodeResult, goal_radius: f32) -> RgbImage {
     c.img
 }
 
-/// Writes report.md, episodes.csv and plots/*.png into `out`.
+/// Writes report.md, episodes.csv, replans.csv and plots/*.png into `out`.
 pub fn write_all(
     out: &Path,
     suite: &Suite,
@@ -373,6 +417,8 @@ pub fn write_all(
     std::fs::write(&md, markdown(suite, results, header)).map_err(|e| io(&md, e))?;
     let csv_path = out.join("episodes.csv");
     std::fs::write(&csv_path, csv(results)).map_err(|e| io(&csv_path, e))?;
+    let replans_path = out.join("replans.csv");
+    std::fs::write(&replans_path, replans_csv(results)).map_err(|e| io(&replans_path, e))?;
     for r in results {
         let kind = embodied_diffusion_scenes::SceneKind::parse(&r.kind)
             .expect("episodes come from valid scene kinds");
@@ -408,13 +454,21 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
     } else {
         "current frame's obstacles only"
     };
+    let partial = st.partial_prefix_m.map_or(String::new(), |m| {
+        format!("the safe prefix (at least {m} m) of the candidate nearest the goal when none is safe, ")
+    });
+    let refine = if st.refine_candidates {
+        "unsafe candidates bent clear of obstacles, "
+    } else {
+        ""
+    };
     let recovery = if st.back_off {
         "back off at the margin, else scan"
     } else {
         "scan when no path is usable"
     };
     format!(
-        "{approach}, {away}, {memory}, safety margin {} m, {recovery}",
+        "{approach}, {away}, {memory}, safety margin {} m, {refine}{partial}{recovery}",
         st.safety_margin_m
     )
 }

@@ -59,6 +59,16 @@ pub struct Settings {
     /// straight away from the obstacles near it, to 0.15 m beyond the margin
     /// ([`crate::policy::back_off`]), then scans on. False: it only scans.
     pub back_off: bool,
+    /// Where no candidate is safe over the horizon, a perception policy's diffusion
+    /// planner follows the safe prefix of the candidate that ends nearest the goal when
+    /// that prefix is at least this long (metres): a receding-horizon step toward what it
+    /// cannot yet see well. `null`: it scans instead.
+    pub partial_prefix_m: Option<f32>,
+    /// The diffusion planner bends a candidate that is not safe as drawn away from the
+    /// obstacles it knows of (the engine's `PlanOptions::refine`, default options) and
+    /// keeps the bent path where that makes it safe or safe for longer. Not in the
+    /// method's paper (which scores candidates as drawn); false: scored as drawn.
+    pub refine_candidates: bool,
 }
 
 /// Path tracking of the loop's controller.
@@ -91,6 +101,8 @@ impl Default for Settings {
             obstacle_memory: true,
             safety_margin_m: ScoreOptions::default().safety_margin,
             back_off: false,
+            partial_prefix_m: None,
+            refine_candidates: true,
         }
     }
 }
@@ -193,6 +205,11 @@ impl Suite {
             || st.away_fraction.is_some_and(|f| !non_negative(f))
         {
             return Err(Error(format!("settings: final_approach_m {} and safety_margin_m {} must be distances >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.safety_margin_m, st.away_fraction)));
+        }
+        if let Some(m) = st.partial_prefix_m.filter(|&m| !(m.is_finite() && m > 0.0)) {
+            return Err(Error(format!(
+                "settings.partial_prefix_m = {m} must be a positive distance (metres) or null"
+            )));
         }
         Ok(())
     }
@@ -334,5 +351,14 @@ mod tests {
         let small = Suite::from_json(&margin("0.05"), "t").unwrap();
         assert_eq!(small.settings.safety_margin_m, 0.05);
         assert!(err(&margin("-0.1")).contains("safety_margin_m"));
+        let partial = |m: &str| {
+            base.replace(
+                r#""name":"x","#,
+                &format!(r#""name":"x","settings":{{"partial_prefix_m":{m}}},"#),
+            )
+        };
+        let some = Suite::from_json(&partial("0.3"), "t").unwrap();
+        assert_eq!(some.settings.partial_prefix_m, Some(0.3));
+        assert!(err(&partial("0")).contains("partial_prefix_m"));
     }
 }

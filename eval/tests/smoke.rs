@@ -6,6 +6,7 @@
 use std::path::Path;
 
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions};
+use embodied_diffusion_eval::episode::Action;
 use embodied_diffusion_eval::{report, run_suite, Outcome, Suite};
 
 #[test]
@@ -57,6 +58,17 @@ fn smoke_suite_runs_end_to_end_on_the_default_weights() {
         if r.outcome == Outcome::Collision {
             assert!(r.min_clearance_m < 0.25);
         }
+        // The replan log: one entry per replan, the scans are the replans without a usable
+        // path, and every diffusion candidate (K = 2) is accounted for.
+        assert_eq!(r.replan_log.len(), r.replans, "{}", r.policy);
+        let scans = r
+            .replan_log
+            .iter()
+            .filter(|p| p.action == Action::Scan)
+            .count();
+        assert_eq!(scans, r.no_path, "{}", r.policy);
+        let k = if r.mean_inference_ms.is_some() { 2 } else { 0 };
+        assert!(r.replan_log.iter().all(|p| p.candidates.len() == k));
     }
     for e in ["ugv", "uav"] {
         let get = |p: &str| {
@@ -97,6 +109,19 @@ fn smoke_suite_runs_end_to_end_on_the_default_weights() {
     assert!(md.contains("## ugv") && md.contains("## uav") && md.contains("Safe_min"));
     let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
     assert_eq!(csv.lines().count(), results.len() + 1);
+    let replans = std::fs::read_to_string(out.join("replans.csv")).unwrap();
+    let rows: Vec<&str> = replans.lines().skip(1).collect();
+    assert_eq!(rows.len(), results.iter().map(|r| r.replans).sum::<usize>());
+    for (row, p) in rows.iter().zip(results.iter().flat_map(|r| &r.replan_log)) {
+        let counts: usize = row
+            .split(',')
+            .skip(10)
+            .take(4)
+            .map(|c| c.parse::<usize>().unwrap())
+            .sum();
+        assert_eq!(counts, p.candidates.len(), "{row}");
+        assert!(row.ends_with(p.action.name()), "{row}");
+    }
     for r in &results {
         let png = out.join("plots").join(format!(
             "{}_{}_{}_{}.png",

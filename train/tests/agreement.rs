@@ -28,13 +28,28 @@ fn values(t: &candle_core::Tensor) -> Vec<f32> {
 
 #[test]
 fn engine_reproduces_the_trainer_after_a_few_steps() {
-    let dir = std::env::temp_dir().join(format!("ed-train-agree-{}", std::process::id()));
+    trainer_and_engine_agree(Preset::Tiny);
+}
+
+/// The 16x16 token grid (patch 7): the trainer's patch embedding and two-stage decoder as
+/// the engine runs them.
+#[test]
+fn engine_reproduces_the_trainer_on_the_fine_grid() {
+    trainer_and_engine_agree(Preset::TinyFine);
+}
+
+fn trainer_and_engine_agree(preset: Preset) {
+    let dir = std::env::temp_dir().join(format!(
+        "ed-train-agree-{}-{}",
+        preset.name(),
+        std::process::id()
+    ));
     let _ = std::fs::remove_dir_all(&dir);
     let mut o = DatasetOptions::new(DatasetOptions::parse_embodiments("both").unwrap(), 6, 5);
     o.size = 112;
     write_dataset(&dir.join("data"), &o, &|_| {}).unwrap();
 
-    let mut config = NetworkConfig::preset(Preset::Tiny);
+    let mut config = NetworkConfig::preset(preset);
     let data = TrainData::load(&dir.join("data"), config.input_size).unwrap();
     config.embodiments = data.state_stats();
     // The shipped weights' parameterisation (x0 prediction; the UNet pass is the same).

@@ -17,7 +17,7 @@ pub(crate) struct EvalArgs {
     weights: Option<PathBuf>,
     #[arg(long, value_parser = BackendChoice::parse, default_value = "auto")]
     backend: BackendChoice,
-    /// Output folder: report.md, episodes.csv, plots/*.png.
+    /// Output folder: report.md, episodes.csv, replans.csv, plots/*.png.
     #[arg(long)]
     out: PathBuf,
 }

@@ -1,10 +1,12 @@
 //! Geometry after the network: heatmaps -> ordered waypoints -> 3D through depth and a
-//! pinhole camera -> candidate scoring by goal progress and an artificial potential field.
+//! pinhole camera -> (optionally) candidates bent clear of obstacles -> candidate scoring by
+//! goal progress and an artificial potential field.
 //! Host-side and independent of the GPU; glam for the math.
 
 pub mod camera;
 pub mod cloud;
 pub mod plan;
+pub mod refine;
 pub mod scoring;
 pub mod waypoints;
 
@@ -17,5 +19,6 @@ pub use plan::{
     plan_paths, plan_paths_among, project_cell, CandidatePlan, CandidateStatus, Mobility, Plan,
     PlanOptions, ProjectionOptions,
 };
+pub use refine::{refine_path, RefineOptions};
 pub use scoring::{score_path, CandidateScore, ScoreOptions};
 pub use waypoints::{heatmap_waypoints, NoPath, WaypointOptions, Waypoints};

@@ -7,6 +7,7 @@ use super::camera::{
     map_to_pixel, validate_depth, validate_extrinsics, DepthImage, DepthRange, Intrinsics,
 };
 use super::cloud::{point_cloud, CloudOptions};
+use super::refine::{refine_path, RefineOptions};
 use super::scoring::{score_path, CandidateScore, ScoreOptions};
 use super::waypoints::{heatmap_waypoints, NoPath, WaypointOptions, Waypoints};
 use crate::error::{Error, Result};
@@ -100,6 +101,11 @@ pub struct PlanOptions {
     pub cloud: CloudOptions,
     /// The body and the score.
     pub score: ScoreOptions,
+    /// Bend a candidate that is not safe as drawn away from the obstacles
+    /// ([`refine_path`]) and keep the bent path where that makes it safe, or safe for
+    /// longer. `None` (the default): candidates are scored as drawn.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub refine: Option<RefineOptions>,
 }
 
 impl PlanOptions {
@@ -122,6 +128,7 @@ impl PlanOptions {
                 planar: true,
                 ..Default::default()
             },
+            refine: None,
         }
     }
 
@@ -146,6 +153,7 @@ impl PlanOptions {
             },
             cloud: CloudOptions::default(),
             score: ScoreOptions::default(),
+            refine: None,
         }
     }
 
@@ -179,8 +187,11 @@ pub struct CandidatePlan {
     pub status: CandidateStatus,
     /// Waypoints on the map (cell coordinates), empty without a path.
     pub waypoints_map: Vec<Vec2>,
-    /// The same waypoints in the base frame (metres), empty unless all were projected.
+    /// The same waypoints in the base frame (metres), empty unless all were projected; where
+    /// the candidate was [`refined`](Self::refined), the bent path's points instead.
     pub waypoints_base: Vec<Vec3>,
+    /// The path was bent away from the obstacles ([`PlanOptions::refine`]).
+    pub refined: bool,
     /// The score, when it was lifted.
     pub score: Option<CandidateScore>,
 }
@@ -287,6 +298,9 @@ pub fn plan_paths_among(
     validate_depth(depth, intrinsics, &o.projection.range)?;
     validate_extrinsics(camera_to_base)?;
     o.score.validate()?;
+    if let Some(r) = &o.refine {
+        r.validate()?;
+    }
     if !(o.projection.standoff.is_finite() && o.projection.standoff >= 0.0) {
         return Err(Error::InvalidValue {
             what: "projection standoff".into(),
@@ -326,6 +340,7 @@ pub fn plan_paths_among(
                     status: CandidateStatus::NoPath(why),
                     waypoints_map: vec![],
                     waypoints_base: vec![],
+                    refined: false,
                     score: None,
                 });
                 continue;
@@ -349,6 +364,7 @@ pub fn plan_paths_among(
                 status: CandidateStatus::NoDepth { waypoint: missing },
                 waypoints_map,
                 waypoints_base: vec![],
+                refined: false,
                 score: None,
             });
             continue;
@@ -361,11 +377,20 @@ pub fn plan_paths_among(
         let path: Vec<Vec3> = std::iter::once(robot)
             .chain(waypoints_base.iter().copied())
             .collect();
-        let score = score_path(&path, goal_base, &obstacles, &o.score)?;
+        let mut score = score_path(&path, goal_base, &obstacles, &o.score)?;
+        let (mut waypoints_base, mut refined) = (waypoints_base, false);
+        if let (false, Some(r)) = (score.safe, &o.refine) {
+            let bent = refine_path(&path, &obstacles, &o.score, r)?;
+            let bent_score = score_path(&bent, goal_base, &obstacles, &o.score)?;
+            if bent_score.safe || bent_score.safe_length > score.safe_length {
+                (waypoints_base, score, refined) = (bent[1..].to_vec(), bent_score, true);
+            }
+        }
         candidates.push(CandidatePlan {
             status: CandidateStatus::Scored,
             waypoints_map,
             waypoints_base,
+            refined,
             score: Some(score),
         });
     }

@@ -33,6 +33,9 @@ pub const METADATA_KEY: &str = "embodied_diffusion";
 pub enum Preset {
     /// Test size: 112x112 input, hidden 64, UNet (16, 16, 32) with attention at 16x16.
     Tiny,
+    /// The tiny widths on a 16x16 token grid (patch 7 instead of 14): four times the
+    /// backbone's spatial resolution under the 64x64 map, for openings a few patches wide.
+    TinyFine,
     /// The method's size: ViT-S/14 at 224x224, C = 128, UNet (32, 64, 128).
     Paper,
 }
@@ -41,6 +44,7 @@ impl Preset {
     pub fn name(self) -> &'static str {
         match self {
             Preset::Tiny => "tiny",
+            Preset::TinyFine => "tiny-fine",
             Preset::Paper => "paper",
         }
     }
@@ -48,10 +52,11 @@ impl Preset {
     pub fn parse(s: &str) -> Result<Self> {
         match s {
             "tiny" => Ok(Preset::Tiny),
+            "tiny-fine" => Ok(Preset::TinyFine),
             "paper" => Ok(Preset::Paper),
             other => Err(Error::InvalidValue {
                 what: "preset".into(),
-                detail: format!("`{other}` (expected tiny or paper)"),
+                detail: format!("`{other}` (expected tiny, tiny-fine or paper)"),
             }),
         }
     }
@@ -146,6 +151,19 @@ impl NetworkConfig {
                     conv_out_kernel: 3,
                 },
             ),
+            Preset::TinyFine => {
+                let NetworkConfig {
+                    mut backbone,
+                    mut student,
+                    input_size,
+                    unet,
+                    ..
+                } = NetworkConfig::preset(Preset::Tiny);
+                backbone.patch_size = 7;
+                // A 16x16 grid reaches the 64x64 map in two stages.
+                student.decoder_channels = vec![32, 16];
+                (backbone, student, input_size, unet)
+            }
             Preset::Paper => (
                 Dinov2Config::small(),
                 StudentConfig::paper(),
