@@ -497,6 +497,24 @@ fn bad_geometry_input_is_a_clear_error() {
     assert!(p.plan(&depth, &k, &cam, &bad_score).is_err());
 }
 
+/// A box ahead of a ground camera and two candidates: one (first) whose centre line passes
+/// 0.1-0.2 m from the box's corner on its way to the goal, one that detours around it and
+/// stops short of the goal (less progress, a lower score for a point body).
+fn grazing_path_and_detour() -> (Affine3A, DepthImage, Prediction) {
+    let cam = ground_camera();
+    let box_ = Aabb {
+        min: Vec3::new(1.5, -0.4, 0.0),
+        max: Vec3::new(1.8, 0.3, 0.2),
+    };
+    let depth = render_depth(&cam, true, None, &[box_]);
+    let goal = floor(3.5, 0.6);
+    let start = floor(0.5, 0.0);
+    let graze = vec![start, floor(1.65, 0.53), goal];
+    let detour = vec![start, floor(1.5, 1.0), floor(2.5, 1.0)];
+    let p = prediction(&[graze, detour], goal, &cam);
+    (cam, depth, p)
+}
+
 /// The CI check of body-aware selection: a path that grazes a box edge (its centre line
 /// passes 0.1-0.2 m from the box, closer than the 0.25 m body radius) scores higher on goal
 /// progress than a detour around it, and a point-body score picks it; with the body's
@@ -505,19 +523,8 @@ fn bad_geometry_input_is_a_clear_error() {
 /// of an obstacle point while some candidate keeps it.
 #[test]
 fn selection_never_picks_a_grazing_path_while_a_safe_one_exists() {
-    let cam = ground_camera();
-    let box_ = Aabb {
-        min: Vec3::new(1.5, -0.4, 0.0),
-        max: Vec3::new(1.8, 0.3, 0.2),
-    };
-    let depth = render_depth(&cam, true, None, &[box_]);
+    let (cam, depth, p) = grazing_path_and_detour();
     let k = intrinsics();
-    let goal = floor(3.5, 0.6);
-    let start = floor(0.5, 0.0);
-    let graze = vec![start, floor(1.65, 0.53), goal];
-    // The detour stops short of the goal: less progress, a lower score for a point body.
-    let detour = vec![start, floor(1.5, 1.0), floor(2.5, 1.0)];
-    let p = prediction(&[graze, detour], goal, &cam);
     let mut body = PlanOptions::ground(0.5).with_body_radius(0.25);
     // Judge whole paths here (the receding-horizon prefix is tested below).
     body.score.safety_horizon = f32::INFINITY;
@@ -608,18 +615,8 @@ fn selection_over_random_boxes(body: &PlanOptions) -> (usize, usize) {
 /// comes within the margin.
 #[test]
 fn refinement_bends_a_grazing_path_clear_and_selection_stays_safe() {
-    let cam = ground_camera();
-    let box_ = Aabb {
-        min: Vec3::new(1.5, -0.4, 0.0),
-        max: Vec3::new(1.8, 0.3, 0.2),
-    };
-    let depth = render_depth(&cam, true, None, &[box_]);
+    let (cam, depth, p) = grazing_path_and_detour();
     let k = intrinsics();
-    let goal = floor(3.5, 0.6);
-    let start = floor(0.5, 0.0);
-    let graze = vec![start, floor(1.65, 0.53), goal];
-    let detour = vec![start, floor(1.5, 1.0), floor(2.5, 1.0)];
-    let p = prediction(&[graze, detour], goal, &cam);
     let mut body = PlanOptions::ground(0.5).with_body_radius(0.25);
     body.score.safety_horizon = f32::INFINITY;
     body.refine = Some(RefineOptions::default());

@@ -218,7 +218,7 @@ pub fn replans_csv(results: &[EpisodeResult]) -> String {
                 .iter()
                 .filter(|c| !c.safe)
                 .filter_map(|c| c.safe_length)
-                .fold(None, |m: Option<f32>, l| Some(m.map_or(l, |m| m.max(l))));
+                .reduce(f32::max);
             let _ = writeln!(
                 s,
                 "{},{},{},{},{i},{:.2},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{},{},{}",

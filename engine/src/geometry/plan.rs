@@ -369,7 +369,7 @@ pub fn plan_paths_among(
             });
             continue;
         }
-        let waypoints_base: Vec<Vec3> = projected
+        let mut waypoints_base: Vec<Vec3> = projected
             .into_iter()
             .flatten()
             .map(|p| if level { p.with_z(robot.z) } else { p })
@@ -378,7 +378,7 @@ pub fn plan_paths_among(
             .chain(waypoints_base.iter().copied())
             .collect();
         let mut score = score_path(&path, goal_base, &obstacles, &o.score)?;
-        let (mut waypoints_base, mut refined) = (waypoints_base, false);
+        let mut refined = false;
         if let (false, Some(r)) = (score.safe, &o.refine) {
             let bent = refine_path(&path, &obstacles, &o.score, r)?;
             let bent_score = score_path(&bent, goal_base, &obstacles, &o.score)?;

@@ -7,7 +7,7 @@
 
 use glam::Vec3;
 
-use super::scoring::{sample_polyline, ScoreOptions};
+use super::scoring::{nearest_obstacle, sample_polyline, ScoreOptions};
 use crate::error::{Error, Result};
 
 /// How far and how a candidate may be bent.
@@ -90,40 +90,23 @@ pub fn refine_path(
         return Ok(band);
     }
     let want = score.body_radius + score.safety_margin + o.buffer;
-    let nearest = |p: Vec3| -> (Vec3, f32) {
-        obstacles
-            .iter()
-            .map(|&q| {
-                let d2 = if score.planar {
-                    q.truncate().distance_squared(p.truncate())
-                } else {
-                    q.distance_squared(p)
-                };
-                (q, d2)
-            })
-            .fold(
-                (p, f32::INFINITY),
-                |best, c| if c.1 < best.1 { c } else { best },
-            )
-    };
     for _ in 0..o.iterations {
         for i in 1..band.len() {
             let p = band[i];
             let mut moved = p.truncate();
-            let (q, d2) = nearest(p);
-            let d = d2.sqrt();
-            // Push across the path only: along it a push would fold the band back onto the
-            // robot (a path into a wall is not a path around it).
-            let ahead = band[(i + 1).min(band.len() - 1)].truncate() - band[i - 1].truncate();
-            let across = match (p.truncate() - q.truncate()).try_normalize() {
-                Some(away) => match ahead.try_normalize() {
+            let near = nearest_obstacle(p, obstacles, score.planar).filter(|&(_, d)| d < want);
+            if let Some((q, d)) = near {
+                // Push across the path only: along it a push would fold the band back onto
+                // the robot (a path into a wall is not a path around it).
+                let ahead = band[(i + 1).min(band.len() - 1)].truncate() - band[i - 1].truncate();
+                let away = (p.truncate() - q.truncate()).normalize_or_zero();
+                let across = match ahead.try_normalize() {
                     Some(t) => away - away.dot(t) * t,
                     None => away,
-                },
-                None => glam::Vec2::ZERO,
-            };
-            if d < want && across.length() > 0.1 {
-                moved += across.normalize() * (want - d).min(o.step);
+                };
+                if across.length() > 0.1 {
+                    moved += across.normalize() * (want - d).min(o.step);
+                }
             }
             if i + 1 < band.len() {
                 let mid = (band[i - 1].truncate() + band[i + 1].truncate()) * 0.5;
@@ -206,13 +189,19 @@ mod tests {
             let bent = refine_path(&path, &obstacles, &o, &r).unwrap();
             assert!(!score_path(&bent, path[1], &obstacles, &o).unwrap().safe);
         }
-        // Into a closed wall the band is not folded back onto the robot: it still reaches
-        // the wall's side of the room.
+        // Square into a closed wall the band is not folded back onto the robot: it still
+        // reaches the wall's side of the room, and nothing pushes across the path, so it
+        // stays as drawn.
         let into = refine_path(&path, &wall(0.0, 0.0), &o, &r).unwrap();
         assert!(
             into.last().unwrap().x > 1.0,
             "folded back to {:?}",
             into.last()
+        );
+        let drawn = sample_polyline(&path, r.spacing);
+        assert!(
+            into.iter().zip(&drawn).all(|(a, b)| a.distance(*b) < 1e-3),
+            "bent along the path: {into:?}"
         );
         let free = refine_path(&path, &[], &o, &r).unwrap();
         assert_eq!(free, sample_polyline(&path, r.spacing));

@@ -124,22 +124,31 @@ pub fn sample_polyline(path: &[Vec3], spacing: f32) -> Vec<Vec3> {
     out
 }
 
-/// Distance from `p` to the nearest obstacle point (infinite when there are none).
-pub fn clearance(p: Vec3, obstacles: &[Vec3]) -> f32 {
+/// The obstacle point nearest `p` and its distance, measured in the floor plane where
+/// `planar`; `None` without obstacles.
+pub fn nearest_obstacle(p: Vec3, obstacles: &[Vec3], planar: bool) -> Option<(Vec3, f32)> {
     obstacles
         .iter()
-        .map(|o| o.distance_squared(p))
-        .fold(f32::INFINITY, f32::min)
-        .sqrt()
+        .map(|&q| {
+            let d2 = if planar {
+                q.truncate().distance_squared(p.truncate())
+            } else {
+                q.distance_squared(p)
+            };
+            (q, d2)
+        })
+        .reduce(|best, c| if c.1 < best.1 { c } else { best })
+        .map(|(q, d2)| (q, d2.sqrt()))
+}
+
+/// Distance from `p` to the nearest obstacle point (infinite when there are none).
+pub fn clearance(p: Vec3, obstacles: &[Vec3]) -> f32 {
+    nearest_obstacle(p, obstacles, false).map_or(f32::INFINITY, |(_, d)| d)
 }
 
 /// Distance in the floor plane from `p` to the nearest obstacle point.
 pub fn planar_clearance(p: Vec3, obstacles: &[Vec3]) -> f32 {
-    obstacles
-        .iter()
-        .map(|o| o.truncate().distance_squared(p.truncate()))
-        .fold(f32::INFINITY, f32::min)
-        .sqrt()
+    nearest_obstacle(p, obstacles, true).map_or(f32::INFINITY, |(_, d)| d)
 }
 
 /// Scores a path (base frame, starting at the robot) against the goal and the obstacles.
