@@ -5,7 +5,8 @@
 //! that plan from the camera: near a goal it sees, the robot drives straight to it where the
 //! body fits (the final approach), and a path that leads away from the goal is not
 //! followed (after a sweep toward the side or back, a candidate ahead points away); both
-//! the candidates and the final approach keep clear of what earlier frames saw. Optionally
+//! the candidates and the final approach keep clear of what earlier frames saw; a path too
+//! short to move the body is no usable path either. Optionally
 //! a robot stuck at its safety margin backs off before it scans.
 
 use embodied_diffusion::geometry::{camera_to_base_from_state, RefineOptions};
@@ -79,6 +80,8 @@ pub struct Replan {
     pub goal_distance_m: f32,
     pub candidates: Vec<CandidateNote>,
     pub action: Action,
+    /// Length of the path the loop followed (metres); `None` for a scan.
+    pub path_m: Option<f32>,
 }
 
 #[derive(Debug, Clone)]
@@ -110,6 +113,16 @@ pub struct EpisodeResult {
 
 /// Beyond one planning period's drive, the part of a path that must also be safe (metres).
 pub const STOPPING_ROOM_M: f32 = 0.25;
+
+/// Whether the loop follows a perception policy's path: not one that leads away from the
+/// goal ([`Settings::away_fraction`]), nor one shorter than [`Settings::min_path_m`] (at a
+/// barrier the candidates can collapse onto the robot, and following them holds it there).
+pub fn followable(path: &[Vec3], goal: Vec3, settings: &Settings) -> bool {
+    let away = settings
+        .away_fraction
+        .is_some_and(|f| leads_away(path, goal, f));
+    !away && path_length(path) >= settings.min_path_m
+}
 
 /// Runs one episode. `engine` is needed by diffusion policies only.
 pub fn run_episode(
@@ -210,7 +223,10 @@ pub fn run_episode(
                     .away_fraction
                     .is_some_and(|f| leads_away(p, s.goal, f))
             };
-            if d.path.as_deref().is_some_and(away) {
+            if d.path
+                .as_deref()
+                .is_some_and(|p| !followable(p, s.goal, settings))
+            {
                 d.path = None;
                 action = Action::Scan;
             }
@@ -237,6 +253,7 @@ pub fn run_episode(
             goal_distance_m: robot.position.truncate().distance(goal_xy),
             candidates: std::mem::take(&mut d.notes),
             action,
+            path_m: d.path.as_deref().map(path_length),
         });
         replans += 1;
         if let Some(ms) = d.inference_ms {
@@ -340,6 +357,32 @@ mod tests {
             group: "baseline".into(),
             kind: PolicyKind::StraightLine,
         }
+    }
+
+    /// A path of a few centimetres is not followed (the freeze at a barrier), one of a metre
+    /// toward the goal is, one leading back is not; without the minimum the short one is.
+    #[test]
+    fn short_and_away_paths_are_not_followed() {
+        let settings = Settings::default();
+        let goal = Vec3::new(5.0, 0.0, 0.0);
+        let ahead = |l: f32| vec![Vec3::ZERO, Vec3::new(l * 0.6, l * 0.8, 0.0)];
+        assert!(followable(&ahead(1.0), goal, &settings));
+        assert!(!followable(&ahead(0.05), goal, &settings));
+        assert!(!followable(
+            &ahead(settings.min_path_m - 0.01),
+            goal,
+            &settings
+        ));
+        assert!(!followable(
+            &[Vec3::ZERO, Vec3::new(-1.0, 0.0, 0.0)],
+            goal,
+            &settings
+        ));
+        let every = Settings {
+            min_path_m: 0.0,
+            ..Settings::default()
+        };
+        assert!(followable(&ahead(0.05), goal, &every));
     }
 
     /// A corridor is clear along its middle: the straight line reaches the goal; through a

@@ -208,7 +208,7 @@ pub fn csv(results: &[EpisodeResult]) -> String {
 /// (with the longest safe prefix among them), not drawn or without depth, how many were
 /// bent clear of obstacles, and what the loop did.
 pub fn replans_csv(results: &[EpisodeResult]) -> String {
-    let mut s = String::from("embodiment,scenario,seed,policy,replan,time_s,x,y,yaw,goal_distance_m,safe,unsafe,no_path,no_depth,longest_safe_prefix_m,refined,action\n");
+    let mut s = String::from("embodiment,scenario,seed,policy,replan,time_s,x,y,yaw,goal_distance_m,safe,unsafe,no_path,no_depth,longest_safe_prefix_m,refined,action,path_m\n");
     for r in results {
         for (i, p) in r.replan_log.iter().enumerate() {
             let count =
@@ -221,7 +221,7 @@ pub fn replans_csv(results: &[EpisodeResult]) -> String {
                 .reduce(f32::max);
             let _ = writeln!(
                 s,
-                "{},{},{},{},{i},{:.2},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{},{},{}",
+                "{},{},{},{},{i},{:.2},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{},{},{},{}",
                 r.embodiment,
                 r.scenario,
                 r.seed,
@@ -237,7 +237,8 @@ pub fn replans_csv(results: &[EpisodeResult]) -> String {
                 count(&|c| matches!(c.status, CandidateStatus::NoDepth { .. })),
                 longest.map_or(String::new(), |l| format!("{l:.3}")),
                 count(&|c| c.refined),
-                p.action.name()
+                p.action.name(),
+                p.path_m.map_or(String::new(), |l| format!("{l:.3}"))
             );
         }
     }
@@ -462,13 +463,18 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
     } else {
         ""
     };
+    let short = if st.min_path_m > 0.0 {
+        format!("paths under {} m not followed, ", st.min_path_m)
+    } else {
+        String::new()
+    };
     let recovery = if st.back_off {
         "back off at the margin, else scan"
     } else {
         "scan when no path is usable"
     };
     format!(
-        "{approach}, {away}, {memory}, safety margin {} m, {refine}{partial}{recovery}",
+        "{approach}, {away}, {memory}, safety margin {} m, {refine}{partial}{short}{recovery}",
         st.safety_margin_m
     )
 }

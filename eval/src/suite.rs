@@ -69,6 +69,10 @@ pub struct Settings {
     /// keeps the bent path where that makes it safe or safe for longer. Not in the
     /// method's paper (which scores candidates as drawn); false: scored as drawn.
     pub refine_candidates: bool,
+    /// A perception policy's path shorter than this (metres) is no usable path: the robot
+    /// scans instead of following it (candidates that collapse onto the robot at a barrier
+    /// would hold it in place until the time runs out). 0: every path is followed.
+    pub min_path_m: f32,
 }
 
 /// Path tracking of the loop's controller.
@@ -103,6 +107,7 @@ impl Default for Settings {
             back_off: false,
             partial_prefix_m: None,
             refine_candidates: true,
+            min_path_m: 0.15,
         }
     }
 }
@@ -202,9 +207,10 @@ impl Suite {
         let non_negative = |v: f32| v.is_finite() && v >= 0.0;
         if !non_negative(st.final_approach_m)
             || !non_negative(st.safety_margin_m)
+            || !non_negative(st.min_path_m)
             || st.away_fraction.is_some_and(|f| !non_negative(f))
         {
-            return Err(Error(format!("settings: final_approach_m {} and safety_margin_m {} must be distances >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.safety_margin_m, st.away_fraction)));
+            return Err(Error(format!("settings: final_approach_m {}, safety_margin_m {} and min_path_m {} must be distances >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.safety_margin_m, st.min_path_m, st.away_fraction)));
         }
         if let Some(m) = st.partial_prefix_m.filter(|&m| !(m.is_finite() && m > 0.0)) {
             return Err(Error(format!(

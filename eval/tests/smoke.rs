@@ -120,7 +120,17 @@ fn smoke_suite_runs_end_to_end_on_the_default_weights() {
             .map(|c| c.parse::<usize>().unwrap())
             .sum();
         assert_eq!(counts, p.candidates.len(), "{row}");
-        assert!(row.ends_with(p.action.name()), "{row}");
+        let columns: Vec<&str> = row.split(',').collect();
+        assert_eq!(columns[16], p.action.name(), "{row}");
+        // A followed path moves the body at least min_path_m; a scan follows none.
+        match columns[17] {
+            "" => assert_eq!(p.action, Action::Scan, "{row}"),
+            m => {
+                assert_ne!(p.action, Action::Scan, "{row}");
+                let m: f32 = m.parse().unwrap();
+                assert!(m >= suite.settings.min_path_m - 5e-4, "{row}");
+            }
+        }
     }
     for r in &results {
         let png = out.join("plots").join(format!(
