@@ -124,6 +124,31 @@ pub fn followable(path: &[Vec3], goal: Vec3, settings: &Settings) -> bool {
     !away && path_length(path) >= settings.min_path_m
 }
 
+/// Within this distance of the robot, earlier replan positions steer the scan.
+pub const VISITED_RADIUS_M: f32 = 2.0;
+
+/// Which side of the goal's bearing the scan looks first (+1: left, -1: right): away from
+/// where the robot planned before within [`VISITED_RADIUS_M`], so that a robot searching a
+/// barrier for its opening moves on to the part it has not seen instead of pacing the same
+/// stretch. Left where nothing was visited or the visits lie straight behind or ahead.
+pub fn first_scan_side(at: Vec2, to_goal: Vec2, visited: &[Vec2]) -> f32 {
+    let left = to_goal.perp().normalize_or_zero();
+    let near: Vec<Vec2> = visited
+        .iter()
+        .copied()
+        .filter(|v| v.distance(at) < VISITED_RADIUS_M)
+        .collect();
+    if near.is_empty() {
+        return 1.0;
+    }
+    let centroid = near.iter().sum::<Vec2>() / near.len() as f32;
+    if (at - centroid).dot(left) < -1e-3 {
+        -1.0
+    } else {
+        1.0
+    }
+}
+
 /// Runs one episode. `engine` is needed by diffusion policies only.
 pub fn run_episode(
     s: &Scenario,
@@ -155,6 +180,8 @@ pub fn run_episode(
     let (mut replans, mut no_path) = (0usize, 0usize);
     // Consecutive replans without a usable path: the scan's step.
     let mut stuck = 0usize;
+    // Where the robot planned before: the scan looks first to the side it has not been.
+    let mut visited: Vec<Vec2> = Vec::new();
     let mut inference = Vec::new();
     let mut snapshots = Vec::new();
     let mut replan_log = Vec::new();
@@ -196,6 +223,7 @@ pub fn run_episode(
             &obs,
             seed,
             &options,
+            settings.narrow_margin_m,
             &remembered,
         )?;
         let mut action = if d.path.is_some() {
@@ -267,12 +295,19 @@ pub fn run_episode(
         if usable {
             stuck = 0;
         }
+        let here = robot.position.truncate();
         let scan_heading = d.path.is_none().then(|| {
             stuck += 1;
             let sweep = [45f32, -45.0, 90.0, -90.0, 135.0, -135.0][(stuck - 1) % 6];
-            let to_goal = goal_xy - robot.position.truncate();
-            to_goal.y.atan2(to_goal.x) + sweep.to_radians()
+            let to_goal = goal_xy - here;
+            let side = if settings.scan_away_from_visited {
+                first_scan_side(here, to_goal, &visited)
+            } else {
+                1.0
+            };
+            to_goal.y.atan2(to_goal.x) + side * sweep.to_radians()
         });
+        visited.push(here);
         if snapshots.len() < settings.snapshots {
             snapshots.push(Snapshot {
                 at: robot.position,
@@ -383,6 +418,21 @@ mod tests {
             ..Settings::default()
         };
         assert!(followable(&ahead(0.05), goal, &every));
+    }
+
+    /// Visits above the robot (left of a goal straight ahead along +x) turn the first look
+    /// to the right, visits below to the left; none or straight behind: left.
+    #[test]
+    fn the_scan_looks_first_where_the_robot_has_not_been() {
+        let (at, to_goal) = (Vec2::new(2.0, 0.0), Vec2::new(5.0, 0.0));
+        let up = [Vec2::new(2.0, 0.5), Vec2::new(2.0, 1.0)];
+        let down = [Vec2::new(2.0, -0.5), Vec2::new(2.0, -1.0)];
+        assert_eq!(first_scan_side(at, to_goal, &up), -1.0);
+        assert_eq!(first_scan_side(at, to_goal, &down), 1.0);
+        assert_eq!(first_scan_side(at, to_goal, &[]), 1.0);
+        assert_eq!(first_scan_side(at, to_goal, &[Vec2::new(1.0, 0.0)]), 1.0);
+        // Visits beyond the radius do not count.
+        assert_eq!(first_scan_side(at, to_goal, &[Vec2::new(2.0, 3.0)]), 1.0);
     }
 
     /// A corridor is clear along its middle: the straight line reaches the goal; through a

@@ -247,11 +247,35 @@ pub fn plan_options(s: &Scenario) -> PlanOptions {
     .with_body_radius(s.embodiment.radius)
 }
 
+/// Plans with `options`; where that selects no candidate and `narrow_margin` is below the
+/// options' safety margin, plans again keeping only the narrow margin and takes that plan
+/// where it selects one. An opening narrower than 2 x (radius + margin) has no candidate
+/// that keeps the full margin through it; elsewhere the full margin decides.
+pub fn plan_with_narrow_margin<P, E>(
+    options: &PlanOptions,
+    narrow_margin: Option<f32>,
+    plan: impl Fn(&PlanOptions) -> Result<P, E>,
+    selects: impl Fn(&P) -> bool,
+) -> Result<P, E> {
+    let full = plan(options)?;
+    match narrow_margin.filter(|&m| m < options.score.safety_margin && !selects(&full)) {
+        Some(m) => {
+            let mut o = *options;
+            o.score.safety_margin = m;
+            let narrow = plan(&o)?;
+            Ok(if selects(&narrow) { narrow } else { full })
+        }
+        None => Ok(full),
+    }
+}
+
 /// Runs a policy on an observation. `options`: the embodiment's [`plan_options`] with the
 /// loop's safety margin and horizon (how far along its path the robot drives before it
 /// plans again, plus room to stop: the part of a candidate that must be safe).
 /// `remembered`: obstacle points of earlier frames (base frame of `obs`), which the
-/// diffusion planner's candidates must also keep clear of.
+/// diffusion planner's candidates must also keep clear of. `narrow_margin`: where no
+/// candidate keeps the safety margin, the diffusion planner accepts one that keeps this
+/// smaller margin ([`crate::suite::Settings::narrow_margin_m`]).
 #[allow(clippy::too_many_arguments)]
 pub fn decide(
     policy: &PolicySpec,
@@ -261,6 +285,7 @@ pub fn decide(
     obs: &Observation,
     seed: u32,
     options: &PlanOptions,
+    narrow_margin: Option<f32>,
     remembered: &[Vec3],
 ) -> Result<Decision, Error> {
     let to_world = base_to_world(&obs.pose);
@@ -328,12 +353,11 @@ pub fn decide(
                 },
                 &o,
             )?;
-            let plan = p.plan_among(
-                &depth,
-                &obs.intrinsics,
-                &camera_to_base,
-                remembered,
+            let plan = plan_with_narrow_margin(
                 options,
+                narrow_margin,
+                |o| p.plan_among(&depth, &obs.intrinsics, &camera_to_base, remembered, o),
+                |plan| plan.selected.is_some(),
             )?;
             let lift = |c: &embodied_diffusion::geometry::CandidatePlan| -> Option<Vec<Vec3>> {
                 (!c.waypoints_base.is_empty()).then(|| {
@@ -812,6 +836,31 @@ mod tests {
                 "{e}: outside a 0.02 m margin"
             );
         }
+    }
+
+    /// The narrow margin is tried only where the full margin selects nothing, kept only
+    /// where it selects something, and never above the full margin.
+    #[test]
+    fn the_narrow_margin_applies_only_where_the_full_margin_finds_nothing() {
+        let options = PlanOptions::ground(0.3).with_body_radius(0.25);
+        let full = options.score.safety_margin;
+        // A plan "selects" when the margin used is at most `fits`; it returns that margin.
+        let plan_for = |fits: f32| {
+            move |o: &PlanOptions| -> Result<(f32, bool), ()> {
+                Ok((o.score.safety_margin, o.score.safety_margin <= fits))
+            }
+        };
+        let selects = |p: &(f32, bool)| p.1;
+        let margin = |fits: f32, narrow: Option<f32>| {
+            plan_with_narrow_margin(&options, narrow, plan_for(fits), selects)
+                .unwrap()
+                .0
+        };
+        assert_eq!(margin(1.0, Some(0.05)), full, "the full margin fits");
+        assert_eq!(margin(0.06, Some(0.05)), 0.05, "only the narrow one fits");
+        assert_eq!(margin(0.01, Some(0.05)), full, "neither fits");
+        assert_eq!(margin(0.06, None), full, "no narrow margin");
+        assert_eq!(margin(1.0, Some(full + 0.1)), full, "above the full margin");
     }
 
     /// A wall 0.3 m ahead, inside the 0.35 m of body radius + margin, or 0.4 m ahead, just

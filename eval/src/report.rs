@@ -463,6 +463,9 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
     } else {
         ""
     };
+    let narrow = st.narrow_margin_m.map_or(String::new(), |m| {
+        format!("a {m} m margin where none keeps the full one, ")
+    });
     let short = if st.min_path_m > 0.0 {
         format!("paths under {} m not followed, ", st.min_path_m)
     } else {
@@ -473,8 +476,13 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
     } else {
         "scan when no path is usable"
     };
+    let side = if st.scan_away_from_visited {
+        " (first away from where it planned before)"
+    } else {
+        ""
+    };
     format!(
-        "{approach}, {away}, {memory}, safety margin {} m, {refine}{partial}{short}{recovery}",
+        "{approach}, {away}, {memory}, safety margin {} m, {narrow}{refine}{partial}{short}{recovery}{side}",
         st.safety_margin_m
     )
 }

@@ -43,8 +43,9 @@ pub struct Settings {
     pub final_approach_m: f32,
     /// A perception policy's path whose end is farther from the goal than its start by more
     /// than this fraction of its length leads away from the goal (heading more than about
-    /// 107 degrees off at 0.3) and is not followed: the robot scans instead. `null`: every
-    /// path is followed.
+    /// 120 degrees off at 0.5) and is not followed: the robot scans instead. `null`: every
+    /// path is followed. (At 0.3, about 107 degrees, a ground robot searching a barrier
+    /// for its passage could not follow the barrier away from the goal's side.)
     pub away_fraction: Option<f32>,
     /// The diffusion planner's candidates and the final approach keep clear of what
     /// earlier frames of the episode saw ([`crate::memory`]), not only the current frame.
@@ -73,6 +74,15 @@ pub struct Settings {
     /// scans instead of following it (candidates that collapse onto the robot at a barrier
     /// would hold it in place until the time runs out). 0: every path is followed.
     pub min_path_m: f32,
+    /// Where no candidate of the diffusion planner keeps the safety margin, one that keeps
+    /// this smaller margin (metres) is accepted: an opening narrower than 2 x (radius +
+    /// safety margin) has no candidate that keeps the full margin through it (the ugv's
+    /// passage is 0.7-1.0 m wide, 2 x 0.35 m at the defaults). Ignored where it is not below
+    /// `safety_margin_m`; `null`: the full margin only.
+    pub narrow_margin_m: Option<f32>,
+    /// The scan looks first to the side of the goal's bearing away from where the robot
+    /// planned before ([`crate::episode::first_scan_side`]); false: always left first.
+    pub scan_away_from_visited: bool,
 }
 
 /// Path tracking of the loop's controller.
@@ -101,13 +111,15 @@ impl Default for Settings {
             snapshots: 4,
             tracking: Tracking::default(),
             final_approach_m: 2.0,
-            away_fraction: Some(0.3),
+            away_fraction: Some(0.5),
             obstacle_memory: true,
             safety_margin_m: ScoreOptions::default().safety_margin,
             back_off: false,
             partial_prefix_m: None,
             refine_candidates: true,
             min_path_m: 0.15,
+            narrow_margin_m: Some(0.05),
+            scan_away_from_visited: false,
         }
     }
 }
@@ -211,6 +223,11 @@ impl Suite {
             || st.away_fraction.is_some_and(|f| !non_negative(f))
         {
             return Err(Error(format!("settings: final_approach_m {}, safety_margin_m {} and min_path_m {} must be distances >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.safety_margin_m, st.min_path_m, st.away_fraction)));
+        }
+        if let Some(m) = st.narrow_margin_m.filter(|&m| !non_negative(m)) {
+            return Err(Error(format!(
+                "settings.narrow_margin_m = {m} must be a distance >= 0 (metres) or null"
+            )));
         }
         if let Some(m) = st.partial_prefix_m.filter(|&m| !(m.is_finite() && m > 0.0)) {
             return Err(Error(format!(
@@ -357,6 +374,15 @@ mod tests {
         let small = Suite::from_json(&margin("0.05"), "t").unwrap();
         assert_eq!(small.settings.safety_margin_m, 0.05);
         assert!(err(&margin("-0.1")).contains("safety_margin_m"));
+        let narrow = |m: &str| {
+            base.replace(
+                r#""name":"x","#,
+                &format!(r#""name":"x","settings":{{"narrow_margin_m":{m}}},"#),
+            )
+        };
+        let none = Suite::from_json(&narrow("null"), "t").unwrap();
+        assert_eq!(none.settings.narrow_margin_m, None);
+        assert!(err(&narrow("-0.01")).contains("narrow_margin_m"));
         let partial = |m: &str| {
             base.replace(
                 r#""name":"x","#,
