@@ -182,6 +182,7 @@ pub fn run_episode(
     let mut stuck = 0usize;
     // Where the robot planned before: the scan looks first to the side it has not been.
     let mut visited: Vec<Vec2> = Vec::new();
+    let mut scan_side = 1.0f32;
     let mut inference = Vec::new();
     let mut snapshots = Vec::new();
     let mut replan_log = Vec::new();
@@ -246,11 +247,6 @@ pub fn run_episode(
             if remember {
                 memory.add(&seen, &to_world);
             }
-            let away = |p: &[Vec3]| {
-                settings
-                    .away_fraction
-                    .is_some_and(|f| leads_away(p, s.goal, f))
-            };
             if d.path
                 .as_deref()
                 .is_some_and(|p| !followable(p, s.goal, settings))
@@ -261,7 +257,7 @@ pub fn run_episode(
             if let (None, Some(min), Some((prefix, length))) =
                 (&d.path, settings.partial_prefix_m, d.partial.take())
             {
-                if length >= min && !away(&prefix) {
+                if length >= min && followable(&prefix, s.goal, settings) {
                     d.path = Some(prefix);
                     action = Action::Partial;
                 }
@@ -300,14 +296,16 @@ pub fn run_episode(
             stuck += 1;
             let sweep = [45f32, -45.0, 90.0, -90.0, 135.0, -135.0][(stuck - 1) % 6];
             let to_goal = goal_xy - here;
-            let side = if settings.scan_away_from_visited {
-                first_scan_side(here, to_goal, &visited)
-            } else {
-                1.0
-            };
-            to_goal.y.atan2(to_goal.x) + side * sweep.to_radians()
+            // The side is chosen when a sweep starts and kept through it, so that the
+            // sweep's order is not scrambled by the robot's own turning in place.
+            if stuck == 1 && settings.scan_away_from_visited {
+                scan_side = first_scan_side(here, to_goal, &visited);
+            }
+            to_goal.y.atan2(to_goal.x) + scan_side * sweep.to_radians()
         });
-        visited.push(here);
+        if settings.scan_away_from_visited {
+            visited.push(here);
+        }
         if snapshots.len() < settings.snapshots {
             snapshots.push(Snapshot {
                 at: robot.position,
