@@ -6,8 +6,9 @@
 //! body fits (the final approach), and a path that leads away from the goal is not
 //! followed (after a sweep toward the side or back, a candidate ahead points away); both
 //! the candidates and the final approach keep clear of what earlier frames saw; a path too
-//! short to move the body is no usable path either. Optionally
-//! a robot stuck at its safety margin backs off before it scans.
+//! short to move the body is no usable path either, measured after the path is cut where
+//! it turns back; a sweep goes on through short moves and restarts only once the robot has
+//! moved on. Optionally a robot stuck at its safety margin backs off before it scans.
 
 use embodied_diffusion::geometry::{camera_to_base_from_state, RefineOptions};
 use embodied_diffusion::Engine;
@@ -124,6 +125,23 @@ pub fn followable(path: &[Vec3], goal: Vec3, settings: &Settings) -> bool {
     !away && path_length(path) >= settings.min_path_m
 }
 
+/// Cuts a path at its point farthest (horizontally) from its start: the rest leads back
+/// toward where the robot stands ([`Settings::cut_turning_back`]; a candidate bent onto a
+/// barrier's face can run out along it and back, and following it returns the robot to
+/// where it planned).
+pub fn cut_turning_back(path: &mut Vec<Vec3>) {
+    let Some(start) = path.first().map(|p| p.truncate()) else {
+        return;
+    };
+    let farthest = path
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (i, p.truncate().distance(start)))
+        .fold((0, 0.0f32), |best, d| if d.1 > best.1 { d } else { best })
+        .0;
+    path.truncate(farthest + 1);
+}
+
 /// Within this distance of the robot, earlier replan positions steer the scan.
 pub const VISITED_RADIUS_M: f32 = 2.0;
 
@@ -146,6 +164,17 @@ pub fn first_scan_side(at: Vec2, to_goal: Vec2, visited: &[Vec2]) -> f32 {
         -1.0
     } else {
         1.0
+    }
+}
+
+/// Whether the scan's sweep starts again from its first heading at this replan: once the
+/// robot stands `reset_m` or more from where the sweep began ([`Settings::sweep_reset_m`]),
+/// or, at `reset_m` 0, whenever a path is usable.
+pub fn sweep_restarts(from: Option<Vec2>, here: Vec2, usable: bool, reset_m: f32) -> bool {
+    if reset_m > 0.0 {
+        from.is_some_and(|p| here.distance(p) >= reset_m)
+    } else {
+        usable
     }
 }
 
@@ -178,8 +207,10 @@ pub fn run_episode(
     let mut trace = vec![robot.position];
     let (mut min_clearance, mut safe, mut points) = (f32::INFINITY, 0usize, 0usize);
     let (mut replans, mut no_path) = (0usize, 0usize);
-    // Consecutive replans without a usable path: the scan's step.
+    // Replans without a usable path since the sweep began: the scan's step.
     let mut stuck = 0usize;
+    // Where the current sweep began.
+    let mut sweep_from: Option<Vec2> = None;
     // Where the robot planned before: the scan looks first to the side it has not been.
     let mut visited: Vec<Vec2> = Vec::new();
     let mut scan_side = 1.0f32;
@@ -247,6 +278,11 @@ pub fn run_episode(
             if remember {
                 memory.add(&seen, &to_world);
             }
+            if settings.cut_turning_back {
+                if let Some(p) = d.path.as_mut() {
+                    cut_turning_back(p);
+                }
+            }
             if d.path
                 .as_deref()
                 .is_some_and(|p| !followable(p, s.goal, settings))
@@ -254,9 +290,12 @@ pub fn run_episode(
                 d.path = None;
                 action = Action::Scan;
             }
-            if let (None, Some(min), Some((prefix, length))) =
+            if let (None, Some(min), Some((mut prefix, length))) =
                 (&d.path, settings.partial_prefix_m, d.partial.take())
             {
+                if settings.cut_turning_back {
+                    cut_turning_back(&mut prefix);
+                }
                 if length >= min && followable(&prefix, s.goal, settings) {
                     d.path = Some(prefix);
                     action = Action::Partial;
@@ -285,15 +324,18 @@ pub fn run_episode(
         }
         // No usable path: turn in place and look again, sweeping wider each time around
         // the goal's bearing (+45, -45, +90, -90, +135, -135 degrees, then from the start);
-        // a back-off is no usable path either, and keeps the sweep where it was.
+        // a back-off is no usable path either, and keeps the sweep where it was. The sweep
+        // restarts once the robot has moved on from where it began.
         let usable = d.path.is_some() && action != Action::BackOff;
         no_path += !usable as usize;
-        if usable {
-            stuck = 0;
-        }
         let here = robot.position.truncate();
+        if sweep_restarts(sweep_from, here, usable, settings.sweep_reset_m) {
+            stuck = 0;
+            sweep_from = None;
+        }
         let scan_heading = d.path.is_none().then(|| {
             stuck += 1;
+            sweep_from.get_or_insert(here);
             let sweep = [45f32, -45.0, 90.0, -90.0, 135.0, -135.0][(stuck - 1) % 6];
             let to_goal = goal_xy - here;
             // The side is chosen when a sweep starts and kept through it, so that the
@@ -431,6 +473,45 @@ mod tests {
         assert_eq!(first_scan_side(at, to_goal, &[Vec2::new(1.0, 0.0)]), 1.0);
         // Visits beyond the radius do not count.
         assert_eq!(first_scan_side(at, to_goal, &[Vec2::new(2.0, 3.0)]), 1.0);
+    }
+
+    /// Out along a barrier's face and back: cut where it is farthest from the start, so its
+    /// length is what it gains; a path that only moves away is left whole.
+    #[test]
+    fn a_path_turning_back_is_cut_where_it_is_farthest() {
+        let out_and_back: Vec<Vec3> = [0.0, 0.06, 0.12, 0.09, 0.03]
+            .iter()
+            .map(|&y| Vec3::new(2.0, y, 1.2))
+            .collect();
+        let mut cut = out_and_back.clone();
+        cut_turning_back(&mut cut);
+        assert_eq!(cut, out_and_back[..3]);
+        assert!(path_length(&out_and_back) >= 0.15 && path_length(&cut) < 0.15);
+        let ahead: Vec<Vec3> = (0..5)
+            .map(|i| Vec3::new(i as f32 * 0.1, 0.0, 0.3))
+            .collect();
+        let mut whole = ahead.clone();
+        cut_turning_back(&mut whole);
+        assert_eq!(whole, ahead);
+        let mut empty = Vec::new();
+        cut_turning_back(&mut empty);
+        assert!(empty.is_empty());
+    }
+
+    /// Short paths near where a sweep began keep its place (so the next look turns to the
+    /// other side); moving on restarts it; at 0 m any usable path restarts it.
+    #[test]
+    fn the_sweep_restarts_only_once_the_robot_has_moved_on() {
+        let began = Some(Vec2::new(2.0, 0.0));
+        let crawled = Vec2::new(2.0, 0.2);
+        let moved_on = Vec2::new(2.0, 0.6);
+        assert!(!sweep_restarts(began, crawled, true, 0.5));
+        assert!(!sweep_restarts(began, crawled, false, 0.5));
+        assert!(sweep_restarts(began, moved_on, true, 0.5));
+        assert!(sweep_restarts(began, moved_on, false, 0.5));
+        assert!(!sweep_restarts(None, moved_on, true, 0.5));
+        assert!(sweep_restarts(began, crawled, true, 0.0));
+        assert!(!sweep_restarts(began, moved_on, false, 0.0));
     }
 
     /// A corridor is clear along its middle: the straight line reaches the goal; through a

@@ -481,8 +481,21 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
     } else {
         ""
     };
+    let sweep = if st.sweep_reset_m > 0.0 {
+        format!(
+            ", the sweep restarted {} m from where it began",
+            st.sweep_reset_m
+        )
+    } else {
+        String::new()
+    };
+    let cut = if st.cut_turning_back {
+        "paths cut where they turn back, "
+    } else {
+        ""
+    };
     format!(
-        "{approach}, {away}, {memory}, safety margin {} m, {narrow}{refine}{partial}{short}{recovery}{side}",
+        "{approach}, {away}, {memory}, safety margin {} m, {narrow}{refine}{partial}{cut}{short}{recovery}{side}{sweep}",
         st.safety_margin_m
     )
 }

@@ -83,6 +83,17 @@ pub struct Settings {
     /// The scan looks first to the side of the goal's bearing away from where the robot
     /// planned before ([`crate::episode::first_scan_side`]); false: always left first.
     pub scan_away_from_visited: bool,
+    /// A scan's sweep (+45, -45, +90, -90, +135, -135 degrees around the goal's bearing)
+    /// starts again from its first heading only once the robot has moved this far (metres)
+    /// from where the sweep began; short paths followed in between do not restart it (a
+    /// drone crawling 0.2 m paths in front of a barrier looked at +45 degrees only, never to
+    /// the side of the opening). 0: any usable path restarts it.
+    pub sweep_reset_m: f32,
+    /// A perception policy's path is cut at its point farthest from the robot before the
+    /// rules above judge it ([`crate::episode::cut_turning_back`]): a candidate bent onto a
+    /// barrier's face ran out along it and back, and a 0.25 m path of that shape moved the
+    /// drone nowhere. False: followed whole.
+    pub cut_turning_back: bool,
 }
 
 /// Path tracking of the loop's controller.
@@ -120,6 +131,8 @@ impl Default for Settings {
             min_path_m: 0.15,
             narrow_margin_m: Some(0.05),
             scan_away_from_visited: false,
+            sweep_reset_m: 0.5,
+            cut_turning_back: true,
         }
     }
 }
@@ -220,9 +233,10 @@ impl Suite {
         if !non_negative(st.final_approach_m)
             || !non_negative(st.safety_margin_m)
             || !non_negative(st.min_path_m)
+            || !non_negative(st.sweep_reset_m)
             || st.away_fraction.is_some_and(|f| !non_negative(f))
         {
-            return Err(Error(format!("settings: final_approach_m {}, safety_margin_m {} and min_path_m {} must be distances >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.safety_margin_m, st.min_path_m, st.away_fraction)));
+            return Err(Error(format!("settings: final_approach_m {}, safety_margin_m {}, min_path_m {} and sweep_reset_m {} must be distances >= 0 (metres) and away_fraction {:?} a fraction >= 0 or null", st.final_approach_m, st.safety_margin_m, st.min_path_m, st.sweep_reset_m, st.away_fraction)));
         }
         if let Some(m) = st.narrow_margin_m.filter(|&m| !non_negative(m)) {
             return Err(Error(format!(
@@ -383,6 +397,20 @@ mod tests {
         let none = Suite::from_json(&narrow("null"), "t").unwrap();
         assert_eq!(none.settings.narrow_margin_m, None);
         assert!(err(&narrow("-0.01")).contains("narrow_margin_m"));
+        let sweep = |m: &str| {
+            base.replace(
+                r#""name":"x","#,
+                &format!(r#""name":"x","settings":{{"sweep_reset_m":{m}}},"#),
+            )
+        };
+        assert_eq!(
+            Suite::from_json(&sweep("0"), "t")
+                .unwrap()
+                .settings
+                .sweep_reset_m,
+            0.0
+        );
+        assert!(err(&sweep("-0.5")).contains("sweep_reset_m"));
         let partial = |m: &str| {
             base.replace(
                 r#""name":"x","#,
