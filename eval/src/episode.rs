@@ -142,31 +142,6 @@ pub fn cut_turning_back(path: &mut Vec<Vec3>) {
     path.truncate(farthest + 1);
 }
 
-/// Within this distance of the robot, earlier replan positions steer the scan.
-pub const VISITED_RADIUS_M: f32 = 2.0;
-
-/// Which side of the goal's bearing the scan looks first (+1: left, -1: right): away from
-/// where the robot planned before within [`VISITED_RADIUS_M`], so that a robot searching a
-/// barrier for its opening moves on to the part it has not seen instead of pacing the same
-/// stretch. Left where nothing was visited or the visits lie straight behind or ahead.
-pub fn first_scan_side(at: Vec2, to_goal: Vec2, visited: &[Vec2]) -> f32 {
-    let left = to_goal.perp().normalize_or_zero();
-    let near: Vec<Vec2> = visited
-        .iter()
-        .copied()
-        .filter(|v| v.distance(at) < VISITED_RADIUS_M)
-        .collect();
-    if near.is_empty() {
-        return 1.0;
-    }
-    let centroid = near.iter().sum::<Vec2>() / near.len() as f32;
-    if (at - centroid).dot(left) < -1e-3 {
-        -1.0
-    } else {
-        1.0
-    }
-}
-
 /// Whether the scan's sweep starts again from its first heading at this replan: once the
 /// robot stands `reset_m` or more from where the sweep began ([`Settings::sweep_reset_m`]),
 /// or, at `reset_m` 0, whenever a path is usable.
@@ -211,9 +186,6 @@ pub fn run_episode(
     let mut stuck = 0usize;
     // Where the current sweep began.
     let mut sweep_from: Option<Vec2> = None;
-    // Where the robot planned before: the scan looks first to the side it has not been.
-    let mut visited: Vec<Vec2> = Vec::new();
-    let mut scan_side = 1.0f32;
     let mut inference = Vec::new();
     let mut snapshots = Vec::new();
     let mut replan_log = Vec::new();
@@ -338,16 +310,8 @@ pub fn run_episode(
             sweep_from.get_or_insert(here);
             let sweep = [45f32, -45.0, 90.0, -90.0, 135.0, -135.0][(stuck - 1) % 6];
             let to_goal = goal_xy - here;
-            // The side is chosen when a sweep starts and kept through it, so that the
-            // sweep's order is not scrambled by the robot's own turning in place.
-            if stuck == 1 && settings.scan_away_from_visited {
-                scan_side = first_scan_side(here, to_goal, &visited);
-            }
-            to_goal.y.atan2(to_goal.x) + scan_side * sweep.to_radians()
+            to_goal.y.atan2(to_goal.x) + sweep.to_radians()
         });
-        if settings.scan_away_from_visited {
-            visited.push(here);
-        }
         if snapshots.len() < settings.snapshots {
             snapshots.push(Snapshot {
                 at: robot.position,
@@ -458,21 +422,6 @@ mod tests {
             ..Settings::default()
         };
         assert!(followable(&ahead(0.05), goal, &every));
-    }
-
-    /// Visits above the robot (left of a goal straight ahead along +x) turn the first look
-    /// to the right, visits below to the left; none or straight behind: left.
-    #[test]
-    fn the_scan_looks_first_where_the_robot_has_not_been() {
-        let (at, to_goal) = (Vec2::new(2.0, 0.0), Vec2::new(5.0, 0.0));
-        let up = [Vec2::new(2.0, 0.5), Vec2::new(2.0, 1.0)];
-        let down = [Vec2::new(2.0, -0.5), Vec2::new(2.0, -1.0)];
-        assert_eq!(first_scan_side(at, to_goal, &up), -1.0);
-        assert_eq!(first_scan_side(at, to_goal, &down), 1.0);
-        assert_eq!(first_scan_side(at, to_goal, &[]), 1.0);
-        assert_eq!(first_scan_side(at, to_goal, &[Vec2::new(1.0, 0.0)]), 1.0);
-        // Visits beyond the radius do not count.
-        assert_eq!(first_scan_side(at, to_goal, &[Vec2::new(2.0, 3.0)]), 1.0);
     }
 
     /// Out along a barrier's face and back: cut where it is farthest from the start, so its

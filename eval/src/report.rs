@@ -476,11 +476,6 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
     } else {
         "scan when no path is usable"
     };
-    let side = if st.scan_away_from_visited {
-        " (first away from where it planned before)"
-    } else {
-        ""
-    };
     let sweep = if st.sweep_reset_m > 0.0 {
         format!(
             ", the sweep restarted {} m from where it began",
@@ -495,7 +490,7 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
         ""
     };
     format!(
-        "{approach}, {away}, {memory}, safety margin {} m, {narrow}{refine}{partial}{cut}{short}{recovery}{side}{sweep}",
+        "{approach}, {away}, {memory}, safety margin {} m, {narrow}{refine}{partial}{cut}{short}{recovery}{sweep}",
         st.safety_margin_m
     )
 }

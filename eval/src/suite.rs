@@ -80,9 +80,6 @@ pub struct Settings {
     /// passage is 0.7-1.0 m wide, 2 x 0.35 m at the defaults). Ignored where it is not below
     /// `safety_margin_m`; `null`: the full margin only.
     pub narrow_margin_m: Option<f32>,
-    /// The scan looks first to the side of the goal's bearing away from where the robot
-    /// planned before ([`crate::episode::first_scan_side`]); false: always left first.
-    pub scan_away_from_visited: bool,
     /// A scan's sweep (+45, -45, +90, -90, +135, -135 degrees around the goal's bearing)
     /// starts again from its first heading only once the robot has moved this far (metres)
     /// from where the sweep began; short paths followed in between do not restart it (a
@@ -130,7 +127,6 @@ impl Default for Settings {
             refine_candidates: true,
             min_path_m: 0.15,
             narrow_margin_m: Some(0.05),
-            scan_away_from_visited: false,
             sweep_reset_m: 0.5,
             cut_turning_back: true,
         }
