@@ -125,6 +125,15 @@ pub fn followable(path: &[Vec3], goal: Vec3, settings: &Settings) -> bool {
     !away && path_length(path) >= settings.min_path_m
 }
 
+/// What the loop follows of a perception policy's path: the path cut where it turns back
+/// ([`Settings::cut_turning_back`]), if that is [`followable`]; `None`: the robot scans.
+pub fn to_follow(mut path: Vec<Vec3>, goal: Vec3, settings: &Settings) -> Option<Vec<Vec3>> {
+    if settings.cut_turning_back {
+        cut_turning_back(&mut path);
+    }
+    followable(&path, goal, settings).then_some(path)
+}
+
 /// Cuts a path at its point farthest (horizontally) from its start: the rest leads back
 /// toward where the robot stands ([`Settings::cut_turning_back`]; a candidate bent onto a
 /// barrier's face can run out along it and back, and following it returns the robot to
@@ -250,26 +259,20 @@ pub fn run_episode(
             if remember {
                 memory.add(&seen, &to_world);
             }
-            if settings.cut_turning_back {
-                if let Some(p) = d.path.as_mut() {
-                    cut_turning_back(p);
+            if let Some(p) = d.path.take() {
+                d.path = to_follow(p, s.goal, settings);
+                if d.path.is_none() {
+                    action = Action::Scan;
                 }
             }
-            if d.path
-                .as_deref()
-                .is_some_and(|p| !followable(p, s.goal, settings))
-            {
-                d.path = None;
-                action = Action::Scan;
-            }
-            if let (None, Some(min), Some((mut prefix, length))) =
+            if let (None, Some(min), Some((prefix, _))) =
                 (&d.path, settings.partial_prefix_m, d.partial.take())
             {
-                if settings.cut_turning_back {
-                    cut_turning_back(&mut prefix);
-                }
-                if length >= min && followable(&prefix, s.goal, settings) {
-                    d.path = Some(prefix);
+                // The prefix's length as followed, after the cut.
+                if let Some(p) =
+                    to_follow(prefix, s.goal, settings).filter(|p| path_length(p) >= min)
+                {
+                    d.path = Some(p);
                     action = Action::Partial;
                 }
             }

@@ -375,46 +375,24 @@ mod tests {
         )
         .unwrap();
         assert_eq!(pursuit.settings.tracking, Tracking::Pursuit);
-        let margin = |m: &str| {
+        // The base suite with one loop setting.
+        let setting = |key: &str, value: &str| {
             base.replace(
                 r#""name":"x","#,
-                &format!(r#""name":"x","settings":{{"safety_margin_m":{m}}},"#),
+                &format!(r#""name":"x","settings":{{"{key}":{value}}},"#),
             )
         };
-        let small = Suite::from_json(&margin("0.05"), "t").unwrap();
+        let small = Suite::from_json(&setting("safety_margin_m", "0.05"), "t").unwrap();
         assert_eq!(small.settings.safety_margin_m, 0.05);
-        assert!(err(&margin("-0.1")).contains("safety_margin_m"));
-        let narrow = |m: &str| {
-            base.replace(
-                r#""name":"x","#,
-                &format!(r#""name":"x","settings":{{"narrow_margin_m":{m}}},"#),
-            )
-        };
-        let none = Suite::from_json(&narrow("null"), "t").unwrap();
+        assert!(err(&setting("safety_margin_m", "-0.1")).contains("safety_margin_m"));
+        let none = Suite::from_json(&setting("narrow_margin_m", "null"), "t").unwrap();
         assert_eq!(none.settings.narrow_margin_m, None);
-        assert!(err(&narrow("-0.01")).contains("narrow_margin_m"));
-        let sweep = |m: &str| {
-            base.replace(
-                r#""name":"x","#,
-                &format!(r#""name":"x","settings":{{"sweep_reset_m":{m}}},"#),
-            )
-        };
-        assert_eq!(
-            Suite::from_json(&sweep("0"), "t")
-                .unwrap()
-                .settings
-                .sweep_reset_m,
-            0.0
-        );
-        assert!(err(&sweep("-0.5")).contains("sweep_reset_m"));
-        let partial = |m: &str| {
-            base.replace(
-                r#""name":"x","#,
-                &format!(r#""name":"x","settings":{{"partial_prefix_m":{m}}},"#),
-            )
-        };
-        let some = Suite::from_json(&partial("0.3"), "t").unwrap();
+        assert!(err(&setting("narrow_margin_m", "-0.01")).contains("narrow_margin_m"));
+        let sweep = Suite::from_json(&setting("sweep_reset_m", "0"), "t").unwrap();
+        assert_eq!(sweep.settings.sweep_reset_m, 0.0);
+        assert!(err(&setting("sweep_reset_m", "-0.5")).contains("sweep_reset_m"));
+        let some = Suite::from_json(&setting("partial_prefix_m", "0.3"), "t").unwrap();
         assert_eq!(some.settings.partial_prefix_m, Some(0.3));
-        assert!(err(&partial("0")).contains("partial_prefix_m"));
+        assert!(err(&setting("partial_prefix_m", "0")).contains("partial_prefix_m"));
     }
 }
