@@ -265,7 +265,7 @@ pub fn run_episode(
                     action = Action::Scan;
                 }
             }
-            if let (None, Some(min), Some((prefix, _))) =
+            if let (None, Some(min), Some(prefix)) =
                 (&d.path, settings.partial_prefix_m, d.partial.take())
             {
                 // The prefix's length as followed, after the cut.

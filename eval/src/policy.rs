@@ -194,10 +194,10 @@ pub struct Decision {
     /// What became of each candidate, in the order of the heatmaps (diffusion only).
     pub notes: Vec<CandidateNote>,
     /// Where no candidate is safe: the safe prefix (world, starting at the robot) of the
-    /// scored candidate whose prefix ends nearest the world goal, and that prefix's length
-    /// (metres). The loop follows it only where its settings allow
-    /// ([`crate::suite::Settings::partial_prefix_m`]).
-    pub partial: Option<(Vec<Vec3>, f32)>,
+    /// scored candidate whose prefix ends nearest the world goal. The loop follows it only
+    /// where its settings allow ([`crate::suite::Settings::partial_prefix_m`]), judging its
+    /// length after the cut where it turns back.
+    pub partial: Option<Vec<Vec3>>,
 }
 
 /// What became of one candidate at one replan, for the replan log.
@@ -384,7 +384,8 @@ pub fn decide(
                         .filter_map(|c| Some((lift(c)?, c.score?.safe_length)));
                     nearest_safe_prefix(scored, s.goal)
                 })
-                .flatten();
+                .flatten()
+                .map(|(prefix, _)| prefix);
             Ok(Decision {
                 path: path.filter(|p| p.len() > 1),
                 candidates: plan.candidates.iter().filter_map(lift).collect(),
