@@ -40,7 +40,9 @@
 //!   ([`Engine::submit`], [`Engine::try_collect`], [`Engine::collect`] with a deadline) and
 //!   async ([`Engine::infer_async`]) inference.
 //! - An application's own wgpu device: [`GpuContext::from_device`], [`Engine::on_runtime`].
-//! - Paths: [`geometry`].
+//! - Paths: [`geometry`]; navigating to a goal frame after frame, with obstacle memory,
+//!   the loop rules and a velocity command: [`Navigator`] (what `eval` measures and the
+//!   ROS 2 node runs).
 //!
 //! The engine's internals (kernels and their CPU mirrors, the op set, the model modules)
 //! are public only with the `internals` feature, which the workspace's own tools
@@ -54,6 +56,7 @@ mod engine;
 mod error;
 mod frame;
 pub mod geometry;
+pub mod navigator;
 mod submission;
 
 /// Declares modules that are public with the `internals` feature and private otherwise.
@@ -87,6 +90,7 @@ pub use geometry::{DepthEncoding, DepthImage, DepthLayout, Intrinsics, Plan, Pla
 pub use gpu::{AdapterReport, GemmTiling, GpuContext, GpuOptions, PlanStats, Tuning, TuningChoice};
 pub use model::network::{Network, NetworkConfig, Preset, StateNormalization};
 pub use native::{NativeOptions, NativePlanStats, OpTime};
+pub use navigator::{Action, Navigator, NavigatorOptions, Pose, Step, Velocity, View};
 pub use pipeline::{Conditioning, InferOptions};
 pub use sampler::{PredictionType, SamplerKind};
 pub use submission::Pending;

@@ -6,16 +6,16 @@
 //!
 //! - [`suite`]: scenario suites as JSON data (scenes, seeds, policies, settings);
 //! - [`world`]: one scenario's scene, start and goal, and obstacle clearance;
-//! - [`memory`]: the obstacle points of earlier frames, for safety beyond the view;
-//! - [`robot`]: the unicycle (ugv) and holonomic (uav) models and path tracking;
+//! - [`robot`]: the unicycle (ugv) and holonomic (uav) models that integrate the
+//!   navigator's velocity commands;
 //! - [`oracle`]: A* on the true geometry, the check that a suite is passable;
-//! - [`policy`]: the diffusion planner and the baselines (potential field on the teacher
-//!   map, straight line), and how the world goal enters the image-space goal;
-//! - [`episode`]: the loop and its per-episode metrics;
+//! - [`policy`]: which planner proposes (the diffusion model through the navigator, the
+//!   baselines: potential field on the teacher map, straight line, oracle);
+//! - [`episode`]: the world's loop around the crate's `Navigator` (every decision and
+//!   velocity command is the navigator's) and its per-episode metrics;
 //! - [`report`]: tables (report.md), per-episode CSV and top-down PNG plots.
 
 pub mod episode;
-pub mod memory;
 pub mod oracle;
 pub mod policy;
 pub mod report;

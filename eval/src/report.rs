@@ -14,10 +14,10 @@ use image::{Rgb, RgbImage};
 use embodied_diffusion::geometry::CandidateStatus;
 
 use crate::episode::{EpisodeResult, Outcome};
-use crate::policy::CandidateNote;
 use crate::suite::Suite;
 use crate::world::Scenario;
 use crate::Error;
+use embodied_diffusion::navigator::CandidateNote;
 
 /// Aggregates of one (embodiment, scenario, policy) cell, as the method reports them.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,10 +1,12 @@
 //! Scenario suites as JSON: which scenes (kind and seeds), which embodiments, which policies
 //! (the method, baselines, ablations) and the loop's settings. `eval/suites/` holds the
 //! smoke suite (CI) and the full suite; a user adds their own file in the same format.
+//! The loop settings are the navigator's options ([`NavigatorOptions`], the same defaults)
+//! plus the simulator's own (frame, time step, limits, scoring).
 
 use std::path::Path;
 
-use embodied_diffusion::geometry::ScoreOptions;
+use embodied_diffusion::navigator::NavigatorOptions;
 use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::{Embodiment, SceneKind};
 use serde::{Deserialize, Serialize};
@@ -48,7 +50,7 @@ pub struct Settings {
     /// for its passage could not follow the barrier away from the goal's side.)
     pub away_fraction: Option<f32>,
     /// The diffusion planner's candidates and the final approach keep clear of what
-    /// earlier frames of the episode saw ([`crate::memory`]), not only the current frame.
+    /// earlier frames of the episode saw ([`embodied_diffusion::navigator::ObstacleMemory`]), not only the current frame.
     pub obstacle_memory: bool,
     /// The planner's safety margin (metres): a perception policy's candidates and final
     /// approach keep the body surface this far from every obstacle point it knows of (the
@@ -58,7 +60,7 @@ pub struct Settings {
     /// inside its safety margin (a followed safe prefix ends where the margin does; from
     /// there every candidate comes closer within its first centimetres): it backs off,
     /// straight away from the obstacles near it, to 0.15 m beyond the margin
-    /// ([`crate::policy::back_off`]), then scans on. False: it only scans.
+    /// ([`embodied_diffusion::navigator::rules::back_off`]), then scans on. False: it only scans.
     pub back_off: bool,
     /// Where no candidate is safe over the horizon, a perception policy's diffusion
     /// planner follows the safe prefix of the candidate that ends nearest the goal when
@@ -87,49 +89,100 @@ pub struct Settings {
     /// the side of the opening). 0: any usable path restarts it.
     pub sweep_reset_m: f32,
     /// A perception policy's path is cut at its point farthest from the robot before the
-    /// rules above judge it ([`crate::episode::cut_turning_back`]): a candidate bent onto a
+    /// rules above judge it ([`embodied_diffusion::navigator::path::cut_turning_back`]): a candidate bent onto a
     /// barrier's face ran out along it and back, and a 0.25 m path of that shape moved the
     /// drone nowhere. False: followed whole.
     pub cut_turning_back: bool,
 }
 
-/// Path tracking of the loop's controller.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Tracking {
-    /// Pure pursuit at the full look-ahead: cuts corners by up to the look-ahead.
-    Pursuit,
-    /// Pursuit whose look-ahead shrinks at corners so that the chord stays within the
-    /// corner tolerance of the path ([`crate::robot::tight_pursuit_point`]).
-    #[default]
-    CornerKeeping,
-}
+/// How the controller follows its path (the navigator's).
+pub use embodied_diffusion::navigator::Tracking;
 
 impl Default for Settings {
+    /// The navigator's defaults (the loop rules live there), and the simulator's own.
     fn default() -> Self {
+        let n = NavigatorOptions::for_embodiment("ugv");
         Settings {
             frame_size: 112,
             hfov_degrees: 70.0,
-            planning_period_s: 2.0,
+            planning_period_s: n.planning_period_s,
             dt_s: 0.05,
             time_limit_s: None,
             time_limit_factor: 3.0,
-            goal_radius_m: 0.5,
+            goal_radius_m: n.goal_radius_m,
             safe_margin_m: 0.2,
             snapshots: 4,
-            tracking: Tracking::default(),
-            final_approach_m: 2.0,
-            away_fraction: Some(0.5),
-            obstacle_memory: true,
-            safety_margin_m: ScoreOptions::default().safety_margin,
-            back_off: false,
-            partial_prefix_m: None,
-            refine_candidates: true,
-            min_path_m: 0.15,
-            narrow_margin_m: Some(0.05),
-            sweep_reset_m: 0.5,
-            cut_turning_back: true,
+            tracking: n.tracking,
+            final_approach_m: n.final_approach_m,
+            away_fraction: n.away_fraction,
+            obstacle_memory: n.obstacle_memory,
+            safety_margin_m: n.plan.score.safety_margin,
+            back_off: n.back_off,
+            partial_prefix_m: n.partial_prefix_m,
+            refine_candidates: n.plan.refine.is_some(),
+            min_path_m: n.min_path_m,
+            narrow_margin_m: n.narrow_margin_m,
+            sweep_reset_m: n.sweep_reset_m,
+            cut_turning_back: n.cut_turning_back,
         }
+    }
+}
+
+impl Settings {
+    /// The episode's time limit (seconds): `time_limit_s`, else `time_limit_factor` x the
+    /// straight distance at `speed` + 10 s.
+    pub fn time_limit(&self, s: &Scenario, speed: f32) -> f32 {
+        let straight = s.start.position.truncate().distance(s.goal.truncate());
+        self.time_limit_s
+            .unwrap_or(self.time_limit_factor * straight / speed + 10.0)
+    }
+
+    /// The navigator's options for a scenario's body and a policy under these settings.
+    pub fn navigator_options(&self, s: &Scenario, policy: &PolicySpec) -> NavigatorOptions {
+        let st = self;
+        let e = &s.embodiment;
+        let mut o = NavigatorOptions::for_body(e.name, e.mobility, e.body_height, e.radius);
+        o.plan.score.safety_margin = st.safety_margin_m;
+        if !st.refine_candidates {
+            o.plan.refine = None;
+        }
+        o.seed = (s.seed as u32).wrapping_mul(7919);
+        o.planning_period_s = st.planning_period_s;
+        o.goal_radius_m = st.goal_radius_m;
+        o.final_approach_m = st.final_approach_m;
+        o.away_fraction = st.away_fraction;
+        o.obstacle_memory = st.obstacle_memory;
+        o.narrow_margin_m = st.narrow_margin_m;
+        o.min_path_m = st.min_path_m;
+        o.sweep_reset_m = st.sweep_reset_m;
+        o.cut_turning_back = st.cut_turning_back;
+        o.back_off = st.back_off;
+        o.partial_prefix_m = st.partial_prefix_m;
+        o.tracking = st.tracking;
+        if let crate::policy::PolicyKind::Diffusion {
+            candidates,
+            steps,
+            sampler,
+            selection,
+            start_goal,
+            traversability,
+            goal,
+        } = &policy.kind
+        {
+            o.candidates = *candidates;
+            o.steps = *steps;
+            o.sampler = *sampler;
+            o.selection = *selection;
+            o.conditioning = embodied_diffusion::Conditioning {
+                start_goal: *start_goal,
+                traversability: *traversability,
+            };
+            o.goal_use = *goal;
+        }
+        if let crate::policy::PolicyKind::TeacherPotentialField { goal } = &policy.kind {
+            o.goal_use = *goal;
+        }
+        o
     }
 }
 

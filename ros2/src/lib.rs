@@ -3,7 +3,9 @@
 //! DDS RMW (Fast DDS, Cyclone DDS, Connext) talks to it.
 
 pub mod convert;
+pub mod dds;
 pub mod msg;
 pub mod node;
 pub mod pairing;
 pub mod params;
+pub mod tf;

@@ -1,7 +1,8 @@
 //! `embodied-diffusion-ros2 [--ros-args -p name:=value ...]`: see the README's ROS 2 section.
 //! Runs until it is stopped (Ctrl-C, SIGTERM).
 
-use embodied_diffusion_ros2::node::{run, Discovery};
+use embodied_diffusion_ros2::dds::Discovery;
+use embodied_diffusion_ros2::node::run;
 use embodied_diffusion_ros2::params::Params;
 
 fn main() {

@@ -15,6 +15,20 @@ impl Time {
     pub fn nanos(self) -> i64 {
         self.sec as i64 * 1_000_000_000 + self.nanosec as i64
     }
+
+    /// The time `nanos` nanoseconds after the epoch (0 for negative values).
+    pub fn from_nanos(nanos: i64) -> Time {
+        let n = nanos.max(0);
+        Time {
+            sec: (n / 1_000_000_000).min(i32::MAX as i64) as i32,
+            nanosec: (n % 1_000_000_000) as u32,
+        }
+    }
+
+    /// Seconds since the epoch.
+    pub fn seconds(self) -> f64 {
+        self.nanos() as f64 * 1e-9
+    }
 }
 
 /// `builtin_interfaces/Duration`.
@@ -247,4 +261,31 @@ impl DiagnosticStatus {
 pub struct DiagnosticArray {
     pub header: Header,
     pub status: Vec<DiagnosticStatus>,
+}
+
+/// `geometry_msgs/Transform`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Transform {
+    pub translation: Vector3,
+    pub rotation: Quaternion,
+}
+
+/// `geometry_msgs/TransformStamped`: `child_frame_id`'s pose in `header.frame_id`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransformStamped {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub transform: Transform,
+}
+
+/// `tf2_msgs/TFMessage` (`/tf`, `/tf_static`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TfMessage {
+    pub transforms: Vec<TransformStamped>,
+}
+
+/// `rosgraph_msgs/Clock` (`/clock`, the simulation time under `use_sim_time`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Clock {
+    pub clock: Time,
 }

@@ -1,126 +1,30 @@
-//! The navigation node: camera, depth, camera info, odometry and a goal in; the selected
-//! path, the traversability map, every candidate and diagnostics out. It plans on the
-//! latest RGB-D pair whenever the engine is free (`submit` / `try_collect`: the loop never
-//! blocks on inference), so a camera faster than the planner costs dropped frames, never a
-//! queue.
+//! The navigation node: camera, depth, camera info, odometry, the camera's mount
+//! (`/tf_static`) and a goal in; velocity commands (`/cmd_vel`), the path, the navigator's
+//! status, the traversability map, every candidate and diagnostics out. Every decision is
+//! the crate's [`Navigator`] (the loop the evaluation measures): it plans on the latest
+//! RGB-D pair whenever the engine is free (`submit` / `try_collect`: the loop never blocks
+//! on inference, so a camera faster than the planner costs dropped frames, never a queue),
+//! and between plans it sends the navigator's velocity command at a fixed control rate.
 
-use std::net::Ipv4Addr;
 use std::time::{Duration, Instant};
 
-use embodied_diffusion::geometry::camera::optical_to_body;
-use embodied_diffusion::geometry::{goal_view, PlanOptions};
-use embodied_diffusion::glam::{Affine3A, Vec3};
-use embodied_diffusion::{
-    DepthImage, Engine, EngineOptions, InferOptions, Pending, Prediction, RobotState,
-};
-use ros2_client::dds::rustdds::{DomainParticipantBuilder, Topic};
-use ros2_client::qos::{Durability, History, WhenFull};
-use ros2_client::{
-    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
-    Subscription,
-};
-use serde::de::DeserializeOwned;
-use serde::Serialize;
+use embodied_diffusion::glam::{Affine3A, Vec2, Vec3};
+use embodied_diffusion::navigator::{Action, Navigator, NavigatorOptions, Pose, Step, View};
+use embodied_diffusion::{DepthImage, Engine, EngineOptions, Pending, Prediction, Velocity};
+use ros2_client::{NodeName, NodeOptions, Publisher, Subscription};
 
 use crate::convert;
+use crate::dds::{
+    advertise, advertise_with, subscribe, subscribe_with, Discovery, COMMAND_QOS, LATCHED_QOS,
+};
 use crate::msg::{
-    CameraInfo, ColorRgba, DiagnosticArray, DiagnosticStatus, Header, Image, KeyValue, Marker,
-    MarkerArray, Odometry, Path, Point, Pose, PoseStamped, Quaternion,
+    CameraInfo, Clock, ColorRgba, DiagnosticArray, DiagnosticStatus, Header, Image, KeyValue,
+    Marker, MarkerArray, Odometry, Path, Point, Pose as PoseMsg, PoseStamped, Quaternion,
+    TfMessage, Time, Twist, Vector3,
 };
 use crate::pairing::Pairing;
 use crate::params::Params;
-
-/// Where DDS may talk, from ROS 2's own switches.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Discovery {
-    pub domain_id: u16,
-    /// `ROS_LOCALHOST_ONLY=1` or `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`: 127.0.0.1 only.
-    pub localhost_only: bool,
-}
-
-impl Discovery {
-    pub fn from_env() -> Result<Self, String> {
-        let var = |k: &str| std::env::var(k).ok().filter(|v| !v.is_empty());
-        let domain_id = match var("ROS_DOMAIN_ID") {
-            None => 0,
-            Some(v) => v
-                .parse::<u16>()
-                .ok()
-                .filter(|&d| d <= 232)
-                .ok_or_else(|| format!("ROS_DOMAIN_ID `{v}`: need 0 to 232"))?,
-        };
-        let localhost_only = var("ROS_LOCALHOST_ONLY").as_deref() == Some("1")
-            || var("ROS_AUTOMATIC_DISCOVERY_RANGE")
-                .is_some_and(|v| v.eq_ignore_ascii_case("localhost"));
-        Ok(Discovery {
-            domain_id,
-            localhost_only,
-        })
-    }
-
-    pub fn context(&self) -> Result<Context, String> {
-        let mut builder = DomainParticipantBuilder::new(self.domain_id);
-        if self.localhost_only {
-            builder = builder.with_only_networks([Ipv4Addr::LOCALHOST]);
-        }
-        let participant = builder
-            .build()
-            .map_err(|e| format!("DDS participant on domain {}: {e:?}", self.domain_id))?;
-        Context::from_domain_participant(participant).map_err(|e| format!("ROS 2 context: {e:?}"))
-    }
-}
-
-/// Sensor streams: best effort, the latest few samples.
-const SENSOR_QOS: QosProfile = QosProfile::subscription_default()
-    .reliability_best_effort()
-    .durability(Durability::Volatile)
-    .history(History::KeepLast { depth: 2 });
-
-/// Outputs: reliable, as navigation stacks subscribe to paths.
-const OUTPUT_QOS: QosProfile = QosProfile::publisher_default()
-    .reliability_reliable(WhenFull::DEFAULT)
-    .durability(Durability::Volatile)
-    .history(History::KeepLast { depth: 5 });
-
-/// A topic of `package/kind` messages by its ROS name (`/a/b/c`: namespace `/a/b`, base `c`).
-fn ros_topic(
-    node: &Node,
-    topic: &str,
-    package: &str,
-    kind: &str,
-    qos: &QosProfile,
-) -> Result<Topic, String> {
-    let t = topic.trim_start_matches('/');
-    let (ns, base) = match t.rsplit_once('/') {
-        Some((ns, base)) => (format!("/{ns}"), base),
-        None => ("/".to_string(), t),
-    };
-    let name = Name::new(&ns, base).map_err(|e| format!("topic `{topic}`: {e:?}"))?;
-    node.create_topic(&name, MessageTypeName::new(package, kind), qos)
-        .map_err(|e| format!("topic {topic}: {e:?}"))
-}
-
-fn subscribe<M: DeserializeOwned + 'static>(
-    node: &mut Node,
-    topic: &str,
-    package: &str,
-    kind: &str,
-) -> Result<Subscription<M>, String> {
-    let t = ros_topic(node, topic, package, kind, &SENSOR_QOS)?;
-    node.create_subscription::<M>(&t, Some(SENSOR_QOS))
-        .map_err(|e| format!("subscribing to {topic}: {e:?}"))
-}
-
-fn advertise<M: Serialize>(
-    node: &mut Node,
-    topic: &str,
-    package: &str,
-    kind: &str,
-) -> Result<Publisher<M>, String> {
-    let t = ros_topic(node, topic, package, kind, &OUTPUT_QOS)?;
-    node.create_publisher::<M>(&t, Some(OUTPUT_QOS))
-        .map_err(|e| format!("publishing {topic}: {e:?}"))
-}
+use crate::tf::StaticTree;
 
 /// Counters the diagnostics report.
 #[derive(Debug, Default, Clone)]
@@ -129,6 +33,7 @@ pub struct Counters {
     pub depth: u64,
     pub malformed: u64,
     pub plans: u64,
+    pub commands: u64,
     pub last_latency_ms: f64,
 }
 
@@ -136,13 +41,49 @@ pub struct Counters {
 struct InFlight {
     pending: Pending,
     header: Header,
-    depth: Image,
+    depth: DepthImage,
     intrinsics: embodied_diffusion::Intrinsics,
+    pose: Pose,
     received: Instant,
 }
 
+/// The latest odometry: the base frame's pose in the odometry frame.
+struct Odom {
+    base_to_world: Affine3A,
+    frame_id: String,
+    /// The node's clock when it arrived (seconds).
+    at: f64,
+}
+
+/// Odometry older than this (node clock) stops the robot: it no longer knows where it is.
+const ODOMETRY_TIMEOUT_S: f64 = 0.5;
+
 fn log(msg: impl std::fmt::Display) {
     eprintln!("[embodied_diffusion] {msg}");
+}
+
+/// The node's clock: `/clock` under `use_sim_time` (none before the first message), else
+/// the wall clock.
+fn now(params: &Params, clock: Option<Time>) -> Option<f64> {
+    if params.use_sim_time {
+        clock.map(Time::seconds)
+    } else {
+        Some(
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+        )
+    }
+}
+
+/// The navigator's options for the node's parameters: the evaluation's defaults for the
+/// embodiment, with the node's candidate count, steps and seed.
+pub fn navigator_options(params: &Params) -> NavigatorOptions {
+    let mut o = NavigatorOptions::for_embodiment(&params.embodiment);
+    o.candidates = params.candidates;
+    o.steps = params.steps;
+    o.seed = params.seed;
+    o
 }
 
 /// Runs the node until `stop` returns true.
@@ -176,6 +117,7 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
                 .join(", ")
         ));
     }
+    let mut navigator = Navigator::new(navigator_options(params)).map_err(|e| e.to_string())?;
 
     let context = discovery.context()?;
     let mut node = context
@@ -202,6 +144,15 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
         "geometry_msgs",
         "PoseStamped",
     )?;
+    let tf_sub: Subscription<TfMessage> = subscribe_with(
+        &mut node,
+        &params.tf_static_topic,
+        "tf2_msgs",
+        "TFMessage",
+        LATCHED_QOS,
+    )?;
+    let clock_sub: Subscription<Clock> =
+        subscribe(&mut node, &params.clock_topic, "rosgraph_msgs", "Clock")?;
     let path_pub: Publisher<Path> = advertise(&mut node, &params.path_topic, "nav_msgs", "Path")?;
     let trav_pub: Publisher<Image> = advertise(
         &mut node,
@@ -221,30 +172,49 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
         "diagnostic_msgs",
         "DiagnosticArray",
     )?;
+    let cmd_pub: Publisher<Twist> = advertise_with(
+        &mut node,
+        &params.cmd_vel_topic,
+        "geometry_msgs",
+        "Twist",
+        COMMAND_QOS,
+    )?;
+    let status_pub: Publisher<DiagnosticStatus> = advertise(
+        &mut node,
+        &params.status_topic,
+        "diagnostic_msgs",
+        "DiagnosticStatus",
+    )?;
 
-    let camera_to_base = params.camera_to_base();
-    let camera_body_in_base = camera_to_base * Affine3A::from_mat3(optical_to_body()).inverse();
-    let plan_options = PlanOptions::for_embodiment(&params.embodiment);
+    let fallback_mount = params.camera_to_base();
     let period = Duration::from_secs_f32(1.0 / params.planning_rate_hz);
+    let control_period = 1.0 / params.control_rate_hz as f64;
     let skew_ns = (params.max_pair_skew_s as f64 * 1e9) as i64;
 
     let mut pairing = Pairing::default();
     let mut info: Option<CameraInfo> = None;
-    // The camera state of the latest odometry, computed once per message.
-    let mut camera_pose: Option<[f32; 6]> = None;
-    let mut goal: Option<Vec3> = None;
+    let mut tree = StaticTree::default();
+    let mut warned_mount = false;
+    let mut clock: Option<Time> = None;
+    let mut odom: Option<Odom> = None;
     let mut counters = Counters::default();
     let mut in_flight: Option<InFlight> = None;
     let mut prediction = Prediction::default();
-    let mut depth = DepthImage::from_metres(1, 1, vec![0.0]).map_err(|e| e.to_string())?;
+    let mut depth_buffer = DepthImage::from_metres(1, 1, vec![0.0]).map_err(|e| e.to_string())?;
     let mut last_submit = Instant::now() - period;
     let mut last_diagnostics = Instant::now();
+    let mut last_command: Option<f64> = None;
+    let mut last_status: Option<f64> = None;
+    let mut last_step: Option<(Action, Option<f32>)> = None;
     let malformed = |what: &str, e: String, counters: &mut Counters| {
         counters.malformed += 1;
         log(format!("skipped a {what} message: {e}"));
     };
 
     while !stop() {
+        while let Ok(Some((m, _))) = clock_sub.take() {
+            clock = Some(m.clock);
+        }
         while let Ok(Some((m, _))) = colour_sub.take() {
             counters.colour += 1;
             pairing.push_colour(m);
@@ -256,45 +226,89 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
         while let Ok(Some((m, _))) = info_sub.take() {
             info = Some(m);
         }
+        while let Ok(Some((m, _))) = tf_sub.take() {
+            if let Err(e) = tree.add(&m) {
+                malformed("tf_static", e, &mut counters);
+            }
+        }
         while let Ok(Some((m, _))) = odom_sub.take() {
-            match convert::camera_state(&m, &camera_body_in_base) {
-                Ok(pose) => camera_pose = Some(pose),
+            match convert::pose(&m.pose.pose, "odometry") {
+                Ok(base_to_world) => {
+                    odom = Some(Odom {
+                        base_to_world,
+                        frame_id: m.header.frame_id,
+                        at: now(params, clock).unwrap_or(0.0),
+                    })
+                }
                 Err(e) => malformed("odometry", e, &mut counters),
             }
         }
         while let Ok(Some((m, _))) = goal_sub.take() {
-            match convert::pose(&m.pose, "goal") {
-                Ok(t) => goal = Some(t.translation.into()),
-                Err(e) => malformed("goal", e, &mut counters),
+            let frames = odom.as_ref().map(|o| o.frame_id.trim_start_matches('/'));
+            let goal_frame = m.header.frame_id.trim_start_matches('/');
+            let result = match frames {
+                Some(f) if !f.is_empty() && !goal_frame.is_empty() && f != goal_frame => {
+                    Err(format!(
+                        "the goal is in frame `{goal_frame}` but odometry in `{f}`: send the \
+                         goal in `{f}` (the node does not transform between frames)"
+                    ))
+                }
+                _ => convert::pose(&m.pose, "goal").and_then(|t| {
+                    navigator
+                        .set_goal(t.translation.into())
+                        .map_err(|e| e.to_string())
+                }),
+            };
+            if let Err(e) = result {
+                malformed("goal", e, &mut counters);
             }
         }
 
-        if in_flight.is_none() && last_submit.elapsed() >= period {
-            if let (Some(ci), Some(pose)) = (&info, camera_pose) {
+        if in_flight.is_none() && last_submit.elapsed() >= period && navigator.goal().is_some() {
+            if let (Some(ci), Some(o)) = (&info, &odom) {
                 if let Some((colour, depth_msg)) = pairing.take_pair(skew_ns) {
+                    let camera_frame = if params.camera_frame.is_empty() {
+                        colour.header.frame_id.as_str()
+                    } else {
+                        params.camera_frame.as_str()
+                    };
+                    let mount = tree.lookup(&params.base_frame, camera_frame);
+                    if mount.is_none() && !warned_mount {
+                        warned_mount = true;
+                        log(format!(
+                            "no /tf_static transform {} -> {camera_frame}: using the \
+                             camera_to_base parameter",
+                            params.base_frame
+                        ));
+                    }
                     let started = (|| -> Result<InFlight, String> {
                         let frame = convert::frame(&colour)?;
                         let k = convert::intrinsics(ci, frame.layout.width, frame.layout.height)?;
-                        let hint = goal.map(|g| <[f32; 2]>::from(goal_view(g, &pose, &k, map).0));
-                        let o = InferOptions {
-                            candidates: params.candidates,
-                            steps: params.steps,
-                            seed: params.seed,
-                            goal_hint: hint,
-                            ..Default::default()
-                        };
-                        let state = RobotState {
+                        let mut depth = std::mem::replace(
+                            &mut depth_buffer,
+                            DepthImage::from_metres(1, 1, vec![0.0]).map_err(|e| e.to_string())?,
+                        );
+                        convert::depth(&depth_msg, &mut depth)?;
+                        let pose =
+                            Pose::from_odometry(o.base_to_world, mount.unwrap_or(fallback_mount))
+                                .map_err(|e| e.to_string())?;
+                        let view = View {
+                            depth: &depth,
+                            intrinsics: k,
                             pose,
-                            embodiment: &params.embodiment,
                         };
+                        let options = navigator
+                            .infer_options(&view, map)
+                            .map_err(|e| e.to_string())?;
                         let pending = engine
-                            .submit(&frame, &state, &o)
+                            .submit(&frame, &navigator.robot_state(&view), &options)
                             .map_err(|e| e.to_string())?;
                         Ok(InFlight {
                             pending,
                             header: colour.header.clone(),
-                            depth: depth_msg,
+                            depth,
                             intrinsics: k,
+                            pose,
                             received: Instant::now(),
                         })
                     })();
@@ -315,29 +329,60 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
                 Ok(true) => {
                     counters.plans += 1;
                     counters.last_latency_ms = f.received.elapsed().as_secs_f64() * 1e3;
-                    let published = convert::depth(&f.depth, &mut depth).and_then(|()| {
-                        prediction
-                            .plan(&depth, &f.intrinsics, &camera_to_base, &plan_options)
-                            .map_err(|e| e.to_string())
-                    });
-                    match published {
-                        Ok(plan) => {
+                    let view = View {
+                        depth: &f.depth,
+                        intrinsics: f.intrinsics,
+                        pose: f.pose,
+                    };
+                    match navigator.step_predicted(&view, &prediction) {
+                        Ok(step) => {
                             let header = Header {
                                 stamp: f.header.stamp,
                                 frame_id: params.base_frame.clone(),
                             };
-                            let _ = path_pub.publish(path_message(&header, &plan));
-                            let _ = cand_pub.publish(candidate_markers(&header, &plan));
-                            let _ = trav_pub.publish(traversability_image(
-                                &f.header,
-                                &prediction.traversability,
-                                prediction.map_size,
-                            ));
+                            let _ = path_pub.publish(path_message(&header, &step));
+                            if let Some(plan) = &step.plan {
+                                let _ = cand_pub.publish(candidate_markers(&header, plan));
+                                let _ = trav_pub.publish(traversability_image(
+                                    &f.header,
+                                    &prediction.traversability,
+                                    prediction.map_size,
+                                ));
+                            }
+                            last_step = Some((step.action, Some(step.goal_distance_m)));
+                            last_status = None;
                         }
-                        Err(e) => malformed("depth", e, &mut counters),
+                        Err(e) => malformed("depth", e.to_string(), &mut counters),
                     }
+                    depth_buffer = f.depth;
                 }
                 Err(e) => log(format!("inference failed: {e}")),
+            }
+        }
+
+        // The velocity command at the control rate, and the status twice a second.
+        if let Some(t) = now(params, clock) {
+            if last_command.is_none_or(|c| t - c >= control_period || t < c) {
+                last_command = Some(t);
+                let fresh = odom.as_ref().filter(|o| t - o.at <= ODOMETRY_TIMEOUT_S);
+                let (v, here) = match fresh {
+                    Some(o) => {
+                        let pose = Pose {
+                            camera_state: [0.0; 6],
+                            base_to_world: o.base_to_world,
+                            camera_to_base: fallback_mount,
+                        };
+                        let (p, yaw) = pose.planar();
+                        (navigator.command(p, yaw, control_period as f32), Some(p))
+                    }
+                    None => (Velocity::ZERO, None),
+                };
+                let _ = cmd_pub.publish(twist(v));
+                counters.commands += 1;
+                if last_status.is_none_or(|s| t - s >= 0.5 || t < s) {
+                    last_status = Some(t);
+                    let _ = status_pub.publish(status(&navigator, here, last_step));
+                }
             }
         }
 
@@ -350,13 +395,66 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
     Ok(())
 }
 
-/// The selected candidate as a `nav_msgs/Path` in the base frame (empty when none is safe:
-/// the robot should stop and plan again).
-pub fn path_message(header: &Header, plan: &embodied_diffusion::Plan) -> Path {
-    let poses = plan
-        .selected_candidate()
-        .map(|c| c.waypoints_base.as_slice())
-        .unwrap_or_default();
+/// A velocity command as `geometry_msgs/Twist` (base frame).
+pub fn twist(v: Velocity) -> Twist {
+    Twist {
+        linear: Vector3 {
+            x: v.linear.x as f64,
+            y: v.linear.y as f64,
+            z: 0.0,
+        },
+        angular: Vector3 {
+            x: 0.0,
+            y: 0.0,
+            z: v.angular as f64,
+        },
+    }
+}
+
+/// The navigator's status: its last action (`arrived` once the robot stands within the goal
+/// radius), the distance to the goal and whether it is reached.
+pub fn status(
+    navigator: &Navigator,
+    here: Option<Vec2>,
+    last: Option<(Action, Option<f32>)>,
+) -> DiagnosticStatus {
+    let kv = |k: &str, v: String| KeyValue {
+        key: k.into(),
+        value: v,
+    };
+    let goal = navigator.goal();
+    let reached = here.is_some_and(|p| navigator.arrived_at(p));
+    let action = match (goal, reached, last) {
+        (None, _, _) => "waiting_for_goal",
+        (Some(_), true, _) => Action::Arrived.name(),
+        (Some(_), false, Some((a, _))) => a.name(),
+        (Some(_), false, None) => "waiting_for_frames",
+    };
+    let distance = match (goal, here) {
+        (Some(g), Some(p)) => Some(p.distance(g.truncate())),
+        _ => last.and_then(|l| l.1),
+    };
+    DiagnosticStatus {
+        level: DiagnosticStatus::OK,
+        name: "embodied_diffusion: navigator".into(),
+        message: action.into(),
+        hardware_id: String::new(),
+        values: vec![
+            kv("action", action.into()),
+            kv(
+                "goal_distance_m",
+                distance.map_or(String::new(), |d| format!("{d:.3}")),
+            ),
+            kv("goal_reached", reached.to_string()),
+        ],
+    }
+}
+
+/// The path the navigator follows as a `nav_msgs/Path` in the base frame of the step's
+/// frame (empty while it scans, backs off along no path, or has arrived: the velocity
+/// command says what the robot does then).
+pub fn path_message(header: &Header, step: &Step) -> Path {
+    let poses = step.path_base.as_deref().unwrap_or_default();
     Path {
         header: header.clone(),
         poses: poses_along(header, poses),
@@ -377,7 +475,7 @@ fn poses_along(header: &Header, points: &[Vec3]) -> Vec<PoseStamped> {
             } as f64;
             PoseStamped {
                 header: header.clone(),
-                pose: Pose {
+                pose: PoseMsg {
                     position: Point {
                         x: p.x as f64,
                         y: p.y as f64,
@@ -433,7 +531,7 @@ pub fn candidate_markers(header: &Header, plan: &embodied_diffusion::Plan) -> Ma
             id: i as i32,
             kind: Marker::LINE_STRIP,
             action: Marker::ADD,
-            pose: Pose::default(),
+            pose: PoseMsg::default(),
             scale: Point {
                 x: if plan.selected == Some(i) { 0.05 } else { 0.02 },
                 y: 0.0,
@@ -492,6 +590,7 @@ fn diagnostics(engine: &Engine, c: &Counters, dropped: u64) -> DiagnosticArray {
                 kv("dropped_frames", dropped.to_string()),
                 kv("malformed_messages", c.malformed.to_string()),
                 kv("paths", c.plans.to_string()),
+                kv("velocity_commands", c.commands.to_string()),
             ],
         }],
     }

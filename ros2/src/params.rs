@@ -18,6 +18,15 @@ pub struct Params {
     pub traversability_topic: String,
     pub candidates_topic: String,
     pub diagnostics_topic: String,
+    /// Velocity commands out (`geometry_msgs/Twist`, base frame).
+    pub cmd_vel_topic: String,
+    /// The navigator's status out (`diagnostic_msgs/DiagnosticStatus`: action, distance to
+    /// the goal, goal reached).
+    pub status_topic: String,
+    /// The static transforms in (`tf2_msgs/TFMessage`): the camera's mount.
+    pub tf_static_topic: String,
+    /// Simulation time in (`rosgraph_msgs/Clock`), read under `use_sim_time`.
+    pub clock_topic: String,
     /// "ugv" or "uav": the state normalisation and the path lifting rules.
     pub embodiment: String,
     pub candidates: usize,
@@ -25,9 +34,9 @@ pub struct Params {
     pub backend: BackendChoice,
     /// The weights file (the shipped one by default).
     pub weights: String,
-    /// The camera's optical frame in the base frame: x, y, z (m), roll, pitch, yaw (rad) of
-    /// the camera *body* frame (x forward, y left, z up), as `static_transform_publisher`
-    /// takes it.
+    /// The camera's mount when `/tf_static` has none for the camera's frame: x, y, z (m),
+    /// roll, pitch, yaw (rad) of the camera *body* frame (x forward, y left, z up) in the
+    /// base frame, as `static_transform_publisher` takes it.
     pub camera_to_base: [f32; 6],
     /// The base frame's name (the published path's `frame_id`).
     pub base_frame: String,
@@ -37,6 +46,12 @@ pub struct Params {
     /// The largest stamp difference of an RGB and a depth image paired together.
     pub max_pair_skew_s: f32,
     pub seed: u32,
+    /// Rate of the velocity commands between plans (Hz).
+    pub control_rate_hz: f32,
+    /// Time from `/clock` instead of the wall clock (stamps, the control rate, staleness).
+    pub use_sim_time: bool,
+    /// The camera's optical frame in TF; empty: the colour images' `frame_id`.
+    pub camera_frame: String,
 }
 
 impl Default for Params {
@@ -51,6 +66,10 @@ impl Default for Params {
             traversability_topic: "/embodied_diffusion/traversability".into(),
             candidates_topic: "/embodied_diffusion/candidates".into(),
             diagnostics_topic: "/diagnostics".into(),
+            cmd_vel_topic: "/cmd_vel".into(),
+            status_topic: "/embodied_diffusion/status".into(),
+            tf_static_topic: "/tf_static".into(),
+            clock_topic: "/clock".into(),
             embodiment: "ugv".into(),
             candidates: 4,
             steps: 20,
@@ -65,6 +84,9 @@ impl Default for Params {
             planning_rate_hz: 10.0,
             max_pair_skew_s: 0.05,
             seed: 0,
+            control_rate_hz: 20.0,
+            use_sim_time: false,
+            camera_frame: String::new(),
         }
     }
 }
@@ -79,6 +101,10 @@ const NAMES: &[&str] = &[
     "traversability_topic",
     "candidates_topic",
     "diagnostics_topic",
+    "cmd_vel_topic",
+    "status_topic",
+    "tf_static_topic",
+    "clock_topic",
     "embodiment",
     "candidates",
     "steps",
@@ -89,6 +115,9 @@ const NAMES: &[&str] = &[
     "planning_rate_hz",
     "max_pair_skew_s",
     "seed",
+    "control_rate_hz",
+    "use_sim_time",
+    "camera_frame",
 ];
 
 impl Params {
@@ -121,6 +150,26 @@ impl Params {
             "traversability_topic" => self.traversability_topic = topic(name, value)?,
             "candidates_topic" => self.candidates_topic = topic(name, value)?,
             "diagnostics_topic" => self.diagnostics_topic = topic(name, value)?,
+            "cmd_vel_topic" => self.cmd_vel_topic = topic(name, value)?,
+            "status_topic" => self.status_topic = topic(name, value)?,
+            "tf_static_topic" => self.tf_static_topic = topic(name, value)?,
+            "clock_topic" => self.clock_topic = topic(name, value)?,
+            "control_rate_hz" => {
+                self.control_rate_hz = parsed(
+                    name,
+                    value,
+                    |r: &f32| r.is_finite() && *r > 0.0,
+                    "a rate above 0 Hz",
+                )?
+            }
+            "use_sim_time" => {
+                self.use_sim_time = match value.to_ascii_lowercase().as_str() {
+                    "true" | "1" => true,
+                    "false" | "0" => false,
+                    _ => return Err(number("true or false")),
+                }
+            }
+            "camera_frame" => self.camera_frame = value.trim_start_matches('/').to_string(),
             "embodiment" => self.embodiment = value.to_string(),
             "candidates" => {
                 self.candidates = parsed(name, value, |&k| k > 0, "a count of at least 1")?
@@ -238,6 +287,12 @@ mod tests {
         assert!(Params::default().set("steps", "0").is_err());
         assert!(Params::default().set("camera_to_base", "1,2").is_err());
         assert!(Params::default().set("image_topic", "a b").is_err());
+        let mut sim = Params::default();
+        sim.set("use_sim_time", "true").unwrap();
+        sim.set("control_rate_hz", "50").unwrap();
+        assert!(sim.use_sim_time && sim.control_rate_hz == 50.0);
+        assert!(sim.set("use_sim_time", "yes please").is_err());
+        assert!(sim.set("control_rate_hz", "0").is_err());
     }
 
     #[test]

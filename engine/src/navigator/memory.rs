@@ -1,7 +1,7 @@
 //! Obstacle memory: the obstacle points of every frame of an episode, in the world frame,
 //! one per 5 cm voxel. The camera sees 70 degrees ahead; after a turn the box beside the
 //! body is out of view, and a path scored on the current frame alone grazes it. A robot
-//! registers its frames by odometry; the simulator's poses are exact.
+//! registers its frames by odometry (the navigator's pose input).
 
 use std::collections::HashSet;
 
@@ -18,6 +18,12 @@ pub struct ObstacleMemory {
 const VOXEL_M: f32 = 0.05;
 
 impl ObstacleMemory {
+    /// Forgets every point (a new map: odometry was reset, or the robot was moved).
+    pub fn clear(&mut self) {
+        self.points.clear();
+        self.voxels.clear();
+    }
+
     /// Adds a frame's obstacle points (base frame, `base_to_world` its pose).
     pub fn add(&mut self, points: &[Vec3], base_to_world: &Affine3A) {
         for &p in points {
@@ -29,10 +35,12 @@ impl ObstacleMemory {
         }
     }
 
+    /// How many points (voxels) are remembered.
     pub fn len(&self) -> usize {
         self.points.len()
     }
 
+    /// Whether nothing is remembered.
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
     }
