@@ -1,8 +1,11 @@
-//! A minimal robot loop around the engine. A camera thread delivers RGB-D frames at camera
-//! rate; the planner keeps only the latest one (a frame that arrives while an inference
-//! runs replaces the one waiting, nothing queues), submits it without blocking, and when
-//! the inference completes lifts the candidates through the frame's depth and publishes
-//! the selected path. The control loop itself never waits on the engine.
+//! A minimal robot loop around the engine and its navigator. A camera thread delivers RGB-D
+//! frames at camera rate; the planner keeps only the latest one (a frame that arrives while
+//! an inference runs replaces the one waiting, nothing queues), submits it without blocking
+//! with the navigator's options (the goal projected into the frame), and when the inference
+//! completes hands it to the navigator, which lifts the candidates through the frame's
+//! depth, applies its rules and memory and decides what to do. The control loop never waits
+//! on the engine: at every tick it asks the navigator for a velocity command (the robot
+//! here stands still: the frame is a recording).
 //!
 //! ```sh
 //! cargo run --release -p embodied-diffusion --example robot_loop -- [seconds] [camera_hz]
@@ -16,17 +19,20 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use embodied_diffusion::geometry::camera_to_base_from_state;
+use embodied_diffusion::glam::Vec3;
+use embodied_diffusion::navigator::{Action, Navigator, NavigatorOptions, Pose, View};
 use embodied_diffusion::{
     BackendChoice, DepthEncoding, DepthImage, DepthLayout, Engine, EngineOptions, Frame,
-    InferOptions, Intrinsics, Pending, PixelFormat, PlanOptions, Prediction, RobotState,
+    Intrinsics, Pending, PixelFormat, Prediction,
 };
 
 /// What to run.
 pub struct LoopConfig {
     pub seconds: f64,
     pub camera_hz: f64,
-    pub inference: InferOptions,
+    /// Candidates and denoising steps per inference (the method's: 4 and 20).
+    pub candidates: usize,
+    pub steps: usize,
     pub backend: BackendChoice,
 }
 
@@ -37,10 +43,14 @@ pub struct LoopStats {
     pub frames: u64,
     /// Frames replaced in the slot before the planner took them (the latest-frame policy).
     pub dropped: u64,
-    /// Paths published (inferences completed and planned).
+    /// Navigator steps (inferences completed and planned).
     pub plans: u64,
-    /// Of those, plans with a safe candidate to follow.
-    pub safe_paths: u64,
+    /// Of those, steps with a path to follow.
+    pub paths: u64,
+    /// What the navigator decided at each step.
+    pub actions: Vec<Action>,
+    /// Control ticks whose velocity command moves the robot (drive or turn).
+    pub moving_commands: u64,
     /// For each submission: how many frames the camera had delivered after the submitted
     /// one (0: the newest).
     pub staleness: Vec<u64>,
@@ -153,13 +163,20 @@ pub fn run(config: &LoopConfig) -> Result<LoopStats, Box<dyn std::error::Error>>
         })
     };
 
-    let state = RobotState {
-        pose: POSE,
-        embodiment: "ugv",
+    // Odometry would give the pose; without a calibrated mount the base is the floor below
+    // the camera. The goal: 3 m ahead, on the floor, in the odometry frame.
+    let pose = Pose::from_camera_state(POSE)?;
+    let navigator_options = NavigatorOptions {
+        candidates: config.candidates,
+        steps: config.steps,
+        ..NavigatorOptions::for_embodiment("ugv")
     };
+    let mut navigator = Navigator::new(navigator_options)?;
+    let (start, yaw) = pose.planar();
+    navigator
+        .set_goal((start + 3.0 * embodied_diffusion::glam::Vec2::from_angle(yaw)).extend(0.0))?;
+    let map = engine.network().config.student.map_size;
     let depth_layout = DepthLayout::packed(WIDTH, HEIGHT, DepthEncoding::MillimetresU16);
-    let camera_to_base = camera_to_base_from_state(&POSE)?;
-    let plan_options = PlanOptions::ground(0.5);
     let mut stats = LoopStats::default();
     let mut prediction = Prediction::default();
     let mut depth = DepthImage::from_metres(1, 1, vec![0.0])?;
@@ -171,40 +188,58 @@ pub fn run(config: &LoopConfig) -> Result<LoopStats, Box<dyn std::error::Error>>
                 if let Some(f) = latest.take() {
                     let newest = latest.delivered.load(Ordering::SeqCst) - 1;
                     stats.staleness.push(newest - f.seq);
+                    // The goal rule reads the frame's depth (is the goal in view?).
+                    depth.fill_from_bytes(&depth_layout, &f.depth_mm)?;
+                    let view = View {
+                        depth: &depth,
+                        intrinsics: INTRINSICS,
+                        pose,
+                    };
+                    let options = navigator.infer_options(&view, map)?;
                     let frame = Frame::new(WIDTH, HEIGHT, PixelFormat::Bgra8, ROW_STRIDE, &f.bgra);
-                    let pending = engine.submit(&frame, &state, &config.inference)?;
+                    let pending = engine.submit(&frame, &navigator.robot_state(&view), &options)?;
                     in_flight = Some((pending, f));
                 }
             }
             Some((pending, f)) => {
                 if engine.try_collect(&pending, &mut prediction)? {
-                    depth.fill_from_bytes(&depth_layout, &f.depth_mm)?;
-                    let plan =
-                        prediction.plan(&depth, &INTRINSICS, &camera_to_base, &plan_options)?;
+                    let view = View {
+                        depth: &depth,
+                        intrinsics: INTRINSICS,
+                        pose,
+                    };
+                    let step = navigator.step_predicted(&view, &prediction)?;
                     stats.plans += 1;
-                    stats.candidates.push(plan.candidates.len());
+                    stats.candidates.push(step.notes.len());
+                    stats.actions.push(step.action);
                     stats.latency_ms.push(f.stamp.elapsed().as_secs_f64() * 1e3);
-                    match plan.selected_candidate() {
-                        Some(c) => {
-                            stats.safe_paths += 1;
-                            let last = c.waypoints_base.last().copied().unwrap_or_default();
+                    match &step.path_base {
+                        Some(path) => {
+                            stats.paths += 1;
+                            let last = path.last().copied().unwrap_or(Vec3::ZERO);
                             println!(
-                                "frame {}: path of {} waypoints to ({:.2}, {:.2}) m, {:.0} ms after capture",
+                                "frame {}: {} along {} points to ({:.2}, {:.2}) m, {:.0} ms after capture",
                                 f.seq,
-                                c.waypoints_base.len(),
+                                step.action.name(),
+                                path.len(),
                                 last.x,
                                 last.y,
                                 stats.latency_ms.last().unwrap()
                             );
                         }
-                        None => println!("frame {}: no safe path: stop and turn", f.seq),
+                        None => println!("frame {}: {}", f.seq, step.action.name()),
                     }
                 } else {
                     in_flight = Some((pending, f));
                 }
             }
         }
-        // The rest of the control loop (state estimation, tracking the last path) runs here.
+        // The control loop: odometry in, the navigator's velocity command out (to the motor
+        // controller; the recorded robot does not move).
+        let v = navigator.command(start, yaw, 0.002);
+        if v.linear.length() > 1e-6 || v.angular.abs() > 1e-6 {
+            stats.moving_commands += 1;
+        }
         std::thread::sleep(Duration::from_millis(2));
     }
     stop.store(true, Ordering::SeqCst);
@@ -224,13 +259,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let stats = run(&LoopConfig {
         seconds,
         camera_hz,
-        inference: InferOptions::default(),
+        candidates: 4,
+        steps: 20,
         backend: BackendChoice::Auto,
     })?;
     let mean = stats.latency_ms.iter().sum::<f64>() / stats.latency_ms.len().max(1) as f64;
     println!(
-        "{} frames at {camera_hz} Hz, {} dropped (latest-frame policy), {} paths ({} safe), mean frame-to-path latency {mean:.0} ms",
-        stats.frames, stats.dropped, stats.plans, stats.safe_paths
+        "{} frames at {camera_hz} Hz, {} dropped (latest-frame policy), {} steps ({} with a path), mean frame-to-step latency {mean:.0} ms",
+        stats.frames, stats.dropped, stats.plans, stats.paths
     );
     Ok(())
 }

@@ -1,23 +1,21 @@
 //! The robot-loop example, run as CI runs it: frames arrive faster than the engine plans,
-//! the planner always takes the newest frame (never a queued one), paths keep coming out,
-//! and the control loop never blocks on the engine.
+//! the planner always takes the newest frame (never a queued one), the navigator keeps
+//! deciding, and the control loop never blocks on the engine and keeps the robot moving.
 
 #[path = "../examples/robot_loop.rs"]
 #[allow(dead_code)]
 mod robot_loop;
 
-use embodied_diffusion::{BackendChoice, InferOptions};
+use embodied_diffusion::navigator::Action;
+use embodied_diffusion::BackendChoice;
 
 #[test]
 fn the_robot_loop_plans_on_the_latest_frame_and_publishes_paths() {
     let stats = robot_loop::run(&robot_loop::LoopConfig {
         seconds: 4.0,
         camera_hz: 60.0,
-        inference: InferOptions {
-            candidates: 2,
-            steps: 4,
-            ..Default::default()
-        },
+        candidates: 2,
+        steps: 4,
         backend: BackendChoice::Cpu,
     })
     .unwrap_or_else(|e| panic!("{e}"));
@@ -34,5 +32,18 @@ fn the_robot_loop_plans_on_the_latest_frame_and_publishes_paths() {
         stats.staleness
     );
     assert!(stats.candidates.iter().all(|&k| k == 2));
-    assert!(stats.safe_paths >= 1, "no plan had a safe candidate");
+    // Every step follows a path or scans for one (the goal 3 m ahead is not reached, the
+    // navigator scans rather than stands): the robot is always told to move.
+    assert!(
+        stats
+            .actions
+            .iter()
+            .all(|a| matches!(a, Action::Follow | Action::FinalApproach | Action::Scan)),
+        "{:?}",
+        stats.actions
+    );
+    assert!(
+        stats.moving_commands > 0,
+        "the robot was never told to move"
+    );
 }

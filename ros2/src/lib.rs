@@ -6,6 +6,7 @@ pub mod convert;
 pub mod dds;
 pub mod msg;
 pub mod node;
+pub mod odometry;
 pub mod pairing;
 pub mod params;
 pub mod tf;

@@ -22,6 +22,7 @@ use crate::msg::{
     Marker, MarkerArray, Odometry, Path, Point, Pose as PoseMsg, PoseStamped, Quaternion,
     TfMessage, Time, Twist, Vector3,
 };
+use crate::odometry::OdometryHistory;
 use crate::pairing::Pairing;
 use crate::params::Params;
 use crate::tf::StaticTree;
@@ -83,6 +84,7 @@ pub fn navigator_options(params: &Params) -> NavigatorOptions {
     o.candidates = params.candidates;
     o.steps = params.steps;
     o.seed = params.seed;
+    o.planning_period_s = params.planning_period_s;
     o
 }
 
@@ -187,7 +189,7 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
     )?;
 
     let fallback_mount = params.camera_to_base();
-    let period = Duration::from_secs_f32(1.0 / params.planning_rate_hz);
+    let period = params.planning_period_s as f64;
     let control_period = 1.0 / params.control_rate_hz as f64;
     let skew_ns = (params.max_pair_skew_s as f64 * 1e9) as i64;
 
@@ -197,11 +199,14 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
     let mut warned_mount = false;
     let mut clock: Option<Time> = None;
     let mut odom: Option<Odom> = None;
+    // Odometry by stamp, to register each frame with the pose at its own stamp.
+    let mut history = OdometryHistory::default();
     let mut counters = Counters::default();
     let mut in_flight: Option<InFlight> = None;
     let mut prediction = Prediction::default();
     let mut depth_buffer = DepthImage::from_metres(1, 1, vec![0.0]).map_err(|e| e.to_string())?;
-    let mut last_submit = Instant::now() - period;
+    // The node clock when the last frame was submitted.
+    let mut last_submit: Option<f64> = None;
     let mut last_diagnostics = Instant::now();
     let mut last_command: Option<f64> = None;
     let mut last_status: Option<f64> = None;
@@ -234,6 +239,7 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
         while let Ok(Some((m, _))) = odom_sub.take() {
             match convert::pose(&m.pose.pose, "odometry") {
                 Ok(base_to_world) => {
+                    history.push(m.header.stamp.nanos(), base_to_world);
                     odom = Some(Odom {
                         base_to_world,
                         frame_id: m.header.frame_id,
@@ -264,7 +270,9 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
             }
         }
 
-        if in_flight.is_none() && last_submit.elapsed() >= period && navigator.goal().is_some() {
+        let due = now(params, clock)
+            .is_some_and(|t| last_submit.is_none_or(|s| t - s >= period || t < s));
+        if in_flight.is_none() && due && navigator.goal().is_some() {
             if let (Some(ci), Some(o)) = (&info, &odom) {
                 if let Some((colour, depth_msg)) = pairing.take_pair(skew_ns) {
                     let camera_frame = if params.camera_frame.is_empty() {
@@ -289,9 +297,12 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
                             DepthImage::from_metres(1, 1, vec![0.0]).map_err(|e| e.to_string())?,
                         );
                         convert::depth(&depth_msg, &mut depth)?;
-                        let pose =
-                            Pose::from_odometry(o.base_to_world, mount.unwrap_or(fallback_mount))
-                                .map_err(|e| e.to_string())?;
+                        // The pose at the frame's own stamp, not the latest.
+                        let at_frame = history
+                            .at(colour.header.stamp.nanos())
+                            .unwrap_or(o.base_to_world);
+                        let pose = Pose::from_odometry(at_frame, mount.unwrap_or(fallback_mount))
+                            .map_err(|e| e.to_string())?;
                         let view = View {
                             depth: &depth,
                             intrinsics: k,
@@ -315,7 +326,7 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
                     match started {
                         Ok(f) => {
                             in_flight = Some(f);
-                            last_submit = Instant::now();
+                            last_submit = now(params, clock);
                         }
                         Err(e) => malformed("camera", e, &mut counters),
                     }
@@ -347,6 +358,19 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
                                     &f.header,
                                     &prediction.traversability,
                                     prediction.map_size,
+                                ));
+                            }
+                            if params.log_steps {
+                                log(format!(
+                                    "step {}: {} at {:.2} m from the goal, path {} m, latency {:.0} ms",
+                                    counters.plans,
+                                    step.action.name(),
+                                    step.goal_distance_m,
+                                    step.path_world.as_deref().map_or("-".into(), |p| format!(
+                                        "{:.2}",
+                                        embodied_diffusion::navigator::path::path_length(p)
+                                    )),
+                                    counters.last_latency_ms
                                 ));
                             }
                             last_step = Some((step.action, Some(step.goal_distance_m)));

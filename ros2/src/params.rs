@@ -40,9 +40,10 @@ pub struct Params {
     pub camera_to_base: [f32; 6],
     /// The base frame's name (the published path's `frame_id`).
     pub base_frame: String,
-    /// Highest planning rate (Hz); the node also never queues frames: it plans on the
-    /// latest RGB-D pair whenever the engine is free.
-    pub planning_rate_hz: f32,
+    /// Seconds between plans (the navigator's `planning_period_s`: also how much of a path
+    /// must be safe). The node plans on the latest RGB-D pair once this much time has passed
+    /// and the engine is free; it never queues frames.
+    pub planning_period_s: f32,
     /// The largest stamp difference of an RGB and a depth image paired together.
     pub max_pair_skew_s: f32,
     pub seed: u32,
@@ -52,6 +53,8 @@ pub struct Params {
     pub use_sim_time: bool,
     /// The camera's optical frame in TF; empty: the colour images' `frame_id`.
     pub camera_frame: String,
+    /// Log every step (action, distance to the goal, path length, latency) to stderr.
+    pub log_steps: bool,
 }
 
 impl Default for Params {
@@ -81,12 +84,14 @@ impl Default for Params {
             .into(),
             camera_to_base: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0],
             base_frame: "base_link".into(),
-            planning_rate_hz: 10.0,
+            planning_period_s: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
+                .planning_period_s,
             max_pair_skew_s: 0.05,
             seed: 0,
             control_rate_hz: 20.0,
             use_sim_time: false,
             camera_frame: String::new(),
+            log_steps: false,
         }
     }
 }
@@ -112,12 +117,13 @@ const NAMES: &[&str] = &[
     "weights",
     "camera_to_base",
     "base_frame",
-    "planning_rate_hz",
+    "planning_period_s",
     "max_pair_skew_s",
     "seed",
     "control_rate_hz",
     "use_sim_time",
     "camera_frame",
+    "log_steps",
 ];
 
 impl Params {
@@ -162,13 +168,8 @@ impl Params {
                     "a rate above 0 Hz",
                 )?
             }
-            "use_sim_time" => {
-                self.use_sim_time = match value.to_ascii_lowercase().as_str() {
-                    "true" | "1" => true,
-                    "false" | "0" => false,
-                    _ => return Err(number("true or false")),
-                }
-            }
+            "use_sim_time" => self.use_sim_time = boolean(name, value)?,
+            "log_steps" => self.log_steps = boolean(name, value)?,
             "camera_frame" => self.camera_frame = value.trim_start_matches('/').to_string(),
             "embodiment" => self.embodiment = value.to_string(),
             "candidates" => {
@@ -191,12 +192,12 @@ impl Params {
                     .ok_or_else(|| number("six finite numbers [x, y, z, roll, pitch, yaw]"))?;
             }
             "base_frame" => self.base_frame = value.to_string(),
-            "planning_rate_hz" => {
-                self.planning_rate_hz = parsed(
+            "planning_period_s" => {
+                self.planning_period_s = parsed(
                     name,
                     value,
                     |r: &f32| r.is_finite() && *r > 0.0,
-                    "a rate above 0 Hz",
+                    "a positive number of seconds",
                 )?
             }
             "max_pair_skew_s" => {
@@ -238,6 +239,14 @@ fn parsed<T: std::str::FromStr>(
         .ok()
         .filter(ok)
         .ok_or_else(|| format!("parameter {name}: `{value}` is not {what}"))
+}
+
+fn boolean(name: &str, value: &str) -> Result<bool, String> {
+    match value.to_ascii_lowercase().as_str() {
+        "true" | "1" => Ok(true),
+        "false" | "0" => Ok(false),
+        _ => Err(format!("parameter {name}: `{value}` is not true or false")),
+    }
 }
 
 fn topic(name: &str, value: &str) -> Result<String, String> {

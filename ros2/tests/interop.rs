@@ -1,8 +1,8 @@
 //! The node against an independent DDS implementation: Python `cyclonedds` (Cyclone DDS),
 //! bound to the loopback interface, publishes ROS 2 `Image`, `CameraInfo`, `Odometry` and a
 //! goal `PoseStamped` (with a malformed image and a NaN pose among them) and must receive a
-//! `nav_msgs/Path` stamped with one of its images, that frame's traversability image and
-//! the node's diagnostics. The node runs with `ROS_LOCALHOST_ONLY=1` on a domain
+//! `nav_msgs/Path` stamped with one of its images, that frame's traversability image, the
+//! node's diagnostics, velocity commands on `/cmd_vel` and the navigator's status. The node runs with `ROS_LOCALHOST_ONLY=1` on a domain
 //! of its own. The peer waits for discovery matches, not fixed sleeps; the test is bounded.
 //!
 //! The peer's Python: `ED_DDS_PYTHON`, else `target/dds-peer/bin/python` (`.ci/run` makes it:
@@ -121,11 +121,36 @@ fn a_cyclone_dds_peer_gets_a_path_for_its_images() {
         "peer: {result}\nnode log:\n{log}"
     );
     assert_eq!(result["frame_id"], "base_link");
+    // The navigator follows a path ahead of the robot (base x forward), or scans for one:
+    // either way it commands the robot to move; it never only stands still.
     let poses = result["poses"].as_array().unwrap();
-    assert!(!poses.is_empty(), "an empty path: {result}");
-    // The path leads ahead of the robot (base x forward), from near the robot.
-    let last = poses.last().unwrap();
-    assert!(last[0].as_f64().unwrap() > 0.3, "path end {last}");
+    let action = result["status"]["action"]
+        .as_str()
+        .unwrap_or("")
+        .to_string();
+    if poses.is_empty() {
+        assert!(
+            ["scan", "back_off"].contains(&action.as_str()),
+            "an empty path while `{action}`: {result}"
+        );
+    } else {
+        let last = poses.last().unwrap();
+        assert!(last[0].as_f64().unwrap() > 0.3, "path end {last}");
+    }
+    let command = result["largest_command"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no velocity command on /cmd_vel: {result}\nnode log:\n{log}"));
+    let moving: f64 = command.iter().map(|v| v.as_f64().unwrap().abs()).sum();
+    assert!(moving > 0.05, "the robot was told to stand still: {result}");
+    // A ground robot does not slide sideways; the status names the goal 3 m ahead.
+    assert_eq!(command[1].as_f64().unwrap(), 0.0, "{result}");
+    let distance: f64 = result["status"]["goal_distance_m"]
+        .as_str()
+        .unwrap_or("")
+        .parse()
+        .unwrap_or_else(|_| panic!("status {}", result["status"]));
+    assert!((distance - 3.0).abs() < 0.2, "status {}", result["status"]);
+    assert_eq!(result["status"]["goal_reached"], "false");
     // The traversability map of the same frame: 64x64 32FC1 in [0, 1].
     let t = &result["traversability"];
     assert!(

@@ -5,7 +5,8 @@ topics `rt/<name>`, types `<pkg>::msg::dds_::<Type>_`, CDR.
 Usage: peer.py RGB_FILE DEPTH_FILE WIDTH HEIGHT FX CX CY POSE_JSON TIMEOUT_S
 Publishes camera info, odometry, a malformed image and a NaN odometry (which the node must
 skip), then RGB + depth pairs; waits for discovery matches (not sleeps), then for a
-nav_msgs/Path stamped with one of its images. Prints one JSON line with the result.
+nav_msgs/Path stamped with one of its images, the node's velocity commands (/cmd_vel) and
+its navigator status. Prints one JSON line with the result.
 """
 import json
 import math
@@ -184,12 +185,16 @@ def main():
     path_r = DataReader(dp, Topic(dp, "rt/embodied_diffusion/path", Path), qos=reliable)
     trav_r = DataReader(dp, Topic(dp, "rt/embodied_diffusion/traversability", Image), qos=reliable)
     diag_r = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=reliable)
+    cmd_r = DataReader(dp, Topic(dp, "rt/cmd_vel", Twist), qos=reliable)
+    status_r = DataReader(dp, Topic(dp, "rt/embodied_diffusion/status", DiagnosticStatus),
+                          qos=reliable)
 
     # Discovery: every writer matched by the node's reader, the path reader by its writer.
     while time.time() < deadline:
         if all(len(wr.get_matched_subscriptions()) > 0
                for wr in (image_w, depth_w, info_w, odom_w, goal_w)) \
-                and all(len(rd.get_matched_publications()) > 0 for rd in (path_r, trav_r, diag_r)):
+                and all(len(rd.get_matched_publications()) > 0
+                        for rd in (path_r, trav_r, diag_r, cmd_r, status_r)):
             break
         time.sleep(0.05)
     else:
@@ -279,8 +284,24 @@ def main():
         if diag is not None:
             break
         time.sleep(0.02)
+    # Velocity commands (20 Hz) and the navigator's status (2 Hz) after the path: the
+    # largest command, and the last status.
+    commands, status = [], None
+    t_end = time.time() + 3.0
+    while time.time() < t_end:
+        for c in cmd_r.take(50):
+            commands.append([c.linear.x, c.linear.y, c.angular.z])
+        for st in status_r.take(10):
+            status = {kv.key: kv.value for kv in st.values}
+        if status is not None and any(any(v != 0.0 for v in c) for c in commands):
+            break
+        time.sleep(0.02)
     print(json.dumps({
         "ok": True,
+        "commands": len(commands),
+        "largest_command": max(commands, key=lambda c: abs(c[0]) + abs(c[1]) + abs(c[2]),
+                               default=None),
+        "status": status,
         "diagnostics": diag,
         "matched_after_s": matched_after,
         "stamp": got.header.stamp.sec,

@@ -68,6 +68,9 @@ struct Args {
     /// clock starts anyway.
     #[arg(long, default_value_t = 120.0)]
     start_timeout: f32,
+    /// Write the trajectory here (CSV: episode time, x, y, yaw, the command's v_x, v_y, w).
+    #[arg(long)]
+    trace: Option<std::path::PathBuf>,
 }
 
 const CAMERA_FRAME: &str = "camera_color_optical_frame";
@@ -259,6 +262,7 @@ fn run(a: &Args) -> Result<Outcome, String> {
     let mut next_announce = 0.0f64;
     let mut started: Option<f64> = None;
     let wall = Instant::now();
+    let mut trace = String::from("time_s,x,y,yaw,v_x,v_y,w\n");
     let outcome = loop {
         while let Ok(Some((m, _))) = cmd_sub.take() {
             command = Velocity {
@@ -353,6 +357,18 @@ fn run(a: &Args) -> Result<Outcome, String> {
                 Velocity::ZERO
             };
             robot.integrate(v, dt as f32, mobility);
+            if a.trace.is_some() {
+                trace.push_str(&format!(
+                    "{:.2},{:.4},{:.4},{:.4},{:.3},{:.3},{:.3}\n",
+                    t + dt - from,
+                    robot.position.x,
+                    robot.position.y,
+                    robot.yaw,
+                    v.linear.x,
+                    v.linear.y,
+                    v.angular
+                ));
+            }
             if let Some(o) = judge.observe(&s, &robot, &settings) {
                 break (o, t + dt - from);
             }
@@ -366,6 +382,9 @@ fn run(a: &Args) -> Result<Outcome, String> {
             std::thread::sleep(wait);
         }
     };
+    if let Some(path) = &a.trace {
+        std::fs::write(path, trace).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
     // Stop the robot's node from chasing a finished episode.
     let _ = clock_pub.publish(Clock { clock: stamp(t) });
     let name = match outcome.0 {

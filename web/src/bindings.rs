@@ -1,5 +1,10 @@
 //! wasm-bindgen classes: `Planner` (one engine on the browser's WebGPU adapter) and `Plan`
 //! (one inference's maps, waypoints and timing).
+//!
+//! Single-frame by design: a page has a frame and a pose but no depth stream or odometry,
+//! so it gets the network's candidates on the map, not the crate's `Navigator` (obstacle
+//! memory, loop rules, velocity commands). A robot app that runs the navigator in a browser
+//! would hand it depth and odometry from its own bridge; the bindings do not offer that.
 
 use std::cell::RefCell;
 use std::rc::Rc;

@@ -891,3 +891,71 @@ impl Navigator {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The node's route (odometry and the camera's mount) and the evaluation's (the camera
+    /// state) describe the same pose.
+    #[test]
+    fn odometry_and_the_camera_state_give_the_same_pose() {
+        let state = [1.0, 2.0, 0.3, 0.01, 0.12, 0.5];
+        let a = Pose::from_camera_state(state).unwrap();
+        let b = Pose::from_odometry(a.base_to_world, a.camera_to_base).unwrap();
+        for (x, y) in a.camera_state.iter().zip(b.camera_state) {
+            assert!(
+                (x - y).abs() < 1e-5,
+                "{:?} vs {:?}",
+                a.camera_state,
+                b.camera_state
+            );
+        }
+        assert!((a.camera_world() - Vec3::new(1.0, 2.0, 0.3)).length() < 1e-6);
+        let (p, yaw) = a.planar();
+        assert!((p - Vec2::new(1.0, 2.0)).length() < 1e-6 && (yaw - 0.5).abs() < 1e-6);
+        assert!(Pose::from_camera_state([f32::NAN, 0.0, 0.3, 0.0, 0.0, 0.0]).is_err());
+        let skewed = Affine3A::from_cols_array(&[
+            1.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+        ]);
+        let e = Pose::from_odometry(skewed, a.camera_to_base)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("odometry"), "{e}");
+    }
+
+    /// Each step's inference gets the next seed; the goal in plain view on the floor goes
+    /// in as a hint by default and as the goal where the options say so.
+    #[test]
+    fn inference_options_carry_the_goal_rule_and_the_step_seed() {
+        let mut n = Navigator::new(NavigatorOptions {
+            seed: 7,
+            ..NavigatorOptions::for_embodiment("ugv")
+        })
+        .unwrap();
+        let depth = DepthImage::from_metres(16, 16, vec![5.0; 256]).unwrap();
+        let view = View {
+            depth: &depth,
+            intrinsics: Intrinsics {
+                fx: 11.4,
+                fy: 11.4,
+                cx: 7.5,
+                cy: 7.5,
+                width: 16,
+                height: 16,
+            },
+            pose: Pose::from_camera_state([0.0, 0.0, 0.3, 0.0, 0.12, 0.0]).unwrap(),
+        };
+        assert!(n.infer_options(&view, 64).is_err(), "no goal yet");
+        n.set_goal(Vec3::new(3.0, 0.0, 0.0)).unwrap();
+        let o = n.infer_options(&view, 64).unwrap();
+        assert_eq!((o.seed, o.goal, o.candidates, o.steps), (7, None, 4, 20));
+        let hint = o.goal_hint.unwrap();
+        assert!((hint[0] - 31.5).abs() < 1.0, "{hint:?}");
+        n.step_unchecked(&view.pose, None).unwrap();
+        assert_eq!(n.infer_options(&view, 64).unwrap().seed, 8);
+        n.options.goal_use = GoalUse::Exact;
+        let exact = n.infer_options(&view, 64).unwrap();
+        assert_eq!((exact.goal, exact.goal_hint), (Some(hint), None));
+    }
+}
