@@ -3,8 +3,9 @@
 //! `cargo run --release -p embodied-diffusion-eval --example plan_step -- gate 0 ugv [x y yaw]`
 
 use embodied_diffusion::geometry::{camera_to_base_from_state, DepthImage};
-use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};
-use embodied_diffusion_eval::policy::{goal_view, plan_options, visible};
+use embodied_diffusion::navigator::{GoalUse, Navigator, NavigatorOptions, Pose, View};
+use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame};
+use embodied_diffusion_eval::policy::plan_options;
 use embodied_diffusion_eval::world::Scenario;
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
 use embodied_diffusion_scenes::SceneKind;
@@ -30,26 +31,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ..Default::default()
         },
     )?;
-    let (cell, target) = goal_view(s.goal, &pose, &k, 64);
     let depth = DepthImage::from_metres(r.width, r.height, r.depth.clone())?;
-    // PLAN_STEP_GOAL=exact_where_visible: a visible goal is the goal, an occluded one a
-    // hint; else (the method's default) always a hint.
-    let hint = std::env::var("PLAN_STEP_GOAL").as_deref() != Ok("exact_where_visible")
-        || !visible(target, &pose, &k, &depth);
+    // The navigator's goal rule. PLAN_STEP_GOAL=exact_where_visible: a visible goal is the
+    // goal, an occluded one a hint; else (the method's default) always a hint.
+    let mut options = NavigatorOptions::for_body(
+        s.embodiment.name,
+        s.embodiment.mobility,
+        s.embodiment.body_height,
+        s.embodiment.radius,
+    );
+    if std::env::var("PLAN_STEP_GOAL").as_deref() == Ok("exact_where_visible") {
+        options.goal_use = GoalUse::ExactWhereVisible;
+    }
+    let mut navigator = Navigator::new(options)?;
+    navigator.set_goal(s.goal)?;
+    let view = View {
+        depth: &depth,
+        intrinsics: k,
+        pose: Pose::from_camera_state(pose)?,
+    };
+    let o = navigator.infer_options(&view, 64)?;
     let p = engine.infer(
         &Frame::rgb8(r.width, r.height, &r.rgb),
-        &RobotState {
-            pose,
-            embodiment: s.embodiment.name,
-        },
-        &InferOptions {
-            goal: (!hint).then_some(cell.into()),
-            goal_hint: hint.then_some(cell.into()),
-            ..Default::default()
-        },
+        &navigator.robot_state(&view),
+        &o,
     )?;
+    let hint = o.goal_hint.is_some();
+    let cell = o.goal.or(o.goal_hint).unwrap_or_default();
     println!(
-        "start {:?} goal {:?}; cell {cell} (as a hint: {hint}) -> goal cell {:?} (caller's: {})",
+        "start {:?} goal {:?}; cell {cell:?} (as a hint: {hint}) -> goal cell {:?} (caller's: {})",
         s.start, s.goal, p.goal, p.goal_from_caller
     );
     if let Ok(dir) = std::env::var("PLAN_STEP_OUT") {

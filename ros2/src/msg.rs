@@ -110,6 +110,16 @@ pub struct Point {
 
 pub type Vector3 = Point;
 
+impl From<embodied_diffusion::glam::Vec3> for Point {
+    fn from(v: embodied_diffusion::glam::Vec3) -> Point {
+        Point {
+            x: v.x as f64,
+            y: v.y as f64,
+            z: v.z as f64,
+        }
+    }
+}
+
 /// `geometry_msgs/Quaternion`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Quaternion {
@@ -126,6 +136,17 @@ impl Default for Quaternion {
             y: 0.0,
             z: 0.0,
             w: 1.0,
+        }
+    }
+}
+
+impl From<embodied_diffusion::glam::Quat> for Quaternion {
+    fn from(q: embodied_diffusion::glam::Quat) -> Quaternion {
+        Quaternion {
+            x: q.x as f64,
+            y: q.y as f64,
+            z: q.z as f64,
+            w: q.w as f64,
         }
     }
 }

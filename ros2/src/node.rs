@@ -500,11 +500,7 @@ fn poses_along(header: &Header, points: &[Vec3]) -> Vec<PoseStamped> {
             PoseStamped {
                 header: header.clone(),
                 pose: PoseMsg {
-                    position: Point {
-                        x: p.x as f64,
-                        y: p.y as f64,
-                        z: p.z as f64,
-                    },
+                    position: (*p).into(),
                     orientation: Quaternion {
                         x: 0.0,
                         y: 0.0,
@@ -562,15 +558,7 @@ pub fn candidate_markers(header: &Header, plan: &embodied_diffusion::Plan) -> Ma
                 z: 0.0,
             },
             color,
-            points: c
-                .waypoints_base
-                .iter()
-                .map(|p| Point {
-                    x: p.x as f64,
-                    y: p.y as f64,
-                    z: p.z as f64,
-                })
-                .collect(),
+            points: c.waypoints_base.iter().map(|&p| p.into()).collect(),
             ..Default::default()
         });
     }

@@ -74,7 +74,7 @@ impl StaticTree {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::msg::{Header, Quaternion, Transform, TransformStamped};
+    use crate::msg::{Header, Transform, TransformStamped};
     use embodied_diffusion::glam::{Quat, Vec3};
 
     fn stamped(parent: &str, child: &str, t: Vec3, q: Quat) -> TransformStamped {
@@ -85,17 +85,8 @@ mod tests {
             },
             child_frame_id: child.into(),
             transform: Transform {
-                translation: Point {
-                    x: t.x as f64,
-                    y: t.y as f64,
-                    z: t.z as f64,
-                },
-                rotation: Quaternion {
-                    x: q.x as f64,
-                    y: q.y as f64,
-                    z: q.z as f64,
-                    w: q.w as f64,
-                },
+                translation: t.into(),
+                rotation: q.into(),
             },
         }
     }

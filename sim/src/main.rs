@@ -90,23 +90,6 @@ fn stamp(t: f64) -> Time {
     Time::from_nanos((t * 1e9).round() as i64)
 }
 
-fn quaternion(q: Quat) -> Quaternion {
-    Quaternion {
-        x: q.x as f64,
-        y: q.y as f64,
-        z: q.z as f64,
-        w: q.w as f64,
-    }
-}
-
-fn point(v: embodied_diffusion::glam::Vec3) -> Point {
-    Point {
-        x: v.x as f64,
-        y: v.y as f64,
-        z: v.z as f64,
-    }
-}
-
 fn run(a: &Args) -> Result<Outcome, String> {
     let kind = SceneKind::parse(&a.kind).ok_or_else(|| {
         let known: Vec<&str> = SceneKind::ALL.iter().map(|k| k.name()).collect();
@@ -195,8 +178,8 @@ fn run(a: &Args) -> Result<Outcome, String> {
             },
             child_frame_id: CAMERA_FRAME.into(),
             transform: Transform {
-                translation: point(mount_t),
-                rotation: quaternion(mount_rotation),
+                translation: Point::from(mount_t),
+                rotation: Quaternion::from(mount_rotation),
             },
         }],
     };
@@ -206,7 +189,7 @@ fn run(a: &Args) -> Result<Outcome, String> {
             frame_id: "odom".into(),
         },
         pose: Pose {
-            position: point(s.goal),
+            position: Point::from(s.goal),
             orientation: Quaternion::default(),
         },
     };
@@ -309,8 +292,8 @@ fn run(a: &Args) -> Result<Outcome, String> {
             child_frame_id: "base_link".into(),
             pose: PoseWithCovariance {
                 pose: Pose {
-                    position: point(p),
-                    orientation: quaternion(q),
+                    position: Point::from(p),
+                    orientation: Quaternion::from(q),
                 },
                 covariance: [0.0; 36],
             },

@@ -188,6 +188,18 @@ pub fn tracking_point(
     }
 }
 
+/// Whether the robot at `at` has passed the end of `path`: the path's nearest point to it
+/// is the end, and the robot stands more than `tolerance` from it. A plan that arrives
+/// after its frame (inference latency) can end behind a robot that kept moving; turning
+/// back to reach its end would undo the progress, so the path is done instead.
+pub fn passed_end(path: &[Vec2], at: Vec2, tolerance: f32) -> bool {
+    let Some((nearest, vertex_s)) = nearest_on_path(path, at) else {
+        return false;
+    };
+    let length = vertex_s[vertex_s.len() - 1];
+    nearest >= length - 1e-4 && at.distance(path[path.len() - 1]) > tolerance
+}
+
 /// The point `lookahead` metres past the path point nearest to `at`, along the polyline
 /// (x, y); the last point when the path ends sooner. `None` for an empty path.
 pub fn pursuit_point(path: &[Vec2], at: Vec2, lookahead: f32) -> Option<Vec2> {
@@ -368,6 +380,24 @@ mod tests {
         assert!((v.angular - l.turn_rate).abs() < 1e-5);
         let v = turn_toward(Vec2::ZERO, 0.0, -0.01, 0.05, &l);
         assert!((v.angular * 0.05 + 0.01).abs() < 1e-6, "{v:?}");
+    }
+
+    /// Beside the end of a path or past it: done; before it, or at the end: not.
+    #[test]
+    fn a_path_whose_end_the_robot_passed_is_done() {
+        let path = [Vec2::new(0.0, 0.0), Vec2::new(1.0, 0.0)];
+        assert!(!passed_end(&path, Vec2::new(0.5, 0.1), 0.15));
+        assert!(!passed_end(&path, Vec2::new(1.05, 0.0), 0.15), "at the end");
+        assert!(passed_end(&path, Vec2::new(1.5, 0.0), 0.15), "past it");
+        assert!(
+            passed_end(&path, Vec2::new(1.3, 0.4), 0.15),
+            "beside and past"
+        );
+        assert!(
+            !passed_end(&path, Vec2::new(-0.5, 0.0), 0.15),
+            "before the start"
+        );
+        assert!(!passed_end(&[], Vec2::ZERO, 0.15));
     }
 
     #[test]

@@ -215,6 +215,15 @@ impl NavigatorOptions {
         Self::for_body(name, Mobility::of_embodiment(name), 0.4, 0.25)
     }
 
+    /// The checks a path passes before it is followed.
+    pub fn path_checks(&self) -> rules::PathChecks {
+        rules::PathChecks {
+            away_fraction: self.away_fraction,
+            min_path_m: self.min_path_m,
+            cut_turning_back: self.cut_turning_back,
+        }
+    }
+
     /// Checks every option; the error names the field and what it accepts.
     pub fn validate(&self) -> Result<()> {
         let bad = |field: &str, detail: String| Error::InvalidValue {
@@ -699,7 +708,8 @@ impl Navigator {
 
     /// The velocity command for a robot at `position` (world x, y of its base) facing `yaw`
     /// over the next `dt` seconds: tracking the current path, turning toward the scan
-    /// heading, or zero (arrived, no path, or no step yet).
+    /// heading, or zero (arrived, no path, no step yet, or the robot has passed the path's
+    /// end: [`control::passed_end`]).
     pub fn command(&self, position: Vec2, yaw: f32, dt: f32) -> Velocity {
         let mobility = self.plan_options.mobility;
         let l = &self.options.limits;
@@ -707,6 +717,10 @@ impl Navigator {
             return Velocity::ZERO;
         }
         match (&self.path, self.scan_heading) {
+            // Passed its end (the plan came late): wait for the next instead of turning back.
+            (Some(path), _) if control::passed_end(path, position, l.min_lookahead) => {
+                Velocity::ZERO
+            }
             (Some(path), _) => {
                 match control::tracking_point(path, position, self.options.tracking, l) {
                     Some(t) => control::drive_toward(position, yaw, t, dt, mobility, l),
@@ -827,15 +841,17 @@ impl Navigator {
                 self.memory.add(&seen, &to_world);
             }
             let o = &self.options;
+            let checks = o.path_checks();
             if let Some(p) = path.take() {
-                path = to_follow(p, goal, o);
+                path = to_follow(p, goal, &checks);
                 if path.is_none() {
                     action = Action::Scan;
                 }
             }
             if let (None, Some(min), Some(prefix)) = (&path, o.partial_prefix_m, partial.take()) {
                 // The prefix's length as followed, after the cut.
-                if let Some(p) = to_follow(prefix, goal, o).filter(|p| path_length(p) >= min) {
+                if let Some(p) = to_follow(prefix, goal, &checks).filter(|p| path_length(p) >= min)
+                {
                     path = Some(p);
                     action = Action::Partial;
                 }

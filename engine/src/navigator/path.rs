@@ -27,7 +27,7 @@ pub fn path_length(points: &[Vec3]) -> f32 {
 }
 
 /// Cuts a path at its point farthest (horizontally) from its start: the rest leads back
-/// toward where the robot stands ([`super::NavigatorOptions::cut_turning_back`]; a
+/// toward where the robot stands (`NavigatorOptions::cut_turning_back`; a
 /// candidate bent onto a barrier's face can run out along it and back, and following it
 /// returns the robot to where it planned).
 pub fn cut_turning_back(path: &mut Vec<Vec3>) {

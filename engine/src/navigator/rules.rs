@@ -1,40 +1,50 @@
 //! The loop rules that turn the planner's candidates into something a robot can follow:
 //! the final approach to a goal in view, the narrow margin for tight openings, the back-off
 //! from obstacles at the margin, and the checks that reject paths that go nowhere or away.
-//! Each is measured in closed loop (eval/RESULTS.md); each is a [`super::NavigatorOptions`]
-//! field that turns it off.
+//! Each is measured in closed loop (eval/RESULTS.md); each is a navigator option
+//! (`NavigatorOptions`) that turns it off.
 
 use glam::{Affine3A, Vec2, Vec3};
 
 use super::path::{cut_turning_back, leads_away, path_length};
-use super::NavigatorOptions;
 use crate::error::Result;
 use crate::geometry::{
     camera_to_world, score_path, DepthImage, DepthRange, Intrinsics, Mobility, PlanOptions,
     ScoreOptions,
 };
 
-/// Whether the navigator follows a path: not one that leads away from the goal
-/// ([`NavigatorOptions::away_fraction`]), nor one shorter than
-/// [`NavigatorOptions::min_path_m`] (at a barrier the candidates can collapse onto the
-/// robot, and following them holds it there).
-pub fn followable(path: &[Vec3], goal: Vec3, o: &NavigatorOptions) -> bool {
-    let away = o.away_fraction.is_some_and(|f| leads_away(path, goal, f));
-    !away && path_length(path) >= o.min_path_m
+/// The checks a path passes before it is followed (the navigator's options of the same
+/// names, `NavigatorOptions`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathChecks {
+    /// A path whose end is farther from the goal than its start by more than this fraction
+    /// of its length leads away; `None`: no such check.
+    pub away_fraction: Option<f32>,
+    /// A path shorter than this (metres) goes nowhere.
+    pub min_path_m: f32,
+    /// Cut a path where it turns back before it is judged.
+    pub cut_turning_back: bool,
 }
 
-/// What the navigator follows of a planner's path: the path cut where it turns back
-/// ([`NavigatorOptions::cut_turning_back`]), if that is [`followable`]; `None`: the robot
-/// scans.
-pub fn to_follow(mut path: Vec<Vec3>, goal: Vec3, o: &NavigatorOptions) -> Option<Vec<Vec3>> {
-    if o.cut_turning_back {
+/// Whether the navigator follows a path: not one that leads away from the goal, nor one
+/// shorter than the minimum (at a barrier the candidates can collapse onto the robot, and
+/// following them holds it there).
+pub fn followable(path: &[Vec3], goal: Vec3, c: &PathChecks) -> bool {
+    let away = c.away_fraction.is_some_and(|f| leads_away(path, goal, f));
+    !away && path_length(path) >= c.min_path_m
+}
+
+/// What the navigator follows of a planner's path: the path cut where it turns back (where
+/// the checks say so), if that is [`followable`]; `None`: the robot scans.
+pub fn to_follow(mut path: Vec<Vec3>, goal: Vec3, c: &PathChecks) -> Option<Vec<Vec3>> {
+    if c.cut_turning_back {
         cut_turning_back(&mut path);
     }
-    followable(&path, goal, o).then_some(path)
+    followable(&path, goal, c).then_some(path)
 }
 
 /// Whether the scan's sweep starts again from its first heading: once the robot stands
-/// `reset_m` or more from where the sweep began ([`NavigatorOptions::sweep_reset_m`]), or,
+/// `reset_m` or more from where the sweep began (`NavigatorOptions::sweep_reset_m`), or,
 /// at `reset_m` 0, whenever a path is usable.
 pub fn sweep_restarts(from: Option<Vec2>, here: Vec2, usable: bool, reset_m: f32) -> bool {
     if reset_m > 0.0 {
@@ -93,7 +103,7 @@ pub fn goal_at_body(goal: Vec3, mobility: Mobility, floor_z: f32, camera_z: f32)
     }
 }
 
-/// The final approach ([`NavigatorOptions::final_approach_m`]): the straight segment from
+/// The final approach (`NavigatorOptions::final_approach_m`): the straight segment from
 /// `origin` (base frame: where paths start) to `goal_base`, when the body keeps
 /// `options`' safety margin along all of it from every point of `obstacles` (base frame:
 /// the frame's obstacle points and what earlier frames saw). The caller checks reach and
@@ -116,7 +126,7 @@ pub fn approach_is_clear(
 /// prefix to its end stands right at the margin, not inside it.
 pub const BACK_OFF_BEYOND_M: f32 = 0.15;
 
-/// The recovery ([`NavigatorOptions::back_off`]): where a robot standing within
+/// The recovery (`NavigatorOptions::back_off`): where a robot standing within
 /// [`BACK_OFF_BEYOND_M`] of its safety margin (body radius + margin of `score`), or inside
 /// it, retreats to: straight and horizontally away from the obstacle points within that
 /// band (each weighted by how far inside it is), until the nearest is the band's width
@@ -172,7 +182,7 @@ mod tests {
     /// toward the goal is, one leading back is not; without the minimum the short one is.
     #[test]
     fn short_and_away_paths_are_not_followed() {
-        let o = NavigatorOptions::for_embodiment("ugv");
+        let o = crate::navigator::NavigatorOptions::for_embodiment("ugv").path_checks();
         let goal = Vec3::new(5.0, 0.0, 0.0);
         let ahead = |l: f32| vec![Vec3::ZERO, Vec3::new(l * 0.6, l * 0.8, 0.0)];
         assert!(followable(&ahead(1.0), goal, &o));
@@ -183,9 +193,9 @@ mod tests {
             goal,
             &o
         ));
-        let every = NavigatorOptions {
+        let every = PathChecks {
             min_path_m: 0.0,
-            ..o.clone()
+            ..o
         };
         assert!(followable(&ahead(0.05), goal, &every));
     }
