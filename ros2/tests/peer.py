@@ -286,9 +286,11 @@ def main():
         time.sleep(0.02)
     # Velocity commands (20 Hz) and the navigator's status (2 Hz) after the path: the
     # largest command, and the last status.
+    # Odometry keeps coming (the node stops a robot whose odometry is older than 0.5 s).
     commands, status = [], None
     t_end = time.time() + 3.0
     while time.time() < t_end:
+        odom_w.write(odometry(x))
         for c in cmd_r.take(50):
             commands.append([c.linear.x, c.linear.y, c.angular.z])
         for st in status_r.take(10):

@@ -1,6 +1,11 @@
 //! Closed loop over ROS 2: the node (`embodied-diffusion-ros2`) and the simulator as two
-//! processes on DDS (loopback, a domain of their own), at real-time factor 1 with the node's
-//! real inference latency. One corridor episode per embodiment must reach the goal.
+//! processes on DDS (loopback, a domain of their own), with the node's real inference
+//! latency (no lockstep). One corridor episode per embodiment must reach the goal.
+//!
+//! The test build infers about 4x slower than a release build (4.2 s against 1.0 s per
+//! inference on the project's 2-core machine), so the simulator runs at a quarter of real
+//! time: the latency in simulated seconds is then about a release build's at real time,
+//! the regime `sim/suite.sh` measures (eval/RESULTS.md).
 //!
 //! The node's binary is the ros2 package's; `cargo test --workspace` builds it beside this
 //! package's (a lone `cargo test -p embodied-diffusion-sim` needs
@@ -9,6 +14,9 @@
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+/// Simulated seconds per wall second (see the module documentation).
+const REAL_TIME_FACTOR: &str = if cfg!(debug_assertions) { "0.25" } else { "1" };
 
 fn node_binary() -> PathBuf {
     let sim = PathBuf::from(env!("CARGO_BIN_EXE_embodied-diffusion-sim"));
@@ -60,6 +68,8 @@ fn episode(kind: &str, seed: u64, embodiment: &str, domain: u32) -> (bool, Strin
             embodiment,
             "--start-timeout",
             "300",
+            "--real-time-factor",
+            REAL_TIME_FACTOR,
         ])
         .env("ROS_LOCALHOST_ONLY", "1")
         .env("ROS_DOMAIN_ID", &domain)
