@@ -3,9 +3,10 @@
 //! latency (no lockstep). One corridor episode per embodiment must reach the goal.
 //!
 //! The test build infers about 4x slower than a release build (4.2 s against 1.0 s per
-//! inference on the project's 2-core machine), so the simulator runs at a quarter of real
-//! time: the latency in simulated seconds is then about a release build's at real time,
-//! the regime `sim/suite.sh` measures (eval/RESULTS.md).
+//! inference on the project's 2-core AVX-512 machine; AVX2-only machines are slower), so
+//! the simulator runs at a fifth of real time: the latency in simulated seconds is then
+//! about a release build's at real time, the regime `sim/suite.sh` measures
+//! (eval/RESULTS.md).
 //!
 //! The node's binary is the ros2 package's; `cargo test --workspace` builds it beside this
 //! package's (a lone `cargo test -p embodied-diffusion-sim` needs
@@ -16,7 +17,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Simulated seconds per wall second (see the module documentation).
-const REAL_TIME_FACTOR: &str = if cfg!(debug_assertions) { "0.25" } else { "1" };
+const REAL_TIME_FACTOR: &str = if cfg!(debug_assertions) { "0.2" } else { "1" };
 
 fn node_binary() -> PathBuf {
     let sim = PathBuf::from(env!("CARGO_BIN_EXE_embodied-diffusion-sim"));
