@@ -99,17 +99,16 @@ mod tests {
             position: Vec3::new(0.0, 0.0, 1.2),
             yaw: 0.0,
         };
-        let v = drive_toward(
-            Vec2::ZERO,
-            0.0,
-            Vec2::new(0.0, 5.0),
-            0.1,
-            Mobility::Aerial,
-            &l,
-        );
+        // Facing +y, a command along the base frame's -y: the world's +x.
+        p.yaw = std::f32::consts::FRAC_PI_2;
+        let v = Velocity {
+            linear: Vec2::new(0.0, -l.speed),
+            angular: -l.turn_rate,
+        };
         p.integrate(v, 0.1, Mobility::Aerial);
-        assert!((p.position.y - l.speed * 0.1).abs() < 1e-5 && p.position.x.abs() < 1e-6);
-        assert!((p.yaw - l.turn_rate * 0.1).abs() < 1e-5);
+        assert!((p.position.x - l.speed * 0.1).abs() < 1e-5 && p.position.y.abs() < 1e-6);
+        assert!((p.yaw - (std::f32::consts::FRAC_PI_2 - l.turn_rate * 0.1)).abs() < 1e-5);
+        p.yaw = 0.2;
         assert_eq!(p.position.z, 1.2);
         let before = p.position;
         p.integrate(

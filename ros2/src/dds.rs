@@ -79,26 +79,24 @@ pub fn ros_topic(
         .map_err(|e| format!("topic {topic}: {e:?}"))
 }
 
+/// A best-effort subscription ([`SENSOR_QOS`]) to `topic` of type `package/kind`.
 pub fn subscribe<M: DeserializeOwned + 'static>(
     node: &mut Node,
     topic: &str,
     package: &str,
     kind: &str,
 ) -> Result<Subscription<M>, String> {
-    let t = ros_topic(node, topic, package, kind, &SENSOR_QOS)?;
-    node.create_subscription::<M>(&t, Some(SENSOR_QOS))
-        .map_err(|e| format!("subscribing to {topic}: {e:?}"))
+    subscribe_with(node, topic, package, kind, SENSOR_QOS)
 }
 
+/// A reliable publisher ([`OUTPUT_QOS`]) on `topic` of type `package/kind`.
 pub fn advertise<M: Serialize>(
     node: &mut Node,
     topic: &str,
     package: &str,
     kind: &str,
 ) -> Result<Publisher<M>, String> {
-    let t = ros_topic(node, topic, package, kind, &OUTPUT_QOS)?;
-    node.create_publisher::<M>(&t, Some(OUTPUT_QOS))
-        .map_err(|e| format!("publishing {topic}: {e:?}"))
+    advertise_with(node, topic, package, kind, OUTPUT_QOS)
 }
 
 /// Latched topics (`/tf_static`, a goal): reliable and transient-local, so that a
