@@ -204,7 +204,8 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
     let mut counters = Counters::default();
     let mut in_flight: Option<InFlight> = None;
     let mut prediction = Prediction::default();
-    let mut depth_buffer = DepthImage::from_metres(1, 1, vec![0.0]).map_err(|e| e.to_string())?;
+    // The depth of the frame in flight, reused from plan to plan.
+    let mut depth_buffer: Option<DepthImage> = None;
     // The node clock when the last frame was submitted.
     let mut last_submit: Option<f64> = None;
     let mut last_diagnostics = Instant::now();
@@ -292,10 +293,11 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
                     let started = (|| -> Result<InFlight, String> {
                         let frame = convert::frame(&colour)?;
                         let k = convert::intrinsics(ci, frame.layout.width, frame.layout.height)?;
-                        let mut depth = std::mem::replace(
-                            &mut depth_buffer,
-                            DepthImage::from_metres(1, 1, vec![0.0]).map_err(|e| e.to_string())?,
-                        );
+                        let mut depth = match depth_buffer.take() {
+                            Some(d) => d,
+                            None => DepthImage::from_metres(1, 1, vec![0.0])
+                                .map_err(|e| e.to_string())?,
+                        };
                         convert::depth(&depth_msg, &mut depth)?;
                         // The pose at the frame's own stamp, not the latest.
                         let at_frame = history
@@ -378,7 +380,7 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
                         }
                         Err(e) => malformed("depth", e.to_string(), &mut counters),
                     }
-                    depth_buffer = f.depth;
+                    depth_buffer = Some(f.depth);
                 }
                 Err(e) => log(format!("inference failed: {e}")),
             }
@@ -391,12 +393,7 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
                 let fresh = odom.as_ref().filter(|o| t - o.at <= ODOMETRY_TIMEOUT_S);
                 let (v, here) = match fresh {
                     Some(o) => {
-                        let pose = Pose {
-                            camera_state: [0.0; 6],
-                            base_to_world: o.base_to_world,
-                            camera_to_base: fallback_mount,
-                        };
-                        let (p, yaw) = pose.planar();
+                        let (p, yaw) = Pose::planar_of(&o.base_to_world);
                         (navigator.command(p, yaw, control_period as f32), Some(p))
                     }
                     None => (Velocity::ZERO, None),

@@ -100,7 +100,18 @@ fn node_and_simulator_reach_the_goal_over_dds_for_both_embodiments() {
     let base = 60 + std::process::id() % 50;
     // One after the other: each episode has both cores, as it would on a robot.
     for (i, embodiment) in ["ugv", "uav"].into_iter().enumerate() {
-        let (ok, last, log) = episode("corridor", 0, embodiment, base + i as u32);
+        // Real time and real latency make an episode depend on scheduling (one of three
+        // local runs of this test failed); a second try, on a fresh domain, tells a slow
+        // moment from a navigator that does not reach the goal. The first failure is logged.
+        let mut attempt = episode("corridor", 0, embodiment, base + i as u32);
+        if !(attempt.0 && attempt.1.starts_with("success")) {
+            eprintln!(
+                "{embodiment}: first try failed ({}), trying once more",
+                attempt.1
+            );
+            attempt = episode("corridor", 0, embodiment, base + 10 + i as u32);
+        }
+        let (ok, last, log) = attempt;
         assert!(
             ok && last.starts_with("success"),
             "{embodiment}: {last}\nnode log:\n{log}"

@@ -323,9 +323,15 @@ impl Pose {
 
     /// The base frame's position and heading in the world (x, y, yaw).
     pub fn planar(&self) -> (Vec2, f32) {
-        let x = self.base_to_world.matrix3.x_axis;
+        Self::planar_of(&self.base_to_world)
+    }
+
+    /// The position and heading (x, y, yaw) of a base-to-world transform, as
+    /// [`Navigator::command`] takes them from odometry.
+    pub fn planar_of(base_to_world: &Affine3A) -> (Vec2, f32) {
+        let x = base_to_world.matrix3.x_axis;
         (
-            Vec3::from(self.base_to_world.translation).truncate(),
+            Vec3::from(base_to_world.translation).truncate(),
             x.y.atan2(x.x),
         )
     }
@@ -589,7 +595,7 @@ impl Navigator {
     /// [`Navigator::step_predicted`]. At the goal it returns [`Action::Arrived`] without
     /// inferring.
     pub fn step(&mut self, engine: &mut Engine, frame: &Frame, view: &View) -> Result<Step> {
-        if let Some(arrived) = self.arrival(view)? {
+        if let Some(arrived) = self.arrival(&view.pose)? {
             return Ok(arrived);
         }
         let map = engine.network().config.student.map_size;
@@ -602,7 +608,7 @@ impl Navigator {
     /// [`Navigator::infer_options`]): lift and score the candidates among what the robot
     /// remembers, then the rules.
     pub fn step_predicted(&mut self, view: &View, prediction: &Prediction) -> Result<Step> {
-        if let Some(arrived) = self.arrival(view)? {
+        if let Some(arrived) = self.arrival(&view.pose)? {
             return Ok(arrived);
         }
         let goal = self.goal_or_error()?;
@@ -667,43 +673,30 @@ impl Navigator {
             inference_ms: Some(prediction.timings.inference_ms),
             plan: Some(plan),
         };
-        self.conclude(view, proposal, &remembered, true)
+        self.conclude(&view.pose, Some(view), proposal, &remembered)
     }
 
     /// One step on another planner's proposal (a baseline in the same loop): the same rules,
     /// memory and scan as the diffusion model's.
     pub fn step_proposed(&mut self, view: &View, proposal: Proposal) -> Result<Step> {
-        if let Some(arrived) = self.arrival(view)? {
+        if let Some(arrived) = self.arrival(&view.pose)? {
             return Ok(arrived);
         }
         let remembered = self.remembered(view);
-        self.conclude(view, proposal, &remembered, true)
+        self.conclude(&view.pose, Some(view), proposal, &remembered)
     }
 
     /// One step that follows `path` (world) as given, without the rules or the memory: for
     /// references that know the scene (an oracle, a straight line). `None`: scan.
     pub fn step_unchecked(&mut self, pose: &Pose, path: Option<Vec<Vec3>>) -> Result<Step> {
+        if let Some(arrived) = self.arrival(pose)? {
+            return Ok(arrived);
+        }
         let proposal = Proposal {
             path,
             ..Default::default()
         };
-        let depth = DepthImage::from_metres(1, 1, vec![0.0])?;
-        let view = View {
-            depth: &depth,
-            intrinsics: Intrinsics {
-                fx: 1.0,
-                fy: 1.0,
-                cx: 0.0,
-                cy: 0.0,
-                width: 1,
-                height: 1,
-            },
-            pose: *pose,
-        };
-        if let Some(arrived) = self.arrival(&view)? {
-            return Ok(arrived);
-        }
-        self.conclude(&view, proposal, &[], false)
+        self.conclude(pose, None, proposal, &[])
     }
 
     /// The velocity command for a robot at `position` (world x, y of its base) facing `yaw`
@@ -744,9 +737,9 @@ impl Navigator {
     }
 
     /// [`Action::Arrived`] when the robot stands within the goal radius.
-    fn arrival(&mut self, view: &View) -> Result<Option<Step>> {
+    fn arrival(&mut self, pose: &Pose) -> Result<Option<Step>> {
         let goal = self.goal_or_error()?;
-        let here = view.pose.camera_world().truncate();
+        let here = pose.camera_world().truncate();
         if !self.arrived_at(here) {
             return Ok(None);
         }
@@ -795,19 +788,19 @@ impl Navigator {
         Ok(clear.then(|| vec![camera, goal]))
     }
 
-    /// The rules on a proposal (`rules` false: followed as given), then the scan's
-    /// bookkeeping; sets what the controller follows.
+    /// The rules on a proposal for the frame of `view` (`None`: followed as given), then
+    /// the scan's bookkeeping; sets what the controller follows.
     fn conclude(
         &mut self,
-        view: &View,
+        pose: &Pose,
+        view: Option<&View>,
         proposal: Proposal,
         remembered: &[Vec3],
-        rules: bool,
     ) -> Result<Step> {
         let goal = self.goal_or_error()?;
         let o = &self.options;
-        let to_world = view.pose.base_to_world;
-        let camera = view.pose.camera_world();
+        let to_world = pose.base_to_world;
+        let camera = pose.camera_world();
         let Proposal {
             mut path,
             candidates,
@@ -821,7 +814,7 @@ impl Navigator {
         } else {
             Action::Scan
         };
-        if rules {
+        if let Some(view) = view {
             // This frame's obstacle points, computed once for the memory, the approach and
             // the recovery.
             let seen = point_cloud(
