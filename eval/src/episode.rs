@@ -7,7 +7,7 @@
 
 use embodied_diffusion::navigator::path::path_length;
 use embodied_diffusion::navigator::{CandidateNote, Navigator};
-use embodied_diffusion::Engine;
+use embodied_diffusion::{Engine, Velocity};
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
@@ -17,6 +17,7 @@ pub use embodied_diffusion::Action;
 
 use crate::policy::{Observation, PolicySpec};
 use crate::robot::RobotPose;
+use crate::sensors::Sensors;
 use crate::suite::Settings;
 use crate::world::{clearance, Scenario};
 use crate::Error;
@@ -162,29 +163,70 @@ pub fn run_episode(
     let mut replan_log = Vec::new();
     let goal_xy = s.goal.truncate();
     let mut outcome = Outcome::Timeout;
+    // The navigator knows only what the sensors give it: the degraded frame and the pose
+    // odometry reports (the true ones with every model off); the world judges the truth.
+    let mut sensors = Sensors::new(
+        settings.sensor_models(),
+        s.seed ^ ((s.embodiment.index() as u64) << 32),
+        s.start,
+    );
+    let latency_steps = (sensors.latency_s() / dt).round() as usize;
+    let mut velocity = Velocity::default();
+    // One integration step under the navigator's command; the outcome if it ended.
+    let drive = |robot: &mut RobotPose,
+                 navigator: &mut Navigator,
+                 sensors: &mut Sensors,
+                 judge: &mut Judge,
+                 velocity: &mut Velocity| {
+        let believed = sensors.odometry();
+        *velocity = navigator.command(believed.position.truncate(), believed.yaw, dt);
+        let before = *robot;
+        robot.integrate(*velocity, dt, mobility);
+        sensors.moved(&before, robot);
+        judge.observe(s, robot, settings)
+    };
     'episode: while step < limit_steps {
+        let taken = step;
+        let believed = sensors.odometry();
         // Only the perception policies look (the references know the scene).
         let obs = policy.perceives().then(|| {
-            let pose = robot.camera_state(pitch);
+            let mut frame = render(&s.scene, &robot.camera_state(pitch), &k);
+            sensors.degrade(&mut frame, &k, velocity);
             Observation {
-                pose,
-                render: render(&s.scene, &pose, &k),
+                pose: believed.camera_state(pitch),
+                render: frame,
                 intrinsics: k,
             }
         });
+        let seen_at = robot;
+        // Latency: the robot goes on along its previous path while the plan is computed.
+        let decided = (step + latency_steps).min(limit_steps);
+        while step < decided {
+            step += 1;
+            if let Some(o) = drive(
+                &mut robot,
+                &mut navigator,
+                &mut sensors,
+                &mut judge,
+                &mut velocity,
+            ) {
+                outcome = o;
+                break 'episode;
+            }
+        }
         let d = crate::policy::step(
             policy,
             &mut navigator,
             engine.as_deref_mut(),
             s,
-            &robot,
+            &believed,
             obs.as_ref(),
         )?;
         replan_log.push(Replan {
-            time_s: step as f32 * dt,
-            position: robot.position,
-            yaw: robot.yaw,
-            goal_distance_m: robot.position.truncate().distance(goal_xy),
+            time_s: taken as f32 * dt,
+            position: seen_at.position,
+            yaw: seen_at.yaw,
+            goal_distance_m: seen_at.position.truncate().distance(goal_xy),
             candidates: d.notes.clone(),
             action: d.action,
             path_m: d.path_world.as_deref().map(path_length),
@@ -196,17 +238,21 @@ pub fn run_episode(
         no_path += !d.usable() as usize;
         if snapshots.len() < settings.snapshots {
             snapshots.push(Snapshot {
-                at: robot.position,
+                at: seen_at.position,
                 candidates: d.candidates,
                 chosen: d.path_world,
             });
         }
-        let period_end = (step + period_steps).min(limit_steps);
+        let period_end = (taken + period_steps).min(limit_steps).max(step);
         while step < period_end {
-            let v = navigator.command(robot.position.truncate(), robot.yaw, dt);
-            robot.integrate(v, dt, mobility);
             step += 1;
-            if let Some(o) = judge.observe(s, &robot, settings) {
+            if let Some(o) = drive(
+                &mut robot,
+                &mut navigator,
+                &mut sensors,
+                &mut judge,
+                &mut velocity,
+            ) {
                 outcome = o;
                 break 'episode;
             }
@@ -314,5 +360,43 @@ mod tests {
             r.path_length_m
         );
         assert!(r.safe_fraction > 0.5 && r.time_s > 0.0);
+    }
+
+    /// Latency: the first plan arrives `latency.seconds` after its frame, and until then
+    /// the robot (with no path yet) stands; later plans start from where the robot got to
+    /// meanwhile, the replan log keeping where each frame was taken.
+    #[test]
+    fn latency_delays_each_plan_by_its_seconds() {
+        let empty = |latency: Option<f32>| {
+            let r = Scenario::new("R", SceneKind::Room, 1, "ugv").unwrap();
+            let s = Scenario {
+                scene: embodied_diffusion_scenes::Scene {
+                    solids: vec![],
+                    ..r.scene.clone()
+                },
+                ..r
+            };
+            let settings = Settings {
+                frame_size: 32,
+                latency: latency.map(|seconds| {
+                    crate::sensors::Switch::With(crate::sensors::Latency { seconds })
+                }),
+                ..Settings::default()
+            };
+            (run_episode(&s, &straight(), None, &settings).unwrap(), s)
+        };
+        let (now, s) = empty(None);
+        let (late, _) = empty(Some(1.0));
+        assert_eq!(late.outcome, Outcome::Success);
+        // 20 steps of 0.05 s: standing without latency would be a stuck robot.
+        assert!(now.trace[20].distance(s.start.position) > 0.1);
+        assert_eq!(
+            late.trace[20], s.start.position,
+            "moved before the first plan"
+        );
+        assert!(late.trace[21].distance(s.start.position) > 0.0);
+        assert!(late.time_s > now.time_s);
+        let second = &late.replan_log[1];
+        assert_eq!(second.time_s, Settings::default().planning_period_s);
     }
 }

@@ -8,6 +8,8 @@
 //! - [`world`]: one scenario's scene, start and goal, and obstacle clearance;
 //! - [`robot`]: the unicycle (ugv) and holonomic (uav) models that integrate the
 //!   navigator's velocity commands;
+//! - [`sensors`]: depth noise, range and dropout, colour noise and blur, odometry drift and
+//!   latency, each off by default (`"sensors": "realistic"` turns them on);
 //! - [`oracle`]: A* on the true geometry, the check that a suite is passable;
 //! - [`policy`]: which planner proposes (the diffusion model through the navigator, the
 //!   baselines: potential field on the teacher map, straight line, oracle);
@@ -20,6 +22,7 @@ pub mod oracle;
 pub mod policy;
 pub mod report;
 pub mod robot;
+pub mod sensors;
 pub mod suite;
 pub mod world;
 

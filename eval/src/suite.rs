@@ -6,13 +6,17 @@
 
 use std::path::Path;
 
-use embodied_diffusion::navigator::NavigatorOptions;
+use embodied_diffusion::navigator::{NavigatorOptions, SeenOptions};
 use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::{Embodiment, SceneKind};
 use serde::{Deserialize, Serialize};
 
 use crate::episode::{run_episode, EpisodeResult};
 use crate::policy::PolicySpec;
+use crate::sensors::{
+    ColourModel, DepthDropout, DepthNoise, DepthRange, Latency, OdometryDrift, SensorModels,
+    SensorPreset, Switch,
+};
 use crate::world::Scenario;
 use crate::Error;
 
@@ -32,6 +36,11 @@ pub struct Settings {
     pub time_limit_factor: f32,
     /// Success: the body centre within this horizontal distance of the goal.
     pub goal_radius_m: f32,
+    /// The navigator declares arrival and stops within this distance of the goal by its
+    /// own pose (odometry); `null`: `goal_radius_m`. Under odometry drift a robot that
+    /// stops on entering the success radius by its estimate is outside it about half the
+    /// time; arriving within a smaller radius leaves room for the drift.
+    pub arrival_radius_m: Option<f32>,
     /// Safe_min / Safe_max count trajectory points whose body surface keeps this margin.
     pub safe_margin_m: f32,
     /// Planning steps per episode kept for the plots.
@@ -93,6 +102,21 @@ pub struct Settings {
     /// barrier's face ran out along it and back, and a 0.25 m path of that shape moved the
     /// drone nowhere. False: followed whole.
     pub cut_turning_back: bool,
+    /// A perception policy's path is cut where the body would enter space no frame has
+    /// seen, and the robot turns to look along a path cut short
+    /// ([`embodied_diffusion::navigator::SeenSpace`]). False: unseen space counts as free.
+    pub seen_space: bool,
+    /// Sensor and timing models ([`crate::sensors`]): `"perfect"` (the default: exact
+    /// depth, the true pose, no delay) or `"realistic"` (every model below on at its
+    /// typical values). Each model's own field overrides the preset: `true` (typical
+    /// values), `false` (off) or an object of its fields.
+    pub sensors: SensorPreset,
+    pub depth_noise: Option<Switch<DepthNoise>>,
+    pub depth_range: Option<Switch<DepthRange>>,
+    pub depth_dropout: Option<Switch<DepthDropout>>,
+    pub colour: Option<Switch<ColourModel>>,
+    pub odometry_drift: Option<Switch<OdometryDrift>>,
+    pub latency: Option<Switch<Latency>>,
 }
 
 /// How the controller follows its path (the navigator's).
@@ -110,6 +134,7 @@ impl Default for Settings {
             time_limit_s: None,
             time_limit_factor: 3.0,
             goal_radius_m: n.goal_radius_m,
+            arrival_radius_m: None,
             safe_margin_m: 0.2,
             snapshots: 4,
             tracking: n.tracking,
@@ -124,11 +149,32 @@ impl Default for Settings {
             narrow_margin_m: n.narrow_margin_m,
             sweep_reset_m: n.sweep_reset_m,
             cut_turning_back: n.cut_turning_back,
+            seen_space: n.seen_space.is_some(),
+            sensors: SensorPreset::Perfect,
+            depth_noise: None,
+            depth_range: None,
+            depth_dropout: None,
+            colour: None,
+            odometry_drift: None,
+            latency: None,
         }
     }
 }
 
 impl Settings {
+    /// The sensor and timing models in effect: the preset, then each model's own field.
+    pub fn sensor_models(&self) -> SensorModels {
+        SensorModels::resolve(
+            self.sensors,
+            &self.depth_noise,
+            &self.depth_range,
+            &self.depth_dropout,
+            &self.colour,
+            &self.odometry_drift,
+            &self.latency,
+        )
+    }
+
     /// The episode's time limit (seconds): `time_limit_s`, else `time_limit_factor` x the
     /// straight distance at `speed` + 10 s.
     pub fn time_limit(&self, s: &Scenario, speed: f32) -> f32 {
@@ -148,7 +194,7 @@ impl Settings {
         }
         o.seed = (s.seed as u32).wrapping_mul(7919);
         o.planning_period_s = st.planning_period_s;
-        o.goal_radius_m = st.goal_radius_m;
+        o.goal_radius_m = st.arrival_radius_m.unwrap_or(st.goal_radius_m);
         o.final_approach_m = st.final_approach_m;
         o.away_fraction = st.away_fraction;
         o.obstacle_memory = st.obstacle_memory;
@@ -156,6 +202,9 @@ impl Settings {
         o.min_path_m = st.min_path_m;
         o.sweep_reset_m = st.sweep_reset_m;
         o.cut_turning_back = st.cut_turning_back;
+        o.seen_space = st
+            .seen_space
+            .then(|| SeenOptions::for_body(e.mobility, e.body_height));
         o.back_off = st.back_off;
         o.partial_prefix_m = st.partial_prefix_m;
         o.tracking = st.tracking;
@@ -292,11 +341,17 @@ impl Suite {
                 "settings.narrow_margin_m = {m} must be a distance >= 0 (metres) or null"
             )));
         }
+        if let Some(m) = st.arrival_radius_m.filter(|&m| !(m.is_finite() && m > 0.0)) {
+            return Err(Error(format!(
+                "settings.arrival_radius_m = {m} must be a positive distance (metres) or null"
+            )));
+        }
         if let Some(m) = st.partial_prefix_m.filter(|&m| !(m.is_finite() && m > 0.0)) {
             return Err(Error(format!(
                 "settings.partial_prefix_m = {m} must be a positive distance (metres) or null"
             )));
         }
+        st.sensor_models().validate(st.planning_period_s)?;
         Ok(())
     }
 
@@ -356,7 +411,10 @@ mod tests {
     fn shipped_suites_parse_and_bad_ones_say_what_is_wrong() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("suites");
         let mut shipped = 0;
-        for entry in std::fs::read_dir(&dir).unwrap() {
+        let files = std::fs::read_dir(&dir)
+            .unwrap()
+            .chain(std::fs::read_dir(dir.join("sensors")).unwrap());
+        for entry in files {
             let path = entry.unwrap().path();
             if path.extension().is_some_and(|e| e == "json") {
                 let s = Suite::load(&path).unwrap_or_else(|e| panic!("{}: {e:?}", path.display()));
@@ -447,5 +505,26 @@ mod tests {
         let some = Suite::from_json(&setting("partial_prefix_m", "0.3"), "t").unwrap();
         assert_eq!(some.settings.partial_prefix_m, Some(0.3));
         assert!(err(&setting("partial_prefix_m", "0")).contains("partial_prefix_m"));
+        // Sensor models: the preset, a model's own fields beside it, errors naming the field.
+        let real = Suite::from_json(&setting("sensors", r#""realistic""#), "t").unwrap();
+        let m = real.settings.sensor_models();
+        assert!(m.depth_noise.is_some() && m.latency.is_some(), "{m:?}");
+        assert!(!Settings::default().sensor_models().any());
+        let tuned = Suite::from_json(
+            &base.replace(
+                r#""name":"x","#,
+                r#""name":"x","settings":{"sensors":"realistic","depth_noise":{"a_per_m":0.02},"latency":false},"#,
+            ),
+            "t",
+        )
+        .unwrap()
+        .settings
+        .sensor_models();
+        assert_eq!(tuned.depth_noise.unwrap().a_per_m, 0.02);
+        assert_eq!(tuned.latency, None);
+        assert!(tuned.odometry_drift.is_some());
+        assert!(err(&setting("latency", r#"{"seconds":5}"#)).contains("latency.seconds"));
+        assert!(err(&setting("depth_range", r#"{"min_m":2,"max_m":1}"#)).contains("depth_range"));
+        assert!(err(&setting("sensors", r#""lidar""#)).contains("not a valid suite"));
     }
 }

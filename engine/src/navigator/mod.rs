@@ -14,6 +14,8 @@
 //!   ([`GoalUse`]); candidates bent clear of obstacles before they are scored
 //!   ([`crate::geometry::PlanOptions::refine`]);
 //! - an obstacle memory of earlier frames ([`ObstacleMemory`]), registered by odometry;
+//! - optionally, seen space ([`SeenSpace`]): a path is cut where the body would enter
+//!   space no frame has seen, and the robot turns to look along a path cut short;
 //! - a narrow margin where no candidate keeps the full one (an opening narrower than the
 //!   body plus its margins on both sides);
 //! - the final approach to a goal in view, straight where the body fits;
@@ -27,11 +29,13 @@ pub mod control;
 pub mod memory;
 pub mod path;
 pub mod rules;
+pub mod seen;
 
 use glam::{Affine3A, EulerRot, Vec2, Vec3};
 
 pub use control::{MotionLimits, Tracking, Velocity};
 pub use memory::ObstacleMemory;
+pub use seen::{SeenBand, SeenOptions, SeenSpace};
 
 use crate::engine::{Engine, Prediction, RobotState};
 use crate::error::{Error, Result};
@@ -166,6 +170,12 @@ pub struct NavigatorOptions {
     /// -135 degrees around the goal's bearing) and plan again. False: stand still
     /// ([`Action::NoPath`]).
     pub scan: bool,
+    /// Space no frame has seen is unknown, not free ([`SeenSpace`]): a path is cut where,
+    /// within the safety horizon, the body would first reach into it; a cut path shorter
+    /// than `min_path_m` makes the robot turn toward where it led and look (a scan step
+    /// whose heading is the path's, once; again there it scans as usual). `None`: what
+    /// the camera has not seen counts as free.
+    pub seen_space: Option<SeenOptions>,
     /// How the controller follows a path.
     pub tracking: Tracking,
     /// The robot's speed and turn-rate limits and the tracker's look-ahead.
@@ -204,6 +214,7 @@ impl NavigatorOptions {
             back_off: false,
             partial_prefix_m: None,
             scan: true,
+            seen_space: None,
             tracking: Tracking::default(),
             limits: MotionLimits::for_mobility(mobility),
         }
@@ -454,6 +465,9 @@ pub struct Navigator {
     plan_options: PlanOptions,
     goal: Option<Vec3>,
     memory: ObstacleMemory,
+    seen: SeenSpace,
+    /// The last step turned to look along a path cut short by unseen space.
+    looked: bool,
     /// Steps taken toward this goal (the next inference's seed offset).
     steps: u32,
     /// Steps without a usable path since the sweep began: the sweep's position.
@@ -478,6 +492,8 @@ impl Navigator {
             plan_options,
             goal: None,
             memory: ObstacleMemory::default(),
+            seen: SeenSpace::default(),
+            looked: false,
             steps: 0,
             stuck: 0,
             sweep_from: None,
@@ -507,6 +523,11 @@ impl Navigator {
         &self.memory
     }
 
+    /// The space its frames have seen (filled only with `seen_space` on).
+    pub fn seen(&self) -> &SeenSpace {
+        &self.seen
+    }
+
     /// Sets the goal (world frame: z the floor for ground robots, the flight height for
     /// drones). A goal more than 1 cm from the current one starts over: no path, the sweep
     /// and the seed from the start. The obstacle memory stays (it is in the world frame).
@@ -529,6 +550,7 @@ impl Navigator {
     pub fn reset(&mut self) {
         self.goal = None;
         self.memory.clear();
+        self.seen.clear();
         self.start_over();
     }
 
@@ -539,6 +561,7 @@ impl Navigator {
         self.path = None;
         self.scan_heading = None;
         self.arrived = false;
+        self.looked = false;
     }
 
     fn goal_or_error(&self) -> Result<Vec3> {
@@ -814,6 +837,7 @@ impl Navigator {
         } else {
             Action::Scan
         };
+        let mut look = None;
         if let Some(view) = view {
             // This frame's obstacle points, computed once for the memory, the approach and
             // the recovery.
@@ -849,6 +873,41 @@ impl Navigator {
                     action = Action::Partial;
                 }
             }
+            if let Some(so) = o.seen_space {
+                let radius = self.plan_options.score.body_radius;
+                self.seen.add_view(
+                    view.depth,
+                    &view.intrinsics,
+                    &view.pose.camera_to_base,
+                    &to_world,
+                    &so,
+                );
+                self.seen
+                    .add_body(to_world.transform_point3(Vec3::ZERO).truncate(), radius);
+                if let Some(p) = path.take() {
+                    let horizon = self.plan_options.score.safety_horizon;
+                    path = match self.seen.first_unseen(&p, radius, horizon) {
+                        None => Some(p),
+                        Some((d, _)) => {
+                            let cut = truncate_polyline(&p, d);
+                            if path_length(&cut) >= o.min_path_m {
+                                Some(cut)
+                            } else {
+                                // Look where the path led (its point 0.5 m along), once.
+                                let toward = truncate_polyline(&p, 0.5);
+                                let to = toward
+                                    .last()
+                                    .map_or(Vec2::ZERO, |t| t.truncate() - camera.truncate());
+                                if !self.looked && to.length() > 0.05 {
+                                    look = Some(to.y.atan2(to.x));
+                                }
+                                action = Action::Scan;
+                                None
+                            }
+                        }
+                    };
+                }
+            }
             if o.back_off && path.is_none() {
                 let origin = self
                     .plan_options
@@ -869,7 +928,9 @@ impl Navigator {
             self.stuck = 0;
             self.sweep_from = None;
         }
-        let scan_heading = if path.is_none() && self.options.scan {
+        let scan_heading = if look.is_some() {
+            look
+        } else if path.is_none() && self.options.scan {
             self.stuck += 1;
             self.sweep_from.get_or_insert(here);
             let sweep = SWEEP_DEGREES[(self.stuck - 1) % SWEEP_DEGREES.len()];
@@ -883,6 +944,7 @@ impl Navigator {
         }
         self.path = path.as_deref().map(control::planar);
         self.scan_heading = scan_heading;
+        self.looked = look.is_some();
         self.steps += 1;
         let to_base = to_world.inverse();
         Ok(Step {
