@@ -3,6 +3,7 @@
 mod commands;
 mod error;
 mod options;
+mod progress;
 mod render;
 
 use std::path::PathBuf;

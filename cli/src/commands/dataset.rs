@@ -75,12 +75,10 @@ pub(crate) fn run(a: &DatasetArgs) -> Result<()> {
             TeacherTables::from_json(&text).map_err(|e| CliError::file(path.display(), e))?;
     }
     o.validate()?;
-    let bar = indicatif::ProgressBar::new(count as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} samples, {per_sec}, ETA {eta}",
-        )
-        .expect("valid template"),
+    let bar = crate::progress::Progress::new(
+        count as u64,
+        "samples",
+        "{bar:40} {pos}/{len} samples, {per_sec}, ETA {eta}",
     );
     let progress = |done: usize| bar.set_position(done as u64);
     let m = match &frames {

@@ -49,12 +49,10 @@ pub(crate) fn run(a: &EvalArgs, base: &EngineOptions) -> Result<()> {
         );
         None
     };
-    let bar = indicatif::ProgressBar::new(suite.episode_count() as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:30} {pos}/{len} episodes {msg} [{elapsed_precise}, ETA {eta}]",
-        )
-        .expect("valid template"),
+    let bar = crate::progress::Progress::new(
+        suite.episode_count() as u64,
+        "episodes",
+        "{bar:30} {pos}/{len} episodes {msg} [{elapsed_precise}, ETA {eta}]",
     );
     let started = std::time::Instant::now();
     let results = run_suite(

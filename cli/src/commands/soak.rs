@@ -67,7 +67,11 @@ pub(crate) fn run(a: &SoakArgs, base: &EngineOptions) -> Result<()> {
         a.candidates,
         a.steps
     );
-    let bar = indicatif::ProgressBar::new(a.iterations as u64);
+    let bar = crate::progress::Progress::new(
+        a.iterations as u64,
+        "iterations",
+        "{bar:30} {pos}/{len} iterations [{elapsed_precise}, ETA {eta}]",
+    );
     let r = embodied_diffusion_conformance::soak::soak(
         &mut engine,
         &f,

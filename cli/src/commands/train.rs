@@ -243,12 +243,10 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
         a.loss_weights[1] as f64,
         a.loss_weights[2] as f64,
     );
-    let bar = indicatif::ProgressBar::new(a.steps as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:30} {pos}/{len} steps {msg} [{elapsed_precise}, ETA {eta}]",
-        )
-        .expect("valid template"),
+    let bar = crate::progress::Progress::new(
+        a.steps as u64,
+        "steps",
+        "{bar:30} {pos}/{len} steps {msg} [{elapsed_precise}, ETA {eta}]",
     );
     bar.set_position(first as u64);
     let started = std::time::Instant::now();
@@ -269,7 +267,7 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
             ));
         })?
     };
-    bar.finish();
+    bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     let weights = a.out.join("weights.safetensors");
     std::fs::write(
