@@ -10,6 +10,10 @@
 //! does ([`Judge`], the same time limit). `base_link` is the footprint on the floor below
 //! the camera for both embodiments (the evaluation's base frame).
 //!
+//! `--sensors realistic` puts the evaluation's sensor models between the world and the
+//! messages (noisy, holed depth, noisy colour, drifting odometry); success is judged on
+//! the true pose.
+//!
 //! The episode's clock starts at the first non-zero velocity command (the node's first plan
 //! builds its inference plan and waits for discovery), or after `--start-timeout` seconds
 //! of wall time. The last line printed is the outcome (`success`, `collision`, `timeout`)
@@ -25,6 +29,7 @@ use embodied_diffusion::glam::{Affine3A, Quat, Vec2};
 use embodied_diffusion::navigator::path::path_length;
 use embodied_diffusion::Velocity;
 use embodied_diffusion_eval::episode::{Judge, Outcome};
+use embodied_diffusion_eval::sensors::{SensorPreset, Sensors, Switch};
 use embodied_diffusion_eval::suite::Settings;
 use embodied_diffusion_eval::world::Scenario;
 use embodied_diffusion_ros2::dds::{
@@ -71,6 +76,11 @@ struct Args {
     /// Write the trajectory here (CSV: episode time, x, y, yaw, the command's v_x, v_y, w).
     #[arg(long)]
     trace: Option<std::path::PathBuf>,
+    /// Sensor models (the evaluation's, eval/src/sensors.rs): `perfect` (exact depth, the
+    /// true pose on /odom) or `realistic` (depth noise, range and dropout, colour noise and
+    /// blur, odometry drift). Latency is not modelled here: the node's own is real.
+    #[arg(long, default_value = "perfect", value_parser = ["perfect", "realistic"])]
+    sensors: String,
 }
 
 const CAMERA_FRAME: &str = "camera_color_optical_frame";
@@ -114,8 +124,20 @@ fn run(a: &Args) -> Result<Outcome, String> {
     let s = Scenario::new("sim", kind, a.seed, &a.embodiment).map_err(|e| e.0)?;
     let settings = Settings {
         time_limit_s: a.time_limit,
+        sensors: if a.sensors == "realistic" {
+            SensorPreset::Realistic
+        } else {
+            SensorPreset::Perfect
+        },
+        // The pipeline's own latency is real over ROS 2.
+        latency: Some(Switch::Flag(false)),
         ..Settings::default()
     };
+    let mut sensors = Sensors::new(
+        settings.sensor_models(),
+        s.seed ^ ((s.embodiment.index() as u64) << 32),
+        s.start,
+    );
     let mobility = s.embodiment.mobility;
     let speed = embodied_diffusion::navigator::MotionLimits::for_mobility(mobility).speed;
     let limit = settings.time_limit(&s, speed) as f64;
@@ -279,9 +301,11 @@ fn run(a: &Args) -> Result<Outcome, String> {
                 ..goal.clone()
             });
         }
+        // Odometry as the sensors report it (the true pose without drift).
+        let believed = sensors.odometry();
         let base = Affine3A::from_rotation_translation(
-            Quat::from_rotation_z(robot.yaw),
-            robot.position.with_z(0.0),
+            Quat::from_rotation_z(believed.yaw),
+            believed.position.with_z(0.0),
         );
         let (_, q, p) = base.to_scale_rotation_translation();
         let _ = odom_pub.publish(Odometry {
@@ -304,7 +328,8 @@ fn run(a: &Args) -> Result<Outcome, String> {
         });
         if t >= next_camera {
             next_camera += camera_period;
-            let r = render(&s.scene, &robot.camera_state(pitch), &k);
+            let mut r = render(&s.scene, &robot.camera_state(pitch), &k);
+            sensors.degrade(&mut r, &k, command);
             let header = Header {
                 stamp: stamp(t),
                 frame_id: CAMERA_FRAME.into(),
@@ -339,7 +364,9 @@ fn run(a: &Args) -> Result<Outcome, String> {
             } else {
                 Velocity::ZERO
             };
+            let before = robot;
             robot.integrate(v, dt as f32, mobility);
+            sensors.moved(&before, &robot);
             if a.trace.is_some() {
                 trace.push_str(&format!(
                     "{:.2},{:.4},{:.4},{:.4},{:.3},{:.3},{:.3}\n",
