@@ -78,13 +78,18 @@ fn now(params: &Params, clock: Option<Time>) -> Option<f64> {
 }
 
 /// The navigator's options for the node's parameters: the evaluation's defaults for the
-/// embodiment, with the node's candidate count, steps and seed.
+/// embodiment, with the node's candidate count, steps, seed, period, arrival radius and
+/// seen-space rule.
 pub fn navigator_options(params: &Params) -> NavigatorOptions {
     let mut o = NavigatorOptions::for_embodiment(&params.embodiment);
     o.candidates = params.candidates;
     o.steps = params.steps;
     o.seed = params.seed;
     o.planning_period_s = params.planning_period_s;
+    o.goal_radius_m = params.goal_radius_m;
+    o.seen_space = params
+        .seen_space
+        .then(|| embodied_diffusion::navigator::SeenOptions::for_embodiment(&params.embodiment));
     o
 }
 

@@ -55,6 +55,13 @@ pub struct Params {
     pub camera_frame: String,
     /// Log every step (action, distance to the goal, path length, latency) to stderr.
     pub log_steps: bool,
+    /// The navigator arrives and stops within this distance of the goal by odometry
+    /// (metres). Under odometry drift a radius inside the tolerance you need leaves room
+    /// for the drift (eval/RESULTS.md, "Sensors a robot has").
+    pub goal_radius_m: f32,
+    /// Cut paths where the body would enter space no frame has seen, and turn to look
+    /// along a path cut short (`NavigatorOptions::seen_space`).
+    pub seen_space: bool,
 }
 
 impl Default for Params {
@@ -92,6 +99,9 @@ impl Default for Params {
             use_sim_time: false,
             camera_frame: String::new(),
             log_steps: false,
+            goal_radius_m: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
+                .goal_radius_m,
+            seen_space: false,
         }
     }
 }
@@ -124,6 +134,8 @@ const NAMES: &[&str] = &[
     "use_sim_time",
     "camera_frame",
     "log_steps",
+    "goal_radius_m",
+    "seen_space",
 ];
 
 impl Params {
@@ -170,6 +182,15 @@ impl Params {
             }
             "use_sim_time" => self.use_sim_time = boolean(name, value)?,
             "log_steps" => self.log_steps = boolean(name, value)?,
+            "seen_space" => self.seen_space = boolean(name, value)?,
+            "goal_radius_m" => {
+                self.goal_radius_m = parsed(
+                    name,
+                    value,
+                    |r: &f32| r.is_finite() && *r > 0.0,
+                    "a positive distance in metres",
+                )?
+            }
             "camera_frame" => self.camera_frame = value.trim_start_matches('/').to_string(),
             "embodiment" => self.embodiment = value.to_string(),
             "candidates" => {
@@ -302,6 +323,15 @@ mod tests {
         assert!(sim.use_sim_time && sim.control_rate_hz == 50.0);
         assert!(sim.set("use_sim_time", "yes please").is_err());
         assert!(sim.set("control_rate_hz", "0").is_err());
+        sim.set("goal_radius_m", "0.3").unwrap();
+        sim.set("seen_space", "true").unwrap();
+        let o = crate::node::navigator_options(&sim);
+        assert_eq!(o.goal_radius_m, 0.3);
+        assert!(o.seen_space.is_some());
+        assert!(crate::node::navigator_options(&Params::default())
+            .seen_space
+            .is_none());
+        assert!(sim.set("goal_radius_m", "-1").is_err());
     }
 
     #[test]
