@@ -451,10 +451,10 @@ fn loop_rules(st: &crate::suite::Settings) -> String {
         .map_or("paths leading away followed".into(), |f| {
             format!("paths leading away (by more than {f} of their length) not followed")
         });
-    let memory = if st.obstacle_memory {
-        "obstacle memory"
-    } else {
-        "current frame's obstacles only"
+    let memory = match (st.obstacle_memory, st.memory_range_m) {
+        (true, None) => "obstacle memory".to_string(),
+        (true, Some(m)) => format!("obstacle memory of points within {m} m"),
+        (false, _) => "current frame's obstacles only".to_string(),
     };
     let partial = st.partial_prefix_m.map_or(String::new(), |m| {
         format!("the safe prefix (at least {m} m) of the candidate nearest the goal when none is safe, ")

@@ -61,6 +61,9 @@ pub struct Settings {
     /// The diffusion planner's candidates and the final approach keep clear of what
     /// earlier frames of the episode saw ([`embodied_diffusion::navigator::ObstacleMemory`]), not only the current frame.
     pub obstacle_memory: bool,
+    /// Obstacle points farther than this from the camera (metres) are not remembered
+    /// (`NavigatorOptions::memory_range_m`); `null`: all are.
+    pub memory_range_m: Option<f32>,
     /// The planner's safety margin (metres): a perception policy's candidates and final
     /// approach keep the body surface this far from every obstacle point it knows of (the
     /// engine's `ScoreOptions::safety_margin`). A collision is a margin below 0.
@@ -141,6 +144,7 @@ impl Default for Settings {
             final_approach_m: n.final_approach_m,
             away_fraction: n.away_fraction,
             obstacle_memory: n.obstacle_memory,
+            memory_range_m: n.memory_range_m,
             safety_margin_m: n.plan.score.safety_margin,
             back_off: n.back_off,
             partial_prefix_m: n.partial_prefix_m,
@@ -198,6 +202,7 @@ impl Settings {
         o.final_approach_m = st.final_approach_m;
         o.away_fraction = st.away_fraction;
         o.obstacle_memory = st.obstacle_memory;
+        o.memory_range_m = st.memory_range_m;
         o.narrow_margin_m = st.narrow_margin_m;
         o.min_path_m = st.min_path_m;
         o.sweep_reset_m = st.sweep_reset_m;
@@ -341,10 +346,15 @@ impl Suite {
                 "settings.narrow_margin_m = {m} must be a distance >= 0 (metres) or null"
             )));
         }
-        if let Some(m) = st.arrival_radius_m.filter(|&m| !(m.is_finite() && m > 0.0)) {
-            return Err(Error(format!(
-                "settings.arrival_radius_m = {m} must be a positive distance (metres) or null"
-            )));
+        for (name, v) in [
+            ("arrival_radius_m", st.arrival_radius_m),
+            ("memory_range_m", st.memory_range_m),
+        ] {
+            if let Some(m) = v.filter(|&m| !(m.is_finite() && m > 0.0)) {
+                return Err(Error(format!(
+                    "settings.{name} = {m} must be a positive distance (metres) or null"
+                )));
+            }
         }
         if let Some(m) = st.partial_prefix_m.filter(|&m| !(m.is_finite() && m > 0.0)) {
             return Err(Error(format!(

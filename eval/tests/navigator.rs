@@ -156,3 +156,40 @@ fn the_scan_sweeps_around_the_goal_and_arrival_stops_the_robot() {
     let e = Navigator::new(bad).unwrap_err().to_string();
     assert!(e.contains("planning_period_s"), "{e}");
 }
+
+/// `memory_range_m`: the obstacle memory keeps a frame's points near the camera only; far
+/// ones (noisy under stereo depth) count for their own frame but are not remembered.
+#[test]
+fn the_memory_keeps_only_points_within_its_range() {
+    let base = Scenario::new("G", SceneKind::Gate, 0, "ugv").unwrap();
+    let goal = base.goal;
+    let remembered = |range: Option<f32>| {
+        let o = NavigatorOptions {
+            memory_range_m: range,
+            ..options(&base)
+        };
+        let k = intrinsics_for(112, 112, 70.0);
+        let state = base.start.camera_state(base.embodiment.pitch.0);
+        let r = render(&base.scene, &state, &k);
+        let depth = DepthImage::from_metres(r.width, r.height, r.depth).unwrap();
+        let view = View {
+            depth: &depth,
+            intrinsics: k,
+            pose: Pose::from_camera_state(state).unwrap(),
+        };
+        let mut n = Navigator::new(o).unwrap();
+        n.set_goal(goal).unwrap();
+        n.step_proposed(&view, Proposal::default()).unwrap();
+        let camera = base.start.position;
+        n.memory()
+            .near(camera, 100.0, &glam::Affine3A::IDENTITY)
+            .iter()
+            .map(|p| p.distance(camera))
+            .fold(0.0f32, f32::max)
+    };
+    let all = remembered(None);
+    let near = remembered(Some(3.0));
+    assert!(all > 5.0, "the walls beyond the gate: {all}");
+    // The barrier, about 2.5-3 m ahead, and nothing beyond.
+    assert!(near <= 3.0 + 1e-4 && near > 2.0, "{near}");
+}

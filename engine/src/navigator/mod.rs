@@ -149,6 +149,12 @@ pub struct NavigatorOptions {
     /// Candidates and the final approach keep clear of what earlier frames saw, not only
     /// the current frame ([`ObstacleMemory`], registered by the odometry pose).
     pub obstacle_memory: bool,
+    /// Obstacle points farther than this from the camera (metres) count for their own
+    /// frame but are not remembered: stereo depth noise grows with the square of range (a
+    /// D435's 4 m points scatter by about 16 cm), and an outlier remembered stays for the
+    /// whole episode; what is far now is seen again, better, when near. `None`: every
+    /// point is remembered.
+    pub memory_range_m: Option<f32>,
     /// Where no candidate keeps the safety margin, one that keeps this smaller margin
     /// (metres) is accepted; ignored where not below the safety margin. `None`: the full
     /// margin only.
@@ -207,6 +213,7 @@ impl NavigatorOptions {
             final_approach_m: 2.0,
             away_fraction: Some(0.5),
             obstacle_memory: true,
+            memory_range_m: None,
             narrow_margin_m: Some(0.05),
             min_path_m: 0.15,
             sweep_reset_m: 0.5,
@@ -263,6 +270,7 @@ impl NavigatorOptions {
         let optional = [
             ("away_fraction", self.away_fraction, false),
             ("narrow_margin_m", self.narrow_margin_m, false),
+            ("memory_range_m", self.memory_range_m, true),
             ("partial_prefix_m", self.partial_prefix_m, true),
         ];
         for (field, v, positive) in optional {
@@ -855,7 +863,18 @@ impl Navigator {
                 }
             }
             if o.obstacle_memory {
-                self.memory.add(&seen, &to_world);
+                match o.memory_range_m {
+                    None => self.memory.add(&seen, &to_world),
+                    Some(range) => {
+                        let camera_base = Vec3::from(view.pose.camera_to_base.translation);
+                        let near: Vec<Vec3> = seen
+                            .iter()
+                            .copied()
+                            .filter(|p| p.distance(camera_base) <= range)
+                            .collect();
+                        self.memory.add(&near, &to_world);
+                    }
+                }
             }
             let o = &self.options;
             let checks = o.path_checks();
