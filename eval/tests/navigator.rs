@@ -52,8 +52,11 @@ fn the_final_approach_takes_a_clear_visible_goal_in_reach_only() {
         };
         let goal = (robot.position + 1.5 * ahead).with_z(base.goal.z);
         let at = |scene: &Scene, goal: Vec3, reach: f32| {
+            // The approach as planned, before the seen-space cut (at the start the body's
+            // sides ahead are outside the view: eval/tests/unseen.rs tests the cut).
             let o = NavigatorOptions {
                 final_approach_m: reach,
+                seen_space: None,
                 ..options(&base)
             };
             step_at_start(&base, scene, goal, o)
@@ -101,6 +104,7 @@ fn the_final_approach_takes_a_clear_visible_goal_in_reach_only() {
         );
         let mut small = options(&base);
         small.plan.score.safety_margin = 0.02;
+        small.seen_space = None;
         assert_eq!(
             step_at_start(&base, &near, goal, small).0,
             Action::FinalApproach,

@@ -143,9 +143,10 @@ fn smoke_suite_runs_end_to_end_on_the_default_weights() {
         let img = image::open(&png)
             .unwrap_or_else(|e| panic!("{}: {e}", png.display()))
             .to_rgb8();
-        // The trajectory is drawn in red.
+        // The trajectory is drawn in red (where the robot moved: in two planning steps a
+        // robot that first turns to look at unseen space may not).
         assert!(
-            img.pixels().any(|p| p.0 == [220, 30, 30]),
+            r.path_length_m < 0.05 || img.pixels().any(|p| p.0 == [220, 30, 30]),
             "{}: no trajectory drawn",
             png.display()
         );

@@ -101,7 +101,9 @@ impl Default for Params {
             log_steps: false,
             goal_radius_m: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
                 .goal_radius_m,
-            seen_space: false,
+            seen_space: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
+                .seen_space
+                .is_some(),
         }
     }
 }
@@ -328,9 +330,11 @@ mod tests {
         let o = crate::node::navigator_options(&sim);
         assert_eq!(o.goal_radius_m, 0.3);
         assert!(o.seen_space.is_some());
+        sim.set("seen_space", "false").unwrap();
+        assert!(crate::node::navigator_options(&sim).seen_space.is_none());
         assert!(crate::node::navigator_options(&Params::default())
             .seen_space
-            .is_none());
+            .is_some());
         assert!(sim.set("goal_radius_m", "-1").is_err());
     }
 

@@ -179,8 +179,9 @@ pub struct NavigatorOptions {
     /// Space no frame has seen is unknown, not free ([`SeenSpace`]): a path is cut where,
     /// within the safety horizon, the body would first reach into it; a cut path shorter
     /// than `min_path_m` makes the robot turn toward where it led and look (a scan step
-    /// whose heading is the path's, once; again there it scans as usual). `None`: what
-    /// the camera has not seen counts as free.
+    /// whose heading is the path's, once; again there it scans as usual). On by default
+    /// (no collision in the evaluation's 150 episodes of seeds 0-14 against 2, eval/RESULTS.md,
+    /// "Sensors a robot has"); `None`: what the camera has not seen counts as free.
     pub seen_space: Option<SeenOptions>,
     /// How the controller follows a path.
     pub tracking: Tracking,
@@ -221,7 +222,7 @@ impl NavigatorOptions {
             back_off: false,
             partial_prefix_m: None,
             scan: true,
-            seen_space: None,
+            seen_space: Some(SeenOptions::for_body(mobility, body_height)),
             tracking: Tracking::default(),
             limits: MotionLimits::for_mobility(mobility),
         }
