@@ -172,18 +172,27 @@ pub fn run_episode(
     );
     let latency_steps = (sensors.latency_s() / dt).round() as usize;
     let mut velocity = Velocity::default();
-    // One integration step under the navigator's command; the outcome if it ended.
-    let drive = |robot: &mut RobotPose,
-                 navigator: &mut Navigator,
-                 sensors: &mut Sensors,
-                 judge: &mut Judge,
-                 velocity: &mut Velocity| {
-        let believed = sensors.odometry();
-        *velocity = navigator.command(believed.position.truncate(), believed.yaw, dt);
-        let before = *robot;
-        robot.integrate(*velocity, dt, mobility);
-        sensors.moved(&before, robot);
-        judge.observe(s, robot, settings)
+    // Integration steps under the navigator's commands until step `end`; the outcome if
+    // the episode ended.
+    let drive_until = |end: usize,
+                       step: &mut usize,
+                       robot: &mut RobotPose,
+                       navigator: &mut Navigator,
+                       sensors: &mut Sensors,
+                       judge: &mut Judge,
+                       velocity: &mut Velocity| {
+        while *step < end {
+            *step += 1;
+            let believed = sensors.odometry();
+            *velocity = navigator.command(believed.position.truncate(), believed.yaw, dt);
+            let before = *robot;
+            robot.integrate(*velocity, dt, mobility);
+            sensors.moved(&before, robot);
+            if let Some(o) = judge.observe(s, robot, settings) {
+                return Some(o);
+            }
+        }
+        None
     };
     'episode: while step < limit_steps {
         let taken = step;
@@ -201,18 +210,16 @@ pub fn run_episode(
         let seen_at = robot;
         // Latency: the robot goes on along its previous path while the plan is computed.
         let decided = (step + latency_steps).min(limit_steps);
-        while step < decided {
-            step += 1;
-            if let Some(o) = drive(
-                &mut robot,
-                &mut navigator,
-                &mut sensors,
-                &mut judge,
-                &mut velocity,
-            ) {
-                outcome = o;
-                break 'episode;
-            }
+        let (r, n, o, j, v) = (
+            &mut robot,
+            &mut navigator,
+            &mut sensors,
+            &mut judge,
+            &mut velocity,
+        );
+        if let Some(o) = drive_until(decided, &mut step, r, n, o, j, v) {
+            outcome = o;
+            break 'episode;
         }
         let d = crate::policy::step(
             policy,
@@ -244,18 +251,16 @@ pub fn run_episode(
             });
         }
         let period_end = (taken + period_steps).min(limit_steps).max(step);
-        while step < period_end {
-            step += 1;
-            if let Some(o) = drive(
-                &mut robot,
-                &mut navigator,
-                &mut sensors,
-                &mut judge,
-                &mut velocity,
-            ) {
-                outcome = o;
-                break 'episode;
-            }
+        let (r, n, o, j, v) = (
+            &mut robot,
+            &mut navigator,
+            &mut sensors,
+            &mut judge,
+            &mut velocity,
+        );
+        if let Some(o) = drive_until(period_end, &mut step, r, n, o, j, v) {
+            outcome = o;
+            break 'episode;
         }
     }
     Ok(EpisodeResult {

@@ -2,7 +2,7 @@
 //! and reach only, a scan turns toward the sweep's headings, arrival stops the robot, and a
 //! new goal starts over. (The rules' own unit tests live beside them in the engine.)
 
-use embodied_diffusion::geometry::DepthImage;
+use embodied_diffusion::geometry::{DepthImage, Intrinsics};
 use embodied_diffusion::navigator::{Action, Navigator, NavigatorOptions, Pose, Proposal, View};
 use embodied_diffusion_eval::world::Scenario;
 use embodied_diffusion_scenes::render::{intrinsics_for, render};
@@ -15,6 +15,15 @@ fn options(s: &Scenario) -> NavigatorOptions {
     NavigatorOptions::for_body(e.name, e.mobility, e.body_height, e.radius)
 }
 
+/// The depth, intrinsics and pose of the scenario's start in `scene`.
+fn start_view(s: &Scenario, scene: &Scene) -> (DepthImage, Intrinsics, Pose) {
+    let k = intrinsics_for(112, 112, 70.0);
+    let state = s.start.camera_state(s.embodiment.pitch.0);
+    let r = render(scene, &state, &k);
+    let depth = DepthImage::from_metres(r.width, r.height, r.depth).unwrap();
+    (depth, k, Pose::from_camera_state(state).unwrap())
+}
+
 /// One step on a proposal without a path, at the scenario's start: the final approach or a
 /// scan.
 fn step_at_start(
@@ -23,14 +32,11 @@ fn step_at_start(
     goal: Vec3,
     o: NavigatorOptions,
 ) -> (Action, Option<Vec<Vec3>>) {
-    let k = intrinsics_for(112, 112, 70.0);
-    let state = s.start.camera_state(s.embodiment.pitch.0);
-    let r = render(scene, &state, &k);
-    let depth = DepthImage::from_metres(r.width, r.height, r.depth).unwrap();
+    let (depth, k, pose) = start_view(s, scene);
     let view = View {
         depth: &depth,
         intrinsics: k,
-        pose: Pose::from_camera_state(state).unwrap(),
+        pose,
     };
     let mut n = Navigator::new(o).unwrap();
     n.set_goal(goal).unwrap();
@@ -172,14 +178,11 @@ fn the_memory_keeps_only_points_within_its_range() {
             memory_range_m: range,
             ..options(&base)
         };
-        let k = intrinsics_for(112, 112, 70.0);
-        let state = base.start.camera_state(base.embodiment.pitch.0);
-        let r = render(&base.scene, &state, &k);
-        let depth = DepthImage::from_metres(r.width, r.height, r.depth).unwrap();
+        let (depth, k, pose) = start_view(&base, &base.scene);
         let view = View {
             depth: &depth,
             intrinsics: k,
-            pose: Pose::from_camera_state(state).unwrap(),
+            pose,
         };
         let mut n = Navigator::new(o).unwrap();
         n.set_goal(goal).unwrap();
