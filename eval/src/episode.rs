@@ -132,6 +132,39 @@ impl Judge {
     }
 }
 
+/// The simulated robot between plans: its true pose, its sensors, the judge and the
+/// latest command, at integration step `step`.
+struct Plant<'a> {
+    s: &'a Scenario,
+    settings: &'a Settings,
+    robot: RobotPose,
+    sensors: Sensors,
+    judge: Judge,
+    velocity: Velocity,
+    step: usize,
+}
+
+impl Plant<'_> {
+    /// Integration steps under the navigator's commands (from the pose odometry reports)
+    /// until step `end`; the outcome if the episode ended.
+    fn drive_until(&mut self, end: usize, navigator: &mut Navigator) -> Option<Outcome> {
+        let dt = self.settings.dt_s;
+        while self.step < end {
+            self.step += 1;
+            let believed = self.sensors.odometry();
+            self.velocity = navigator.command(believed.position.truncate(), believed.yaw, dt);
+            let before = self.robot;
+            self.robot
+                .integrate(self.velocity, dt, self.s.embodiment.mobility);
+            self.sensors.moved(&before, &self.robot);
+            if let Some(o) = self.judge.observe(self.s, &self.robot, self.settings) {
+                return Some(o);
+            }
+        }
+        None
+    }
+}
+
 /// Runs one episode. `engine` is needed by diffusion policies only.
 pub fn run_episode(
     s: &Scenario,
@@ -144,7 +177,6 @@ pub fn run_episode(
         settings.frame_size,
         settings.hfov_degrees,
     );
-    let mobility = s.embodiment.mobility;
     let mut navigator = Navigator::new(settings.navigator_options(s, policy))?;
     navigator.set_goal(s.goal)?;
     let speed = navigator.options().limits.speed;
@@ -154,70 +186,46 @@ pub fn run_episode(
     // Time in whole integration steps, so that periods and the limit do not drift.
     let limit_steps = (limit / dt).round().max(1.0) as usize;
     let period_steps = (settings.planning_period_s / dt).round().max(1.0) as usize;
-    let mut robot = s.start;
-    let mut step = 0usize;
-    let mut judge = Judge::new(robot.position);
     let (mut replans, mut no_path) = (0usize, 0usize);
     let mut inference = Vec::new();
     let mut snapshots = Vec::new();
     let mut replan_log = Vec::new();
     let goal_xy = s.goal.truncate();
     let mut outcome = Outcome::Timeout;
-    // The navigator knows only what the sensors give it: the degraded frame and the pose
-    // odometry reports (the true ones with every model off); the world judges the truth.
-    let mut sensors = Sensors::new(
-        settings.sensor_models(),
-        s.seed ^ ((s.embodiment.index() as u64) << 32),
-        s.start,
-    );
-    let latency_steps = (sensors.latency_s() / dt).round() as usize;
-    let mut velocity = Velocity::default();
-    // Integration steps under the navigator's commands until step `end`; the outcome if
-    // the episode ended.
-    let drive_until = |end: usize,
-                       step: &mut usize,
-                       robot: &mut RobotPose,
-                       navigator: &mut Navigator,
-                       sensors: &mut Sensors,
-                       judge: &mut Judge,
-                       velocity: &mut Velocity| {
-        while *step < end {
-            *step += 1;
-            let believed = sensors.odometry();
-            *velocity = navigator.command(believed.position.truncate(), believed.yaw, dt);
-            let before = *robot;
-            robot.integrate(*velocity, dt, mobility);
-            sensors.moved(&before, robot);
-            if let Some(o) = judge.observe(s, robot, settings) {
-                return Some(o);
-            }
-        }
-        None
+    let mut plant = Plant {
+        s,
+        settings,
+        robot: s.start,
+        // The navigator knows only what the sensors give it: the degraded frame and the
+        // pose odometry reports (the true ones with every model off); the world judges the
+        // truth.
+        sensors: Sensors::new(
+            settings.sensor_models(),
+            s.seed ^ ((s.embodiment.index() as u64) << 32),
+            s.start,
+        ),
+        judge: Judge::new(s.start.position),
+        velocity: Velocity::default(),
+        step: 0,
     };
-    'episode: while step < limit_steps {
-        let taken = step;
-        let believed = sensors.odometry();
+    let latency_steps = (plant.sensors.latency_s() / dt).round() as usize;
+    'episode: while plant.step < limit_steps {
+        let taken = plant.step;
+        let believed = plant.sensors.odometry();
+        let seen_at = plant.robot;
         // Only the perception policies look (the references know the scene).
         let obs = policy.perceives().then(|| {
-            let mut frame = render(&s.scene, &robot.camera_state(pitch), &k);
-            sensors.degrade(&mut frame, &k, velocity);
+            let mut frame = render(&s.scene, &seen_at.camera_state(pitch), &k);
+            plant.sensors.degrade(&mut frame, &k, plant.velocity);
             Observation {
                 pose: believed.camera_state(pitch),
                 render: frame,
                 intrinsics: k,
             }
         });
-        let seen_at = robot;
         // Latency: the robot goes on along its previous path while the plan is computed.
-        let decided = (step + latency_steps).min(limit_steps);
-        let (r, n, o, j, v) = (
-            &mut robot,
-            &mut navigator,
-            &mut sensors,
-            &mut judge,
-            &mut velocity,
-        );
-        if let Some(o) = drive_until(decided, &mut step, r, n, o, j, v) {
+        let decided = (taken + latency_steps).min(limit_steps);
+        if let Some(o) = plant.drive_until(decided, &mut navigator) {
             outcome = o;
             break 'episode;
         }
@@ -250,19 +258,15 @@ pub fn run_episode(
                 chosen: d.path_world,
             });
         }
-        let period_end = (taken + period_steps).min(limit_steps).max(step);
-        let (r, n, o, j, v) = (
-            &mut robot,
-            &mut navigator,
-            &mut sensors,
-            &mut judge,
-            &mut velocity,
-        );
-        if let Some(o) = drive_until(period_end, &mut step, r, n, o, j, v) {
+        let period_end = (taken + period_steps).min(limit_steps).max(plant.step);
+        if let Some(o) = plant.drive_until(period_end, &mut navigator) {
             outcome = o;
             break 'episode;
         }
     }
+    let Plant {
+        robot, judge, step, ..
+    } = plant;
     Ok(EpisodeResult {
         embodiment: s.embodiment.name.to_string(),
         scenario: s.name.clone(),

@@ -32,6 +32,17 @@ fn step_at_start(
     goal: Vec3,
     o: NavigatorOptions,
 ) -> (Action, Option<Vec<Vec3>>) {
+    let (step, _) = navigator_after_start(s, scene, goal, o);
+    (step.action, step.path_world)
+}
+
+/// A navigator after that one step, and the step.
+fn navigator_after_start(
+    s: &Scenario,
+    scene: &Scene,
+    goal: Vec3,
+    o: NavigatorOptions,
+) -> (embodied_diffusion::navigator::Step, Navigator) {
     let (depth, k, pose) = start_view(s, scene);
     let view = View {
         depth: &depth,
@@ -40,8 +51,7 @@ fn step_at_start(
     };
     let mut n = Navigator::new(o).unwrap();
     n.set_goal(goal).unwrap();
-    let step = n.step_proposed(&view, Proposal::default()).unwrap();
-    (step.action, step.path_world)
+    (n.step_proposed(&view, Proposal::default()).unwrap(), n)
 }
 
 /// An empty room with the goal 1.5 m ahead of the start: the final approach drives straight
@@ -178,15 +188,7 @@ fn the_memory_keeps_only_points_within_its_range() {
             memory_range_m: range,
             ..options(&base)
         };
-        let (depth, k, pose) = start_view(&base, &base.scene);
-        let view = View {
-            depth: &depth,
-            intrinsics: k,
-            pose,
-        };
-        let mut n = Navigator::new(o).unwrap();
-        n.set_goal(goal).unwrap();
-        n.step_proposed(&view, Proposal::default()).unwrap();
+        let (_, n) = navigator_after_start(&base, &base.scene, goal, o);
         let camera = base.start.position;
         n.memory()
             .near(camera, 100.0, &glam::Affine3A::IDENTITY)
