@@ -78,8 +78,8 @@ fn now(params: &Params, clock: Option<Time>) -> Option<f64> {
 }
 
 /// The navigator's options for the node's parameters: the evaluation's defaults for the
-/// embodiment, with the node's candidate count, steps, seed, period, arrival radius and
-/// seen-space rule.
+/// embodiment, with the node's candidate count, steps, seed, period, arrival radius,
+/// seen-space rule and memory range.
 pub fn navigator_options(params: &Params) -> NavigatorOptions {
     let mut o = NavigatorOptions::for_embodiment(&params.embodiment);
     o.candidates = params.candidates;
@@ -87,6 +87,7 @@ pub fn navigator_options(params: &Params) -> NavigatorOptions {
     o.seed = params.seed;
     o.planning_period_s = params.planning_period_s;
     o.goal_radius_m = params.goal_radius_m;
+    o.memory_range_m = (params.memory_range_m > 0.0).then_some(params.memory_range_m);
     o.seen_space = params
         .seen_space
         .then(|| embodied_diffusion::navigator::SeenOptions::for_embodiment(&params.embodiment));

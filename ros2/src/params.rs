@@ -62,6 +62,9 @@ pub struct Params {
     /// Cut paths where the body would enter space no frame has seen, and turn to look
     /// along a path cut short (`NavigatorOptions::seen_space`).
     pub seen_space: bool,
+    /// Obstacle points farther than this from the camera (metres) are not remembered
+    /// (`NavigatorOptions::memory_range_m`; 0: all are). 3 m under stereo depth noise.
+    pub memory_range_m: f32,
 }
 
 impl Default for Params {
@@ -104,6 +107,9 @@ impl Default for Params {
             seen_space: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
                 .seen_space
                 .is_some(),
+            memory_range_m: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
+                .memory_range_m
+                .unwrap_or(0.0),
         }
     }
 }
@@ -138,6 +144,7 @@ const NAMES: &[&str] = &[
     "log_steps",
     "goal_radius_m",
     "seen_space",
+    "memory_range_m",
 ];
 
 impl Params {
@@ -185,6 +192,14 @@ impl Params {
             "use_sim_time" => self.use_sim_time = boolean(name, value)?,
             "log_steps" => self.log_steps = boolean(name, value)?,
             "seen_space" => self.seen_space = boolean(name, value)?,
+            "memory_range_m" => {
+                self.memory_range_m = parsed(
+                    name,
+                    value,
+                    |r: &f32| r.is_finite() && *r >= 0.0,
+                    "a distance >= 0 in metres (0: remember every point)",
+                )?
+            }
             "goal_radius_m" => {
                 self.goal_radius_m = parsed(
                     name,
@@ -336,6 +351,13 @@ mod tests {
             .seen_space
             .is_some());
         assert!(sim.set("goal_radius_m", "-1").is_err());
+        assert_eq!(crate::node::navigator_options(&sim).memory_range_m, None);
+        sim.set("memory_range_m", "3").unwrap();
+        assert_eq!(
+            crate::node::navigator_options(&sim).memory_range_m,
+            Some(3.0)
+        );
+        assert!(sim.set("memory_range_m", "-3").is_err());
     }
 
     #[test]
