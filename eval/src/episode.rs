@@ -199,11 +199,7 @@ pub fn run_episode(
         // The navigator knows only what the sensors give it: the degraded frame and the
         // pose odometry reports (the true ones with every model off); the world judges the
         // truth.
-        sensors: Sensors::new(
-            settings.sensor_models(),
-            s.seed ^ ((s.embodiment.index() as u64) << 32),
-            s.start,
-        ),
+        sensors: Sensors::for_scenario(settings.sensor_models(), s),
         judge: Judge::new(s.start.position),
         velocity: Velocity::default(),
         step: 0,

@@ -32,6 +32,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::robot::RobotPose;
+use crate::world::Scenario;
 use crate::Error;
 
 /// Which sensor models are on where a model's own setting does not say.
@@ -298,11 +299,6 @@ impl SensorModels {
         Ok(())
     }
 
-    /// Whether any model is on (the report names them).
-    pub fn any(&self) -> bool {
-        *self != SensorModels::default()
-    }
-
     /// The models in effect, for the report's settings line.
     pub fn describe(&self) -> String {
         let mut on = Vec::new();
@@ -358,6 +354,16 @@ pub struct Sensors {
 }
 
 impl Sensors {
+    /// The sensors of a scenario's episode: its start, and noise seeded by the scene's seed
+    /// and the embodiment (the same for every policy, so that they are compared on it).
+    pub fn for_scenario(models: SensorModels, s: &Scenario) -> Sensors {
+        Sensors::new(
+            models,
+            s.seed ^ ((s.embodiment.index() as u64) << 32),
+            s.start,
+        )
+    }
+
     /// Sensors for an episode starting at `start`; `seed` makes the noise repeatable.
     pub fn new(models: SensorModels, seed: u64, start: RobotPose) -> Sensors {
         Sensors {
@@ -366,10 +372,6 @@ impl Sensors {
             odometry: start,
             yaw_error: 0.0,
         }
-    }
-
-    pub fn models(&self) -> &SensorModels {
-        &self.models
     }
 
     /// The pose odometry reports (the true one without drift).
@@ -535,9 +537,8 @@ impl Sensors {
             let exact = render.rgb.clone();
             for v in 0..h {
                 for u in 0..w {
+                    let (lo, hi) = (u.saturating_sub(blur / 2), (u + blur - blur / 2).min(w - 1));
                     for ch in 0..3 {
-                        let (lo, hi) =
-                            (u.saturating_sub(blur / 2), (u + blur - blur / 2).min(w - 1));
                         let sum: u32 = (lo..=hi).map(|q| exact[3 * (v * w + q) + ch] as u32).sum();
                         render.rgb[3 * (v * w + u) + ch] =
                             (sum as f32 / (hi - lo + 1) as f32).round() as u8;
@@ -765,7 +766,18 @@ mod tests {
             all.depth_noise.is_some() && all.depth_range.is_some() && all.depth_dropout.is_some()
         );
         assert!(all.colour.is_some() && all.odometry_drift.is_some() && all.latency.is_some());
-        assert!(!SensorModels::default().any());
+        assert_eq!(
+            SensorModels::resolve(
+                SensorPreset::Perfect,
+                &None,
+                &None,
+                &None,
+                &None,
+                &None,
+                &None
+            ),
+            SensorModels::default()
+        );
         let over = SensorModels::resolve(
             SensorPreset::Realistic,
             &Some(Switch::With(DepthNoise { a_per_m: 0.03 })),

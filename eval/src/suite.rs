@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use embodied_diffusion::navigator::{NavigatorOptions, SeenOptions};
+use embodied_diffusion::navigator::NavigatorOptions;
 use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::{Embodiment, SceneKind};
 use serde::{Deserialize, Serialize};
@@ -207,9 +207,9 @@ impl Settings {
         o.min_path_m = st.min_path_m;
         o.sweep_reset_m = st.sweep_reset_m;
         o.cut_turning_back = st.cut_turning_back;
-        o.seen_space = st
-            .seen_space
-            .then(|| SeenOptions::for_body(e.mobility, e.body_height));
+        if !st.seen_space {
+            o.seen_space = None;
+        }
         o.back_off = st.back_off;
         o.partial_prefix_m = st.partial_prefix_m;
         o.tracking = st.tracking;
@@ -519,7 +519,7 @@ mod tests {
         let real = Suite::from_json(&setting("sensors", r#""realistic""#), "t").unwrap();
         let m = real.settings.sensor_models();
         assert!(m.depth_noise.is_some() && m.latency.is_some(), "{m:?}");
-        assert!(!Settings::default().sensor_models().any());
+        assert_eq!(Settings::default().sensor_models(), SensorModels::default());
         let tuned = Suite::from_json(
             &base.replace(
                 r#""name":"x","#,

@@ -88,9 +88,9 @@ pub fn navigator_options(params: &Params) -> NavigatorOptions {
     o.planning_period_s = params.planning_period_s;
     o.goal_radius_m = params.goal_radius_m;
     o.memory_range_m = (params.memory_range_m > 0.0).then_some(params.memory_range_m);
-    o.seen_space = params
-        .seen_space
-        .then(|| embodied_diffusion::navigator::SeenOptions::for_embodiment(&params.embodiment));
+    if !params.seen_space {
+        o.seen_space = None;
+    }
     o
 }
 

@@ -69,6 +69,7 @@ pub struct Params {
 
 impl Default for Params {
     fn default() -> Self {
+        let navigator = embodied_diffusion::NavigatorOptions::for_embodiment("ugv");
         Params {
             image_topic: "/camera/color/image_raw".into(),
             depth_topic: "/camera/aligned_depth_to_color/image_raw".into(),
@@ -94,22 +95,16 @@ impl Default for Params {
             .into(),
             camera_to_base: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0],
             base_frame: "base_link".into(),
-            planning_period_s: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
-                .planning_period_s,
+            planning_period_s: navigator.planning_period_s,
             max_pair_skew_s: 0.05,
             seed: 0,
             control_rate_hz: 20.0,
             use_sim_time: false,
             camera_frame: String::new(),
             log_steps: false,
-            goal_radius_m: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
-                .goal_radius_m,
-            seen_space: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
-                .seen_space
-                .is_some(),
-            memory_range_m: embodied_diffusion::NavigatorOptions::for_embodiment("ugv")
-                .memory_range_m
-                .unwrap_or(0.0),
+            goal_radius_m: navigator.goal_radius_m,
+            seen_space: navigator.seen_space.is_some(),
+            memory_range_m: navigator.memory_range_m.unwrap_or(0.0),
         }
     }
 }

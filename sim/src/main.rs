@@ -133,11 +133,7 @@ fn run(a: &Args) -> Result<Outcome, String> {
         latency: Some(Switch::Flag(false)),
         ..Settings::default()
     };
-    let mut sensors = Sensors::new(
-        settings.sensor_models(),
-        s.seed ^ ((s.embodiment.index() as u64) << 32),
-        s.start,
-    );
+    let mut sensors = Sensors::for_scenario(settings.sensor_models(), &s);
     let mobility = s.embodiment.mobility;
     let speed = embodied_diffusion::navigator::MotionLimits::for_mobility(mobility).speed;
     let limit = settings.time_limit(&s, speed) as f64;

@@ -25,7 +25,11 @@ impl ObstacleMemory {
     }
 
     /// Adds a frame's obstacle points (base frame, `base_to_world` its pose).
-    pub fn add(&mut self, points: &[Vec3], base_to_world: &Affine3A) {
+    pub fn add<'a>(
+        &mut self,
+        points: impl IntoIterator<Item = &'a Vec3>,
+        base_to_world: &Affine3A,
+    ) {
         for &p in points {
             let w = base_to_world.transform_point3(p);
             let key = (w / VOXEL_M).floor().as_ivec3().to_array();

@@ -228,10 +228,16 @@ impl NavigatorOptions {
         }
     }
 
-    /// The defaults for the built-in embodiments: `uav` (and `drone`) fly, a body of 0.25 m
-    /// radius; the others walk, 0.4 m tall and 0.25 m in radius (the evaluation's bodies).
+    /// The defaults for the built-in embodiments (the evaluation's bodies): `uav` (and
+    /// `drone`) fly, 0.3 m tall and 0.25 m in radius; the others walk, 0.4 m tall and 0.25 m
+    /// in radius.
     pub fn for_embodiment(name: &str) -> Self {
-        Self::for_body(name, Mobility::of_embodiment(name), 0.4, 0.25)
+        let mobility = Mobility::of_embodiment(name);
+        let height = match mobility {
+            Mobility::Aerial => 0.3,
+            Mobility::Ground => 0.4,
+        };
+        Self::for_body(name, mobility, height, 0.25)
     }
 
     /// The checks a path passes before it is followed.
@@ -864,18 +870,12 @@ impl Navigator {
                 }
             }
             if o.obstacle_memory {
-                match o.memory_range_m {
-                    None => self.memory.add(&seen, &to_world),
-                    Some(range) => {
-                        let camera_base = Vec3::from(view.pose.camera_to_base.translation);
-                        let near: Vec<Vec3> = seen
-                            .iter()
-                            .copied()
-                            .filter(|p| p.distance(camera_base) <= range)
-                            .collect();
-                        self.memory.add(&near, &to_world);
-                    }
-                }
+                let camera_base = Vec3::from(view.pose.camera_to_base.translation);
+                let near = |p: &&Vec3| {
+                    o.memory_range_m
+                        .is_none_or(|r| p.distance(camera_base) <= r)
+                };
+                self.memory.add(seen.iter().filter(near), &to_world);
             }
             let o = &self.options;
             let checks = o.path_checks();
@@ -902,8 +902,7 @@ impl Navigator {
                     &to_world,
                     &so,
                 );
-                self.seen
-                    .add_body(to_world.transform_point3(Vec3::ZERO).truncate(), radius);
+                self.seen.add_body(pose.planar().0, radius);
                 if let Some(p) = path.take() {
                     let horizon = self.plan_options.score.safety_horizon;
                     path = match self.seen.first_unseen(&p, radius, horizon) {

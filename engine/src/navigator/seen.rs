@@ -45,19 +45,6 @@ impl SeenOptions {
     }
 }
 
-impl SeenOptions {
-    /// The band of the built-in embodiments' bodies (the evaluation's): `uav` and `drone`
-    /// 0.3 m tall around the camera, the others 0.4 m tall from the floor.
-    pub fn for_embodiment(name: &str) -> Self {
-        let mobility = Mobility::of_embodiment(name);
-        let height = match mobility {
-            Mobility::Aerial => 0.3,
-            Mobility::Ground => 0.4,
-        };
-        Self::for_body(mobility, height)
-    }
-}
-
 /// The floor cells seen so far (world frame).
 #[derive(Debug, Clone, Default)]
 pub struct SeenSpace {
