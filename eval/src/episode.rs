@@ -146,13 +146,25 @@ struct Plant<'a> {
 
 impl Plant<'_> {
     /// Integration steps under the navigator's commands (from the pose odometry reports)
-    /// until step `end`; the outcome if the episode ended.
-    fn drive_until(&mut self, end: usize, navigator: &mut Navigator) -> Option<Outcome> {
+    /// until step `end`, or, with `frame_at` (the step of the last plan's frame), until the
+    /// navigator wants a new plan ([`Navigator::wants_plan`]); the outcome if the episode
+    /// ended.
+    fn drive_until(
+        &mut self,
+        end: usize,
+        navigator: &mut Navigator,
+        frame_at: Option<usize>,
+    ) -> Option<Outcome> {
         let dt = self.settings.dt_s;
         while self.step < end {
-            self.step += 1;
             let believed = self.sensors.odometry();
-            self.velocity = navigator.command(believed.position.truncate(), believed.yaw, dt);
+            let (position, yaw) = (believed.position.truncate(), believed.yaw);
+            let since = frame_at.map(|f| (self.step - f) as f32 * dt);
+            if since.is_some() && navigator.wants_plan(position, yaw, since) {
+                break;
+            }
+            self.step += 1;
+            self.velocity = navigator.command(position, yaw, dt);
             let before = self.robot;
             self.robot
                 .integrate(self.velocity, dt, self.s.embodiment.mobility);
@@ -221,7 +233,7 @@ pub fn run_episode(
         });
         // Latency: the robot goes on along its previous path while the plan is computed.
         let decided = (taken + latency_steps).min(limit_steps);
-        if let Some(o) = plant.drive_until(decided, &mut navigator) {
+        if let Some(o) = plant.drive_until(decided, &mut navigator, None) {
             outcome = o;
             break 'episode;
         }
@@ -255,7 +267,7 @@ pub fn run_episode(
             });
         }
         let period_end = (taken + period_steps).min(limit_steps).max(plant.step);
-        if let Some(o) = plant.drive_until(period_end, &mut navigator) {
+        if let Some(o) = plant.drive_until(period_end, &mut navigator, Some(taken)) {
             outcome = o;
             break 'episode;
         }

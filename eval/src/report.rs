@@ -90,12 +90,13 @@ pub fn markdown(suite: &Suite, results: &[EpisodeResult], header: &str) -> Strin
     let st = &suite.settings;
     let _ = writeln!(
         md,
-        "Settings: {0}x{0} frames, hfov {1} deg, planning period {2} s, dt {3} s, goal radius {4} m, time limit {5}; camera-planning policies: {7}; Safe = share of trajectory points whose body surface keeps {6} m from every obstacle (Safe_min / Safe_max: smallest / largest over episodes); clearance = mean over episodes of the smallest body-centre-to-obstacle distance; path length and time to goal over successful episodes. Sensors: {8}.\n",
+        "Settings: {0}x{0} frames, hfov {1} deg, planning period {2} s{9}, dt {3} s, goal radius {4} m, time limit {5}; camera-planning policies: {7}; Safe = share of trajectory points whose body surface keeps {6} m from every obstacle (Safe_min / Safe_max: smallest / largest over episodes); clearance = mean over episodes of the smallest body-centre-to-obstacle distance; path length and time to goal over successful episodes. Sensors: {8}.\n",
         st.frame_size, st.hfov_degrees, st.planning_period_s, st.dt_s, st.goal_radius_m,
         st.time_limit_s.map_or(format!("{} x straight distance / speed + 10 s", st.time_limit_factor), |t| format!("{t} s")),
         st.safe_margin_m,
         loop_rules(st),
-        st.sensor_models().describe()
+        st.sensor_models().describe(),
+        st.replan_when_idle_s.map_or(String::new(), |g| format!(" (sooner when the robot is done with its step, at least {g} s after its frame)"))
     );
     let policies: Vec<&str> = suite.policies.iter().map(|p| p.name.as_str()).collect();
     let group_of: BTreeMap<&str, &str> = suite

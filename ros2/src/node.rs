@@ -78,7 +78,8 @@ fn now(params: &Params, clock: Option<Time>) -> Option<f64> {
 }
 
 /// The navigator's options for the node's parameters: the evaluation's defaults for the
-/// embodiment, with the node's candidate count, steps, seed, period, arrival radius,
+/// embodiment, with the node's candidate count, steps, seed, period (and when an idle robot
+/// plans sooner), arrival radius,
 /// seen-space rule and memory range.
 pub fn navigator_options(params: &Params) -> NavigatorOptions {
     let mut o = NavigatorOptions::for_embodiment(&params.embodiment);
@@ -86,6 +87,7 @@ pub fn navigator_options(params: &Params) -> NavigatorOptions {
     o.steps = params.steps;
     o.seed = params.seed;
     o.planning_period_s = params.planning_period_s;
+    o.replan_when_idle_s = (params.replan_when_idle_s > 0.0).then_some(params.replan_when_idle_s);
     o.goal_radius_m = params.goal_radius_m;
     o.memory_range_m = (params.memory_range_m > 0.0).then_some(params.memory_range_m);
     if !params.seen_space {
@@ -277,8 +279,17 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
             }
         }
 
-        let due = now(params, clock)
-            .is_some_and(|t| last_submit.is_none_or(|s| t - s >= period || t < s));
+        // The period is over, or the robot is done with its step (the navigator's rule);
+        // a clock that went back (a simulator restarted) plans at once.
+        let due = now(params, clock).is_some_and(|t| match (last_submit, &odom) {
+            (Some(s), _) if t < s => true,
+            (Some(s), Some(o)) => {
+                let (p, yaw) = Pose::planar_of(&o.base_to_world);
+                navigator.wants_plan(p, yaw, Some((t - s) as f32))
+            }
+            (Some(s), None) => t - s >= period,
+            (None, _) => true,
+        });
         if in_flight.is_none() && due && navigator.goal().is_some() {
             if let (Some(ci), Some(o)) = (&info, &odom) {
                 if let Some((colour, depth_msg)) = pairing.take_pair(skew_ns) {

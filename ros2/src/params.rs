@@ -44,6 +44,10 @@ pub struct Params {
     /// must be safe). The node plans on the latest RGB-D pair once this much time has passed
     /// and the engine is free; it never queues frames.
     pub planning_period_s: f32,
+    /// A robot done with its step (at its path's end, facing its scan heading) plans again
+    /// this many seconds after its last frame rather than at the period's end
+    /// (`NavigatorOptions::replan_when_idle_s`; 0: at the period's end only).
+    pub replan_when_idle_s: f32,
     /// The largest stamp difference of an RGB and a depth image paired together.
     pub max_pair_skew_s: f32,
     pub seed: u32,
@@ -96,6 +100,7 @@ impl Default for Params {
             camera_to_base: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0],
             base_frame: "base_link".into(),
             planning_period_s: navigator.planning_period_s,
+            replan_when_idle_s: navigator.replan_when_idle_s.unwrap_or(0.0),
             max_pair_skew_s: 0.05,
             seed: 0,
             control_rate_hz: 20.0,
@@ -131,6 +136,7 @@ const NAMES: &[&str] = &[
     "camera_to_base",
     "base_frame",
     "planning_period_s",
+    "replan_when_idle_s",
     "max_pair_skew_s",
     "seed",
     "control_rate_hz",
@@ -187,6 +193,14 @@ impl Params {
             "use_sim_time" => self.use_sim_time = boolean(name, value)?,
             "log_steps" => self.log_steps = boolean(name, value)?,
             "seen_space" => self.seen_space = boolean(name, value)?,
+            "replan_when_idle_s" => {
+                self.replan_when_idle_s = parsed(
+                    name,
+                    value,
+                    |r: &f32| r.is_finite() && *r >= 0.0,
+                    "a number of seconds >= 0 (0: plan at the period's end only)",
+                )?
+            }
             "memory_range_m" => {
                 self.memory_range_m = parsed(
                     name,
@@ -353,6 +367,13 @@ mod tests {
             Some(3.0)
         );
         assert!(sim.set("memory_range_m", "-3").is_err());
+        let idle = |p: &Params| crate::node::navigator_options(p).replan_when_idle_s;
+        assert_eq!(idle(&Params::default()), Some(0.5));
+        sim.set("replan_when_idle_s", "0").unwrap();
+        assert_eq!(idle(&sim), None);
+        sim.set("replan_when_idle_s", "0.25").unwrap();
+        assert_eq!(idle(&sim), Some(0.25));
+        assert!(sim.set("replan_when_idle_s", "-1").is_err());
     }
 
     #[test]

@@ -200,6 +200,15 @@ pub fn passed_end(path: &[Vec2], at: Vec2, tolerance: f32) -> bool {
     nearest >= length - 1e-4 && at.distance(path[path.len() - 1]) > tolerance
 }
 
+/// Whether the robot at `at` stands at the end of `path`: the path's nearest point to it
+/// is the end, within `tolerance`.
+pub fn at_end(path: &[Vec2], at: Vec2, tolerance: f32) -> bool {
+    let Some((nearest, vertex_s)) = nearest_on_path(path, at) else {
+        return false;
+    };
+    nearest >= vertex_s[vertex_s.len() - 1] - 1e-4 && at.distance(path[path.len() - 1]) <= tolerance
+}
+
 /// The point `lookahead` metres past the path point nearest to `at`, along the polyline
 /// (x, y); the last point when the path ends sooner. `None` for an empty path.
 pub fn pursuit_point(path: &[Vec2], at: Vec2, lookahead: f32) -> Option<Vec2> {

@@ -56,6 +56,13 @@ use rules::{
 /// Beyond one planning period's drive, the part of a path that must also be safe (metres).
 pub const STOPPING_ROOM_M: f32 = 0.25;
 
+/// A robot this close (metres) to its path's end, the end its nearest path point, is done
+/// with the path ([`Navigator::idle`]); the tracker reaches the end exactly when aligned.
+const PATH_END_REACHED_M: f32 = 0.02;
+
+/// A robot facing its scan heading to within this (radians, about 1 degree) is done turning.
+const SCAN_HEADING_REACHED_RAD: f32 = 0.02;
+
 /// How the planner chooses among its candidates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(
@@ -136,6 +143,13 @@ pub struct NavigatorOptions {
     /// Seconds the robot follows one plan before the next (the evaluation's period; a node
     /// replans as fast as it infers, and this sets how much of a path must be safe).
     pub planning_period_s: f32,
+    /// A robot done with its step before the period ends (standing at its path's end,
+    /// facing its scan heading, or without a path) plans again then instead of standing
+    /// until the period is over, but no sooner than this many seconds after the frame it
+    /// last planned on (the evaluation's stand-in for the time an inference takes; a node's
+    /// inference takes its own time). `None`: every `planning_period_s` only.
+    /// [`Navigator::wants_plan`] applies it.
+    pub replan_when_idle_s: Option<f32>,
     /// Arrived: the robot within this horizontal distance of the goal (metres).
     pub goal_radius_m: f32,
     /// Final approach: within this distance (metres) of a goal the camera sees, drive the
@@ -210,6 +224,7 @@ impl NavigatorOptions {
             goal_use: GoalUse::default(),
             seed: 0,
             planning_period_s: 2.0,
+            replan_when_idle_s: Some(0.5),
             goal_radius_m: 0.5,
             final_approach_m: 2.0,
             away_fraction: Some(0.5),
@@ -277,6 +292,7 @@ impl NavigatorOptions {
         let optional = [
             ("away_fraction", self.away_fraction, false),
             ("narrow_margin_m", self.narrow_margin_m, false),
+            ("replan_when_idle_s", self.replan_when_idle_s, true),
             ("memory_range_m", self.memory_range_m, true),
             ("partial_prefix_m", self.partial_prefix_m, true),
         ];
@@ -763,6 +779,45 @@ impl Navigator {
         }
     }
 
+    /// Whether the robot at `position` facing `yaw` is done with the current step: it
+    /// stands at (or has passed) its path's end, faces its scan heading, or has no step to
+    /// follow. A plan now interrupts nothing. With the goal reached nothing is left to plan
+    /// (false), and so without a goal.
+    pub fn idle(&self, position: Vec2, yaw: f32) -> bool {
+        if self.goal.is_none() || self.arrived || self.arrived_at(position) {
+            return false;
+        }
+        let l = &self.options.limits;
+        match (&self.path, self.scan_heading) {
+            (Some(path), _) => {
+                control::at_end(path, position, PATH_END_REACHED_M)
+                    || control::passed_end(path, position, l.min_lookahead)
+            }
+            (None, Some(heading)) => {
+                control::wrap_angle(heading - yaw).abs() < SCAN_HEADING_REACHED_RAD
+            }
+            (None, None) => true,
+        }
+    }
+
+    /// Whether to plan on a new frame now, `since_frame_s` seconds after the frame of the
+    /// last plan (`None`: no plan yet): the planning period is over, or the robot is
+    /// [`idle`](Self::idle) and `replan_when_idle_s` has passed (an arrived robot keeps the
+    /// period: it checks its arrival, and a new goal starts over). Without a goal, never.
+    pub fn wants_plan(&self, position: Vec2, yaw: f32, since_frame_s: Option<f32>) -> bool {
+        if self.goal.is_none() {
+            return false;
+        }
+        let Some(since) = since_frame_s else {
+            return true;
+        };
+        since >= self.options.planning_period_s
+            || self
+                .options
+                .replan_when_idle_s
+                .is_some_and(|gap| since >= gap && self.idle(position, yaw))
+    }
+
     /// The remembered obstacles within reach of this step's paths (base frame of `view`).
     fn remembered(&self, view: &View) -> Vec<Vec3> {
         if !self.options.obstacle_memory {
@@ -1012,6 +1067,40 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("odometry"), "{e}");
+    }
+
+    /// A robot at its path's end or facing its scan heading is idle and plans again once
+    /// `replan_when_idle_s` has passed; a robot on its way waits for the period's end; an
+    /// arrived robot or one without a goal never asks.
+    #[test]
+    fn an_idle_robot_plans_again_before_the_period_ends() {
+        let mut n = Navigator::new(NavigatorOptions::for_embodiment("ugv")).unwrap();
+        let pose = Pose::from_camera_state([0.0, 0.0, 0.3, 0.0, 0.12, 0.0]).unwrap();
+        assert!(!n.wants_plan(Vec2::ZERO, 0.0, None), "no goal yet");
+        n.set_goal(Vec3::new(3.0, 0.0, 0.0)).unwrap();
+        assert!(n.wants_plan(Vec2::ZERO, 0.0, None), "no plan yet");
+        let path = vec![Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0)];
+        n.step_unchecked(&pose, Some(path)).unwrap();
+        let (start, middle, end) = (Vec2::ZERO, Vec2::new(0.5, 0.0), Vec2::new(1.0, 0.0));
+        assert!(!n.idle(start, 0.0) && !n.idle(middle, 0.0) && n.idle(end, 0.0));
+        assert!(!n.wants_plan(middle, 0.0, Some(1.0)));
+        assert!(n.wants_plan(middle, 0.0, Some(2.0)), "the period is over");
+        assert!(
+            !n.wants_plan(end, 0.0, Some(0.3)),
+            "too soon after the frame"
+        );
+        assert!(n.wants_plan(end, 0.0, Some(0.6)));
+        // No usable path: the scan turns 45 degrees left of the goal's bearing.
+        n.step_unchecked(&pose, None).unwrap();
+        let quarter = std::f32::consts::FRAC_PI_4;
+        assert!(!n.idle(start, 0.0) && n.idle(start, quarter));
+        let mut fixed = n.clone();
+        fixed.options.replan_when_idle_s = None;
+        assert!(!fixed.wants_plan(start, quarter, Some(1.0)));
+        let near_goal = Pose::from_camera_state([2.9, 0.0, 0.3, 0.0, 0.12, 0.0]).unwrap();
+        n.step_unchecked(&near_goal, None).unwrap();
+        let there = Vec2::new(2.9, 0.0);
+        assert!(!n.idle(there, 0.0) && !n.wants_plan(there, 0.0, Some(1.0)));
     }
 
     /// Each step's inference gets the next seed; the goal in plain view on the floor goes
