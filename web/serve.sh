@@ -2,7 +2,7 @@
 # Builds the bindings, puts the shipped weights and example frames beside the demo page,
 # and serves it: web/serve.sh [port], then open http://localhost:PORT/ in a WebGPU browser
 # (Chromium on Linux: --enable-unsafe-webgpu). Needs the wasm32 target and wasm-bindgen-cli
-# at the version in Cargo.lock (README, In the browser).
+# at the version in Cargo.lock (docs/browser.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 port="${1:-8080}"

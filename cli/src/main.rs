@@ -43,7 +43,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run PyTorch conformance vectors (shared/reference format) on a backend and compare.
+    /// Run PyTorch conformance vectors (conformance/reference/README.md format) on a backend and compare.
     Conformance {
         /// Vector files (.safetensors).
         #[arg(required = true)]

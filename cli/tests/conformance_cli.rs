@@ -1,24 +1,24 @@
-//! `embodied-diffusion conformance` on every vector file in `../shared/reference/`.
+//! `embodied-diffusion conformance` on every vector file in `conformance/reference/`.
 
 use std::path::PathBuf;
 use std::process::Command;
 
 #[test]
-fn conformance_cli_passes_every_shared_reference_vector() {
-    passes_every_shared_reference_vector(&[]);
+fn conformance_cli_passes_every_reference_vector() {
+    passes_every_reference_vector(&[]);
 }
 
 #[test]
-fn conformance_cli_passes_every_shared_reference_vector_on_the_native_cpu_backend() {
-    passes_every_shared_reference_vector(&["--backend", "cpu"]);
+fn conformance_cli_passes_every_reference_vector_on_the_native_cpu_backend() {
+    passes_every_reference_vector(&["--backend", "cpu"]);
 }
 
-fn passes_every_shared_reference_vector(backend: &[&str]) {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference");
+fn passes_every_reference_vector(backend: &[&str]) {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../conformance/reference");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| {
             panic!(
-                "{}: {e} (shared/ must sit beside the checkout)",
+                "{}: {e} (the repository's conformance/reference/ folder)",
                 dir.display()
             )
         })

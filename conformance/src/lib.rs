@@ -10,6 +10,8 @@ use embodied_diffusion::gpu::{GpuContext, GpuOptions, Graph, TensorId};
 use embodied_diffusion::native::{NativeGraph, NativeOptions, NativeTensor};
 use embodied_diffusion::Result;
 
+pub use compare::{compare, Comparison};
+
 /// The GPU context for tests. There is no silent skip: without an adapter every GPU test
 /// fails with the message that says what to install.
 pub fn gpu() -> Arc<GpuContext> {
@@ -44,49 +46,6 @@ pub fn randn(seed: u32, stream: u32, n: usize, scale: f32) -> Vec<f32> {
     (0..n)
         .map(|i| scale * embodied_diffusion::rng::normal(seed, stream, i as u32))
         .collect()
-}
-
-/// Error statistics of `got` against `want`.
-#[derive(Debug, Clone, Copy)]
-pub struct Comparison {
-    pub rel_l2: f64,
-    pub max_abs: f64,
-    pub worst_index: usize,
-    pub non_finite: usize,
-}
-
-pub fn compare(got: &[f32], want: &[f32]) -> Comparison {
-    assert_eq!(got.len(), want.len(), "output lengths differ");
-    let (mut num, mut den, mut max_abs, mut worst, mut non_finite) =
-        (0.0f64, 0.0f64, 0.0f64, 0usize, 0usize);
-    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
-        if !g.is_finite() || !w.is_finite() {
-            non_finite += 1;
-            worst = i;
-            max_abs = f64::INFINITY;
-            continue;
-        }
-        let d = (g as f64 - w as f64).abs();
-        num += d * d;
-        den += (w as f64) * (w as f64);
-        if d > max_abs && max_abs.is_finite() {
-            max_abs = d;
-            worst = i;
-        }
-    }
-    let rel_l2 = if non_finite > 0 {
-        f64::INFINITY
-    } else if den > 0.0 {
-        (num / den).sqrt()
-    } else {
-        num.sqrt()
-    };
-    Comparison {
-        rel_l2,
-        max_abs,
-        worst_index: worst,
-        non_finite,
-    }
 }
 
 /// Panics with the full report (and the seed) unless `got` matches `want` within `tol`.
@@ -281,10 +240,11 @@ pub fn encode_frame(
 }
 
 pub mod cases;
+pub mod compare;
 pub mod soak;
 pub mod vectors;
 
-/// Runs a vector file (shared/reference format) through the GPU plan, the native CPU plan
+/// Runs a vector file (conformance/reference/README.md format) through the GPU plan, the native CPU plan
 /// and the CPU reference, printing each check, and fails on any check that does not pass.
 pub fn check_vector_file(path: &std::path::Path) {
     let name = path.file_name().map_or_else(

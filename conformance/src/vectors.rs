@@ -1,4 +1,4 @@
-//! Runs the PyTorch conformance vectors (format: `shared/reference/README.md`) through one
+//! Runs the PyTorch conformance vectors (format: `conformance/reference/README.md`) through one
 //! of the engine's backends (GPU plan, native CPU plan, CPU reference) and compares every
 //! output.
 
@@ -16,7 +16,7 @@ use embodied_diffusion::sampler::{
 use embodied_diffusion::weights::{HostTensor, TensorStore};
 use embodied_diffusion::{Error, Result, Runtime};
 
-use crate::compare;
+use crate::compare::compare;
 
 /// Relative L2 under which a module output passes.
 pub const MODULE_TOLERANCE: f64 = 1e-4;

@@ -1,4 +1,4 @@
-//! The PyTorch reference vectors in `../shared/reference/` through every backend: the GPU
+//! The PyTorch reference vectors in `conformance/reference/` through every backend: the GPU
 //! plan, the native CPU plan and the CPU reference.
 
 use std::path::PathBuf;
@@ -6,14 +6,14 @@ use std::path::PathBuf;
 use embodied_diffusion_conformance::check_vector_file;
 
 fn reference_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reference")
 }
 
 fn run(name: &str) {
     let path = reference_dir().join(name);
     assert!(
         path.exists(),
-        "missing reference vector {}: the shared/ folder must sit beside the checkout",
+        "missing reference vector {}: conformance/reference/ is part of the repository: is the checkout whole?",
         path.display()
     );
     check_vector_file(&path);

@@ -1,7 +1,7 @@
 //! CI-sized soak (its own test binary, so that the host memory it watches is its own):
 //! a hundred inferences on one GPU engine with host memory, plan memory, pipelines and
 //! bind groups flat after warm-up and every result reproducible. The long run is
-//! `embodied-diffusion soak` (README, "Robustness").
+//! `embodied-diffusion soak` (docs/robustness.md).
 
 use embodied_diffusion::model::network::Preset;
 use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState};

@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
 """DDPM / DDIM scheduler vectors made by diffusers itself for the prediction types and
-spacings the shared vectors do not cover (conformance/vectors/README.md). Run from the
+spacings the reference vectors do not cover (conformance/vectors/README.md). Run from the
 repository root:
 
     python3 conformance/vectors/make_scheduler_vectors.py     # torch + diffusers, CPU
 
 Writes conformance/vectors/<kind>_<name>.safetensors in the format of
-../shared/reference/README.md (module ddpm_scheduler / ddim_scheduler).
+conformance/reference/README.md (module ddpm_scheduler / ddim_scheduler).
 """
 import json
 import os

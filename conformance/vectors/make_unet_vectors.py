@@ -5,7 +5,7 @@ the shipped ones (conformance/vectors/README.md). Run from the repository root:
     python3 conformance/vectors/make_unet_vectors.py     # torch + diffusers, CPU
 
 Writes conformance/vectors/unet2d_<name>.safetensors in the format of
-../shared/reference/README.md; `conformance/tests/diffusers_vectors.rs` runs them.
+conformance/reference/README.md; `conformance/tests/diffusers_vectors.rs` runs them.
 """
 import json
 import os
@@ -97,7 +97,7 @@ CASES = {
 
 
 def randomise(model, gen):
-    """Every parameter drawn at random, none at a neutral value (as the shared vectors)."""
+    """Every parameter drawn at random, none at a neutral value (as the reference vectors)."""
     with torch.no_grad():
         for name, p in model.named_parameters():
             if p.dim() == 1 and ("norm" in name):

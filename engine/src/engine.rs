@@ -30,7 +30,7 @@ use crate::ops::{
 use crate::pipeline::{goal_request, run_inference, InferOptions, InferenceInputs, StepPlan};
 use crate::plan_cache::{PlanCache, DEFAULT_PLAN_CAPACITY};
 use crate::sampler::SamplerKind;
-use crate::submission::{next_engine_id, Collecting, Completion, Pending};
+use crate::submission::{next_engine_id, Completion, Pending};
 
 /// ImageNet normalisation (mean, then standard deviation per RGB channel), as DINOv2 was
 /// trained with.
@@ -620,54 +620,6 @@ impl Engine {
             });
         }
         self.finish(pending, out)
-    }
-
-    /// [`Engine::infer`] as a future that never blocks its executor (tokio, a browser's
-    /// event loop): woken by the device or the thread pool when the result is ready.
-    ///
-    /// ```
-    /// # use embodied_diffusion::*;
-    /// # fn main() -> Result<()> {
-    /// # let options = EngineOptions { backend: BackendChoice::Cpu, ..Default::default() };
-    /// # let mut engine = Engine::random(Preset::Tiny, 0, &options)?;
-    /// # let rgb = vec![90u8; 64 * 48 * 3];
-    /// # let state = RobotState { pose: [0.0, 0.0, 0.3, 0.0, 0.0, 0.0], embodiment: "ugv" };
-    /// # let o = InferOptions { candidates: 1, steps: 2, ..Default::default() };
-    /// // In an async task (tokio::spawn, wasm_bindgen_futures::spawn_local, ...):
-    /// let plan = pollster::block_on(async {
-    ///     engine.infer_async(&Frame::rgb8(64, 48, &rgb), &state, &o).await
-    /// })?;
-    /// # assert_eq!(plan.heatmaps.len(), 1);
-    /// # Ok(())
-    /// # }
-    /// ```
-    pub async fn infer_async(
-        &mut self,
-        frame: &Frame<'_>,
-        state: &RobotState<'_>,
-        options: &InferOptions,
-    ) -> Result<Prediction> {
-        let mut p = Prediction::default();
-        self.infer_into_async(frame, state, options, &mut p).await?;
-        Ok(p)
-    }
-
-    /// [`Engine::infer_into`] as a future (see [`Engine::infer_async`]). Dropped before it
-    /// completes, the inference is discarded by the engine's next submission.
-    pub async fn infer_into_async(
-        &mut self,
-        frame: &Frame<'_>,
-        state: &RobotState<'_>,
-        options: &InferOptions,
-        out: &mut Prediction,
-    ) -> Result<()> {
-        let pending = self.submit(frame, state, options)?;
-        Collecting {
-            engine: self,
-            pending: Some(pending),
-            out,
-        }
-        .await
     }
 
     /// Whether a submitted inference has not been collected yet.

@@ -128,3 +128,15 @@ pub(crate) fn expect_shape(what: &str, got: &[usize], expected: &[usize]) -> Res
         })
     }
 }
+
+pub(crate) fn to_u32(what: &str, v: usize) -> Result<u32> {
+    u32::try_from(v).map_err(|_| Error::InvalidValue {
+        what: what.to_string(),
+        detail: format!("{v} exceeds the kernels' 32-bit indexing"),
+    })
+}
+
+/// Checks that a tensor of `len` elements is addressable by the kernels' u32 indices.
+pub fn check_len(what: &str, len: usize) -> Result<()> {
+    to_u32(what, len).map(|_| ())
+}

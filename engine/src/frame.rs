@@ -121,7 +121,7 @@ impl FrameLayout {
                 ),
             });
         }
-        crate::ops::check_len("frame", self.min_bytes())
+        crate::error::check_len("frame", self.min_bytes())
     }
 }
 

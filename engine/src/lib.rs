@@ -56,6 +56,7 @@ mod engine;
 mod error;
 mod frame;
 pub mod geometry;
+mod infer_async;
 pub mod navigator;
 mod submission;
 

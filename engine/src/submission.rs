@@ -1,20 +1,15 @@
-//! Inference in flight: the handle [`crate::Engine::submit`] returns, the completion of a
-//! native-backend run on its thread pool, and the future of [`crate::Engine::infer_async`].
+//! Inference in flight: the handle [`crate::Engine::submit`] returns and the completion of a
+//! native-backend run on its thread pool (the async calls: `infer_async.rs`).
 
-use std::future::Future;
-use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard};
-use std::task::{Context, Poll, Waker};
+use std::task::Waker;
 use std::time::Duration;
 
 use web_time::Instant;
 
-use crate::engine::{Engine, Prediction};
-use crate::error::Result;
-
-/// An inference submitted with [`Engine::submit`]: pass it to [`Engine::try_collect`] or
-/// [`Engine::collect`] of the same engine. An engine has at most one in flight.
+/// An inference submitted with [`crate::Engine::submit`]: pass it to
+/// [`crate::Engine::try_collect`] or [`crate::Engine::collect`] of the same engine. An engine has at most one in flight.
 #[derive(Debug, PartialEq, Eq)]
 #[must_use = "an inference in flight must be collected before the engine accepts the next"]
 pub struct Pending {
@@ -105,43 +100,5 @@ impl Completion {
     /// The ended run's outcome (`None` while it runs).
     pub(crate) fn outcome(&self) -> Option<std::result::Result<(), String>> {
         self.state().outcome.clone()
-    }
-}
-
-/// The future of [`Engine::infer_into_async`] once submitted: polls the engine without
-/// blocking and is woken by the device (GPU) or the pool (native). Dropped before it
-/// completes, it leaves the inference to be discarded by the engine's next submit.
-pub(crate) struct Collecting<'a> {
-    pub(crate) engine: &'a mut Engine,
-    pub(crate) pending: Option<Pending>,
-    pub(crate) out: &'a mut Prediction,
-}
-
-impl Future for Collecting<'_> {
-    type Output = Result<()>;
-
-    fn poll(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Self::Output> {
-        let this = self.get_mut();
-        let Some(pending) = &this.pending else {
-            return Poll::Ready(Ok(()));
-        };
-        match this
-            .engine
-            .poll_collect(pending, this.out, Some(cx.waker()))
-        {
-            Ok(false) => Poll::Pending,
-            done => {
-                this.pending = None;
-                Poll::Ready(done.map(|_| ()))
-            }
-        }
-    }
-}
-
-impl Drop for Collecting<'_> {
-    fn drop(&mut self) {
-        if self.pending.is_some() {
-            self.engine.abandon_in_flight();
-        }
     }
 }

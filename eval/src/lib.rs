@@ -17,17 +17,21 @@
 //!   velocity command is the navigator's) and its per-episode metrics;
 //! - [`report`]: tables (report.md), per-episode CSV and top-down PNG plots.
 
+pub mod clearance;
 pub mod episode;
 pub mod oracle;
 pub mod policy;
+pub mod reach;
 pub mod report;
 pub mod robot;
+pub mod run;
 pub mod sensors;
 pub mod suite;
 pub mod world;
 
 pub use episode::{run_episode, EpisodeResult, Outcome};
-pub use suite::{run_suite, Suite};
+pub use run::run_suite;
+pub use suite::Suite;
 
 /// Errors of the evaluation: each names what was wrong and what to do.
 #[derive(Debug, Clone, PartialEq)]

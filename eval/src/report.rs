@@ -440,7 +440,7 @@ pub fn write_all(
     Ok(())
 }
 
-/// The loop rules a report's settings line names (README, "Closed-loop evaluation").
+/// The loop rules a report's settings line names (docs/evaluation.md).
 fn loop_rules(st: &crate::suite::Settings) -> String {
     let approach = if st.final_approach_m > 0.0 {
         format!("final approach within {} m", st.final_approach_m)

@@ -7,11 +7,9 @@
 use std::path::Path;
 
 use embodied_diffusion::navigator::NavigatorOptions;
-use embodied_diffusion::Engine;
 use embodied_diffusion_scenes::{Embodiment, SceneKind};
 use serde::{Deserialize, Serialize};
 
-use crate::episode::{run_episode, EpisodeResult};
 use crate::policy::PolicySpec;
 use crate::sensors::{
     ColourModel, DepthDropout, DepthNoise, DepthRange, Latency, OdometryDrift, SensorModels,
@@ -29,6 +27,10 @@ pub struct Settings {
     pub hfov_degrees: f32,
     /// Seconds the robot tracks one plan before the next.
     pub planning_period_s: f32,
+    /// A robot done with its step sooner plans again then, no sooner than this many seconds
+    /// after its last frame (`NavigatorOptions::replan_when_idle_s`); `null`: every
+    /// period only.
+    pub replan_when_idle_s: Option<f32>,
     /// Integration step (seconds).
     pub dt_s: f32,
     /// Fixed time limit; `None`: time_limit_factor x straight distance / speed + 10 s.
@@ -133,6 +135,7 @@ impl Default for Settings {
             frame_size: 112,
             hfov_degrees: 70.0,
             planning_period_s: n.planning_period_s,
+            replan_when_idle_s: n.replan_when_idle_s,
             dt_s: 0.05,
             time_limit_s: None,
             time_limit_factor: 3.0,
@@ -198,6 +201,7 @@ impl Settings {
         }
         o.seed = (s.seed as u32).wrapping_mul(7919);
         o.planning_period_s = st.planning_period_s;
+        o.replan_when_idle_s = st.replan_when_idle_s;
         o.goal_radius_m = st.arrival_radius_m.unwrap_or(st.goal_radius_m);
         o.final_approach_m = st.final_approach_m;
         o.away_fraction = st.away_fraction;
@@ -349,10 +353,11 @@ impl Suite {
         for (name, v) in [
             ("arrival_radius_m", st.arrival_radius_m),
             ("memory_range_m", st.memory_range_m),
+            ("replan_when_idle_s", st.replan_when_idle_s),
         ] {
             if let Some(m) = v.filter(|&m| !(m.is_finite() && m > 0.0)) {
                 return Err(Error(format!(
-                    "settings.{name} = {m} must be a positive distance (metres) or null"
+                    "settings.{name} = {m} must be a positive number (metres, seconds) or null"
                 )));
             }
         }
@@ -375,42 +380,6 @@ impl Suite {
             * self.scenarios.iter().map(|s| s.seeds.len()).sum::<usize>()
             * self.policies.len()
     }
-}
-
-/// Runs every episode of a suite; `progress` hears about each as it finishes.
-pub fn run_suite(
-    suite: &Suite,
-    mut engine: Option<&mut Engine>,
-    progress: &mut dyn FnMut(usize, usize, &EpisodeResult),
-) -> Result<Vec<EpisodeResult>, Error> {
-    if suite.needs_engine() && engine.is_none() {
-        return Err(Error(format!(
-            "suite `{}` runs the diffusion planner: pass --weights FILE (or --random-weights)",
-            suite.name
-        )));
-    }
-    let total = suite.episode_count();
-    let mut results = Vec::with_capacity(total);
-    for e in &suite.embodiments {
-        for spec in &suite.scenarios {
-            let kind = SceneKind::parse(&spec.kind).expect("validated");
-            for &seed in &spec.seeds {
-                let scenario = Scenario::new(&spec.name, kind, seed, e)?;
-                for p in &suite.policies {
-                    let r = run_episode(&scenario, p, engine.as_deref_mut(), &suite.settings)
-                        .map_err(|err| {
-                            Error(format!(
-                                "{e} {} seed {seed}, policy `{}`: {}",
-                                spec.name, p.name, err.0
-                            ))
-                        })?;
-                    progress(results.len() + 1, total, &r);
-                    results.push(r);
-                }
-            }
-        }
-    }
-    Ok(results)
 }
 
 #[cfg(test)]

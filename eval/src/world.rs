@@ -1,13 +1,13 @@
 //! One scenario: a generated scene, the robot's start, the goal (a world position), and the
 //! obstacle clearance that decides collisions.
 
-use embodied_diffusion_scenes::scene::{Class, Obb};
 use embodied_diffusion_scenes::{generate, Embodiment, Scene, SceneKind};
 use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::oracle::{OracleOptions, Reachability};
+pub use crate::clearance::{clearance, footprint_distance};
+use crate::reach::{Reachability, GRID_CELL_M};
 use crate::robot::RobotPose;
 
 /// Clearance beyond the body radius that a route from start to goal must keep on the true
@@ -57,7 +57,7 @@ impl Scenario {
         };
         let goal_x = r.max.x - 0.8;
         let margin = e.radius + 0.25;
-        let routes = Reachability::new(&scene, band, OracleOptions::default().cell);
+        let routes = Reachability::new(&scene, band, GRID_CELL_M);
         let mut goal_y = None;
         for _ in 0..64 {
             let y = rng
@@ -97,36 +97,10 @@ impl Scenario {
     }
 }
 
-/// Signed distance from a floor point to a box's footprint (negative inside).
-pub fn footprint_distance(o: &Obb, xy: Vec2) -> f32 {
-    let l = o.to_local(Vec3::new(xy.x, xy.y, o.center.z));
-    let q = Vec2::new(l.x.abs() - o.half.x, l.y.abs() - o.half.y);
-    q.max(Vec2::ZERO).length() + q.x.max(q.y).min(0.0)
-}
-
-/// Clearance of a body centred over `xy` spanning heights `band`: the horizontal distance
-/// to the nearest wall or solid that reaches into the band (rugs and anything above or
-/// below the body do not count), negative inside one. A collision is a clearance below the
-/// body radius; the same rule decides where bodies fit when scenes are generated
-/// (`Scene::body_fits`).
-pub fn clearance(scene: &Scene, xy: Vec2, band: (f32, f32)) -> f32 {
-    let r = &scene.room;
-    let mut d = (xy.x - r.min.x)
-        .min(r.max.x - xy.x)
-        .min(xy.y - r.min.y)
-        .min(r.max.y - xy.y);
-    for s in &scene.solids {
-        let (lo, hi) = s.shape.z_range();
-        if s.class != Class::Rug && lo < band.1 && hi > band.0 {
-            d = d.min(footprint_distance(&s.shape, xy));
-        }
-    }
-    d
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use embodied_diffusion_scenes::scene::{Class, Obb};
 
     #[test]
     fn footprint_distance_is_signed_and_respects_rotation() {

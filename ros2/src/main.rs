@@ -1,4 +1,4 @@
-//! `embodied-diffusion-ros2 [--ros-args -p name:=value ...]`: see the README's ROS 2 section.
+//! `embodied-diffusion-ros2 [--ros-args -p name:=value ...]`: see docs/ros2.md.
 //! Runs until it is stopped (Ctrl-C, SIGTERM).
 
 use embodied_diffusion_ros2::dds::Discovery;

@@ -30,6 +30,7 @@ use serde::{Deserialize, Serialize};
 use crate::embodiment::{Embodiment, EMBODIMENTS};
 use crate::generate::generate;
 use crate::render::{intrinsics_for, render};
+pub use crate::sample::Sample;
 use crate::scene::{Scene, SceneKind};
 use crate::teacher::{teacher_map, TeacherTables};
 use crate::trajectory::{supervise, SupervisionOptions};
@@ -122,24 +123,6 @@ impl DatasetOptions {
     pub fn intrinsics(&self) -> Intrinsics {
         intrinsics_for(self.size, self.size, self.hfov_degrees)
     }
-}
-
-/// One sample of a dataset.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Sample {
-    pub embodiment: u8,
-    pub state: [f32; 6],
-    pub rgb: Vec<u8>,
-    pub depth_mm: Vec<u16>,
-    pub teacher: Vec<f32>,
-    /// S traces, each map_size^2 (0/1).
-    pub trajectories: Vec<Vec<u8>>,
-    pub start: Vec<[f32; 2]>,
-    pub goal: Vec<[f32; 2]>,
-    /// The scene (present when generated; read back from the scenes file).
-    pub scene: Option<Scene>,
-    pub rejected_paths: usize,
-    pub rejected_frames: usize,
 }
 
 /// Frames redrawn at most this many times when a frame has no distant traversable goal.

@@ -8,14 +8,16 @@ pub mod embodiment;
 pub mod generate;
 pub mod preview;
 pub mod render;
+pub mod sample;
 pub mod scene;
 pub mod teacher;
 pub mod trajectory;
 
-pub use dataset::{Dataset, DatasetOptions, Manifest, Sample};
+pub use dataset::{Dataset, DatasetOptions, Manifest};
 pub use embodiment::Embodiment;
 pub use generate::generate;
 pub use render::{render, Render};
+pub use sample::Sample;
 pub use scene::{Class, Scene, SceneKind};
 
 /// Errors of the scene tools: each names what was wrong.

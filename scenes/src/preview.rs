@@ -3,7 +3,7 @@
 
 use image::{Rgb, RgbImage};
 
-use crate::dataset::Sample;
+use crate::sample::Sample;
 
 const TRACE_COLOURS: [[u8; 3]; 4] = [[255, 60, 60], [60, 160, 255], [255, 200, 0], [200, 80, 255]];
 

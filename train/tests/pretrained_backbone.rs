@@ -16,7 +16,8 @@ use embodied_diffusion_train::trainer::{train, Mode, TrainData, TrainOptions};
 use embodied_diffusion_train::Model;
 
 fn vector() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/dinov2_tiny.safetensors")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../conformance/reference/dinov2_tiny.safetensors")
 }
 
 fn values(t: &Tensor) -> Vec<f32> {
@@ -43,7 +44,7 @@ fn a_pretrained_dinov2_loads_by_hf_names_reproduces_transformers_and_stays_froze
     let path = vector();
     assert!(
         path.exists(),
-        "{} is missing: the shared conformance vectors must sit beside the checkout",
+        "{} is missing: conformance/reference/ is part of the repository: is the checkout whole?",
         path.display()
     );
     let backbone = Dinov2::load_checkpoint(&path).unwrap();

@@ -1,5 +1,5 @@
 //! In headless Chromium on WebGPU (SwiftShader in CI), through wasm-bindgen-test: the
-//! shared PyTorch reference vectors, and a whole tiny-preset inference against the native
+//! PyTorch reference vectors (conformance/reference/), and a whole tiny-preset inference against the native
 //! CPU backend's result. Run by `tests/chromium.rs` (part of `cargo test --workspace`).
 #![cfg(target_arch = "wasm32")]
 
@@ -33,7 +33,7 @@ fn web_sys_log(s: &str) {
 #[wasm_bindgen_test]
 async fn dinov2_tiny_matches_transformers_on_webgpu() {
     vector(
-        include_bytes!("../../../shared/reference/dinov2_tiny.safetensors"),
+        include_bytes!("../../conformance/reference/dinov2_tiny.safetensors"),
         "dinov2_tiny",
     )
     .await;
@@ -42,7 +42,7 @@ async fn dinov2_tiny_matches_transformers_on_webgpu() {
 #[wasm_bindgen_test]
 async fn unet2d_tiny_matches_diffusers_on_webgpu() {
     vector(
-        include_bytes!("../../../shared/reference/unet2d_tiny.safetensors"),
+        include_bytes!("../../conformance/reference/unet2d_tiny.safetensors"),
         "unet2d_tiny",
     )
     .await;
@@ -51,7 +51,7 @@ async fn unet2d_tiny_matches_diffusers_on_webgpu() {
 #[wasm_bindgen_test]
 async fn ddim_scheduler_matches_diffusers_on_webgpu() {
     vector(
-        include_bytes!("../../../shared/reference/ddim_cosine_trailing20.safetensors"),
+        include_bytes!("../../conformance/reference/ddim_cosine_trailing20.safetensors"),
         "ddim_cosine_trailing20",
     )
     .await;
@@ -60,7 +60,7 @@ async fn ddim_scheduler_matches_diffusers_on_webgpu() {
 #[wasm_bindgen_test]
 async fn ddpm_scheduler_matches_diffusers_on_webgpu() {
     vector(
-        include_bytes!("../../../shared/reference/ddpm_cosine_trailing20.safetensors"),
+        include_bytes!("../../conformance/reference/ddpm_cosine_trailing20.safetensors"),
         "ddpm_cosine_trailing20",
     )
     .await;

@@ -21,7 +21,7 @@ use crate::render;
 
 #[derive(clap::Args)]
 pub(crate) struct InferArgs {
-    /// Weights file (safetensors, see README). Required unless --init random.
+    /// Weights file (safetensors, see docs/design.md). Required unless --init random.
     #[arg(long, required_unless_present = "init")]
     weights: Option<PathBuf>,
     /// `random`: run the pipeline on random (untrained) weights of --preset.

@@ -3,6 +3,7 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
+use super::pipeline_key::PipelineKey;
 use super::tuning::{Tuning, TuningTable};
 use crate::error::{Error, Result};
 use crate::shaders;
@@ -64,15 +65,6 @@ impl std::fmt::Display for AdapterReport {
             self.features
         )
     }
-}
-
-/// Key of a compiled pipeline: shader family, entry point, override constants.
-#[derive(Debug, Clone, PartialEq, Eq, Hash)]
-pub(crate) struct PipelineKey {
-    pub family: &'static str,
-    pub entry: &'static str,
-    /// Sorted (name, value bits) pairs.
-    pub constants: Vec<(&'static str, u64)>,
 }
 
 /// Names of adapters that emulate a GPU on the CPU, whatever device type they report.

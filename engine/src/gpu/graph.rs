@@ -11,7 +11,8 @@ use std::time::Duration;
 use web_time::Instant;
 
 use super::arena::{plan_arena, Lifetime};
-use super::context::{GpuContext, PipelineKey};
+use super::context::GpuContext;
+use super::pipeline_key::PipelineKey;
 use super::tuning::GemmTiling;
 use crate::error::{Error, Result};
 

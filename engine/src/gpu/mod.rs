@@ -2,6 +2,8 @@
 pub mod arena;
 pub mod context;
 pub mod graph;
+pub(crate) mod pipeline_key;
+mod tuner;
 pub mod tuning;
 
 pub use context::{AdapterReport, GpuContext, GpuOptions};

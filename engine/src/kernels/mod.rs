@@ -26,7 +26,7 @@ pub use resample::{preprocess_frame, resize_bicubic, resize_nearest};
 pub use sampler::{sample_noise, scheduler_step};
 
 use crate::error::Result;
-use crate::gpu::context::PipelineKey;
+use crate::gpu::pipeline_key::PipelineKey;
 use crate::gpu::graph::{Bind, OpRecord};
 use crate::gpu::tuning::{GemmProblem, GemmTiling};
 use crate::gpu::{Graph, TensorId};

@@ -5,6 +5,9 @@ use serde_json::Value;
 
 use crate::error::{Error, Result};
 
+/// The weights file's metadata key holding the network's config JSON.
+pub const METADATA_KEY: &str = "embodied_diffusion";
+
 pub(crate) struct Json<'a> {
     pub what: &'a str,
     pub v: &'a Value,

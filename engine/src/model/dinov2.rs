@@ -356,10 +356,10 @@ impl Dinov2 {
     pub fn load_checkpoint(path: &std::path::Path) -> Result<Self> {
         let mut store = TensorStore::load(path)?;
         let config_file = path.with_file_name("config.json");
-        let config_json: Value = if let Some(c) = store.metadata.get(super::network::METADATA_KEY) {
+        let config_json: Value = if let Some(c) = store.metadata.get(super::config::METADATA_KEY) {
             let v: Value = serde_json::from_str(c).map_err(|e| Error::Format {
                 file: path.display().to_string(),
-                detail: format!("metadata `{}`: {e}", super::network::METADATA_KEY),
+                detail: format!("metadata `{}`: {e}", super::config::METADATA_KEY),
             })?;
             v["backbone"].clone()
         } else if let Some(c) = store.metadata.get("config") {

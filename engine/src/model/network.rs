@@ -25,8 +25,7 @@ use crate::ops::Backend;
 use crate::sampler::{SamplerKind, SchedulerConfig};
 use crate::weights::TensorStore;
 
-/// The metadata key holding the config JSON.
-pub const METADATA_KEY: &str = "embodied_diffusion";
+pub use super::config::METADATA_KEY;
 
 /// Named model sizes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
