@@ -106,7 +106,8 @@ def check():
             scale = want.to(torch.float64).abs().max().item()
             worst = max(worst, diff / max(scale, 1e-12))
             print(f"{name}: outputs.{key} {tuple(want.shape)} max |diff| {diff:.2e} (max |value| {scale:.2e})")
-    print(f"largest relative difference {worst:.2e} ({meta['producer']} made them)")
+    installed = f"torch {torch.__version__}, transformers {transformers.__version__}, diffusers {diffusers.__version__}"
+    print(f"largest relative difference {worst:.2e}: checked with {installed}; made with {meta['producer']}")
     return 0 if worst < 1e-5 else 1
 
 
@@ -139,8 +140,8 @@ def remake():
             weights = {k: v.contiguous() for k, v in model.state_dict().items()}
         _, outputs = outputs_of(module, config, weights, inputs)
         tensors = {f"weights.{k}": v for k, v in weights.items()}
-        tensors.update({f"inputs.{k}": v.contiguous() for k, v in inputs.items()})
-        tensors.update({f"outputs.{k}": v.contiguous() for k, v in outputs.items()})
+        tensors.update({f"inputs.{k}": v.clone().contiguous() for k, v in inputs.items()})
+        tensors.update({f"outputs.{k}": v.clone().contiguous() for k, v in outputs.items()})
         save_file(tensors, path, metadata={"module": module, "config": meta["config"], "producer": producer})
         print(f"{path}: {module}, {len(tensors)} tensors")
     return 0
