@@ -201,7 +201,12 @@ pub fn step(
             Ok(navigator.step(engine, &frame, &view)?)
         }
         PolicyKind::TeacherPotentialField { goal } => {
-            let proposal = teacher_proposal(s, obs, &depth, *goal, navigator)?;
+            // Without usable depth the navigator scans whatever is proposed.
+            let proposal = if navigator.depth_missing(&view) {
+                Proposal::default()
+            } else {
+                teacher_proposal(s, obs, &depth, *goal, navigator)?
+            };
             Ok(navigator.step_proposed(&view, proposal)?)
         }
         _ => unreachable!("the references do not perceive"),

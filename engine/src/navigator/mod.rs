@@ -652,6 +652,9 @@ impl Navigator {
         if let Some(arrived) = self.arrival(&view.pose)? {
             return Ok(arrived);
         }
+        if self.depth_missing(view) {
+            return self.blind_step(&view.pose);
+        }
         let map = engine.network().config.student.map_size;
         let o = self.infer_options(view, map)?;
         let prediction = engine.infer(frame, &self.robot_state(view), &o)?;
@@ -664,6 +667,9 @@ impl Navigator {
     pub fn step_predicted(&mut self, view: &View, prediction: &Prediction) -> Result<Step> {
         if let Some(arrived) = self.arrival(&view.pose)? {
             return Ok(arrived);
+        }
+        if self.depth_missing(view) {
+            return self.blind_step(&view.pose);
         }
         let goal = self.goal_or_error()?;
         let remembered = self.remembered(view);
@@ -736,8 +742,27 @@ impl Navigator {
         if let Some(arrived) = self.arrival(&view.pose)? {
             return Ok(arrived);
         }
+        if self.depth_missing(view) {
+            return self.blind_step(&view.pose);
+        }
         let remembered = self.remembered(view);
         self.conclude(&view.pose, Some(view), proposal, &remembered)
+    }
+
+    /// Whether the frame of `view` holds no depth the planner can use: every pixel outside
+    /// the depth range (a wall nearer than a stereo camera's minimum range, glare, open sky).
+    /// The navigator's steps then propose no path and the robot scans ([`Action::Scan`]): a
+    /// turn brings something into range. A robot that gets only such frames is misconfigured
+    /// (depth in the wrong units: millimetres as 16-bit, metres as float).
+    pub fn depth_missing(&self, view: &View) -> bool {
+        let o = &self.plan_options;
+        view.depth.valid_count(&o.projection.range) == 0
+            || view.depth.valid_count(&o.cloud.range) == 0
+    }
+
+    /// A step on a frame without usable depth: no path, nothing seen or remembered.
+    fn blind_step(&mut self, pose: &Pose) -> Result<Step> {
+        self.conclude(pose, None, Proposal::default(), &[])
     }
 
     /// One step that follows `path` (world) as given, without the rules or the memory: for
@@ -1101,6 +1126,45 @@ mod tests {
         n.step_unchecked(&near_goal, None).unwrap();
         let there = Vec2::new(2.9, 0.0);
         assert!(!n.idle(there, 0.0) && !n.wants_plan(there, 0.0, Some(1.0)));
+    }
+
+    /// A frame whose every pixel is nearer than the depth range (a wall in the stereo
+    /// camera's blind zone) is a step without a path, not an error: the robot scans.
+    #[test]
+    fn a_frame_without_depth_in_range_makes_the_robot_scan() {
+        let mut n = Navigator::new(NavigatorOptions::for_embodiment("ugv")).unwrap();
+        n.set_goal(Vec3::new(3.0, 0.0, 0.0)).unwrap();
+        let k = Intrinsics {
+            fx: 11.4,
+            fy: 11.4,
+            cx: 7.5,
+            cy: 7.5,
+            width: 16,
+            height: 16,
+        };
+        let blind = DepthImage::from_metres(16, 16, vec![0.01; 256]).unwrap();
+        let pose = Pose::from_camera_state([0.0, 0.0, 0.3, 0.0, 0.12, 0.0]).unwrap();
+        let view = View {
+            depth: &blind,
+            intrinsics: k,
+            pose,
+        };
+        assert!(n.depth_missing(&view));
+        let ahead = vec![Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0)];
+        let proposal = Proposal {
+            path: Some(ahead.clone()),
+            ..Default::default()
+        };
+        let step = n.step_proposed(&view, proposal).unwrap();
+        assert_eq!(step.action, Action::Scan);
+        assert!(step.path_world.is_none() && step.scan_heading.is_some());
+        let open = DepthImage::from_metres(16, 16, vec![5.0; 256]).unwrap();
+        let view = View {
+            depth: &open,
+            intrinsics: k,
+            pose,
+        };
+        assert!(!n.depth_missing(&view));
     }
 
     /// Each step's inference gets the next seed; the goal in plain view on the floor goes
