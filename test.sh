@@ -3,9 +3,10 @@
 # formatting, clippy and the tests.
 #
 #   ./test.sh           everything (what CI runs): fmt, clippy, the whole workspace's tests
-#   ./test.sh --quick   day-to-day: the engine's, conformance, scenes, evaluation-library and
-#                       fuzz tests and the repository checks; no browser, ROS 2, simulator,
-#                       trainer or CLI suites
+#   ./test.sh --quick   day-to-day: the engine's, scenes, fuzz and evaluation-library tests,
+#                       the conformance kernel, op, vector and tiny-network tests and the
+#                       repository checks; no browser, ROS 2, simulator, trainer, CLI,
+#                       paper-scale, soak or robustness suites
 #
 # Installing needs root (or sudo) for Debian packages; without it the script says which
 # command to run and stops. Each phase prints its time.
@@ -94,9 +95,20 @@ if $quick; then
     -p embodied-diffusion-eval -p embodied-diffusion-fuzz)
   cargo clippy "${packages[@]}" --all-targets -- -D warnings
   phase "clippy"
+  # The conformance crate's kernel, op, vector and tiny-network tests; the paper-scale
+  # network, the end-to-end engine, submission, robustness and soak suites run in full mode.
+  conformance=(-p embodied-diffusion-conformance --lib --test kernels --test native --test denoise
+    --test attention_naive --test diffusers_vectors --test reference_vectors --test allocations
+    --test weights_format --test network)
+  others=(-p embodied-diffusion -p embodied-diffusion-scenes -p embodied-diffusion-fuzz)
+  cargo test "${others[@]}" --no-run
+  cargo test "${conformance[@]}" --no-run
+  cargo test -p embodied-diffusion-eval --lib --no-run
+  cargo test -p embodied-diffusion-cli --test repository --no-run
+  phase "building the tests"
+  cargo test "${others[@]}"
+  cargo test "${conformance[@]}" -- --skip paper_network
   # The evaluation library's unit tests, not its closed-loop suites.
-  cargo test -p embodied-diffusion -p embodied-diffusion-conformance -p embodied-diffusion-scenes \
-    -p embodied-diffusion-fuzz
   cargo test -p embodied-diffusion-eval --lib
   # Links in the docs and import circles (cli/tests/repository.rs).
   cargo test -p embodied-diffusion-cli --test repository
@@ -111,5 +123,7 @@ cargo clippy -p embodied-diffusion --all-targets -- -D warnings
 phase "clippy"
 
 df -h . | tail -n 1
+cargo test --workspace --no-run
+phase "building the tests"
 cargo test --workspace
 phase "tests"

@@ -1,0 +1,217 @@
+#!/usr/bin/env python3
+"""The deployment runtimes a robot developer would pick instead of the engine: the peer's
+network (peer.py: transformers `Dinov2Model`, diffusers `UNet2DConditionModel`, the student)
+exported to ONNX and run by ONNX Runtime (CPU execution provider, every graph optimisation)
+and OpenVINO (CPU, f32, latency hint), beside PyTorch eager, on the same inputs.
+
+  runtimes.py time --weights W [--candidates 4] [--steps 20] [--threads 2] [--rounds 3]
+                   [--runtimes eager,ort,openvino] [--json OUT]
+
+Two graphs are exported once per run (opset 17): perception (pixels, state -> T, Z_film)
+and one UNet call ([x_t, S_g, T], timestep, Z_film -> output), both checked against the
+peer (rel L2) before anything is timed. One inference is what the engine's is: perception,
+the start-goal map and `steps` DDIM steps on K candidates (each a UNet call in the runtime,
+the DDIM update in numpy, as a deployer writes the loop). Rounds interleave the runtimes;
+each round reports the median of `--reps` inferences.
+
+Needs torch, transformers, diffusers, safetensors, onnx, onnxscript, onnxruntime and
+openvino; no network access.
+"""
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from peer import load, rel_l2  # noqa: E402
+
+
+class Perception(torch.nn.Module):
+    def __init__(self, net):
+        super().__init__()
+        self.backbone, self.student = net.backbone, net.student
+
+    def forward(self, pixels, state):
+        tokens = self.backbone(pixel_values=pixels).last_hidden_state
+        b, n, d = tokens.shape
+        g = int(math.isqrt(n - 1))
+        features = tokens[:, 1:].transpose(1, 2).reshape(b, d, g, g)
+        return self.student(features, state)
+
+
+class UNetCall(torch.nn.Module):
+    def __init__(self, unet):
+        super().__init__()
+        self.unet = unet
+
+    def forward(self, sample, timestep, context):
+        return self.unet(sample, timestep, encoder_hidden_states=context).sample
+
+
+def export(module, args, names, outputs, path):
+    with torch.no_grad():
+        torch.onnx.export(module, args, path, input_names=names, output_names=outputs, opset_version=17, dynamo=False)
+
+
+def sampler(net, steps):
+    """DDIM (eta 0) coefficients per step as host floats, and the timesteps."""
+    net.set_steps(steps)
+    return [(int(t), ab, ab_prev) for t, ab, ab_prev in net.steps], net.scheduler.config
+
+
+def ddim(out, x, ab, ab_prev, cfg):
+    if cfg.prediction_type == "epsilon":
+        x0, eps = (x - math.sqrt(1 - ab) * out) / math.sqrt(ab), out
+    else:
+        x0 = out
+        eps = (x - math.sqrt(ab) * x0) / math.sqrt(1 - ab)
+    if cfg.clip_sample:
+        x0 = np.clip(x0, -cfg.clip_sample_range, cfg.clip_sample_range)
+    return math.sqrt(ab_prev) * x0 + math.sqrt(1 - ab_prev) * eps
+
+
+def start_goal(m, goal, sigma=2.0):
+    ys, xs = np.meshgrid(np.arange(m, dtype=np.float32), np.arange(m, dtype=np.float32), indexing="ij")
+    blob = lambda c: np.exp(-0.5 / (sigma * sigma) * ((xs - c[0]) ** 2 + (ys - c[1]) ** 2))
+    return np.maximum(blob(((m - 1) / 2, m - 1)), blob(goal))[None, None].astype(np.float32)
+
+
+def runtime_infer(perceive, unet_call, schedule, cfg, pixels, state, goal, k, noise):
+    """One inference with `perceive(pixels, state) -> (t, z)` and `unet_call(sample,
+    timestep, context) -> out` of a runtime, the loop in numpy."""
+    t, z = perceive(pixels, state)
+    m = t.shape[-1]
+    cond = np.concatenate([start_goal(m, goal), t], 1).repeat(k, 0)
+    context = np.ascontiguousarray(np.broadcast_to(z, (k,) + z.shape[1:]))
+    x = noise
+    for ts, ab, ab_prev in schedule:
+        out = unet_call(np.concatenate([x, cond], 1), np.full((k,), ts, dtype=np.float32), context)
+        x = ddim(out, x, ab, ab_prev, cfg)
+    return t, x
+
+
+def sessions(kind, perception_path, unet_path, threads):
+    """(perceive, unet_call) of `kind` on the exported graphs."""
+    if kind == "ort":
+        import onnxruntime as ort
+
+        o = ort.SessionOptions()
+        o.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        o.intra_op_num_threads = threads
+        o.inter_op_num_threads = 1
+        p = ort.InferenceSession(perception_path, o, providers=["CPUExecutionProvider"])
+        u = ort.InferenceSession(unet_path, o, providers=["CPUExecutionProvider"])
+        perceive = lambda px, st: tuple(p.run(None, {"pixels": px, "state": st}))
+        unet_call = lambda s, ts, c: u.run(None, {"sample": s, "timestep": ts, "context": c})[0]
+        return perceive, unet_call, f"onnxruntime {ort.__version__}"
+    if kind == "openvino":
+        import openvino as ov
+
+        core = ov.Core()
+        config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_NUM_THREADS": threads, "INFERENCE_PRECISION_HINT": "f32"}
+        p = core.compile_model(perception_path, "CPU", config)
+        u = core.compile_model(unet_path, "CPU", config)
+        pr, ur = p.create_infer_request(), u.create_infer_request()
+
+        def perceive(px, st):
+            r = pr.infer({"pixels": px, "state": st})
+            return tuple(r[o] for o in p.outputs)
+
+        def unet_call(s, ts, c):
+            return ur.infer({"sample": s, "timestep": ts, "context": c})[u.outputs[0]]
+
+        return perceive, unet_call, f"openvino {ov.__version__}"
+    raise SystemExit(f"unknown runtime `{kind}` (use eager, ort, openvino)")
+
+
+def timed(fn, reps, warmup=2):
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    samples.sort()
+    return 1e3 * samples[len(samples) // 2]
+
+
+def time_runtimes(args):
+    torch.set_num_threads(args.threads)
+    net, meta = load(args.weights, "cpu")
+    h, w = meta["input_size"]
+    k = args.candidates
+    g = torch.Generator().manual_seed(0)
+    pixels = torch.randn((1, 3, h, w), generator=g)
+    state = torch.tensor([[0.0, 0.0, 0.3, 0.0, 0.1, 0.0]])
+    goal = (20.0, 30.0)
+    schedule, cfg = sampler(net, args.steps)
+    perception = Perception(net).eval()
+    unet_call = UNetCall(net.unet).eval()
+    with torch.no_grad():
+        t, z = perception(pixels, state)
+    m = t.shape[-1]
+    noise = torch.randn((k, 1, m, m), generator=g).numpy()
+    sample = torch.randn((k, 3, m, m), generator=g)
+    timestep = torch.full((k,), 500.0)
+    context = z.expand(k, -1, -1).contiguous()
+    results = {"threads": args.threads, "candidates": k, "steps": args.steps, "checks": {}, "rounds": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        pp, up = os.path.join(tmp, "perception.onnx"), os.path.join(tmp, "unet.onnx")
+        export(perception, (pixels, state), ["pixels", "state"], ["traversability", "z_film"], pp)
+        export(unet_call, (sample, timestep, context), ["sample", "timestep", "context"], ["out"], up)
+        with torch.no_grad():
+            want_out = unet_call(sample, timestep, context)
+        runners = {}
+        for kind in args.runtimes:
+            if kind == "eager":
+                continue
+            perceive, call, version = sessions(kind, pp, up, args.threads)
+            # Checked against the peer before anything is timed.
+            got_t, got_z = perceive(pixels.numpy(), state.numpy())
+            got_out = call(sample.numpy(), timestep.numpy(), context.numpy())
+            check = {name: rel_l2(torch.from_numpy(np.asarray(a)), b)[0] for name, a, b in [("traversability", got_t, t), ("z_film", got_z, z), ("unet_output", got_out, want_out)]}
+            results["checks"][version] = check
+            print(f"{version}: rel L2 against the peer {check}", flush=True)
+            if max(check.values()) > 1e-4:
+                raise SystemExit(f"{version} does not compute the peer's network: {check}")
+            runners[version] = lambda perceive=perceive, call=call: runtime_infer(perceive, call, schedule, cfg, pixels.numpy(), state.numpy(), goal, k, noise)
+        if "eager" in args.runtimes:
+            def eager():
+                with torch.no_grad():
+                    net.infer(pixels, state, goal, k)
+
+            runners = {f"torch {torch.__version__} eager fp32": eager, **runners}
+        for r in range(args.rounds):
+            row = {name: timed(fn, args.reps) for name, fn in runners.items()}
+            results["rounds"].append(row)
+            print(f"round {r + 1}: " + ", ".join(f"{n} {ms:.0f} ms" for n, ms in row.items()), flush=True)
+            if args.json:
+                with open(args.json, "w") as f:
+                    json.dump(results, f, indent=2)
+    return 0
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("time")
+    t.add_argument("--weights", required=True)
+    t.add_argument("--candidates", type=int, default=4)
+    t.add_argument("--steps", type=int, default=20)
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--rounds", type=int, default=3)
+    t.add_argument("--reps", type=int, default=5)
+    t.add_argument("--runtimes", type=lambda s: s.split(","), default=["eager", "ort", "openvino"])
+    t.add_argument("--json")
+    return time_runtimes(ap.parse_args())
+
+
+if __name__ == "__main__":
+    sys.exit(main())
