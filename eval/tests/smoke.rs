@@ -45,9 +45,17 @@ fn smoke_suite_runs_end_to_end_on_the_default_weights() {
                 && (0.0..=1.0).contains(&r.safe_fraction)
                 && r.path_length_m.is_finite()
         );
+        // A plan every period, or sooner when the robot is done with its step, but never
+        // sooner than `replan_when_idle_s` after the last frame.
+        let gap = suite
+            .settings
+            .replan_when_idle_s
+            .unwrap_or(suite.settings.planning_period_s);
         assert!(
-            r.replans >= 1
-                && r.replans <= (limit / suite.settings.planning_period_s).ceil() as usize
+            r.replans >= 1 && r.replans <= (limit / gap).ceil() as usize,
+            "{}: {} replans",
+            r.policy,
+            r.replans
         );
         assert_eq!(
             r.mean_inference_ms.is_some(),

@@ -1134,37 +1134,34 @@ mod tests {
     fn a_frame_without_depth_in_range_makes_the_robot_scan() {
         let mut n = Navigator::new(NavigatorOptions::for_embodiment("ugv")).unwrap();
         n.set_goal(Vec3::new(3.0, 0.0, 0.0)).unwrap();
-        let k = Intrinsics {
-            fx: 11.4,
-            fy: 11.4,
-            cx: 7.5,
-            cy: 7.5,
-            width: 16,
-            height: 16,
-        };
         let blind = DepthImage::from_metres(16, 16, vec![0.01; 256]).unwrap();
-        let pose = Pose::from_camera_state([0.0, 0.0, 0.3, 0.0, 0.12, 0.0]).unwrap();
-        let view = View {
-            depth: &blind,
-            intrinsics: k,
-            pose,
-        };
+        let view = level_view(&blind);
         assert!(n.depth_missing(&view));
-        let ahead = vec![Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0)];
         let proposal = Proposal {
-            path: Some(ahead.clone()),
+            path: Some(vec![Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0)]),
             ..Default::default()
         };
         let step = n.step_proposed(&view, proposal).unwrap();
         assert_eq!(step.action, Action::Scan);
         assert!(step.path_world.is_none() && step.scan_heading.is_some());
         let open = DepthImage::from_metres(16, 16, vec![5.0; 256]).unwrap();
-        let view = View {
-            depth: &open,
-            intrinsics: k,
-            pose,
-        };
-        assert!(!n.depth_missing(&view));
+        assert!(!n.depth_missing(&level_view(&open)));
+    }
+
+    /// A 16x16 frame of `depth` from a camera 0.3 m up at the origin, pitched 0.12 rad.
+    fn level_view(depth: &DepthImage) -> View<'_> {
+        View {
+            depth,
+            intrinsics: Intrinsics {
+                fx: 11.4,
+                fy: 11.4,
+                cx: 7.5,
+                cy: 7.5,
+                width: 16,
+                height: 16,
+            },
+            pose: Pose::from_camera_state([0.0, 0.0, 0.3, 0.0, 0.12, 0.0]).unwrap(),
+        }
     }
 
     /// Each step's inference gets the next seed; the goal in plain view on the floor goes
@@ -1177,18 +1174,7 @@ mod tests {
         })
         .unwrap();
         let depth = DepthImage::from_metres(16, 16, vec![5.0; 256]).unwrap();
-        let view = View {
-            depth: &depth,
-            intrinsics: Intrinsics {
-                fx: 11.4,
-                fy: 11.4,
-                cx: 7.5,
-                cy: 7.5,
-                width: 16,
-                height: 16,
-            },
-            pose: Pose::from_camera_state([0.0, 0.0, 0.3, 0.0, 0.12, 0.0]).unwrap(),
-        };
+        let view = level_view(&depth);
         assert!(n.infer_options(&view, 64).is_err(), "no goal yet");
         n.set_goal(Vec3::new(3.0, 0.0, 0.0)).unwrap();
         let o = n.infer_options(&view, 64).unwrap();
