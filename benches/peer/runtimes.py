@@ -11,7 +11,7 @@ Two graphs are exported once per run (opset 17): perception (pixels, state -> T,
 and one UNet call ([x_t, S_g, T], timestep, Z_film -> output), both checked against the
 peer (rel L2) before anything is timed. One inference is what the engine's is: perception,
 the start-goal map and `steps` DDIM steps on K candidates (each a UNet call in the runtime,
-the DDIM update in numpy, as a deployer writes the loop). Rounds interleave the runtimes;
+the peer's DDIM update on the runtime's arrays, as a deployer writes the loop). Rounds interleave the runtimes;
 each round reports the median of `--reps` inferences.
 
 Needs torch, transformers, diffusers, safetensors, onnx, onnxscript, onnxruntime and
@@ -23,13 +23,12 @@ import math
 import os
 import sys
 import tempfile
-import time
 
 import numpy as np
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from peer import load, rel_l2  # noqa: E402
+from peer import load, rel_l2, timed  # noqa: E402
 
 
 class Perception(torch.nn.Module):
@@ -59,40 +58,20 @@ def export(module, args, names, outputs, path):
         torch.onnx.export(module, args, path, input_names=names, output_names=outputs, opset_version=17, dynamo=False)
 
 
-def sampler(net, steps):
-    """DDIM (eta 0) coefficients per step as host floats, and the timesteps."""
-    net.set_steps(steps)
-    return [(int(t), ab, ab_prev) for t, ab, ab_prev in net.steps], net.scheduler.config
-
-
-def ddim(out, x, ab, ab_prev, cfg):
-    if cfg.prediction_type == "epsilon":
-        x0, eps = (x - math.sqrt(1 - ab) * out) / math.sqrt(ab), out
-    else:
-        x0 = out
-        eps = (x - math.sqrt(ab) * x0) / math.sqrt(1 - ab)
-    if cfg.clip_sample:
-        x0 = np.clip(x0, -cfg.clip_sample_range, cfg.clip_sample_range)
-    return math.sqrt(ab_prev) * x0 + math.sqrt(1 - ab_prev) * eps
-
-
-def start_goal(m, goal, sigma=2.0):
-    ys, xs = np.meshgrid(np.arange(m, dtype=np.float32), np.arange(m, dtype=np.float32), indexing="ij")
-    blob = lambda c: np.exp(-0.5 / (sigma * sigma) * ((xs - c[0]) ** 2 + (ys - c[1]) ** 2))
-    return np.maximum(blob(((m - 1) / 2, m - 1)), blob(goal))[None, None].astype(np.float32)
-
-
-def runtime_infer(perceive, unet_call, schedule, cfg, pixels, state, goal, k, noise):
+def runtime_infer(net, perceive, unet_call, pixels, state, goal, k, noise):
     """One inference with `perceive(pixels, state) -> (t, z)` and `unet_call(sample,
-    timestep, context) -> out` of a runtime, the loop in numpy."""
+    timestep, context) -> out` of a runtime; the start-goal map and the DDIM update are the
+    peer's own (`net.set_steps` chose the steps), on the runtime's arrays."""
     t, z = perceive(pixels, state)
     m = t.shape[-1]
-    cond = np.concatenate([start_goal(m, goal), t], 1).repeat(k, 0)
+    sg = net.start_goal_map(torch.from_numpy(t), ((m - 1) / 2, m - 1), goal).numpy()
+    cond = np.concatenate([sg, t], 1).repeat(k, 0)
     context = np.ascontiguousarray(np.broadcast_to(z, (k,) + z.shape[1:]))
     x = noise
-    for ts, ab, ab_prev in schedule:
-        out = unet_call(np.concatenate([x, cond], 1), np.full((k,), ts, dtype=np.float32), context)
-        x = ddim(out, x, ab, ab_prev, cfg)
+    for ts, ab, ab_prev in net.steps:
+        timestep = np.full((k,), float(ts), dtype=np.float32)
+        out = unet_call(np.concatenate([x, cond], 1), timestep, context)
+        x = net.ddim_step(torch.from_numpy(out), torch.from_numpy(x), ab, ab_prev).numpy()
     return t, x
 
 
@@ -130,18 +109,6 @@ def sessions(kind, perception_path, unet_path, threads):
     raise SystemExit(f"unknown runtime `{kind}` (use eager, ort, openvino)")
 
 
-def timed(fn, reps, warmup=2):
-    for _ in range(warmup):
-        fn()
-    samples = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t0)
-    samples.sort()
-    return 1e3 * samples[len(samples) // 2]
-
-
 def time_runtimes(args):
     torch.set_num_threads(args.threads)
     net, meta = load(args.weights, "cpu")
@@ -151,7 +118,7 @@ def time_runtimes(args):
     pixels = torch.randn((1, 3, h, w), generator=g)
     state = torch.tensor([[0.0, 0.0, 0.3, 0.0, 0.1, 0.0]])
     goal = (20.0, 30.0)
-    schedule, cfg = sampler(net, args.steps)
+    net.set_steps(args.steps)
     perception = Perception(net).eval()
     unet_call = UNetCall(net.unet).eval()
     with torch.no_grad():
@@ -181,7 +148,7 @@ def time_runtimes(args):
             print(f"{version}: rel L2 against the peer {check}", flush=True)
             if max(check.values()) > 1e-4:
                 raise SystemExit(f"{version} does not compute the peer's network: {check}")
-            runners[version] = lambda perceive=perceive, call=call: runtime_infer(perceive, call, schedule, cfg, pixels.numpy(), state.numpy(), goal, k, noise)
+            runners[version] = lambda perceive=perceive, call=call: runtime_infer(net, perceive, call, pixels.numpy(), state.numpy(), goal, k, noise)
         if "eager" in args.runtimes:
             def eager():
                 with torch.no_grad():
@@ -189,7 +156,7 @@ def time_runtimes(args):
 
             runners = {f"torch {torch.__version__} eager fp32": eager, **runners}
         for r in range(args.rounds):
-            row = {name: timed(fn, args.reps) for name, fn in runners.items()}
+            row = {name: timed(fn, "cpu", warmup=2, reps=args.reps)["median_ms"] for name, fn in runners.items()}
             results["rounds"].append(row)
             print(f"round {r + 1}: " + ", ".join(f"{n} {ms:.0f} ms" for n, ms in row.items()), flush=True)
             if args.json:

@@ -197,7 +197,6 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
     )?;
 
     let fallback_mount = params.camera_to_base();
-    let period = params.planning_period_s as f64;
     let control_period = 1.0 / params.control_rate_hz as f64;
     let skew_ns = (params.max_pair_skew_s as f64 * 1e9) as i64;
 
@@ -279,18 +278,22 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
             }
         }
 
-        // The period is over, or the robot is done with its step (the navigator's rule);
-        // a clock that went back (a simulator restarted) plans at once.
-        let due = now(params, clock).is_some_and(|t| match (last_submit, &odom) {
-            (Some(s), _) if t < s => true,
-            (Some(s), Some(o)) => {
-                let (p, yaw) = Pose::planar_of(&o.base_to_world);
-                navigator.wants_plan(p, yaw, Some((t - s) as f32))
-            }
-            (Some(s), None) => t - s >= period,
-            (None, _) => true,
-        });
-        if in_flight.is_none() && due && navigator.goal().is_some() {
+        // The engine is free and the navigator wants a plan (the period is over, or the
+        // robot is done with its step); a clock that went back (a simulator restarted)
+        // plans at once. Asked only when a plan could start.
+        let due = in_flight.is_none()
+            && navigator.goal().is_some()
+            && odom
+                .as_ref()
+                .zip(now(params, clock))
+                .is_some_and(|(o, t)| match last_submit {
+                    Some(s) if t >= s => {
+                        let (p, yaw) = Pose::planar_of(&o.base_to_world);
+                        navigator.wants_plan(p, yaw, Some((t - s) as f32))
+                    }
+                    _ => true,
+                });
+        if due {
             if let (Some(ci), Some(o)) = (&info, &odom) {
                 if let Some((colour, depth_msg)) = pairing.take_pair(skew_ns) {
                     let camera_frame = if params.camera_frame.is_empty() {

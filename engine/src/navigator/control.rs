@@ -203,10 +203,11 @@ pub fn passed_end(path: &[Vec2], at: Vec2, tolerance: f32) -> bool {
 /// Whether the robot at `at` stands at the end of `path`: the path's nearest point to it
 /// is the end, within `tolerance`.
 pub fn at_end(path: &[Vec2], at: Vec2, tolerance: f32) -> bool {
-    let Some((nearest, vertex_s)) = nearest_on_path(path, at) else {
+    // The distance first: the nearest-point walk is asked only near the end.
+    if path.last().is_none_or(|end| at.distance(*end) > tolerance) {
         return false;
-    };
-    nearest >= vertex_s[vertex_s.len() - 1] - 1e-4 && at.distance(path[path.len() - 1]) <= tolerance
+    }
+    nearest_on_path(path, at).is_some_and(|(nearest, s)| nearest >= s[s.len() - 1] - 1e-4)
 }
 
 /// The point `lookahead` metres past the path point nearest to `at`, along the polyline
