@@ -2,11 +2,12 @@
 # The project's test command: installs what the tests need and is missing, then runs
 # formatting, clippy and the tests.
 #
-#   ./test.sh           everything (what CI runs): fmt, clippy, the whole workspace's tests
+#   ./test.sh           everything (what CI runs): fmt, clippy, the whole workspace's tests,
+#                       the Python package built into target/py-venv and its pytest suite
 #   ./test.sh --quick   day-to-day: the engine's, scenes, fuzz and evaluation-library tests,
 #                       the conformance kernel, op, vector and tiny-network tests and the
 #                       repository checks; no browser, ROS 2, simulator, trainer, CLI,
-#                       paper-scale, soak or robustness suites
+#                       paper-scale, soak, robustness or Python-package suites
 #
 # Installing needs root (or sudo) for Debian packages; without it the script says which
 # command to run and stops. Each phase prints its time.
@@ -125,5 +126,21 @@ phase "clippy"
 df -h . | tail -n 1
 cargo test --workspace --no-run
 phase "building the tests"
-cargo test --workspace
+# The Python package's tests are below, against the built extension (not a cargo test).
+cargo test --workspace --exclude embodied-diffusion-python
 phase "tests"
+
+# The Python package (python/): installed from source into a venv under target/ as a user
+# installs it (`pip install ./python`: maturin builds the extension in release), then its
+# pytest suite, which also compares results with the CLI built above.
+if ! target/py-venv/bin/python -c "import numpy, pytest, PIL" >/dev/null 2>&1; then
+  if ! python3 -m venv --help >/dev/null 2>&1; then
+    apt_install "the Python package's test venv" python3-venv
+  fi
+  echo "test.sh: creating target/py-venv with numpy, pytest and Pillow (the Python package's tests)"
+  python3 -m venv target/py-venv
+  target/py-venv/bin/pip install --quiet numpy pytest pillow
+fi
+target/py-venv/bin/pip install --quiet --force-reinstall --no-deps ./python
+ED_CLI="$PWD/target/debug/embodied-diffusion" target/py-venv/bin/python -m pytest -q python/tests
+phase "python package"
