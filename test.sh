@@ -124,7 +124,7 @@ cargo clippy -p embodied-diffusion --all-targets -- -D warnings
 phase "clippy"
 
 df -h . | tail -n 1
-cargo test --workspace --no-run
+cargo test --workspace --exclude embodied-diffusion-python --no-run
 phase "building the tests"
 # The Python package's tests are below, against the built extension (not a cargo test).
 cargo test --workspace --exclude embodied-diffusion-python

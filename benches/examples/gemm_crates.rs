@@ -1,10 +1,13 @@
-//! The two SIMD GEMM crates on the network's real product shapes, one thread each (the
-//! native backend calls them single-threaded, tile by tile, and spreads tiles over
-//! rayon): `cargo run --release -p embodied-diffusion-benches --example gemm_crates`.
+//! The engine's own GEMM (engine/src/native/gemm.rs) beside the two SIMD GEMM crates on the
+//! network's real product shapes, one thread each (the native backend calls its GEMM
+//! single-threaded, tile by tile, and spreads tiles over rayon):
+//! `cargo run --release -p embodied-diffusion-benches --example gemm_crates`.
 //! Shapes are (m, n, k) of C[m, n] = A[m, k] B[k, n] with row-major operands, plus the
 //! attention products in the layouts the backend uses.
 
 use std::time::Instant;
+
+use embodied_diffusion::native::gemm::{self as engine_gemm, MatMut, MatRef};
 
 /// Best seconds per call over 5 rounds of >= 50 ms each.
 fn seconds(mut f: impl FnMut()) -> f64 {
@@ -62,14 +65,47 @@ fn main() {
         (8, 64, 1024, "attention O^T tile: head 8, 1024 keys (paper)"),
         (1024, 1024, 1024, "square 1024 (the practical peak)"),
     ];
-    println!("| shape (m x n x k) | what | matrixmultiply GFLOP/s | gemm GFLOP/s |");
-    println!("| --- | --- | --- | --- |");
+    println!(
+        "| shape (m x n x k) | what | engine ({:?}) GFLOP/s | engine (Avx2) GFLOP/s | matrixmultiply GFLOP/s | gemm GFLOP/s |",
+        engine_gemm::Isa::detected()
+    );
+    println!("| --- | --- | --- | --- | --- | --- |");
     for (m, n, k, what) in shapes {
         let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 * 0.1).collect();
         let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 * 0.1).collect();
         let mut c = vec![0f32; m * n];
         let flops = 2.0 * (m * n * k) as f64;
-        // SAFETY: the operands are contiguous row-major buffers of the given sizes.
+        let mut engine_on = |isa: engine_gemm::Isa| {
+            // SAFETY: the operands are contiguous row-major buffers of the given sizes.
+            seconds(|| unsafe {
+                engine_gemm::sgemm_on(
+                    isa,
+                    m,
+                    n,
+                    k,
+                    1.0,
+                    MatRef {
+                        ptr: a.as_ptr(),
+                        rs: k as isize,
+                        cs: 1,
+                    },
+                    MatRef {
+                        ptr: b.as_ptr(),
+                        rs: n as isize,
+                        cs: 1,
+                    },
+                    0.0,
+                    MatMut {
+                        ptr: c.as_mut_ptr(),
+                        rs: n as isize,
+                        cs: 1,
+                    },
+                )
+            })
+        };
+        let ours = engine_on(engine_gemm::Isa::detected());
+        let avx2 = engine_on(engine_gemm::Isa::Avx2);
+        // SAFETY: as above.
         let mm = seconds(|| unsafe {
             matrixmultiply::sgemm(
                 m,
@@ -112,7 +148,9 @@ fn main() {
             )
         });
         println!(
-            "| {m} x {n} x {k} | {what} | {:.1} | {:.1} |",
+            "| {m} x {n} x {k} | {what} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            flops / ours / 1e9,
+            flops / avx2 / 1e9,
             flops / mm / 1e9,
             flops / gm / 1e9
         );

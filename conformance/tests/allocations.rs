@@ -1,8 +1,8 @@
 //! Record once, then run: after the first inference of a plan, `infer_into` on the native
-//! CPU backend reuses the caller's vectors, gives `infer`'s result, and allocates the same
-//! amount on every call (a steady state: nothing accumulates). A counting allocator (its
-//! own test binary) checks it. Not yet zero: the GEMM crate (matrixmultiply) allocates its
-//! packing buffers on every call, about 14k times per tiny-preset inference.
+//! CPU backend reuses the caller's vectors, gives `infer`'s result, and allocates nothing:
+//! activations and scratch belong to the plan, GEMM packing space to each worker thread
+//! (native/gemm.rs). A counting allocator (its own test binary) checks it, on one thread
+//! and on a pool of two.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -33,14 +33,15 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static ALLOC: Counting = Counting;
 
-#[test]
-fn infer_into_reuses_the_callers_vectors_in_a_steady_state() {
+/// Allocations in each of five inferences after the first two, on `threads` threads; the
+/// caller's vectors must stay the ones it passed and the result `infer`'s.
+fn allocations_per_inference(threads: usize) -> Vec<usize> {
     let mut e = Engine::random(
         Preset::Tiny,
         2,
         &EngineOptions {
             backend: BackendChoice::Cpu,
-            cpu: embodied_diffusion::native::NativeOptions { threads: 1 },
+            cpu: embodied_diffusion::native::NativeOptions { threads },
             ..Default::default()
         },
     )
@@ -62,31 +63,33 @@ fn infer_into_reuses_the_callers_vectors_in_a_steady_state() {
     let pointers: Vec<*const f32> = std::iter::once(p.traversability.as_ptr())
         .chain(p.heatmaps.iter().map(|h| h.as_ptr()))
         .collect();
-    let mut per_call = Vec::new();
-    for seed in 0..5 {
+    let seeds: Vec<InferOptions> = (0..5)
+        .map(|seed| InferOptions { seed, ..o.clone() })
+        .collect();
+    let mut per_call = Vec::with_capacity(seeds.len());
+    for o in &seeds {
         let before = ALLOCATIONS.load(Ordering::SeqCst);
-        e.infer_into(&frame, &state, &InferOptions { seed, ..o.clone() }, &mut p)
-            .unwrap();
+        e.infer_into(&frame, &state, o, &mut p).unwrap();
         per_call.push(ALLOCATIONS.load(Ordering::SeqCst) - before);
     }
-    eprintln!("allocations per inference after the first: {per_call:?}");
     let after: Vec<*const f32> = std::iter::once(p.traversability.as_ptr())
         .chain(p.heatmaps.iter().map(|h| h.as_ptr()))
         .collect();
     assert_eq!(pointers, after, "the caller's vectors were replaced");
-    assert!(
-        per_call.iter().all(|&n| n == per_call[0]),
-        "allocations per inference changed from call to call: {per_call:?}"
-    );
-    let fresh = e
-        .infer(
-            &frame,
-            &state,
-            &InferOptions {
-                seed: 4,
-                ..o.clone()
-            },
-        )
-        .unwrap();
+    let fresh = e.infer(&frame, &state, &seeds[4]).unwrap();
     assert!(fresh.heatmaps == p.heatmaps && fresh.traversability == p.traversability);
+    per_call
+}
+
+// One test: the counter is global, and tests in one binary run in parallel.
+#[test]
+fn inferences_after_the_first_allocate_nothing() {
+    for threads in [1, 2] {
+        let per_call = allocations_per_inference(threads);
+        eprintln!("{threads} thread(s): allocations per inference after the first: {per_call:?}");
+        assert!(
+            per_call.iter().all(|&n| n == 0),
+            "{threads} thread(s): inferences after the first allocated: {per_call:?}"
+        );
+    }
 }

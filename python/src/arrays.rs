@@ -305,3 +305,23 @@ pub fn intrinsics(v: &Bound<'_, PyAny>, width: usize, height: usize) -> PyResult
     k.validate().py()?;
     Ok(k)
 }
+
+/// The depth image aligned with a `(width, height)` frame and the frame's intrinsics.
+pub fn depth_of_frame(
+    depth: &Bound<'_, PyAny>,
+    intrinsics_of: &Bound<'_, PyAny>,
+    (width, height): (usize, usize),
+) -> PyResult<(DepthImage, Intrinsics)> {
+    let depth = depth_image(depth)?;
+    if (depth.width, depth.height) != (width, height) {
+        return Err(bad_input(
+            "depth",
+            format!(
+                "{}x{} but the frame is {width}x{height}; register the depth to the colour frame first",
+                depth.width, depth.height
+            ),
+        ));
+    }
+    let k = intrinsics(intrinsics_of, width, height)?;
+    Ok((depth, k))
+}

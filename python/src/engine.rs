@@ -6,8 +6,8 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
 use embodied_diffusion::geometry::{
-    camera_to_base_from_state, CandidatePlan, CandidateStatus, Mobility, Plan, PlanOptions,
-    WaypointOptions, Waypoints,
+    camera_to_base_from_state, CandidatePlan, Mobility, Plan, PlanOptions, WaypointOptions,
+    Waypoints,
 };
 use embodied_diffusion::glam::{Vec2, Vec3};
 use embodied_diffusion::{
@@ -19,7 +19,7 @@ use numpy::{IntoPyArray, PyArray2, PyArray3};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::arrays::{cell, depth_image, frame_view, pose6, transform, FrameView};
+use crate::arrays::{cell, depth_of_frame, frame_view, pose6, transform, FrameView};
 use crate::errors::{bad_input, IntoPy};
 
 /// The shipped weights (`weights/default.safetensors`, see `weights/README.md`), built in.
@@ -140,7 +140,12 @@ impl PyEngine {
         self.map_size
     }
 
-    /// One inference: see the stub (`_native.pyi`) for the arguments.
+    /// One inference on one frame. `rgb`: uint8 (H, W, 3) or (H, W, 4), read in place
+    /// (rows may be padded); `pixel_format`: "rgb" or "bgr". `pose`: the camera's
+    /// [x, y, z, roll, pitch, yaw]. `goal`: a map cell (None: chosen from the map);
+    /// `goal_hint`: a cell to head for where traversable. `candidates` K x `steps` N of
+    /// `sampler` ("ddim", "ddim:<eta>", "ddpm"). `timeout_s`: raise TimeoutError past it
+    /// (the inference stays in flight; the next call waits for it). Releases the GIL.
     #[pyo3(signature = (rgb, pose, embodiment, goal=None, candidates=4, steps=20, seed=0, *,
                         sampler="ddim", pixel_format="rgb", goal_hint=None, start=None,
                         timeout_s=None))]
@@ -354,8 +359,10 @@ impl PyPrediction {
             .collect())
     }
 
-    /// Lifts the candidates to 3D through `depth` (the same frame's, aligned) and selects
-    /// one: see the stub for the arguments.
+    /// Lifts the candidates to 3D through `depth` (H, W: uint16 millimetres or float32
+    /// metres, aligned with the frame) and selects one. `intrinsics`: (fx, fy, cx, cy) or
+    /// a 3x3 K. `camera_to_base`: 4x4 or [x, y, z, roll, pitch, yaw] (None: from the
+    /// inference's pose). `mobility`: "ground" or "aerial" (None: by the embodiment).
     #[pyo3(signature = (depth, intrinsics, camera_to_base=None, *, mobility=None, body_height=0.5))]
     fn plan(
         &self,
@@ -366,34 +373,24 @@ impl PyPrediction {
         mobility: Option<&str>,
         body_height: f32,
     ) -> PyResult<PyPlan> {
-        let depth = depth_image(depth)?;
-        let (w, h) = self.frame_size;
-        if (depth.width, depth.height) != (w, h) {
-            return Err(bad_input(
-                "depth",
-                format!(
-                    "{}x{} but the frame was {w}x{h}; register the depth to the colour frame first",
-                    depth.width, depth.height
-                ),
-            ));
-        }
-        let k = crate::arrays::intrinsics(intrinsics, w, h)?;
+        let (depth, k) = depth_of_frame(depth, intrinsics, self.frame_size)?;
         let camera_to_base = match camera_to_base {
             Some(t) => transform("camera_to_base", t)?,
             None => camera_to_base_from_state(&self.pose).py()?,
         };
-        let mobility =
-            match mobility {
-                None => Mobility::of_embodiment(&self.embodiment),
-                Some("ground") => Mobility::Ground,
-                Some("aerial") => Mobility::Aerial,
-                Some(other) => return Err(bad_input(
+        let mobility = match mobility {
+            None => Mobility::of_embodiment(&self.embodiment),
+            Some("ground") => Mobility::Ground,
+            Some("aerial") => Mobility::Aerial,
+            Some(other) => {
+                return Err(bad_input(
                     "mobility",
                     format!(
                         "`{other}`; expected \"ground\" or \"aerial\" (or None: by the embodiment)"
                     ),
-                )),
-            };
+                ))
+            }
+        };
         if !(body_height.is_finite() && body_height > 0.0) {
             return Err(bad_input(
                 "body_height",
@@ -423,17 +420,6 @@ impl PyPrediction {
     }
 }
 
-/// Why a candidate has no 3D path, or `scored`.
-pub(crate) fn status_text(s: &CandidateStatus) -> String {
-    match s {
-        CandidateStatus::Scored => "scored".into(),
-        CandidateStatus::NoPath(why) => format!("no path: {why}"),
-        CandidateStatus::NoDepth { waypoint } => {
-            format!("no valid depth under waypoint {waypoint}")
-        }
-    }
-}
-
 /// The candidates lifted to 3D in the robot's base frame (x forward, y left, z up; the
 /// origin on the floor below the camera), scored, and the one selected.
 #[pyclass(module = "embodied_diffusion._native", name = "Plan", frozen)]
@@ -443,7 +429,7 @@ pub struct PyPlan {
 
 fn candidate_dict<'py>(py: Python<'py>, c: &CandidatePlan) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("status", status_text(&c.status))?;
+    d.set_item("status", c.status.to_string())?;
     d.set_item("waypoints", path3(py, &c.waypoints_base))?;
     d.set_item("waypoints_map", path2(py, &c.waypoints_map))?;
     d.set_item("refined", c.refined)?;

@@ -9,11 +9,16 @@ use numpy::PyArray2;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::arrays::{depth_image, frame_view, point3, pose6, transform};
-use crate::engine::{lock, path3, status_text, PyEngine};
+use crate::arrays::{depth_of_frame, frame_view, point3, pose6, transform};
+use crate::engine::{lock, path3, PyEngine};
 use crate::errors::{bad_input, IntoPy};
 
-/// Navigates one robot to goals in its odometry (world) frame, frame after frame.
+/// Navigates one robot to goals in its odometry (world) frame, frame after frame: the
+/// crate's Navigator (obstacle memory, refinement, loop rules, tracking controller), as
+/// the evaluation measures it and the ROS 2 node runs it. With `camera_to_base` (the
+/// camera's optical frame in the base frame, 4x4 or 6 numbers) poses are the base's
+/// odometry; without, they are the camera's [x, y, z, roll, pitch, yaw]. Options not given
+/// keep the evaluated defaults (the ROS 2 node's parameter names and meanings).
 #[pyclass(
     module = "embodied_diffusion._native",
     name = "Navigator",
@@ -146,7 +151,10 @@ impl PyNavigator {
     }
 
     /// One step: the frame through the engine (GIL released), the candidates lifted through
-    /// `depth`, judged by the rules among what the robot remembers; see the stub.
+    /// `depth` (aligned, uint16 mm or float32 m) with `intrinsics`, judged by the rules
+    /// among what the robot remembers. `odom_pose`: the base's pose (with a mount) or the
+    /// camera's [x, y, z, roll, pitch, yaw]; `goal_world` sets the goal first. The step's
+    /// `velocity` is the command at `odom_pose` for `dt` seconds.
     #[pyo3(signature = (rgb, depth, intrinsics, odom_pose, goal_world=None, *,
                         pixel_format="rgb", dt=0.1))]
     #[allow(clippy::too_many_arguments)]
@@ -162,18 +170,7 @@ impl PyNavigator {
         dt: f32,
     ) -> PyResult<PyStep> {
         let frame = frame_view(rgb, pixel_format)?;
-        let depth = depth_image(depth)?;
-        let (w, h) = frame.size();
-        if (depth.width, depth.height) != (w, h) {
-            return Err(bad_input(
-                "depth",
-                format!(
-                    "{}x{} but the frame is {w}x{h}; register the depth to the colour frame first",
-                    depth.width, depth.height
-                ),
-            ));
-        }
-        let k = crate::arrays::intrinsics(intrinsics, w, h)?;
+        let (depth, k) = depth_of_frame(depth, intrinsics, frame.size())?;
         let pose = self.pose(odom_pose)?;
         let goal = goal_world.map(|g| point3("goal_world", g)).transpose()?;
         let engine = self.engine.get();
@@ -341,7 +338,7 @@ impl PyStep {
             .iter()
             .map(|n| {
                 let d = PyDict::new(py);
-                d.set_item("status", status_text(&n.status))?;
+                d.set_item("status", n.status.to_string())?;
                 d.set_item("safe", n.safe)?;
                 d.set_item("safe_length", n.safe_length)?;
                 d.set_item("refined", n.refined)?;

@@ -4,8 +4,7 @@ use std::path::PathBuf;
 
 use clap::ValueEnum;
 use embodied_diffusion::geometry::{
-    camera_to_base_from_state, CandidateStatus, Intrinsics, Mobility, Plan, PlanOptions,
-    WaypointOptions, Waypoints,
+    camera_to_base_from_state, Intrinsics, Mobility, Plan, PlanOptions, WaypointOptions, Waypoints,
 };
 use embodied_diffusion::SamplerKind;
 use embodied_diffusion::{
@@ -81,16 +80,6 @@ pub(crate) fn finite(v: f32) -> serde_json::Value {
     }
 }
 
-pub(crate) fn status_text(s: &CandidateStatus) -> String {
-    match s {
-        CandidateStatus::Scored => "scored".into(),
-        CandidateStatus::NoPath(why) => format!("no path: {why}"),
-        CandidateStatus::NoDepth { waypoint } => {
-            format!("no valid depth under waypoint {waypoint}")
-        }
-    }
-}
-
 pub(crate) fn plan_json(plan: &Plan) -> serde_json::Value {
     let v3 = |p: glam::Vec3| json!([p.x, p.y, p.z]);
     json!({
@@ -102,7 +91,7 @@ pub(crate) fn plan_json(plan: &Plan) -> serde_json::Value {
         "goal_depth_valid": plan.goal_depth_valid,
         "obstacle_points": plan.obstacle_points,
         "candidates": plan.candidates.iter().map(|c| json!({
-            "status": status_text(&c.status),
+            "status": c.status.to_string(),
             "waypoints": c.waypoints_base.iter().map(|&p| v3(p)).collect::<Vec<_>>(),
             "score": c.score.map(|s| s.score),
             "progress": c.score.map(|s| s.progress),
@@ -265,7 +254,7 @@ pub(crate) fn run(a: &InferArgs, base: &EngineOptions) -> Result<()> {
                 "no candidate draws a usable path: {}",
                 plan.candidates
                     .iter()
-                    .map(|c| status_text(&c.status))
+                    .map(|c| c.status.to_string())
                     .collect::<Vec<_>>()
                     .join("; ")
             ),

@@ -67,26 +67,26 @@ pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f3
     let n = (p.width * p.height) as usize;
     let start_y = request[REQUEST_START_Y];
     let hinted = request[REQUEST_FLAG] > 1.5;
-    let mut best: Vec<(f32, u32)> = (0..wg)
-        .map(|lane| {
-            let (mut score, mut index) = (-1.0f32, 0u32);
-            for i in (lane..n).step_by(wg) {
-                let candidate = if hinted {
-                    hint_score(p, trav, i, request[REQUEST_X], start_y)
-                } else {
-                    goal_score(p, trav, i, start_y)
-                };
-                let Some(s) = candidate else {
-                    continue;
-                };
-                if s > score {
-                    score = s;
-                    index = i as u32;
-                }
+    // The workgroup's shared array, one best per lane (a fixed array: no allocation).
+    let mut best = [(-1.0f32, 0u32); crate::kernels::planning::WG as usize];
+    for (lane, slot) in best.iter_mut().enumerate() {
+        let (mut score, mut index) = (-1.0f32, 0u32);
+        for i in (lane..n).step_by(wg) {
+            let candidate = if hinted {
+                hint_score(p, trav, i, request[REQUEST_X], start_y)
+            } else {
+                goal_score(p, trav, i, start_y)
+            };
+            let Some(s) = candidate else {
+                continue;
+            };
+            if s > score {
+                score = s;
+                index = i as u32;
             }
-            (score, index)
-        })
-        .collect();
+        }
+        *slot = (score, index);
+    }
     let mut s = wg / 2;
     while s > 0 {
         for lid in 0..s {

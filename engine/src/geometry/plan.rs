@@ -180,6 +180,19 @@ pub enum CandidateStatus {
     },
 }
 
+impl std::fmt::Display for CandidateStatus {
+    /// `scored`, or why not (the CLI's JSON, the Python package's dicts).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CandidateStatus::Scored => write!(f, "scored"),
+            CandidateStatus::NoPath(why) => write!(f, "no path: {why}"),
+            CandidateStatus::NoDepth { waypoint } => {
+                write!(f, "no valid depth under waypoint {waypoint}")
+            }
+        }
+    }
+}
+
 /// One candidate: its waypoints on the map and in 3D, and its score.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CandidatePlan {

@@ -356,11 +356,14 @@ impl NativePlan {
 
     pub fn write(&mut self, t: &NativeTensor, data: &[f32]) -> Result<()> {
         let i = self.input_index(t)?;
-        crate::error::expect_shape(
-            &format!("input `{}` data length", self.labels[t.storage]),
-            &[data.len()],
-            &[self.inputs[i].len()],
-        )?;
+        if data.len() != self.inputs[i].len() {
+            // The message only on the error path: a write allocates nothing.
+            crate::error::expect_shape(
+                &format!("input `{}` data length", self.labels[t.storage]),
+                &[data.len()],
+                &[self.inputs[i].len()],
+            )?;
+        }
         self.inputs[i].copy_from_slice(data);
         Ok(())
     }
