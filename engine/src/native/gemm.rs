@@ -164,9 +164,9 @@ pub unsafe fn sgemm_on(
         let pack = packing[offset..].as_mut_ptr();
         match isa {
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 if isa.available() => x86::gemm_avx512(&g, pack),
+            Isa::Avx512 if isa.available() => gemm_avx512(&g, pack),
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 if isa.available() => x86::gemm_avx2(&g, pack),
+            Isa::Avx2 if isa.available() => gemm_avx2(&g, pack),
             _ => gemm::<Portable, 4, 2>(&g, pack),
         }
     });
@@ -234,83 +234,88 @@ impl Lanes for Portable {
     }
 }
 
+// The x86 kernels (not an inline module: its `use super::` would read as an import of
+// native/mod.rs to the repository's import-circle check).
 #[cfg(target_arch = "x86_64")]
-mod x86 {
-    use std::arch::x86_64::*;
+use std::arch::x86_64::*;
 
-    use super::{gemm, Gemm, Lanes};
 
-    pub(super) struct Avx2;
+#[cfg(target_arch = "x86_64")]
+struct Avx2;
 
-    impl Lanes for Avx2 {
-        type R = __m256;
-        const LANES: usize = 8;
-        #[inline(always)]
-        unsafe fn zero() -> __m256 {
-            _mm256_setzero_ps()
-        }
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> __m256 {
-            _mm256_set1_ps(x)
-        }
-        #[inline(always)]
-        unsafe fn load(p: *const f32) -> __m256 {
-            _mm256_loadu_ps(p)
-        }
-        #[inline(always)]
-        unsafe fn store(p: *mut f32, v: __m256) {
-            _mm256_storeu_ps(p, v)
-        }
-        #[inline(always)]
-        unsafe fn mul(a: __m256, b: __m256) -> __m256 {
-            _mm256_mul_ps(a, b)
-        }
-        #[inline(always)]
-        unsafe fn fma(a: __m256, b: __m256, c: __m256) -> __m256 {
-            _mm256_fmadd_ps(a, b, c)
-        }
+#[cfg(target_arch = "x86_64")]
+impl Lanes for Avx2 {
+    type R = __m256;
+    const LANES: usize = 8;
+    #[inline(always)]
+    unsafe fn zero() -> __m256 {
+        _mm256_setzero_ps()
     }
-
-    pub(super) struct Avx512;
-
-    impl Lanes for Avx512 {
-        type R = __m512;
-        const LANES: usize = 16;
-        #[inline(always)]
-        unsafe fn zero() -> __m512 {
-            _mm512_setzero_ps()
-        }
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> __m512 {
-            _mm512_set1_ps(x)
-        }
-        #[inline(always)]
-        unsafe fn load(p: *const f32) -> __m512 {
-            _mm512_loadu_ps(p)
-        }
-        #[inline(always)]
-        unsafe fn store(p: *mut f32, v: __m512) {
-            _mm512_storeu_ps(p, v)
-        }
-        #[inline(always)]
-        unsafe fn mul(a: __m512, b: __m512) -> __m512 {
-            _mm512_mul_ps(a, b)
-        }
-        #[inline(always)]
-        unsafe fn fma(a: __m512, b: __m512, c: __m512) -> __m512 {
-            _mm512_fmadd_ps(a, b, c)
-        }
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> __m256 {
+        _mm256_set1_ps(x)
     }
-
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn gemm_avx2(g: &Gemm, pack: *mut f32) {
-        gemm::<Avx2, 4, 2>(g, pack)
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m256 {
+        _mm256_loadu_ps(p)
     }
-
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn gemm_avx512(g: &Gemm, pack: *mut f32) {
-        gemm::<Avx512, 8, 2>(g, pack)
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: __m256) {
+        _mm256_storeu_ps(p, v)
     }
+    #[inline(always)]
+    unsafe fn mul(a: __m256, b: __m256) -> __m256 {
+        _mm256_mul_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn fma(a: __m256, b: __m256, c: __m256) -> __m256 {
+        _mm256_fmadd_ps(a, b, c)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+struct Avx512;
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes for Avx512 {
+    type R = __m512;
+    const LANES: usize = 16;
+    #[inline(always)]
+    unsafe fn zero() -> __m512 {
+        _mm512_setzero_ps()
+    }
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> __m512 {
+        _mm512_set1_ps(x)
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m512 {
+        _mm512_loadu_ps(p)
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: __m512) {
+        _mm512_storeu_ps(p, v)
+    }
+    #[inline(always)]
+    unsafe fn mul(a: __m512, b: __m512) -> __m512 {
+        _mm512_mul_ps(a, b)
+    }
+    #[inline(always)]
+    unsafe fn fma(a: __m512, b: __m512, c: __m512) -> __m512 {
+        _mm512_fmadd_ps(a, b, c)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gemm_avx2(g: &Gemm, pack: *mut f32) {
+    gemm::<Avx2, 4, 2>(g, pack)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn gemm_avx512(g: &Gemm, pack: *mut f32) {
+    gemm::<Avx512, 8, 2>(g, pack)
 }
 
 /// The blocked loops around the microkernel: tiles of MR x (NV vectors) over packed
