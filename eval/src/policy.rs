@@ -1,7 +1,8 @@
 //! What picks the robot's next path: the diffusion planner (the engine's `infer`, then the
 //! geometry module's lifting and potential-field selection, or its first candidate without
-//! scoring, as NoMaD does) and two baselines in the same loop: a potential field on the
-//! teacher map and a straight line to the goal.
+//! scoring, as NoMaD does) and baselines in the same loop: candidates without the network
+//! (a fan of arcs, the geometry-only baseline), a potential field on the teacher map and a
+//! straight line to the goal.
 //!
 //! How the world goal enters the image-space goal ([`goal_cell`]): the goal (on the floor
 //! for ground robots, at flight height for drones) is projected into the current frame;
@@ -14,9 +15,11 @@ use embodied_diffusion::geometry::{
     camera_to_base_from_state, project_cell, DepthImage, Intrinsics,
 };
 use embodied_diffusion::navigator::{Navigator, NavigatorOptions, Pose, Proposal, Step, View};
+use embodied_diffusion::pipeline::default_start;
 use embodied_diffusion::sampler::SamplerKind;
-use embodied_diffusion::{Engine, Frame};
+use embodied_diffusion::{Engine, Frame, Prediction};
 use embodied_diffusion_scenes::teacher::{teacher_map, TeacherTables};
+use embodied_diffusion_scenes::trajectory::{natural_spline, rasterise, SupervisionOptions};
 use embodied_diffusion_scenes::Render;
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
@@ -61,6 +64,14 @@ pub enum PolicyKind {
         traversability: bool,
         #[serde(default)]
         goal: GoalUse,
+    },
+    /// Candidates without the network, the geometry-only baseline: a fan of arcs on the map
+    /// from the start cell to the goal cell ([`geometric_prediction`]), then exactly the
+    /// method's navigator: lifted through depth, refined, scored among what the robot
+    /// remembers, the same rules. What the method gains over it is what the model earns.
+    Geometric {
+        #[serde(default = "four")]
+        candidates: usize,
     },
     /// Gradient descent on an attractive (goal) plus repulsive (teacher-untraversable cells)
     /// potential over the teacher map, lifted through depth like the diffusion paths.
@@ -113,6 +124,12 @@ impl PolicySpec {
                     self.name
                 )));
             }
+        }
+        if let PolicyKind::Geometric { candidates: 0 } = self.kind {
+            return Err(Error(format!(
+                "policy `{}`: a geometric policy needs at least 1 candidate",
+                self.name
+            )));
         }
         if let PolicyKind::Oracle { margin } = self.kind {
             if !(margin.is_finite() && margin >= 0.0) {
@@ -200,6 +217,13 @@ pub fn step(
             let frame = Frame::rgb8(obs.render.width, obs.render.height, &obs.render.rgb);
             Ok(navigator.step(engine, &frame, &view)?)
         }
+        PolicyKind::Geometric { candidates } => {
+            let prediction = geometric_prediction(navigator, &view, *candidates)?;
+            let mut step = navigator.step_predicted(&view, &prediction)?;
+            // Nothing was inferred.
+            step.inference_ms = None;
+            Ok(step)
+        }
         PolicyKind::TeacherPotentialField { goal } => {
             // Without usable depth the navigator scans whatever is proposed.
             let proposal = if navigator.depth_missing(&view) {
@@ -211,6 +235,66 @@ pub fn step(
         }
         _ => unreachable!("the references do not perceive"),
     }
+}
+
+/// Side of the maps the baselines draw on (the shipped model's).
+const MAP: usize = 64;
+
+/// The geometry-only baseline's stand-in for an inference: `candidates` arcs from the map's
+/// start cell to the navigator's goal cell for this frame (the projected goal, or its hint
+/// where the goal is occluded: no learned map moves it), drawn as the trainer draws its
+/// synthetic paths (a natural spline through the training's number of control points,
+/// rasterised). Arc i of K bows sideways at its middle by (2 i / (K - 1) - 1) times twice
+/// the training paths' offset sd (`SupervisionOptions::sigma_fraction` of |goal - start|):
+/// the fan spans the supervision's +-2 sd, straight for K = 1. The traversability map is
+/// all ones: the loop sees only depth.
+pub fn geometric_prediction(
+    navigator: &Navigator,
+    view: &View,
+    candidates: usize,
+) -> Result<Prediction, Error> {
+    let o = navigator.infer_options(view, MAP)?;
+    let start = Vec2::from(default_start(MAP));
+    let goal = o
+        .goal
+        .or(o.goal_hint)
+        .map(Vec2::from)
+        .ok_or_else(|| Error("the navigator gave no goal cell for this frame".into()))?;
+    let supervision = SupervisionOptions::default();
+    let axis = goal - start;
+    let side = Vec2::new(-axis.y, axis.x).normalize_or_zero();
+    let heatmaps = (0..candidates)
+        .map(|i| {
+            let spread = if candidates == 1 {
+                0.0
+            } else {
+                2.0 * i as f32 / (candidates - 1) as f32 - 1.0
+            };
+            let bow = spread * 2.0 * supervision.sigma_fraction * axis.length();
+            let n = supervision.waypoints;
+            let control: Vec<Vec2> = std::iter::once(start)
+                .chain((1..=n).map(|k| {
+                    let f = k as f32 / (n + 1) as f32;
+                    start + axis * f + side * bow * 4.0 * f * (1.0 - f)
+                }))
+                .chain(std::iter::once(goal))
+                .collect();
+            rasterise(&natural_spline(&control, 0.25), MAP)
+                .into_iter()
+                .map(f32::from)
+                .collect()
+        })
+        .collect();
+    Ok(Prediction {
+        map_size: MAP,
+        traversability: vec![1.0; MAP * MAP],
+        heatmaps,
+        start: start.into(),
+        goal: goal.into(),
+        goal_from_caller: true,
+        backend: "none (geometric baseline)".into(),
+        ..Default::default()
+    })
 }
 
 /// The teacher baseline's path: steepest descent on the teacher map's potential field,
@@ -225,7 +309,7 @@ fn teacher_proposal(
     let to_world = embodied_diffusion::navigator::rules::base_to_world_from_state(&obs.pose);
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
     let options = navigator.plan_options();
-    let map = 64;
+    let map = MAP;
     // The built-in tables, parsed once per process rather than per planning step.
     static TABLES: std::sync::OnceLock<TeacherTables> = std::sync::OnceLock::new();
     let table = TABLES
@@ -282,7 +366,9 @@ impl PolicySpec {
     pub fn perceives(&self) -> bool {
         matches!(
             self.kind,
-            PolicyKind::Diffusion { .. } | PolicyKind::TeacherPotentialField { .. }
+            PolicyKind::Diffusion { .. }
+                | PolicyKind::Geometric { .. }
+                | PolicyKind::TeacherPotentialField { .. }
         )
     }
 }
@@ -446,6 +532,63 @@ mod tests {
             ..s.scene.clone()
         };
         assert!(seen(&empty), "the goal in an empty room");
+    }
+
+    /// The fan: K arcs from the start cell to the goal cell, ordered from one side to the
+    /// other, the outer ones bowing by 2 sd of the training paths' offsets, symmetric about
+    /// the straight line; each draws waypoints that end at the goal.
+    #[test]
+    fn the_geometric_fan_spans_the_supervision_offsets_symmetrically() {
+        use embodied_diffusion::geometry::{heatmap_waypoints, WaypointOptions};
+        let s = Scenario::new(
+            "C",
+            embodied_diffusion_scenes::SceneKind::Corridor,
+            0,
+            "ugv",
+        )
+        .unwrap();
+        let pose = s.start.camera_state(s.embodiment.pitch.0);
+        let k = k();
+        let r = embodied_diffusion_scenes::render::render(&s.scene, &pose, &k);
+        let depth = DepthImage::from_metres(r.width, r.height, r.depth).unwrap();
+        let mut nav = Navigator::new(NavigatorOptions::for_body(
+            s.embodiment.name,
+            s.embodiment.mobility,
+            s.embodiment.body_height,
+            s.embodiment.radius,
+        ))
+        .unwrap();
+        nav.set_goal(Vec3::new(s.goal.x, s.goal.y, 0.0)).unwrap();
+        let view = View {
+            depth: &depth,
+            intrinsics: k,
+            pose: Pose::from_camera_state(pose).unwrap(),
+        };
+        let p = geometric_prediction(&nav, &view, 5).unwrap();
+        let (start, goal) = (Vec2::from(p.start), Vec2::from(p.goal));
+        let side = Vec2::new(-(goal - start).y, (goal - start).x).normalize();
+        let apex = |h: &[f32]| {
+            let w = heatmap_waypoints(h, 64, start, goal, &WaypointOptions::default()).unwrap();
+            let path = w.path().expect("a drawn arc").to_vec();
+            assert!(
+                path.last().unwrap().distance(goal) < 1.5,
+                "ends at the goal: {path:?}"
+            );
+            path.iter()
+                .map(|c| (*c - start).dot(side))
+                .fold(0.0f32, |a, d| if d.abs() > a.abs() { d } else { a })
+        };
+        let bows: Vec<f32> = p.heatmaps.iter().map(|h| apex(h)).collect();
+        let expected = 2.0 * SupervisionOptions::default().sigma_fraction * (goal - start).length();
+        assert!(bows.windows(2).all(|w| w[0] < w[1]), "ordered: {bows:?}");
+        assert!(bows[2].abs() < 1.0, "the middle arc is straight: {bows:?}");
+        assert!((bows[4] + bows[0]).abs() < 1.0, "symmetric: {bows:?}");
+        assert!(
+            (bows[4] - expected).abs() < 1.5,
+            "outer bow {} vs {expected}",
+            bows[4]
+        );
+        assert!(p.traversability.iter().all(|&t| t == 1.0));
     }
 
     #[test]

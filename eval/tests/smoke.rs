@@ -75,7 +75,12 @@ fn smoke_suite_runs_end_to_end_on_the_default_weights() {
             .filter(|p| p.action == Action::Scan)
             .count();
         assert_eq!(scans, r.no_path, "{}", r.policy);
-        let k = if r.mean_inference_ms.is_some() { 2 } else { 0 };
+        // The geometric baseline's K = 2 arcs go through the same lifting, without inference.
+        let k = if r.mean_inference_ms.is_some() || r.policy == "geometric" {
+            2
+        } else {
+            0
+        };
         assert!(r.replan_log.iter().all(|p| p.candidates.len() == k));
     }
     for e in ["ugv", "uav"] {
