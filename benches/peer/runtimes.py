@@ -6,6 +6,12 @@ and OpenVINO (CPU, f32, latency hint), beside PyTorch eager, on the same inputs.
 
   runtimes.py time --weights W [--candidates 4] [--steps 20] [--threads 2] [--rounds 3]
                    [--runtimes eager,ort,openvino] [--json OUT]
+  runtimes.py profile --weights W [--candidates 4] [--steps 20] [--threads 2] [--reps 3]
+                   [--json OUT]
+
+`profile` runs ONNX Runtime with its profiler (`enable_profiling`) and prints the time per
+inference by operator type (the first inference, a warm-up, left out), for the op table
+`bench-report --backend cpu` prints for the engine.
 
 Two graphs are exported once per run (opset 17): perception (pixels, state -> T, Z_film)
 and one UNet call ([x_t, S_g, T], timestep, Z_film -> output), both checked against the
@@ -109,50 +115,110 @@ def sessions(kind, perception_path, unet_path, threads):
     raise SystemExit(f"unknown runtime `{kind}` (use eager, ort, openvino)")
 
 
+class Exported:
+    """The peer's network on fixed inputs, its two graphs exported to `folder` and the
+    reference outputs a runtime is checked against."""
+
+    def __init__(self, args, folder):
+        torch.set_num_threads(args.threads)
+        net, meta = load(args.weights, "cpu")
+        h, w = meta["input_size"]
+        self.net, self.k = net, args.candidates
+        g = torch.Generator().manual_seed(0)
+        self.pixels = torch.randn((1, 3, h, w), generator=g)
+        self.state = torch.tensor([[0.0, 0.0, 0.3, 0.0, 0.1, 0.0]])
+        self.goal = (20.0, 30.0)
+        net.set_steps(args.steps)
+        self.perception = Perception(net).eval()
+        self.unet_call = UNetCall(net.unet).eval()
+        with torch.no_grad():
+            self.t, self.z = self.perception(self.pixels, self.state)
+        m = self.t.shape[-1]
+        self.noise = torch.randn((self.k, 1, m, m), generator=g).numpy()
+        self.sample = torch.randn((self.k, 3, m, m), generator=g)
+        self.timestep = torch.full((self.k,), 500.0)
+        self.context = self.z.expand(self.k, -1, -1).contiguous()
+        self.pp, self.up = os.path.join(folder, "perception.onnx"), os.path.join(folder, "unet.onnx")
+        export(self.perception, (self.pixels, self.state), ["pixels", "state"], ["traversability", "z_film"], self.pp)
+        export(self.unet_call, (self.sample, self.timestep, self.context), ["sample", "timestep", "context"], ["out"], self.up)
+        with torch.no_grad():
+            self.want_out = self.unet_call(self.sample, self.timestep, self.context)
+
+    def check(self, perceive, call, version):
+        """Rel L2 of a runtime's outputs against the peer's; exits when they differ."""
+        got_t, got_z = perceive(self.pixels.numpy(), self.state.numpy())
+        got_out = call(self.sample.numpy(), self.timestep.numpy(), self.context.numpy())
+        pairs = [("traversability", got_t, self.t), ("z_film", got_z, self.z), ("unet_output", got_out, self.want_out)]
+        check = {name: rel_l2(torch.from_numpy(np.asarray(a)), b)[0] for name, a, b in pairs}
+        print(f"{version}: rel L2 against the peer {check}", flush=True)
+        if max(check.values()) > 1e-4:
+            raise SystemExit(f"{version} does not compute the peer's network: {check}")
+        return check
+
+    def infer(self, perceive, call):
+        return runtime_infer(self.net, perceive, call, self.pixels.numpy(), self.state.numpy(), self.goal, self.k, self.noise)
+
+
+def profile_ort(args):
+    """ONNX Runtime's time per inference by operator type, from its profiler."""
+    import onnxruntime as ort
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ex = Exported(args, tmp)
+        o = ort.SessionOptions()
+        o.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        o.intra_op_num_threads = args.threads
+        o.inter_op_num_threads = 1
+        o.enable_profiling = True
+        o.profile_file_prefix = os.path.join(tmp, "ort_profile")
+        p = ort.InferenceSession(ex.pp, o, providers=["CPUExecutionProvider"])
+        u = ort.InferenceSession(ex.up, o, providers=["CPUExecutionProvider"])
+        perceive = lambda px, st: tuple(p.run(None, {"pixels": px, "state": st}))
+        call = lambda s, ts, c: u.run(None, {"sample": s, "timestep": ts, "context": c})[0]
+        ex.check(perceive, call, f"onnxruntime {ort.__version__}")
+        ex.infer(perceive, call)  # warm-up: its events are dropped below
+        for _ in range(args.reps):
+            ex.infer(perceive, call)
+        per_op, runs = {}, 0
+        for session, warm_runs in [(p, 2), (u, 1 + args.steps)]:
+            with open(session.end_profiling()) as f:
+                events = json.load(f)
+            run_ends = sorted(e["ts"] + e["dur"] for e in events if e.get("name") == "model_run")
+            # The check's run and the warm-up inference's runs come first.
+            after = run_ends[warm_runs - 1]
+            for e in events:
+                if e.get("cat") == "Node" and e["name"].endswith("_kernel_time") and e["ts"] > after:
+                    op = e["args"]["op_name"]
+                    per_op[op] = per_op.get(op, 0.0) + e["dur"] / 1e3 / args.reps
+        total = sum(per_op.values())
+        print(f"onnxruntime {ort.__version__}, K = {args.candidates} x {args.steps} steps, {args.threads} threads: {total:.1f} ms of kernels per inference (mean of {args.reps})")
+        print("| operator | ms per inference | share |")
+        print("| --- | --- | --- |")
+        for op, ms in sorted(per_op.items(), key=lambda kv: -kv[1]):
+            print(f"| {op} | {ms:.2f} | {100 * ms / total:.1f}% |")
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"per_op_ms": per_op, "total_ms": total, "reps": args.reps}, f, indent=2)
+    return 0
+
+
 def time_runtimes(args):
-    torch.set_num_threads(args.threads)
-    net, meta = load(args.weights, "cpu")
-    h, w = meta["input_size"]
     k = args.candidates
-    g = torch.Generator().manual_seed(0)
-    pixels = torch.randn((1, 3, h, w), generator=g)
-    state = torch.tensor([[0.0, 0.0, 0.3, 0.0, 0.1, 0.0]])
-    goal = (20.0, 30.0)
-    net.set_steps(args.steps)
-    perception = Perception(net).eval()
-    unet_call = UNetCall(net.unet).eval()
-    with torch.no_grad():
-        t, z = perception(pixels, state)
-    m = t.shape[-1]
-    noise = torch.randn((k, 1, m, m), generator=g).numpy()
-    sample = torch.randn((k, 3, m, m), generator=g)
-    timestep = torch.full((k,), 500.0)
-    context = z.expand(k, -1, -1).contiguous()
     results = {"threads": args.threads, "candidates": k, "steps": args.steps, "checks": {}, "rounds": []}
     with tempfile.TemporaryDirectory() as tmp:
-        pp, up = os.path.join(tmp, "perception.onnx"), os.path.join(tmp, "unet.onnx")
-        export(perception, (pixels, state), ["pixels", "state"], ["traversability", "z_film"], pp)
-        export(unet_call, (sample, timestep, context), ["sample", "timestep", "context"], ["out"], up)
-        with torch.no_grad():
-            want_out = unet_call(sample, timestep, context)
+        ex = Exported(args, tmp)
         runners = {}
         for kind in args.runtimes:
             if kind == "eager":
                 continue
-            perceive, call, version = sessions(kind, pp, up, args.threads)
+            perceive, call, version = sessions(kind, ex.pp, ex.up, args.threads)
             # Checked against the peer before anything is timed.
-            got_t, got_z = perceive(pixels.numpy(), state.numpy())
-            got_out = call(sample.numpy(), timestep.numpy(), context.numpy())
-            check = {name: rel_l2(torch.from_numpy(np.asarray(a)), b)[0] for name, a, b in [("traversability", got_t, t), ("z_film", got_z, z), ("unet_output", got_out, want_out)]}
-            results["checks"][version] = check
-            print(f"{version}: rel L2 against the peer {check}", flush=True)
-            if max(check.values()) > 1e-4:
-                raise SystemExit(f"{version} does not compute the peer's network: {check}")
-            runners[version] = lambda perceive=perceive, call=call: runtime_infer(net, perceive, call, pixels.numpy(), state.numpy(), goal, k, noise)
+            results["checks"][version] = ex.check(perceive, call, version)
+            runners[version] = lambda perceive=perceive, call=call: ex.infer(perceive, call)
         if "eager" in args.runtimes:
             def eager():
                 with torch.no_grad():
-                    net.infer(pixels, state, goal, k)
+                    ex.net.infer(ex.pixels, ex.state, ex.goal, k)
 
             runners = {f"torch {torch.__version__} eager fp32": eager, **runners}
         for r in range(args.rounds):
@@ -177,7 +243,15 @@ def main():
     t.add_argument("--reps", type=int, default=5)
     t.add_argument("--runtimes", type=lambda s: s.split(","), default=["eager", "ort", "openvino"])
     t.add_argument("--json")
-    return time_runtimes(ap.parse_args())
+    pr = sub.add_parser("profile")
+    pr.add_argument("--weights", required=True)
+    pr.add_argument("--candidates", type=int, default=4)
+    pr.add_argument("--steps", type=int, default=20)
+    pr.add_argument("--threads", type=int, default=2)
+    pr.add_argument("--reps", type=int, default=3)
+    pr.add_argument("--json")
+    args = ap.parse_args()
+    return profile_ort(args) if args.cmd == "profile" else time_runtimes(args)
 
 
 if __name__ == "__main__":
