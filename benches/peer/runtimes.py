@@ -81,19 +81,31 @@ def runtime_infer(net, perceive, unet_call, pixels, state, goal, k, noise):
     return t, x
 
 
+def ort_sessions(perception_path, unet_path, threads, profile_prefix=None):
+    """ONNX Runtime's two sessions (CPU EP, every graph optimisation; its profiler on
+    with `profile_prefix`) and their (perceive, unet_call)."""
+    import onnxruntime as ort
+
+    o = ort.SessionOptions()
+    o.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    o.intra_op_num_threads = threads
+    o.inter_op_num_threads = 1
+    if profile_prefix:
+        o.enable_profiling = True
+        o.profile_file_prefix = profile_prefix
+    p = ort.InferenceSession(perception_path, o, providers=["CPUExecutionProvider"])
+    u = ort.InferenceSession(unet_path, o, providers=["CPUExecutionProvider"])
+    perceive = lambda px, st: tuple(p.run(None, {"pixels": px, "state": st}))
+    unet_call = lambda s, ts, c: u.run(None, {"sample": s, "timestep": ts, "context": c})[0]
+    return p, u, perceive, unet_call
+
+
 def sessions(kind, perception_path, unet_path, threads):
     """(perceive, unet_call) of `kind` on the exported graphs."""
     if kind == "ort":
         import onnxruntime as ort
 
-        o = ort.SessionOptions()
-        o.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        o.intra_op_num_threads = threads
-        o.inter_op_num_threads = 1
-        p = ort.InferenceSession(perception_path, o, providers=["CPUExecutionProvider"])
-        u = ort.InferenceSession(unet_path, o, providers=["CPUExecutionProvider"])
-        perceive = lambda px, st: tuple(p.run(None, {"pixels": px, "state": st}))
-        unet_call = lambda s, ts, c: u.run(None, {"sample": s, "timestep": ts, "context": c})[0]
+        _, _, perceive, unet_call = ort_sessions(perception_path, unet_path, threads)
         return perceive, unet_call, f"onnxruntime {ort.__version__}"
     if kind == "openvino":
         import openvino as ov
@@ -165,16 +177,7 @@ def profile_ort(args):
 
     with tempfile.TemporaryDirectory() as tmp:
         ex = Exported(args, tmp)
-        o = ort.SessionOptions()
-        o.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        o.intra_op_num_threads = args.threads
-        o.inter_op_num_threads = 1
-        o.enable_profiling = True
-        o.profile_file_prefix = os.path.join(tmp, "ort_profile")
-        p = ort.InferenceSession(ex.pp, o, providers=["CPUExecutionProvider"])
-        u = ort.InferenceSession(ex.up, o, providers=["CPUExecutionProvider"])
-        perceive = lambda px, st: tuple(p.run(None, {"pixels": px, "state": st}))
-        call = lambda s, ts, c: u.run(None, {"sample": s, "timestep": ts, "context": c})[0]
+        p, u, perceive, call = ort_sessions(ex.pp, ex.up, args.threads, os.path.join(tmp, "ort_profile"))
         ex.check(perceive, call, f"onnxruntime {ort.__version__}")
         ex.infer(perceive, call)  # warm-up: its events are dropped below
         for _ in range(args.reps):
@@ -234,22 +237,18 @@ def time_runtimes(args):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
-    t = sub.add_parser("time")
-    t.add_argument("--weights", required=True)
-    t.add_argument("--candidates", type=int, default=4)
-    t.add_argument("--steps", type=int, default=20)
-    t.add_argument("--threads", type=int, default=2)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--weights", required=True)
+    common.add_argument("--candidates", type=int, default=4)
+    common.add_argument("--steps", type=int, default=20)
+    common.add_argument("--threads", type=int, default=2)
+    common.add_argument("--json")
+    t = sub.add_parser("time", parents=[common])
     t.add_argument("--rounds", type=int, default=3)
     t.add_argument("--reps", type=int, default=5)
     t.add_argument("--runtimes", type=lambda s: s.split(","), default=["eager", "ort", "openvino"])
-    t.add_argument("--json")
-    pr = sub.add_parser("profile")
-    pr.add_argument("--weights", required=True)
-    pr.add_argument("--candidates", type=int, default=4)
-    pr.add_argument("--steps", type=int, default=20)
-    pr.add_argument("--threads", type=int, default=2)
+    pr = sub.add_parser("profile", parents=[common])
     pr.add_argument("--reps", type=int, default=3)
-    pr.add_argument("--json")
     args = ap.parse_args()
     return profile_ort(args) if args.cmd == "profile" else time_runtimes(args)
 

@@ -118,11 +118,21 @@ impl std::error::Error for Error {}
 
 /// Checks that a shape equals the expected one.
 pub(crate) fn expect_shape(what: &str, got: &[usize], expected: &[usize]) -> Result<()> {
+    expect_shape_of(|| what.to_string(), got, expected)
+}
+
+/// [`expect_shape`] with the name built only when the shapes differ: checks on the
+/// per-inference path format nothing (and so allocate nothing) when they pass.
+pub(crate) fn expect_shape_of(
+    what: impl FnOnce() -> String,
+    got: &[usize],
+    expected: &[usize],
+) -> Result<()> {
     if got == expected {
         Ok(())
     } else {
         Err(Error::Shape {
-            what: what.to_string(),
+            what: what(),
             expected: format!("{expected:?}"),
             got: format!("{got:?}"),
         })

@@ -158,8 +158,8 @@ impl Graph {
         data: &[f32],
         shape: &[usize],
     ) -> Result<TensorId> {
-        crate::error::expect_shape(
-            &format!("constant `{label}` data length"),
+        crate::error::expect_shape_of(
+            || format!("constant `{label}` data length"),
             &[data.len()],
             &[shape.iter().product()],
         )?;

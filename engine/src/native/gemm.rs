@@ -64,12 +64,15 @@ pub enum Isa {
 }
 
 impl Isa {
-    /// The fastest kernel this CPU runs.
+    /// The fastest kernel this CPU runs (detected once per process).
     pub fn detected() -> Isa {
-        [Isa::Avx512, Isa::Avx2]
-            .into_iter()
-            .find(|isa| isa.available())
-            .unwrap_or(Isa::Portable)
+        static DETECTED: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+        *DETECTED.get_or_init(|| {
+            [Isa::Avx512, Isa::Avx2]
+                .into_iter()
+                .find(|isa| isa.available())
+                .unwrap_or(Isa::Portable)
+        })
     }
 
     /// Whether this CPU runs the kernel.

@@ -356,14 +356,11 @@ impl NativePlan {
 
     pub fn write(&mut self, t: &NativeTensor, data: &[f32]) -> Result<()> {
         let i = self.input_index(t)?;
-        if data.len() != self.inputs[i].len() {
-            // The message only on the error path: a write allocates nothing.
-            crate::error::expect_shape(
-                &format!("input `{}` data length", self.labels[t.storage]),
-                &[data.len()],
-                &[self.inputs[i].len()],
-            )?;
-        }
+        crate::error::expect_shape_of(
+            || format!("input `{}` data length", self.labels[t.storage]),
+            &[data.len()],
+            &[self.inputs[i].len()],
+        )?;
         self.inputs[i].copy_from_slice(data);
         Ok(())
     }
@@ -507,8 +504,8 @@ impl Backend for NativeGraph {
     }
 
     fn constant(&mut self, label: &str, data: &[f32], shape: &[usize]) -> Result<NativeTensor> {
-        crate::error::expect_shape(
-            &format!("constant `{label}` data length"),
+        crate::error::expect_shape_of(
+            || format!("constant `{label}` data length"),
             &[data.len()],
             &[shape.iter().product()],
         )?;
