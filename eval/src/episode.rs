@@ -27,6 +27,9 @@ use crate::Error;
 pub enum Outcome {
     Success,
     Collision,
+    /// A body on the floor entered a floor hazard (water, mud, keep-out paint): a failure
+    /// counted like a collision.
+    Hazard,
     Timeout,
 }
 
@@ -82,7 +85,8 @@ pub struct EpisodeResult {
 }
 
 /// The world's verdict on a trajectory, one integration step at a time: a collision is a
-/// clearance below the body radius, success the body centre within the goal radius; the
+/// clearance below the body radius, a hazard entry a body on the floor within its radius of
+/// a floor hazard, success the body centre within the goal radius; the
 /// smallest clearance and the share of points that keep the safe margin. The evaluation
 /// and the ROS 2 simulator judge with it alike.
 #[derive(Debug, Clone)]
@@ -115,6 +119,9 @@ impl Judge {
         self.safe += (c - s.embodiment.radius > st.safe_margin_m) as usize;
         if c < s.embodiment.radius {
             return Some(Outcome::Collision);
+        }
+        if s.in_hazard(robot) {
+            return Some(Outcome::Hazard);
         }
         if robot.position.truncate().distance(s.goal.truncate()) < st.goal_radius_m {
             return Some(Outcome::Success);
@@ -377,6 +384,88 @@ mod tests {
             r.path_length_m
         );
         assert!(r.safe_fraction > 0.5 && r.time_s > 0.0);
+    }
+
+    /// Across a floor hazard the straight line takes a ground robot into it (outcome
+    /// `Hazard`, where the judge saw the body reach it) while a drone flies over to the
+    /// goal; the oracle, which knows the hazards, walks around them.
+    #[test]
+    fn a_ground_robot_on_the_straight_line_enters_a_floor_hazard_and_a_drone_flies_over() {
+        let settings = Settings {
+            frame_size: 32,
+            ..Settings::default()
+        };
+        let oracle = PolicySpec {
+            name: "oracle".into(),
+            group: "baseline".into(),
+            kind: PolicyKind::Oracle { margin: 0.12 },
+        };
+        let mut entered = 0;
+        for seed in 0..5 {
+            let s = Scenario::new("HF", SceneKind::HazardFloor, seed, "ugv").unwrap();
+            let r = run_episode(&s, &straight(), None, &settings).unwrap();
+            if r.outcome == Outcome::Hazard {
+                entered += 1;
+                let at = r.trace.last().unwrap().truncate();
+                assert!(
+                    crate::clearance::hazard_distance(&s.scene, at) < s.embodiment.radius,
+                    "seed {seed}: a hazard entry at {at}, away from every hazard"
+                );
+            }
+            let around = run_episode(&s, &oracle, None, &settings).unwrap();
+            assert_eq!(
+                around.outcome,
+                Outcome::Success,
+                "seed {seed}: oracle {around:?}"
+            );
+            let uav = Scenario::new("HF", SceneKind::HazardFloor, seed, "uav").unwrap();
+            let r = run_episode(&uav, &straight(), None, &settings).unwrap();
+            assert_eq!(
+                r.outcome,
+                Outcome::Success,
+                "seed {seed}: the drone flies over"
+            );
+        }
+        assert!(
+            entered >= 4,
+            "the straight line entered the hazard in only {entered} of 5 scenes"
+        );
+    }
+
+    /// Keep-out points carry what the map knows into the loop: the geometry-only baseline
+    /// walks into the floor hazard with its map of ones, and so it does with the teacher's
+    /// map while keep-out is off; with keep-out on, the teacher's map takes it around.
+    #[test]
+    fn keep_out_points_of_the_teachers_map_take_a_ground_robot_around_a_floor_hazard() {
+        let s = Scenario::new("HF", SceneKind::HazardFloor, 0, "ugv").unwrap();
+        let geometric = |teacher_map| PolicySpec {
+            name: "geometric".into(),
+            group: "baseline".into(),
+            kind: PolicyKind::Geometric {
+                candidates: 4,
+                teacher_map,
+            },
+        };
+        let with = |keep_out| Settings {
+            keep_out,
+            ..Settings::default()
+        };
+        let run = |teacher_map, keep_out| {
+            run_episode(&s, &geometric(teacher_map), None, &with(keep_out))
+                .unwrap()
+                .outcome
+        };
+        assert_eq!(
+            run(false, true),
+            Outcome::Hazard,
+            "no map, no keep-out points"
+        );
+        assert_eq!(run(true, false), Outcome::Hazard, "keep-out off");
+        assert_eq!(
+            run(true, true),
+            Outcome::Success,
+            "the teacher's map, kept out"
+        );
     }
 
     /// Latency: the first plan arrives `latency.seconds` after its frame, and until then

@@ -1,6 +1,6 @@
 //! The oracle planner: A* on the scene's true geometry, for judging whether a suite is fair.
-//! It sees what no policy sees (every solid, the exact collision rule of
-//! [`clearance`](crate::clearance::clearance)) and
+//! It sees what no policy sees (every solid, every floor hazard, the exact collision rule of
+//! [`keep_out_clearance`](crate::clearance::keep_out_clearance)) and
 //! its path is tracked by the same controller as every other policy, so where it fails, the
 //! scene, the collision model or the controller is to blame, not the planner.
 //!
@@ -12,7 +12,7 @@
 
 use glam::{Vec2, Vec3};
 
-use crate::clearance::clearance;
+use crate::clearance::keep_out_clearance;
 use crate::reach::{Grid, GRID_CELL_M};
 use crate::world::Scenario;
 
@@ -37,7 +37,7 @@ impl Default for OracleOptions {
 /// True when every point of the segment (every half cell) keeps `keep` of body clearance.
 fn segment_keeps(s: &Scenario, band: (f32, f32), a: Vec2, b: Vec2, keep: f32, cell: f32) -> bool {
     let n = ((b - a).length() / (0.5 * cell)).ceil().max(1.0) as usize;
-    (1..=n).all(|k| clearance(&s.scene, a.lerp(b, k as f32 / n as f32), band) >= keep)
+    (1..=n).all(|k| keep_out_clearance(&s.scene, a.lerp(b, k as f32 / n as f32), band) >= keep)
 }
 
 /// The oracle's path from `from` (world x, y) to the scenario's goal, as world points at the
@@ -79,6 +79,7 @@ pub fn oracle_path(s: &Scenario, from: Vec2, z: f32, o: &OracleOptions) -> Optio
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::clearance::clearance;
     use embodied_diffusion_scenes::SceneKind;
 
     /// Through a gate the oracle's legs keep the margin and pass the embodiment's own

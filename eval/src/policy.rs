@@ -72,6 +72,11 @@ pub enum PolicyKind {
     Geometric {
         #[serde(default = "four")]
         candidates: usize,
+        /// The teacher's map (which knows every class) in place of the all-ones map: the
+        /// loop with a perfect traversability map and no network, the bound of what a
+        /// learned map can add through it.
+        #[serde(default)]
+        teacher_map: bool,
     },
     /// Gradient descent on an attractive (goal) plus repulsive (teacher-untraversable cells)
     /// potential over the teacher map, lifted through depth like the diffusion paths.
@@ -125,7 +130,7 @@ impl PolicySpec {
                 )));
             }
         }
-        if let PolicyKind::Geometric { candidates: 0 } = self.kind {
+        if let PolicyKind::Geometric { candidates: 0, .. } = self.kind {
             return Err(Error(format!(
                 "policy `{}`: a geometric policy needs at least 1 candidate",
                 self.name
@@ -217,8 +222,14 @@ pub fn step(
             let frame = Frame::rgb8(obs.render.width, obs.render.height, &obs.render.rgb);
             Ok(navigator.step(engine, &frame, &view)?)
         }
-        PolicyKind::Geometric { candidates } => {
-            let prediction = geometric_prediction(navigator, &view, *candidates)?;
+        PolicyKind::Geometric {
+            candidates,
+            teacher_map,
+        } => {
+            let mut prediction = geometric_prediction(navigator, &view, *candidates)?;
+            if *teacher_map {
+                prediction.traversability = teacher_traversability(s, obs)?;
+            }
             let mut step = navigator.step_predicted(&view, &prediction)?;
             // Nothing was inferred.
             step.inference_ms = None;
@@ -297,6 +308,23 @@ pub fn geometric_prediction(
     })
 }
 
+/// The teacher's map of the observation's frame on the baselines' grid.
+fn teacher_traversability(s: &Scenario, obs: &Observation) -> Result<Vec<f32>, Error> {
+    // The built-in tables, parsed once per process rather than per planning step.
+    static TABLES: std::sync::OnceLock<TeacherTables> = std::sync::OnceLock::new();
+    let table = TABLES
+        .get_or_init(TeacherTables::builtin)
+        .get(s.embodiment.name)?;
+    Ok(teacher_map(
+        &obs.render,
+        &s.scene,
+        &s.embodiment,
+        obs.pose[2],
+        table,
+        MAP,
+    ))
+}
+
 /// The teacher baseline's path: steepest descent on the teacher map's potential field,
 /// lifted through depth like the diffusion candidates.
 fn teacher_proposal(
@@ -310,19 +338,7 @@ fn teacher_proposal(
     let camera_to_base = camera_to_base_from_state(&obs.pose)?;
     let options = navigator.plan_options();
     let map = MAP;
-    // The built-in tables, parsed once per process rather than per planning step.
-    static TABLES: std::sync::OnceLock<TeacherTables> = std::sync::OnceLock::new();
-    let table = TABLES
-        .get_or_init(TeacherTables::builtin)
-        .get(s.embodiment.name)?;
-    let teacher = teacher_map(
-        &obs.render,
-        &s.scene,
-        &s.embodiment,
-        obs.pose[2],
-        table,
-        map,
-    );
+    let teacher = teacher_traversability(s, obs)?;
     let start = Vec2::new((map as f32 - 1.0) / 2.0, map as f32 - 1.0);
     let (cell, target) = goal_view(s.goal, &obs.pose, &obs.intrinsics, map);
     let goal = if goal_use.as_hint(target, &obs.pose, &obs.intrinsics, depth) {
@@ -356,6 +372,8 @@ fn teacher_proposal(
     Ok(Proposal {
         candidates: path.iter().cloned().collect(),
         path,
+        // The teacher's map keeps the body out of what it marks, as the model's does.
+        traversability: Some((map, teacher)),
         ..Default::default()
     })
 }

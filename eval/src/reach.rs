@@ -8,7 +8,7 @@ use glam::Vec2;
 
 use embodied_diffusion_scenes::Scene;
 
-use crate::clearance::clearance;
+use crate::clearance::keep_out_clearance;
 
 /// The grid's cell side (metres), the oracle's default.
 pub const GRID_CELL_M: f32 = 0.05;
@@ -18,7 +18,8 @@ pub(crate) struct Grid {
     cell: f32,
     nx: usize,
     ny: usize,
-    /// Body clearance (metres) at each cell centre, row-major in y.
+    /// Body clearance (metres) at each cell centre, row-major in y, floor hazards included
+    /// for a body on the floor ([`keep_out_clearance`]).
     clearance: Vec<f32>,
 }
 
@@ -31,7 +32,7 @@ impl Grid {
         let mut c = Vec::with_capacity(nx * ny);
         for j in 0..ny {
             for i in 0..nx {
-                c.push(clearance(
+                c.push(keep_out_clearance(
                     scene,
                     origin + (Vec2::new(i as f32, j as f32) + 0.5) * cell,
                     band,

@@ -25,6 +25,8 @@ pub struct Aggregate {
     pub episodes: usize,
     pub success: f64,
     pub collision: f64,
+    /// Share of episodes that ended in a floor hazard (a failure like a collision).
+    pub hazard: f64,
     pub timeout: f64,
     /// Mean over episodes of the per-episode minimum clearance (metres).
     pub clearance_m: f64,
@@ -55,6 +57,7 @@ pub fn aggregate(episodes: &[&EpisodeResult]) -> Aggregate {
         episodes: episodes.len(),
         success: frac(Outcome::Success),
         collision: frac(Outcome::Collision),
+        hazard: frac(Outcome::Hazard),
         timeout: frac(Outcome::Timeout),
         clearance_m: episodes
             .iter()
@@ -154,8 +157,8 @@ pub fn markdown(suite: &Suite, results: &[EpisodeResult], header: &str) -> Strin
                 "### {e}, {} ({}, seeds {:?})\n",
                 s.name, s.kind, s.seeds
             );
-            let _ = writeln!(md, "| policy | episodes | success | collision | timeout | clearance (m) | Safe_min | Safe_max | path length (m) | time to goal (s) | inference (ms) |");
-            let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
+            let _ = writeln!(md, "| policy | episodes | success | collision | hazard | timeout | clearance (m) | Safe_min | Safe_max | path length (m) | time to goal (s) | inference (ms) |");
+            let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|");
             for p in &policies {
                 let cell: Vec<&EpisodeResult> = results
                     .iter()
@@ -167,8 +170,8 @@ pub fn markdown(suite: &Suite, results: &[EpisodeResult], header: &str) -> Strin
                 let a = aggregate(&cell);
                 let _ = writeln!(
                     md,
-                    "| {p} | {} | {:.0}% | {:.0}% | {:.0}% | {:.2} | {:.2} | {:.2} | {} | {} | {} |",
-                    a.episodes, 100.0 * a.success, 100.0 * a.collision, 100.0 * a.timeout, a.clearance_m, a.safe_min, a.safe_max,
+                    "| {p} | {} | {:.0}% | {:.0}% | {:.0}% | {:.0}% | {:.2} | {:.2} | {:.2} | {} | {} | {} |",
+                    a.episodes, 100.0 * a.success, 100.0 * a.collision, 100.0 * a.hazard, 100.0 * a.timeout, a.clearance_m, a.safe_min, a.safe_max,
                     opt(a.path_length_m, 2), opt(a.time_to_goal_s, 1), opt(a.inference_ms, 0)
                 );
             }
@@ -361,15 +364,17 @@ pub fn plot(s: &Scenario, r: &EpisodeResult, goal_radius: f32) -> RgbImage {
     // above or below the body shares its footprint.
     let in_band = |solid: &embodied_diffusion_scenes::scene::Solid| {
         let (lo, hi) = solid.shape.z_range();
-        solid.class != Class::Rug && lo < band.1 && hi > band.0
+        !matches!(solid.class, Class::Rug | Class::Hazard) && lo < band.1 && hi > band.0
     };
     for solid in s.scene.solids.iter().filter(|o| !in_band(o)) {
         c.fill_obb(
             &solid.shape,
-            if solid.class == Class::Rug {
-                [235, 215, 180]
-            } else {
-                [200, 200, 200]
+            match solid.class {
+                Class::Rug => [235, 215, 180],
+                // Blue where it keeps this body out, pale blue where it flies over.
+                Class::Hazard if crate::clearance::on_floor(band) => [90, 150, 230],
+                Class::Hazard => [200, 220, 245],
+                _ => [200, 200, 200],
             },
         );
     }
@@ -389,7 +394,7 @@ pub fn plot(s: &Scenario, r: &EpisodeResult, goal_radius: f32) -> RgbImage {
     }
     c.polyline(&r.trace, [220, 30, 30], 3);
     c.circle(s.start.position.truncate(), 0.08, [0, 0, 0]);
-    if r.outcome == Outcome::Collision {
+    if matches!(r.outcome, Outcome::Collision | Outcome::Hazard) {
         let end = r.trace.last().expect("a trajectory").truncate();
         c.line(
             end - Vec2::splat(0.15),

@@ -63,6 +63,10 @@ pub struct Settings {
     /// The diffusion planner's candidates and the final approach keep clear of what
     /// earlier frames of the episode saw ([`embodied_diffusion::navigator::ObstacleMemory`]), not only the current frame.
     pub obstacle_memory: bool,
+    /// For ground robots, floor the traversability map marks as not traversable becomes
+    /// obstacle points beside the depth cloud's (`NavigatorOptions::keep_out` with its
+    /// default options; drones never use it); false (the navigator's default): depth alone.
+    pub keep_out: bool,
     /// Obstacle points farther than this from the camera (metres) are not remembered
     /// (`NavigatorOptions::memory_range_m`); `null`: all are.
     pub memory_range_m: Option<f32>,
@@ -147,6 +151,7 @@ impl Default for Settings {
             final_approach_m: n.final_approach_m,
             away_fraction: n.away_fraction,
             obstacle_memory: n.obstacle_memory,
+            keep_out: n.keep_out.is_some(),
             memory_range_m: n.memory_range_m,
             safety_margin_m: n.plan.score.safety_margin,
             back_off: n.back_off,
@@ -206,6 +211,7 @@ impl Settings {
         o.final_approach_m = st.final_approach_m;
         o.away_fraction = st.away_fraction;
         o.obstacle_memory = st.obstacle_memory;
+        o.set_keep_out(st.keep_out);
         o.memory_range_m = st.memory_range_m;
         o.narrow_margin_m = st.narrow_margin_m;
         o.min_path_m = st.min_path_m;

@@ -6,7 +6,9 @@ use glam::{Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-pub use crate::clearance::{clearance, footprint_distance};
+pub use crate::clearance::{
+    clearance, footprint_distance, hazard_distance, keep_out_clearance, on_floor,
+};
 use crate::reach::{Reachability, GRID_CELL_M};
 use crate::robot::RobotPose;
 
@@ -65,7 +67,7 @@ impl Scenario {
             let at = Vec2::new(goal_x, y);
             // Free, and reachable from the start by the body with a margin (on the true
             // geometry: the oracle's grid), so that no episode is impossible.
-            if scene.body_fits(at, e.radius + 0.1, band.0, band.1)
+            if scene.body_stands(at, e.radius + 0.1, band.0, band.1)
                 && routes.reachable(start.position.truncate(), at, e.radius + REACHABLE_MARGIN)
             {
                 goal_y = Some(y);
@@ -89,6 +91,13 @@ impl Scenario {
             start,
             goal,
         })
+    }
+
+    /// Whether the body at `pose` has entered a floor hazard: a body on the floor within its
+    /// radius of one (the judge's `Hazard`; the Python simulator asks the same).
+    pub fn in_hazard(&self, pose: &RobotPose) -> bool {
+        on_floor(self.body_band(pose))
+            && hazard_distance(&self.scene, pose.position.truncate()) < self.embodiment.radius
     }
 
     /// The body's height band for a robot pose (its z is the camera height).

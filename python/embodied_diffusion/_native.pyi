@@ -190,6 +190,7 @@ class Navigator:
         goal_radius_m: Optional[float] = None,
         memory_range_m: Optional[float] = None,
         seen_space: Optional[bool] = None,
+        keep_out: Optional[bool] = None,
         speed: Optional[float] = None,
     ) -> None: ...
     def set_goal(self, goal: Sequence[float]) -> None:

@@ -29,7 +29,7 @@ Robot = Tuple[float, float, float, float]
 class Episode:
     """How one ``navigate`` run ended."""
 
-    outcome: str  # "success", "collision" or "timeout"
+    outcome: str  # "success", "collision", "hazard" or "timeout"
     time_s: float
     steps: int  # navigator steps (inferences, scans and arrivals)
     trace: List[Robot] = field(default_factory=list)
@@ -40,7 +40,7 @@ def navigate(navigator, scenario, dt: float = 0.05, time_limit_s: Optional[float
     """Drives the scenario's robot to its goal with ``navigator`` and perfect sensors: a
     frame whenever the navigator wants to plan (``wants_plan``), its velocity command
     (``command``) integrated every ``dt`` seconds in between, until the robot reaches the
-    goal, collides or runs out of time (the evaluation's limit by default)."""
+    goal, collides, enters a floor hazard or runs out of time (the evaluation's limit by default)."""
     robot = scenario.start
     navigator.set_goal(scenario.goal)
     limit = time_limit_s or scenario.time_limit_s(navigator.options["speed"])
@@ -59,6 +59,9 @@ def navigate(navigator, scenario, dt: float = 0.05, time_limit_s: Optional[float
         episode.min_clearance_m = min(episode.min_clearance_m, scenario.clearance(robot))
         if scenario.collides(robot):
             episode.outcome = "collision"
+            break
+        if scenario.in_hazard(robot):
+            episode.outcome = "hazard"
             break
         if scenario.reached(robot):
             episode.outcome = "success"

@@ -47,7 +47,7 @@ impl PyNavigator {
     #[pyo3(signature = (engine, embodiment="ugv", *, camera_to_base=None, goal=None,
                         candidates=None, steps=None, seed=None, planning_period_s=None,
                         replan_when_idle_s=None, goal_radius_m=None, memory_range_m=None,
-                        seen_space=None, speed=None))]
+                        seen_space=None, keep_out=None, speed=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         engine: Bound<'_, PyEngine>,
@@ -62,6 +62,7 @@ impl PyNavigator {
         goal_radius_m: Option<f32>,
         memory_range_m: Option<f32>,
         seen_space: Option<bool>,
+        keep_out: Option<bool>,
         speed: Option<f32>,
     ) -> PyResult<Self> {
         let known = engine.get().embodiments_list();
@@ -90,6 +91,9 @@ impl PyNavigator {
         }
         if seen_space == Some(false) {
             o.seen_space = None;
+        }
+        if let Some(on) = keep_out {
+            o.set_keep_out(on);
         }
         o.limits.speed = speed.unwrap_or(o.limits.speed);
         let mut navigator = Navigator::new(o).py()?;
@@ -144,6 +148,7 @@ impl PyNavigator {
         d.set_item("goal_radius_m", o.goal_radius_m)?;
         d.set_item("memory_range_m", o.memory_range_m)?;
         d.set_item("seen_space", o.seen_space.is_some())?;
+        d.set_item("keep_out", o.keep_out.is_some())?;
         d.set_item("speed", o.limits.speed)?;
         d.set_item("turn_rate", o.limits.turn_rate)?;
         d.set_item("body_radius", o.plan.score.body_radius)?;

@@ -140,6 +140,12 @@ impl PyScenario {
         Ok(self.clearance(robot)? < self.scenario.embodiment.radius)
     }
 
+    /// Whether the body at `robot` stands in a floor hazard (water, mud, keep-out paint):
+    /// the evaluation's hazard entry, for bodies on the floor only (a drone flies over).
+    fn in_hazard(&self, robot: &Bound<'_, PyAny>) -> PyResult<bool> {
+        Ok(self.scenario.in_hazard(&robot_pose("robot", robot)?))
+    }
+
     /// Whether `robot` is within the evaluation's goal radius of the goal.
     fn reached(&self, robot: &Bound<'_, PyAny>) -> PyResult<bool> {
         let r = robot_pose("robot", robot)?;

@@ -102,6 +102,12 @@ def test_mounted_camera_with_base_odometry_decides_the_same(engine, rgb, depth_m
     assert c.path_world is None or not np.allclose(c.path_world, a.path_world, atol=1e-2)
 
 
+def test_keep_out_is_off_by_default_and_only_for_a_robot_on_the_floor(engine):
+    assert ed.Navigator(engine, "ugv").options["keep_out"] is False
+    assert ed.Navigator(engine, "ugv", keep_out=True).options["keep_out"] is True
+    assert ed.Navigator(engine, "uav", keep_out=True).options["keep_out"] is False
+
+
 async def _two_steps(nav, rgb, depth_mm):
     return [await nav.step_async(rgb, depth_mm, INTRINSICS, POSE) for _ in range(2)]
 

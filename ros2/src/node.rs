@@ -80,7 +80,7 @@ fn now(params: &Params, clock: Option<Time>) -> Option<f64> {
 /// The navigator's options for the node's parameters: the evaluation's defaults for the
 /// embodiment, with the node's candidate count, steps, seed, period (and when an idle robot
 /// plans sooner), arrival radius,
-/// seen-space rule and memory range.
+/// seen-space rule, keep-out points and memory range.
 pub fn navigator_options(params: &Params) -> NavigatorOptions {
     let mut o = NavigatorOptions::for_embodiment(&params.embodiment);
     o.candidates = params.candidates;
@@ -93,6 +93,7 @@ pub fn navigator_options(params: &Params) -> NavigatorOptions {
     if !params.seen_space {
         o.seen_space = None;
     }
+    o.set_keep_out(params.keep_out);
     o
 }
 

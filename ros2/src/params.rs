@@ -66,6 +66,10 @@ pub struct Params {
     /// Cut paths where the body would enter space no frame has seen, and turn to look
     /// along a path cut short (`NavigatorOptions::seen_space`).
     pub seen_space: bool,
+    /// For a ground robot, floor the traversability map marks as not traversable (water,
+    /// mud, keep-out paint: flat in depth) is kept out of like an obstacle
+    /// (`NavigatorOptions::keep_out`, off by default; drones fly over and never use it).
+    pub keep_out: bool,
     /// Obstacle points farther than this from the camera (metres) are not remembered
     /// (`NavigatorOptions::memory_range_m`; 0: all are). 3 m under stereo depth noise.
     pub memory_range_m: f32,
@@ -109,6 +113,7 @@ impl Default for Params {
             log_steps: false,
             goal_radius_m: navigator.goal_radius_m,
             seen_space: navigator.seen_space.is_some(),
+            keep_out: navigator.keep_out.is_some(),
             memory_range_m: navigator.memory_range_m.unwrap_or(0.0),
         }
     }
@@ -145,6 +150,7 @@ const NAMES: &[&str] = &[
     "log_steps",
     "goal_radius_m",
     "seen_space",
+    "keep_out",
     "memory_range_m",
 ];
 
@@ -193,6 +199,7 @@ impl Params {
             "use_sim_time" => self.use_sim_time = boolean(name, value)?,
             "log_steps" => self.log_steps = boolean(name, value)?,
             "seen_space" => self.seen_space = boolean(name, value)?,
+            "keep_out" => self.keep_out = boolean(name, value)?,
             "replan_when_idle_s" => {
                 self.replan_when_idle_s = parsed(
                     name,
@@ -359,6 +366,21 @@ mod tests {
         assert!(crate::node::navigator_options(&Params::default())
             .seen_space
             .is_some());
+        // Keep-out points: off by default, on by parameter for a ground robot, never for a
+        // drone.
+        assert!(crate::node::navigator_options(&Params::default())
+            .keep_out
+            .is_none());
+        sim.set("keep_out", "true").unwrap();
+        assert!(crate::node::navigator_options(&sim).keep_out.is_some());
+        sim.set("keep_out", "false").unwrap();
+        assert!(crate::node::navigator_options(&sim).keep_out.is_none());
+        let mut drone = Params {
+            embodiment: "uav".into(),
+            ..Params::default()
+        };
+        drone.set("keep_out", "true").unwrap();
+        assert!(crate::node::navigator_options(&drone).keep_out.is_none());
         assert!(sim.set("goal_radius_m", "-1").is_err());
         assert_eq!(crate::node::navigator_options(&sim).memory_range_m, None);
         sim.set("memory_range_m", "3").unwrap();

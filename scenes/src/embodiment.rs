@@ -109,7 +109,7 @@ impl Embodiment {
             let y = rng.random_range(-0.4..0.4f32) * (scene.room.max.y - 0.5).clamp(0.0, 1.0);
             let pose = self.pose_at(x, y, self.yaw_sd, rng);
             let (z0, z1) = self.body_band(pose[2]);
-            if scene.body_fits(glam::Vec2::new(x, y), self.radius, z0, z1) {
+            if scene.body_stands(glam::Vec2::new(x, y), self.radius, z0, z1) {
                 return pose;
             }
         }
@@ -136,7 +136,7 @@ impl Embodiment {
             };
             let pose = self.pose_at(x, y, ROAM_YAW_SD, rng);
             let (z0, z1) = self.body_band(pose[2]);
-            if scene.body_fits(glam::Vec2::new(x, y), keep, z0, z1) {
+            if scene.body_stands(glam::Vec2::new(x, y), keep, z0, z1) {
                 return pose;
             }
         }

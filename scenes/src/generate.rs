@@ -18,6 +18,9 @@ pub const START_CLEAR_X: f32 = 1.2;
 pub const PASSABLE_BODIES: [(f32, f32, f32); 2] = [(0.3, 0.05, 0.4), (0.3, 0.85, 1.65)];
 pub const PASSABLE_TO_FAR_WALL: f32 = 0.8;
 
+/// Height of a floor hazard's top (metres): level with the floor for every depth sensor.
+pub const HAZARD_TOP_M: f32 = 0.004;
+
 struct Builder {
     rng: ChaCha8Rng,
     /// Set before anything is scattered (routes are checked against its walls).
@@ -57,6 +60,54 @@ impl Builder {
             pattern,
             scale: r.random_range(0.2..0.8),
             noise: r.random_range(0.02..0.2),
+            seed: r.random(),
+        };
+        self.materials.push(m);
+        self.materials.len() - 1
+    }
+
+    /// A floor hazard's look, one of three, each unlike any floor, rug or wall the other
+    /// materials draw (a hazard is told apart by its look alone): water (blue-green,
+    /// rippled), mud (dark brown, blotched), keep-out paint (yellow and black stripes).
+    fn hazard_material(&mut self) -> usize {
+        let r = &mut self.rng;
+        let (albedo, pattern, scale, noise) = match r.random_range(0..3) {
+            0 => (
+                hsv(
+                    r.random_range(0.5..0.62),
+                    r.random_range(0.5..0.9),
+                    r.random_range(0.35..0.7),
+                ),
+                Pattern::Ripples,
+                r.random_range(0.15..0.35),
+                r.random_range(0.02..0.08),
+            ),
+            1 => (
+                hsv(
+                    r.random_range(0.05..0.11),
+                    r.random_range(0.45..0.75),
+                    r.random_range(0.18..0.4),
+                ),
+                Pattern::Blotches,
+                r.random_range(0.3..0.7),
+                r.random_range(0.1..0.25),
+            ),
+            _ => (
+                hsv(
+                    r.random_range(0.11..0.16),
+                    r.random_range(0.7..1.0),
+                    r.random_range(0.75..0.95),
+                ),
+                Pattern::HazardStripes,
+                r.random_range(0.15..0.3),
+                r.random_range(0.02..0.08),
+            ),
+        };
+        let m = Material {
+            albedo,
+            pattern,
+            scale,
+            noise,
             seed: r.random(),
         };
         self.materials.push(m);
@@ -123,7 +174,11 @@ impl Builder {
                         && s.class != Class::Rug
                 });
                 if clear_of_start && !overlaps {
-                    let m = self.material(&patterns);
+                    let m = if class == Class::Hazard {
+                        self.hazard_material()
+                    } else {
+                        self.material(&patterns)
+                    };
                     self.rotated(class, center, half, yaw, m);
                     if class == Class::Rug || self.open_routes() == open {
                         break;
@@ -271,7 +326,7 @@ pub fn generate(kind: SceneKind, seed: u64) -> Scene {
             b.rng.random_range(9.0..12.0f32),
             b.rng.random_range(3.0..5.0f32),
         ),
-        SceneKind::NarrowGap | SceneKind::Overhang => (
+        SceneKind::NarrowGap | SceneKind::Overhang | SceneKind::HazardFloor => (
             b.rng.random_range(6.0..9.0f32),
             b.rng.random_range(3.0..5.5f32),
         ),
@@ -436,6 +491,50 @@ pub fn generate(kind: SceneKind, seed: u64) -> Scene {
             );
             let nr = b.rng.random_range(0..2);
             b.rugs(nr, (1.5, far - 0.5), (-hw + 0.6, hw - 0.6));
+        }
+        SceneKind::HazardFloor => {
+            // A hazard across the way from x0 to x0 + d: from one wall to a floor gap at the
+            // other (a ground body of 0.5 m passes with margin), or, in some scenes, an island
+            // with a gap at each side. Level with the floor (4 mm), so depth does not see it.
+            let x0 = b.rng.random_range(2.0..3.2f32);
+            let d = b.rng.random_range(0.8..1.8f32);
+            let gap = b.rng.random_range(1.0..1.4f32);
+            let (y0, y1) = if b.rng.random_bool(0.4) {
+                let other = b.rng.random_range(1.0..1.4f32);
+                (-hw + gap, hw - other)
+            } else if b.rng.random_bool(0.5) {
+                (-hw, hw - gap)
+            } else {
+                (-hw + gap, hw)
+            };
+            let m = b.hazard_material();
+            b.solid(
+                Class::Hazard,
+                Vec3::new(x0, y0, 0.0),
+                Vec3::new(x0 + d, y1, HAZARD_TOP_M),
+                m,
+            );
+            // Some scenes: a smaller patch beyond, where it leaves a floor route open.
+            let n = b.rng.random_range(0..2);
+            b.scatter(
+                Class::Hazard,
+                n,
+                (0.3, 0.6),
+                (HAZARD_TOP_M, HAZARD_TOP_M + 1e-4),
+                (x0 + d + 0.9, far - 0.9),
+                (-hw + 0.6, hw - 0.6),
+                0.0,
+            );
+            let n = b.rng.random_range(0..3);
+            b.scatter(
+                Class::Box,
+                n,
+                (0.1, 0.25),
+                (0.2, 0.5),
+                (x0 + d + 0.5, far),
+                (-hw + 0.3, hw - 0.3),
+                0.0,
+            );
         }
     }
     let r = &mut b.rng;

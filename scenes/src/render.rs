@@ -193,6 +193,21 @@ fn texture(m: &Material, uv: Vec2) -> f32 {
             }
         }
         Pattern::Planks => 0.85 + 0.15 * lattice(m.seed, q.x.floor() as i32, 0),
+        Pattern::Ripples => {
+            let wobble = 0.35 * (std::f32::consts::TAU * 0.5 * q.y).sin();
+            0.75 + 0.25 * (std::f32::consts::TAU * (q.x + wobble)).sin()
+        }
+        Pattern::Blotches => {
+            let n = value_noise(m.seed.wrapping_add(7), q * 1.5);
+            0.55 + 0.45 * ((n - 0.35) * 4.0).clamp(0.0, 1.0)
+        }
+        Pattern::HazardStripes => {
+            if ((q.x + q.y).floor() as i64) & 1 == 0 {
+                1.0
+            } else {
+                0.12
+            }
+        }
     };
     let fine = value_noise(m.seed, uv * 12.0) - 0.5;
     let coarse = value_noise(m.seed.wrapping_add(1), uv * 2.0) - 0.5;

@@ -6,6 +6,15 @@
 use glam::{Vec2, Vec3};
 use serde::{Deserialize, Serialize};
 
+/// Bodies whose height band starts below this (metres) stand on the floor: floor hazards
+/// ([`Class::Hazard`]) keep them out; a drone's band starts far above it.
+pub const FLOOR_CONTACT_Z: f32 = 0.1;
+
+/// Whether a body spanning heights `band` stands on the floor ([`FLOOR_CONTACT_Z`]).
+pub fn on_floor(band: (f32, f32)) -> bool {
+    band.0 < FLOOR_CONTACT_Z
+}
+
 /// Semantic classes, as the renderer labels pixels and the teacher tables name them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -25,10 +34,13 @@ pub enum Class {
     Gate = 7,
     /// A slab some height above the floor (tables, beams, ducts).
     Overhang = 8,
+    /// Flat ground a robot on the floor must not enter and a drone may fly over (water, mud,
+    /// a painted keep-out zone): level with the floor in depth, told apart only by its look.
+    Hazard = 9,
 }
 
 impl Class {
-    pub const ALL: [Class; 9] = [
+    pub const ALL: [Class; 10] = [
         Class::None,
         Class::Floor,
         Class::Rug,
@@ -38,6 +50,7 @@ impl Class {
         Class::Furniture,
         Class::Gate,
         Class::Overhang,
+        Class::Hazard,
     ];
 
     pub fn name(self) -> &'static str {
@@ -51,6 +64,7 @@ impl Class {
             Class::Furniture => "furniture",
             Class::Gate => "gate",
             Class::Overhang => "overhang",
+            Class::Hazard => "hazard",
         }
     }
 
@@ -94,6 +108,12 @@ pub enum Pattern {
     Checker,
     Stripes,
     Planks,
+    /// Water: wavy bright bands.
+    Ripples,
+    /// Mud: dark and light blotches.
+    Blotches,
+    /// Painted keep-out zones: high-contrast diagonal stripes.
+    HazardStripes,
 }
 
 /// Surface appearance: albedo (linear RGB in [0, 1]) modulated by a pattern of period
@@ -207,10 +227,13 @@ pub enum SceneKind {
     NarrowGap,
     /// A low slab a ground robot passes under and a drone must avoid.
     Overhang,
+    /// Floor hazards (water, mud, keep-out paint: flat, seen only by their look) across the
+    /// way, with a detour on the floor beside them; a drone flies over.
+    HazardFloor,
 }
 
 impl SceneKind {
-    pub const ALL: [SceneKind; 7] = [
+    pub const ALL: [SceneKind; 8] = [
         SceneKind::Room,
         SceneKind::Corridor,
         SceneKind::Gate,
@@ -218,6 +241,7 @@ impl SceneKind {
         SceneKind::GateObstacle,
         SceneKind::NarrowGap,
         SceneKind::Overhang,
+        SceneKind::HazardFloor,
     ];
 
     pub fn name(self) -> &'static str {
@@ -229,6 +253,7 @@ impl SceneKind {
             SceneKind::GateObstacle => "gate_obstacle",
             SceneKind::NarrowGap => "narrow_gap",
             SceneKind::Overhang => "overhang",
+            SceneKind::HazardFloor => "hazard_floor",
         }
     }
 
@@ -272,7 +297,7 @@ impl Scene {
 
     /// Whether a body of `radius` spanning heights [z0, z1] can move over the floor from
     /// `from` to some point with x >= `to_x`: a 4-connected flood fill over `cell`-sized
-    /// squares where [`Scene::body_fits`].
+    /// squares where [`Scene::body_stands`].
     pub fn passable(
         &self,
         from: Vec2,
@@ -311,13 +336,28 @@ impl Scene {
             for (a, b) in neighbours {
                 if a < nx && b < ny && !seen[b * nx + a] {
                     seen[b * nx + a] = true;
-                    if self.body_fits(centre(a, b), radius, z0, z1) {
+                    if self.body_stands(centre(a, b), radius, z0, z1) {
                         stack.push((a, b));
                     }
                 }
             }
         }
         false
+    }
+
+    /// Whether a body may be over `xy`: it fits ([`Scene::body_fits`]) and, when it stands
+    /// on the floor (its band starts below [`FLOOR_CONTACT_Z`]), its footprint keeps out of
+    /// every floor hazard.
+    pub fn body_stands(&self, xy: Vec2, radius: f32, z0: f32, z1: f32) -> bool {
+        self.body_fits(xy, radius, z0, z1) && !(on_floor((z0, z1)) && self.on_hazard(xy, radius))
+    }
+
+    /// Whether a disc of `radius` around the floor point `xy` touches a floor hazard
+    /// (its footprint grown by the radius, as [`Obb::footprint_covers`]).
+    pub fn on_hazard(&self, xy: Vec2, radius: f32) -> bool {
+        self.solids
+            .iter()
+            .any(|s| s.class == Class::Hazard && s.shape.footprint_covers(xy, radius))
     }
 
     /// Whether a vertical cylinder of `radius` over the floor point `xy`, spanning heights

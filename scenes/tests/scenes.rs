@@ -602,6 +602,7 @@ fn passable_finds_a_gap_the_body_fits_and_generated_scenes_keep_a_route() {
         SceneKind::GateObstacle,
         SceneKind::Corridor,
         SceneKind::Room,
+        SceneKind::HazardFloor,
     ] {
         for seed in 0..20 {
             let g = generate(kind, seed);
@@ -613,5 +614,72 @@ fn passable_finds_a_gap_the_body_fits_and_generated_scenes_keep_a_route() {
                 );
             }
         }
+    }
+}
+
+/// A floor hazard is level with the floor, lies across the way (the straight line from the
+/// start area crosses it at the room's centre line), keeps a ground body out of it while a
+/// drone's band passes over, and the teacher labels it by embodiment: not traversable for
+/// the ugv, traversable for the uav; beside it the floor stays as it is.
+#[test]
+fn floor_hazards_are_flat_across_the_way_and_labelled_by_embodiment() {
+    let tables = TeacherTables::builtin();
+    let (ugv, uav) = (
+        Embodiment::named("ugv").unwrap(),
+        Embodiment::named("uav").unwrap(),
+    );
+    let k = intrinsics_for(96, 96, 70.0);
+    for seed in 0..10 {
+        let scene = generate(SceneKind::HazardFloor, seed);
+        let hazards: Vec<&Solid> = scene
+            .solids
+            .iter()
+            .filter(|s| s.class == Class::Hazard)
+            .collect();
+        assert!(!hazards.is_empty(), "seed {seed}: no hazard");
+        for h in &hazards {
+            let (lo, hi) = h.shape.z_range();
+            assert!(
+                lo >= 0.0 && hi <= 0.005,
+                "seed {seed}: not flat: {lo}..{hi}"
+            );
+        }
+        let pool = hazards[0].shape;
+        assert!(
+            scene.on_hazard(Vec2::new(pool.center.x, pool.center.y), 0.0)
+                && !scene.body_stands(Vec2::new(pool.center.x, pool.center.y), 0.25, 0.05, 0.4)
+                && scene.body_stands(Vec2::new(pool.center.x, pool.center.y), 0.25, 1.05, 1.35),
+            "seed {seed}: the ground body must stay out, the drone may pass"
+        );
+        // The way ahead is cut for a ground body that ignores the gap beside the hazard.
+        let across = (0..=40).any(|i| {
+            let y = -0.3 + 0.6 * i as f32 / 40.0;
+            scene.on_hazard(Vec2::new(pool.center.x, y), 0.25)
+        });
+        assert!(across, "seed {seed}: the hazard misses the centre line");
+        // Looking at the hazard from the start, at the ugv's camera height.
+        let target = Vec3::new(pool.center.x, pool.center.y, 0.0);
+        let yaw = (target.y).atan2(target.x);
+        let pitch = (0.3f32).atan2(target.x);
+        let pose = [0.0, 0.0, 0.3, 0.0, pitch, yaw];
+        let r = render(&scene, &pose, &k);
+        let t_ugv = teacher_pixels(&r, &scene, &ugv, 0.3, tables.get("ugv").unwrap());
+        let t_uav = teacher_pixels(&r, &scene, &uav, 1.2, tables.get("uav").unwrap());
+        let on: Vec<usize> = (0..r.class.len())
+            .filter(|&i| Class::from_id(r.class[i]) == Class::Hazard)
+            .collect();
+        assert!(on.len() > 20, "seed {seed}: {} hazard pixels", on.len());
+        assert!(on.iter().all(|&i| t_ugv[i] == 0.0));
+        // The drone: wherever its body fits over the point (not at a wall).
+        let fits = |i: &&usize| {
+            let p = r.points[**i];
+            scene.body_fits(Vec2::new(p.x, p.y), uav.radius, 1.05, 1.35)
+        };
+        assert!(on.iter().filter(fits).count() > 10);
+        assert!(on.iter().filter(fits).all(|&i| t_uav[i] == 1.0));
+        assert!(
+            on.iter().all(|&i| r.points[i].z < 0.005),
+            "seed {seed}: depth sees the hazard as floor"
+        );
     }
 }

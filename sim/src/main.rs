@@ -396,6 +396,7 @@ fn run(a: &Args) -> Result<Outcome, String> {
     let name = match outcome.0 {
         Outcome::Success => "success",
         Outcome::Collision => "collision",
+        Outcome::Hazard => "hazard",
         Outcome::Timeout => "timeout",
     };
     println!(

@@ -14,6 +14,9 @@
 //!   ([`GoalUse`]); candidates bent clear of obstacles before they are scored
 //!   ([`crate::geometry::PlanOptions::refine`]);
 //! - an obstacle memory of earlier frames ([`ObstacleMemory`]), registered by odometry;
+//! - optionally, for a robot on the floor, keep-out points where the traversability map
+//!   marks floor that depth shows nothing on (water, mud: [`crate::geometry::keep_out`]),
+//!   obstacles beside the depth cloud's;
 //! - optionally, seen space ([`SeenSpace`]): a path is cut where the body would enter
 //!   space no frame has seen, and the robot turns to look along a path cut short;
 //! - a narrow margin where no candidate keeps the full one (an opening narrower than the
@@ -42,8 +45,9 @@ use crate::error::{Error, Result};
 use crate::frame::Frame;
 use crate::geometry::camera::optical_to_body;
 use crate::geometry::{
-    camera_to_base_from_state, goal_view, point_cloud, CandidatePlan, CandidateStatus, DepthImage,
-    Intrinsics, Mobility, Plan, PlanOptions, RefineOptions,
+    camera_to_base_from_state, goal_view, keep_out_points, point_cloud, CandidatePlan,
+    CandidateStatus, DepthImage, Intrinsics, KeepOutOptions, Mobility, Plan, PlanOptions,
+    RefineOptions,
 };
 use crate::pipeline::{Conditioning, InferOptions};
 use crate::sampler::SamplerKind;
@@ -163,6 +167,15 @@ pub struct NavigatorOptions {
     /// Candidates and the final approach keep clear of what earlier frames saw, not only
     /// the current frame ([`ObstacleMemory`], registered by the odometry pose).
     pub obstacle_memory: bool,
+    /// Floor the traversability map marks as not traversable, where no depth obstacle
+    /// explains it, becomes obstacle points beside the depth cloud's (scored, bent around,
+    /// kept for a few frames): what depth cannot see (water, mud, keep-out paint) keeps a
+    /// ground robot out (a drone flies over the floor: leave it `None`). `None` by default:
+    /// with the teacher's map it takes the ugv past every floor hazard of the evaluation,
+    /// but the shipped model's map does not mark them, and its errors at barriers' feet
+    /// cost the ugv 5 of 25 goals of the full suite (eval/RESULTS.md, "Floor hazards").
+    /// `Some(KeepOutOptions::default())` where the map earns it.
+    pub keep_out: Option<KeepOutOptions>,
     /// Obstacle points farther than this from the camera (metres) count for their own
     /// frame but are not remembered: stereo depth noise grows with the square of range (a
     /// D435's 4 m points scatter by about 16 cm), and an outlier remembered stays for the
@@ -229,6 +242,7 @@ impl NavigatorOptions {
             final_approach_m: 2.0,
             away_fraction: Some(0.5),
             obstacle_memory: true,
+            keep_out: None,
             memory_range_m: None,
             narrow_margin_m: Some(0.05),
             min_path_m: 0.15,
@@ -253,6 +267,14 @@ impl NavigatorOptions {
             Mobility::Ground => 0.4,
         };
         Self::for_body(name, mobility, height, 0.25)
+    }
+
+    /// Keep-out points on (their defaults) or off. Only for a robot on the floor: a drone
+    /// flies over floor hazards, and its keep-out stays off whatever `on` says. The node's
+    /// parameter, the Python binding and the evaluation's setting all go through here.
+    pub fn set_keep_out(&mut self, on: bool) {
+        self.keep_out =
+            (on && self.plan.mobility == Mobility::Ground).then(KeepOutOptions::default);
     }
 
     /// The checks a path passes before it is followed.
@@ -305,6 +327,9 @@ impl NavigatorOptions {
             }
         }
         self.plan.score.validate()?;
+        if let Some(k) = &self.keep_out {
+            k.validate()?;
+        }
         if let Some(r) = &self.plan.refine {
             r.validate()?;
         }
@@ -456,6 +481,10 @@ pub struct Proposal {
     pub inference_ms: Option<f64>,
     /// The geometry module's plan (base frame), when the diffusion model proposed.
     pub plan: Option<Plan>,
+    /// A traversability map over the step's frame (map side, row-major values), whose
+    /// keep-out points count beside the depth's ([`NavigatorOptions::keep_out`]); the
+    /// diffusion model's comes with its prediction.
+    pub traversability: Option<(usize, Vec<f32>)>,
 }
 
 /// The navigator's decision at one step.
@@ -496,6 +525,9 @@ pub struct Navigator {
     plan_options: PlanOptions,
     goal: Option<Vec3>,
     memory: ObstacleMemory,
+    /// The keep-out points (world) of the last frames ([`KeepOutOptions::remember_frames`]),
+    /// the newest last.
+    recent_keep_out: std::collections::VecDeque<Vec<Vec3>>,
     seen: SeenSpace,
     /// The last step turned to look along a path cut short by unseen space.
     looked: bool,
@@ -523,6 +555,7 @@ impl Navigator {
             plan_options,
             goal: None,
             memory: ObstacleMemory::default(),
+            recent_keep_out: Default::default(),
             seen: SeenSpace::default(),
             looked: false,
             steps: 0,
@@ -581,6 +614,7 @@ impl Navigator {
     pub fn reset(&mut self) {
         self.goal = None;
         self.memory.clear();
+        self.recent_keep_out.clear();
         self.seen.clear();
         self.start_over();
     }
@@ -673,6 +707,12 @@ impl Navigator {
         }
         let goal = self.goal_or_error()?;
         let remembered = self.remembered(view);
+        let keep_out = self.keep_out(
+            view,
+            Some((prediction.map_size, &prediction.traversability)),
+        )?;
+        // Scored among what the robot remembers and the map's keep-out points.
+        let among: Vec<Vec3> = remembered.iter().chain(&keep_out).copied().collect();
         let to_world = view.pose.base_to_world;
         let plan = plan_with_narrow_margin(
             &self.plan_options,
@@ -682,7 +722,7 @@ impl Navigator {
                     view.depth,
                     &view.intrinsics,
                     &view.pose.camera_to_base,
-                    &remembered,
+                    &among,
                     o,
                 )
             },
@@ -732,8 +772,9 @@ impl Navigator {
             partial,
             inference_ms: Some(prediction.timings.inference_ms),
             plan: Some(plan),
+            traversability: None,
         };
-        self.conclude(&view.pose, Some(view), proposal, &remembered)
+        self.conclude(&view.pose, Some(view), proposal, &remembered, &keep_out)
     }
 
     /// One step on another planner's proposal (a baseline in the same loop): the same rules,
@@ -746,7 +787,62 @@ impl Navigator {
             return self.blind_step(&view.pose);
         }
         let remembered = self.remembered(view);
-        self.conclude(&view.pose, Some(view), proposal, &remembered)
+        let map = proposal
+            .traversability
+            .as_ref()
+            .map(|(size, values)| (*size, values.as_slice()));
+        let keep_out = self.keep_out(view, map)?;
+        self.conclude(&view.pose, Some(view), proposal, &remembered, &keep_out)
+    }
+
+    /// The depth obstacle points of the frame of `view` (base frame).
+    fn frame_cloud(&self, view: &View) -> Result<Vec<Vec3>> {
+        point_cloud(
+            view.depth,
+            &view.intrinsics,
+            &view.pose.camera_to_base,
+            &self.plan_options.cloud,
+        )
+    }
+
+    /// The keep-out points (base frame of `view`) of a traversability map over its frame
+    /// (side, values), explained by this frame's depth obstacles where near them, with
+    /// those of the last frames kept ([`KeepOutOptions::remember_frames`]); none without a
+    /// map or with [`NavigatorOptions::keep_out`] off.
+    fn keep_out(&mut self, view: &View, map: Option<(usize, &[f32])>) -> Result<Vec<Vec3>> {
+        let (Some(o), Some((size, values))) = (self.options.keep_out, map) else {
+            return Ok(Vec::new());
+        };
+        let seen = self.frame_cloud(view)?;
+        let mut points = keep_out_points(
+            values,
+            size,
+            view.depth,
+            &view.intrinsics,
+            &view.pose.camera_to_base,
+            &seen,
+            self.plan_options.score.body_radius,
+            &o,
+        )?;
+        let to_world = view.pose.base_to_world;
+        let to_base = to_world.inverse();
+        let this_frame: Vec<Vec3> = points
+            .iter()
+            .map(|&p| to_world.transform_point3(p))
+            .collect();
+        points.extend(
+            self.recent_keep_out
+                .iter()
+                .flatten()
+                .map(|&w| to_base.transform_point3(w)),
+        );
+        if o.remember_frames > 0 {
+            if self.recent_keep_out.len() == o.remember_frames {
+                self.recent_keep_out.pop_front();
+            }
+            self.recent_keep_out.push_back(this_frame);
+        }
+        Ok(points)
     }
 
     /// Whether the frame of `view` holds no depth the planner can use: every pixel outside
@@ -762,7 +858,7 @@ impl Navigator {
 
     /// A step on a frame without usable depth: no path, nothing seen or remembered.
     fn blind_step(&mut self, pose: &Pose) -> Result<Step> {
-        self.conclude(pose, None, Proposal::default(), &[])
+        self.conclude(pose, None, Proposal::default(), &[], &[])
     }
 
     /// One step that follows `path` (world) as given, without the rules or the memory: for
@@ -775,7 +871,7 @@ impl Navigator {
             path,
             ..Default::default()
         };
-        self.conclude(pose, None, proposal, &[])
+        self.conclude(pose, None, proposal, &[], &[])
     }
 
     /// The velocity command for a robot at `position` (world x, y of its base) facing `yaw`
@@ -907,13 +1003,15 @@ impl Navigator {
     }
 
     /// The rules on a proposal for the frame of `view` (`None`: followed as given), then
-    /// the scan's bookkeeping; sets what the controller follows.
+    /// the scan's bookkeeping; sets what the controller follows. `keep_out`: the keep-out
+    /// points of the frame and the last ones (base frame), obstacles beside the depth's.
     fn conclude(
         &mut self,
         pose: &Pose,
         view: Option<&View>,
         proposal: Proposal,
         remembered: &[Vec3],
+        keep_out: &[Vec3],
     ) -> Result<Step> {
         let goal = self.goal_or_error()?;
         let o = &self.options;
@@ -926,6 +1024,7 @@ impl Navigator {
             mut partial,
             inference_ms,
             plan,
+            traversability: _,
         } = proposal;
         let mut action = if path.is_some() {
             Action::Follow
@@ -936,13 +1035,13 @@ impl Navigator {
         if let Some(view) = view {
             // This frame's obstacle points, computed once for the memory, the approach and
             // the recovery.
-            let seen = point_cloud(
-                view.depth,
-                &view.intrinsics,
-                &view.pose.camera_to_base,
-                &self.plan_options.cloud,
-            )?;
-            let obstacles: Vec<Vec3> = seen.iter().chain(remembered).copied().collect();
+            let seen = self.frame_cloud(view)?;
+            let obstacles: Vec<Vec3> = seen
+                .iter()
+                .chain(keep_out)
+                .chain(remembered)
+                .copied()
+                .collect();
             if o.final_approach_m > 0.0 {
                 if let Some(p) = self.final_approach(view, goal, &obstacles)? {
                     path = Some(p);
@@ -1166,6 +1265,20 @@ mod tests {
 
     /// Each step's inference gets the next seed; the goal in plain view on the floor goes
     /// in as a hint by default and as the goal where the options say so.
+    /// Keep-out is off by default, on for a ground robot when asked, never for a drone.
+    #[test]
+    fn keep_out_turns_on_only_for_a_robot_on_the_floor() {
+        let mut ugv = NavigatorOptions::for_embodiment("ugv");
+        assert!(ugv.keep_out.is_none());
+        ugv.set_keep_out(true);
+        assert_eq!(ugv.keep_out, Some(KeepOutOptions::default()));
+        ugv.set_keep_out(false);
+        assert!(ugv.keep_out.is_none());
+        let mut uav = NavigatorOptions::for_embodiment("uav");
+        uav.set_keep_out(true);
+        assert!(uav.keep_out.is_none());
+    }
+
     #[test]
     fn inference_options_carry_the_goal_rule_and_the_step_seed() {
         let mut n = Navigator::new(NavigatorOptions {
