@@ -65,6 +65,19 @@ if ! $quick; then
     python3 -m venv target/dds-peer
     target/dds-peer/bin/pip install --quiet cyclonedds==11.0.1
   fi
+  # The PyTorch trainer's tests (train/tests/torch_trainer.rs: torchrun on gloo, the
+  # equivalence with the candle trainer) and the bag converter's (cli/tests/from_bag.rs,
+  # whose bag Python rosbags writes): a venv under target/ (the tests find it there, or at
+  # ED_TORCH_PYTHON).
+  if ! target/torch-venv/bin/python -c "import torch, transformers, diffusers, safetensors, rosbags" >/dev/null 2>&1; then
+    if ! python3 -m venv --help >/dev/null 2>&1; then
+      apt_install "the PyTorch trainer's Python venv" python3-venv
+    fi
+    echo "test.sh: installing torch, transformers, diffusers and rosbags into target/torch-venv (the PyTorch trainer's and the bag converter's tests; about 3 GB from PyPI, a few minutes, once)"
+    python3 -m venv target/torch-venv
+    target/torch-venv/bin/pip install --quiet torch==2.16.0 transformers==5.27.1 diffusers==0.43.0 \
+      safetensors==0.8.0 numpy==2.4.6 rosbags==0.11.9
+  fi
   # The browser suite (web/tests/chromium.rs): headless Chromium with WebGPU (SwiftShader),
   # chromedriver, the wasm32 target and wasm-bindgen-test-runner pinned to the wasm-bindgen
   # in Cargo.lock (they must match exactly).

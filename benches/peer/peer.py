@@ -24,21 +24,52 @@ from safetensors import safe_open
 from safetensors.torch import load_file
 
 
-def load(weights, device, dtype=torch.float32):
+def read(weights):
+    """A weights file's config (its `embodied_diffusion` metadata) and its tensors by part:
+    (meta, backbone, student, unet), each part keyed without its prefix."""
     with safe_open(weights, "pt") as f:
         meta = json.loads(f.metadata()["embodied_diffusion"])
     tensors = load_file(weights)
     part = lambda prefix: {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
-    return Network(meta, part("backbone."), part("student."), part("unet."), device, dtype), meta
+    return meta, part("backbone."), part("student."), part("unet.")
+
+
+def load(weights, device, dtype=torch.float32):
+    meta, backbone, student, unet = read(weights)
+    return Network(meta, backbone, student, unet, device, dtype), meta
+
+
+def build_modules(meta, backbone, student, unet, trainable=False):
+    """The three modules of a weights file from the reference libraries: transformers
+    `Dinov2Model`, the student, diffusers `UNet2DConditionModel` (the trainer in
+    train/torch trains these same modules: `trainable` makes the student's tensors
+    parameters with gradients; the library modules' are already)."""
+    from diffusers import UNet2DConditionModel
+    from transformers import Dinov2Config, Dinov2Model
+
+    model = Dinov2Model(Dinov2Config(**meta["backbone"]))
+    # The engine accepts squeezed shapes (cls_token [D], position table [N, D]); HF wants
+    # its own ([1, 1, D], [1, N, D]): same elements, so reshape.
+    own = model.state_dict()
+    backbone = {k: v.reshape(own[k].shape) if k in own and v.numel() == own[k].numel() else v for k, v in backbone.items()}
+    missing, unexpected = model.load_state_dict(backbone, strict=False)
+    if unexpected or [m for m in missing if "mask_token" not in m]:
+        raise SystemExit(f"backbone tensors: missing {missing}, unexpected {unexpected}")
+    student = Student(meta["student"], student, trainable)
+    # from_config ignores the engine's extra keys (with a notice), as for a hub config.
+    denoiser = UNet2DConditionModel.from_config(dict(meta["unet"]))
+    denoiser.load_state_dict(unet, strict=True)
+    return model, student, denoiser
 
 
 class Student(torch.nn.Module):
     """STUDENT.md: adapter, state encoder, FiLM, state-modulated decoder."""
 
-    def __init__(self, cfg, w):
+    def __init__(self, cfg, w, trainable=False):
         super().__init__()
         self.cfg = cfg
-        self.w = torch.nn.ParameterDict({k.replace(".", "__"): torch.nn.Parameter(v, requires_grad=False) for k, v in w.items()})
+        # ParameterDict keys cannot hold dots: `adapter.proj.weight` is `adapter__proj__weight`.
+        self.w = torch.nn.ParameterDict({k.replace(".", "__"): torch.nn.Parameter(v.clone(), requires_grad=trainable) for k, v in w.items()})
 
     def p(self, name):
         return self.w[name.replace(".", "__")]
@@ -76,22 +107,10 @@ class Student(torch.nn.Module):
 
 class Network:
     def __init__(self, meta, backbone, student, unet, device, dtype):
-        from diffusers import DDIMScheduler, UNet2DConditionModel
-        from transformers import Dinov2Config, Dinov2Model
+        from diffusers import DDIMScheduler
 
         self.meta, self.device, self.dtype = meta, device, dtype
-        self.backbone = Dinov2Model(Dinov2Config(**meta["backbone"]))
-        # The engine accepts squeezed shapes (cls_token [D], position table [N, D]); HF wants
-        # its own ([1, 1, D], [1, N, D]): same elements, so reshape.
-        own = self.backbone.state_dict()
-        backbone = {k: v.reshape(own[k].shape) if k in own and v.numel() == own[k].numel() else v for k, v in backbone.items()}
-        missing, unexpected = self.backbone.load_state_dict(backbone, strict=False)
-        if unexpected or [m for m in missing if "mask_token" not in m]:
-            raise SystemExit(f"backbone tensors: missing {missing}, unexpected {unexpected}")
-        self.student = Student(meta["student"], student)
-        # from_config ignores the engine's extra keys (with a notice), as for a hub config.
-        self.unet = UNet2DConditionModel.from_config(dict(meta["unet"]))
-        self.unet.load_state_dict(unet, strict=True)
+        self.backbone, self.student, self.unet = build_modules(meta, backbone, student, unet)
         for m in (self.backbone, self.student, self.unet):
             m.to(device=device, dtype=dtype).eval()
         scfg = dict(meta.get("scheduler") or {})

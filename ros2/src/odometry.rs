@@ -10,12 +10,22 @@ use embodied_diffusion::glam::Affine3A;
 #[derive(Debug, Clone, Default)]
 pub struct OdometryHistory {
     poses: VecDeque<(i64, Affine3A)>,
+    /// How much history is kept (nanoseconds); 0: the default, [`KEEP_NS`].
+    keep_ns: i64,
 }
 
-/// How much history is kept (nanoseconds).
+/// How much history the node keeps (nanoseconds).
 const KEEP_NS: i64 = 3_000_000_000;
 
 impl OdometryHistory {
+    /// A history that keeps every pose (a whole recording, `bag`).
+    pub fn unbounded() -> Self {
+        OdometryHistory {
+            poses: VecDeque::new(),
+            keep_ns: i64::MAX,
+        }
+    }
+
     /// Adds a pose; a stamp older than the newest (a restarted source) starts over.
     pub fn push(&mut self, stamp_ns: i64, pose: Affine3A) {
         if self.poses.back().is_some_and(|&(t, _)| stamp_ns < t) {
@@ -25,9 +35,17 @@ impl OdometryHistory {
         while self
             .poses
             .front()
-            .is_some_and(|&(t, _)| stamp_ns - t > KEEP_NS)
+            .is_some_and(|&(t, _)| stamp_ns.saturating_sub(t) > self.keep())
         {
             self.poses.pop_front();
+        }
+    }
+
+    fn keep(&self) -> i64 {
+        if self.keep_ns == 0 {
+            KEEP_NS
+        } else {
+            self.keep_ns
         }
     }
 

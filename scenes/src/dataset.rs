@@ -298,6 +298,28 @@ pub fn write_external_dataset(
     write_samples(dir, &o, &|i| external_sample(i, &frames[i], &o), progress)
 }
 
+/// Writes a dataset of samples made elsewhere (a robot's recording:
+/// [`crate::recording::recorded_sample`]), taken by their cameras' `intrinsics` (fx, fy,
+/// cx, cy at the dataset's frame size); `o.count` is ignored.
+pub fn write_recorded_dataset(
+    dir: &Path,
+    samples: &[Sample],
+    intrinsics: [f32; 4],
+    o: &DatasetOptions,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Manifest, Error> {
+    let o = DatasetOptions {
+        count: samples.len(),
+        ..o.clone()
+    };
+    let mut manifest = write_samples(dir, &o, &|i| Ok(samples[i].clone()), progress)?;
+    manifest.intrinsics = intrinsics;
+    let text = serde_json::to_string_pretty(&manifest).expect("manifest serialises");
+    std::fs::write(dir.join("manifest.json"), text)
+        .map_err(|e| Error::Io(format!("{}: {e}", dir.join("manifest.json").display())))?;
+    Ok(manifest)
+}
+
 fn write_samples(
     dir: &Path,
     o: &DatasetOptions,

@@ -7,6 +7,7 @@ pub mod dataset;
 pub mod embodiment;
 pub mod generate;
 pub mod preview;
+pub mod recording;
 pub mod render;
 pub mod sample;
 pub mod scene;

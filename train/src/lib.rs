@@ -6,6 +6,7 @@
 pub mod conv;
 pub mod evaluate;
 pub mod fused;
+pub mod layer_norm;
 pub mod losses;
 pub mod model;
 pub mod plot;

@@ -155,7 +155,8 @@ pub fn losses(
     };
     let x0 = x0.clamp(-1.0, 1.0)?;
     let flat = x0.reshape((b, ()))?;
-    let p = candle_nn::ops::softmax_last_dim(&(&flat / w.trav_temperature)?)?;
+    // Composed: candle-nn's `softmax_last_dim` has no backward pass (L_trav would not train).
+    let p = candle_nn::ops::softmax(&(&flat / w.trav_temperature)?, D::Minus1)?;
     let expected_t = (p * t_teacher.reshape((b, ()))?)?.sum(1)?;
     let trav = expected_t.affine(-1.0, 1.0)?.mean_all()?;
     let heat = ((flat + 1.0)? * 0.5)?;

@@ -234,41 +234,29 @@ pub fn start_goal_map(start: [f32; 2], goal: [f32; 2], map: usize, sigma: f32) -
     cond
 }
 
-pub fn make_batch(
+/// One sample of a batch as drawn: which sample, which of its paths, the timestep and the
+/// noise.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Draw {
+    pub index: usize,
+    pub path: usize,
+    pub timestep: usize,
+    /// N(0, 1) noise, map_size^2.
+    pub eps: Vec<f32>,
+}
+
+/// The draws of step `step`'s batch, a pure function of (seed, step): with embodiment
+/// weights an embodiment is drawn by its weight, then one of its samples uniformly; without,
+/// a sample uniformly; then the path, the noise and the timestep.
+pub fn draw_batch(
     data: &TrainData,
-    config: &NetworkConfig,
     o: &TrainOptions,
     step: usize,
-    alphas_cumprod: &[f64],
-    device: &Device,
-) -> Result<Batch, Error> {
+    num_timesteps: usize,
+) -> Result<Vec<Draw>, Error> {
     let mut rng = ChaCha8Rng::seed_from_u64(o.seed);
     rng.set_stream(step as u64 + 1);
     let map = data.map_size;
-    let (h, w) = config.input_size;
-    let (
-        mut pixels,
-        mut state,
-        mut teacher,
-        mut x0,
-        mut eps,
-        mut cond,
-        mut tfeat,
-        mut sab,
-        mut s1mab,
-    ) = (
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-    );
-    let (mut starts, mut goals) = (vec![], vec![]);
-    let c0 = config.unet.block_out_channels[0];
     // Per embodiment, its samples and its share of the draws (when weights are given).
     let pools: Vec<(Vec<usize>, f64)> = if o.embodiment_weights.is_empty() {
         Vec::new()
@@ -300,8 +288,9 @@ pub fn make_batch(
             o.embodiment_weights
         )));
     }
+    let mut draws = Vec::with_capacity(o.batch);
     for _ in 0..o.batch {
-        let i = if pools.is_empty() {
+        let index = if pools.is_empty() {
             rng.random_range(0..data.len())
         } else {
             let mut u = rng.random::<f64>() * total_weight;
@@ -315,21 +304,62 @@ pub fn make_batch(
                 .expect("a positive weight");
             pool.0[rng.random_range(0..pool.0.len())]
         };
+        let path = rng.random_range(0..data.traces[index].len());
+        let eps = (0..map * map)
+            .map(|_| {
+                let v: f32 = StandardNormal.sample(&mut rng);
+                v
+            })
+            .collect();
+        let timestep = rng.random_range(0..num_timesteps);
+        draws.push(Draw {
+            index,
+            path,
+            timestep,
+            eps,
+        });
+    }
+    Ok(draws)
+}
+
+/// The tensors of a batch of `draws`: frames, normalised states, teacher maps, x0 from the
+/// traces, S_g, timestep features and noise scales.
+pub fn assemble_batch(
+    data: &TrainData,
+    config: &NetworkConfig,
+    draws: &[Draw],
+    blob_sigma: f32,
+    alphas_cumprod: &[f64],
+    device: &Device,
+) -> Result<Batch, Error> {
+    let map = data.map_size;
+    let (h, w) = config.input_size;
+    let c0 = config.unet.block_out_channels[0];
+    let b = draws.len();
+    let mut pixels = Vec::with_capacity(b * 3 * h * w);
+    let (mut state, mut teacher, mut x0, mut eps, mut cond, mut tfeat) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut sab, mut s1mab, mut starts, mut goals) = (vec![], vec![], vec![], vec![]);
+    for d in draws {
+        let (i, k, t) = (d.index, d.path, d.timestep);
         let e = EMBODIMENTS[data.embodiment[i] as usize];
-        let stats = &config.embodiments[e];
+        let stats = config.embodiments.get(e).ok_or_else(|| {
+            Error(format!(
+                "the network has no state statistics for embodiment `{e}` of the data"
+            ))
+        })?;
         pixels.extend_from_slice(&data.pixels[i]);
         state
             .extend((0..6).map(|c| (data.states[i][c] - stats.state_mean[c]) / stats.state_std[c]));
         teacher.extend_from_slice(&data.teacher[i]);
-        let k = rng.random_range(0..data.traces[i].len());
         x0.extend(data.traces[i][k].iter().map(|&v| 2.0 * v as f32 - 1.0));
-        eps.extend((0..map * map).map(|_| {
-            let v: f32 = StandardNormal.sample(&mut rng);
-            v
-        }));
-        let sg = start_goal_map(data.starts[i][k], data.goals[i][k], map, o.blob_sigma);
-        cond.extend(sg);
-        let t = rng.random_range(0..alphas_cumprod.len());
+        eps.extend_from_slice(&d.eps);
+        cond.extend(start_goal_map(
+            data.starts[i][k],
+            data.goals[i][k],
+            map,
+            blob_sigma,
+        ));
         tfeat.extend(timestep_embedding(
             &[t as f32],
             c0,
@@ -341,7 +371,6 @@ pub fn make_batch(
         starts.push(data.starts[i][k]);
         goals.push(data.goals[i][k]);
     }
-    let b = o.batch;
     let t = |v: Vec<f32>, shape: &[usize]| Tensor::from_vec(v, shape, device).map_err(Error::from);
     Ok(Batch {
         pixels: t(pixels, &[b, 3, h, w])?,
@@ -356,6 +385,19 @@ pub fn make_batch(
         starts,
         goals,
     })
+}
+
+/// Step `step`'s batch: [`draw_batch`], then [`assemble_batch`].
+pub fn make_batch(
+    data: &TrainData,
+    config: &NetworkConfig,
+    o: &TrainOptions,
+    step: usize,
+    alphas_cumprod: &[f64],
+    device: &Device,
+) -> Result<Batch, Error> {
+    let draws = draw_batch(data, o, step, alphas_cumprod.len())?;
+    assemble_batch(data, config, &draws, o.blob_sigma, alphas_cumprod, device)
 }
 
 impl Batch {
@@ -683,6 +725,46 @@ mod tests {
             frame_size: w,
             map_size: map,
         }
+    }
+
+    /// Every tensor trains: each gets a gradient, and a non-zero one (but the attention key
+    /// biases, whose gradient is zero in exact arithmetic). An op without a backward pass
+    /// (candle-nn's fused LayerNorm and `softmax_last_dim`) silently cuts everything
+    /// before it off.
+    #[test]
+    fn every_tensor_of_the_network_gets_a_gradient() {
+        let mut config = NetworkConfig::preset(Preset::Tiny);
+        let mut data = synthetic(4, &config);
+        for (i, px) in data.pixels.iter_mut().enumerate() {
+            px.iter_mut()
+                .enumerate()
+                .for_each(|(j, v)| *v = ((i * 31 + j * 7) % 13) as f32 / 6.0 - 1.0);
+        }
+        data.traces = vec![vec![(0..64 * 64).map(|c| (c % 64 == 31) as u8).collect()]; 4];
+        for (i, s) in data.states.iter_mut().enumerate() {
+            *s = [i as f32, 0.1 * i as f32, 0.3, 0.0, 0.1, 0.2 * i as f32];
+        }
+        config.embodiments = data.state_stats();
+        let model = Model::new(config, 0).unwrap();
+        let o = TrainOptions {
+            batch: 4,
+            ..Default::default()
+        };
+        let alphas = cosine_alphas_cumprod(1000);
+        let batch = make_batch(&data, &model.config, &o, 0, &alphas, &Device::Cpu).unwrap();
+        let vars = trainable(&model, Mode::Full);
+        let pools = [rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap()];
+        let (_, grads) = batch_gradients(&model, &batch, &o.losses, &vars, &pools).unwrap();
+        let mut none = Vec::new();
+        for (name, t) in model.named_tensors() {
+            let norm = grads
+                .get(&t)
+                .map(|g| g.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap());
+            if !norm.is_some_and(|n| n > 0.0 || name.ends_with("k_proj.bias")) {
+                none.push(name);
+            }
+        }
+        assert!(none.is_empty(), "no gradient for {} tensors: {none:?}", none.len());
     }
 
     #[test]

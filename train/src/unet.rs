@@ -2,7 +2,9 @@
 //! with the same names, channel bookkeeping and numerics.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{layer_norm, linear, linear_no_bias, LayerNorm, Linear, VarBuilder};
+use candle_nn::{linear, linear_no_bias, Linear, VarBuilder};
+
+use crate::layer_norm::LayerNorm;
 
 use crate::fused::{group_norm, GroupNorm};
 use embodied_diffusion::model::unet::{DownBlockType, UNetConfig, UpBlockType};
@@ -92,21 +94,21 @@ impl Transformer {
             heads,
             norm: group_norm(cfg.norm_num_groups, c, 1e-6, vb.pp("norm"))?,
             proj_in: crate::conv::conv(c, c, 1, 1, 0, vb.pp("proj_in"))?,
-            norm1: layer_norm(c, 1e-5, b.pp("norm1"))?,
+            norm1: LayerNorm::new(c, 1e-5, b.pp("norm1"))?,
             attn1: [
                 linear_no_bias(c, c, a1.pp("to_q"))?,
                 linear_no_bias(c, c, a1.pp("to_k"))?,
                 linear_no_bias(c, c, a1.pp("to_v"))?,
             ],
             attn1_out: linear(c, c, a1.pp("to_out").pp(0))?,
-            norm2: layer_norm(c, 1e-5, b.pp("norm2"))?,
+            norm2: LayerNorm::new(c, 1e-5, b.pp("norm2"))?,
             attn2: [
                 linear_no_bias(c, c, a2.pp("to_q"))?,
                 linear_no_bias(dc, c, a2.pp("to_k"))?,
                 linear_no_bias(dc, c, a2.pp("to_v"))?,
             ],
             attn2_out: linear(c, c, a2.pp("to_out").pp(0))?,
-            norm3: layer_norm(c, 1e-5, b.pp("norm3"))?,
+            norm3: LayerNorm::new(c, 1e-5, b.pp("norm3"))?,
             ff_proj: linear(c, 2 * inner, b.pp("ff").pp("net").pp(0).pp("proj"))?,
             ff_out: linear(inner, c, b.pp("ff").pp("net").pp(2))?,
             proj_out: crate::conv::conv(c, c, 1, 1, 0, vb.pp("proj_out"))?,

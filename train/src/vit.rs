@@ -2,7 +2,9 @@
 //! (the trained position grid: no interpolation), exact GELU, LayerScale.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{conv2d, layer_norm, linear, Conv2d, Conv2dConfig, LayerNorm, Linear, VarBuilder};
+use candle_nn::{conv2d, linear, Conv2d, Conv2dConfig, Linear, VarBuilder};
+
+use crate::layer_norm::LayerNorm;
 use embodied_diffusion::model::dinov2::Dinov2Config;
 
 struct Layer {
@@ -35,7 +37,7 @@ pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, heads: usize) -> Result<Ten
     let split = |x: &Tensor, t: usize| x.reshape((b, t, heads, dh))?.transpose(1, 2)?.contiguous();
     let (q, k, v) = (split(q, tq)?, split(k, tk)?, split(v, tk)?);
     let scores = (q.matmul(&k.t()?)? * (1.0 / (dh as f64).sqrt()))?;
-    let p = candle_nn::ops::softmax_last_dim(&scores)?;
+    let p = candle_nn::ops::softmax(&scores, candle_core::D::Minus1)?;
     p.matmul(&v)?.transpose(1, 2)?.reshape((b, tq, c))
 }
 
@@ -77,7 +79,7 @@ impl Vit {
             let a = l.pp("attention");
             let mlp = d * config.mlp_ratio;
             layers.push(Layer {
-                norm1: layer_norm(d, eps, l.pp("norm1"))?,
+                norm1: LayerNorm::new(d, eps, l.pp("norm1"))?,
                 q: linear(d, d, a.pp("q_proj"))?,
                 k: linear(d, d, a.pp("k_proj"))?,
                 v: linear(d, d, a.pp("v_proj"))?,
@@ -87,7 +89,7 @@ impl Vit {
                     "lambda1",
                     candle_nn::Init::Const(1.0),
                 )?,
-                norm2: layer_norm(d, eps, l.pp("norm2"))?,
+                norm2: LayerNorm::new(d, eps, l.pp("norm2"))?,
                 fc1: linear(d, mlp, l.pp("mlp").pp("fc1"))?,
                 fc2: linear(mlp, d, l.pp("mlp").pp("fc2"))?,
                 ls2: l.pp("layer_scale2").get_with_hints(
@@ -97,7 +99,7 @@ impl Vit {
                 )?,
             });
         }
-        let norm = layer_norm(d, eps, vb.pp("layernorm"))?;
+        let norm = LayerNorm::new(d, eps, vb.pp("layernorm"))?;
         Ok(Vit {
             config: config.clone(),
             cls,

@@ -6,15 +6,35 @@ use crate::error::{CliError, Result};
 
 #[derive(clap::Args)]
 pub(crate) struct DatasetArgs {
-    /// `ugv`, `uav` or `both` (alternating).
+    /// `ugv`, `uav` or `both` (alternating); with --from-bag, the robot that recorded it.
     #[arg(long, required_unless_present = "from_list")]
     embodiment: Option<String>,
-    #[arg(long, required_unless_present = "from_list")]
+    #[arg(long, required_unless_present_any = ["from_list", "from_bag"])]
     count: Option<usize>,
     /// Real frames with external teacher maps instead of generated scenes: a JSON Lines
     /// file, one {"image", "teacher", "state", "embodiment", optional "depth"} per line.
     #[arg(long, conflicts_with_all = ["embodiment", "count", "kinds"])]
     from_list: Option<PathBuf>,
+    /// A robot's recording instead of generated scenes: a rosbag2 MCAP bag (its folder or
+    /// one .mcap file) with colour, depth aligned to it, camera info, odometry and
+    /// /tf_static on the ROS 2 node's topics (docs/training.md).
+    #[arg(long, conflicts_with_all = ["count", "kinds", "from_list", "roam_fraction", "paths_per_frame"])]
+    from_bag: Option<PathBuf>,
+    /// With --from-bag: a node parameter as `--ros-args -p` takes it, NAME:=VALUE
+    /// (image_topic, depth_topic, camera_info_topic, odom_topic, tf_static_topic,
+    /// base_frame, camera_frame, camera_to_base, max_pair_skew_s); repeatable.
+    #[arg(long = "param", value_name = "NAME:=VALUE", requires = "from_bag")]
+    params: Vec<String>,
+    /// With --from-bag: a frame every this many metres the base travelled.
+    #[arg(long, default_value_t = 0.5, requires = "from_bag")]
+    every: f32,
+    /// With --from-bag: metres of the path driven after a frame that supervise it.
+    #[arg(long, default_value_t = 5.0, requires = "from_bag")]
+    horizon: f32,
+    /// With --from-bag: external teacher maps, DIR/<frame stamp in ns>.png (0 = not
+    /// traversable, 255 = traversable); default: a geometric teacher over the depth.
+    #[arg(long, requires = "from_bag")]
+    teacher_dir: Option<PathBuf>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Frame width and height in pixels.
@@ -44,6 +64,20 @@ pub(crate) struct DatasetArgs {
 pub(crate) fn run(a: &DatasetArgs) -> Result<()> {
     use embodied_diffusion_scenes::teacher::TeacherTables;
     use embodied_diffusion_scenes::{DatasetOptions, SceneKind};
+    if let Some(bag) = &a.from_bag {
+        return crate::commands::from_bag::run(&crate::commands::from_bag::FromBag {
+            bag,
+            embodiment: a.embodiment.as_deref().unwrap_or_default(),
+            params: &a.params,
+            every_m: a.every,
+            horizon_m: a.horizon,
+            teacher_dir: a.teacher_dir.as_ref(),
+            size: a.size,
+            shard_size: a.shard_size,
+            seed: a.seed,
+            out: &a.out,
+        });
+    }
     let embodiments = DatasetOptions::parse_embodiments(a.embodiment.as_deref().unwrap_or("both"))?;
     let frames = match &a.from_list {
         Some(list) => Some(embodied_diffusion_scenes::dataset::ExternalFrame::read_list(list)?),

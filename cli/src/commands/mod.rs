@@ -3,6 +3,7 @@
 pub(crate) mod conformance;
 pub(crate) mod dataset;
 pub(crate) mod eval;
+pub(crate) mod from_bag;
 pub(crate) mod infer;
 pub(crate) mod render_scene;
 pub(crate) mod soak;

@@ -35,7 +35,10 @@ pub(crate) struct TrainArgs {
     eval_paths: usize,
     #[arg(long, value_parser = Preset::parse, default_value = "tiny")]
     preset: Preset,
-    /// Training steps; 0 with --init only evaluates those weights on the held-out data.
+    /// Training steps; 0 with --init only evaluates those weights on the held-out data, 0
+    /// without writes the preset's freshly initialised network (--seed; with --backbone,
+    /// its pretrained backbone) with the data's state statistics: the start for another
+    /// trainer (train/torch/train.py).
     #[arg(long, default_value_t = 1000)]
     steps: usize,
     #[arg(long, default_value_t = 16)]
@@ -250,13 +253,10 @@ pub(crate) fn run(a: &TrainArgs) -> Result<()> {
     );
     bar.set_position(first as u64);
     let started = std::time::Instant::now();
-    // --steps 0 with --init: no training, only the export and the held-out evaluation.
+    // --steps 0: no training, only the export and the held-out evaluation (with --init, of
+    // those weights; without, of a freshly initialised network: the start for another
+    // trainer, such as train/torch/train.py).
     let history = if a.steps == 0 {
-        if a.init.is_none() {
-            return Err(CliError::Input(
-                "--steps 0 evaluates existing weights: pass --init FILE".into(),
-            ));
-        }
         Vec::new()
     } else {
         embodied_diffusion_train::trainer::train(&model, &data, &o, first, &a.out, &mut |r| {
