@@ -90,6 +90,30 @@ fn train_exports_weights_the_engine_loads_and_resumes() {
         .map(|l| l.split(',').next().unwrap())
         .collect();
     assert_eq!(steps, ["0", "1", "2"], "{csv}");
+
+    // --steps 0 without --init: the preset's initialised network, the data's statistics
+    // (where another trainer, train/torch, starts); the same seed gives the same file.
+    let fresh = |out: &str| {
+        let r = bin()
+            .args(["train", "--steps", "0", "--seed", "4"])
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(dir.join(out))
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        std::fs::read(dir.join(out).join("weights.safetensors")).unwrap()
+    };
+    let (a, b) = (fresh("fresh-a"), fresh("fresh-b"));
+    assert_eq!(a, b, "the same seed, the same initialisation");
+    let net = embodied_diffusion::model::network::Network::from_bytes(&a, "fresh").unwrap();
+    assert!(net.config.embodiments.contains_key("ugv"));
+    assert_ne!(
+        a,
+        std::fs::read(run.join("weights.safetensors")).unwrap(),
+        "untrained is not trained"
+    );
 }
 
 #[test]

@@ -753,18 +753,30 @@ mod tests {
         let alphas = cosine_alphas_cumprod(1000);
         let batch = make_batch(&data, &model.config, &o, 0, &alphas, &Device::Cpu).unwrap();
         let vars = trainable(&model, Mode::Full);
-        let pools = [rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap()];
+        let pools = [rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()];
         let (_, grads) = batch_gradients(&model, &batch, &o.losses, &vars, &pools).unwrap();
         let mut none = Vec::new();
         for (name, t) in model.named_tensors() {
-            let norm = grads
-                .get(&t)
-                .map(|g| g.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap());
+            let norm = grads.get(&t).map(|g| {
+                g.sqr()
+                    .unwrap()
+                    .sum_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap()
+            });
             if !norm.is_some_and(|n| n > 0.0 || name.ends_with("k_proj.bias")) {
                 none.push(name);
             }
         }
-        assert!(none.is_empty(), "no gradient for {} tensors: {none:?}", none.len());
+        assert!(
+            none.is_empty(),
+            "no gradient for {} tensors: {none:?}",
+            none.len()
+        );
     }
 
     #[test]
