@@ -105,6 +105,15 @@ class Student(torch.nn.Module):
         return t, z_film
 
 
+def start_goal_map(size, start, goal, sigma=2.0, device=None, dtype=torch.float32):
+    """S_g [size, size], the engine's `start_goal_map`: the max of Gaussian blobs (sigma in
+    cells) at the start and the goal (x, y cells)."""
+    ys, xs = torch.meshgrid(torch.arange(size, device=device, dtype=dtype), torch.arange(size, device=device, dtype=dtype), indexing="ij")
+    k = -0.5 / (sigma * sigma)
+    blob = lambda c: torch.exp(k * ((xs - float(c[0])) ** 2 + (ys - float(c[1])) ** 2))
+    return torch.maximum(blob(start), blob(goal))
+
+
 class Network:
     def __init__(self, meta, backbone, student, unet, device, dtype):
         from diffusers import DDIMScheduler
@@ -125,11 +134,7 @@ class Network:
         return (tokens,) + self.student(features, state)
 
     def start_goal_map(self, t, start, goal, sigma=2.0):
-        m = t.shape[-1]
-        ys, xs = torch.meshgrid(torch.arange(m, device=t.device, dtype=t.dtype), torch.arange(m, device=t.device, dtype=t.dtype), indexing="ij")
-        k = -0.5 / (sigma * sigma)
-        blob = lambda c: torch.exp(k * ((xs - c[0]) ** 2 + (ys - c[1]) ** 2))
-        return torch.maximum(blob(start), blob(goal))[None, None]
+        return start_goal_map(t.shape[-1], start, goal, sigma, t.device, t.dtype)[None, None]
 
     def set_steps(self, steps):
         """diffusers' DDIM timesteps and alphas for `steps`, as host floats and device

@@ -75,6 +75,11 @@ pub struct BagSummary {
     pub mount_from_tf: bool,
 }
 
+/// A sample point along the path takes the colour frame nearest to it within this (a
+/// 5 Hz camera's frames are 0.1 s from the point at most): the frame's pose is odometry
+/// interpolated at the frame's own stamp, so this bounds only how far apart frames fall.
+const MAX_FRAME_TO_SAMPLE_NS: i64 = 100_000_000;
+
 /// A CDR message body (the 4-byte encapsulation header first, then the data in the byte
 /// order it names).
 fn decode<'de, T: Deserialize<'de>>(data: &'de [u8], what: &str) -> Result<T, String> {
@@ -143,8 +148,9 @@ pub fn read_bag(path: &Path, o: &BagOptions) -> Result<(Vec<BagFrame>, BagSummar
     let bad_file =
         |f: &Path, e: mcap::McapError| format!("{}: not a readable MCAP file ({e})", f.display());
     let mut summary = BagSummary::default();
-    let mut seen = BTreeMap::new(); // every topic of the bag, with its type
-                                    // Pass 1: odometry, calibration, the mount, and the stamps of the images.
+    // Every topic of the bag, with its type (named when the node's topics are missing).
+    let mut seen = BTreeMap::new();
+    // Pass 1: odometry, calibration, the mount, and the stamps of the images.
     let (mut odometry, mut colour_stamps, mut depth_stamps) = (Vec::new(), Vec::new(), Vec::new());
     let (mut info, mut tree) = (None::<CameraInfo>, StaticTree::default());
     // Messages one at a time, file after file (a bag can be many GB).
@@ -229,14 +235,6 @@ pub fn read_bag(path: &Path, o: &BagOptions) -> Result<(Vec<BagFrame>, BagSummar
         along.push(along.last().expect("one") + d);
     }
     summary.travelled_m = *along.last().expect("one");
-    let mount = {
-        let camera = if p.camera_frame.is_empty() {
-            None
-        } else {
-            Some(p.camera_frame.clone())
-        };
-        (camera, tree)
-    };
     // The sample points: every `every_m` of travel, the colour frame nearest in time.
     let skew = (p.max_pair_skew_s as f64 * 1e9) as i64;
     let nearest = |stamps: &[i64], t: i64| -> Option<i64> {
@@ -247,7 +245,7 @@ pub fn read_bag(path: &Path, o: &BagOptions) -> Result<(Vec<BagFrame>, BagSummar
             .filter_map(|j| stamps.get(j).copied())
             .min_by_key(|s| (s - t).abs())
     };
-    let mut chosen: Vec<(i64, i64, usize)> = Vec::new(); // colour stamp, depth stamp, odometry index
+    let mut chosen: Vec<(i64, i64)> = Vec::new(); // colour stamp, depth stamp
     let mut next = 0.0f32;
     for (i, &(t, _)) in odometry.iter().enumerate() {
         if along[i] + 1e-6 < next
@@ -257,14 +255,14 @@ pub fn read_bag(path: &Path, o: &BagOptions) -> Result<(Vec<BagFrame>, BagSummar
         }
         next = along[i] + o.every_m;
         let pair = nearest(&colour_stamps, t)
-            .filter(|c| (c - t).abs() <= skew.max(50_000_000))
+            .filter(|c| (c - t).abs() <= MAX_FRAME_TO_SAMPLE_NS)
             .and_then(|c| {
                 nearest(&depth_stamps, c)
                     .filter(|d| (d - c).abs() <= skew)
                     .map(|d| (c, d))
             });
         match pair {
-            Some((c, d)) if chosen.last().is_none_or(|l| l.0 != c) => chosen.push((c, d, i)),
+            Some((c, d)) if chosen.last().is_none_or(|l| l.0 != c) => chosen.push((c, d)),
             Some(_) => {}
             None => summary.unpaired += 1,
         }
@@ -297,15 +295,17 @@ pub fn read_bag(path: &Path, o: &BagOptions) -> Result<(Vec<BagFrame>, BagSummar
         }
         h
     };
-    let (camera_frame, tree) = mount;
     let mut frames = Vec::with_capacity(chosen.len());
-    for (c, d, i) in chosen {
+    let mut depth_image = DepthImage::from_metres(1, 1, vec![0.0]).map_err(|e| e.to_string())?;
+    for (c, d) in chosen {
         let (image, depth_msg) = (&colour[&c], &depth[&d]);
         let what = format!("the frame at {:.3} s", c as f64 * 1e-9);
-        let camera = camera_frame
-            .clone()
-            .unwrap_or_else(|| image.header.frame_id.clone());
-        let mount = tree.lookup(&p.base_frame, &camera);
+        let camera = if p.camera_frame.is_empty() {
+            &image.header.frame_id
+        } else {
+            &p.camera_frame
+        };
+        let mount = tree.lookup(&p.base_frame, camera);
         summary.mount_from_tf |= mount.is_some();
         let base = history
             .at(c)
@@ -316,17 +316,15 @@ pub fn read_bag(path: &Path, o: &BagOptions) -> Result<(Vec<BagFrame>, BagSummar
         let (w, h) = (frame.layout.width, frame.layout.height);
         let k = convert::intrinsics(&info, w, h).map_err(|e| format!("{what}: {e}"))?;
         let rgb = packed_rgb(&frame);
-        let mut depth_image =
-            DepthImage::from_metres(1, 1, vec![0.0]).map_err(|e| e.to_string())?;
         convert::depth(depth_msg, &mut depth_image).map_err(|e| format!("{what}: {e}"))?;
         let depth_m = resample_nearest(&depth_image, w, h);
-        let mut future = Vec::new();
-        for j in i + 1..odometry.len() {
-            if along[j] - along[i] > o.horizon_m {
-                break;
-            }
-            future.push(Vec3::from(odometry[j].1.translation));
-        }
+        // Where the base went after the frame's own stamp, up to the horizon.
+        let first = odometry.partition_point(|&(t, _)| t <= c);
+        let start = along[first.saturating_sub(1)];
+        let future = (first..odometry.len())
+            .take_while(|&j| along[j] - start <= o.horizon_m)
+            .map(|j| Vec3::from(odometry[j].1.translation))
+            .collect();
         frames.push(BagFrame {
             stamp_ns: c,
             rgb,

@@ -39,23 +39,37 @@ pub fn depth(image: &Image, out: &mut DepthImage) -> Result<(), String> {
 /// The pinhole intrinsics of `info`, rescaled to an image of `width` x `height` when the
 /// calibration was made at another resolution.
 pub fn intrinsics(info: &CameraInfo, width: usize, height: usize) -> Result<Intrinsics, String> {
-    let (fx, fy, cx, cy) = (info.k[0], info.k[4], info.k[2], info.k[5]);
     if info.width == 0 || info.height == 0 {
         return Err("camera info: zero image size".into());
     }
-    let (sx, sy) = (
-        width as f64 / info.width as f64,
-        height as f64 / info.height as f64,
-    );
+    let k = [info.k[0], info.k[4], info.k[2], info.k[5]];
+    rescaled(
+        k,
+        (info.width as usize, info.height as usize),
+        width,
+        height,
+    )
+    .map_err(|e| format!("camera info: {e}"))
+}
+
+/// Intrinsics `k` (fx, fy, cx, cy) of an image of size `from`, for the same view resized
+/// to `width` x `height` (pixel centres kept: c' = (c + 0.5) s - 0.5).
+pub fn rescaled(
+    k: [f64; 4],
+    from: (usize, usize),
+    width: usize,
+    height: usize,
+) -> Result<Intrinsics, String> {
+    let (sx, sy) = (width as f64 / from.0 as f64, height as f64 / from.1 as f64);
     let k = Intrinsics {
-        fx: (fx * sx) as f32,
-        fy: (fy * sy) as f32,
-        cx: ((cx + 0.5) * sx - 0.5) as f32,
-        cy: ((cy + 0.5) * sy - 0.5) as f32,
+        fx: (k[0] * sx) as f32,
+        fy: (k[1] * sy) as f32,
+        cx: ((k[2] + 0.5) * sx - 0.5) as f32,
+        cy: ((k[3] + 0.5) * sy - 0.5) as f32,
         width,
         height,
     };
-    k.validate().map_err(|e| format!("camera info: {e}"))?;
+    k.validate().map_err(|e| e.to_string())?;
     Ok(k)
 }
 

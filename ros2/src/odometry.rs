@@ -7,11 +7,21 @@ use std::collections::VecDeque;
 use embodied_diffusion::glam::Affine3A;
 
 /// Odometry messages of the last few seconds, oldest first, by stamp (nanoseconds).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct OdometryHistory {
     poses: VecDeque<(i64, Affine3A)>,
-    /// How much history is kept (nanoseconds); 0: the default, [`KEEP_NS`].
+    /// How much history is kept (nanoseconds).
     keep_ns: i64,
+}
+
+impl Default for OdometryHistory {
+    /// The node's: the last [`KEEP_NS`].
+    fn default() -> Self {
+        OdometryHistory {
+            poses: VecDeque::new(),
+            keep_ns: KEEP_NS,
+        }
+    }
 }
 
 /// How much history the node keeps (nanoseconds).
@@ -35,17 +45,9 @@ impl OdometryHistory {
         while self
             .poses
             .front()
-            .is_some_and(|&(t, _)| stamp_ns.saturating_sub(t) > self.keep())
+            .is_some_and(|&(t, _)| stamp_ns.saturating_sub(t) > self.keep_ns)
         {
             self.poses.pop_front();
-        }
-    }
-
-    fn keep(&self) -> i64 {
-        if self.keep_ns == 0 {
-            KEEP_NS
-        } else {
-            self.keep_ns
         }
     }
 

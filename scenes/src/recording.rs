@@ -114,8 +114,9 @@ pub fn fit_ground_plane(points: &[Vec3], camera: Vec3, tolerance: f32) -> Option
     z.sort_by(f32::total_cmp);
     let seed = z[z.len() / 20];
     let (mut n, mut d) = (Vec3::Z, seed);
-    for _ in 0..3 {
-        let band = if d == seed { 0.15 } else { tolerance };
+    for round in 0..3 {
+        // The seed plane is horizontal at the low points: a wide band the first time.
+        let band = if round == 0 { 0.15 } else { tolerance };
         let inliers: Vec<Vec3> = near
             .iter()
             .copied()

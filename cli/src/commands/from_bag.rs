@@ -50,8 +50,11 @@ pub(crate) fn run(a: &FromBag<'_>) -> Result<()> {
         size: a.size,
         ..Default::default()
     };
+    let taken = frames.len();
+    // Intrinsics at the dataset's frame size, from the first frame's calibration.
+    let k = frames.first().map(|f| f.intrinsics);
     let (mut samples, mut skipped) = (Vec::new(), 0);
-    for f in &frames {
+    for f in frames {
         let teacher = match a.teacher_dir {
             Some(dir) => {
                 let path = dir.join(format!("{}.png", f.stamp_ns));
@@ -70,14 +73,14 @@ pub(crate) fn run(a: &FromBag<'_>) -> Result<()> {
             None => None,
         };
         let frame = RecordedFrame {
-            rgb: f.rgb.clone(),
+            rgb: f.rgb,
             width: f.width,
             height: f.height,
-            depth_m: f.depth_m.clone(),
+            depth_m: f.depth_m,
             intrinsics: f.intrinsics,
             camera_to_world: f.camera_to_world,
             state: f.pose.camera_state,
-            future: f.future.clone(),
+            future: f.future,
             teacher,
         };
         let what = format!("the frame stamped {} ns", f.stamp_ns);
@@ -93,7 +96,7 @@ pub(crate) fn run(a: &FromBag<'_>) -> Result<()> {
             "{}: no frame with a path ahead in view ({} frames taken over {:.1} m, {} without one): \
              a recording needs the robot to drive forward with the camera looking along its way",
             a.bag.display(),
-            frames.len(),
+            taken,
             summary.travelled_m,
             skipped
         )));
@@ -102,17 +105,15 @@ pub(crate) fn run(a: &FromBag<'_>) -> Result<()> {
     d.size = a.size;
     d.shard_size = a.shard_size;
     d.map_size = ro.map_size;
-    let k = frames[0].intrinsics;
-    let (sx, sy) = (
-        a.size as f32 / k.width as f32,
-        a.size as f32 / k.height as f32,
-    );
-    let intrinsics = [
-        k.fx * sx,
-        k.fy * sy,
-        (k.cx + 0.5) * sx - 0.5,
-        (k.cy + 0.5) * sy - 0.5,
-    ];
+    let k = k.expect("a sample has a frame");
+    let k = embodied_diffusion_ros2::convert::rescaled(
+        [k.fx, k.fy, k.cx, k.cy].map(f64::from),
+        (k.width, k.height),
+        a.size,
+        a.size,
+    )
+    .map_err(CliError::Input)?;
+    let intrinsics = [k.fx, k.fy, k.cx, k.cy];
     let m = embodied_diffusion_scenes::dataset::write_recorded_dataset(
         a.out,
         &samples,
@@ -126,7 +127,7 @@ pub(crate) fn run(a: &FromBag<'_>) -> Result<()> {
         summary.messages.values().sum::<usize>(),
         summary.messages.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "),
         summary.travelled_m,
-        frames.len(),
+        taken,
         a.every_m,
         summary.unpaired,
         skipped,

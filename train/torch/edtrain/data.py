@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import peer
+
 FORMAT_VERSION = 1
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -105,15 +107,6 @@ def cosine_alphas_cumprod(num_train_timesteps):
     return np.array(out, dtype=np.float64)
 
 
-def start_goal_map(start, goal, size, sigma):
-    """S_g [size, size]: the engine's `start_goal_map` (max of the start and goal blobs)."""
-    ys, xs = np.mgrid[0:size, 0:size].astype(np.float32)
-    k = np.float32(-0.5) / np.float32(sigma * sigma)
-    ds = (xs - np.float32(start[0])) ** 2 + (ys - np.float32(start[1])) ** 2
-    dg = (xs - np.float32(goal[0])) * (xs - np.float32(goal[0])) + (ys - np.float32(goal[1])) * (ys - np.float32(goal[1]))
-    return np.maximum(np.exp(k * ds), np.exp(k * dg)).astype(np.float32)
-
-
 class Resize:
     """The engine's frame preprocessing (`cpu::resample::preprocess_frame`): bilinear from
     half-pixel centres, clamped at the edges, then ImageNet normalisation; on RGB bytes."""
@@ -182,7 +175,7 @@ def make_batch(dataset, meta, indices, paths, timesteps, noise, alphas_cumprod, 
         s = stats[dataset.names[dataset.embodiment[i]]]
         state[b] = (dataset.state[i] - np.array(s["state_mean"], np.float32)) / np.array(s["state_std"], np.float32)
     x0 = 2.0 * dataset.trajectories[indices, paths].astype(np.float32) - 1.0
-    cond = np.stack([start_goal_map(dataset.start[i, k], dataset.goal[i, k], m, blob_sigma) for i, k in zip(indices, paths)])
+    cond = np.stack([peer.start_goal_map(m, dataset.start[i, k], dataset.goal[i, k], blob_sigma).numpy() for i, k in zip(indices, paths)])
     ab = alphas_cumprod[timesteps]
     t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).to(device)
     return {

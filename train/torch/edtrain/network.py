@@ -3,15 +3,12 @@ transformers `Dinov2Model`, the student, diffusers `UNet2DConditionModel`) from 
 weights file, and written back in the engine's format (names, shapes and metadata as the
 engine reads them)."""
 import json
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benches" / "peer"))
-import peer  # noqa: E402  (the peer's modules, not a copy of them)
-
-from .data import InputError  # noqa: E402
+from . import peer
+from .data import InputError
 
 METADATA_KEY = "embodied_diffusion"
 MODES = ("full", "frozen-backbone", "adapt")
