@@ -139,14 +139,15 @@ fn native_matmul_matches_cpu_mirror() {
     }
 }
 
-/// 3x3 stride-1 pad-1 convolutions with a constant weight run as Winograd F(2x2, 3x3)
-/// (`native::winograd`): odd sizes (a last half tile), one tile row and several per block,
-/// blocks across samples, the epilogue's addends.
+/// 3x3 stride-1 pad-1 convolutions with a constant weight and more than 64 channels in
+/// or out run as Winograd F(2x2, 3x3) (`native::winograd`; fewer run direct): odd sizes
+/// (a last half tile), one tile row and several per block, blocks across samples, the
+/// epilogue's addends.
 #[test]
 fn native_winograd_conv2d_matches_cpu_mirror() {
     let seed = seed_for("native winograd conv2d");
     let base = ConvCase {
-        cin: 8,
+        cin: 72,
         cout: 8,
         ..ConvCase::BASE
     };
@@ -155,7 +156,7 @@ fn native_winograd_conv2d_matches_cpu_mirror() {
         ConvCase {
             batch: 3,
             cin: 24,
-            cout: 40,
+            cout: 72,
             h: 23,
             w: 19,
             channel_add: true,
@@ -166,17 +167,17 @@ fn native_winograd_conv2d_matches_cpu_mirror() {
         ConvCase {
             batch: 2,
             cin: 16,
-            cout: 12,
+            cout: 66,
             h: 9,
             w: 150,
             ..base
         },
         ConvCase {
             batch: 4,
-            cin: 32,
+            cin: 80,
             cout: 16,
-            h: 64,
-            w: 64,
+            h: 32,
+            w: 32,
             bias: false,
             channel_add: true,
             residual: true,
@@ -293,7 +294,8 @@ fn native_conv2d_matches_cpu_mirror() {
             stride: 3,
             ..base
         },
-        // Per-tap GEMMs over a padded input: 5x5 with padding 2, 3x3 without; rows across tiles.
+        // Stride 1 with at most 64 channels runs direct (`native::direct`): 5x5 with
+        // padding 2, 3x3 without, widths that end in partial tiles.
         ConvCase {
             batch: 2,
             cin: 9,
@@ -314,6 +316,42 @@ fn native_conv2d_matches_cpu_mirror() {
             w: 70,
             k: 3,
             pad: 0,
+            ..base
+        },
+        // More than 64 channels: per-tap GEMMs over a padded input (5x5 with padding 2,
+        // 3x3 with a run-time weight and none), and 1x1 as one GEMM.
+        ConvCase {
+            batch: 2,
+            cin: 9,
+            cout: 70,
+            h: 13,
+            w: 11,
+            k: 5,
+            pad: 2,
+            channel_add: true,
+            residual: true,
+            ..base
+        },
+        ConvCase {
+            batch: 1,
+            cin: 72,
+            cout: 16,
+            h: 20,
+            w: 35,
+            k: 3,
+            pad: 0,
+            ..base
+        },
+        ConvCase {
+            batch: 2,
+            cin: 80,
+            cout: 16,
+            h: 23,
+            w: 19,
+            k: 1,
+            pad: 0,
+            channel_add: true,
+            residual: true,
             ..base
         },
     ];
@@ -533,6 +571,8 @@ fn native_mirror_run_ops_are_wired_as_the_mirror() {
                 patches.clone(),
                 be.vit_tokens(&patches, &x[4], &x[5])?,
                 be.resize_nearest(&x[0], 11, 4)?,
+                // The UNet's exact 2x upsampling (its own copy loop).
+                be.resize_nearest(&x[0], 2 * h, 2 * w)?,
                 be.resize_bicubic(&x[0], 4, 13)?,
                 probs,
                 centroid,

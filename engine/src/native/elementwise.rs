@@ -94,6 +94,25 @@ pub fn resize_nearest(p: &ResampleParams, x: &[f32], y: &mut [f32]) {
         p.in_h as f32 / p.out_h as f32,
         p.in_w as f32 / p.out_w as f32,
     );
+    if oh == 2 * ih && ow == 2 * iw {
+        // The UNet's upsampling: the index rule above is exactly oy / 2, ox / 2 here (the
+        // scale is 1/2, exact in f32), so rows of pairs are copied, without the per-element
+        // index arithmetic.
+        y[..u(p.planes) * oh * ow]
+            .par_chunks_mut(oh * ow)
+            .zip(x.par_chunks(ih * iw))
+            .for_each(|(y, x)| {
+                for (rows, src) in y.chunks_exact_mut(2 * ow).zip(x.chunks_exact(iw)) {
+                    let (top, bottom) = rows.split_at_mut(ow);
+                    for (pair, v) in top.chunks_exact_mut(2).zip(src) {
+                        pair[0] = *v;
+                        pair[1] = *v;
+                    }
+                    bottom.copy_from_slice(top);
+                }
+            });
+        return;
+    }
     y[..u(p.planes) * oh * ow]
         .par_chunks_mut(oh * ow)
         .zip(x.par_chunks(ih * iw))

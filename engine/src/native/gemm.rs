@@ -187,8 +187,9 @@ struct Gemm {
     c: MatMut,
 }
 
-/// A SIMD register of `LANES` floats, as the microkernel uses it.
-trait Lanes {
+/// A SIMD register of `LANES` floats, as the microkernels (this GEMM's, the direct
+/// convolution's) use it.
+pub(super) trait Lanes {
     type R: Copy;
     const LANES: usize;
     unsafe fn zero() -> Self::R;
@@ -202,11 +203,11 @@ trait Lanes {
 
 /// The scalar form of [`Lanes::fma`] (edge tiles), the same rounding.
 #[inline(always)]
-fn fma1(a: f32, b: f32, c: f32) -> f32 {
+pub(super) fn fma1(a: f32, b: f32, c: f32) -> f32 {
     a.mul_add(b, c)
 }
 
-struct Portable;
+pub(super) struct Portable;
 
 impl Lanes for Portable {
     type R = [f32; 8];
@@ -247,7 +248,7 @@ macro_rules! x86_lanes {
     ($name:ident, $reg:ty, $lanes:expr, $zero:ident, $splat:ident, $load:ident, $store:ident,
      $mul:ident, $fma:ident) => {
         #[cfg(target_arch = "x86_64")]
-        struct $name;
+        pub(super) struct $name;
 
         #[cfg(target_arch = "x86_64")]
         impl Lanes for $name {

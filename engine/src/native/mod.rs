@@ -4,12 +4,14 @@
 //! slot) and the per-thread scratch, so that [`NativePlan::run`] allocates nothing.
 //!
 //! GEMM-shaped ops (matmul, conv2d, attention) and the norms have native kernels
-//! ([`kernels`]; 3x3 convolutions with constant weights as Winograd F(2x2, 3x3),
-//! [`winograd`], their weights transformed once per graph), the memory-bound ops that run
+//! ([`kernels`]; stride-1 convolutions of at most 64 channels direct, [`direct`]; wider 3x3
+//! convolutions with constant weights as Winograd F(2x2, 3x3), [`winograd`], their weights
+//! transformed once per graph), the memory-bound ops that run
 //! per step too ([`elementwise`]); the ones that run once per inference (embedding, bicubic
 //! resampling, goal selection, softmax centroid, sampler steps) run the CPU mirrors
 //! themselves and agree with them bit for bit.
 
+pub mod direct;
 pub mod elementwise;
 pub mod gemm;
 pub mod kernels;
@@ -648,12 +650,15 @@ impl Backend for NativeGraph {
             opt_shape(d.residual),
             d.out_scale,
         )?;
-        // A constant 3x3 weight runs as Winograd F(2x2, 3x3) from its transformed copy.
-        let transformed = winograd::applies(&p)
+        // Few channels run direct; else a constant 3x3 weight runs as Winograd F(2x2, 3x3)
+        // from its transformed copy.
+        let direct = direct::applies(&p);
+        let transformed = (!direct && winograd::applies(&p))
             .then(|| self.winograd_weight(w, &p))
             .flatten();
         type ConvKernel = fn(&ops::Conv2dParams, &kernels::ConvOperands, &mut [f32], &Scratch);
         let (kernel, scratch): (ConvKernel, _) = match transformed {
+            _ if direct => (direct::conv2d, direct::scratch(&p)),
             Some(_) => (winograd::conv2d, winograd::scratch(&p)),
             None => (kernels::conv2d, kernels::conv2d_scratch(&p)),
         };

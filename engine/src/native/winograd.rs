@@ -14,6 +14,7 @@ use rayon::prelude::*;
 
 use super::gemm::{sgemm, MatMut, MatRef, SharedOut};
 use super::kernels::{conv_epilogue, ConvOperands, Scratch, ScratchSize};
+use super::math::multiversion;
 use crate::ops::Conv2dParams;
 
 /// Winograd components per tile (the 4x4 transformed patch).
@@ -150,8 +151,12 @@ pub fn conv2d(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &S
             let floats = COMPONENTS * (ci_n + cn) * tiles;
             scratch.with(floats, |block| {
                 let (v, m) = block.split_at_mut(COMPONENTS * ci_n * tiles);
+                // The transforms' row buffers, once per block (zeroing them per row or per
+                // channel cost as much as the transforms).
+                let mut rows_buf = [[0f32; 2 * MAX_HALF]; 4];
                 for ci in 0..ci_n {
-                    transform_patches(plane(ci), half, ty0, rows, tiles_w, ci, ci_n, v);
+                    let at = Patches { half, ty0, rows, tiles_w, ci, ci_n };
+                    transform_patches(plane(ci), at, &mut rows_buf, v);
                 }
                 for xi in 0..COMPONENTS {
                     // SAFETY: rows c0..c0 + cn of U's component xi (co_n x ci_n), V's
@@ -192,7 +197,8 @@ pub fn conv2d(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &S
                             (r1 - r0) * ow,
                         )
                     };
-                    inverse_transform(m, k, cn, tiles, rows, tiles_w, ow, dst);
+                    let at = Outputs { co: k, co_n: cn, tiles, rows, tiles_w, ow };
+                    inverse_transform(m, at, &mut rows_buf, dst);
                     conv_epilogue(p, o, b, co, r0 * ow, dst);
                 }
             });
@@ -200,22 +206,28 @@ pub fn conv2d(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &S
     });
 }
 
-/// V = B^T d B for every tile of tile rows ty0..ty0 + rows of one padded input plane,
-/// written to v[xi][ci][tile]. B^T = [[1, 0, -1, 0], [0, 1, 1, 0], [0, -1, 1, 0],
-/// [0, 1, 0, -1]]. Each padded row holds its even columns, then its odd ones (`half` each),
-/// so that a tile's four columns 2tx..2tx + 4 are even[tx], odd[tx], even[tx + 1],
-/// odd[tx + 1]: every step below runs along contiguous rows of tiles.
-#[allow(clippy::too_many_arguments)]
-fn transform_patches(
-    plane: &[f32],
+/// Where [`transform_patches`] reads and writes: the padded plane's half row, the block's
+/// tile rows ty0..ty0 + rows of `tiles_w` tiles, and input channel ci of ci_n.
+#[derive(Clone, Copy)]
+struct Patches {
     half: usize,
     ty0: usize,
     rows: usize,
     tiles_w: usize,
     ci: usize,
     ci_n: usize,
-    v: &mut [f32],
-) {
+}
+
+multiversion! {
+/// V = B^T d B for every tile of tile rows ty0..ty0 + rows of one padded input plane,
+/// written to v[xi][ci][tile]. B^T = [[1, 0, -1, 0], [0, 1, 1, 0], [0, -1, 1, 0],
+/// [0, 1, 0, -1]]. Each padded row holds its even columns, then its odd ones (`half` each),
+/// so that a tile's four columns 2tx..2tx + 4 are even[tx], odd[tx], even[tx + 1],
+/// odd[tx + 1]: every step below runs along contiguous rows of tiles. `s` is the caller's
+/// row buffer (every element used is written first). Compiled per instruction set; the
+/// arithmetic is the same in each.
+fn transform_patches(plane: &[f32], at: Patches, s: &mut [[f32; 2 * MAX_HALF]; 4], v: &mut [f32]) {
+    let Patches { half, ty0, rows, tiles_w, ci, ci_n } = at;
     let wp = 2 * half;
     let tiles = rows * tiles_w;
     for r in 0..rows {
@@ -223,12 +235,12 @@ fn transform_patches(
         let row = |k: usize| &plane[top + k * wp..][..wp];
         let (d0, d1, d2, d3) = (row(0), row(1), row(2), row(3));
         // s = B^T d along the rows, each combination as (even, odd) halves.
-        let mut s = [[0f32; 2 * MAX_HALF]; 4];
+        let [s0, s1, s2, s3] = s;
         for c in 0..wp {
-            s[0][c] = d0[c] - d2[c];
-            s[1][c] = d1[c] + d2[c];
-            s[2][c] = d2[c] - d1[c];
-            s[3][c] = d1[c] - d3[c];
+            s0[c] = d0[c] - d2[c];
+            s1[c] = d1[c] + d2[c];
+            s2[c] = d2[c] - d1[c];
+            s3[c] = d1[c] - d3[c];
         }
         for (i, si) in s.iter().enumerate() {
             let (even, odd) = (&si[..half], &si[half..wp]);
@@ -251,24 +263,29 @@ fn transform_patches(
         }
     }
 }
+}
 
-/// Y = A^T m A of output channel co for every tile of the block, written to its output rows
-/// (`dst`: the block's rows of the channel, `ow` wide; a last odd row or column is
-/// dropped). A^T = [[1, 1, 1, 0], [0, 1, -1, -1]].
-#[allow(clippy::too_many_arguments)]
-fn inverse_transform(
-    m: &[f32],
+/// Where [`inverse_transform`] reads and writes: output channel co of the co_n in the
+/// products M, the block's `tiles` (rows x tiles_w), the output's width ow.
+#[derive(Clone, Copy)]
+struct Outputs {
     co: usize,
     co_n: usize,
     tiles: usize,
     rows: usize,
     tiles_w: usize,
     ow: usize,
-    dst: &mut [f32],
-) {
+}
+
+multiversion! {
+/// Y = A^T m A of output channel co for every tile of the block, written to its output rows
+/// (`dst`: the block's rows of the channel, `ow` wide; a last odd row or column is
+/// dropped). A^T = [[1, 1, 1, 0], [0, 1, -1, -1]]. `q` is the caller's row buffer (its
+/// first halves; every element used is written first). Compiled per instruction set.
+fn inverse_transform(m: &[f32], at: Outputs, q: &mut [[f32; 2 * MAX_HALF]; 4], dst: &mut [f32]) {
+    let Outputs { co, co_n, tiles, rows, tiles_w, ow } = at;
     let out_rows = dst.len() / ow;
     let pairs = ow / 2;
-    let mut q = [[0f32; MAX_HALF]; 4];
     for r in 0..rows {
         let comp: [&[f32]; COMPONENTS] =
             std::array::from_fn(|xi| &m[(xi * co_n + co) * tiles + r * tiles_w..][..tiles_w]);
@@ -304,6 +321,7 @@ fn inverse_transform(
         }
     }
 }
+}
 
 #[cfg(test)]
 mod tests {
@@ -316,7 +334,8 @@ mod tests {
     #[test]
     fn a_constant_weight_is_transformed_once_and_replaces_its_plain_copy() {
         let pool = thread_pool(&NativeOptions { threads: 1 }).unwrap();
-        let (co, ci) = (16, 8);
+        // More than 64 output channels: fewer run direct, untransformed.
+        let (co, ci) = (72, 8);
         let conv = || Conv2dDesc {
             padding: 1,
             ..Default::default()
