@@ -415,6 +415,15 @@ fn native_attention_matches_cpu_mirror() {
             kv_len: 4096,
             ..base
         },
+        // Small heads across two 1024-query tiles.
+        AttentionCase {
+            batch: 2,
+            heads: 2,
+            head_dim: 8,
+            q_len: 1100,
+            kv_len: 40,
+            ..base
+        },
         // Small-head kernel remainders: dimensions past the groups of four, fewer keys than
         // a register block, a query block cut short.
         AttentionCase {

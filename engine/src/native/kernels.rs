@@ -19,6 +19,10 @@ pub const MATMUL_TILE_COLS: usize = 256;
 pub const CONV_TILE_PIXELS: usize = 256;
 /// Queries per attention tile (its score block is this x keys).
 pub const ATTENTION_TILE_QUERIES: usize = 256;
+/// Queries per small-head attention tile: each tile transposes its head's keys and values
+/// once, so longer tiles copy less (the 32x32 maps' 1024 queries in one). A query's
+/// arithmetic does not depend on its tile.
+pub const SMALL_HEAD_TILE_QUERIES: usize = 1024;
 
 /// Scratch floats an op needs: per worker thread, and once for the whole op.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -519,7 +523,12 @@ pub fn attention(
 ) {
     let u = |x: u32| x as usize;
     let (dh, q_len, kv_len, heads) = (u(p.head_dim), u(p.q_len), u(p.kv_len), u(p.heads));
-    let q_tiles = q_len.div_ceil(ATTENTION_TILE_QUERIES);
+    let tile_queries = if dh <= small_heads::MAX_HEAD_DIM {
+        SMALL_HEAD_TILE_QUERIES
+    } else {
+        ATTENTION_TILE_QUERIES
+    };
+    let q_tiles = q_len.div_ceil(tile_queries);
     let out = SharedOut::new(o);
     (0..u(p.batch) * heads * q_tiles)
         .into_par_iter()
@@ -527,9 +536,9 @@ pub fn attention(
             let (b, head, q0) = (
                 t / (heads * q_tiles),
                 t / q_tiles % heads,
-                t % q_tiles * ATTENTION_TILE_QUERIES,
+                t % q_tiles * tile_queries,
             );
-            let rows = ATTENTION_TILE_QUERIES.min(q_len - q0);
+            let rows = tile_queries.min(q_len - q0);
             // SAFETY: `ops::attention_params` checked each view against its tensor; this tile
             // alone writes rows q0.. x head `head` of the output.
             let tile = unsafe {

@@ -62,11 +62,13 @@ pub unsafe fn attention_tile(t: &HeadTile, scratch: &mut [f32]) {
     let (vt, rest) = rest.split_at_mut(dh * kv);
     let (qs, rest) = rest.split_at_mut(QUERY_BLOCK * dh);
     let scores = &mut rest[..QUERY_BLOCK * kv];
-    for j in 0..kv {
-        let (k_row, v_row) = (t.k.add(j * t.k_row_stride), t.v.add(j * t.v_row_stride));
-        for d in 0..dh {
-            kt[d * kv + j] = *k_row.add(d);
-            vt[d * kv + j] = *v_row.add(d);
+    // Dimension by dimension: the writes run along the rows (key by key, a row of
+    // 4 KB at 1024 keys put every write of the other order in the same cache set).
+    for d in 0..dh {
+        let (kt_row, vt_row) = (&mut kt[d * kv..][..kv], &mut vt[d * kv..][..kv]);
+        for (j, (kt, vt)) in kt_row.iter_mut().zip(vt_row.iter_mut()).enumerate() {
+            *kt = *t.k.add(j * t.k_row_stride + d);
+            *vt = *t.v.add(j * t.v_row_stride + d);
         }
     }
     for r0 in (0..t.rows).step_by(QUERY_BLOCK) {
