@@ -9,6 +9,13 @@
 //   hint's direction (a goal behind a wall becomes the floor seen through its opening, not
 //   the floor in front of the wall below the hint).
 //   Writes goal = (x, y, score, source: 0 chosen, 1 the caller's cell, 2 moved from the hint).
+//   Chosen without a caller's goal or hint, the goal lies on the robot's own floor: cells
+//   with T >= floor_threshold 4-connected to the traversable cells within
+//   floor_seed_radius of the start (a patch of floor-like texture behind a wall or a gap
+//   is not a goal). Where no cell is reached, or no reached cell may be chosen, every
+//   cell may (the rule off: floor_threshold 0).
+//   The reached set is the one fixed point of "traversable and next to a reached cell", so
+//   the order the lanes sweep their rows in changes the iterations it takes, not the set.
 // - start_goal_map: cond[0] = max of Gaussian blobs at start and goal, cond[1] = T, each
 //   times its gain (1 as trained, 0 ablates the input).
 // The plan fixes GoalParams; what changes per inference is the request (ops::GoalRequest):
@@ -17,8 +24,11 @@
 
 struct GoalParams {
     width: u32, height: u32, smooth_radius: u32, exclude_radius: f32,
-    distance_weight: f32, hint_sigma: f32, _pad0: u32, _pad1: u32,
+    distance_weight: f32, hint_sigma: f32, floor_threshold: f32, floor_seed_radius: u32,
 }
+
+// One bit per cell of the reached floor: maps of up to 128 x 128 cells (ops::MAX_GOAL_CELLS).
+const REACH_WORDS: u32 = 512u;
 
 const REQUEST_FLAG: u32 = 0u;
 const REQUEST_X: u32 = 1u;
@@ -40,6 +50,64 @@ override WG: u32 = 256u;
 
 var<workgroup> best_score: array<f32, WG>;
 var<workgroup> best_index: array<u32, WG>;
+// The same without the floor rule (its fallback).
+var<workgroup> any_score: array<f32, WG>;
+var<workgroup> any_index: array<u32, WG>;
+var<workgroup> reach: array<atomic<u32>, REACH_WORDS>;
+var<workgroup> reach_changed: atomic<u32>;
+var<workgroup> reach_seeded: atomic<u32>;
+var<workgroup> reach_more: u32;
+
+fn reached(i: u32) -> bool {
+    return (atomicLoad(&reach[i / 32u]) & (1u << (i % 32u))) != 0u;
+}
+
+// Marks cell (x, y) reached if it is traversable, not yet reached and next to a reached
+// cell (left, right, above or below as given); returns whether it did.
+fn reach_cell(x: u32, y: u32, from_left: bool) -> bool {
+    let w = p.width;
+    let i = y * w + x;
+    if (reached(i) || !(trav[i] >= p.floor_threshold)) { return false; }
+    var next = false;
+    if (from_left) { next = x > 0u && reached(i - 1u); } else { next = x + 1u < w && reached(i + 1u); }
+    next = next || (y > 0u && reached(i - w)) || (y + 1u < p.height && reached(i + w));
+    if (next) { atomicOr(&reach[i / 32u], 1u << (i % 32u)); }
+    return next;
+}
+
+// The robot's floor (see the header), into `reach`; returns whether any cell was seeded.
+fn reach_floor(lid: u32) -> bool {
+    let n = p.width * p.height;
+    for (var word = lid; word < REACH_WORDS; word += WG) { atomicStore(&reach[word], 0u); }
+    if (lid == 0u) { atomicStore(&reach_seeded, 0u); }
+    workgroupBarrier();
+    let r = f32(p.floor_seed_radius);
+    for (var i = lid; i < n; i += WG) {
+        let dx = f32(i % p.width) - request[REQUEST_START_X];
+        let dy = request[REQUEST_START_Y] - f32(i / p.width);
+        if (abs(dx) <= r && dy >= -0.5 && dy <= r && trav[i] >= p.floor_threshold) {
+            atomicOr(&reach[i / 32u], 1u << (i % 32u));
+            atomicStore(&reach_seeded, 1u);
+        }
+    }
+    workgroupBarrier();
+    // Each sweep grows the set along whole rows (left to right, then back) and one row up
+    // and down; at most one sweep per cell, as every sweep but the last adds one.
+    for (var sweep = 0u; sweep < n; sweep++) {
+        if (lid == 0u) { atomicStore(&reach_changed, 0u); }
+        workgroupBarrier();
+        for (var y = lid; y < p.height; y += WG) {
+            var grew = false;
+            for (var x = 0u; x < p.width; x++) { grew = reach_cell(x, y, true) || grew; }
+            for (var x = p.width; x > 0u; x--) { grew = reach_cell(x - 1u, y, false) || grew; }
+            if (grew) { atomicStore(&reach_changed, 1u); }
+        }
+        workgroupBarrier();
+        if (lid == 0u) { reach_more = atomicLoad(&reach_changed); }
+        if (workgroupUniformLoad(&reach_more) == 0u) { break; }
+    }
+    return atomicLoad(&reach_seeded) != 0u;
+}
 
 fn smoothed(x: i32, y: i32) -> f32 {
     let r = i32(p.smooth_radius);
@@ -65,8 +133,13 @@ fn select_goal(@builtin(local_invocation_index) lid: u32) {
     let ahead_max = max(start_y, 1.0);
     let hinted = request[REQUEST_FLAG] > 1.5;
     let k_hint = -0.5 / (p.hint_sigma * p.hint_sigma);
+    let choose = request[REQUEST_FLAG] < 0.5;
+    var on_floor = false;
+    if (choose && p.floor_threshold > 0.0) { on_floor = reach_floor(lid); }
     var score = -1.0;
     var index = 0u;
+    var any = -1.0;
+    var any_i = 0u;
     for (var i = lid; i < n; i += WG) {
         let x = f32(i % p.width);
         let y = f32(i / p.width);
@@ -79,10 +152,13 @@ fn select_goal(@builtin(local_invocation_index) lid: u32) {
             let dx = x - request[REQUEST_X];
             s = t * a * a * exp(k_hint * dx * dx);
         }
-        if (s > score) { score = s; index = i; }
+        if (s > any) { any = s; any_i = i; }
+        if (s > score && (!on_floor || reached(i))) { score = s; index = i; }
     }
     best_score[lid] = score;
     best_index[lid] = index;
+    any_score[lid] = any;
+    any_index[lid] = any_i;
     workgroupBarrier();
     for (var s = WG / 2u; s > 0u; s >>= 1u) {
         if (lid < s) {
@@ -92,8 +168,19 @@ fn select_goal(@builtin(local_invocation_index) lid: u32) {
                 best_score[lid] = other;
                 best_index[lid] = other_index;
             }
+            let other_any = any_score[lid + s];
+            let other_any_index = any_index[lid + s];
+            if (other_any > any_score[lid] || (other_any == any_score[lid] && other_any_index < any_index[lid])) {
+                any_score[lid] = other_any;
+                any_index[lid] = other_any_index;
+            }
         }
         workgroupBarrier();
+    }
+    if (lid == 0u && best_score[0] < 0.0) {
+        // No reached cell may be chosen: any cell may.
+        best_score[0] = any_score[0];
+        best_index[0] = any_index[0];
     }
     if (lid == 0u) {
         let keep_hint = hinted

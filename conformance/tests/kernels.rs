@@ -1106,7 +1106,8 @@ fn goal_selection_and_start_goal_map_match_cpu_mirror() {
         exclude_radius: 12.0,
         distance_weight: 0.5,
         hint_sigma: 16.0,
-        _pad: [0; 2],
+        floor_threshold: 0.5,
+        floor_seed_radius: 4,
     };
     let bottom = GoalRequest::new([31.5, 63.0], 2.0);
     // Choose; the caller's goal; a hint (kept or moved, as the random map decides); a start
@@ -1210,6 +1211,62 @@ fn goal_selection_and_start_goal_map_match_cpu_mirror() {
             request.start
         );
     }
+}
+
+/// The robot's floor through one-cell channels: up from the floor the robot stands on,
+/// across the top and down into a room (reached only by growing up, sideways and down,
+/// lanes racing on the GPU), beside a detached room that scores higher. The GPU's chosen
+/// goal is the mirror's, in the reached room.
+#[test]
+fn goal_on_the_robots_floor_matches_cpu_mirror() {
+    use embodied_diffusion::ops::{GoalRequest, GOAL_REQUEST_FLOATS};
+    let seed = seed_for("planning floor");
+    let room = |x: usize, y: usize| (46..63).contains(&x) && (20..31).contains(&y);
+    let map: Vec<f32> = (0..64 * 64)
+        .map(|i| {
+            let (x, y): (usize, usize) = (i % 64, i / 64);
+            let floor = (10..45).contains(&x) && y >= 50;
+            let channels =
+                (x == 10 && y < 50) || (y == 0 && (10..55).contains(&x)) || (x == 54 && y < 20);
+            let detached = (25..41).contains(&x) && (2..13).contains(&y);
+            if floor || channels || room(x, y) || detached {
+                0.9
+            } else {
+                0.1
+            }
+        })
+        .collect();
+    let p = embodied_diffusion::pipeline::goal_params(64);
+    let inputs = vec![
+        Input {
+            name: "t",
+            shape: vec![1, 1, 64, 64],
+            data: map,
+        },
+        Input {
+            name: "request",
+            shape: vec![GOAL_REQUEST_FLOATS],
+            data: GoalRequest::new([31.5, 63.0], 2.0).to_floats().to_vec(),
+        },
+    ];
+    check_gpu_against_cpu(
+        "goal on the robot's floor",
+        seed,
+        &inputs,
+        |g, x| Ok(vec![g.select_goal(&x[0], &x[1], &p)?]),
+        |cpu, x| Ok(vec![cpu.select_goal(&x[0], &x[1], &p)?]),
+        TOL,
+    );
+    let tensor =
+        |i: &Input| embodied_diffusion::cpu::CpuTensor::new(i.data.clone(), &i.shape).unwrap();
+    let goal = embodied_diffusion::cpu::CpuBackend
+        .select_goal(&tensor(&inputs[0]), &tensor(&inputs[1]), &p)
+        .unwrap();
+    let (x, y) = (goal.data[0], goal.data[1]);
+    assert!(
+        room(x as usize, y as usize),
+        "goal ({x}, {y}) is not in the reached room"
+    );
 }
 
 #[test]

@@ -649,7 +649,8 @@ fn native_mirror_run_ops_are_wired_as_the_mirror() {
         exclude_radius: 12.0,
         distance_weight: 0.5,
         hint_sigma: 16.0,
-        _pad: [0; 2],
+        floor_threshold: 0.5,
+        floor_seed_radius: 4,
     };
     let (want, got) = check!(
         "native sampler and planning".to_string(),

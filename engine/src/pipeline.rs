@@ -133,7 +133,8 @@ impl StepPlan {
 }
 
 /// The goal selection's parameters for a map: 5x5 smoothing, a quarter map excluded ahead
-/// of the start, forward distance weight 0.5, a hint Gaussian of a third of the map.
+/// of the start, forward distance weight 0.5, a hint Gaussian of a third of the map; a
+/// chosen goal on the floor (T >= 0.5) connected to the start's sixteenth of the map.
 pub fn goal_params(map: usize) -> GoalParams {
     GoalParams {
         width: map as u32,
@@ -142,7 +143,8 @@ pub fn goal_params(map: usize) -> GoalParams {
         exclude_radius: map as f32 / 4.0,
         distance_weight: 0.5,
         hint_sigma: map as f32 / 3.0,
-        _pad: [0; 2],
+        floor_threshold: 0.5,
+        floor_seed_radius: (map as u32 / 16).max(1),
     }
 }
 

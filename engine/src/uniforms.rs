@@ -192,7 +192,12 @@ pub struct GoalParams {
     pub distance_weight: f32,
     /// Sigma (cells) of the Gaussian weight around a caller's goal hint.
     pub hint_sigma: f32,
-    pub _pad: [u32; 2],
+    /// A goal the planner chooses itself lies on the robot's own floor: cells with T at
+    /// least this, 4-connected to the traversable cells near the start (0: anywhere).
+    pub floor_threshold: f32,
+    /// Cells (rows behind and columns beside the start) whose traversable cells seed the
+    /// robot's floor.
+    pub floor_seed_radius: u32,
 }
 
 #[cfg(test)]
@@ -346,6 +351,8 @@ mod tests {
                 exclude_radius,
                 distance_weight,
                 hint_sigma,
+                floor_threshold,
+                floor_seed_radius,
             }),
         ]
     }

@@ -61,16 +61,82 @@ pub fn hint_score(
     Some(smoothed(p, trav, (i % w) as i32, (i / w) as i32) * a * a * (k_hint * dx * dx).exp())
 }
 
+/// Words of the reached-floor bit set: maps of up to [`crate::ops::MAX_GOAL_CELLS`] cells.
+pub const REACH_WORDS: usize = 512;
+
+/// The robot's floor as `shaders/planning.wgsl::reach_floor` marks it (its rows swept lane
+/// by lane in order; the GPU's lanes sweep at once, which changes the sweeps it takes, not
+/// the set: the one fixed point of "traversable and next to a reached cell"). Returns
+/// whether any cell was seeded.
+pub fn reach_floor(p: &GoalParams, trav: &[f32], request: &[f32], reach: &mut [u32; REACH_WORDS]) -> bool {
+    let (w, h) = (p.width as usize, p.height as usize);
+    let n = w * h;
+    let is = |reach: &[u32; REACH_WORDS], i: usize| reach[i / 32] & (1 << (i % 32)) != 0;
+    let traversable = |i: usize| trav[i] >= p.floor_threshold;
+    reach.fill(0);
+    let r = p.floor_seed_radius as f32;
+    let mut seeded = false;
+    for i in 0..n {
+        let dx = (i % w) as f32 - request[REQUEST_START_X];
+        let dy = request[REQUEST_START_Y] - (i / w) as f32;
+        if dx.abs() <= r && dy >= -0.5 && dy <= r && traversable(i) {
+            reach[i / 32] |= 1 << (i % 32);
+            seeded = true;
+        }
+    }
+    // shaders/planning.wgsl::reach_cell.
+    let reach_cell = |reach: &mut [u32; REACH_WORDS], x: usize, y: usize, from_left: bool| {
+        let i = y * w + x;
+        if is(reach, i) || !traversable(i) {
+            return false;
+        }
+        let side = if from_left {
+            x > 0 && is(reach, i - 1)
+        } else {
+            x + 1 < w && is(reach, i + 1)
+        };
+        let next = side || (y > 0 && is(reach, i - w)) || (y + 1 < h && is(reach, i + w));
+        if next {
+            reach[i / 32] |= 1 << (i % 32);
+        }
+        next
+    };
+    for _sweep in 0..n {
+        let mut changed = false;
+        for y in 0..h {
+            let mut grew = false;
+            for x in 0..w {
+                grew = reach_cell(reach, x, y, true) || grew;
+            }
+            for x in (0..w).rev() {
+                grew = reach_cell(reach, x, y, false) || grew;
+            }
+            changed |= grew;
+        }
+        if !changed {
+            break;
+        }
+    }
+    seeded
+}
+
 /// CPU mirror of `shaders/planning.wgsl::select_goal` (per-lane best, then tree reduce).
 pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f32]) {
     let wg = crate::kernels::planning::WG as usize;
     let n = (p.width * p.height) as usize;
     let start_y = request[REQUEST_START_Y];
     let hinted = request[REQUEST_FLAG] > 1.5;
-    // The workgroup's shared array, one best per lane (a fixed array: no allocation).
+    let choose = request[REQUEST_FLAG] < 0.5;
+    // The workgroup's shared arrays (fixed arrays: no allocation).
+    let mut reach = [0u32; REACH_WORDS];
+    let on_floor = choose && p.floor_threshold > 0.0 && reach_floor(p, trav, request, &mut reach);
+    let reached = |i: usize| reach[i / 32] & (1 << (i % 32)) != 0;
+    // One best per lane, on the floor and anywhere (the fallback).
     let mut best = [(-1.0f32, 0u32); crate::kernels::planning::WG as usize];
-    for (lane, slot) in best.iter_mut().enumerate() {
+    let mut any = best;
+    for (lane, (slot, any_slot)) in best.iter_mut().zip(any.iter_mut()).enumerate() {
         let (mut score, mut index) = (-1.0f32, 0u32);
+        let (mut any_score, mut any_index) = (-1.0f32, 0u32);
         for i in (lane..n).step_by(wg) {
             let candidate = if hinted {
                 hint_score(p, trav, i, request[REQUEST_X], start_y)
@@ -80,22 +146,33 @@ pub fn select_goal(p: &GoalParams, trav: &[f32], request: &[f32], goal: &mut [f3
             let Some(s) = candidate else {
                 continue;
             };
-            if s > score {
+            if s > any_score {
+                any_score = s;
+                any_index = i as u32;
+            }
+            if s > score && (!on_floor || reached(i)) {
                 score = s;
                 index = i as u32;
             }
         }
         *slot = (score, index);
+        *any_slot = (any_score, any_index);
     }
     let mut s = wg / 2;
     while s > 0 {
         for lid in 0..s {
-            let (other, oi) = best[lid + s];
-            if other > best[lid].0 || (other == best[lid].0 && oi < best[lid].1) {
-                best[lid] = (other, oi);
+            for lanes in [&mut best, &mut any] {
+                let (other, oi) = lanes[lid + s];
+                if other > lanes[lid].0 || (other == lanes[lid].0 && oi < lanes[lid].1) {
+                    lanes[lid] = (other, oi);
+                }
             }
         }
         s /= 2;
+    }
+    if best[0].0 < 0.0 {
+        // No reached cell may be chosen: any cell may.
+        best[0] = any[0];
     }
     let keep_hint = hinted
         && smoothed(
@@ -173,7 +250,8 @@ mod tests {
             exclude_radius: 16.0,
             distance_weight: 0.5,
             hint_sigma: 16.0,
-            _pad: [0; 2],
+            floor_threshold: 0.5,
+            floor_seed_radius: 4,
         };
         let request = |r: GoalRequest| r.to_floats();
         let none = request(GoalRequest::new([31.5, 63.0], 2.0));
@@ -232,5 +310,53 @@ mod tests {
         let none = GoalRequest::new([31.5, 63.0], 2.0).to_floats();
         select_goal(&p, &t, &none, &mut goal);
         assert_eq!(goal[3], 0.0);
+    }
+
+    /// The floor ends in a wall at row 40; a patch of floor-like texture (T = 1) on the
+    /// wall, far ahead (rows 8-15), scores higher than the floor by distance. The goal the
+    /// planner chooses must lie on the floor the robot stands on; with the rule off, without
+    /// floor at the start or with no floor cell far enough ahead, the patch (the old rule).
+    #[test]
+    fn a_chosen_goal_lies_on_the_robots_floor_not_on_a_patch_beyond_a_wall() {
+        let (w, h) = (64usize, 64usize);
+        let patch = |x: usize, y: usize| (20..27).contains(&x) && (8..16).contains(&y);
+        let map = |floor_from: usize, start_blocked: bool| -> Vec<f32> {
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w, i / w);
+                    let near_start = y >= 58 && (26..38).contains(&x);
+                    if patch(x, y) || (y >= floor_from && !(start_blocked && near_start)) {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        };
+        let p = crate::pipeline::goal_params(w);
+        let none = GoalRequest::new([31.5, 63.0], 2.0).to_floats();
+        let choose = |p: &GoalParams, t: &[f32]| {
+            let mut goal = [0.0f32; 4];
+            select_goal(p, t, &none, &mut goal);
+            goal
+        };
+        let goal = choose(&p, &map(40, false));
+        assert!(goal[1] >= 40.0 && goal[3] == 0.0, "goal {goal:?} is not on the floor");
+        let off = GoalParams {
+            floor_threshold: 0.0,
+            ..p
+        };
+        let in_patch = |g: [f32; 4]| patch(g[0] as usize, g[1] as usize);
+        assert!(in_patch(choose(&off, &map(40, false))), "the rule off");
+        assert!(in_patch(choose(&p, &map(40, true))), "no floor at the start");
+        assert!(in_patch(choose(&p, &map(50, false))), "no reached cell far enough ahead");
+        // A caller's hint is not restricted (the navigator's goal behind a wall).
+        let hint = GoalRequest {
+            hint: Some([23.0, 12.0]),
+            ..GoalRequest::new([31.5, 63.0], 2.0)
+        };
+        let mut goal = [0.0f32; 4];
+        select_goal(&p, &map(40, false), &hint.to_floats(), &mut goal);
+        assert_eq!(goal, [23.0, 12.0, 0.0, 1.0]);
     }
 }

@@ -670,7 +670,12 @@ pub fn sampler_params(
     })
 }
 
+/// Most cells a map may have for the goal selection (its reached-floor bit set, one
+/// workgroup's memory on the GPU).
+pub const MAX_GOAL_CELLS: usize = 128 * 128;
+
 /// Shape checks shared by the planning kernels.
+
 pub fn planning_check(
     trav: &[usize],
     request: &[usize],
@@ -690,6 +695,16 @@ pub fn planning_check(
         return Err(Error::InvalidValue {
             what: "goal parameters".into(),
             detail: format!("{p:?}"),
+        });
+    }
+    if p.width as usize * p.height as usize > MAX_GOAL_CELLS {
+        return Err(Error::InvalidValue {
+            what: "traversability map size".into(),
+            detail: format!(
+                "{} x {} cells: goal selection takes maps of at most {MAX_GOAL_CELLS} cells \
+                 (128 x 128); set the student's map_size to 128 or less",
+                p.width, p.height
+            ),
         });
     }
     Ok(())
