@@ -675,7 +675,6 @@ pub fn sampler_params(
 pub const MAX_GOAL_CELLS: usize = 128 * 128;
 
 /// Shape checks shared by the planning kernels.
-
 pub fn planning_check(
     trav: &[usize],
     request: &[usize],
