@@ -708,3 +708,20 @@ pub fn planning_check(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A map past the goal selection's bit set is an error that says what to change.
+    #[test]
+    fn a_map_too_large_for_the_goal_selection_is_an_error_naming_map_size() {
+        let p = |side: usize| crate::pipeline::goal_params(side);
+        let check = |side: usize| {
+            planning_check(&[1, 1, side, side], &[GOAL_REQUEST_FLOATS], None, &p(side))
+        };
+        assert!(check(128).is_ok());
+        let e = check(129).unwrap_err().to_string();
+        assert!(e.contains("map_size") && e.contains("129 x 129"), "{e}");
+    }
+}
