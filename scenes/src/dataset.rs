@@ -27,6 +27,7 @@ use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
+use crate::appearance::{expose_unseen, restyle_unseen, Appearance};
 use crate::embodiment::{Embodiment, EMBODIMENTS};
 use crate::generate::generate;
 use crate::render::{intrinsics_for, render};
@@ -57,6 +58,10 @@ pub struct DatasetOptions {
     /// ([`Embodiment::sample_roaming_pose`]) instead of standing near the start; 0 (the
     /// default) draws every frame as datasets before this option did, byte for byte.
     pub roam_fraction: f32,
+    /// The frames' look ([`Appearance::Unseen`]: the same scenes, poses, teacher maps and
+    /// trajectories as the training look's dataset of this seed, restyled; a look of its
+    /// own random stream, so the pairing holds frame for frame).
+    pub appearance: Appearance,
 }
 
 impl DatasetOptions {
@@ -74,6 +79,7 @@ impl DatasetOptions {
             supervision: SupervisionOptions::default(),
             tables: TeacherTables::builtin(),
             roam_fraction: 0.0,
+            appearance: Appearance::Training,
         }
     }
 
@@ -127,6 +133,8 @@ impl DatasetOptions {
 
 /// Frames redrawn at most this many times when a frame has no distant traversable goal.
 const FRAME_ATTEMPTS: usize = 50;
+/// Mixed into the dataset seed for the unseen look's own random stream.
+const UNSEEN_LOOK_SEED: u64 = 0x5EE1_0C0C_A11E_0001;
 
 /// Generates sample `index` of a dataset.
 pub fn generate_sample(index: usize, o: &DatasetOptions) -> Result<Sample, Error> {
@@ -138,7 +146,15 @@ pub fn generate_sample(index: usize, o: &DatasetOptions) -> Result<Sample, Error
     let mut rejected_paths = 0;
     for frame_attempt in 0..FRAME_ATTEMPTS {
         let kind = o.kinds[rng.random_range(0..o.kinds.len())];
-        let scene = generate(kind, rng.random());
+        let mut scene = generate(kind, rng.random());
+        let mut look = (o.appearance == Appearance::Unseen).then(|| {
+            let mut look = ChaCha8Rng::seed_from_u64(o.seed ^ UNSEEN_LOOK_SEED);
+            look.set_stream((index * FRAME_ATTEMPTS + frame_attempt) as u64);
+            look
+        });
+        if let Some(look) = &mut look {
+            restyle_unseen(&mut scene, look);
+        }
         // No draw for the choice at fraction 0: older datasets keep their bytes.
         let roams = o.roam_fraction > 0.0 && rng.random::<f32>() < o.roam_fraction;
         let state = if roams {
@@ -146,7 +162,10 @@ pub fn generate_sample(index: usize, o: &DatasetOptions) -> Result<Sample, Error
         } else {
             e.sample_pose(&scene, &mut rng)
         };
-        let r = render(&scene, &state, &k);
+        let mut r = render(&scene, &state, &k);
+        if let Some(look) = &mut look {
+            expose_unseen(&mut r.rgb, look);
+        }
         let teacher = teacher_map(&r, &scene, e, state[2], table, o.map_size);
         let sup = supervise(
             &teacher,
@@ -205,7 +224,15 @@ pub struct Manifest {
     /// [`DatasetOptions::roam_fraction`] (0 in manifests written before it existed).
     #[serde(default)]
     pub roam_fraction: f32,
+    /// [`DatasetOptions::appearance`]'s name (`training` in manifests written before it
+    /// existed).
+    #[serde(default = "training_look")]
+    pub appearance: String,
     pub seconds: f64,
+}
+
+fn training_look() -> String {
+    Appearance::Training.name().to_string()
 }
 
 fn view<'a>(dtype: Dtype, shape: Vec<usize>, bytes: &'a [u8]) -> Result<TensorView<'a>, Error> {
@@ -382,6 +409,7 @@ fn write_samples(
         rejected_frames,
         per_embodiment,
         roam_fraction: o.roam_fraction,
+        appearance: o.appearance.name().to_string(),
         seconds: started.elapsed().as_secs_f64(),
     };
     let text = serde_json::to_string_pretty(&manifest).expect("manifest serialises");

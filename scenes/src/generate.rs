@@ -31,7 +31,7 @@ struct Builder {
 }
 
 /// HSV to linear RGB.
-fn hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
+pub(crate) fn hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
     let c = v * s;
     let x = c * (1.0 - ((h * 6.0) % 2.0 - 1.0).abs());
     let (r, g, b) = match (h * 6.0) as u32 {

@@ -3,6 +3,7 @@
 //! synthetic trajectory supervision and datasets. A tool crate: the engine does not depend
 //! on it.
 
+pub mod appearance;
 pub mod dataset;
 pub mod embodiment;
 pub mod generate;

@@ -208,6 +208,35 @@ fn texture(m: &Material, uv: Vec2) -> f32 {
                 0.12
             }
         }
+        Pattern::Tiles => {
+            let (fx, fy) = (q.x - q.x.floor(), q.y - q.y.floor());
+            if fx < 0.06 || fy < 0.06 {
+                0.45
+            } else {
+                1.0
+            }
+        }
+        Pattern::Dots => {
+            let c = q - q.floor() - Vec2::splat(0.5);
+            if c.length() < 0.28 {
+                0.6
+            } else {
+                1.0
+            }
+        }
+        Pattern::Marble => {
+            let vein = (std::f32::consts::TAU
+                * (q.x + 2.0 * value_noise(m.seed.wrapping_add(3), q * 0.7)))
+            .sin();
+            0.7 + 0.3 * vein
+        }
+        Pattern::Diagonal => {
+            if ((q.x - q.y).floor() as i64) & 1 == 0 {
+                1.0
+            } else {
+                0.75
+            }
+        }
     };
     let fine = value_noise(m.seed, uv * 12.0) - 0.5;
     let coarse = value_noise(m.seed.wrapping_add(1), uv * 2.0) - 0.5;

@@ -114,6 +114,14 @@ pub enum Pattern {
     Blotches,
     /// Painted keep-out zones: high-contrast diagonal stripes.
     HazardStripes,
+    /// Square tiles with dark grout lines (the unseen look only, `appearance`).
+    Tiles,
+    /// Dots on a plain ground (the unseen look only).
+    Dots,
+    /// Wavy veins (the unseen look only).
+    Marble,
+    /// Low-contrast diagonal boards (the unseen look only).
+    Diagonal,
 }
 
 /// Surface appearance: albedo (linear RGB in [0, 1]) modulated by a pattern of period

@@ -13,12 +13,12 @@ pub(crate) struct DatasetArgs {
     count: Option<usize>,
     /// Real frames with external teacher maps instead of generated scenes: a JSON Lines
     /// file, one {"image", "teacher", "state", "embodiment", optional "depth"} per line.
-    #[arg(long, conflicts_with_all = ["embodiment", "count", "kinds"])]
+    #[arg(long, conflicts_with_all = ["embodiment", "count", "kinds", "appearance"])]
     from_list: Option<PathBuf>,
     /// A robot's recording instead of generated scenes: a rosbag2 MCAP bag (its folder or
     /// one .mcap file) with colour, depth aligned to it, camera info, odometry and
     /// /tf_static on the ROS 2 node's topics (docs/training.md).
-    #[arg(long, conflicts_with_all = ["count", "kinds", "from_list", "roam_fraction", "paths_per_frame"])]
+    #[arg(long, conflicts_with_all = ["count", "kinds", "from_list", "roam_fraction", "paths_per_frame", "appearance"])]
     from_bag: Option<PathBuf>,
     /// With --from-bag: a node parameter as `--ros-args -p` takes it, NAME:=VALUE
     /// (image_topic, depth_topic, camera_info_topic, odom_topic, tf_static_topic,
@@ -57,6 +57,12 @@ pub(crate) struct DatasetArgs {
     /// the start looking down the room.
     #[arg(long, default_value_t = 0.0)]
     roam_fraction: f32,
+    /// The frames' look: `training` (the generators' materials and light) or `unseen`
+    /// (the same scenes, poses and maps as `training` of this seed, restyled with patterns,
+    /// colours, light and camera exposure no training scene has: a held-out set for how
+    /// far the learned map carries; docs/training.md).
+    #[arg(long, default_value = "training")]
+    appearance: String,
     #[arg(long)]
     out: PathBuf,
 }
@@ -89,6 +95,8 @@ pub(crate) fn run(a: &DatasetArgs) -> Result<()> {
     o.paths_per_frame = a.paths_per_frame;
     o.shard_size = a.shard_size;
     o.roam_fraction = a.roam_fraction;
+    o.appearance = embodied_diffusion_scenes::appearance::Appearance::parse(&a.appearance)
+        .map_err(|e| CliError::Input(e.to_string()))?;
     if !a.kinds.is_empty() {
         o.kinds = a
             .kinds
