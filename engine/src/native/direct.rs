@@ -42,7 +42,6 @@ pub fn applies(p: &Conv2dParams) -> bool {
         && p.kernel_w <= 7
         && p.in_channels <= MAX_CHANNELS
         && p.out_channels <= MAX_CHANNELS
-        && p.out_channels >= 1
 }
 
 /// The padded input's row width and rows per plane.
