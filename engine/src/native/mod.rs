@@ -105,6 +105,9 @@ pub struct NativeGraph {
     /// Winograd-transformed copies of constant conv weights, by the weight's storage and
     /// (out, in) channels: made once per graph however many ops (denoising steps) use them.
     winograd_weights: std::collections::HashMap<(usize, u32, u32), NativeTensor>,
+    /// Transposed copies of constant matmul weights read as B^T (linear layers' [out, in]),
+    /// by storage, (k, n): made once per graph, like the Winograd weights.
+    transposed_weights: std::collections::HashMap<(usize, u32, u32), NativeTensor>,
 }
 
 impl NativeGraph {
@@ -116,6 +119,7 @@ impl NativeGraph {
             outputs: Vec::new(),
             scratch: ScratchSize::NONE,
             winograd_weights: Default::default(),
+            transposed_weights: Default::default(),
         }
     }
 
@@ -211,6 +215,42 @@ impl NativeGraph {
         let label = format!("{} (winograd)", self.storages[w.storage].label);
         let t = self.new_storage(&label, &[u.len()], StorageKind::Constant(Arc::new(u)));
         self.winograd_weights.insert(key, t.clone());
+        Some(t)
+    }
+
+    /// B^T of a constant, unbatched matmul weight as a row-major [k, n] copy (made on first
+    /// use, then shared by every op that reads it), so that the GEMM reads B in place
+    /// instead of packing its transpose in every tile: with the network's 64-128-deep
+    /// products the packing cost as much as the products. The GEMM sums the same products in
+    /// the same order either way: the bits do not change. `None` where B is computed at run
+    /// time, batched, or not transposed.
+    fn transposed_weight(
+        &mut self,
+        b: &NativeTensor,
+        p: &ops::MatmulParams,
+        trans_b: bool,
+    ) -> Option<NativeTensor> {
+        if !trans_b || p.b_batch_stride != 0 {
+            return None;
+        }
+        let (k, n, ldb) = (p.k as usize, p.n as usize, p.ldb as usize);
+        let key = (b.storage, p.k, p.n);
+        if let Some(t) = self.transposed_weights.get(&key) {
+            return Some(t.clone());
+        }
+        let StorageKind::Constant(data) = &self.storages[b.storage].kind else {
+            return None;
+        };
+        // op(B)[kk][j] = data[j * ldb + kk].
+        let mut t = vec![0.0f32; k * n];
+        for (j, row) in data.chunks(ldb).take(n).enumerate() {
+            for (kk, v) in row[..k].iter().enumerate() {
+                t[kk * n + j] = *v;
+            }
+        }
+        let label = format!("{} (transposed)", self.storages[b.storage].label);
+        let t = self.new_storage(&label, &[k, n], StorageKind::Constant(Arc::new(t)));
+        self.transposed_weights.insert(key, t.clone());
         Some(t)
     }
 
@@ -546,11 +586,17 @@ impl Backend for NativeGraph {
             opt_shape(d.residual),
             opt_shape(d.scale),
         )?;
+        let (mut p, mut trans_b) = (p, d.trans_b);
+        let transposed = self.transposed_weight(b, &p, trans_b);
+        if transposed.is_some() {
+            (p.ldb, trans_b) = (p.n, false);
+        }
+        let b = transposed.as_ref().unwrap_or(b);
         let mut inputs = vec![a, b];
         let bias = push_opt(&mut inputs, d.bias);
         let scale = push_opt(&mut inputs, d.scale);
         let residual = push_opt(&mut inputs, d.residual);
-        let (ta, tb, rb, act) = (d.trans_a, d.trans_b, d.row_bias, d.act);
+        let (ta, tb, rb, act) = (d.trans_a, trans_b, d.row_bias, d.act);
         Ok(self.record1(
             "matmul",
             &inputs,
@@ -937,5 +983,57 @@ impl Backend for NativeGraph {
                 sampler::scheduler_step(&p, i[0], i[1], source, table, y)
             },
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{thread_pool, NativeGraph, NativeOptions};
+    use crate::ops::{Activation, Backend, MatmulDesc};
+
+    /// A constant weight read as B^T (a linear layer's [out, in]) is stored transposed once,
+    /// replacing its plain copy, and gives the run-time weight's bits (the GEMM sums the
+    /// same products in the same order, packed or in place).
+    #[test]
+    fn a_constant_transposed_weight_is_stored_once_and_keeps_the_bits() {
+        let pool = thread_pool(&NativeOptions { threads: 2 }).unwrap();
+        let (m, k, n) = (130, 72, 300);
+        let a: Vec<f32> = (0..m * k).map(|i| (i * 7919 % 1013) as f32 / 506.0 - 1.0).collect();
+        let w: Vec<f32> = (0..n * k).map(|i| (i * 104_729 % 997) as f32 / 498.0 - 1.0).collect();
+        let bias: Vec<f32> = (0..n).map(|i| i as f32 * 0.01).collect();
+        let run = |constant: bool| {
+            let mut g = NativeGraph::new(&pool);
+            let x = g.input("x", &[m, k]);
+            let wt = if constant {
+                g.constant("w", &w, &[n, k]).unwrap()
+            } else {
+                g.input("w", &[n, k])
+            };
+            let b = g.constant("b", &bias, &[n]).unwrap();
+            let desc = || MatmulDesc {
+                trans_b: true,
+                bias: Some(&b),
+                act: Activation::Gelu,
+                ..Default::default()
+            };
+            let y = g.matmul(&x, &wt, desc()).unwrap();
+            let y2 = g.matmul(&x, &wt, desc()).unwrap();
+            g.output(&y).unwrap();
+            g.output(&y2).unwrap();
+            let mut plan = g.build().unwrap();
+            plan.write(&x, &a).unwrap();
+            if !constant {
+                plan.write(&wt, &w).unwrap();
+            }
+            plan.run();
+            (plan.outputs(), plan.stats().constant_bytes)
+        };
+        let ((got, bytes), (want, plain_bytes)) = (run(true), run(false));
+        assert_eq!(bytes, ((n * k + n) * 4) as u64, "one transposed copy, no plain one");
+        assert_eq!(plain_bytes, (n * 4) as u64);
+        for (g, w) in got.iter().zip(&want) {
+            let differ = g.iter().zip(w).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+            assert_eq!(differ, 0, "{differ} of {} outputs differ", g.len());
+        }
     }
 }
