@@ -11,7 +11,7 @@
 use rand::Rng;
 
 use crate::generate::hsv;
-use crate::scene::{Class, Material, Pattern, Scene};
+use crate::scene::{Class, Light, Material, Pattern, Scene};
 use crate::Error;
 
 /// Which look a dataset's frames have.
@@ -56,19 +56,12 @@ pub const UNSEEN_PATTERNS: [Pattern; 4] = [
 /// Re-draws every material but the floor hazards' (whose look is what tells them apart)
 /// and the light.
 pub fn restyle_unseen(scene: &mut Scene, rng: &mut impl Rng) {
-    let hazard: Vec<usize> = scene
-        .solids
-        .iter()
-        .filter(|s| s.class == Class::Hazard)
-        .map(|s| s.material)
-        .collect();
+    let materials_of = |class: Class| -> Vec<usize> {
+        let solids = scene.solids.iter().filter(|s| s.class == class);
+        solids.map(|s| s.material).collect()
+    };
+    let (hazard, rug) = (materials_of(Class::Hazard), materials_of(Class::Rug));
     let floor = scene.room.floor_material;
-    let rug: Vec<usize> = scene
-        .solids
-        .iter()
-        .filter(|s| s.class == Class::Rug)
-        .map(|s| s.material)
-        .collect();
     for (i, m) in scene.materials.iter_mut().enumerate() {
         if hazard.contains(&i) {
             continue;
@@ -102,13 +95,12 @@ pub fn restyle_unseen(scene: &mut Scene, rng: &mut impl Rng) {
     }
     let azimuth = rng.random_range(0.0..std::f32::consts::TAU);
     let elevation = rng.random_range(0.2..0.5f32);
-    scene.light.direction = glam::Vec3::new(
-        elevation.cos() * azimuth.cos(),
-        elevation.cos() * azimuth.sin(),
-        elevation.sin(),
+    scene.light = Light::from_angles(
+        azimuth,
+        elevation,
+        rng.random_range(0.1..0.25),
+        rng.random_range(0.9..1.3),
     );
-    scene.light.ambient = rng.random_range(0.1..0.25);
-    scene.light.diffuse = rng.random_range(0.9..1.3);
 }
 
 /// The camera's response on a rendered sRGB frame: exposure gain, gamma, sensor noise.

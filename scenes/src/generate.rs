@@ -540,15 +540,12 @@ pub fn generate(kind: SceneKind, seed: u64) -> Scene {
     let r = &mut b.rng;
     let azimuth = r.random_range(0.0..std::f32::consts::TAU);
     let elevation = r.random_range(0.5..1.3f32);
-    let light = Light {
-        direction: Vec3::new(
-            elevation.cos() * azimuth.cos(),
-            elevation.cos() * azimuth.sin(),
-            elevation.sin(),
-        ),
-        ambient: r.random_range(0.3..0.6),
-        diffuse: r.random_range(0.4..0.8),
-    };
+    let light = Light::from_angles(
+        azimuth,
+        elevation,
+        r.random_range(0.3..0.6),
+        r.random_range(0.4..0.8),
+    );
     Scene {
         kind,
         seed,

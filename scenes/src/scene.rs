@@ -217,6 +217,21 @@ pub struct Light {
     pub diffuse: f32,
 }
 
+impl Light {
+    /// A light from the direction's azimuth and elevation (radians, world frame).
+    pub fn from_angles(azimuth: f32, elevation: f32, ambient: f32, diffuse: f32) -> Light {
+        Light {
+            direction: Vec3::new(
+                elevation.cos() * azimuth.cos(),
+                elevation.cos() * azimuth.sin(),
+                elevation.sin(),
+            ),
+            ambient,
+            diffuse,
+        }
+    }
+}
+
 /// Scene layouts, each with its own generator.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -18,7 +18,7 @@ use super::gemm::fma1;
 use super::gemm::{Isa, Lanes, Portable, SharedOut};
 #[cfg(target_arch = "x86_64")]
 use super::gemm::{Avx2, Avx512};
-use super::kernels::{conv_epilogue, ConvOperands, Scratch, ScratchSize};
+use super::kernels::{conv_epilogue, pad_planes, ConvOperands, Scratch, ScratchSize};
 use crate::ops::Conv2dParams;
 
 /// Most input channels and output channels the direct kernel takes; wider convolutions'
@@ -103,18 +103,7 @@ fn conv2d_on(isa: Isa, p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], sc
     scratch.with_shared(batch * ci_n * hp * wp + SLACK, |x_pad| {
         let (planes, slack) = x_pad.split_at_mut(batch * ci_n * hp * wp);
         slack.fill(0.0);
-        planes
-            .par_chunks_mut(hp * wp)
-            .zip(o.x.par_chunks(ih * iw))
-            .for_each(|(dst, src)| {
-                dst[..pad * wp].fill(0.0);
-                dst[(pad + ih) * wp..].fill(0.0);
-                for (row, s) in dst[pad * wp..].chunks_exact_mut(wp).zip(src.chunks_exact(iw)) {
-                    row[..pad].fill(0.0);
-                    row[pad..pad + iw].copy_from_slice(s);
-                    row[pad + iw..].fill(0.0);
-                }
-            });
+        pad_planes(planes, o.x, ih, iw, pad);
         let job = Job {
             x: x_pad.as_ptr(),
             w: o.weight.as_ptr(),
@@ -158,41 +147,41 @@ fn conv2d_on(isa: Isa, p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], sc
     });
 }
 
-/// The item's tiles with the widest kernel this CPU runs; one vector per tile where a row
-/// fits in one.
+/// The item's tiles with the widest kernel this CPU runs.
 unsafe fn tiles(isa: Isa, job: &Job, b: usize, cs: (usize, usize), rs: (usize, usize)) {
     match isa {
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512 => tiles_avx512(job, b, cs, rs),
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => tiles_avx2(job, b, cs, rs),
-        _ => {
-            if job.ow <= 8 {
-                item::<Portable, 4, 1>(job, b, cs, rs)
-            } else {
-                item::<Portable, 4, 2>(job, b, cs, rs)
-            }
-        }
+        _ => by_width::<Portable, 4>(job, b, cs, rs),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn tiles_avx512(job: &Job, b: usize, cs: (usize, usize), rs: (usize, usize)) {
-    if job.ow <= 16 {
-        item::<Avx512, 8, 1>(job, b, cs, rs)
-    } else {
-        item::<Avx512, 8, 2>(job, b, cs, rs)
-    }
+    by_width::<Avx512, 8>(job, b, cs, rs)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn tiles_avx2(job: &Job, b: usize, cs: (usize, usize), rs: (usize, usize)) {
-    if job.ow <= 8 {
-        item::<Avx2, 4, 1>(job, b, cs, rs)
+    by_width::<Avx2, 4>(job, b, cs, rs)
+}
+
+/// [`item`] with two vectors per tile, or one where a row fits in one.
+#[inline(always)]
+unsafe fn by_width<V: Lanes, const MR: usize>(
+    job: &Job,
+    b: usize,
+    cs: (usize, usize),
+    rs: (usize, usize),
+) {
+    if job.ow <= V::LANES {
+        item::<V, MR, 1>(job, b, cs, rs)
     } else {
-        item::<Avx2, 4, 2>(job, b, cs, rs)
+        item::<V, MR, 2>(job, b, cs, rs)
     }
 }
 

@@ -366,6 +366,27 @@ pub fn conv2d(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], scratch: &S
     });
 }
 
+/// Copies each `ih` x `iw` plane of `x` into `padded` with `pad` zeros on every side (planes
+/// of (ih + 2 pad) x (iw + 2 pad), one after another), planes in parallel.
+pub(super) fn pad_planes(padded: &mut [f32], x: &[f32], ih: usize, iw: usize, pad: usize) {
+    let (hp, wp) = (ih + 2 * pad, iw + 2 * pad);
+    padded
+        .par_chunks_mut(hp * wp)
+        .zip(x.par_chunks(ih * iw))
+        .for_each(|(dst, src)| {
+            dst[..pad * wp].fill(0.0);
+            dst[(pad + ih) * wp..].fill(0.0);
+            for (row, s) in dst[pad * wp..(pad + ih) * wp]
+                .chunks_exact_mut(wp)
+                .zip(src.chunks_exact(iw))
+            {
+                row[..pad].fill(0.0);
+                row[pad..pad + iw].copy_from_slice(s);
+                row[pad + iw..].fill(0.0);
+            }
+        });
+}
+
 /// Stride-1 convolution as kh * kw GEMMs per tile of output rows: W[:, :, ky, kx] (Cout x Cin,
 /// a strided view of the weight) times the padded input shifted by (ky, kx) (Cin x pixels,
 /// a strided view), accumulated over the taps in a tile of padded width whose valid columns
@@ -388,21 +409,7 @@ fn conv2d_shifted_taps(p: &Conv2dParams, o: &ConvOperands<'_>, y: &mut [f32], sc
     let row_tiles = oh.div_ceil(tile_rows);
     let out = SharedOut::new(y);
     scratch.with_shared(batch * ci_n * hp * wp, |padded| {
-        padded
-            .par_chunks_mut(hp * wp)
-            .zip(x.par_chunks(ih * iw))
-            .for_each(|(dst, src)| {
-                dst[..pad * wp].fill(0.0);
-                dst[(pad + ih) * wp..].fill(0.0);
-                for (row, s) in dst[pad * wp..(pad + ih) * wp]
-                    .chunks_exact_mut(wp)
-                    .zip(src.chunks_exact(iw))
-                {
-                    row[..pad].fill(0.0);
-                    row[pad..pad + iw].copy_from_slice(s);
-                    row[pad + iw..].fill(0.0);
-                }
-            });
+        pad_planes(padded, x, ih, iw, pad);
         let padded: &[f32] = padded;
         (0..batch * row_tiles).into_par_iter().for_each(|t| {
             let (b, r0) = (t / row_tiles, t % row_tiles * tile_rows);

@@ -102,12 +102,10 @@ pub struct NativeGraph {
     ops: Vec<OpRecord>,
     outputs: Vec<usize>,
     scratch: ScratchSize,
-    /// Winograd-transformed copies of constant conv weights, by the weight's storage and
-    /// (out, in) channels: made once per graph however many ops (denoising steps) use them.
-    winograd_weights: std::collections::HashMap<(usize, u32, u32), NativeTensor>,
-    /// Transposed copies of constant matmul weights read as B^T (linear layers' [out, in]),
-    /// by storage, (k, n): made once per graph, like the Winograd weights.
-    transposed_weights: std::collections::HashMap<(usize, u32, u32), NativeTensor>,
+    /// Constants derived from constant weights (Winograd-transformed conv weights,
+    /// transposed matmul weights), by (what, the weight's storage, its two dimensions): made
+    /// once per graph however many ops (denoising steps) use them.
+    derived: std::collections::HashMap<(&'static str, usize, u32, u32), NativeTensor>,
 }
 
 impl NativeGraph {
@@ -118,8 +116,7 @@ impl NativeGraph {
             ops: Vec::new(),
             outputs: Vec::new(),
             scratch: ScratchSize::NONE,
-            winograd_weights: Default::default(),
-            transposed_weights: Default::default(),
+            derived: Default::default(),
         }
     }
 
@@ -200,30 +197,46 @@ impl NativeGraph {
         .remove(0)
     }
 
-    /// The Winograd transform of weight `w` when it is a constant (made on first use, then
-    /// shared by every op of the graph that reads `w`); `None` for a weight computed at run
-    /// time, which keeps the direct methods.
-    fn winograd_weight(&mut self, w: &NativeTensor, p: &ops::Conv2dParams) -> Option<NativeTensor> {
-        let key = (w.storage, p.out_channels, p.in_channels);
-        if let Some(t) = self.winograd_weights.get(&key) {
+    /// `make(data)` of constant weight `w`, as a constant of `shape`, labelled `what` (made on
+    /// first use, then shared by every op that reads `w` with the same `dims`); `None` for a
+    /// weight computed at run time. An unread plain copy leaves the plan at build.
+    fn derived_constant(
+        &mut self,
+        what: &'static str,
+        w: &NativeTensor,
+        dims: (u32, u32),
+        make: impl FnOnce(&[f32]) -> (Vec<f32>, Vec<usize>),
+    ) -> Option<NativeTensor> {
+        let key = (what, w.storage, dims.0, dims.1);
+        if let Some(t) = self.derived.get(&key) {
             return Some(t.clone());
         }
         let StorageKind::Constant(data) = &self.storages[w.storage].kind else {
             return None;
         };
-        let u = winograd::transform_weight(data, p.out_channels as usize, p.in_channels as usize);
-        let label = format!("{} (winograd)", self.storages[w.storage].label);
-        let t = self.new_storage(&label, &[u.len()], StorageKind::Constant(Arc::new(u)));
-        self.winograd_weights.insert(key, t.clone());
+        let (values, shape) = make(data);
+        let label = format!("{} ({what})", self.storages[w.storage].label);
+        let t = self.new_storage(&label, &shape, StorageKind::Constant(Arc::new(values)));
+        self.derived.insert(key, t.clone());
         Some(t)
     }
 
-    /// B^T of a constant, unbatched matmul weight as a row-major [k, n] copy (made on first
-    /// use, then shared by every op that reads it), so that the GEMM reads B in place
-    /// instead of packing its transpose in every tile: with the network's 64-128-deep
-    /// products the packing cost as much as the products. The GEMM sums the same products in
-    /// the same order either way: the bits do not change. `None` where B is computed at run
-    /// time, batched, or not transposed.
+    /// The Winograd transform of weight `w` when it is a constant; `None` for a weight
+    /// computed at run time, which keeps the direct methods.
+    fn winograd_weight(&mut self, w: &NativeTensor, p: &ops::Conv2dParams) -> Option<NativeTensor> {
+        let (co, ci) = (p.out_channels, p.in_channels);
+        self.derived_constant("winograd", w, (co, ci), |data| {
+            let u = winograd::transform_weight(data, co as usize, ci as usize);
+            let len = u.len();
+            (u, vec![len])
+        })
+    }
+
+    /// B^T of a constant, unbatched matmul weight as a row-major [k, n] copy, so that the
+    /// GEMM reads B in place instead of packing its transpose in every tile: with the
+    /// network's 64-128-deep products the packing cost as much as the products. The GEMM
+    /// sums the same products in the same order either way: the bits do not change. `None`
+    /// where B is computed at run time, batched, or not transposed.
     fn transposed_weight(
         &mut self,
         b: &NativeTensor,
@@ -234,24 +247,16 @@ impl NativeGraph {
             return None;
         }
         let (k, n, ldb) = (p.k as usize, p.n as usize, p.ldb as usize);
-        let key = (b.storage, p.k, p.n);
-        if let Some(t) = self.transposed_weights.get(&key) {
-            return Some(t.clone());
-        }
-        let StorageKind::Constant(data) = &self.storages[b.storage].kind else {
-            return None;
-        };
-        // op(B)[kk][j] = data[j * ldb + kk].
-        let mut t = vec![0.0f32; k * n];
-        for (j, row) in data.chunks(ldb).take(n).enumerate() {
-            for (kk, v) in row[..k].iter().enumerate() {
-                t[kk * n + j] = *v;
+        self.derived_constant("transposed", b, (p.k, p.n), |data| {
+            // op(B)[kk][j] = data[j * ldb + kk].
+            let mut t = vec![0.0f32; k * n];
+            for (j, row) in data.chunks(ldb).take(n).enumerate() {
+                for (kk, v) in row[..k].iter().enumerate() {
+                    t[kk * n + j] = *v;
+                }
             }
-        }
-        let label = format!("{} (transposed)", self.storages[b.storage].label);
-        let t = self.new_storage(&label, &[k, n], StorageKind::Constant(Arc::new(t)));
-        self.transposed_weights.insert(key, t.clone());
-        Some(t)
+            (t, vec![k, n])
+        })
     }
 
     /// Plans memory and returns the executable plan.
