@@ -203,29 +203,60 @@ fn infer_rejects_bad_arguments_with_a_message() {
 /// them is selected.
 #[test]
 fn the_main_job_on_the_default_weights_draws_paths_into_the_passage() {
-    main_job("gpu", 2, 5);
+    main_job("weights/default.safetensors", "gpu", 2, Some(5));
 }
 
 /// README's main job as written (the method's K = 4 x 20 steps), on the native CPU backend
 /// that `auto` picks on a machine without a GPU.
 #[test]
 fn the_main_job_at_the_methods_defaults_on_the_native_cpu_backend() {
-    main_job("cpu", 4, 20);
+    main_job("weights/default.safetensors", "cpu", 4, Some(20));
 }
 
-fn main_job(backend: &str, candidates: usize, steps: usize) {
+/// README's fast setting: the distilled weights sample in their own 4 steps when --steps
+/// is not given, and their paths still end in the passage.
+#[test]
+fn the_fast_setting_samples_in_the_distilled_weights_own_four_steps() {
+    main_job("weights/fast.safetensors", "cpu", 4, None);
+    // Another count works but says it is outside what the weights were made for.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = std::env::temp_dir().join(format!("ed-fast-steps-{}", std::process::id()));
+    let run = bin()
+        .current_dir(&root)
+        .args([
+            "infer",
+            "--weights",
+            "weights/fast.safetensors",
+            "--backend",
+            "cpu",
+        ])
+        .args([
+            "--image",
+            "examples/gate_ugv.png",
+            "--state",
+            "0,0,0.3,0,0,0",
+        ])
+        .args(["--candidates", "1", "--steps", "2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("distilled to sample in 4 DDIM steps; 2 steps"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// `steps`: None leaves --steps out (the weights' own count: 20, or a distilled file's).
+fn main_job(weights: &str, backend: &str, candidates: usize, steps: Option<usize>) {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let out = std::env::temp_dir().join(format!("ed-main-job-{backend}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let status = bin()
         .current_dir(&root)
-        .args([
-            "infer",
-            "--weights",
-            "weights/default.safetensors",
-            "--backend",
-            backend,
-        ])
+        .args(["infer", "--weights", weights, "--backend", backend])
         .args([
             "--image",
             "examples/gate_ugv.png",
@@ -239,14 +270,13 @@ fn main_job(backend: &str, candidates: usize, steps: usize) {
             "--embodiment",
             "ugv",
         ])
-        .args([
-            "--goal",
-            "19,29",
-            "--candidates",
-            &candidates.to_string(),
-            "--steps",
-            &steps.to_string(),
-        ])
+        .args(["--goal", "19,29", "--candidates", &candidates.to_string()])
+        .args(
+            steps
+                .map(|n| ["--steps".to_string(), n.to_string()])
+                .into_iter()
+                .flatten(),
+        )
         .arg("--out")
         .arg(&out)
         .output()
@@ -266,9 +296,20 @@ fn main_job(backend: &str, candidates: usize, steps: usize) {
             }),
         "the backend and why: {stderr}"
     );
+    assert!(
+        !stderr.contains("distilled"),
+        "no step-count warning: {stderr}"
+    );
     let doc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("prediction.json")).unwrap())
             .unwrap();
+    let own_steps = if weights.contains("fast") { 4 } else { 20 };
+    assert_eq!(
+        doc["options"]["steps"],
+        steps.unwrap_or(own_steps),
+        "{}",
+        doc["options"]
+    );
     let paths = doc["waypoints_map"].as_array().unwrap();
     assert_eq!(paths.len(), candidates);
     for (k, p) in paths.iter().enumerate() {

@@ -59,6 +59,10 @@ class Engine:
     @property
     def map_size(self) -> int:
         """Side of the square maps (64 for the shipped model)."""
+    @property
+    def default_steps(self) -> int:
+        """DDIM steps when none are given: the count distilled weights were made for
+        (``weights/fast.safetensors``: 4), else 20."""
     def infer(
         self,
         rgb: Image,
@@ -66,7 +70,7 @@ class Engine:
         embodiment: str,
         goal: Optional[Cell] = None,
         candidates: int = 4,
-        steps: int = 20,
+        steps: Optional[int] = None,
         seed: int = 0,
         *,
         sampler: str = "ddim",
@@ -83,7 +87,8 @@ class Engine:
         fourth channel is ignored. ``pose``: the camera's [x, y, z, roll, pitch, yaw].
         ``goal``: a map cell (None: chosen from the traversability map); ``goal_hint``: a
         cell to head for where the map finds it traversable. ``candidates`` K and
-        ``steps`` N: the method's K = 4 x 20 DDIM steps by default. ``sampler``:
+        ``steps`` N: K = 4 and ``default_steps`` (the method's 20; a distilled file's own
+        count) by default. ``sampler``:
         ``"ddim"``, ``"ddim:<eta>"`` or ``"ddpm"``. ``timeout_s``: raise ``TimeoutError``
         when it takes longer (it stays in flight; the next call waits for it).
         """

@@ -71,6 +71,7 @@ pub struct PyEngine {
     warning: Option<String>,
     embodiments: Vec<String>,
     map_size: usize,
+    pub(crate) default_steps: usize,
 }
 
 #[pymethods]
@@ -102,6 +103,7 @@ impl PyEngine {
             selection: engine.selection.clone(),
             warning: engine.warning.clone(),
             map_size: config.student.map_size,
+            default_steps: config.default_steps(),
             embodiments,
             state: Mutex::new(EngineState {
                 engine,
@@ -140,13 +142,20 @@ impl PyEngine {
         self.map_size
     }
 
+    /// The DDIM step count used when none is given: the count distilled weights were made
+    /// for (`weights/fast.safetensors`: 4), else 20.
+    #[getter]
+    fn default_steps(&self) -> usize {
+        self.default_steps
+    }
+
     /// One inference on one frame. `rgb`: uint8 (H, W, 3) or (H, W, 4), read in place
     /// (rows may be padded); `pixel_format`: "rgb" or "bgr". `pose`: the camera's
     /// [x, y, z, roll, pitch, yaw]. `goal`: a map cell (None: chosen from the map);
     /// `goal_hint`: a cell to head for where traversable. `candidates` K x `steps` N of
-    /// `sampler` ("ddim", "ddim:<eta>", "ddpm"). `timeout_s`: raise TimeoutError past it
+    /// `sampler` ("ddim", "ddim:<eta>", "ddpm"; `steps` None: `default_steps`). `timeout_s`: raise TimeoutError past it
     /// (the inference stays in flight; the next call waits for it). Releases the GIL.
-    #[pyo3(signature = (rgb, pose, embodiment, goal=None, candidates=4, steps=20, seed=0, *,
+    #[pyo3(signature = (rgb, pose, embodiment, goal=None, candidates=4, steps=None, seed=0, *,
                         sampler="ddim", pixel_format="rgb", goal_hint=None, start=None,
                         timeout_s=None))]
     #[allow(clippy::too_many_arguments)]
@@ -158,7 +167,7 @@ impl PyEngine {
         embodiment: &str,
         goal: Option<&Bound<'_, PyAny>>,
         candidates: usize,
-        steps: usize,
+        steps: Option<usize>,
         seed: u32,
         sampler: &str,
         pixel_format: &str,
@@ -170,7 +179,7 @@ impl PyEngine {
         let pose = pose6("pose", pose)?;
         let options = InferOptions {
             candidates,
-            steps,
+            steps: steps.unwrap_or(self.default_steps),
             sampler: SamplerKind::parse(sampler).py()?,
             seed,
             goal: goal.map(|g| cell("goal", g)).transpose()?,

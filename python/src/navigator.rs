@@ -79,7 +79,8 @@ impl PyNavigator {
         // parameters.
         let mut o = NavigatorOptions::for_embodiment(embodiment);
         o.candidates = candidates.unwrap_or(o.candidates);
-        o.steps = steps.unwrap_or(o.steps);
+        // The weights' own step count (distilled ones were made for one) unless given.
+        o.steps = steps.unwrap_or(engine.get().default_steps);
         o.seed = seed.unwrap_or(o.seed);
         o.planning_period_s = planning_period_s.unwrap_or(o.planning_period_s);
         if let Some(gap) = positive("replan_when_idle_s", replan_when_idle_s)? {

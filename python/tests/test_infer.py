@@ -108,3 +108,13 @@ def test_float_depth_plans_like_millimetres(engine, rgb, depth_mm):
     assert from_m.selected == from_mm.selected
     for a, b in zip(from_m.candidates, from_mm.candidates):
         np.testing.assert_allclose(a["waypoints"], b["waypoints"], atol=1e-5)
+
+
+def test_distilled_weights_sample_in_their_own_step_count(rgb):
+    fast = ed.Engine(str(ROOT / "weights" / "fast.safetensors"), backend="cpu")
+    assert (fast.default_steps, ed.Engine(backend="cpu").default_steps) == (4, 20)
+    own = fast.infer(rgb, POSE, "ugv", candidates=2)
+    assert np.array_equal(own.heatmaps, fast.infer(rgb, POSE, "ugv", candidates=2, steps=4).heatmaps)
+    assert not np.array_equal(own.heatmaps, fast.infer(rgb, POSE, "ugv", candidates=2, steps=2).heatmaps)
+    assert ed.Navigator(fast, "ugv").options["steps"] == 4
+    assert ed.Navigator(fast, "ugv", steps=20).options["steps"] == 20

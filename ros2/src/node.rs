@@ -108,6 +108,14 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
     )
     .map_err(|e| format!("weights {}: {e}", params.weights))?;
     log(format!("backend: {}", engine.selection));
+    if let Some(n) = engine
+        .network()
+        .config
+        .distilled_steps
+        .filter(|&n| n != params.steps)
+    {
+        log(format!("warning: parameter steps is {}; {} was distilled to sample in {n} DDIM steps (set steps:={n})", params.steps, params.weights));
+    }
     let map = engine.network().config.student.map_size;
     if !engine
         .network()

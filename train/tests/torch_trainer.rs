@@ -2,7 +2,8 @@
 //! it: one step's equivalence (train/torch/equivalence.py compares the batch, the loss
 //! terms, the gradients and the weights after one AdamW step), a two-process gloo run
 //! under torchrun whose weights file the engine loads and runs, an interrupted run resumed,
-//! and bad input named without a traceback.
+//! bad input named without a traceback, and the few-step distillation (train/torch/distill.py)
+//! writing weights the engine runs at their step count with the teacher's map.
 //!
 //! Python with torch, transformers, diffusers and safetensors: `ED_TORCH_PYTHON`, else
 //! `target/torch-venv/bin/python` (test.sh makes it).
@@ -452,5 +453,117 @@ fn bad_input_names_the_file() {
             assert!(err.contains(w), "`{w}` not in: {err}");
         }
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn distil(dir: &Path, data: &Path, teacher: &Path, out: &str, extra: &[&str]) -> Output {
+    run(Command::new(python())
+        .arg(workspace().join("train/torch/distill.py"))
+        .args(["--teacher".as_ref(), teacher.as_os_str()])
+        .args(["--data".as_ref(), data.as_os_str()])
+        .args(["--out".as_ref(), dir.join(out).as_os_str()])
+        .args([
+            "--steps",
+            "2",
+            "--batch",
+            "2",
+            "--held-out",
+            "2",
+            "--log-every",
+            "1",
+        ])
+        .args(extra)
+        .current_dir(dir))
+}
+
+/// Two distillation steps from the shipped weights: only the UNet's tensors change (the
+/// backbone and the student, so the map, are the teacher's bit for bit), the file says its
+/// step count, and the engine loads it, defaults to that count and plans with it. The
+/// script checks its DDIM step against diffusers' and its target against the step it
+/// inverts before training (a wrong target fails this test).
+#[test]
+fn distillation_writes_few_step_weights_the_engine_runs() {
+    use embodied_diffusion::{
+        BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState,
+    };
+    let dir = temp("distil");
+    let data = dataset(&dir);
+    let out = distil(
+        &dir,
+        &data,
+        &shipped(),
+        "fast",
+        &["--student-steps", "4", "--teacher-steps", "20"],
+    );
+    assert!(out.status.success(), "distill.py failed");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("teacher at 4 steps"), "{stdout}");
+    let weights = dir.join("fast/weights.safetensors");
+    let (teacher, fast) = (
+        std::fs::read(shipped()).unwrap(),
+        std::fs::read(&weights).unwrap(),
+    );
+    let (teacher, fast) = (
+        safetensors::SafeTensors::deserialize(&teacher).unwrap(),
+        safetensors::SafeTensors::deserialize(&fast).unwrap(),
+    );
+    let mut changed = 0;
+    for (name, t) in teacher.tensors() {
+        let f = fast
+            .tensor(&name)
+            .unwrap_or_else(|_| panic!("{name} missing"));
+        assert_eq!(t.shape(), f.shape(), "{name}");
+        if name.starts_with("unet.") {
+            changed += usize::from(t.data() != f.data());
+        } else {
+            assert_eq!(t.data(), f.data(), "{name}: only the UNet trains");
+        }
+    }
+    assert!(changed > 10, "{changed} UNet tensors changed");
+    let network = Network::load(&weights).unwrap();
+    assert_eq!(network.config.distilled_steps, Some(4));
+    assert_eq!(network.config.default_steps(), 4);
+    assert_eq!(
+        network.config.embodiments,
+        Network::load(shipped()).unwrap().config.embodiments
+    );
+    let options = EngineOptions {
+        backend: BackendChoice::Cpu,
+        ..Default::default()
+    };
+    let rgb: Vec<u8> = (0..112 * 112 * 3).map(|i| (i * 7 % 251) as u8).collect();
+    let state = RobotState {
+        pose: [0.0, 0.0, 0.3, 0.0, 0.1, 0.0],
+        embodiment: "ugv",
+    };
+    let o = InferOptions {
+        candidates: 2,
+        steps: network.config.default_steps(),
+        ..Default::default()
+    };
+    let frame = Frame::rgb8(112, 112, &rgb);
+    let p = Engine::load(&weights, &options)
+        .unwrap()
+        .infer(&frame, &state, &o)
+        .unwrap();
+    let q = Engine::load(shipped(), &options)
+        .unwrap()
+        .infer(&frame, &state, &o)
+        .unwrap();
+    assert_eq!(p.traversability, q.traversability, "the teacher's map");
+    assert!(p.heatmaps.iter().flatten().all(|v| v.is_finite()));
+    assert_ne!(p.heatmaps, q.heatmaps, "the distilled UNet's candidates");
+
+    // Bad input: step counts that do not nest, a model distilled already.
+    let odd = distil(&dir, &data, &shipped(), "odd", &["--student-steps", "3"]);
+    assert_eq!(odd.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&odd.stderr).contains("not a multiple of --student-steps 3"));
+    let again = distil(&dir, &data, &weights, "again", &[]);
+    assert_eq!(again.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(
+        stderr.contains("already distilled") && !stderr.contains("Traceback"),
+        "{stderr}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -38,8 +38,9 @@ pub(crate) struct InferArgs {
     embodiment: String,
     #[arg(long, default_value_t = 4)]
     candidates: usize,
-    #[arg(long, default_value_t = 20)]
-    steps: usize,
+    /// DDIM steps (default: the count a distilled weights file was made for, else 20).
+    #[arg(long)]
+    steps: Option<usize>,
     /// `ddim` (deterministic), `ddim:<eta>` or `ddpm`.
     #[arg(long, value_parser = SamplerKind::parse, default_value = "ddim")]
     sampler: SamplerKind,
@@ -121,9 +122,14 @@ pub(crate) fn run(a: &InferArgs, base: &EngineOptions) -> Result<()> {
     announce(&engine);
     let frame = embodied_diffusion_cli::frame::load(&a.image).map_err(CliError::Input)?;
     let (w, h) = frame.dimensions();
+    let config = &engine.network().config;
+    let steps = a.steps.unwrap_or(config.default_steps());
+    if let Some(n) = config.distilled_steps.filter(|&n| n != steps) {
+        eprintln!("warning: these weights were distilled to sample in {n} DDIM steps; {steps} steps are outside what they were trained for");
+    }
     let o = InferOptions {
         candidates: a.candidates,
-        steps: a.steps,
+        steps,
         sampler: a.sampler,
         seed: a.seed,
         goal: a.goal,

@@ -79,6 +79,11 @@ pub struct NetworkConfig {
     pub unet: UNetConfig,
     pub scheduler: SchedulerConfig,
     pub embodiments: BTreeMap<String, StateNormalization>,
+    /// The DDIM step count the UNet was distilled to sample in (metadata
+    /// `distillation.student_steps`, written by `train/torch/distill.py`); `None`: a UNet
+    /// trained on the denoising objective, for any step count. Not written back by
+    /// [`NetworkConfig::to_json`]: training the UNet again undoes the distillation.
+    pub distilled_steps: Option<usize>,
 }
 
 fn default_embodiments() -> BTreeMap<String, StateNormalization> {
@@ -208,6 +213,7 @@ impl NetworkConfig {
             unet,
             scheduler: SchedulerConfig::default(),
             embodiments: default_embodiments(),
+            distilled_steps: None,
         }
     }
 
@@ -245,6 +251,21 @@ impl NetworkConfig {
             }
             embodiments.insert(name.clone(), emb);
         }
+        let distilled_steps = match &v["distillation"] {
+            Value::Null => None,
+            d => Some(
+                d["student_steps"]
+                    .as_u64()
+                    .filter(|&n| n >= 1)
+                    .map(|n| n as usize)
+                    .ok_or_else(|| {
+                        bad(format!(
+                            "distillation.student_steps must be a step count of at least 1, is {}",
+                            d["student_steps"]
+                        ))
+                    })?,
+            ),
+        };
         Ok(NetworkConfig {
             preset: v["preset"].as_str().map(String::from),
             input_size: (size[0], size[1]),
@@ -257,7 +278,14 @@ impl NetworkConfig {
                 SchedulerConfig::from_json(&v["scheduler"], SamplerKind::Ddim { eta: 0.0 })?
             },
             embodiments,
+            distilled_steps,
         })
+    }
+
+    /// The DDIM step count to sample with when the caller names none: the distilled
+    /// count, else the method's 20.
+    pub fn default_steps(&self) -> usize {
+        self.distilled_steps.unwrap_or(20)
     }
 
     pub fn to_json(&self) -> Value {
@@ -482,5 +510,27 @@ impl Network {
             tokens: out.last_hidden_state,
             student,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_distilled_models_step_count_is_read_and_checked() {
+        let mut v = NetworkConfig::preset(Preset::Tiny).to_json();
+        let plain = NetworkConfig::from_json(&v).unwrap();
+        assert_eq!((plain.distilled_steps, plain.default_steps()), (None, 20));
+        v["distillation"] = json!({"teacher": "default.safetensors", "teacher_steps": 20, "student_steps": 4});
+        let fast = NetworkConfig::from_json(&v).unwrap();
+        assert_eq!((fast.distilled_steps, fast.default_steps()), (Some(4), 4));
+        // Training the UNet again undoes the distillation: not written back.
+        assert!(fast.to_json()["distillation"].is_null());
+        for bad in [json!({"student_steps": 0}), json!({"teacher_steps": 20}), json!("4")] {
+            v["distillation"] = bad.clone();
+            let e = NetworkConfig::from_json(&v).unwrap_err().to_string();
+            assert!(e.contains("distillation.student_steps"), "{bad}: {e}");
+        }
     }
 }
