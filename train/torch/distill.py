@@ -13,13 +13,15 @@ sampler from fresh noise (diffusers `DDIMScheduler`, eta = 0, the engine's sampl
 keeps its states at the student's timesteps; for every student step the target is the
 model output with which one DDIM step of the student from the teacher's state lands
 exactly on the teacher's state `ratio` steps later. The student starts as the teacher.
-Training on the teacher's own trajectories (not on noised data) keeps the states the
-student learns from the ones inference reaches.
+Training on sampler trajectories (not on noised data) keeps the states the student learns
+from the ones inference reaches; `--states student` takes the student's own states (the
+targets still the teacher's next steps from there), `mixed` alternates the two.
 
 OUT gets weights.safetensors (metadata `distillation`: teacher, steps), losses.csv and
-metrics.json: on held-out draws (fixed noise), the mean squared distance of the final
-heatmaps to the teacher's at its own steps, for the teacher sampled at the student's step
-count and for the student, before and after.
+metrics.json: on draws of their own seed (frames of the same data, fixed fresh noise),
+the mean squared distance of the final heatmaps to the teacher's at its own steps, for the
+teacher sampled at the student's step count and for the student, and of one step from the
+teacher's states, before and after.
 """
 import argparse
 import json
@@ -211,7 +213,6 @@ def distil(a):
     h, w = meta["input_size"]
     device = torch.device("cpu")
     resize = Resize((data.manifest["height"], data.manifest["width"]), (h, w), device)
-    m = data.manifest["map_size"]
 
     @torch.no_grad()
     def conditioning(step, count, seed):
@@ -223,7 +224,8 @@ def distil(a):
         t_hat, z_film = model.student(features, b["state"])
         return torch.cat([b["cond"], t_hat], 1), z_film, b["eps"]
 
-    # Held-out draws: their own seed, the noise of the draw as the sampler's start.
+    # Check draws: their own seed (the same frames may appear; the noise, paths and goals are
+    # fresh), the noise of the draw as the sampler's start.
     held = conditioning(0, a.held_out, a.seed + 1_000_003)
 
     @torch.no_grad()
