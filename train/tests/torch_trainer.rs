@@ -554,6 +554,18 @@ fn distillation_writes_few_step_weights_the_engine_runs() {
     assert!(p.heatmaps.iter().flatten().all(|v| v.is_finite()));
     assert_ne!(p.heatmaps, q.heatmaps, "the distilled UNet's candidates");
 
+    // Training its UNet again undoes the distillation: the PyTorch trainer drops the claim.
+    let retrained = run(Command::new(python())
+        .arg(workspace().join("train/torch/train.py"))
+        .args(["--init".as_ref(), weights.as_os_str()])
+        .args(["--data".as_ref(), data.as_os_str()])
+        .args(["--out".as_ref(), dir.join("retrained").as_os_str()])
+        .args(["--steps", "1", "--batch", "2"])
+        .current_dir(&dir));
+    assert!(retrained.status.success());
+    let again = Network::load(dir.join("retrained/weights.safetensors")).unwrap();
+    assert_eq!(again.config.distilled_steps, None);
+
     // Bad input: step counts that do not nest, a model distilled already.
     let odd = distil(&dir, &data, &shipped(), "odd", &["--student-steps", "3"]);
     assert_eq!(odd.status.code(), Some(2));

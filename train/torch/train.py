@@ -125,6 +125,11 @@ def train(a):
         raise InputError(f"{a.data}: embodiments {missing} have no state statistics")
     if a.prediction:
         meta["scheduler"]["prediction_type"] = a.prediction
+    if "distillation" in meta and a.mode != "adapt":
+        # Training the UNet on the denoising objective undoes a few-step distillation.
+        print(f"note: {a.init} was distilled for {meta['distillation'].get('student_steps')} DDIM steps; "
+              f"--mode {a.mode} trains its UNet again, so the written weights are not", flush=True)
+        del meta["distillation"]
     prediction = meta["scheduler"]["prediction_type"]
 
     model = Trainable(meta, parts, a.mode).to(device)
