@@ -76,6 +76,16 @@ fn shipped() -> PathBuf {
     workspace().join("weights/default.safetensors")
 }
 
+/// A 112x112 frame and a ugv pose for one inference on a trained file.
+fn probe_input() -> (Vec<u8>, embodied_diffusion::RobotState<'static>) {
+    let rgb = (0..112 * 112 * 3).map(|i| (i * 7 % 251) as u8).collect();
+    let state = embodied_diffusion::RobotState {
+        pose: [0.0, 0.0, 0.3, 0.0, 0.1, 0.0],
+        embodiment: "ugv",
+    };
+    (rgb, state)
+}
+
 fn view<'a>(dtype: Dtype, shape: Vec<usize>, bytes: &'a [u8]) -> TensorView<'a> {
     TensorView::new(dtype, shape, bytes).unwrap()
 }
@@ -330,9 +340,7 @@ fn a_resumed_run_ends_with_the_uninterrupted_runs_weights() {
 /// file loads in the engine and runs.
 #[test]
 fn two_processes_on_gloo_train_weights_the_engine_runs() {
-    use embodied_diffusion::{
-        BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState,
-    };
+    use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions};
     let dir = temp("ddp");
     let data = dataset(&dir);
     let one = torch_train(&dir, &data, &dir.join("one"), &["--steps", "2"]);
@@ -379,11 +387,7 @@ fn two_processes_on_gloo_train_weights_the_engine_runs() {
         },
     )
     .expect("the engine loads the PyTorch trainer's weights");
-    let rgb: Vec<u8> = (0..112 * 112 * 3).map(|i| (i * 7 % 251) as u8).collect();
-    let state = RobotState {
-        pose: [0.0, 0.0, 0.3, 0.0, 0.1, 0.0],
-        embodiment: "ugv",
-    };
+    let (rgb, state) = probe_input();
     let o = InferOptions {
         candidates: 2,
         steps: 2,
@@ -483,9 +487,7 @@ fn distil(dir: &Path, data: &Path, teacher: &Path, out: &str, extra: &[&str]) ->
 /// inverts before training (a wrong target fails this test).
 #[test]
 fn distillation_writes_few_step_weights_the_engine_runs() {
-    use embodied_diffusion::{
-        BackendChoice, Engine, EngineOptions, Frame, InferOptions, RobotState,
-    };
+    use embodied_diffusion::{BackendChoice, Engine, EngineOptions, Frame, InferOptions};
     let dir = temp("distil");
     let data = dataset(&dir);
     let out = distil(
@@ -531,11 +533,7 @@ fn distillation_writes_few_step_weights_the_engine_runs() {
         backend: BackendChoice::Cpu,
         ..Default::default()
     };
-    let rgb: Vec<u8> = (0..112 * 112 * 3).map(|i| (i * 7 % 251) as u8).collect();
-    let state = RobotState {
-        pose: [0.0, 0.0, 0.3, 0.0, 0.1, 0.0],
-        embodiment: "ugv",
-    };
+    let (rgb, state) = probe_input();
     let o = InferOptions {
         candidates: 2,
         steps: network.config.default_steps(),

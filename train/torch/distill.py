@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from edtrain import cli  # noqa: E402
 from edtrain.data import InputError  # noqa: E402
 
 
@@ -312,12 +313,7 @@ def distil(a):
 
 
 def main(argv=None):
-    try:
-        distil(parse_args(argv if argv is not None else sys.argv[1:]))
-    except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return cli.main(distil, parse_args, argv)
 
 
 if __name__ == "__main__":

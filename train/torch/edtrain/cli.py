@@ -1,0 +1,14 @@
+"""The trainer's command lines: bad input is a message and exit status 2, never a traceback."""
+import sys
+
+from .data import InputError
+
+
+def main(job, parse_args, argv=None):
+    """Runs `job` on the parsed `argv` (default: the process's arguments); returns the exit status."""
+    try:
+        job(parse_args(argv if argv is not None else sys.argv[1:]))
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
