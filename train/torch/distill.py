@@ -59,15 +59,7 @@ def parse_args(argv):
         raise InputError(f"--steps {a.steps}, --batch {a.batch}, --student-steps {a.student_steps} and --teacher-steps {a.teacher_steps} must be at least 1")
     if a.teacher_steps % a.student_steps:
         raise InputError(f"--teacher-steps {a.teacher_steps} is not a multiple of --student-steps {a.student_steps}: each student step replaces a whole number of teacher steps")
-    weights = {}
-    for item in (a.embodiment_weights or "").split(","):
-        if item:
-            name, _, w = item.partition(":")
-            try:
-                weights[name] = float(w)
-            except ValueError:
-                raise InputError(f"--embodiment-weights {a.embodiment_weights!r}: NAME:WEIGHT pairs, e.g. uav:1,ugv:1") from None
-    a.embodiment_weights = weights
+    a.embodiment_weights = cli.embodiment_weights(a.embodiment_weights)
     return a
 
 

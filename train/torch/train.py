@@ -58,15 +58,7 @@ def parse_args(argv):
         assert len(a.loss_weights) == 3
     except (ValueError, AssertionError):
         raise InputError(f"--loss-weights {a.loss_weights!r}: three numbers, lambda_trav,lambda_distil,lambda_g") from None
-    weights = {}
-    for item in (a.embodiment_weights or "").split(","):
-        if item:
-            name, _, w = item.partition(":")
-            try:
-                weights[name] = float(w)
-            except ValueError:
-                raise InputError(f"--embodiment-weights {a.embodiment_weights!r}: NAME:WEIGHT pairs, e.g. uav:3,ugv:2") from None
-    a.embodiment_weights = weights
+    a.embodiment_weights = cli.embodiment_weights(a.embodiment_weights)
     if a.steps < 1 or a.batch < 1:
         raise InputError(f"--steps {a.steps} and --batch {a.batch} must be at least 1")
     return a

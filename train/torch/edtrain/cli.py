@@ -12,3 +12,16 @@ def main(job, parse_args, argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0
+
+
+def embodiment_weights(text):
+    """`--embodiment-weights uav:3,ugv:2` as {name: weight} ({} for none)."""
+    weights = {}
+    for item in (text or "").split(","):
+        if item:
+            name, _, w = item.partition(":")
+            try:
+                weights[name] = float(w)
+            except ValueError:
+                raise InputError(f"--embodiment-weights {text!r}: NAME:WEIGHT pairs, e.g. uav:3,ugv:2") from None
+    return weights
