@@ -108,13 +108,10 @@ pub fn run(params: &Params, discovery: Discovery, stop: impl Fn() -> bool) -> Re
     )
     .map_err(|e| format!("weights {}: {e}", params.weights))?;
     log(format!("backend: {}", engine.selection));
-    if let Some(n) = engine
-        .network()
-        .config
-        .distilled_steps
-        .filter(|&n| n != params.steps)
-    {
-        log(format!("warning: parameter steps is {}; {} was distilled to sample in {n} DDIM steps (set steps:={n})", params.steps, params.weights));
+    if let Some(w) = engine.network().config.steps_warning(params.steps) {
+        log(format!(
+            "warning: parameter steps: {w} (set steps to the weights' count)"
+        ));
     }
     let map = engine.network().config.student.map_size;
     if !engine

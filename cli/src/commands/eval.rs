@@ -33,13 +33,10 @@ pub(crate) fn run(a: &EvalArgs, base: &EngineOptions) -> Result<()> {
         let e = Engine::load(&path, &with_backend(base, a.backend))
             .map_err(|e| CliError::file(path.display(), e))?;
         announce(&e);
-        if let Some(n) = e.network().config.distilled_steps {
-            for p in &suite.policies {
-                if let embodied_diffusion_eval::policy::PolicyKind::Diffusion { steps, .. } = p.kind
-                {
-                    if steps != n {
-                        eprintln!("warning: policy `{}` samples in {steps} DDIM steps; {} was distilled for {n}", p.name, path.display());
-                    }
+        for p in &suite.policies {
+            if let embodied_diffusion_eval::policy::PolicyKind::Diffusion { steps, .. } = p.kind {
+                if let Some(w) = e.network().config.steps_warning(steps) {
+                    eprintln!("warning: policy `{}`: {w}", p.name);
                 }
             }
         }

@@ -124,8 +124,8 @@ pub(crate) fn run(a: &InferArgs, base: &EngineOptions) -> Result<()> {
     let (w, h) = frame.dimensions();
     let config = &engine.network().config;
     let steps = a.steps.unwrap_or(config.default_steps());
-    if let Some(n) = config.distilled_steps.filter(|&n| n != steps) {
-        eprintln!("warning: these weights were distilled to sample in {n} DDIM steps; {steps} steps are outside what they were trained for");
+    if let Some(w) = config.steps_warning(steps) {
+        eprintln!("warning: {w}");
     }
     let o = InferOptions {
         candidates: a.candidates,

@@ -288,6 +288,15 @@ impl NetworkConfig {
         self.distilled_steps.unwrap_or(20)
     }
 
+    /// A warning for sampling distilled weights in another step count than theirs (it runs,
+    /// outside what they were trained for); `None` when the count is theirs or they are
+    /// not distilled. The CLI, the evaluation and the ROS 2 node print it.
+    pub fn steps_warning(&self, steps: usize) -> Option<String> {
+        self.distilled_steps.filter(|&n| n != steps).map(|n| {
+            format!("these weights were distilled to sample in {n} DDIM steps; {steps} steps are outside what they were trained for")
+        })
+    }
+
     pub fn to_json(&self) -> Value {
         let s = &self.scheduler;
         json!({
@@ -525,6 +534,8 @@ mod tests {
         v["distillation"] = json!({"teacher": "default.safetensors", "teacher_steps": 20, "student_steps": 4});
         let fast = NetworkConfig::from_json(&v).unwrap();
         assert_eq!((fast.distilled_steps, fast.default_steps()), (Some(4), 4));
+        assert_eq!((fast.steps_warning(4), plain.steps_warning(2)), (None, None));
+        assert!(fast.steps_warning(20).unwrap().contains("distilled to sample in 4 DDIM steps; 20"));
         // Training the UNet again undoes the distillation: not written back.
         assert!(fast.to_json()["distillation"].is_null());
         for bad in [json!({"student_steps": 0}), json!({"teacher_steps": 20}), json!("4")] {
